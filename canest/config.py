@@ -1,0 +1,322 @@
+"""The canest configuration: a TOML file validated by pydantic v2.
+
+Shape (a contract: other tools write configs like this)::
+
+    [vehicle]            geometry, nominal mass/inertia (priors), gear ratios, seats
+    [dbc]                files = [...]  (paths relative to the config file)
+    [signals]            role = "MESSAGE.SIGNAL" or {signal=, unit=, scale=, offset=}
+
+Loading resolves everything a run needs and fails early with an error that names the file, the
+key and what was expected: unknown roles, signals missing from the DBC, unknown or mismatched units,
+wrong types.
+"""
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, Optional, Union
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from . import units as U
+from .errors import CanestError
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+
+class ConfigError(CanestError, ValueError):
+    """A config file is wrong; the message names the file, the key and what was expected."""
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Seat(_Strict):
+    name: str = Field(pattern=r"^[A-Za-z0-9_]+$")
+    x_m: float = Field(description="longitudinal position behind the front axle, m")
+    y_m: float = Field(description="lateral position, left positive, m")
+    occupant_mass_kg: float = Field(75.0, gt=0, description="mass assumed for an occupant here")
+
+
+class Vehicle(_Strict):
+    id: str = Field(min_length=1)
+    wheelbase_m: float = Field(gt=0)
+    track_width_m: float = Field(gt=0)
+    wheel_radius_m: float = Field(gt=0)
+    cog_height_m: float = Field(gt=0)
+    mass_kg: float = Field(gt=0)
+    cog_to_front_axle_m: float = Field(gt=0)
+    yaw_inertia_kgm2: float = Field(gt=0)
+    frontal_area_m2: float = Field(gt=0)
+    gear_ratio_front: float = Field(gt=0)
+    gear_ratio_rear: float = Field(gt=0)
+    steering_ratio: float = Field(gt=0)
+    wheel_inertia_kgm2: float = Field(1.2, gt=0, description="rotational inertia of one wheel "
+                                      "with its share of the driveline, kg·m²")
+    seats: list[Seat] = Field(default_factory=list)
+
+    @field_validator("seats")
+    @classmethod
+    def _unique_seats(cls, seats: list[Seat]) -> list[Seat]:
+        names = [s.name for s in seats]
+        dup = {n for n in names if names.count(n) > 1}
+        if dup:
+            raise ValueError(f"duplicate seat name(s): {', '.join(sorted(dup))}")
+        return seats
+
+
+class DbcFile(_Strict):
+    path: str
+    channels: Optional[list[str]] = Field(None, description="bus channels this DBC applies to; "
+                                          "default: every channel")
+    checksum: str = Field("auto", description="checksum algorithm for CHECKSUM/CRC signals: "
+                          "'auto' (DBC attribute CanestChecksum, else detected from the traffic), "
+                          "an algorithm name, or 'none'")
+    strict: bool = Field(True, description="cantools strict loading (overlapping signals fail)")
+
+
+class Dbc(_Strict):
+    files: list[Union[str, DbcFile]] = Field(min_length=1)
+    timeout_cycles: float = Field(5.0, gt=0, description="a message is stale after this many "
+                                  "GenMsgCycleTime periods")
+    default_timeout_s: float = Field(1.0, gt=0, description="staleness timeout for messages "
+                                     "without GenMsgCycleTime")
+    check_counters: bool = True
+
+
+class SignalMap(_Strict):
+    signal: str = Field(pattern=r"^[^.]+\.[^.]+$", description="MESSAGE.SIGNAL")
+    unit: Optional[str] = None
+    scale: float = 1.0
+    offset: float = 0.0
+    channel: Optional[str] = None
+    timeout_s: Optional[float] = Field(None, gt=0)
+
+
+class Config(_Strict):
+    vehicle: Vehicle
+    dbc: Dbc
+    signals: dict[str, Union[str, SignalMap]] = Field(default_factory=dict)
+    estimators: dict[str, Any] = Field(default_factory=dict)
+    gateway: dict[str, Any] = Field(default_factory=dict)
+    daemon: dict[str, Any] = Field(default_factory=dict)
+    state: dict[str, Any] = Field(default_factory=dict)
+
+
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class RoleBinding:
+    """A role resolved against the DBC: where its value comes from and how it becomes SI."""
+
+    role: str
+    message: str
+    signal: str
+    channel: Optional[str]
+    unit: str          # unit the DBC value is in
+    factor: float      # SI = (raw_value * factor) [/ wheel_radius] * scale + offset
+    per_radius: bool
+    scale: float
+    offset: float
+    timeout_s: Optional[float]
+    dimension: str
+
+    def to_si(self, value, wheel_radius_m: float):
+        v = value * self.factor
+        if self.per_radius:
+            v = v / wheel_radius_m
+        return v * self.scale + self.offset
+
+
+@dataclass
+class LoadedConfig:
+    """A validated config with its DBCs parsed and every role resolved."""
+
+    path: Optional[Path]
+    model: Config
+    databases: list[Any]                 # (cantools Database, DbcFile) pairs, see ``dbc_files``
+    dbc_files: list[DbcFile]
+    roles: dict[str, RoleBinding] = field(default_factory=dict)
+
+    @property
+    def vehicle(self) -> Vehicle:
+        return self.model.vehicle
+
+
+def _fmt_loc(loc: tuple) -> str:
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        else:
+            out += ("." if out else "") + str(part)
+    return out
+
+
+def _explain(e: ValidationError, source: str) -> ConfigError:
+    lines = []
+    for err in e.errors():
+        loc = tuple(p for p in err["loc"] if p not in ("str", "SignalMap", "DbcFile")
+                    and not (isinstance(p, str) and p.startswith(("union[", "function-"))))
+        msg = err["msg"]
+        if err["type"] == "extra_forbidden":
+            msg = "unknown key (not part of the config schema)"
+        elif err["type"] == "missing":
+            msg = "required key is missing"
+        inp = err.get("input")
+        got = "" if err["type"] in ("missing",) or isinstance(inp, dict) else f" (got {inp!r})"
+        lines.append(f"  {_fmt_loc(loc)}: {msg}{got}")
+    # pydantic reports each union branch; keep lines unique, in order
+    seen, uniq = set(), []
+    for ln in lines:
+        if ln not in seen:
+            seen.add(ln)
+            uniq.append(ln)
+    return ConfigError(f"{source}: invalid config:\n" + "\n".join(uniq))
+
+
+def load_dbc(path: Union[str, Path], strict: bool = True):
+    """Parse a DBC (or any cantools format) file; errors name the file."""
+    import cantools
+
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"{p}: DBC file not found")
+    try:
+        return cantools.database.load_file(str(p), strict=strict)
+    except Exception as e:  # cantools raises several types (ParseError, UnsupportedDatabaseFormat…)
+        msg = str(e).strip().splitlines()
+        raise ConfigError(f"{p}: cannot load DBC: {msg[0] if msg else type(e).__name__}"
+                          + ("" if strict else "") ) from e
+
+
+def parse_config(data: dict, source: str = "<config>", base_dir: Optional[Path] = None,
+                 path: Optional[Path] = None) -> LoadedConfig:
+    try:
+        model = Config.model_validate(data)
+    except ValidationError as e:
+        raise _explain(e, source) from None
+    base = base_dir or Path(".")
+    files: list[DbcFile] = []
+    dbs = []
+    for i, f in enumerate(model.dbc.files):
+        df = DbcFile(path=f) if isinstance(f, str) else f
+        p = Path(df.path)
+        if not p.is_absolute():
+            p = (base / p).resolve()
+        if not p.is_file():
+            raise ConfigError(f"{source}: dbc.files[{i}]: DBC file not found: {p}")
+        try:
+            db = load_dbc(p, strict=df.strict)
+        except ConfigError as e:
+            hint = "" if not df.strict else " (set strict = false for DBCs with overlapping signals)"
+            raise ConfigError(f"{source}: dbc.files[{i}]: {e}{hint}") from None
+        df = df.model_copy(update={"path": str(p)})
+        files.append(df)
+        dbs.append(db)
+    loaded = LoadedConfig(path=path, model=model, databases=dbs, dbc_files=files)
+    seat_names = {s.name for s in model.vehicle.seats}
+    for role, spec in model.signals.items():
+        loaded.roles[role] = _bind_role(role, spec, loaded, seat_names, source)
+    return loaded
+
+
+def _bind_role(role: str, spec, loaded: LoadedConfig, seat_names: set[str], source: str) -> RoleBinding:
+    key = f"signals.{role}"
+    dim = U.role_dimension(role)
+    if dim is None:
+        known = ", ".join(sorted(U.ROLES)) + ", seatbelt_<seat>"
+        raise ConfigError(f"{source}: {key}: unknown role {role!r} (expected one of: {known})")
+    if role.startswith(U.SEATBELT_PREFIX) and role not in U.ROLES:
+        seat = role[len(U.SEATBELT_PREFIX):]
+        if seat_names and seat not in seat_names:
+            raise ConfigError(f"{source}: {key}: no seat named {seat!r} in vehicle.seats "
+                              f"(seats: {', '.join(sorted(seat_names))})")
+    sm = SignalMap(signal=spec) if isinstance(spec, str) else spec
+    if isinstance(spec, str) and spec.count(".") != 1:
+        raise ConfigError(f"{source}: {key}: expected \"MESSAGE.SIGNAL\", got {spec!r}")
+    msg_name, sig_name = sm.signal.split(".")
+    found = None
+    for db, df in zip(loaded.databases, loaded.dbc_files):
+        if sm.channel and df.channels and sm.channel not in df.channels:
+            continue
+        try:
+            m = db.get_message_by_name(msg_name)
+        except KeyError:
+            continue
+        try:
+            s = m.get_signal_by_name(sig_name)
+        except KeyError:
+            names = ", ".join(x.name for x in m.signals)
+            raise ConfigError(f"{source}: {key}: message {msg_name} in {df.path} has no signal "
+                              f"{sig_name!r} (signals: {names})") from None
+        found = (m, s, df)
+        break
+    if found is None:
+        files = ", ".join(d.path for d in loaded.dbc_files)
+        raise ConfigError(f"{source}: {key}: message {msg_name!r} not found in {files}")
+    m, s, df = found
+    dbc_unit = (s.unit or "").strip()
+    unit = sm.unit if sm.unit is not None else dbc_unit
+    if dim in ("bool", "enum", "latlon", "fraction") and sm.unit is None:
+        unit = {"latlon": "deg", "fraction": "%" if dbc_unit == "%" else ""}.get(dim, "")
+    conv = U.si_factor(dim, unit)
+    if conv is None:
+        if sm.unit is None and dim not in ("bool", "enum"):
+            # DBC unit unknown to canest: assume it is already SI, but say so when it is not empty
+            if dbc_unit and U.find_unit(dbc_unit) is not None:
+                raise ConfigError(
+                    f"{source}: {key}: DBC unit {dbc_unit!r} of {m.name}.{s.name} does not fit role "
+                    f"{role} ({dim}); expected one of {', '.join(U.allowed_units(dim))}")
+            conv = (1.0, False)
+        elif dim in ("bool", "enum"):
+            conv = (1.0, False)
+        else:
+            raise ConfigError(f"{source}: {key}.unit: unit {unit!r} does not fit role {role} ({dim}); "
+                              f"expected one of {', '.join(U.allowed_units(dim))}")
+    if sm.unit is not None and dbc_unit and dim not in ("bool", "enum", "latlon"):
+        dbc_dim = U.find_unit(dbc_unit)
+        cfg_dim = U.find_unit(sm.unit)
+        if dbc_dim and cfg_dim and dbc_dim[0] != cfg_dim[0] and not (
+                dim == "angular_velocity" and {dbc_dim[0], cfg_dim[0]} <= {"velocity", "angular_velocity"}):
+            raise ConfigError(f"{source}: {key}.unit: {sm.unit!r} contradicts the DBC unit "
+                              f"{dbc_unit!r} of {m.name}.{s.name}")
+    factor, per_radius = conv
+    for name, v in (("scale", sm.scale), ("offset", sm.offset)):
+        if not math.isfinite(v):
+            raise ConfigError(f"{source}: {key}.{name}: must be a finite number, got {v!r}")
+    channel = sm.channel
+    return RoleBinding(role=role, message=m.name, signal=s.name, channel=channel, unit=unit,
+                       factor=factor, per_radius=per_radius, scale=sm.scale, offset=sm.offset,
+                       timeout_s=sm.timeout_s, dimension=dim)
+
+
+def load_config(path: Union[str, Path]) -> LoadedConfig:
+    """Read, validate and resolve a config file. Raises :class:`ConfigError`."""
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"{p}: config file not found")
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"{p}: not a UTF-8 text file ({e.reason} at byte {e.start})") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{p}: TOML syntax error: {e}") from None
+    return parse_config(data, source=str(p), base_dir=p.parent, path=p)
+
+
+def config_from_dbc(dbc_paths: list[Union[str, Path]], strict: bool = False) -> LoadedConfig:
+    """A minimal config for tools that only decode (``canest decode --dbc``): no roles."""
+    data = {
+        "vehicle": dict(id="adhoc", wheelbase_m=2.7, track_width_m=1.6, wheel_radius_m=0.33,
+                        cog_height_m=0.55, mass_kg=1800.0, cog_to_front_axle_m=1.3,
+                        yaw_inertia_kgm2=3000.0, frontal_area_m2=2.3, gear_ratio_front=9.0,
+                        gear_ratio_rear=9.0, steering_ratio=15.0),
+        "dbc": {"files": [{"path": str(Path(p).resolve()), "strict": strict} for p in dbc_paths]},
+    }
+    return parse_config(data, source="--dbc")
