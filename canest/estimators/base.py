@@ -1,0 +1,104 @@
+"""The estimator interface: estimators step on fixed-rate ticks with sample-and-hold inputs.
+
+The same ``step`` runs live (a tick fires as time passes) and in replay (all tick inputs are built
+at once from the signal bus with ``np.searchsorted``), so a replay is a faithful rehearsal of the
+vehicle.
+
+- :class:`TickInputs` is what one tick sees: for each subscribed role its latest SI value, whether
+  it is valid (decoded from a valid frame, not stale) and its age in seconds.
+- :class:`Estimate` is what leaves an estimator: never a bare float but ``value, std, valid,
+  t_updated`` and the estimator that produced it.
+- Estimators run in a fixed order; each gets the estimates of those before it (``upstream``), so the
+  mass estimator can use the velocity and tyre-force estimators' outputs.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, ClassVar, Iterable, Mapping
+
+NAN = float("nan")
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """One published estimate. ``std`` is NaN where no standard deviation is defined."""
+
+    name: str
+    value: float
+    std: float
+    valid: bool
+    t_updated: float
+    source: str = ""
+
+    def as_dict(self) -> dict[str, Any]:
+        def num(x: float):
+            return None if x is None or not math.isfinite(x) else float(x)
+
+        return {"value": num(self.value), "std": num(self.std), "valid": bool(self.valid),
+                "t_updated": num(self.t_updated), "source": self.source}
+
+
+class TickInputs:
+    """Sample-and-hold inputs at one tick: role -> (value SI, valid, age s).
+
+    ``get`` returns NaN for a role that is missing, invalid or stale, so an estimator that forgets
+    to check validity still cannot use a bad value as if it were good.
+    """
+
+    __slots__ = ("t", "_values", "_valid", "_age")
+
+    def __init__(self, t: float, values: Mapping[str, float], valid: Mapping[str, bool],
+                 age: Mapping[str, float]):
+        self.t = t
+        self._values = values
+        self._valid = valid
+        self._age = age
+
+    def get(self, role: str, default: float = NAN) -> float:
+        if self._valid.get(role, False):
+            v = self._values.get(role, default)
+            return v if v == v else default  # NaN never passes as a value
+        return default
+
+    def raw(self, role: str) -> float:
+        """The held value even when invalid (for diagnostics only)."""
+        return self._values.get(role, NAN)
+
+    def valid(self, role: str) -> bool:
+        return bool(self._valid.get(role, False))
+
+    def all_valid(self, roles: Iterable[str]) -> bool:
+        return all(self._valid.get(r, False) for r in roles)
+
+    def age(self, role: str) -> float:
+        return self._age.get(role, math.inf)
+
+    def has(self, role: str) -> bool:
+        return role in self._values
+
+
+class Estimator:
+    """Base class. Subclasses set ``name``, ``inputs`` (roles) and implement ``step``.
+
+    ``upstream`` maps estimate names (e.g. ``"vx_mps"``) to the :class:`Estimate` objects
+    produced earlier in the same tick.
+    """
+
+    name: ClassVar[str] = "estimator"
+    inputs: ClassVar[tuple[str, ...]] = ()
+    optional_inputs: ClassVar[tuple[str, ...]] = ()
+
+    def step(self, t: float, u: TickInputs, upstream: Mapping[str, Estimate]) -> list[Estimate]:
+        raise NotImplementedError
+
+    # persistence of learned parameters (openpilot paramsd style); default: nothing to keep
+    def state_dict(self) -> dict[str, Any]:
+        return {}
+
+    def load_state(self, state: Mapping[str, Any]) -> None:  # pragma: no cover - default no-op
+        return None
+
+    def summary(self) -> dict[str, Any]:
+        """What goes into the replay summary's ``estimates`` object (latest values)."""
+        return {}
