@@ -1,0 +1,280 @@
+"""A fast, vectorized reader for candump log files (``(ts) can0 123#DEADBEEF``).
+
+python-can's ``CanutilsLogReader`` parses one line at a time in Python; this reader parses a whole
+chunk of the file with numpy (positions of the separators, hex digits through a lookup table,
+timestamps through numpy's string-to-float cast). Lines that do not have the plain form (remote
+frames, error frames, CAN FD flags, comments, garbage) go through a per-line parser, which either
+reads them or reports the line number and what is wrong. Nothing is silently dropped: every line is
+a data frame, a counted non-data frame (remote/error), a blank line, or a reported error.
+
+Format (as written by ``candump -l`` and python-can's ``CanutilsLogWriter``)::
+
+    (1436509052.249713) vcan0 44C#0000000000000000        classic, 11-bit ID (3 hex digits)
+    (1436509052.249713) vcan0 1F334455#1122               classic, 29-bit ID (8 hex digits)
+    (1436509052.249713) vcan0 123##3DEADBEEF              CAN FD, flags nibble then data
+    (1436509052.249713) vcan0 123#R                       remote frame (counted, not data)
+"""
+from __future__ import annotations
+
+import gzip
+import io
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import BinaryIO, Iterator, Optional
+
+import numpy as np
+
+from ..frame import FrameBatch
+
+_HEX = np.full(256, 255, np.uint8)
+for _i, _c in enumerate(b"0123456789abcdef"):
+    _HEX[_c] = _i
+for _i, _c in enumerate(b"ABCDEF"):
+    _HEX[_c] = 10 + _i
+
+_LINE_RE = re.compile(rb"^\s*\((\d+(?:\.\d*)?)\)\s+(\S+)\s+([0-9A-Fa-f]{1,8})(#{1,2})(\S*)(?:\s+[TR])?\s*$")
+CAN_ERR_FLAG = 0x20000000
+
+
+@dataclass
+class LineIssue:
+    line: int
+    message: str
+    text: str = ""
+
+    def __str__(self) -> str:
+        t = self.text if len(self.text) < 80 else self.text[:77] + "..."
+        return f"line {self.line}: {self.message}" + (f": {t!r}" if t else "")
+
+
+@dataclass
+class ParseResult:
+    batch: FrameBatch
+    issues: list[LineIssue] = field(default_factory=list)
+    remote_frames: int = 0
+    error_frames: int = 0
+    lines: int = 0
+
+
+def _slow_line(line: bytes, lineno: int):
+    """Parse one line the slow way. Returns ('frame', tuple) | ('remote'|'error'|'blank', None) | ('issue', LineIssue)."""
+    text = line.decode("utf-8", "replace").rstrip("\r\n")
+    s = line.strip()
+    if not s or s.startswith(b"#") or s.startswith(b"//"):
+        return "blank", None
+    m = _LINE_RE.match(line.rstrip(b"\r\n"))
+    if not m:
+        return "issue", LineIssue(lineno, "not a candump frame line (expected '(TIMESTAMP) CHANNEL ID#DATA')", text)
+    ts, ch, cid, hashes, rest = m.groups()
+    can_id = int(cid, 16)
+    if rest.upper().startswith(b"R") and hashes == b"#":
+        return "remote", None
+    if can_id & CAN_ERR_FLAG and len(cid) == 8:
+        return "error", None
+    fd = hashes == b"##"
+    if fd:
+        if not rest or _HEX[rest[0]] == 255:
+            return "issue", LineIssue(lineno, "CAN FD frame without its flags digit", text)
+        rest = rest[1:]
+    if len(rest) % 2 or any(_HEX[c] == 255 for c in rest):
+        return "issue", LineIssue(lineno, "payload is not an even number of hex digits", text)
+    data = bytes.fromhex(rest.decode())
+    if len(data) > (64 if fd else 8):
+        return "issue", LineIssue(lineno, f"payload of {len(data)} bytes is too long for "
+                                  f"{'CAN FD' if fd else 'classic CAN'}", text)
+    ext = len(cid) > 3
+    if can_id > (0x1FFFFFFF if ext else 0x7FF):
+        return "issue", LineIssue(lineno, f"arbitration ID {cid.decode()} out of range", text)
+    return "frame", (float(ts), ch.decode("utf-8", "replace"), can_id, ext, fd, data)
+
+
+def parse_chunk(buf: bytes, first_line: int = 1) -> ParseResult:
+    """Parse complete lines in ``buf`` (it may end without a newline)."""
+    arr = np.frombuffer(buf, np.uint8)
+    if arr.size == 0:
+        return ParseResult(FrameBatch.empty())
+    nl = np.flatnonzero(arr == 10)
+    starts = np.concatenate(([0], nl + 1))
+    ends = np.concatenate((nl, [arr.size]))
+    if starts[-1] >= arr.size:          # buffer ended with a newline
+        starts, ends = starts[:-1], ends[:-1]
+    nlines = len(starts)
+    lineno = first_line + np.arange(nlines)
+    # strip a trailing \r
+    cr = (ends > starts) & (arr[np.maximum(ends - 1, 0)] == 13)
+    ends = ends - cr
+    L = ends - starts
+    ok = L >= 10
+    ok &= arr[np.minimum(starts, arr.size - 1)] == ord("(")
+    rp = np.flatnonzero(arr == ord(")"))
+    sp = np.flatnonzero(arr == ord(" "))
+    hs = np.flatnonzero(arr == ord("#"))
+    def next_pos(pos, after):
+        i = np.searchsorted(pos, after)
+        return np.where(i < len(pos), pos[np.minimum(i, max(len(pos) - 1, 0))] if len(pos) else after, arr.size)
+    p = next_pos(rp, starts)            # ')'
+    ok &= p < ends
+    ok &= arr[np.minimum(p + 1, arr.size - 1)] == ord(" ")
+    q = next_pos(sp, p + 2)             # space after the channel
+    ok &= (q < ends) & (q > p + 2)
+    h = next_pos(hs, q + 1)             # '#'
+    idlen = h - q - 1
+    ok &= (h < ends) & ((idlen == 3) | (idlen == 8))
+    d0 = h + 1
+    # lines with '##' (FD), 'R' (remote), trailing flags, odd digits go the slow way
+    ok &= (ends - d0) % 2 == 0
+    ok &= (ends - d0) <= 16
+    nxt = arr[np.minimum(d0, arr.size - 1)]
+    ok &= (d0 == ends) | (_HEX[nxt] != 255)
+    # no further spaces after the channel (e.g. direction flags)
+    ok &= next_pos(sp, q + 1) >= ends
+    good = np.flatnonzero(ok)
+    # ---- fast path -------------------------------------------------------------------------
+    g_s, g_p, g_q, g_h, g_e = starts[good], p[good], q[good], h[good], ends[good]
+    ng = len(good)
+    # IDs: up to 8 hex digits, right aligned
+    idl = (g_h - g_q - 1)
+    cols = np.arange(8)
+    idx = (g_h[:, None] - 8 + cols[None, :])
+    valid_col = cols[None, :] >= (8 - idl[:, None])
+    nib = _HEX[arr.take(idx, mode="clip")]
+    nib = np.where(valid_col, nib, 0)
+    bad_hex = (np.where(valid_col, nib, 0) == 255).any(axis=1)
+    can_id = np.zeros(ng, np.uint32)
+    for c in range(8):
+        can_id = (can_id << np.uint32(4)) | nib[:, c].astype(np.uint32)
+    ext = idl == 8
+    # payload
+    nbytes = ((g_e - g_h - 1) // 2).astype(np.int64)
+    W = 8
+    bcols = np.arange(2 * W)
+    bidx = g_h[:, None] + 1 + bcols[None, :]
+    bvalid = bcols[None, :] < (2 * nbytes[:, None])
+    bn = _HEX[arr.take(bidx, mode="clip")]
+    bad_hex |= (bvalid & (bn == 255)).any(axis=1)
+    bn = np.where(bvalid, bn, 0)
+    data = (bn[:, 0::2] << 4) | bn[:, 1::2]
+    # timestamps: gather the digits between '(' and ')' into fixed-width strings
+    tl = g_p - g_s - 1
+    TW = int(tl.max()) if ng else 1
+    tcols = np.arange(TW)
+    tidx = g_s[:, None] + 1 + tcols[None, :]
+    tch = arr.take(tidx, mode="clip").copy()
+    tch[tcols[None, :] >= tl[:, None]] = 0
+    tsbytes = np.ascontiguousarray(tch).view(f"S{TW}").ravel()
+    try:
+        ts = tsbytes.astype(np.float64)
+        bad_ts = ~np.isfinite(ts)
+    except ValueError:
+        ts = np.full(ng, np.nan)
+        for i, b in enumerate(tsbytes):
+            try:
+                ts[i] = float(b)
+            except ValueError:
+                pass
+        bad_ts = ~np.isfinite(ts)
+    # extended-id range and error-frame flag: hand those to the slow path
+    bad = bad_hex | bad_ts | (ext & (can_id > 0x1FFFFFFF)) | (~ext & (can_id > 0x7FF))
+    if bad.any():
+        ok[good[bad]] = False
+        keep = ~bad
+        good, g_s, g_p, g_q = good[keep], g_s[keep], g_p[keep], g_q[keep]
+        can_id, ext, nbytes, data, ts = can_id[keep], ext[keep], nbytes[keep], data[keep], ts[keep]
+    # channels: few distinct names
+    cl = g_q - g_p - 2
+    CW = int(cl.max()) if len(good) else 1
+    ccols = np.arange(CW)
+    cidx = g_p[:, None] + 2 + ccols[None, :]
+    cch = arr.take(cidx, mode="clip").copy()
+    cch[ccols[None, :] >= cl[:, None]] = 0
+    cnames = np.ascontiguousarray(cch).view(f"S{CW}").ravel()
+    uniq, inv = np.unique(cnames, return_inverse=True)
+    channels = [u.decode("utf-8", "replace") for u in uniq]
+    res = ParseResult(FrameBatch(ts, inv.astype(np.int16), channels, can_id, ext,
+                                 np.zeros(len(good), bool), nbytes.astype(np.uint8),
+                                 data.astype(np.uint8), lineno[good]), lines=nlines)
+    # ---- slow path for the rest ------------------------------------------------------------
+    rest = np.flatnonzero(~ok)
+    if len(rest):
+        frames = []
+        for i in rest:
+            kind, val = _slow_line(buf[starts[i]:ends[i]], int(lineno[i]))
+            if kind == "frame":
+                frames.append((int(lineno[i]), val))
+            elif kind == "remote":
+                res.remote_frames += 1
+            elif kind == "error":
+                res.error_frames += 1
+            elif kind == "issue":
+                res.issues.append(val)
+        if frames:
+            from ..frame import Frame
+            fb = FrameBatch.from_frames([Frame(v[0], v[1], v[2], v[3], v[4], v[5]) for _, v in frames])
+            fb.source_rows = np.array([ln for ln, _ in frames], np.int64)
+            merged = FrameBatch.concat([res.batch, fb])
+            o = np.argsort(merged.source_rows, kind="stable")
+            res.batch = _take(merged, o)
+    return res
+
+
+def _take(b: FrameBatch, idx: np.ndarray) -> FrameBatch:
+    return FrameBatch(b.timestamp[idx], b.channel[idx], b.channels, b.arbitration_id[idx],
+                      b.is_extended[idx], b.is_fd[idx], b.dlc[idx], b.data[idx],
+                      None if b.source_rows is None else b.source_rows[idx])
+
+
+def open_binary(path: Path) -> BinaryIO:
+    if path.suffix == ".gz":
+        return gzip.open(path, "rb")
+    return open(path, "rb")
+
+
+def iter_candump(path: Path, chunk_bytes: int = 8 << 20, progress=None) -> Iterator[ParseResult]:
+    """Yield parse results chunk by chunk. ``progress(bytes_read)`` is called after each chunk."""
+    line = 1
+    tail = b""
+    with open_binary(path) as f:
+        while True:
+            try:
+                block = f.read(chunk_bytes)
+            except (EOFError, OSError, gzip.BadGzipFile) as e:  # truncated/corrupt .gz
+                if tail:
+                    r = parse_chunk(tail, line)
+                    yield r
+                    line += r.lines
+                bad = ParseResult(FrameBatch.empty())
+                bad.issues.append(LineIssue(line, f"compressed stream is truncated or corrupt ({e})"))
+                yield bad
+                return
+            if not block:
+                break
+            buf = tail + block
+            cut = buf.rfind(b"\n")
+            if cut < 0:
+                tail = buf
+                continue
+            tail = buf[cut + 1:]
+            r = parse_chunk(buf[:cut + 1], line)
+            line += r.lines
+            if progress is not None:
+                progress(f.tell() if not isinstance(f, gzip.GzipFile) else f.fileobj.tell())
+            yield r
+    if tail:
+        r = parse_chunk(tail, line)
+        if r.issues and r.issues[-1].line == line:
+            r.issues[-1].message = "last line is truncated or garbled (" + r.issues[-1].message + ")"
+        yield r
+
+
+def sniff_candump(path: Path) -> bool:
+    """True when the first non-empty line of the file looks like a candump line."""
+    try:
+        with open_binary(path) as f:
+            head = f.read(4096)
+    except (OSError, EOFError):
+        return False
+    for ln in head.splitlines():
+        if ln.strip():
+            return ln.lstrip().startswith(b"(") and b"#" in ln
+    return False

@@ -1,0 +1,234 @@
+"""MCAP sink and reader (the ``mcap`` library), JSON-encoded channels that Foxglove plots.
+
+The sink bounds what a crash can lose: the chunk in progress is written out at least every
+``flush_interval_s`` (default 0.5 s) and whenever it exceeds ``chunk_size``, so a ``kill -9`` loses
+about a second at most. A file cut off by a crash has no summary; :func:`iter_mcap_records` reads it
+linearly up to the last complete chunk.
+"""
+from __future__ import annotations
+
+import base64
+import json
+import logging
+import math
+import time
+from pathlib import Path
+from typing import IO, Iterator, Optional
+
+import numpy as np
+from mcap.writer import CompressionType, Writer
+
+from ..frame import FrameBatch
+from .candump import LineIssue, ParseResult
+from .mcap_schemas import schema_bytes
+
+log = logging.getLogger(__name__)
+
+FRAMES_TOPIC = "/can/frames"
+LOG_TOPIC = "/log"
+LEVELS = {"debug": 1, "info": 2, "warning": 3, "error": 4, "fatal": 5}
+
+
+def _ns(t: float) -> int:
+    return max(0, int(round(t * 1e9)))
+
+
+def _time(t: float) -> dict:
+    ns = _ns(t)
+    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+
+
+def _num(x) -> Optional[float]:
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+class McapSink:
+    """Writes frames, decoded signals, role samples, estimates and log events to one MCAP file."""
+
+    def __init__(self, path, flush_interval_s: float = 0.5, chunk_size: int = 512 * 1024,
+                 compression: str = "zstd", profile: str = "canest"):
+        self.path = Path(path)
+        self._fh: IO[bytes] = open(self.path, "wb")
+        comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}[compression]
+        self._w = Writer(self._fh, chunk_size=chunk_size, compression=comp)
+        self._w.start(profile=profile, library="canest")
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self.flush_interval_s = flush_interval_s
+        self._last_flush = time.monotonic()
+        self.messages = 0
+        self._seq = 0
+        self.closed = False
+
+    # ---- plumbing ----------------------------------------------------------------------------
+    def _channel(self, topic: str, schema: str) -> int:
+        cid = self._channels.get(topic)
+        if cid is None:
+            sid = self._schemas.get(schema)
+            if sid is None:
+                sid = self._w.register_schema(name=schema, encoding="jsonschema", data=schema_bytes(schema))
+                self._schemas[schema] = sid
+            cid = self._w.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+            self._channels[topic] = cid
+        return cid
+
+    def _add(self, cid: int, t: float, payload: dict) -> None:
+        ns = _ns(t)
+        self._w.add_message(channel_id=cid, log_time=ns, publish_time=ns, sequence=self._seq,
+                            data=json.dumps(payload, separators=(",", ":"), allow_nan=False).encode())
+        self._seq += 1
+        self.messages += 1
+
+    def maybe_flush(self) -> None:
+        now = time.monotonic()
+        if now - self._last_flush >= self.flush_interval_s:
+            self.flush()
+
+    def flush(self) -> None:
+        self._w.flush()
+        self._last_flush = time.monotonic()
+
+    # ---- content -----------------------------------------------------------------------------
+    def write_frames(self, batch: FrameBatch) -> None:
+        cid = self._channel(FRAMES_TOPIC, "canest.CanFrame")
+        ts, ids, dlc = batch.timestamp, batch.arbitration_id, batch.dlc
+        for i in range(len(batch)):
+            n = int(dlc[i])
+            t = float(ts[i])
+            self._add(cid, t, {"timestamp": _time(t), "t": t, "channel": batch.channels[int(batch.channel[i])],
+                               "id": int(ids[i]), "extended": bool(batch.is_extended[i]),
+                               "fd": bool(batch.is_fd[i]), "dlc": n, "data": batch.data[i, :n].tobytes().hex()})
+        self.maybe_flush()
+
+    def write_decoded(self, cols) -> None:
+        """One message on ``/signals/<MESSAGE>`` per decoded frame (a MessageColumns)."""
+        cid = self._channel(f"/signals/{cols.message.name}", "canest.DecodedMessage")
+        from ..decode.decoder import REASONS
+        names = list(cols.values)
+        vals = np.column_stack([cols.values[n] for n in names]) if names else np.zeros((len(cols), 0))
+        for i in range(len(cols)):
+            t = float(cols.timestamp[i])
+            sig = {n: _num(vals[i, j]) for j, n in enumerate(names)}
+            self._add(cid, t, {"timestamp": _time(t), "t": t, "channel": cols.channel,
+                               "valid": bool(cols.valid[i]), "reason": REASONS[int(cols.reason[i])],
+                               "signals": sig})
+        self.maybe_flush()
+
+    def write_decoded_frame(self, df) -> None:
+        from ..decode.decoder import REASONS
+        cid = self._channel(f"/signals/{df.message.name}", "canest.DecodedMessage")
+        self._add(cid, df.timestamp, {"timestamp": _time(df.timestamp), "t": df.timestamp,
+                                      "channel": df.channel, "valid": bool(df.valid),
+                                      "reason": REASONS[df.reason],
+                                      "signals": {k: _num(v) for k, v in df.values.items()}})
+        self.maybe_flush()
+
+    def write_roles(self, t: float, values: dict, valid: dict) -> None:
+        cid = self._channel("/roles", "canest.RoleSample")
+        self._add(cid, t, {"timestamp": _time(t), "t": t, "values": {k: _num(v) for k, v in values.items()},
+                           "valid": {k: bool(v) for k, v in valid.items()}})
+
+    def write_estimates(self, t: float, estimator: str, estimates) -> None:
+        cid = self._channel(f"/estimates/{estimator}", "canest.Estimates")
+        self._add(cid, t, {"timestamp": _time(t), "t": t,
+                           "estimates": {e.name: {"value": _num(e.value), "std": _num(e.std),
+                                                  "valid": bool(e.valid), "t_updated": _num(e.t_updated)}
+                                         for e in estimates}})
+        self.maybe_flush()
+
+    def log(self, t: float, level: str, message: str, name: str = "canest", file: str = "", line: int = 0) -> None:
+        cid = self._channel(LOG_TOPIC, "foxglove.Log")
+        self._add(cid, t, {"timestamp": _time(t), "level": LEVELS.get(level, 2), "message": message,
+                           "name": name, "file": file, "line": int(line)})
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        self._w.finish()
+        self._fh.close()
+        self.closed = True
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+# ---- reading --------------------------------------------------------------------------------
+class McapReadIssue(Exception):
+    pass
+
+
+def iter_mcap_records(path) -> Iterator[tuple]:
+    """Yield ``(topic, schema_name, log_time_ns, data_bytes)`` for every message, in file order.
+
+    Reads linearly (no summary needed), so files cut off by a crash read up to the last complete
+    record; then raises :class:`McapReadIssue` with the byte offset.
+    """
+    from mcap.records import Channel, Chunk, Message, Schema
+    from mcap.stream_reader import StreamReader, breakup_chunk
+
+    schemas: dict[int, str] = {}
+    channels: dict[int, tuple[str, int]] = {}
+    with open(path, "rb") as f:
+        reader = StreamReader(f, skip_magic=False, emit_chunks=True)
+        try:
+            for rec in reader.records:
+                recs = breakup_chunk(rec, validate_crc=True) if isinstance(rec, Chunk) else [rec]
+                for r in recs:
+                    if isinstance(r, Schema):
+                        schemas[r.id] = r.name
+                    elif isinstance(r, Channel):
+                        channels[r.id] = (r.topic, r.schema_id)
+                    elif isinstance(r, Message):
+                        topic, sid = channels.get(r.channel_id, ("?", 0))
+                        yield topic, schemas.get(sid, ""), r.log_time, r.data
+        except Exception as e:
+            if isinstance(e, GeneratorExit):
+                raise
+            try:
+                off = f.tell()
+            except (OSError, ValueError):
+                off = -1
+            raise McapReadIssue(f"MCAP file is truncated or corrupt near byte {off}: "
+                                f"{type(e).__name__}: {e}") from e
+
+
+def iter_mcap_frames(path, batch_size: int = 65536, progress=None) -> Iterator[ParseResult]:
+    """Raw CAN frames from the ``canest.CanFrame`` channels of an MCAP file canest wrote."""
+    from ..frame import Frame
+
+    frames: list[Frame] = []
+    seen_schema = False
+    n = 0
+    try:
+        for topic, schema, _t, data in iter_mcap_records(path):
+            if schema != "canest.CanFrame":
+                continue
+            seen_schema = True
+            try:
+                d = json.loads(data)
+                frames.append(Frame(float(d["t"]) if "t" in d else d["timestamp"]["sec"] + d["timestamp"]["nsec"] * 1e-9,
+                                    str(d["channel"]), int(d["id"]), bool(d["extended"]), bool(d.get("fd", False)),
+                                    bytes.fromhex(d["data"])))
+            except (ValueError, KeyError, TypeError) as e:
+                res = ParseResult(FrameBatch.from_frames(frames) if frames else FrameBatch.empty())
+                res.issues.append(LineIssue(n + 1, f"malformed canest.CanFrame message #{n + 1}: {e}"))
+                frames = []
+                yield res
+                continue
+            n += 1
+            if len(frames) >= batch_size:
+                yield ParseResult(FrameBatch.from_frames(frames))
+                frames = []
+    except McapReadIssue as e:
+        res = ParseResult(FrameBatch.from_frames(frames) if frames else FrameBatch.empty())
+        res.issues.append(LineIssue(n + 1, f"{e} (after {n} frames)"))
+        yield res
+        return
+    res = ParseResult(FrameBatch.from_frames(frames) if frames else FrameBatch.empty())
+    if not seen_schema:
+        res.issues.append(LineIssue(0, "no canest.CanFrame channel in this MCAP file (not written by canest?)"))
+    yield res

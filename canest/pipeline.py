@@ -1,0 +1,312 @@
+"""The pipeline: source → decode → signal bus → estimators (on ticks) → sinks.
+
+- :func:`replay` runs a recording through the batched path: columnar decode of large chunks, the
+  columnar signal bus (:class:`~canest.bus.SeriesStore`), tick inputs built at once by
+  sample-and-hold, and the estimators stepped tick by tick.
+- :class:`LivePipeline` is the per-frame path used by ``canest monitor``, ``canest run`` and
+  ``canest replay --realtime``: each frame is decoded and published as it comes, and ticks fire as
+  frame time passes.
+
+Ticks are at ``t0 + k/tick_hz`` from the first frame; after a gap in the frames longer than
+``gap_s`` (or time going backwards: a logger clock reset) the tick grid restarts at the next frame.
+Both paths use the same grid rule and the same estimator code.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterable, Optional
+
+import numpy as np
+
+from .bus import SeriesStore, SignalBus
+from .config import LoadedConfig
+from .decode import Decoder
+from .estimators.base import Estimate, Estimator, TickInputs
+from .frame import Frame
+
+log = logging.getLogger(__name__)
+
+DEFAULT_TICK_HZ = 100.0
+DEFAULT_GAP_S = 1.0
+
+
+def default_estimators(loaded: LoadedConfig) -> list[Estimator]:
+    """The estimator chain for a config (empty until the estimator modules provide one)."""
+    try:
+        from .estimators.chain import default_estimators as chain
+    except ImportError:
+        return []
+    return list(chain(loaded))
+
+
+class EstimatorChain:
+    """Runs estimators in order on each tick; later ones see earlier ones' estimates."""
+
+    def __init__(self, estimators: Iterable[Estimator]):
+        self.estimators = list(estimators)
+        self.latest: dict[str, Estimate] = {}
+        self.steps = 0
+        self.failures: dict[str, int] = {}
+
+    @property
+    def roles(self) -> list[str]:
+        out: list[str] = []
+        for e in self.estimators:
+            for r in tuple(e.inputs) + tuple(getattr(e, "optional_inputs", ())):
+                if r not in out:
+                    out.append(r)
+        return out
+
+    def step(self, t: float, u: TickInputs) -> list[tuple[str, list[Estimate]]]:
+        upstream: dict[str, Estimate] = {}
+        out = []
+        for e in self.estimators:
+            try:
+                ests = e.step(t, u, upstream)
+            except Exception:  # one estimator's bug must not stop the gateway; it is logged and counted
+                self.failures[e.name] = self.failures.get(e.name, 0) + 1
+                if self.failures[e.name] <= 3:
+                    log.exception("estimator %s failed at t=%.3f", e.name, t)
+                continue
+            for est in ests:
+                if est.valid and not math.isfinite(est.value):  # never publish NaN as valid
+                    est = Estimate(est.name, est.value, est.std, False, est.t_updated, est.source)
+                upstream[est.name] = est
+                self.latest[est.name] = est
+            out.append((e.name, ests))
+        self.steps += 1
+        return out
+
+    def summary(self) -> dict:
+        s: dict = {}
+        for e in self.estimators:
+            try:
+                s.update(e.summary())
+            except Exception:
+                log.exception("estimator %s summary failed", e.name)
+        return s
+
+
+def tick_grid(frame_times: np.ndarray, tick_hz: float, gap_s: float = DEFAULT_GAP_S) -> np.ndarray:
+    """Tick times over sorted frame times, restarting after gaps (same rule as the live path)."""
+    if len(frame_times) == 0:
+        return np.zeros(0)
+    dt = 1.0 / tick_hz
+    t = np.asarray(frame_times)
+    br = np.flatnonzero(np.diff(t) > gap_s) + 1
+    starts = np.concatenate(([0], br))
+    ends = np.concatenate((br, [len(t)])) - 1
+    parts = []
+    for a, b in zip(starts, ends):
+        t0, t1 = t[a], t[b]
+        k = int(math.floor((t1 - t0) / dt + 1e-9))
+        parts.append(t0 + dt * np.arange(k + 1))
+    return np.concatenate(parts)
+
+
+@dataclass
+class ReplayResult:
+    summary: dict
+    issues: list = field(default_factory=list)
+
+
+def replay(input_path, loaded: LoadedConfig, out_mcap=None, summary_path=None,
+           estimators: Optional[list[Estimator]] = None, tick_hz: float = DEFAULT_TICK_HZ,
+           progress: Optional[Callable[[int, Optional[int]], None]] = None, strict: bool = False,
+           write_signals: bool = True, max_issues: int = 200) -> ReplayResult:
+    """Replay a recording through decode → bus → estimators → sinks (the batched path)."""
+    from .errors import InputError
+    from .io.sources import iter_recording
+
+    path = Path(input_path)
+    decoder = Decoder.from_config(loaded)
+    store = SeriesStore(loaded, decoder)
+    chain = EstimatorChain(default_estimators(loaded) if estimators is None else estimators)
+    sink = None
+    if out_mcap is not None:
+        from .io.mcap import McapSink
+        sink = McapSink(out_mcap)
+    issues: list[str] = []
+    decode_errors = 0
+    remote = errors = 0
+    all_times = []
+    t_wall = time.monotonic()
+    try:
+        for res in iter_recording(path, progress=(lambda b: progress(b, None)) if progress else None):
+            b = res.batch
+            remote += res.remote_frames
+            errors += res.error_frames
+            if len(b):
+                cols = decoder.decode_batch(b)
+                all_times.append(b.timestamp)
+                for c in cols:
+                    store.add(c)
+                if sink is not None:
+                    sink.write_frames(b)
+                    if write_signals:
+                        for c in cols:
+                            sink.write_decoded(c)
+                    for c in cols:
+                        bad = np.flatnonzero(~c.valid)
+                        from .decode.decoder import REASONS
+                        for i in bad[:20]:
+                            sink.log(float(c.timestamp[i]), "warning",
+                                     f"invalid frame {c.channel}:{c.message.name} ({REASONS[int(c.reason[i])]})",
+                                     name="decode")
+            for iss in res.issues:
+                decode_errors += 1
+                if len(issues) < max_issues:
+                    issues.append(f"{path}: {iss}")
+                if sink is not None:
+                    sink.log(float(b.timestamp[-1]) if len(b) else 0.0, "error", f"{path}: {iss}",
+                             name="source", file=str(path), line=iss.line)
+                if strict:
+                    raise InputError(f"{path}: {iss}")
+            if progress:
+                progress(-1, decoder.stats.frames)
+        # ---- estimators on ticks ----------------------------------------------------------
+        est_summary = {}
+        if chain.estimators:
+            ft = np.sort(np.concatenate(all_times)) if all_times else np.zeros(0)
+            T = tick_grid(ft, tick_hz)
+            roles = [r for r in chain.roles if r in loaded.roles]
+            cols = {r: store.sample(r, T) for r in roles}
+            for i, t in enumerate(T):
+                vals = {r: float(c[0][i]) for r, c in cols.items()}
+                valid = {r: bool(c[1][i]) for r, c in cols.items()}
+                age = {r: float(c[2][i]) for r, c in cols.items()}
+                outs = chain.step(float(t), TickInputs(float(t), vals, valid, age))
+                if sink is not None:
+                    for name, ests in outs:
+                        if ests:
+                            sink.write_estimates(float(t), name, ests)
+            est_summary = chain.summary()
+            if chain.failures:
+                est_summary["_failures"] = dict(chain.failures)
+    finally:
+        if sink is not None:
+            sink.close()
+    st = decoder.stats
+    t0, t1 = store.t_min, store.t_max
+    if all_times and not math.isfinite(t0):  # frames but none decoded: time range from raw frames
+        ft = np.concatenate(all_times)
+        t0, t1 = float(ft.min()), float(ft.max())
+    duration = (t1 - t0) if math.isfinite(t0) else 0.0
+    summary = {
+        "input": str(path),
+        "config": str(loaded.path) if loaded.path else None,
+        "frames": st.frames,
+        "decoded_frames": st.decoded,
+        "invalid_frames": st.invalid,
+        "unknown_id_frames": st.unknown,
+        "remote_frames": remote,
+        "error_frames": errors,
+        "decode_errors": decode_errors,
+        "duration_s": duration,
+        "t_start": t0 if math.isfinite(t0) else None,
+        "t_end": t1 if math.isfinite(t1) else None,
+        "invalid_by_reason": st.by_reason,
+        "invalid_by_message": st.by_message,
+        "unknown_ids": dict(sorted(st.unknown_ids.items())),
+        "checksum_unchecked": sorted(st.checksum_unchecked),
+        "roles": store.counts(),
+        "issues": issues,
+        "estimates": est_summary,
+        "ticks": chain.steps,
+        "wall_time_s": time.monotonic() - t_wall,
+    }
+    if summary_path is not None:
+        write_json(summary_path, summary)
+    return ReplayResult(summary, issues)
+
+
+def write_json(path, obj) -> None:
+    p = Path(path)
+    tmp = p.with_name(p.name + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=2, default=_json_default) + "\n")
+    tmp.replace(p)
+
+
+def _json_default(o):
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.floating,)):
+        return float(o) if math.isfinite(o) else None
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, set):
+        return sorted(o)
+    raise TypeError(f"not JSON serializable: {type(o).__name__}")
+
+
+class LivePipeline:
+    """The per-frame path: decode, publish, tick the estimators as frame time passes, write sinks."""
+
+    def __init__(self, loaded: LoadedConfig, sink=None, estimators: Optional[list[Estimator]] = None,
+                 tick_hz: float = DEFAULT_TICK_HZ, gap_s: float = DEFAULT_GAP_S, write_signals: bool = True):
+        self.loaded = loaded
+        self.decoder = Decoder.from_config(loaded)
+        self.bus = SignalBus(loaded, self.decoder)
+        self.chain = EstimatorChain(default_estimators(loaded) if estimators is None else estimators)
+        self.roles = [r for r in self.chain.roles if r in loaded.roles]
+        self.sink = sink
+        self.dt = 1.0 / tick_hz
+        self.gap_s = gap_s
+        self._t0: Optional[float] = None
+        self._k = 0
+        self._last_t: Optional[float] = None
+        self.write_signals = write_signals
+        self.on_estimates: list[Callable[[float, list], None]] = []
+
+    def _next_tick(self) -> float:
+        return self._t0 + self._k * self.dt
+
+    def _run_ticks(self, now: float, inclusive: bool) -> None:
+        if self._t0 is None or not self.chain.estimators:
+            return
+        while True:
+            T = self._next_tick()
+            if T > now or (T == now and not inclusive):
+                break
+            u = self.bus.tick_inputs(T, self.roles)
+            outs = self.chain.step(T, u)
+            if self.sink is not None:
+                for name, ests in outs:
+                    if ests:
+                        self.sink.write_estimates(T, name, ests)
+            for cb in self.on_estimates:
+                cb(T, outs)
+            self._k += 1
+
+    def process(self, frame: Frame):
+        t = frame.timestamp
+        if self._t0 is None or (self._last_t is not None and (t - self._last_t > self.gap_s or t < self._last_t)):
+            if self._t0 is not None and self.sink is not None:
+                kind = "backwards" if t < self._last_t else "gap"
+                self.sink.log(t, "warning", f"time {kind}: {self._last_t:.6f} -> {t:.6f}; tick grid restarted",
+                              name="pipeline")
+            if self._t0 is not None and t > self._last_t:
+                self._run_ticks(self._last_t, inclusive=True)
+            self._t0, self._k = t, 0
+        else:
+            self._run_ticks(t, inclusive=False)
+        self._last_t = t
+        df = self.decoder.decode_frame(frame)
+        if df is not None:
+            self.bus.publish_decoded(df)
+        self._run_ticks(t, inclusive=True)
+        if self.sink is not None:
+            from .frame import FrameBatch
+            self.sink.write_frames(FrameBatch.from_frames([frame]))
+            if df is not None and self.write_signals:
+                self.sink.write_decoded_frame(df)
+                if not df.valid:
+                    from .decode.decoder import REASONS
+                    self.sink.log(t, "warning", f"invalid frame {df.channel}:{df.message.name} "
+                                  f"({REASONS[df.reason]})", name="decode")
+        return df
