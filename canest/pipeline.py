@@ -310,3 +310,57 @@ class LivePipeline:
                     self.sink.log(t, "warning", f"invalid frame {df.channel}:{df.message.name} "
                                   f"({REASONS[df.reason]})", name="decode")
         return df
+
+
+def replay_realtime(input_path, loaded: LoadedConfig, out_mcap=None, summary_path=None,
+                    estimators: Optional[list[Estimator]] = None, tick_hz: float = DEFAULT_TICK_HZ,
+                    speed: float = 1.0, write_signals: bool = True) -> ReplayResult:
+    """Replay through the per-frame (live) path, paced at the recording's speed (``speed`` × real time)."""
+    from .io.sources import iter_recording
+
+    path = Path(input_path)
+    sink = None
+    if out_mcap is not None:
+        from .io.mcap import McapSink
+        sink = McapSink(out_mcap)
+    pipe = LivePipeline(loaded, sink=sink, estimators=estimators, tick_hz=tick_hz, write_signals=write_signals)
+    issues: list[str] = []
+    remote = errors = 0
+    t_first = None
+    wall0 = time.monotonic()
+    t_min, t_max = math.inf, -math.inf
+    try:
+        for res in iter_recording(path):
+            remote += res.remote_frames
+            errors += res.error_frames
+            for fr in res.batch.frames():
+                if t_first is None:
+                    t_first = fr.timestamp
+                delay = (fr.timestamp - t_first) / speed - (time.monotonic() - wall0)
+                if delay > 0:
+                    time.sleep(min(delay, 1.0))
+                pipe.process(fr)
+                t_min, t_max = min(t_min, fr.timestamp), max(t_max, fr.timestamp)
+            for iss in res.issues:
+                issues.append(f"{path}: {iss}")
+                if sink is not None:
+                    sink.log(t_max if math.isfinite(t_max) else 0.0, "error", f"{path}: {iss}", name="source")
+    finally:
+        if sink is not None:
+            sink.close()
+    st = pipe.decoder.stats
+    counts = {r: {"samples": pipe.bus.samples[r], "valid": pipe.bus.valid_samples[r]} for r in loaded.roles}
+    summary = {
+        "input": str(path), "config": str(loaded.path) if loaded.path else None,
+        "frames": st.frames, "decoded_frames": st.decoded, "invalid_frames": st.invalid,
+        "unknown_id_frames": st.unknown, "remote_frames": remote, "error_frames": errors,
+        "decode_errors": len(issues), "duration_s": (t_max - t_min) if math.isfinite(t_min) else 0.0,
+        "t_start": t_min if math.isfinite(t_min) else None, "t_end": t_max if math.isfinite(t_max) else None,
+        "invalid_by_reason": st.by_reason, "invalid_by_message": st.by_message,
+        "unknown_ids": dict(sorted(st.unknown_ids.items())), "checksum_unchecked": sorted(st.checksum_unchecked),
+        "roles": counts, "issues": issues, "estimates": pipe.chain.summary(), "ticks": pipe.chain.steps,
+        "wall_time_s": time.monotonic() - wall0, "realtime": True,
+    }
+    if summary_path is not None:
+        write_json(summary_path, summary)
+    return ReplayResult(summary, issues)

@@ -1,0 +1,85 @@
+"""``canest replay``: run a recording through decode → signal bus → estimators → MCAP + summary."""
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+from ..errors import InputError
+from ..pipeline import DEFAULT_TICK_HZ, replay, replay_realtime
+from ._common import add_config_args, check_input, load, stderr_is_tty
+
+
+def register(sub) -> None:
+    p = sub.add_parser("replay", help="replay a recording through the estimators; write MCAP and a summary",
+                       description="Decode a recording (batched, columnar), run the estimators on "
+                       "fixed-rate ticks and write an MCAP file (raw frames, decoded signals, "
+                       "estimates, log events) and a JSON summary. Exit status: 0 ok, 1 the input "
+                       "had errors (reported on stderr; every good frame was still used), 2 bad "
+                       "arguments/config.")
+    p.add_argument("input", metavar="INPUT", help="recording: .log (candump) .asc .blf .csv .db .mf4 .trc .mcap, or .gz")
+    add_config_args(p)
+    p.add_argument("--out", "-o", metavar="OUT.mcap", help="write an MCAP file (opens in Foxglove)")
+    p.add_argument("--summary", metavar="SUMMARY.json", help="write the replay summary as JSON")
+    p.add_argument("--realtime", action="store_true",
+                   help="pace the replay at the recording's own speed through the per-frame (live) path")
+    p.add_argument("--speed", type=float, default=1.0, help="with --realtime: speed factor (default 1.0)")
+    p.add_argument("--tick-hz", type=float, default=DEFAULT_TICK_HZ, help="estimator tick rate, Hz (default 100)")
+    p.add_argument("--strict", action="store_true", help="stop at the first garbled line or record (exit 2)")
+    p.add_argument("--no-signals", action="store_true", help="leave decoded signals out of the MCAP (smaller)")
+    p.add_argument("--progress", dest="progress", action="store_true", default=None, help="show a progress bar")
+    p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    path = check_input(args.input)
+    loaded = load(args)
+    if args.tick_hz <= 0 or args.tick_hz > 10000:
+        raise InputError(f"--tick-hz must be in (0, 10000], got {args.tick_hz}")
+    if args.speed <= 0:
+        raise InputError(f"--speed must be positive, got {args.speed}")
+    for opt in ("out", "summary"):
+        v = getattr(args, opt)
+        if v and not Path(v).resolve().parent.is_dir():
+            raise InputError(f"--{opt}: directory {Path(v).resolve().parent} does not exist")
+    show = stderr_is_tty() if args.progress is None else args.progress
+    if args.realtime:
+        res = replay_realtime(path, loaded, out_mcap=args.out, summary_path=args.summary,
+                              tick_hz=args.tick_hz, speed=args.speed, write_signals=not args.no_signals)
+    else:
+        res = _with_progress(show, path, lambda prog: replay(
+            path, loaded, out_mcap=args.out, summary_path=args.summary, tick_hz=args.tick_hz,
+            progress=prog, strict=args.strict, write_signals=not args.no_signals))
+    s = res.summary
+    for iss in res.issues[:20]:
+        print(f"canest replay: error: {iss}", file=sys.stderr)
+    if len(res.issues) > 20:
+        print(f"canest replay: ... {s['decode_errors'] - 20} more input errors (all counted in the summary)",
+              file=sys.stderr)
+    print(f"canest replay: {s['frames']} frames, {s['duration_s']:.1f} s, {s['decoded_frames']} decoded, "
+          f"{s['invalid_frames']} invalid, {s['unknown_id_frames']} unknown ID, {s['decode_errors']} input errors"
+          + (f"; MCAP {args.out}" if args.out else "") + (f"; summary {args.summary}" if args.summary else ""),
+          file=sys.stderr)
+    return 1 if s["decode_errors"] else 0
+
+
+def _with_progress(show: bool, path: Path, fn):
+    if not show:
+        return fn(None)
+    from rich.progress import BarColumn, DownloadColumn, Progress, TextColumn, TimeRemainingColumn
+
+    size = path.stat().st_size
+    with Progress(TextColumn("replay"), BarColumn(), DownloadColumn(), TextColumn("{task.fields[frames]} frames"),
+                  TimeRemainingColumn(), transient=False) as prog:
+        task = prog.add_task("replay", total=size, frames=0)
+
+        def cb(nbytes, frames):
+            if nbytes is not None and nbytes >= 0:
+                prog.update(task, completed=nbytes)
+            if frames is not None:
+                prog.update(task, frames=frames)
+
+        res = fn(cb)
+        prog.update(task, completed=size)
+        return res

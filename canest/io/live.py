@@ -1,0 +1,102 @@
+"""Live sources: python-can buses by interface name (socketcan, virtual, udp_multicast, …).
+
+Several buses at once: a python-can :class:`can.Notifier` moves frames from each bus into one
+queue (the loop that moves frames is separate from what consumes them). Every frame keeps the name
+of the bus it came from.
+"""
+from __future__ import annotations
+
+import queue
+import threading
+from typing import Iterator, Optional
+
+import can
+
+from ..errors import InputError
+from ..frame import Frame
+
+
+def open_bus(interface: str, channel: str, fd: Optional[bool] = None, **kwargs) -> can.BusABC:
+    """Open a python-can bus, turning python-can's errors into an InputError that says what failed."""
+    kw = dict(kwargs)
+    if fd is None:
+        fd = interface in ("socketcan",)
+    if fd:
+        kw["fd"] = True
+    try:
+        return can.Bus(interface=interface, channel=channel, **kw)
+    except (can.CanError, OSError, ValueError, ImportError, NotImplementedError) as e:
+        raise InputError(f"cannot open CAN bus interface={interface!r} channel={channel!r}: "
+                         f"{type(e).__name__}: {e}") from e
+
+
+class _ToQueue(can.Listener):
+    def __init__(self, q: "queue.Queue", name: str):
+        self.q = q
+        self.name = name
+        self.errors: list[Exception] = []
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self.q.put(Frame.from_can_message(msg, self.name))
+
+    def on_error(self, exc: Exception) -> None:
+        self.errors.append(exc)
+        self.q.put(exc)
+
+
+class LiveSource:
+    """Frames from one or more open buses, in arrival order."""
+
+    def __init__(self, buses: dict[str, can.BusABC], maxsize: int = 1_000_000):
+        self.buses = buses
+        self.q: "queue.Queue" = queue.Queue(maxsize=maxsize)
+        self.listeners = {name: _ToQueue(self.q, name) for name in buses}
+        self.notifiers = [can.Notifier(bus, [self.listeners[name]], timeout=0.1)
+                          for name, bus in buses.items()]
+        self._stopped = threading.Event()
+
+    def frames(self, timeout: float = 0.1) -> Iterator[Optional[Frame]]:
+        """Yield frames; yields None when nothing arrived within ``timeout`` (so callers can tick)."""
+        while not self._stopped.is_set():
+            try:
+                item = self.q.get(timeout=timeout)
+            except queue.Empty:
+                yield None
+                continue
+            if isinstance(item, Exception):
+                raise InputError(f"CAN bus error: {type(item).__name__}: {item}")
+            yield item
+
+    def drain(self, max_items: int = 10000) -> list[Frame]:
+        out = []
+        try:
+            while len(out) < max_items:
+                item = self.q.get_nowait()
+                if isinstance(item, Exception):
+                    raise InputError(f"CAN bus error: {type(item).__name__}: {item}")
+                out.append(item)
+        except queue.Empty:
+            pass
+        return out
+
+    def stop(self) -> None:
+        self._stopped.set()
+        for n in self.notifiers:
+            n.stop()
+        for b in self.buses.values():
+            try:
+                b.shutdown()
+            except Exception:
+                pass
+
+
+def open_live(interface: str, channels: list[str], **kwargs) -> LiveSource:
+    buses = {}
+    try:
+        for ch in channels:
+            buses[ch] = open_bus(interface, ch, **kwargs)
+    except InputError:
+        for b in buses.values():
+            b.shutdown()
+        raise
+    return LiveSource(buses)
