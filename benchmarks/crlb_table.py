@@ -147,8 +147,8 @@ reports from σ̂²(JᵀJ)⁻¹.
 Reading it:
 
 - With enough excitation (util ≥ 0.5 or many samples) the fit reaches the bound: variance ratio
-  within about 10 % of 1, negligible bias, and the std the fit reports from its Jacobian matches the CRLB, so the per-window
-  std a friction estimator publishes is trustworthy there.
+  within about 10 % of 1, negligible bias, and the std the fit reports from its Jacobian matches
+  the CRLB, so the per-window std a friction estimator publishes is trustworthy there.
 - At low utilization with few samples (util 0.3, N = 110) the fit stays clearly above the bound
   (ratio > 1) and overestimates μ: the problem is nonlinear there and the CRLB is reached only
   asymptotically; with more samples (util 0.4, N = 460) the gap closes.

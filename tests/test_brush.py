@@ -172,7 +172,7 @@ def test_fit_warm_start():
 
 def test_fit_flags_estimate_on_bound():
     sigma = _ramp(0.7, 60)
-    f = brush_fx(sigma, 1.9, C, FZ) * 1.0
+    f = brush_fx(sigma, 1.9, C, FZ)
     r = fit_brush(sigma, f, FZ, mu_bounds=(0.05, 1.2))
     assert r.at_bound and not r.valid
     assert r.mu == pytest.approx(1.2)

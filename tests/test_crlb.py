@@ -233,6 +233,20 @@ def test_cli_json(capsys):
     assert cell["std_slip_stiffness"] == pytest.approx(ref.std_slip_stiffness)
 
 
+def test_cli_two_samples_is_unbounded_and_json_stays_valid(capsys):
+    """With the zero-slip sample, N = 2 leaves one informative sample for two unknowns."""
+    assert math.isinf(crlb(MU, C, FZ, VAR, 0.5, 2).std_mu)
+    assert math.isfinite(crlb(MU, C, FZ, VAR, 0.5, 3).std_mu)
+    assert main(["crlb", "--util", "0.5", "--samples", "2,3", "--json"]) == 0
+
+    def no_constants(name):
+        raise AssertionError(f"invalid JSON constant {name}")
+
+    rows = json.loads(capsys.readouterr().out, parse_constant=no_constants)["rows"]
+    assert rows[0]["std_mu"] is None and rows[0]["std_slip_stiffness"] is None
+    assert rows[1]["std_mu"] > 0
+
+
 def test_cli_table(capsys):
     assert main(EXAMPLE) == 0
     out = capsys.readouterr().out

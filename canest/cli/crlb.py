@@ -25,7 +25,8 @@ EPILOG = """\
 The slip ratio rises linearly from 0 to the slip at which |F_x|/(mu F_z) reaches UTIL:
   sigma[k] = k * sigma_max / (N - 1), k = 0..N-1,  sigma_max = (3 mu F_z / C) (1 - (1 - UTIL)^(1/3)).
 The force is the brush model (eq. 3.36) plus white Gaussian noise of variance NOISE_VAR; F_z is
-constant. Reported: sqrt([I^-1]_ii), the lower bound on the standard deviation of any unbiased
+constant. The sample at zero slip carries no information, so N = 2 leaves mu and C unidentifiable
+(infinite bound; null in --json). Reported: sqrt([I^-1]_ii), the lower bound on the standard deviation of any unbiased
 estimator of mu and C; the thesis tables quote the 95 % interval, i.e. 1.96 times this
 (see --show ci95_mu).
 
@@ -117,6 +118,11 @@ def parse_samples(text: str) -> list[int]:
     return out
 
 
+def _num(x: float):
+    """JSON has no infinity: an unbounded std (N = 2: one informative sample) becomes null."""
+    return float(x) if math.isfinite(x) else None
+
+
 def run(args) -> int:
     from ..estimators.crlb import crlb_table, table_grid
 
@@ -133,9 +139,9 @@ def run(args) -> int:
                          f"(choose from {', '.join(QUANTITIES)})")
     rows = crlb_table(mu, c, fz, noise_var, utils, samples)
     if args.json:
-        out = {"rows": [{"samples": r["samples"], "util": r["util"], "std_mu": r["std_mu"],
-                         "std_slip_stiffness": r["std_slip_stiffness"]} for r in rows]}
-        json.dump(out, sys.stdout)
+        out = {"rows": [{"samples": r["samples"], "util": r["util"], "std_mu": _num(r["std_mu"]),
+                         "std_slip_stiffness": _num(r["std_slip_stiffness"])} for r in rows]}
+        json.dump(out, sys.stdout, allow_nan=False)
         sys.stdout.write("\n")
         return 0
 

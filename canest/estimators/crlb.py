@@ -21,7 +21,7 @@ the maximum utilization::
     σ_x[k]  = k σ_max / (N - 1),      k = 0, 1, …, N - 1        (``include_zero=True``, default)
 
 so ``N >= 2``; the sample at ``σ_x = 0`` carries no information (∇F_x = 0 there), leaving
-``N - 1`` informative samples. The alternative ``σ_x[n] = n σ_max / N``, ``n = 1 … N``
+``N - 1`` informative samples (N = 2: one sample for two unknowns, the bound is infinite). The alternative ``σ_x[n] = n σ_max / N``, ``n = 1 … N``
 (``include_zero=False``) puts all N samples on the ramp; it gives a slightly smaller bound, the
 difference vanishing like 1/N (thesis example, util 0.7: std_mu 4 % smaller at N = 10, 0.8 % at
 N = 60, 0.1 % at N = 460).
