@@ -1,0 +1,122 @@
+"""Encode many frames of one cantools message at once (numpy), bit-identical to
+``Message.encode(values, scaling=True, strict=True)`` after clipping to the DBC ranges.
+
+A message is compiled once into, per signal, the (byte, bit) destination of each raw bit:
+
+- little endian (Intel, ``@1``): raw bit j sits at position ``start + j`` (bit 0 = LSB of byte 0);
+- big endian (Motorola, ``@0``): the DBC start bit is the MSB, in the sawtooth numbering; the next
+  lower bit is at ``p − 1``, or ``p + 15`` when ``p`` is bit 0 of its byte.
+
+Physical values are clipped to the signal's [minimum, maximum] (the strict check cantools does),
+turned into raw integers with cantools' rule ``round((value − offset) / scale)`` (round half to
+even, as Python's ``round``), clipped to what the bit length can hold, and masked to two's
+complement for signed signals. IEEE float signals are written through their bit pattern.
+Multiplexed messages are not supported (the simulator's DBC has none).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Mapping
+
+import numpy as np
+
+
+def bit_positions(start: int, length: int, byte_order: str) -> list[int]:
+    """Frame bit position (byte·8 + bit) of raw bit j, for j = 0 (LSB) … length − 1."""
+    if byte_order == "little_endian":
+        return [start + j for j in range(length)]
+    pos, msb_first = start, []
+    for _ in range(length):
+        msb_first.append(pos)
+        pos = pos + 15 if pos % 8 == 0 else pos - 1
+    return msb_first[::-1]
+
+
+@dataclass(frozen=True)
+class _Sig:
+    name: str
+    positions: tuple[int, ...]
+    length: int
+    signed: bool
+    is_float: bool
+    scale: float
+    offset: float
+    minimum: float | None
+    maximum: float | None
+    initial_raw: int
+
+
+class BulkEncoder:
+    """``BulkEncoder(message).encode({signal: array, ...}) -> (N, length) uint8``.
+
+    Signals left out are written as their raw initial value (cantools' ``initial``, else 0).
+    """
+
+    def __init__(self, message):
+        if any(s.multiplexer_ids for s in message.signals) or message.is_multiplexed():
+            raise NotImplementedError(f"{message.name}: multiplexed messages are not supported")
+        self.message = message
+        self.length = message.length
+        sigs = []
+        for s in message.signals:
+            pos = bit_positions(s.start, s.length, s.byte_order)
+            if max(pos) >= 8 * message.length or min(pos) < 0:
+                raise ValueError(f"{message.name}.{s.name}: bits outside the {message.length}-byte frame")
+            init = 0
+            if s.raw_initial is not None:
+                init = int(s.raw_initial)
+            sigs.append(_Sig(s.name, tuple(pos), s.length, bool(s.is_signed), bool(s.is_float),
+                             float(s.scale), float(s.offset), s.minimum, s.maximum, init))
+        self.signals = {s.name: s for s in sigs}
+
+    def byte_of(self, signal: str) -> int:
+        """The single byte an 8-bit byte-aligned signal (a CHECKSUM) occupies."""
+        bytes_ = {p // 8 for p in self.signals[signal].positions}
+        if len(bytes_) != 1:
+            raise ValueError(f"{self.message.name}.{signal} is not contained in one byte")
+        return bytes_.pop()
+
+    def raw(self, signal: str, values) -> np.ndarray:
+        """Physical → raw (as uint64 bit pattern of ``length`` bits)."""
+        s = self.signals[signal]
+        v = np.asarray(values, dtype=np.float64)
+        if s.minimum is not None or s.maximum is not None:
+            v = np.clip(v, s.minimum if s.minimum is not None else -np.inf,
+                        s.maximum if s.maximum is not None else np.inf)
+        if s.is_float:
+            if s.length == 32:
+                return ((v - s.offset) / s.scale).astype("<f4").view("<u4").astype(np.uint64)
+            return ((v - s.offset) / s.scale).astype("<f8").view("<u8").astype(np.uint64)
+        r = np.rint((v - s.offset) / s.scale)
+        if s.signed:
+            lo, hi = -(2 ** (s.length - 1)), 2 ** (s.length - 1) - 1
+        else:
+            lo, hi = 0, 2 ** s.length - 1
+        r = np.clip(r, lo, hi).astype(np.int64)
+        mask = np.uint64((1 << s.length) - 1) if s.length < 64 else np.uint64(0xFFFFFFFFFFFFFFFF)
+        return r.astype(np.uint64) & mask
+
+    def encode(self, values: Mapping[str, object], n: int | None = None) -> np.ndarray:
+        if n is None:
+            n = len(next(iter(values.values())))
+        data = np.zeros((n, self.length), dtype=np.uint8)
+        for name, s in self.signals.items():
+            if name in values:
+                raw = np.broadcast_to(self.raw(name, values[name]), (n,))
+            elif s.initial_raw:
+                raw = np.full(n, s.initial_raw & ((1 << s.length) - 1), dtype=np.uint64)
+            else:
+                continue
+            for j, pos in enumerate(s.positions):
+                bit = ((raw >> np.uint64(j)) & np.uint64(1)).astype(np.uint8)
+                data[:, pos // 8] |= bit << np.uint8(pos % 8)
+        return data
+
+    def set_raw(self, data: np.ndarray, signal: str, raw) -> None:
+        """Overwrite one signal's raw bits in already-encoded frames (counters)."""
+        s = self.signals[signal]
+        raw = np.broadcast_to(np.asarray(raw, dtype=np.uint64), (data.shape[0],))
+        for j, pos in enumerate(s.positions):
+            b, k = pos // 8, np.uint8(pos % 8)
+            data[:, b] &= np.uint8(~(1 << int(k)) & 0xFF)
+            data[:, b] |= ((raw >> np.uint64(j)) & np.uint64(1)).astype(np.uint8) << k
