@@ -40,6 +40,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     level = logging.WARNING - 10 * min(args.verbose, 2)
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    # cantools warns about every duplicate name in third-party DBCs; only show that with -vv
+    logging.getLogger("cantools").setLevel(logging.DEBUG if args.verbose >= 2 else logging.ERROR)
     try:
         rc = args.func(args)
     except CanestError as e:

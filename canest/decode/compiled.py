@@ -88,7 +88,17 @@ class CompiledSignal:
             return sraw - (neg << np.int64(self.length))
         return raw
 
+    @property
+    def exact_int(self) -> bool:
+        """Integer signal with integer scaling too wide for float64: kept as integers (as cantools does)."""
+        return (not self.is_float and self.length > 53 and isinstance(self.scale, int)
+                and isinstance(self.offset, int))
+
     def scaled_batch(self, raw: np.ndarray) -> np.ndarray:
+        if self.exact_int:
+            if self.scale == 1 and self.offset == 0:
+                return raw
+            return np.array([int(r) * self.scale + self.offset for r in raw.tolist()], dtype=object)
         if self.is_float:
             if self.length == 32:
                 val = raw.astype(np.uint32).view(np.float32).astype(np.float64)

@@ -300,7 +300,7 @@ class Decoder:
             raws[s.name] = raw
             val = s.scaled_batch(raw)
             if not ok.all():
-                val = np.where(ok, val, np.nan)
+                val = np.where(ok, val.astype(np.float64) if val.dtype.kind in "iu" else val, np.nan)
             values[s.name] = val
             present[s.name] = ok
         if cm.checksum is not None:

@@ -1,0 +1,60 @@
+import os
+import shutil
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = ROOT / "tests" / "data"
+RAV4 = ROOT / "recordings" / "rav4"
+
+
+@pytest.fixture
+def root():
+    return ROOT
+
+
+@pytest.fixture
+def demo_config_path():
+    return ROOT / "config" / "demo-ev.toml"
+
+
+@pytest.fixture
+def rav4_config_path():
+    return ROOT / "config" / "rav4.toml"
+
+
+@pytest.fixture
+def rav4_log():
+    return RAV4 / "can.log"
+
+
+def write_config(tmp_path: Path, body: str, name: str = "c.toml") -> Path:
+    """A config next to copies of the shipped DBCs (so relative paths resolve)."""
+    (tmp_path / "dbc").mkdir(exist_ok=True)
+    for f in (ROOT / "dbc").glob("*.dbc"):
+        shutil.copy(f, tmp_path / "dbc" / f.name)
+    p = tmp_path / name
+    p.write_text(body)
+    return p
+
+
+VEHICLE = """
+[vehicle]
+id = "t"
+wheelbase_m = 2.77
+track_width_m = 1.6
+wheel_radius_m = 0.33
+cog_height_m = 0.55
+mass_kg = 1900.0
+cog_to_front_axle_m = 1.35
+yaw_inertia_kgm2 = 3000.0
+frontal_area_m2 = 2.3
+gear_ratio_front = 9.0
+gear_ratio_rear = 9.0
+steering_ratio = 15.0
+[[vehicle.seats]]
+name = "driver"
+x_m = 1.2
+y_m = 0.4
+"""
