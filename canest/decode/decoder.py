@@ -71,7 +71,7 @@ class MessageColumns:
 @dataclass
 class _MsgState:
     last_counter: Optional[int] = None
-    last_t: Optional[float] = None     # time of the frame that carried last_counter
+    last_t: Optional[float] = None     # time of the previous frame (counter check)
     algo: Optional[str] = None          # resolved checksum algorithm name, or None
     detecting: bool = False
     detect_buf: list = field(default_factory=list)
@@ -230,9 +230,9 @@ class Decoder:
             elif st.algo is not None:
                 if cks.ALGORITHMS[st.algo].compute(cm.frame_id, data, cm.checksum_byte) != data[cm.checksum_byte]:
                     reason = CHECKSUM
-        if cm.counter is not None and self.check_counters and cm.counter.name in raws:
-            c = raws[cm.counter.name]
-            if reason == OK and st.last_counter is not None \
+        if cm.counter is not None and self.check_counters:
+            c = raws.get(cm.counter.name)
+            if c is not None and reason == OK and st.last_counter is not None \
                     and frame.timestamp - st.last_t <= self.timeout_s(cm) \
                     and c != (st.last_counter + 1) & cm.counter.mask:
                 reason = COUNTER
@@ -324,26 +324,16 @@ class Decoder:
                     bad = sel[calc != data[sel, cb]]
                     reason[bad] = CHECKSUM
         if cm.counter is not None and self.check_counters:
-            c = raws[cm.counter.name].astype(np.int64)
-            have = present[cm.counter.name]
-            prev_c = np.empty(m, np.int64)
-            prev_t = np.empty(m)
-            prev_ok = np.ones(m, bool)
-            # previous frame (of those that carry a counter), carrying state over batches
-            idx = np.flatnonzero(have)
-            if len(idx):
-                pc = np.concatenate(([-1 if st.last_counter is None else st.last_counter], c[idx][:-1]))
-                pt = np.concatenate(([np.nan if st.last_t is None else st.last_t], t[idx][:-1]))
-                prev_c[idx] = pc
-                prev_t[idx] = pt
-                prev_ok[idx] = pc >= 0
-                timeout = self.timeout_s(cm)
-                check = have & prev_ok & (reason == OK)
-                check[idx] &= (t[idx] - pt) <= timeout
-                jump = check & (c != ((prev_c + 1) & cm.counter.mask))
-                reason[jump] = COUNTER
-                st.last_counter = int(c[idx[-1]])
-                st.last_t = float(t[idx[-1]])
+            # previous frame's counter, or -1 when unknown (first frame, or the previous frame was
+            # too short to carry one: the sequence then resyncs), carried over batch boundaries
+            c = np.where(present[cm.counter.name], raws[cm.counter.name].astype(np.int64), -1)
+            pc = np.concatenate(([-1 if st.last_counter is None else st.last_counter], c[:-1]))
+            pt = np.concatenate(([np.nan if st.last_t is None else st.last_t], t[:-1]))
+            check = (c >= 0) & (pc >= 0) & (reason == OK) & ((t - pt) <= self.timeout_s(cm))
+            jump = check & (c != ((pc + 1) & cm.counter.mask))
+            reason[jump] = COUNTER
+            st.last_counter = None if c[-1] < 0 else int(c[-1])
+            st.last_t = float(t[-1])
         valid = reason == OK
         nvalid = int(valid.sum())
         self.stats.decoded += nvalid

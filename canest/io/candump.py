@@ -224,9 +224,65 @@ def _take(b: FrameBatch, idx: np.ndarray) -> FrameBatch:
                       None if b.source_rows is None else b.source_rows[idx])
 
 
-def open_binary(path: Path) -> BinaryIO:
+class _GunzipStream:
+    """Incremental gunzip that hands out everything decompressed before a truncation or corruption,
+    then raises EOFError (``gzip.open`` loses the partial block)."""
+
+    def __init__(self, path: Path, raw_chunk: int = 1 << 20):
+        import zlib
+
+        self._zlib = zlib
+        self.fileobj = open(path, "rb")
+        self._d = zlib.decompressobj(16 + zlib.MAX_WBITS)
+        self._raw_chunk = raw_chunk
+        self._pending_error: Optional[Exception] = None
+        self._done = False
+
+    def read(self, n: int) -> bytes:
+        out = []
+        size = 0
+        while size < n and not self._done:
+            if self._pending_error is not None:
+                break
+            raw = self.fileobj.read(self._raw_chunk)
+            try:
+                if not raw:
+                    if not self._d.eof:
+                        self._pending_error = EOFError("compressed file ended before the end-of-stream marker")
+                    self._done = True
+                    break
+                data = self._d.decompress(raw)
+                while self._d.eof and self._d.unused_data:   # concatenated gzip members
+                    rest = self._d.unused_data
+                    self._d = self._zlib.decompressobj(16 + self._zlib.MAX_WBITS)
+                    data += self._d.decompress(rest)
+            except self._zlib.error as e:
+                self._pending_error = OSError(f"corrupt gzip data: {e}")
+                break
+            out.append(data)
+            size += len(data)
+        if not out and self._pending_error is not None:
+            e, self._pending_error = self._pending_error, None
+            self._done = True
+            raise e
+        return b"".join(out)
+
+    def tell(self) -> int:
+        return self.fileobj.tell()
+
+    def close(self) -> None:
+        self.fileobj.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def open_binary(path: Path):
     if path.suffix == ".gz":
-        return gzip.open(path, "rb")
+        return _GunzipStream(path)
     return open(path, "rb")
 
 
@@ -258,7 +314,7 @@ def iter_candump(path: Path, chunk_bytes: int = 8 << 20, progress=None) -> Itera
             r = parse_chunk(buf[:cut + 1], line)
             line += r.lines
             if progress is not None:
-                progress(f.tell() if not isinstance(f, gzip.GzipFile) else f.fileobj.tell())
+                progress(f.tell())
             yield r
     if tail:
         r = parse_chunk(tail, line)
