@@ -142,7 +142,7 @@ class KernelOutput:
 
 def simulate(p: VehicleParams, road: Road, driver: Driver, duration_s: float, load: LoadCase,
              dt: float = 0.001, control_every: int = 10, record_every: int = 10,
-             init: Optional[InitialState] = None,
+             init: Optional[InitialState] = None, wind_east_north: tuple[float, float] = (0.0, 0.0),
              progress: Optional[Callable[[float], None]] = None) -> KernelOutput:
     """Integrate the vehicle for ``duration_s`` under ``driver`` (called every ``control_every``
     steps with an :class:`Observation`, returning a :class:`Command`)."""
@@ -173,7 +173,7 @@ def simulate(p: VehicleParams, road: Road, driver: Driver, duration_s: float, lo
     a_d = 1.0 - math.exp(-dt / 0.04)      # steering actuator (EPS) lag
     kb0 = list(B.gain_nm_per_pa)
     heat_c = list(B.heat_capacity_j_per_k)
-    S = p.sensors
+    wind_e, wind_n = wind_east_north
     mf_fn = _mf_forces
     X = MATH
     sin, cos, atan, tanh, exp = math.sin, math.cos, math.atan, math.tanh, math.exp
@@ -340,7 +340,7 @@ def simulate(p: VehicleParams, road: Road, driver: Driver, duration_s: float, lo
             FX += fbx
             FY += fby
             MZ += xi * fby - yi * fbx
-        rel = vx  # no wind by default
+        rel = vx - (wind_e * cos(psi) + wind_n * sin(psi))   # air speed along the body x
         fdrag = half_rho_cda * rel * abs(rel)
         fgrade = m * G * sth
         ax = (FX - fdrag - fgrade) / m          # = v̇_x − r v_y  (CoG acceleration, body x)

@@ -1,0 +1,84 @@
+"""``canest simulate``: drive the virtual EV through a scenario; write its CAN log and the truth."""
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+from ..config import ConfigError, load_config
+from ..errors import InputError
+from ._common import stderr_is_tty
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "simulate", help="simulate a drive: CAN log + truth (parameters and states)",
+        description="Drive the demo electric vehicle (two-track body, Magic Formula tyres, two "
+        "motors, friction brakes, production-car sensors) through a scenario and write what a logger "
+        "on its CAN bus records (format by suffix: .log candump, .log.gz, .asc, .blf, .csv, .trc, "
+        ".mcap), plus NAME.truth.json and NAME.truth.csv next to it. Deterministic for a seed.")
+    p.add_argument("--scenario", "-s", metavar="NAME", help="library scenario (see --list) or a .toml file")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--duration", type=float, metavar="S", help="override the scenario's duration, s")
+    p.add_argument("--out", "-o", metavar="PATH", help="output log, e.g. recordings/NAME.log")
+    p.add_argument("--config", "-c", metavar="C", help="vehicle config (default: the shipped config/demo-ev.toml)")
+    p.add_argument("--gzip-truth", action="store_true", help="write NAME.truth.csv.gz")
+    p.add_argument("--list", action="store_true", help="list the scenarios and exit")
+    p.add_argument("--progress", dest="progress", action="store_true", default=None, help="show a progress bar")
+    p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from ..sim.recording import write_recording
+    from ..sim.run import DEFAULT_CONFIG, run_scenario
+    from ..sim.scenarios import LIBRARY, get_scenario
+
+    if args.list:
+        for name, make in LIBRARY.items():
+            sc = make()
+            print(f"{name:22s} {sc.duration_s:6.0f} s  {sc.description}")
+        return 0
+    if not args.scenario:
+        raise InputError("--scenario NAME is required (or --list)")
+    if not args.out:
+        raise InputError("--out PATH is required (e.g. recordings/NAME.log)")
+    if args.duration is not None and not (0 < args.duration <= 24 * 3600):
+        raise InputError(f"--duration must be in (0, 86400] s, got {args.duration}")
+    out = Path(args.out)
+    if not out.resolve().parent.is_dir():
+        raise InputError(f"--out: directory {out.resolve().parent} does not exist")
+    try:
+        sc = get_scenario(args.scenario)
+    except KeyError as e:
+        raise InputError(str(e.args[0])) from None
+    except (OSError, ValueError) as e:
+        raise InputError(f"--scenario {args.scenario}: {e}") from None
+    cfg_path = Path(args.config) if args.config else DEFAULT_CONFIG
+    try:
+        cfg = load_config(cfg_path)
+    except ConfigError as e:
+        raise InputError(str(e)) from None
+    show = stderr_is_tty() if args.progress is None else args.progress
+    dur = args.duration if args.duration is not None else sc.duration_s
+    t0 = time.perf_counter()
+    if show:
+        from rich.console import Console
+        from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+        with Progress(TextColumn(f"simulate {sc.name}"), BarColumn(),
+                      TextColumn("{task.completed:.0f}/{task.total:.0f} s"), TimeRemainingColumn(),
+                      console=Console(file=sys.stderr)) as prog:
+            task = prog.add_task("sim", total=dur)
+            run_ = run_scenario(sc, seed=args.seed, duration_s=dur, config=cfg,
+                                progress=lambda f: prog.update(task, completed=f * dur))
+            prog.update(task, completed=dur)
+    else:
+        run_ = run_scenario(sc, seed=args.seed, duration_s=dur, config=cfg)
+    t1 = time.perf_counter()
+    res = write_recording(run_, out, gzip_csv=True if args.gzip_truth else None)
+    t2 = time.perf_counter()
+    print(f"canest simulate: {sc.name}, seed {args.seed}, {dur:.1f} s simulated in {t1 - t0:.1f} s "
+          f"(+{t2 - t1:.1f} s writing): {res['frames']} frames -> {res['log']}, truth -> "
+          f"{res['truth_json']}, {res['truth_csv']}", file=sys.stderr)
+    return 0

@@ -1,0 +1,322 @@
+"""Write a simulated drive: the CAN log a logger on the bus would record, and the truth.
+
+Files for ``--out recordings/NAME.log``:
+
+- ``NAME.log`` — the frames. The format follows the suffix as python-can's ``can.Logger`` does
+  (``.log`` candump, ``.asc``, ``.blf``, ``.csv``, ``.trc``, … and ``.gz`` of the text ones);
+  ``.log``/``.log.gz`` are written directly in candump's format for speed
+  (``(1700000000.010000) can0 0B0#0011223344556677``), ``.mcap`` through canest's MCAP sink
+  (raw frames channel).
+- ``NAME.truth.json`` — scalar truth (parameters, load cases, road segments with their time and
+  distance ranges, excitation windows with the truth slip stiffness, sensor errors).
+- ``NAME.truth.csv`` (``.truth.csv.gz`` when asked) — the truth time series at 100 Hz.
+
+One clock: the log's timestamps and the truth's ``t`` are UNIX seconds, ``t = T0 + t_sim`` with
+``T0 = 1_700_000_000.0``; ``t_sim`` is in the truth too.
+"""
+from __future__ import annotations
+
+import gzip
+import io
+import json
+import math
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from .. import __version__
+from .params import WHEELS
+from .sensors import MessageFrames, build_frames
+from .tyre import cornering_stiffness
+from .vehicle import TRUTH, TRUTH_COLUMNS
+
+T0 = 1_700_000_000.0
+CHANNEL = "can0"
+
+
+def truth_paths(out: Path, gzip_csv: bool = False) -> tuple[Path, Path]:
+    name = out.name
+    for suf in (".gz", ".log", ".asc", ".blf", ".csv", ".trc", ".mf4", ".mcap", ".txt", ".db"):
+        if name.endswith(suf):
+            name = name[: -len(suf)]
+    return out.with_name(name + ".truth.json"), out.with_name(name + ".truth.csv" + (".gz" if gzip_csv else ""))
+
+
+def merge_frames(frames: list[MessageFrames], t0: float = T0):
+    """All messages in time order: (t, id, is_extended, dlc, data (N, 8))."""
+    t = np.concatenate([f.t for f in frames]) + t0
+    ids = np.concatenate([np.full(len(f.t), f.frame_id, np.uint32) for f in frames])
+    ext = np.concatenate([np.full(len(f.t), f.is_extended, bool) for f in frames])
+    width = max(f.data.shape[1] for f in frames)
+    data = np.zeros((len(t), width), np.uint8)
+    dlc = np.zeros(len(t), np.uint8)
+    k = 0
+    for f in frames:
+        m = len(f.t)
+        data[k:k + m, :f.data.shape[1]] = f.data
+        dlc[k:k + m] = f.data.shape[1]
+        k += m
+    order = np.argsort(t, kind="stable")
+    return t[order], ids[order], ext[order], dlc[order], data[order]
+
+
+def _candump_lines(t, ids, ext, dlc, data) -> str:
+    hexdata = [bytes(row[:n]).hex().upper() for row, n in zip(data, dlc)]
+    out = io.StringIO()
+    for ti, i, e, h in zip(t.tolist(), ids.tolist(), ext.tolist(), hexdata):
+        out.write(f"({ti:.6f}) {CHANNEL} {i:08X}#{h}\n" if e else f"({ti:.6f}) {CHANNEL} {i:03X}#{h}\n")
+    return out.getvalue()
+
+
+def write_log(path: Path, t, ids, ext, dlc, data) -> None:
+    name = path.name.lower()
+    if name.endswith(".log") or name.endswith(".log.gz"):
+        text = _candump_lines(t, ids, ext, dlc, data)
+        if name.endswith(".gz"):
+            with gzip.open(path, "wt", encoding="ascii", compresslevel=6) as fh:
+                fh.write(text)
+        else:
+            path.write_text(text, encoding="ascii")
+        return
+    if name.endswith(".mcap"):
+        from ..frame import FrameBatch
+        from ..io.mcap import McapSink
+
+        batch = FrameBatch(timestamp=t, channel=np.zeros(len(t), np.int16), channels=[CHANNEL],
+                           arbitration_id=ids, is_extended=ext, is_fd=np.zeros(len(t), bool),
+                           dlc=dlc, data=data)
+        with McapSink(path) as sink:
+            step = 65536
+            for a in range(0, len(t), step):
+                sink.write_frames(batch_slice(batch, a, a + step))
+        return
+    import can
+
+    with can.Logger(str(path)) as logger:
+        for ti, i, e, n, row in zip(t.tolist(), ids.tolist(), ext.tolist(), dlc.tolist(), data):
+            logger.on_message_received(can.Message(timestamp=ti, arbitration_id=i, is_extended_id=e,
+                                                   dlc=n, data=bytes(row[:n]), channel=CHANNEL))
+
+
+def batch_slice(b, a: int, z: int):
+    from ..frame import FrameBatch
+
+    return FrameBatch(timestamp=b.timestamp[a:z], channel=b.channel[a:z], channels=b.channels,
+                      arbitration_id=b.arbitration_id[a:z], is_extended=b.is_extended[a:z],
+                      is_fd=b.is_fd[a:z], dlc=b.dlc[a:z], data=b.data[a:z])
+
+
+# --------------------------------------------------------------------------------------------
+def truth_table(run, t0: float = T0) -> tuple[list[str], np.ndarray]:
+    """The truth time series with absolute time, sim time and seat occupancy columns."""
+    tr = run.out.truth
+    seats = [s for s, _x, _y in run.params.seats]
+    occ = np.zeros((tr.shape[0], len(seats)))
+    t = tr[:, TRUTH["t"]]
+    for t_change, load, _ in run.out.load_changes:
+        for j, s in enumerate(seats):
+            occ[t >= t_change, j] = 1.0 if load.occupied(s) else 0.0
+    cols = ["t", "t_sim"] + TRUTH_COLUMNS[1:] + ["occupied_" + s for s in seats]
+    table = np.column_stack([t + t0, t, tr[:, 1:], occ])
+    return cols, table
+
+
+def write_truth_csv(path: Path, cols, table) -> None:
+    buf = io.StringIO()
+    buf.write(",".join(cols) + "\n")
+    # 100 Hz rows are on the 10 ms grid; positions keep 6 digits, the rest 5 significant ones
+    fmt = ["%.2f", "%.2f"] + ["%.6g" if c in ("x_east", "y_north", "distance", "heading") else "%.5g"
+                              for c in cols[2:]]
+    np.savetxt(buf, table, fmt=fmt, delimiter=",")
+    text = buf.getvalue()
+    if path.name.endswith(".gz"):
+        with gzip.open(path, "wt", encoding="ascii", compresslevel=9) as fh:
+            fh.write(text)
+    else:
+        path.write_text(text, encoding="ascii")
+
+
+def _excitation_truth(run, ex: dict, t0: float) -> dict:
+    tr = run.out.truth
+    t = tr[:, TRUTH["t"]]
+    m = (t >= ex["t_start"]) & (t <= ex["t_end"])
+    c = lambda name: tr[m, TRUTH[name]]
+    mu = 0.5 * (c("mu_fl") + c("mu_fr"))
+    fz = c("fz_fl") + c("fz_fr")
+    fx = c("fx_front")
+    util = np.abs(fx) / np.maximum(mu * fz, 1e-9)
+    d = dict(ex)
+    d.update(t_start=ex["t_start"] + t0, t_end=ex["t_end"] + t0, t_start_sim=ex["t_start"],
+             t_end_sim=ex["t_end"],
+             mu=float(np.round(mu.mean(), 6)),
+             slip_stiffness_n=float(c("slip_stiffness_front").mean()),
+             slip_stiffness_n_per_wheel={"fl": float(c("slip_stiffness_fl").mean()),
+                                         "fr": float(c("slip_stiffness_fr").mean())},
+             fz_axle_n=float(fz.mean()),
+             max_friction_utilization=float(util.max()),
+             max_slip=float(max(c("slip_fl").max(), c("slip_fr").max())),
+             rear_slip_min=float(min(c("slip_rl").min(), c("slip_rr").min())),
+             samples_100hz=int(m.sum()))
+    return d
+
+
+def truth_json(run, t0: float = T0, files: Optional[dict] = None) -> dict:
+    p, tr, sc = run.params, run.out.truth, run.scenario
+    t = tr[:, TRUTH["t"]]
+    dist = tr[:, TRUTH["distance"]]
+    first = run.out.load_changes[0][2]
+    seats = [s for s, _x, _y in p.seats]
+    load_cases = []
+    for t_change, load, inr in run.out.load_changes:
+        load_cases.append(dict(
+            t=t_change + t0, t_sim=t_change, occupants={k: v for k, v in load.occupants.items() if v > 0},
+            cargo_kg=load.cargo_kg, seatbelts={s: bool(load.occupied(s)) for s in seats},
+            mass_kg=inr.mass_kg, cog_to_front_axle_m=inr.cog_x_m, cog_lateral_m=inr.cog_y_m,
+            cog_height_m=inr.cog_height_m, yaw_inertia_kgm2=inr.yaw_inertia_kgm2))
+    segs = []
+    starts = [s.start_m for s in sc.road.segments]
+    for i, s in enumerate(sc.road.segments):
+        end = starts[i + 1] if i + 1 < len(starts) else None
+        inside = (dist >= s.start_m) & ((dist < end) if end is not None else True)
+        if i == 0:
+            inside |= dist < s.start_m
+        tt = t[inside]
+        segs.append(dict(start_m=s.start_m, end_m=end, surface=s.surface, mu=s.mu_left_value,
+                         mu_right=s.mu_right_value, slip_stiffness_scale=s.kscale,
+                         t_start=float(tt[0] + t0) if len(tt) else None,
+                         t_end=float(tt[-1] + t0) if len(tt) else None))
+    bg = {w: tr[:, TRUTH["brake_gain_" + w]] for w in WHEELS}
+    fz_static = first.static_wheel_loads(p)
+    m_f, m_r = p.front, p.rear
+    S = p.sensors
+    T = p.tyre
+    return {
+        "format": "canest-sim-truth/1",
+        "generator": f"canest {__version__} canest.sim",
+        "scenario": sc.name,
+        "description": sc.description,
+        "seed": run.seed,
+        "duration_s": run.duration_s,
+        "t0": t0,
+        "clock": "log timestamps and truth 't' are UNIX seconds: t = t0 + t_sim",
+        "dt_s": run.out.dt,
+        "truth_rate_hz": round(1.0 / (t[1] - t[0])) if len(t) > 1 else None,
+        "files": files or {},
+        "conventions": {
+            "axes": "ISO 8855 vehicle axes at the CoG: x forward, y left, z up; yaw rate CCW positive",
+            "slip": "kinematic slip ratio (omega r − v_cx)/|v_cx| (v floor 0.1 m/s), positive when "
+                    "driving; the thesis' sigma_x in eq. 3.36 has the opposite sign",
+            "slip_angle": "−atan(v_cy/|v_cx|) in the wheel frame, rad; F_y positive to the left",
+            "fx": "tyre slip force in the wheel frame; rolling resistance f_r F_z is a separate "
+                  "contact force (so eq. 3.30/3.31's F_x = fx − f_r F_z)",
+            "a_x": "acceleration of the CoG along body x (v_x' − r v_y), without gravity",
+            "grade": "road pitch angle theta = atan(rise/run), uphill positive",
+            "slip_stiffness": "dF_x/dslip at slip = 0 of the truth tyre at its load and slip angle "
+                              "(N per unit slip): the C_Fsigma_x of the brush model (eq. 3.36)",
+            "brake_torque": "friction brake torque on the wheel, positive against forward rotation",
+            "drive_torque": "motor torque at the wheel (gear ratio, open differential: half each)",
+            "heading": "rad counter-clockwise from east; gps_heading on CAN is the compass course",
+            "pitch_rate_can": "ISO 8855: positive nose-down (climbing onto a steeper grade is negative)",
+        },
+        "vehicle": {
+            "mass_kg": first.mass_kg,
+            "curb_mass_kg": p.curb_mass_kg,
+            "rolling_resistance_coeff": p.rolling_resistance,
+            "drag_area_m2": p.drag_area_m2,
+            "air_density_kg_m3": p.air_density,
+            "cog_to_front_axle_m": first.cog_x_m,
+            "cog_lateral_m": first.cog_y_m,
+            "cog_height_m": first.cog_height_m,
+            "yaw_inertia_kgm2": first.yaw_inertia_kgm2,
+            "wheel_inertia_kgm2": p.wheel_inertia_kgm2,
+            "wheelbase_m": p.wheelbase_m,
+            "track_width_m": p.track_width_m,
+            "wheel_radius_m": p.wheel_radius_m,
+            "rolling_radii_m": dict(zip(WHEELS, p.radii)),
+            "steering_ratio": p.steering_ratio,
+            "roll_stiffness_share_front": p.roll_stiffness_front,
+            "static_wheel_loads_n": dict(zip(WHEELS, fz_static)),
+            "note": "mass, cog and yaw inertia change with the load cases below; the time series "
+                    "has mass, l_f, cog_y, cog_height, yaw_inertia per row",
+        },
+        "load_cases": load_cases,
+        "brakes": {
+            "gain_nm_per_pa": dict(zip(WHEELS, p.brakes.gain_nm_per_pa)),
+            "gain_reference_temp_c": p.brakes.reference_temp_c,
+            "fade_per_kelvin": p.brakes.fade_per_kelvin,
+            "gain_range_nm_per_pa": {w: [float(bg[w].min()), float(bg[w].max())] for w in WHEELS},
+            "pressure_time_constant_s": p.brakes.pressure_time_constant_s,
+            "torque_time_constant_s": p.brakes.torque_time_constant_s,
+            "pressure_sensor_offset_pa": dict(zip(WHEELS, S.pressure_offset_pa)),
+            "pressure_sensor_noise_pa": S.pressure_noise_pa,
+            "note": "brake_torque = gain(T_disc) * pressure (lagged); the gain drifts with disc "
+                    "temperature, its value at every row is brake_gain_<wheel>",
+        },
+        "motors": {ax: {"gear_ratio": m.gear_ratio, "torque_gain_error": m.torque_gain_error,
+                        "torque_offset_nm": m.torque_offset_nm, "torque_noise_nm": m.torque_noise_nm,
+                        "time_constant_s": m.time_constant_s, "torque_max_nm": m.torque_max_nm,
+                        "power_max_w": m.power_max_w,
+                        "reported": "(1 + torque_gain_error) * true + torque_offset_nm + noise"}
+                   for ax, m in (("front", m_f), ("rear", m_r))},
+        "sensors": {
+            "imu_position_m": {"x_behind_front_axle": S.imu_x_m, "y_left": S.imu_y_m},
+            "imu_mount_pitch_rad": S.imu_mount_pitch_rad,
+            "accel_bias_mps2": dict(zip("xyz", S.accel_bias)),
+            "accel_noise_mps2": S.accel_noise,
+            "gyro_bias_rad_s": dict(zip(("roll", "pitch", "yaw"), S.gyro_bias_rad_s)),
+            "gyro_noise_rad_s": S.gyro_noise_rad_s,
+            "wheel_speed_noise_mps": S.wheel_speed_noise_mps,
+            "wheel_speed_zero_below_mps": 0.3,
+            "steering_noise_rad": S.steering_noise_rad,
+            "gps_latency_s": S.gps_latency_s,
+            "gps_position_noise_m": S.gps_pos_noise_m,
+            "gps_speed_noise_mps": S.gps_speed_noise_mps,
+            "gps_origin_deg": list(S.gps_origin_deg),
+            "frame_tx_latency_s": S.tx_latency_s,
+            "frame_jitter_s": S.jitter_s,
+        },
+        "tyre": {
+            "model": "Magic Formula, combined slip (Pacejka 2012 §4.3.2, no shifts), mu scales the "
+                     "peak, the surface scales the stiffness; first-order relaxation",
+            "coefficients": {k: getattr(T, k) for k in T.__dataclass_fields__},
+            "ky_scale_front": p.ky_scale_front, "ky_scale_rear": p.ky_scale_rear,
+            "cornering_stiffness_static_n_per_rad": {
+                w: float(cornering_stiffness(T, fz_static[i], p.ky_scale_front if i < 2 else p.ky_scale_rear))
+                for i, w in enumerate(WHEELS)},
+        },
+        "road": {"segments": segs, "grade_points": [list(g) for g in sc.road.grade_points],
+                 "wind_east_north_mps": list(sc.wind_east_north_mps)},
+        "excitations": [_excitation_truth(run, ex, t0) for ex in run.excitations],
+        "manoeuvres": [dict(kind=m["kind"], t_start=m["t_start"] + t0,
+                            t_end=(m["t_end"] if m["t_end"] is not None else run.duration_s) + t0,
+                            params=_jsonable(m["params"])) for m in run.manoeuvres],
+    }
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    return x
+
+
+def write_recording(run, out: Path, gzip_csv: Optional[bool] = None, t0: float = T0) -> dict:
+    """Write the log and the truth next to it; returns {kind: path}."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    frames = build_frames(run, run.seed)
+    t, ids, ext, dlc, data = merge_frames(frames, t0)
+    write_log(out, t, ids, ext, dlc, data)
+    gz = out.name.endswith(".gz") if gzip_csv is None else gzip_csv
+    jpath, cpath = truth_paths(out, gz)
+    cols, table = truth_table(run, t0)
+    write_truth_csv(cpath, cols, table)
+    files = {"log": out.name, "truth_csv": cpath.name, "frames": int(len(t))}
+    jpath.write_text(json.dumps(_jsonable(truth_json(run, t0, files)), indent=1) + "\n", encoding="utf-8")
+    return {"log": out, "truth_json": jpath, "truth_csv": cpath, "frames": len(t)}

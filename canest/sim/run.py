@@ -1,0 +1,60 @@
+"""Run a scenario: truth parameters from the config, the driver, the vehicle kernel."""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Callable, Optional
+
+import numpy as np
+
+from ..config import load_config
+from .driver import Controllers, NominalVehicle
+from .params import VehicleParams, params_from_config
+from .scenarios import DriverModel, Scenario, get_scenario
+from .vehicle import InitialState, KernelOutput, simulate
+
+DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "config" / "demo-ev.toml"
+
+
+@dataclass
+class SimRun:
+    scenario: Scenario
+    seed: int
+    duration_s: float
+    params: VehicleParams
+    config: object                 # LoadedConfig
+    out: KernelOutput
+    excitations: list
+    manoeuvres: list
+    rng_seed_sequence: np.random.SeedSequence
+
+
+def _streams(seed: int):
+    """Independent, reproducible random streams (driver, sensors) for a seed."""
+    ss = np.random.SeedSequence(seed)
+    drv, sens = ss.spawn(2)
+    return ss, np.random.default_rng(drv), sens
+
+
+def run_scenario(scenario: Scenario | str, seed: int = 0, duration_s: Optional[float] = None,
+                 config=None, dt: float = 0.001,
+                 progress: Optional[Callable[[float], None]] = None) -> SimRun:
+    sc = get_scenario(scenario) if isinstance(scenario, str) else scenario
+    cfg = config if config is not None and not isinstance(config, (str, Path)) else load_config(
+        config or DEFAULT_CONFIG)
+    p = params_from_config(cfg)
+    if sc.vehicle:
+        p = replace(p, **sc.vehicle)
+    v = cfg.vehicle
+    nominal = NominalVehicle(mass_kg=v.mass_kg, wheelbase_m=v.wheelbase_m, wheel_radius_m=v.wheel_radius_m,
+                             gear_front=v.gear_ratio_front, gear_rear=v.gear_ratio_rear,
+                             steering_ratio=v.steering_ratio, drag_area_m2=0.3 * v.frontal_area_m2)
+    ss, rng_drv, _ = _streams(seed)
+    dur = float(duration_s if duration_s is not None else sc.duration_s)
+    ctl = Controllers(p, nominal, rng_drv, dt=dt * 10)
+    drv = DriverModel(sc, ctl, rng_drv, t_end=dur)
+    init = InitialState(v_x=sc.init_speed_kmh / 3.6)
+    out = simulate(p, sc.road, drv, dur, sc.load, dt=dt, init=init,
+                   wind_east_north=tuple(sc.wind_east_north_mps), progress=progress)
+    drv.finish(dur)
+    return SimRun(sc, seed, dur, p, cfg, out, drv.ctx.excitations, drv.ctx.log, ss)

@@ -1,0 +1,553 @@
+"""Scenarios as data: a drive is a list of manoeuvres (dataclasses), on a road, with a load.
+
+Each manoeuvre is a small dataclass (its parameters, nothing else) whose ``run(ctx)`` is a
+generator: it yields one :class:`~canest.sim.driver.Target` per control period, reading the
+vehicle's state from ``ctx.obs``, and returns when done. Manoeuvres compose (``City`` and
+``Highway`` are made of the primitive ones, drawn with the scenario's seed), and a scenario is a
+sequence of them — in Python (``LIBRARY``) or a TOML file (:func:`load_scenario_file`)::
+
+    name = "my-drive"
+    duration_s = 90
+    [load]
+    occupants = { driver = 80.0, passenger = 65.0 }
+    cargo_kg = 40.0
+    [[road.segments]]
+    start_m = 0.0
+    surface = "wet"
+    [[drive]]
+    kind = "accelerate"
+    to_kmh = 60
+    [[drive]]
+    kind = "excitation"
+    hold = "regen"
+"""
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any, Callable, ClassVar, Iterator, Optional
+
+import numpy as np
+
+from .driver import Controllers, NominalVehicle, Target
+from .params import LoadCase
+from .road import Road, Segment
+from .vehicle import Command, Observation
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+KMH = 1 / 3.6
+MANOEUVRES: dict[str, type] = {}
+
+
+def manoeuvre(cls):
+    """Register a manoeuvre dataclass under its ``kind``."""
+    MANOEUVRES[cls.kind] = cls
+    return dataclass(cls)
+
+
+class Context:
+    """What a running manoeuvre sees: the observation, the clock, the seeded rng, the load."""
+
+    def __init__(self, ctl: Controllers, rng: np.random.Generator, load: LoadCase, t_end: float):
+        self.ctl, self.rng, self.load, self.t_end = ctl, rng, load, t_end
+        self.obs: Observation = Observation()
+        self.t = 0.0
+        self.excitations: list[dict] = []
+        self.log: list[dict] = []
+
+    @property
+    def v(self) -> float:
+        return self.obs.v_x
+
+
+def _until(ctx: Context, duration: float, **target) -> Iterator[Target]:
+    t0 = ctx.t
+    while ctx.t - t0 < duration - 1e-9:
+        yield Target(**target)
+
+
+def _reach_speed(ctx: Context, v: float, accel: float = 1.5, decel: float = 2.0,
+                 timeout: float = 60.0, tol: float = 0.4) -> Iterator[Target]:
+    t0 = ctx.t
+    while abs(ctx.v - v) > tol and ctx.t - t0 < timeout:
+        yield Target(v=v, accel=accel, decel=decel)
+
+
+# --------------------------------------------------------------------------------------------
+@manoeuvre
+class Standstill:
+    """Stop (if moving) and stand still with the brake held; occupants may change halfway."""
+
+    kind: ClassVar[str] = "standstill"
+    duration_s: float = 5.0
+    occupants: Optional[dict] = None      # new occupancy {seat: kg}; None keeps it
+    cargo_kg: Optional[float] = None
+
+    def run(self, ctx: Context):
+        while ctx.v > 0.05:
+            yield Target(v=0.0, decel=2.5)
+        t0, changed = ctx.t, self.occupants is None and self.cargo_kg is None
+        while ctx.t - t0 < self.duration_s - 1e-9:
+            load = None
+            if not changed and ctx.t - t0 >= 0.5 * self.duration_s:
+                load = LoadCase(dict(self.occupants) if self.occupants is not None else dict(ctx.load.occupants),
+                                self.cargo_kg if self.cargo_kg is not None else ctx.load.cargo_kg)
+                ctx.load, changed = load, True
+            yield Target(mode="hold", load=load)
+
+
+@manoeuvre
+class Cruise:
+    """Drive at a speed for a while (reaching it with the given rates), optionally on a curve."""
+
+    kind: ClassVar[str] = "cruise"
+    speed_kmh: float = 50.0
+    duration_s: float = 10.0
+    accel: float = 1.5
+    decel: float = 2.0
+    curvature: float = 0.0
+
+    def run(self, ctx):
+        yield from _until(ctx, self.duration_s, v=self.speed_kmh * KMH, accel=self.accel,
+                          decel=self.decel, curvature=self.curvature)
+
+
+@manoeuvre
+class Accelerate:
+    """Accelerate to a speed; ``hard`` is full pedal with traction control."""
+
+    kind: ClassVar[str] = "accelerate"
+    to_kmh: float = 50.0
+    accel: float = 2.0
+    hard: bool = False
+
+    def run(self, ctx):
+        v, t0 = self.to_kmh * KMH, ctx.t
+        while ctx.v < v - 0.3 and ctx.t - t0 < 60.0:
+            yield Target(v=v, accel=self.accel, mode="full_throttle" if self.hard else "drive")
+        ctx.ctl.reset_speed(ctx.v)
+
+
+@manoeuvre
+class Brake:
+    """Brake to a speed (0: to a stop); ``hard`` is a pedal stab with ABS."""
+
+    kind: ClassVar[str] = "brake"
+    to_kmh: float = 0.0
+    decel: float = 3.0
+    hard: bool = False
+
+    def run(self, ctx):
+        v, t0 = self.to_kmh * KMH, ctx.t
+        while ctx.v > v + 0.05 and ctx.t - t0 < 60.0:
+            yield Target(v=v, decel=self.decel, mode="hard_brake" if self.hard else "drive")
+        ctx.ctl.reset_speed(max(ctx.v, 0.0))
+        if v <= 0.0:
+            yield from _until(ctx, 1.0, mode="hold")
+
+
+@manoeuvre
+class Coast:
+    """Roll with no torque and no brake (gear N): a coast-down."""
+
+    kind: ClassVar[str] = "coast"
+    until_kmh: Optional[float] = 15.0
+    duration_s: Optional[float] = None
+    neutral: bool = True
+
+    def run(self, ctx):
+        t0 = ctx.t
+        while True:
+            if self.until_kmh is not None and ctx.v <= self.until_kmh * KMH:
+                break
+            if self.duration_s is not None and ctx.t - t0 >= self.duration_s:
+                break
+            if ctx.t - t0 > 600.0:
+                break
+            yield Target(mode="coast", gear=2 if self.neutral else 3)
+        ctx.ctl.reset_speed(ctx.v)
+
+
+@manoeuvre
+class Corner:
+    """Slow to a speed, then a circular arc of a radius (an angle, or a duration) with clothoid-like
+    transitions of curvature."""
+
+    kind: ClassVar[str] = "corner"
+    radius_m: float = 50.0
+    speed_kmh: float = 40.0
+    angle_deg: Optional[float] = 90.0
+    duration_s: Optional[float] = None
+    direction: str = "left"
+    transition_s: float = 1.5
+
+    def run(self, ctx):
+        v = self.speed_kmh * KMH
+        yield from _reach_speed(ctx, v, timeout=20.0)
+        k0 = (1.0 if self.direction == "left" else -1.0) / self.radius_m
+        hold = self.duration_s if self.duration_s is not None else max(
+            0.0, math.radians(self.angle_deg or 0.0) * self.radius_m / v - self.transition_s)
+        t0 = ctx.t
+        total = 2 * self.transition_s + hold
+        while ctx.t - t0 < total - 1e-9:
+            tau = ctx.t - t0
+            ramp = min(1.0, tau / self.transition_s, (total - tau) / self.transition_s)
+            yield Target(v=v, curvature=k0 * max(0.0, ramp))
+
+
+@manoeuvre
+class LaneChange:
+    """A single lane change: lateral offset y(τ) = W (τ/T − sin(2πτ/T)/2π), κ = y''/v²."""
+
+    kind: ClassVar[str] = "lane_change"
+    width_m: float = 3.5
+    duration_s: float = 4.0
+    direction: str = "left"
+    speed_kmh: Optional[float] = None
+
+    def run(self, ctx):
+        v = self.speed_kmh * KMH if self.speed_kmh is not None else max(ctx.v, 5.0)
+        sgn = 1.0 if self.direction == "left" else -1.0
+        T, t0 = self.duration_s, ctx.t
+        while ctx.t - t0 < T - 1e-9:
+            tau = ctx.t - t0
+            ydd = self.width_m * 2 * math.pi / T ** 2 * math.sin(2 * math.pi * tau / T)
+            yield Target(v=v, curvature=sgn * ydd / max(ctx.v, 3.0) ** 2)
+
+
+@manoeuvre
+class Steer:
+    """A fixed steering-wheel angle at a held speed (steady-state cornering)."""
+
+    kind: ClassVar[str] = "steer"
+    speed_kmh: float = 40.0
+    steering_wheel_deg: float = 30.0
+    duration_s: float = 10.0
+
+    def run(self, ctx):
+        yield from _until(ctx, self.duration_s, v=self.speed_kmh * KMH,
+                          steering_wheel=math.radians(self.steering_wheel_deg))
+
+
+@manoeuvre
+class Excitation:
+    """Paper C active excitation: front torque ramp, rear brakes (or regen) hold the speed."""
+
+    kind: ClassVar[str] = "excitation"
+    speed_kmh: Optional[float] = None     # None: the present speed
+    hold: str = "brake"                   # "brake" | "regen"
+    torque_rate_nms: float = 60.0         # front motor shaft torque ramp, N·m/s
+    max_slip: float = 0.12                # end the ramp when a front wheel slips this much
+    max_rear_slip: float = 0.2            # … or a rear wheel (holding the speed) this much
+    max_duration_s: float = 8.0
+    settle_s: float = 3.0
+    axle: str = "front"
+
+    def __post_init__(self):
+        if self.axle != "front":
+            raise ValueError("excitation: only axle = 'front' is modelled (rear holds the speed)")
+        if self.hold not in ("brake", "regen"):
+            raise ValueError("excitation: hold must be 'brake' or 'regen'")
+
+    def run(self, ctx):
+        v = self.speed_kmh * KMH if self.speed_kmh is not None else max(ctx.v, 5.0)
+        yield from _reach_speed(ctx, v, timeout=30.0)
+        yield from _until(ctx, self.settle_s, v=v)
+        ctl = ctx.ctl
+        nom = ctl.nom
+        t0 = ctx.t
+        tq0 = max(ctl.force, 0.0) * ctl.front_share * nom.wheel_radius_m / nom.gear_front
+        tq, reason = tq0, "duration"
+        tmax = ctl.p.front.torque_max_nm
+        while True:
+            tau = ctx.t - t0
+            tq = tq0 + self.torque_rate_nms * tau
+            o = ctx.obs
+            if max(o.slip[0], o.slip[1]) > self.max_slip:
+                reason = "front_slip"
+                break
+            if min(o.slip[2], o.slip[3]) < -self.max_rear_slip:
+                reason = "rear_slip"
+                break
+            if tq >= tmax:
+                reason = "torque_limit"
+                break
+            if tau >= self.max_duration_s:
+                break
+            yield Target(v=v, mode="excite", excite_torque=tq, excite_hold=self.hold)
+        ctx.excitations.append(dict(t_start=t0, t_end=ctx.t, axle=self.axle, hold=self.hold,
+                                    speed_mps=v, torque_rate_nms=self.torque_rate_nms,
+                                    end_reason=reason))
+        t1, tq1 = ctx.t, tq
+        while ctx.t - t1 < 1.0:
+            f = (ctx.t - t1) / 1.0
+            yield Target(v=v, mode="excite", excite_torque=tq1 + (tq0 - tq1) * f,
+                         excite_hold=self.hold)
+        yield from _until(ctx, 2.0, v=v)
+
+
+@manoeuvre
+class City:
+    """Stop-and-go city driving with turns at junctions, drawn from the scenario's seed."""
+
+    kind: ClassVar[str] = "city"
+    duration_s: Optional[float] = None     # None: until the end of the run
+    max_kmh: float = 50.0
+
+    def run(self, ctx):
+        end = ctx.t_end if self.duration_s is None else ctx.t + self.duration_s
+        rng = ctx.rng
+        while ctx.t < end - 5.0:
+            parts = [Accelerate(float(rng.uniform(25.0, self.max_kmh)), accel=float(rng.uniform(1.2, 2.5))),
+                     Cruise(float(rng.uniform(25.0, self.max_kmh)),
+                            float(rng.uniform(4.0, 12.0)))]
+            if rng.random() < 0.6:
+                parts.append(Corner(float(rng.uniform(12.0, 25.0)), float(rng.uniform(15.0, 22.0)),
+                                    angle_deg=90.0, direction="left" if rng.random() < 0.5 else "right"))
+                parts.append(Cruise(float(rng.uniform(30.0, self.max_kmh)), float(rng.uniform(3.0, 8.0))))
+            parts += [Brake(0.0, decel=float(rng.uniform(1.5, 3.0))),
+                      Standstill(float(rng.uniform(2.0, 6.0)))]
+            for m in parts:
+                if ctx.t >= end:
+                    return
+                yield from m.run(ctx)
+
+
+@manoeuvre
+class Highway:
+    """Highway cruising with speed changes, gentle curves and lane changes."""
+
+    kind: ClassVar[str] = "highway"
+    duration_s: Optional[float] = None
+    speed_kmh: float = 110.0
+
+    def run(self, ctx):
+        end = ctx.t_end if self.duration_s is None else ctx.t + self.duration_s
+        rng = ctx.rng
+        yield from Accelerate(self.speed_kmh, accel=2.5).run(ctx)
+        v = self.speed_kmh
+        while ctx.t < end:
+            r = rng.random()
+            if r < 0.35:
+                m = LaneChange(3.5, float(rng.uniform(3.5, 6.0)), "left" if rng.random() < 0.5 else "right")
+            elif r < 0.6:
+                v = float(np.clip(v + rng.choice([-15.0, -10.0, 10.0, 15.0]), 80.0, 130.0))
+                m = Cruise(v, float(rng.uniform(6.0, 12.0)), accel=1.0, decel=1.0)
+            else:
+                k = float(rng.choice([-1.0, 1.0])) / float(rng.uniform(400.0, 1000.0))
+                m = Cruise(v, float(rng.uniform(5.0, 12.0)), curvature=k)
+            yield from m.run(ctx)
+
+
+# --------------------------------------------------------------------------------------------
+@dataclass
+class Scenario:
+    """A named drive: manoeuvres on a road with a load, and what it is for."""
+
+    name: str
+    description: str
+    drive: list
+    duration_s: float
+    road: Road = field(default_factory=Road)
+    load: LoadCase = field(default_factory=LoadCase)
+    init_speed_kmh: float = 0.0
+    wind_east_north_mps: tuple[float, float] = (0.0, 0.0)   # air velocity (where it blows to)
+    vehicle: dict = field(default_factory=dict)             # VehicleParams overrides
+
+
+class DriverModel:
+    """Runs a scenario's manoeuvres in order; the kernel calls it every control period."""
+
+    def __init__(self, scenario: Scenario, ctl: Controllers, rng: np.random.Generator, t_end: float):
+        self.sc = scenario
+        self.ctl = ctl
+        self.ctx = Context(ctl, rng, scenario.load, t_end)
+        self._queue = list(scenario.drive)
+        self._gen = None
+        self._cur = None
+
+    def _next(self):
+        if self._cur is not None:
+            self.ctx.log[-1]["t_end"] = self.ctx.t
+        if not self._queue:
+            self._gen, self._cur = None, None
+            return
+        m = self._queue.pop(0)
+        self._cur = m
+        self._gen = m.run(self.ctx)
+        self.ctx.log.append({"kind": m.kind, "t_start": self.ctx.t, "t_end": None,
+                             "params": {f.name: getattr(m, f.name) for f in fields(m)}})
+
+    def __call__(self, o: Observation) -> Command:
+        ctx = self.ctx
+        ctx.obs, ctx.t = o, o.t
+        if self._gen is None and self._cur is None and self._queue:
+            self._next()
+        tgt = None
+        while self._gen is not None:
+            try:
+                tgt = next(self._gen)
+                break
+            except StopIteration:
+                self._next()
+        if tgt is None:      # the drive is over: stand still, or keep rolling at this speed
+            tgt = Target(mode="hold") if o.v_x < 0.3 else Target(v=o.v_x)
+        return self.ctl.command(o, tgt)
+
+    def finish(self, t: float) -> None:
+        if self.ctx.log and self.ctx.log[-1]["t_end"] is None:
+            self.ctx.log[-1]["t_end"] = t
+
+
+# --------------------------------------------------------------------------------------------
+def _light():
+    return LoadCase({"driver": 78.0})
+
+
+def _medium():
+    return LoadCase({"driver": 78.0, "passenger": 64.0, "rear_left": 30.0}, cargo_kg=60.0)
+
+
+def _heavy():
+    return LoadCase({"driver": 92.0, "passenger": 81.0, "rear_left": 74.0, "rear_center": 68.0,
+                     "rear_right": 77.0}, cargo_kg=120.0)
+
+
+def _mixed(name, load, desc):
+    return Scenario(
+        name, desc, duration_s=150.0, load=load,
+        road=Road(grade_points=((0.0, 0.0), (300.0, 0.0), (500.0, 0.04), (800.0, 0.04),
+                                (1000.0, -0.03), (1300.0, -0.03), (1500.0, 0.0))),
+        drive=[Standstill(2.0), City(duration_s=60.0), Highway(duration_s=55.0, speed_kmh=100.0),
+               Brake(0.0, decel=2.5), Standstill(4.0)])
+
+
+def _excitation(surface):
+    return Scenario(
+        f"excitation_{surface}",
+        f"Paper C active excitation on {surface}: front torque ramps while the rear axle holds the "
+        "speed, once with the rear brakes and once with rear regeneration.",
+        duration_s=50.0, load=_light(), init_speed_kmh=50.0,
+        road=Road((Segment(0.0, surface),)),
+        drive=[Cruise(50.0, 3.0), Excitation(50.0, hold="brake",
+                                            torque_rate_nms=_EXCITATION_RATE[surface]),
+               Cruise(50.0, 3.0),
+               Excitation(50.0, hold="regen", torque_rate_nms=_EXCITATION_RATE[surface]),
+               Cruise(50.0, 3.0), Brake(0.0, 2.0), Standstill(3.0)])
+
+
+_EXCITATION_RATE = {"dry": 60.0, "wet": 35.0, "snow": 20.0}
+
+
+LIBRARY: dict[str, Callable[[], Scenario]] = {
+    "city": lambda: Scenario("city", "Stop-and-go city driving up to 50 km/h with junction turns.",
+                             duration_s=120.0, drive=[Standstill(2.0), City()]),
+    "highway": lambda: Scenario("highway", "Highway at 90–130 km/h with lane changes and curves.",
+                                duration_s=120.0, init_speed_kmh=80.0, drive=[Highway()]),
+    "hard_acceleration": lambda: Scenario(
+        "hard_acceleration", "Full-pedal launches from rest with traction control, then braking.",
+        duration_s=40.0, drive=[Standstill(2.0), Accelerate(100.0, hard=True), Cruise(100.0, 3.0),
+                                Brake(0.0, 3.0), Standstill(2.0), Accelerate(60.0, hard=True),
+                                Brake(0.0, 3.0), Standstill(2.0)]),
+    "braking": lambda: Scenario(
+        "braking", "Moderate stops and an ABS stop from 100 km/h.", duration_s=60.0,
+        init_speed_kmh=60.0,
+        drive=[Cruise(60.0, 3.0), Brake(0.0, 2.0), Standstill(2.0), Accelerate(80.0, 2.5),
+               Brake(20.0, 4.0), Accelerate(100.0, 2.5), Cruise(100.0, 2.0),
+               Brake(0.0, hard=True), Standstill(3.0)]),
+    "cornering": lambda: Scenario(
+        "cornering", "Steady-state circles left and right at rising speed (a_y up to ~5 m/s²).",
+        duration_s=90.0, init_speed_kmh=30.0,
+        drive=[Corner(40.0, 30.0, angle_deg=None, duration_s=12.0, direction="left"),
+               Corner(40.0, 40.0, angle_deg=None, duration_s=12.0, direction="left"),
+               Corner(40.0, 50.0, angle_deg=None, duration_s=12.0, direction="right"),
+               Corner(60.0, 60.0, angle_deg=None, duration_s=12.0, direction="right"),
+               Brake(0.0, 2.5), Standstill(2.0)]),
+    "lane_change": lambda: Scenario(
+        "lane_change", "Lane changes at 60, 90 and 120 km/h.", duration_s=50.0, init_speed_kmh=60.0,
+        drive=[Cruise(60.0, 2.0), LaneChange(3.5, 3.0, "left"), LaneChange(3.5, 3.0, "right"),
+               Cruise(90.0, 8.0), LaneChange(3.5, 3.5, "left"), LaneChange(3.5, 3.5, "right"),
+               Cruise(120.0, 10.0), LaneChange(3.5, 4.0, "left"), LaneChange(3.5, 4.0, "right"),
+               Cruise(120.0, 3.0)]),
+    "coast_down": lambda: Scenario(
+        "coast_down", "Coast-downs in neutral from 120 km/h on a level dry road, no wind (drag and "
+        "rolling resistance).", duration_s=110.0, init_speed_kmh=120.0, load=_light(),
+        drive=[Cruise(120.0, 3.0), Coast(until_kmh=20.0), Accelerate(60.0, 2.0), Coast(until_kmh=15.0)]),
+    "standstill": lambda: Scenario(
+        "standstill", "At rest with the brake held, occupants getting in, then a start from rest "
+        "on a 6 % grade.", duration_s=30.0, road=Road(grade_points=((-50.0, 0.06), (200.0, 0.06))),
+        load=LoadCase({"driver": 78.0}),
+        drive=[Standstill(10.0, occupants={"driver": 78.0, "passenger": 64.0}),
+               Accelerate(30.0, 1.5), Cruise(30.0, 4.0), Brake(0.0, 2.0), Standstill(5.0)]),
+    "mixed_light": lambda: _mixed("mixed_light", _light(), "City, grades and highway with the driver "
+                                  "alone."),
+    "mixed_medium": lambda: _mixed("mixed_medium", _medium(), "City, grades and highway with three "
+                                   "occupants and 60 kg of cargo."),
+    "mixed_heavy": lambda: _mixed("mixed_heavy", _heavy(), "City, grades and highway, five occupants "
+                                  "and 120 kg of cargo."),
+    "cornering_occupancy": lambda: Scenario(
+        "cornering_occupancy", "Circles and lane changes; occupants get in and out at stops "
+        "(seatbelt flags, l_f and I_z change).", duration_s=130.0, load=_light(),
+        drive=[Standstill(3.0),
+               Corner(40.0, 40.0, angle_deg=None, duration_s=10.0, direction="left"),
+               LaneChange(3.5, 3.0), Standstill(6.0, occupants={"driver": 78.0, "passenger": 64.0}),
+               Corner(40.0, 40.0, angle_deg=None, duration_s=10.0, direction="right"),
+               LaneChange(3.5, 3.0, "right"),
+               Standstill(6.0, occupants={"driver": 78.0, "rear_left": 80.0, "rear_center": 72.0,
+                                          "rear_right": 69.0}),
+               Corner(40.0, 40.0, angle_deg=None, duration_s=10.0, direction="left"),
+               LaneChange(3.5, 3.0),
+               Standstill(6.0, occupants={"driver": 78.0}, cargo_kg=150.0),
+               Corner(40.0, 40.0, angle_deg=None, duration_s=10.0, direction="right"),
+               Brake(0.0, 2.5), Standstill(2.0)]),
+    "excitation_dry": lambda: _excitation("dry"),
+    "excitation_wet": lambda: _excitation("wet"),
+    "excitation_snow": lambda: _excitation("snow"),
+}
+
+
+def get_scenario(name: str) -> Scenario:
+    """A library scenario by name, or a TOML scenario file by path."""
+    if name in LIBRARY:
+        return LIBRARY[name]()
+    if name.endswith(".toml"):
+        return load_scenario_file(name)
+    raise KeyError(f"unknown scenario {name!r} (known: {', '.join(LIBRARY)}; or a .toml file)")
+
+
+def scenario_from_dict(d: dict[str, Any], source: str = "<scenario>") -> Scenario:
+    d = dict(d)
+    try:
+        drive = []
+        for i, m in enumerate(d.pop("drive", [])):
+            m = dict(m)
+            kind = m.pop("kind", None)
+            if kind not in MANOEUVRES:
+                raise ValueError(f"drive[{i}].kind: unknown manoeuvre {kind!r} "
+                                 f"(known: {', '.join(MANOEUVRES)})")
+            try:
+                drive.append(MANOEUVRES[kind](**m))
+            except TypeError as e:
+                raise ValueError(f"drive[{i}] ({kind}): {e}") from None
+        road_d = d.pop("road", {})
+        segs = tuple(Segment(**s) for s in road_d.get("segments", [{"start_m": 0.0}]))
+        grade = tuple((float(a), float(b)) for a, b in road_d.get("grade_points", []))
+        load_d = d.pop("load", {})
+        load = LoadCase(dict(load_d.get("occupants", {"driver": 78.0})), float(load_d.get("cargo_kg", 0.0)))
+        wind = tuple(d.pop("wind_east_north_mps", (0.0, 0.0)))
+        return Scenario(name=d.pop("name"), description=d.pop("description", ""), drive=drive,
+                        duration_s=float(d.pop("duration_s")), road=Road(segs, grade), load=load,
+                        wind_east_north_mps=wind, **d)
+    except (KeyError, TypeError, ValueError) as e:
+        raise ValueError(f"{source}: {e}") from None
+
+
+def load_scenario_file(path) -> Scenario:
+    p = Path(path)
+    return scenario_from_dict(tomllib.loads(p.read_text(encoding="utf-8")), source=str(p))

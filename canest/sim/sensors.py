@@ -1,0 +1,257 @@
+"""Production-car sensors and ECUs: what each DBC message carries, when it is sent.
+
+For every message of the vehicle DBC with a ``GenMsgCycleTime`` (the ICE message is left out:
+the demo car is an EV), an ECU samples its sensors every cycle T at its own phase, and the frame
+appears on the bus ``tx_latency`` later plus a half-normal jitter. Each signal that the config
+maps to a role is produced in SI by a sensor model, then turned into the DBC unit through the
+role's binding (the inverse of :meth:`canest.config.RoleBinding.to_si`), so the simulator writes
+exactly what canest's own config says the car sends. Quantization and range saturation happen in
+the encoder, from the DBC scaling.
+
+Sensor models (errors from :class:`~canest.sim.params.SensorParams`):
+
+- wheel speeds: |ω| + white noise; below 0.3 m/s at the nominal radius the sensor reads 0
+  (an ABS sensor cannot resolve creeping), and the sign is lost (no direction);
+- accelerometer: the specific force at the IMU position, a_imu = a_cg + ṙ × d + r × (r × d),
+  plus gravity on the grade (f_x = a_x + g sin θ, f_z = g cos θ), rotated by the mounting pitch φ
+  (f_x' = f_x cos φ − f_z sin φ, f_z' = f_x sin φ + f_z cos φ), plus a constant bias and noise;
+- gyros: yaw rate r, pitch rate −dθ/dt·… (ISO 8855, positive nose-down), roll rate 0, each
+  with a bias and noise (roll and pitch motion of the body are not modelled);
+- steering wheel: δ · steering ratio + noise, and its rate;
+- motors: the inverter's torque estimate (1 + ε) T + offset + noise, and the shaft speed;
+- brake pressures: line pressure + offset + noise, never negative, 0 below 0.1 bar;
+- GNSS at 1 Hz, ``gps_latency`` old: position (flat earth about the origin) with a slowly
+  wandering error (first order, τ = 20 s) plus white noise; ground speed and course over ground
+  with noise (the course holds its last value when stopped); fix 3D, 9–14 satellites;
+- seatbelts: latched exactly while a seat is occupied;
+- pedals, gear and the ABS/TCS flags as commanded.
+"""
+from __future__ import annotations
+
+import math
+import zlib
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..decode import checksum as _checksum
+from .encode import BulkEncoder
+from .params import G
+from .vehicle import SRC
+
+EARTH_RADIUS_M = 6_378_137.0
+
+
+@dataclass
+class MessageFrames:
+    """All frames of one message: timestamps (sim time, s), physical values, encoded payloads."""
+
+    name: str
+    frame_id: int
+    is_extended: bool
+    t: np.ndarray                  # frame timestamps (s, simulation time)
+    sample_rows: np.ndarray        # kernel rows (1 ms) the values were sampled at
+    values: dict                   # signal -> physical value written (DBC unit, before quantization)
+    data: np.ndarray               # (N, length) uint8
+
+
+def _rng(seed: int, what: str) -> np.random.Generator:
+    return np.random.default_rng([seed, zlib.crc32(what.encode())])
+
+
+def _cycle_ms(db, msg) -> int:
+    try:
+        return int(msg.cycle_time or 0)
+    except AttributeError:  # pragma: no cover
+        return 0
+
+
+def _checksum_name(db, msg) -> str:
+    try:
+        a = msg.dbc.attributes.get("CanestChecksum")
+        return a.value if a is not None else ""
+    except AttributeError:  # pragma: no cover
+        return ""
+
+
+class SensorModels:
+    """SI sensor values for a role, sampled at kernel rows."""
+
+    def __init__(self, run, seed: int):
+        self.run = run
+        self.seed = seed
+        self.src = run.out.src
+        self.dt = run.out.dt
+        self.p = run.params
+        self.cfg = run.config
+        self._steer_rate = None
+        self._gps = None
+
+    def col(self, name, rows):
+        return self.src[rows, SRC[name]].astype(np.float64)
+
+    def noise(self, what, n, std):
+        return _rng(self.seed, what).normal(0.0, std, n) if std > 0 else np.zeros(n)
+
+    def _imu_specific_force(self, rows):
+        S = self.p.sensors
+        ax, ay = self.col("a_x", rows), self.col("a_y", rows)
+        r, rdot = self.col("yaw_rate", rows), self.col("yaw_acc", rows)
+        theta = self.col("grade", rows)
+        dx = self.col("cog_x", rows) - S.imu_x_m        # IMU ahead of the CoG (forward positive)
+        dy = S.imu_y_m - self.col("cog_y", rows)
+        fx = ax - rdot * dy - r * r * dx + G * np.sin(theta)
+        fy = ay + rdot * dx - r * r * dy
+        fz = G * np.cos(theta)
+        ph = S.imu_mount_pitch_rad
+        return (fx * math.cos(ph) - fz * math.sin(ph), fy, fx * math.sin(ph) + fz * math.cos(ph))
+
+    def _gps_track(self):
+        if self._gps is None:
+            S = self.p.sensors
+            n = self.src.shape[0]
+            # slowly wandering position error: first order, τ = 20 s, sampled at 1 Hz is enough
+            # for the message rate; computed on the 1 ms grid cheaply via a 1 Hz walk + hold
+            secs = int(n * self.dt) + 2
+            a = math.exp(-1.0 / 20.0)
+            rng = _rng(self.seed, "gps_walk")
+            walk = np.zeros((secs, 2))
+            e = rng.normal(0.0, S.gps_pos_noise_m, 2)
+            for i in range(secs):
+                e = a * e + math.sqrt(1 - a * a) * S.gps_pos_noise_m * rng.standard_normal(2)
+                walk[i] = e
+            self._gps = walk
+        return self._gps
+
+    def role(self, role: str, rows: np.ndarray) -> np.ndarray:
+        S, n = self.p.sensors, len(rows)
+        if role.startswith("wheel_speed_"):
+            w = role[-2:]
+            om = np.abs(self.col("omega_" + w, rows))
+            v = om + self.noise(role, n, S.wheel_speed_noise_mps / self.p.wheel_radius_m)
+            v[om * self.p.wheel_radius_m < 0.3] = 0.0
+            return np.maximum(v, 0.0)
+        if role in ("accel_x", "accel_y", "accel_z"):
+            k = "xyz".index(role[-1])
+            f = self._imu_specific_force(rows)[k]
+            return f + S.accel_bias[k] + self.noise(role, n, S.accel_noise)
+        if role in ("roll_rate", "pitch_rate", "yaw_rate"):
+            k = ("roll_rate", "pitch_rate", "yaw_rate").index(role)
+            true = np.zeros(n) if k == 0 else self.col(role, rows)
+            return true + S.gyro_bias_rad_s[k] + self.noise(role, n, S.gyro_noise_rad_s)
+        if role == "steering_wheel_angle":
+            return self.col("delta", rows) * self.p.steering_ratio + self.noise(role, n, S.steering_noise_rad)
+        if role == "steering_wheel_rate":
+            if self._steer_rate is None:
+                self._steer_rate = np.gradient(self.src[:, SRC["delta"]].astype(np.float64), self.dt)
+            return self._steer_rate[rows] * self.p.steering_ratio + self.noise(role, n, 0.01)
+        if role in ("em_torque_front", "em_torque_rear"):
+            ax = role.rsplit("_", 1)[1]
+            m = self.p.front if ax == "front" else self.p.rear
+            true = self.col("motor_torque_" + ax, rows)
+            return (1 + m.torque_gain_error) * true + m.torque_offset_nm + self.noise(role, n, m.torque_noise_nm)
+        if role in ("em_speed_front", "em_speed_rear"):
+            return self.col("motor_speed_" + role.rsplit("_", 1)[1], rows) + self.noise(role, n, 0.05)
+        if role.startswith("brake_pressure_"):
+            w = role[-2:]
+            k = ("fl", "fr", "rl", "rr").index(w)
+            pr = self.col(role, rows) + S.pressure_offset_pa[k] + self.noise(role, n, S.pressure_noise_pa)
+            pr[pr < 0.1e5] = 0.0
+            return pr
+        if role.startswith("seatbelt_"):
+            seat = role[len("seatbelt_"):]
+            t = rows * self.dt
+            out = np.zeros(n)
+            for t_change, load, _inr in self.run.out.load_changes:
+                out[t >= t_change] = 1.0 if load.occupied(seat) else 0.0
+            return out
+        if role in ("gps_latitude", "gps_longitude", "gps_speed", "gps_heading"):
+            lag = int(round(S.gps_latency_s / self.dt))
+            r2 = np.maximum(rows - lag, 0)
+            if role in ("gps_latitude", "gps_longitude"):
+                walk = self._gps_track()[np.minimum((r2 * self.dt).astype(int), len(self._gps) - 1)]
+                xe = self.col("x_east", r2) + walk[:, 0] + self.noise(role + "_e", n, 0.3)
+                yn = self.col("y_north", r2) + walk[:, 1] + self.noise(role + "_n", n, 0.3)
+                lat0, lon0 = S.gps_origin_deg
+                if role == "gps_latitude":
+                    return lat0 + np.degrees(yn / EARTH_RADIUS_M)
+                return lon0 + np.degrees(xe / (EARTH_RADIUS_M * math.cos(math.radians(lat0))))
+            vx, vy = self.col("v_x", r2), self.col("v_y", r2)
+            if role == "gps_speed":
+                return np.maximum(np.hypot(vx, vy) + self.noise(role, n, S.gps_speed_noise_mps), 0.0)
+            course = self.col("heading", r2) + np.arctan2(vy, np.maximum(vx, 1e-6))
+            hdg = (math.pi / 2 - course + self.noise(role, n, S.gps_heading_noise_rad)) % (2 * math.pi)
+            moving = np.hypot(vx, vy) > 0.5
+            if moving.any():   # hold the last course while stopped
+                idx = np.where(moving, np.arange(n), 0)
+                np.maximum.accumulate(idx, out=idx)
+                first = int(np.argmax(moving))
+                idx[:first] = first
+                hdg = hdg[idx]
+            return hdg
+        if role == "gear":
+            return self.col("gear", rows)
+        if role == "accel_pedal":
+            return self.col("accel_pedal", rows)
+        if role in ("brake_pedal", "abs_active", "esc_active", "tcs_active"):
+            return self.col(role, rows)
+        raise KeyError(role)
+
+
+def _si_to_dbc(binding, si: np.ndarray, wheel_radius: float) -> np.ndarray:
+    v = (si - binding.offset) / binding.scale
+    if binding.per_radius:
+        v = v * wheel_radius
+    return v / binding.factor
+
+
+def build_frames(run, seed: int) -> list[MessageFrames]:
+    """Every frame of the recording, per message (see the module docstring)."""
+    cfg = run.config
+    p = run.params
+    S = p.sensors
+    n = run.out.src.shape[0]
+    dt = run.out.dt
+    models = SensorModels(run, seed)
+    by_signal = {(b.message, b.signal): b for b in cfg.roles.values()}
+    radius = cfg.vehicle.wheel_radius_m
+    out = []
+    for db in cfg.databases:
+        for msg in db.messages:
+            cyc = _cycle_ms(db, msg)
+            if cyc <= 0 or msg.name == "ICE":
+                continue
+            rng = _rng(seed, "timing_" + msg.name)
+            step = max(1, int(round(cyc * 1e-3 / dt)))
+            phase = int(rng.integers(0, step))
+            rows = np.arange(phase, n, step)
+            if len(rows) == 0:
+                continue
+            jitter = np.abs(rng.normal(0.0, S.jitter_s, len(rows)))
+            t = rows * dt + S.tx_latency_s + jitter
+            values = {}
+            enc = BulkEncoder(msg)
+            for sig in msg.signals:
+                b = by_signal.get((msg.name, sig.name))
+                if b is not None:
+                    values[sig.name] = _si_to_dbc(b, models.role(b.role, rows), radius)
+                elif sig.name == "COUNTER":
+                    start = int(rng.integers(0, 2 ** sig.length))
+                    values[sig.name] = (start + np.arange(len(rows))) % (2 ** sig.length)
+                elif sig.name == "CHECKSUM":
+                    continue
+                elif sig.name == "DRIVE_MODE":
+                    values[sig.name] = models.col("drive_mode", rows)
+                elif sig.name == "GPS_FIX":
+                    values[sig.name] = np.full(len(rows), 3.0)
+                elif sig.name == "GPS_NUM_SATS":
+                    sats = 11 + np.cumsum(rng.choice([-1, 0, 0, 0, 0, 1], len(rows)))
+                    values[sig.name] = np.clip(sats, 9, 14).astype(float)
+            data = enc.encode(values, n=len(rows))
+            algo = _checksum_name(db, msg)
+            if algo and "CHECKSUM" in enc.signals:
+                byte = enc.byte_of("CHECKSUM")
+                data[:, byte] = _checksum.get(algo).compute_batch(msg.frame_id, data, byte)
+            out.append(MessageFrames(msg.name, msg.frame_id, bool(msg.is_extended_frame), t, rows,
+                                     values, data))
+    return out
