@@ -172,3 +172,22 @@ def test_standstill_on_a_grade_and_start_from_rest(params):
     assert v[-1] > 2.0
     # wheels at rest while held
     assert np.abs(col(out, "omega_fl")[hold]).max() < 1e-9
+
+
+def test_tyre_kernel_path_equals_the_reference_equations(params):
+    from canest.sim.tyre import forces, scalar_forces
+
+    P = params.tyre
+    rng = np.random.default_rng(0)
+    k, a = rng.uniform(-1, 1, 300), rng.uniform(-0.4, 0.4, 300)
+    fz, mu = rng.uniform(500, 9000, 300), rng.uniform(0.1, 1.1, 300)
+    fx, fy = forces(P, k, a, fz, mu, 0.8, 0.9)
+    f = scalar_forces(P)
+    got = np.array([f(*args, 0.8, 0.9) for args in zip(k, a, fz, mu)])
+    np.testing.assert_allclose(got[:, 0], fx, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(got[:, 1], fy, rtol=1e-12, atol=1e-9)
+    # the pure-slip curve peaks at D = mu (1 + p_Dx2 dfz) F_z, its slope at 0 is K_x
+    kk = np.linspace(0, 0.5, 20001)
+    fxp, _ = forces(P, kk, 0.0, 4500.0, 0.7)
+    assert fxp.max() == pytest.approx(0.7 * 4500.0, rel=1e-4)
+    assert (fxp[1] - fxp[0]) / (kk[1] - kk[0]) == pytest.approx(P.pkx1 * 4500.0, rel=1e-3)

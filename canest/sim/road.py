@@ -60,6 +60,14 @@ class Road:
         if not starts or starts != sorted(starts):
             raise ValueError("road segments must be given in increasing start_m")
 
+    def segment_bounds(self, s: float) -> tuple[float, float]:
+        """[start, end) of the segment at distance s (the first extends to −∞, the last to +∞)."""
+        starts = [seg.start_m for seg in self.segments]
+        i = max(bisect.bisect_right(starts, s) - 1, 0)
+        lo = starts[i] if i > 0 else -math.inf
+        hi = starts[i + 1] if i + 1 < len(starts) else math.inf
+        return lo, hi
+
     def lookup(self):
         """Fast scalar look-ups for the kernel: (mu_at(s, right) -> (μ, λ_K), grade_at(s) -> (θ, dθ/ds))."""
         starts = [s.start_m for s in self.segments]

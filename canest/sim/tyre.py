@@ -59,6 +59,30 @@ def forces(P: TyreParams, kappa, alpha, fz, mu, kx_scale=1.0, ky_scale=1.0, xp=N
     return gxa * fx0, gyk * fy0
 
 
+def scalar_forces(P: TyreParams):
+    """``forces`` for one wheel on Python floats, with the coefficients bound as locals (the
+    kernel's hot path; tested equal to :func:`forces`)."""
+    fz0, cx, pdx2, ex, pkx1, pkx3 = P.fz0, P.cx, P.pdx2, P.ex, P.pkx1, P.pkx3
+    cy, pdy2, ey, pky1, pky2 = P.cy, P.pdy2, P.ey, P.pky1, P.pky2
+    rbx1, rbx2, cxa, rby1, rby2, cyk = P.rbx1, P.rbx2, P.cxa, P.rby1, P.rby2, P.cyk
+    sin, cos, atan, exp = math.sin, math.cos, math.atan, math.exp
+    kyn = pky1 * fz0
+
+    def f(kappa: float, alpha: float, fz: float, mu: float, kx_scale: float, ky_scale: float):
+        dfz = (fz - fz0) / fz0
+        dx = mu * (1.0 + pdx2 * dfz) * fz
+        bk = fz * pkx1 * exp(pkx3 * dfz) * kx_scale / (cx * dx + 1e-9) * kappa
+        fx0 = dx * sin(cx * atan(bk - ex * (bk - atan(bk))))
+        dy = mu * (1.0 + pdy2 * dfz) * fz
+        ba = kyn * sin(2.0 * atan(fz / (pky2 * fz0))) * ky_scale / (cy * dy + 1e-9) * alpha
+        fy0 = dy * sin(cy * atan(ba - ey * (ba - atan(ba))))
+        gxa = cos(cxa * atan(rbx1 * cos(atan(rbx2 * kappa)) * alpha))
+        gyk = cos(cyk * atan(rby1 * cos(atan(rby2 * alpha)) * kappa))
+        return gxa * fx0, gyk * fy0
+
+    return f
+
+
 def slip_stiffness(P: TyreParams, fz, alpha=0.0, kx_scale=1.0, xp=NUMPY):
     """∂F_x/∂κ at κ = 0: G_xα(α, κ=0) · K_x — the C_Fσx the brush model (eq. 3.36) estimates.
 

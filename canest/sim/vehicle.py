@@ -42,6 +42,7 @@ term); first-order actuators use the exact exponential step. The loop is plain P
 from __future__ import annotations
 
 import math
+from array import array
 from dataclasses import dataclass, field
 from typing import Callable, Optional
 
@@ -49,7 +50,7 @@ import numpy as np
 
 from .params import G, Inertia, LoadCase, VehicleParams, inertia_of
 from .road import Road
-from .tyre import MATH, forces as _mf_forces
+from .tyre import scalar_forces
 
 W = ("fl", "fr", "rl", "rr")
 
@@ -149,11 +150,13 @@ def simulate(p: VehicleParams, road: Road, driver: Driver, duration_s: float, lo
     init = init or InitialState()
     n = int(round(duration_s / dt))
     n_rec = (n + record_every - 1) // record_every
-    src = np.zeros((n, len(SRC_COLUMNS)), dtype=np.float32)
+    src_buf = array("f")       # rows of SRC_COLUMNS, appended (cheaper than numpy row writes)
     tru = np.zeros((n_rec, len(TRUTH_COLUMNS)), dtype=np.float64)
 
     T = p.tyre
     mu_at, grade_at = road.lookup()
+    seg_bounds = road.segment_bounds
+    seg_f = seg_r = (1.0, 0.0)   # empty: look up on the first step
     L, tw = p.wheelbase_m, p.track_width_m
     Jw = p.wheel_inertia_kgm2
     radii = list(p.radii)
@@ -174,8 +177,7 @@ def simulate(p: VehicleParams, road: Road, driver: Driver, duration_s: float, lo
     kb0 = list(B.gain_nm_per_pa)
     heat_c = list(B.heat_capacity_j_per_k)
     wind_e, wind_n = wind_east_north
-    mf_fn = _mf_forces
-    X = MATH
+    mf_fn = scalar_forces(T)
     sin, cos, atan, tanh, exp = math.sin, math.cos, math.atan, math.tanh, math.exp
 
     def set_load(lc: LoadCase):
@@ -210,7 +212,8 @@ def simulate(p: VehicleParams, road: Road, driver: Driver, duration_s: float, lo
     ks_w = [1.0] * 4
     slip_k = [0.0] * 4
     slip_a = [0.0] * 4
-    kb = [0.0] * 4
+    kb = [kb0[i] * (1.0 + B.fade_per_kelvin * (B.initial_temp_c - B.reference_temp_c)) for i in range(4)]
+    dt_ctl = dt * control_every
     pitch_rate = 0.0
     rec_i = 0
     prog_every = max(1, n // 200)
@@ -221,8 +224,10 @@ def simulate(p: VehicleParams, road: Road, driver: Driver, duration_s: float, lo
         # ---------------- road under each wheel ----------------
         theta, dtheta_ds = grade_at(dist)
         sf, sr = dist + lf, dist - lr
-        for i in range(4):
-            mu_w[i], ks_w[i] = mu_at(sf if i < 2 else sr, i % 2 == 1)
+        if not (seg_f[0] <= sf < seg_f[1] and seg_r[0] <= sr < seg_r[1]):
+            seg_f, seg_r = seg_bounds(sf), seg_bounds(sr)
+            for i in range(4):
+                mu_w[i], ks_w[i] = mu_at(sf if i < 2 else sr, i % 2 == 1)
         # ---------------- controllers ----------------
         if k % control_every == 0:
             obs.t, obs.v_x, obs.v_y, obs.yaw_rate, obs.a_x = t, vx, vy, r, ax_prev
@@ -256,7 +261,6 @@ def simulate(p: VehicleParams, road: Road, driver: Driver, duration_s: float, lo
         delta += (d_cmd - delta) * a_d
         for i in range(4):
             pr[i] += (p_cmd[i] - pr[i]) * a_p
-            kb[i] = kb0[i] * (1.0 + B.fade_per_kelvin * (temp[i] - B.reference_temp_c))
             tbc[i] += (kb[i] * pr[i] - tbc[i]) * a_b
         tdr[0] = tdr[1] = 0.5 * Gf * Tmf
         tdr[2] = tdr[3] = 0.5 * Gr * Tmr
@@ -291,7 +295,7 @@ def simulate(p: VehicleParams, road: Road, driver: Driver, duration_s: float, lo
                 vcx, vcy = vwx, vwy
             ri = radii[i]
             fzi = fz[i]
-            fxi, fyi = mf_fn(T, kap[i], alp[i], fzi, mu_w[i], ks_w[i], ks_w[i] * kys[i], X)
+            fxi, fyi = mf_fn(kap[i], alp[i], fzi, mu_w[i], ks_w[i], ks_w[i] * kys[i])
             if w_lo > 0.0:
                 lim = mu_w[i] * fzi * 1.1
                 fxi = min(lim, max(-lim, fxi + w_lo * c_lo_x * (om[i] * ri - vcx)))
@@ -326,8 +330,10 @@ def simulate(p: VehicleParams, road: Road, driver: Driver, duration_s: float, lo
                 alp[i] = 2.0
             elif alp[i] < -2.0:
                 alp[i] = -2.0
-            # disc temperature (fade of the brake gain)
-            temp[i] += dt * (abs(tb_act[i] * om[i]) - B.cooling_w_per_k * (temp[i] - B.ambient_temp_c)) / heat_c[i]
+            if k % control_every == 0:
+                # disc temperature (minutes) and the brake gain's fade, every control period
+                temp[i] += dt_ctl * (abs(tb_act[i] * om[i]) - B.cooling_w_per_k * (temp[i] - B.ambient_temp_c)) / heat_c[i]
+                kb[i] = kb0[i] * (1.0 + B.fade_per_kelvin * (temp[i] - B.reference_temp_c))
             om[i] = om_new
             # body-frame components
             if i < 2:
@@ -349,10 +355,10 @@ def simulate(p: VehicleParams, road: Road, driver: Driver, duration_s: float, lo
         FXg, FYg = FX, FY
         # ---------------- record (state at t, forces of this step) ----------------
         pitch_rate = -dtheta_ds * vx          # ISO 8855: positive nose-down
-        src[k] = (o0, o1, o2, o3, vx, vy, r, rdot, ax, ay, theta, pitch_rate, xe, yn, psi, delta,
+        src_buf.extend((o0, o1, o2, o3, vx, vy, r, rdot, ax, ay, theta, pitch_rate, xe, yn, psi, delta,
                   Tmf, Tmr, Gf * 0.5 * (o0 + o1), Gr * 0.5 * (o2 + o3), pr[0], pr[1], pr[2], pr[3],
                   cmd.accel_pedal, cmd.brake_pedal, cmd.abs_active, cmd.esc_active, cmd.tcs_active,
-                  cmd.gear, cmd.drive_mode, lf, ycg)
+                  cmd.gear, cmd.drive_mode, lf, ycg))
         if k % record_every == 0:
             cs = [cos(T.cxa * atan(T.rbx1 * slip_a[i])) * fz[i] * T.pkx1
                   * exp(T.pkx3 * (fz[i] - T.fz0) / T.fz0) * ks_w[i] for i in range(4)]
@@ -378,4 +384,5 @@ def simulate(p: VehicleParams, road: Road, driver: Driver, duration_s: float, lo
         ax_prev = ax
         if progress is not None and k % prog_every == 0:
             progress(k / n)
+    src = np.frombuffer(src_buf, dtype=np.float32).reshape(n, len(SRC_COLUMNS))
     return KernelOutput(dt=dt, src=src, truth=tru, load_changes=load_changes)
