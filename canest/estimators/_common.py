@@ -1,0 +1,115 @@
+"""Small helpers shared by the estimators: safe estimates, options, filters, vehicle constants."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Mapping, Optional
+
+from ..units import G0
+from .base import Estimate
+
+WHEELS = ("fl", "fr", "rl", "rr")
+RHO_AIR = 1.2  # kg/m³, air density used in eq. 3.32 (configurable per estimator)
+
+
+def finite(*xs: float) -> bool:
+    return all(x is not None and math.isfinite(x) for x in xs)
+
+
+def estimate(name: str, value: float, std: float, valid: bool, t_updated: float,
+             source: str) -> Estimate:
+    """An :class:`Estimate` that is never valid with a non-finite value (or std)."""
+    ok = bool(valid) and finite(value) and (std is None or not math.isfinite(std) or std >= 0)
+    if ok and std is not None and not math.isfinite(std) and not math.isnan(std):
+        ok = False  # infinite std: nothing is known
+    return Estimate(name, float(value) if value is not None else math.nan,
+                    float(std) if std is not None else math.nan, ok, float(t_updated), source)
+
+
+def options(loaded_config: Any, section: str, defaults: Mapping[str, Any]) -> dict[str, Any]:
+    """``[estimators.<section>]`` of the config merged over ``defaults``; unknown keys fail."""
+    out = dict(defaults)
+    if loaded_config is None:
+        return out
+    model = getattr(loaded_config, "model", loaded_config)
+    user = (getattr(model, "estimators", None) or {}).get(section, {}) or {}
+    unknown = set(user) - set(defaults)
+    if unknown:
+        from ..config import ConfigError
+        src = getattr(loaded_config, "path", None) or "<config>"
+        raise ConfigError(f"{src}: estimators.{section}: unknown key(s) {', '.join(sorted(unknown))} "
+                          f"(expected: {', '.join(sorted(defaults))})")
+    for k, v in user.items():
+        d = defaults[k]
+        if isinstance(d, float) and isinstance(v, int) and not isinstance(v, bool):
+            v = float(v)
+        out[k] = v
+    return out
+
+
+@dataclass(frozen=True)
+class VehicleConstants:
+    """The [vehicle] numbers the estimators use, SI."""
+
+    id: str
+    L: float          # wheelbase, m
+    S: float          # track width, m
+    R: float          # wheel radius, m
+    h: float          # CoG height, m
+    m: float          # nominal mass, kg
+    l_f: float        # nominal CoG to front axle, m
+    I_z: float        # nominal yaw inertia, kg·m²
+    A_f: float        # frontal area, m²
+    i_f: float        # gear ratio front (motor shaft -> wheel)
+    i_r: float        # gear ratio rear
+    i_s: float        # steering ratio
+    I_w: float        # wheel rotational inertia, kg·m²
+    g: float = G0
+
+    @classmethod
+    def from_config(cls, loaded_config: Any) -> "VehicleConstants":
+        v = loaded_config.vehicle if hasattr(loaded_config, "vehicle") else loaded_config
+        return cls(id=v.id, L=v.wheelbase_m, S=v.track_width_m, R=v.wheel_radius_m,
+                   h=v.cog_height_m, m=v.mass_kg, l_f=v.cog_to_front_axle_m,
+                   I_z=v.yaw_inertia_kgm2, A_f=v.frontal_area_m2, i_f=v.gear_ratio_front,
+                   i_r=v.gear_ratio_rear, i_s=v.steering_ratio, I_w=v.wheel_inertia_kgm2)
+
+
+class LowPassDerivative:
+    """Causal derivative of a sampled signal, low-passed with time constant ``tau`` (s).
+
+    ``ẏ ≈ LPF((y_k - y_{k-1}) / dt)``; resets itself across gaps and non-finite samples.
+    """
+
+    __slots__ = ("tau", "_y", "_t", "value")
+
+    def __init__(self, tau: float = 0.04):
+        self.tau = tau
+        self._y: Optional[float] = None
+        self._t: Optional[float] = None
+        self.value = math.nan
+
+    def update(self, t: float, y: float) -> float:
+        if not finite(y):
+            self._y = None
+            self.value = math.nan
+            return self.value
+        if self._y is None or self._t is None or not 0.0 < t - self._t <= 0.25:
+            self._y, self._t = y, t
+            self.value = math.nan  # first sample after a gap: no derivative yet
+            return self.value
+        dt = t - self._t
+        d = (y - self._y) / dt
+        a = dt / (self.tau + dt)
+        self.value = d if not finite(self.value) else self.value + a * (d - self.value)
+        self._y, self._t = y, t
+        return self.value
+
+
+def upstream_value(upstream: Mapping[str, Estimate], name: str, default: float,
+                   default_std: float) -> tuple[float, float, bool]:
+    """(value, std, from_upstream) of an upstream estimate, or the default when it is not valid."""
+    e = upstream.get(name)
+    if e is not None and e.valid and finite(e.value):
+        return e.value, (e.std if finite(e.std) else default_std), True
+    return default, default_std, False

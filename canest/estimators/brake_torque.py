@@ -1,0 +1,191 @@
+"""Friction brake torque: the pressure-to-torque gain by RLS with a forgetting factor.
+
+Albinsson (2015) sec. 3.4.2, eq. 3.26–3.31. The thesis estimates the total brake torque ``T_B``
+from the longitudinal equation of motion and the wheel dynamics (eq. 3.26–3.28) with a known
+front/rear distribution ``B_ratioF`` and a fast forgetting factor (α = 0.5, eq. 3.29). With brake
+pressures on the bus, canest estimates the slowly varying gains instead, ``T_B,i = G_i p_i``, so
+the distribution follows from the pressures and the torque is known at every tick::
+
+    y(k) = Σ_i (T_EM,i - I_w ω̇_i) / R - m (a_m - b) - f_r m g - ½ ρ C_dA v_x²    (eq. 3.26)
+    h(k) = [(p_fl + p_fr) / R, (p_rl + p_rr) / R]                                 (eq. 3.28)
+    θ(k) = [G_F, G_R]   (N·m/Pa; one gain per axle: the thesis's equal pad friction
+                           left and right)                                         (eq. 3.27)
+
+By default (``model = "ratio"``) the front/rear gain ratio is taken as known, as eq. 3.28 takes
+``B_ratioF`` as known: ``θ = [c]``, ``G = c · [G_F0, G_R0]``, ``h = (G_F0 (p_fl + p_fr) +
+G_R0 (p_rl + p_rr)) / R``. With ``model = "axle"`` both gains are estimated.
+
+``y`` is the total brake force (N) the vehicle's deceleration asks for beyond what the motors,
+rolling resistance and drag explain; ``m``, ``f_r``, ``C_dA`` come from
+:mod:`canest.estimators.inertial` (the nominal mass with its prior std until that is valid), ``b``
+is the accelerometer offset. The forgetting factor (``forgetting`` per 0.05 s block of braking,
+default 0.995, a memory of about 10 s of braking) lets the gain follow pad temperature. When the
+front/rear pressure ratio never changes only the sum is identifiable; the split then stays near
+the prior and its std says so.
+
+Updates only while braking (pressure above ``p_min``), above ``v_min``, straight ahead, without
+ABS/ESC and without a locked wheel (a locked wheel transmits less than ``G p``), as the thesis
+turns the estimator off when the ABS is active.
+
+Outputs: ``brake_gain_fl``.. (N·m/Pa), ``brake_torque_fl_nm``.. (N·m, ``G_i p_i``, eq. 3.30–3.31
+use it for the axle forces in :mod:`canest.estimators.tyre_forces`).
+"""
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping
+
+import numpy as np
+
+from .base import Estimate, Estimator, TickInputs
+from ._common import WHEELS, RHO_AIR, VehicleConstants, estimate, finite, options, upstream_value
+from .rls import RecursiveLeastSquares
+
+DEFAULTS = {
+    "gain_front_prior": 2.5e-4,      # N·m/Pa (25 N·m/bar)
+    "gain_rear_prior": 1.5e-4,
+    "gain_prior_rel_std": 0.6,
+    "model": "ratio",                # "ratio": known front/rear gain ratio (eq. 3.28's B_ratioF),
+                                     # one scale on both gains; "axle": a gain per axle
+    "forgetting": 0.995,
+    "block_s": 0.05,
+    "p_min_pa": 2.0e5,
+    "v_min_mps": 2.0,
+    "max_steer_rad": 0.05,
+    "max_lock_slip": 0.25,
+    "rho_air": RHO_AIR,
+    "residual_std_n": 150.0,
+    "std_inflation": 1.5,
+    "valid_rel_std": 0.2,
+    "gain_rel_std_floor": 0.03,      # mass/torque-scale errors enter y in proportion
+}
+
+
+class BrakeTorqueEstimator(Estimator):
+    name = "brake_torque"
+    inputs = ("accel_x",)
+    optional_inputs = tuple(f"brake_pressure_{w}" for w in WHEELS) + (
+        "brake_pressure", "em_torque_front", "em_torque_rear", "steering_wheel_angle",
+        "abs_active", "esc_active")
+
+    def __init__(self, loaded_config: Any = None, vehicle: VehicleConstants | None = None,
+                 **overrides: Any):
+        self.vc = vehicle or VehicleConstants.from_config(loaded_config)
+        self.opt = options(loaded_config, "brake_torque", DEFAULTS)
+        self.opt.update(overrides)
+        o = self.opt
+        if o["model"] not in ("ratio", "axle"):
+            from ..config import ConfigError
+            raise ConfigError(f"estimators.brake_torque.model: expected 'ratio' or 'axle', got {o['model']!r}")
+        self._g0 = np.array([o["gain_front_prior"], o["gain_rear_prior"]])
+        th0 = np.ones(1) if o["model"] == "ratio" else self._g0.copy()
+        self._prior = (th0, (o["gain_prior_rel_std"] * th0) ** 2)
+        self.rls = RecursiveLeastSquares(th0, self._prior[1], lam=o["forgetting"],
+                                         r=o["residual_std_n"] ** 2, learn_r=True,
+                                         r_floor=(0.5 * o["residual_std_n"]) ** 2,
+                                         r_time_constant=100.0, outlier_sigma=6.0,
+                                         P_max=self._prior[1] * 4.0, r_inflation=o["std_inflation"] ** 2)
+        self._block: list[tuple[float, np.ndarray]] = []
+        self._block_t0 = math.nan
+        self._block_ok = True
+        self._last: list[Estimate] = []
+
+    def pressures(self, u: TickInputs) -> list[float]:
+        common = u.get("brake_pressure")
+        out = []
+        for w in WHEELS:
+            p = u.get(f"brake_pressure_{w}") if u.has(f"brake_pressure_{w}") else common
+            out.append(max(0.0, p) if finite(p) else math.nan)
+        return out
+
+    def _sample(self, u: TickInputs, upstream: Mapping[str, Estimate], press: list[float]):
+        vc, o = self.vc, self.opt
+        if not all(finite(p) for p in press) or sum(press) < o["p_min_pa"]:
+            return None
+        ve = upstream.get("vx_mps")
+        if ve is None or not ve.valid or ve.value < o["v_min_mps"]:
+            return None
+        if u.get("abs_active", 0.0) > 0.5 or u.get("esc_active", 0.0) > 0.5:
+            return None
+        if abs(u.get("steering_wheel_angle", 0.0) / vc.i_s) > o["max_steer_rad"]:
+            return None
+        for w in WHEELS:
+            s = upstream.get(f"slip_{w}")
+            if s is None or not s.valid or s.value < -o["max_lock_slip"]:
+                return None
+        a_m = u.get("accel_x")
+        tf, tr = u.get("em_torque_front", 0.0), u.get("em_torque_rear", 0.0)
+        wdot = [upstream.get(f"wheel_accel_{w}_radps2") for w in WHEELS]
+        if not finite(a_m, tf, tr) or any(e is None or not e.valid for e in wdot):
+            return None
+        m, _, _ = upstream_value(upstream, "mass_kg", vc.m, 0.1 * vc.m)
+        fr, _, _ = upstream_value(upstream, "rolling_resistance_coeff", 0.012, 0.005)
+        cda, _, _ = upstream_value(upstream, "drag_area_m2", 0.3 * vc.A_f, 0.2)
+        b = upstream.get("accel_offset_x_mps2")
+        b = b.value if b is not None and b.valid else 0.0
+        v = ve.value
+        y = ((tf * vc.i_f + tr * vc.i_r - vc.I_w * sum(e.value for e in wdot)) / vc.R
+             - m * (a_m - b) - fr * m * vc.g - 0.5 * o["rho_air"] * cda * v * v)
+        h = np.array([(press[0] + press[1]) / vc.R, (press[2] + press[3]) / vc.R])
+        if o["model"] == "ratio":
+            h = np.array([float(h @ self._g0)])
+        return y, h
+
+    def step(self, t: float, u: TickInputs, upstream: Mapping[str, Estimate]) -> list[Estimate]:
+        press = self.pressures(u)
+        smp = self._sample(u, upstream, press)
+        if not finite(self._block_t0):
+            self._block_t0, self._block, self._block_ok = t, [], True
+        if smp is not None and finite(smp[0]):
+            self._block.append(smp)
+        else:
+            self._block_ok = False
+        if t - self._block_t0 >= self.opt["block_s"] - 1e-9:
+            if self._block_ok and len(self._block) >= 2:
+                yb = float(np.mean([b[0] for b in self._block]))
+                hb = np.mean([b[1] for b in self._block], axis=0)
+                self.rls.update(hb, yb)
+            self._block_t0, self._block, self._block_ok = t, [], True
+        return self._outputs(t, press)
+
+    def gains(self) -> tuple[np.ndarray, np.ndarray]:
+        fl = self.opt["gain_rel_std_floor"]
+        if self.opt["model"] == "ratio":
+            th = self._g0 * self.rls.theta[0]
+            return th, np.hypot(self._g0 * self.rls.std()[0], fl * th)
+        th = self.rls.theta.copy()
+        return th, np.hypot(self.rls.std(), fl * th)
+
+    def _outputs(self, t: float, press: list[float]) -> list[Estimate]:
+        th, sd = self.gains()
+        src = self.name
+        out = []
+        gain_ok = [bool(0.0 < th[a] and sd[a] < self.opt["valid_rel_std"] * th[a]) for a in (0, 1)]
+        for i, w in enumerate(WHEELS):
+            a = 0 if i < 2 else 1
+            out.append(estimate(f"brake_gain_{w}", th[a], sd[a], gain_ok[a], t, src))
+        for i, w in enumerate(WHEELS):
+            a = 0 if i < 2 else 1
+            p = press[i]
+            if finite(p) and p < 0.1e5:      # no pressure: no friction torque, known exactly
+                out.append(estimate(f"brake_torque_{w}_nm", 0.0, 0.0, True, t, src))
+            else:
+                out.append(estimate(f"brake_torque_{w}_nm", th[a] * p, sd[a] * p,
+                                    finite(p) and gain_ok[a], t, src))
+        self._last = out
+        return out
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"rls": self.rls.state_dict()}
+
+    def load_state(self, state: Mapping[str, Any]) -> None:
+        rls = state.get("rls") if isinstance(state, Mapping) else None
+        if not isinstance(rls, Mapping):
+            return
+        probe = RecursiveLeastSquares(self._prior[0], self._prior[1])
+        hi = 20.0 if self.opt["model"] == "ratio" else 0.01
+        if probe.load_state(rls) and np.all(probe.theta > 0) and np.all(probe.theta < hi):
+            self.rls.load_state(rls)
+
+    def summary(self) -> dict[str, Any]:
+        return {e.name: e.as_dict() for e in self._last if e.name.startswith("brake_gain")}

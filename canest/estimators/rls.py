@@ -1,0 +1,166 @@
+"""Recursive least squares with a forgetting factor, shared by the parameter estimators.
+
+Albinsson (2015), sec. 3.3.1, eq. 3.10–3.14, with the forgetting factor λ of sec. 3.4.2
+(eq. 3.29 uses α = λ = 0.5 for the brake torque) folded into eq. 3.13–3.14 as in Ljung &
+Söderström, *Theory and Practice of Recursive Identification* (1983), ch. 2::
+
+    s[k] = hᵀ[k] θ                                   (3.10)
+    y[k] = s[k] + w[k],   w ~ N(0, r)                  (3.11)
+    θ̂[k] = θ̂[k-1] + K[k] (y[k] - hᵀ[k] θ̂[k-1])        (3.12)
+    K[k] = P[k-1] h (λ r + hᵀ P[k-1] h)⁻¹               (3.13, with λ)
+    P[k] = (P[k-1] - K hᵀ P[k-1]) / λ                   (3.14, with λ)
+
+With the measurement variance ``r`` in eq. 3.13, ``P`` is the covariance of θ̂ (units of θ²), so
+``sqrt(P[i, i])`` is a standard deviation — the estimators publish it. ``r`` can be given per
+update or learned from the a-priori residuals (``learn_r=True``; an exponentially weighted mean of
+``e² - hᵀPh``, floored), which keeps ``P`` honest when the noise level is not known in advance.
+
+Only updates that pass :meth:`RecursiveLeastSquares.update`'s checks change the state: a
+non-finite ``h`` or ``y``, or an innovation beyond ``outlier_sigma`` standard deviations, is
+rejected and the estimate is left as it was (openpilot paramsd: bad input never poisons θ).
+"""
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping, Optional, Sequence
+
+import numpy as np
+
+
+class RecursiveLeastSquares:
+    """RLS for a linear-in-parameters model ``y = hᵀ θ + w`` (scalar y, vector θ).
+
+    Parameters
+    ----------
+    theta0, P0
+        Prior estimate and its covariance (a vector, or a diagonal given as a vector).
+    lam
+        Forgetting factor λ in (0, 1]; 1 is ordinary RLS, the memory is about 1/(1-λ) updates.
+    r
+        Measurement noise variance (units of y²) used when ``update`` gets none.
+    learn_r
+        Learn ``r`` from the residuals (``r_floor`` bounds it from below).
+    outlier_sigma
+        Reject an update whose innovation exceeds this many standard deviations (None: never).
+    P_max
+        Upper bound on the diagonal of P (guards against covariance wind-up with λ < 1).
+    r_inflation
+        Factor on ``r`` in the gain (eq. 3.13): residuals correlated in time carry less
+        information than white ones; ``r_inflation = k²`` makes P about k² times the white-noise
+        covariance (the learnt ``r`` itself stays the plain residual variance).
+    """
+
+    def __init__(self, theta0: Sequence[float], P0, lam: float = 1.0, r: float = 1.0,
+                 learn_r: bool = False, r_floor: float = 0.0, r_time_constant: float = 200.0,
+                 outlier_sigma: Optional[float] = None, P_max: Optional[Sequence[float]] = None,
+                 r_inflation: float = 1.0):
+        if not 0.0 < lam <= 1.0:
+            raise ValueError(f"forgetting factor lam must be in (0, 1], got {lam}")
+        self.theta = np.array(theta0, dtype=float)
+        n = self.theta.size
+        P0 = np.asarray(P0, dtype=float)
+        self.P = np.diag(P0) if P0.ndim == 1 else P0.copy()
+        if self.P.shape != (n, n):
+            raise ValueError(f"P0 must be {n}x{n} or a length-{n} diagonal, got shape {P0.shape}")
+        self.lam = float(lam)
+        self.r = float(r)
+        self.learn_r = learn_r
+        self.r_floor = float(r_floor)
+        self._r_alpha = 1.0 / max(1.0, r_time_constant)
+        self.outlier_sigma = outlier_sigma
+        self.P_max = None if P_max is None else np.asarray(P_max, dtype=float)
+        self.r_inflation = float(r_inflation)
+        self.n_updates = 0
+        self.n_rejected = 0
+        self.last_residual = math.nan
+
+    @property
+    def n(self) -> int:
+        return self.theta.size
+
+    def std(self) -> np.ndarray:
+        return np.sqrt(np.clip(np.diag(self.P), 0.0, None))
+
+    def predict(self, h: Sequence[float]) -> float:
+        return float(np.dot(np.asarray(h, dtype=float), self.theta))
+
+    def update(self, h: Sequence[float], y: float, r: Optional[float] = None) -> bool:
+        """One RLS step (eq. 3.12–3.14). Returns False (and changes nothing) if rejected."""
+        h = np.asarray(h, dtype=float)
+        if h.shape != self.theta.shape or not np.all(np.isfinite(h)) or not math.isfinite(y):
+            self.n_rejected += 1
+            return False
+        r_meas = self.r if r is None else float(r)
+        rr = r_meas * self.r_inflation
+        if not (math.isfinite(rr) and rr >= 0.0):
+            self.n_rejected += 1
+            return False
+        Ph = self.P @ h
+        hPh = float(h @ Ph)
+        e = float(y - h @ self.theta)
+        s = self.lam * rr + hPh
+        if s <= 0.0 or not math.isfinite(s):
+            self.n_rejected += 1
+            return False
+        if self.outlier_sigma is not None and e * e > (self.outlier_sigma ** 2) * (rr + hPh):
+            self.n_rejected += 1
+            self.last_residual = e
+            return False
+        K = Ph / s
+        theta = self.theta + K * e
+        P = (self.P - np.outer(K, Ph)) / self.lam
+        P = 0.5 * (P + P.T)
+        if not (np.all(np.isfinite(theta)) and np.all(np.isfinite(P))):
+            self.n_rejected += 1
+            return False
+        if self.P_max is not None:
+            d = np.sqrt(np.clip(np.diag(P), 1e-300, None))
+            scale = np.minimum(1.0, np.sqrt(self.P_max) / d)
+            if np.any(scale < 1.0):
+                P = P * np.outer(scale, scale)
+        self.theta, self.P = theta, P
+        self.last_residual = e
+        if self.learn_r:
+            # E[e²] = r + hᵀPh for the a-priori residual: learn r from the excess
+            sample = max(e * e - hPh, 0.0)
+            self.r = max(self.r_floor, (1.0 - self._r_alpha) * self.r + self._r_alpha * sample)
+        self.n_updates += 1
+        return True
+
+    def widen(self, added_cov) -> None:
+        """Add process noise to P (a vector is a diagonal), e.g. when the vehicle may have changed."""
+        Q = np.asarray(added_cov, dtype=float)
+        self.P = self.P + (np.diag(Q) if Q.ndim == 1 else Q)
+
+    def reset(self, theta0: Sequence[float], P0) -> None:
+        self.theta = np.array(theta0, dtype=float)
+        P0 = np.asarray(P0, dtype=float)
+        self.P = np.diag(P0) if P0.ndim == 1 else P0.copy()
+        self.n_updates = 0
+
+    # -- persistence -------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        return {"theta": self.theta.tolist(), "P": self.P.tolist(), "r": self.r,
+                "n_updates": self.n_updates}
+
+    def load_state(self, state: Mapping[str, Any]) -> bool:
+        """Restore θ, P, r; returns False (and keeps the current state) if anything is off."""
+        try:
+            theta = np.asarray(state["theta"], dtype=float)
+            P = np.asarray(state["P"], dtype=float)
+            r = float(state.get("r", self.r))
+        except (KeyError, TypeError, ValueError):
+            return False
+        if theta.shape != self.theta.shape or P.shape != self.P.shape:
+            return False
+        if not (np.all(np.isfinite(theta)) and np.all(np.isfinite(P)) and math.isfinite(r)):
+            return False
+        if np.any(np.diag(P) < 0) or r < 0:
+            return False
+        try:
+            np.linalg.cholesky(P + 1e-12 * np.eye(P.shape[0]) * max(1.0, float(np.max(np.abs(P)))))
+        except np.linalg.LinAlgError:
+            return False
+        self.theta, self.P, self.r = theta, 0.5 * (P + P.T), r
+        self.n_updates = int(state.get("n_updates", 0) or 0)
+        return True

@@ -1,0 +1,262 @@
+"""Longitudinal CoG position l_f and yaw inertia I_z: the seatbelt method and the planar method.
+
+Albinsson (2015) sec. 3.5 and Paper B propose two estimators; both are here so they can be
+compared on the same data.
+
+**Seatbelt method** (:class:`SeatbeltInertiaEstimator`, the one the thesis recommends). The
+unladen vehicle (``m_0, l_f0, I_z0``: the config's ``mass_kg``, ``cog_to_front_axle_m``,
+``yaw_inertia_kgm2`` unless ``[estimators.seatbelt]`` overrides them) carries point masses: an
+occupant at each seat whose belt is buckled (``seatbelt_<seat>`` roles, seat positions ``x_m``
+behind the front axle and ``y_m`` from the config) and, when the estimated mass (from
+:mod:`canest.estimators.inertial`) exceeds the vehicle plus its occupants, first heavier occupants
+(up to ``occupant_extra_max_kg`` each) and then the rest as cargo at ``cargo_x_m`` (default:
+0.3 m behind the rear axle). When the estimate is below ``m_0`` plus the nominal
+occupant masses, the occupants are scaled to fit (the thesis needs the mean occupant mass known;
+the mass estimate corrects it)::
+
+    Δm = m̂ - m_0,   occupants j ∈ buckled seats
+    l_f = (m_0 l_f0 + Σ m_j x_j) / (m_0 + Σ m_j)
+    I_z = I_z0 + m_0 (l_f0 - l_f)² + Σ m_j ((x_j - l_f)² + y_j²)     (parallel-axis theorem)
+
+The std propagates the mass std, an occupant-mass spread (``occupant_std_kg``) and the cargo
+position spread (``cargo_x_std_m``) by finite differences. The thesis found this better than the
+nominal values on average, with the error for a given load case unknown; the std says how unknown.
+
+**Planar method** (:class:`PlanarInertiaEstimator`, Paper B's first approach, found not robust).
+With the longitudinal forces known from the motor torque (Paper A), the planar equations of motion
+(eq. 3.23–3.25, single track) give, per sample, the front axle lateral force from the longitudinal
+balance and the rear one from the lateral balance::
+
+    F_yf = (F_x,f cos δ + F_x,r - ½ ρ C_dA v² - m a_x) / sin δ          (eq. 3.23)
+    F_yr = m a_y - F_yf cos δ - F_x,f sin δ                              (eq. 3.24)
+    L F_yr = l_f m a_y - I_z ψ̈                                           (eq. 3.25, rearranged)
+
+which is linear in θ = [l_f, I_z]: RLS with ``y = L F_yr``, ``h = [m a_y, -ψ̈]``. F_yf is a small
+difference of large forces divided by ``sin δ``: a small steering-angle or acceleration error
+ruins it, which is the thesis's finding (uncertain steering angles, weak coupling between the
+front lateral force and the longitudinal acceleration).
+
+Outputs: ``cog_to_front_axle_m`` (m), ``yaw_inertia_kgm2`` (kg·m²) from the seatbelt method;
+``cog_to_front_axle_m_planar``, ``yaw_inertia_kgm2_planar`` from the planar method.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping
+
+import numpy as np
+
+from ..units import SEATBELT_PREFIX
+from .base import Estimate, Estimator, TickInputs
+from ._common import WHEELS, RHO_AIR, VehicleConstants, estimate, finite, options, upstream_value
+from .rls import RecursiveLeastSquares
+
+SEATBELT_DEFAULTS = {
+    "unladen_mass_kg": 0.0,            # 0: vehicle.mass_kg
+    "unladen_cog_to_front_axle_m": 0.0,
+    "unladen_yaw_inertia_kgm2": 0.0,
+    "cargo_x_m": 0.0,                  # 0: 0.3 m behind the rear axle
+    "occupant_extra_max_kg": 20.0,     # excess mass first makes occupants heavier, up to this
+    "cargo_x_std_m": 0.5,
+    "occupant_std_kg": 15.0,
+    "update_period_s": 0.5,
+    "valid_rel_std_lf": 0.1,
+    "valid_rel_std_iz": 0.2,
+}
+
+
+class SeatbeltInertiaEstimator(Estimator):
+    name = "seatbelt"
+    inputs = ()
+
+    def __init__(self, loaded_config: Any = None, vehicle: VehicleConstants | None = None,
+                 **overrides: Any):
+        self.vc = vehicle or VehicleConstants.from_config(loaded_config)
+        self.opt = options(loaded_config, "seatbelt", SEATBELT_DEFAULTS)
+        self.opt.update(overrides)
+        o = self.opt
+        v = getattr(loaded_config, "vehicle", loaded_config)
+        self.seats = [(s.name, s.x_m, s.y_m, s.occupant_mass_kg) for s in getattr(v, "seats", [])]
+        self.optional_inputs = tuple(SEATBELT_PREFIX + s[0] for s in self.seats)
+        self.m0 = o["unladen_mass_kg"] or self.vc.m
+        self.lf0 = o["unladen_cog_to_front_axle_m"] or self.vc.l_f
+        self.Iz0 = o["unladen_yaw_inertia_kgm2"] or self.vc.I_z
+        self.cargo_x = o["cargo_x_m"] or self.vc.L + 0.3
+        self._t_calc = -math.inf
+        self._key = None
+        self._cached = (self.lf0, 0.0, self.Iz0, 0.0, False)
+        self._last: list[Estimate] = []
+
+    def distribute(self, m_hat: float, buckled: list[bool], cargo_x: float | None = None,
+                   occ_scale: float = 1.0, to_cargo_kg: float = 0.0) -> tuple[float, float]:
+        """(l_f, I_z) for total mass ``m_hat`` with the buckled seats occupied.
+
+        ``to_cargo_kg`` moves that much of the occupants' mass to the cargo position (for the
+        std: the mass estimate cannot tell light occupants plus cargo from heavy occupants).
+        """
+        cx = self.cargo_x if cargo_x is None else cargo_x
+        masses = []   # (m, x, y)
+        occ = [(x, y, mo * occ_scale) for (n, x, y, mo), b in zip(self.seats, buckled) if b]
+        M_O = sum(p[2] for p in occ)
+        dm = m_hat - self.m0
+        if M_O > 0:
+            extra_max = self.opt["occupant_extra_max_kg"] * len(occ)
+            if dm <= M_O:
+                a = max(0.0, dm) / M_O
+                masses = [(mo * a, x, y) for x, y, mo in occ]
+            elif dm <= M_O + extra_max:
+                a = dm / M_O
+                masses = [(mo * a, x, y) for x, y, mo in occ]
+            else:
+                a = (M_O + extra_max) / M_O
+                masses = [(mo * a, x, y) for x, y, mo in occ] + [(dm - M_O - extra_max, cx, 0.0)]
+        elif dm > 0:
+            masses = [(dm, cx, 0.0)]
+        if to_cargo_kg and masses:
+            occ_m = sum(p[0] for p in masses[:len(occ)])
+            mv = min(to_cargo_kg, occ_m)
+            if occ_m > 0 and mv > 0:
+                f = (occ_m - mv) / occ_m
+                masses = [(mj * f, x, y) for mj, x, y in masses[:len(occ)]] + \
+                    masses[len(occ):] + [(mv, cx, 0.0)]
+        M = self.m0 + sum(p[0] for p in masses)
+        lf = (self.m0 * self.lf0 + sum(mj * x for mj, x, _ in masses)) / M
+        Iz = self.Iz0 + self.m0 * (self.lf0 - lf) ** 2 + sum(
+            mj * ((x - lf) ** 2 + y * y) for mj, x, y in masses)
+        return lf, Iz
+
+    def _compute(self, m_hat: float, sm: float, buckled: list[bool]):
+        o = self.opt
+        lf, Iz = self.distribute(m_hat, buckled)
+        var_lf = var_iz = 0.0
+        # mass std
+        lf2, Iz2 = self.distribute(m_hat + sm, buckled)
+        var_lf += (lf2 - lf) ** 2
+        var_iz += (Iz2 - Iz) ** 2
+        # occupant-mass spread (matters when the mass estimate cannot split occupants/cargo)
+        n_occ = sum(buckled)
+        if n_occ:
+            mean_occ = np.mean([s[3] for s, b in zip(self.seats, buckled) if b])
+            sc = 1.0 + o["occupant_std_kg"] / math.sqrt(n_occ) / mean_occ
+            lf3, Iz3 = self.distribute(m_hat, buckled, occ_scale=sc)
+            var_lf += (lf3 - lf) ** 2
+            var_iz += (Iz3 - Iz) ** 2
+            lf5, Iz5 = self.distribute(m_hat, buckled, to_cargo_kg=o["occupant_std_kg"] * math.sqrt(n_occ))
+            var_lf += (lf5 - lf) ** 2
+            var_iz += (Iz5 - Iz) ** 2
+        # cargo position
+        lf4, Iz4 = self.distribute(m_hat, buckled, cargo_x=self.cargo_x + o["cargo_x_std_m"])
+        var_lf += (lf4 - lf) ** 2
+        var_iz += (Iz4 - Iz) ** 2
+        return lf, math.sqrt(var_lf), Iz, math.sqrt(var_iz)
+
+    def step(self, t: float, u: TickInputs, upstream: Mapping[str, Estimate]) -> list[Estimate]:
+        o = self.opt
+        buckled, belts_ok = [], True
+        for name, *_ in self.seats:
+            b = u.get(SEATBELT_PREFIX + name)
+            belts_ok &= finite(b)
+            buckled.append(finite(b) and b > 0.5)
+        n_occ_mass = sum(s[3] for s, bk in zip(self.seats, buckled) if bk)
+        # without a valid mass estimate: the unladen vehicle plus nominal occupants, wide std
+        m_hat, sm, from_est = upstream_value(upstream, "mass_kg", self.m0 + n_occ_mass,
+                                             0.1 * self.m0)
+        key = (tuple(buckled), from_est)
+        if key != self._key or t - self._t_calc >= o["update_period_s"]:
+            lf, slf, Iz, sIz = self._compute(m_hat, sm, buckled)
+            self._cached = (lf, slf, Iz, sIz, belts_ok or bool(self.seats) is False)
+            self._key, self._t_calc = key, t
+        lf, slf, Iz, sIz, ok = self._cached
+        src = self.name
+        out = [estimate("cog_to_front_axle_m", lf, slf,
+                        ok and 0 < lf < self.vc.L and slf < o["valid_rel_std_lf"] * lf, t, src),
+               estimate("yaw_inertia_kgm2", Iz, sIz, ok and Iz > 0 and sIz < o["valid_rel_std_iz"] * Iz,
+                        t, src)]
+        self._last = out
+        return out
+
+    def summary(self) -> dict[str, Any]:
+        return {e.name: e.as_dict() for e in self._last}
+
+
+PLANAR_DEFAULTS = {
+    "min_steer_rad": 0.02,
+    "min_ay_mps2": 1.0,
+    "v_min_mps": 5.0,
+    "block_s": 0.1,
+    "rho_air": RHO_AIR,
+    "std_inflation": 2.0,
+    "residual_std_n": 3000.0,
+    "lf_prior_std_m": 0.5,
+    "iz_prior_rel_std": 0.5,
+}
+
+
+class PlanarInertiaEstimator(Estimator):
+    name = "planar_inertia"
+    inputs = ("accel_x", "accel_y", "yaw_rate", "steering_wheel_angle")
+
+    def __init__(self, loaded_config: Any = None, vehicle: VehicleConstants | None = None,
+                 **overrides: Any):
+        self.vc = vehicle or VehicleConstants.from_config(loaded_config)
+        self.opt = options(loaded_config, "planar_inertia", PLANAR_DEFAULTS)
+        self.opt.update(overrides)
+        o = self.opt
+        th0 = np.array([self.vc.l_f, self.vc.I_z])
+        self.rls = RecursiveLeastSquares(th0, [o["lf_prior_std_m"] ** 2, (o["iz_prior_rel_std"] * self.vc.I_z) ** 2],
+                                         r=o["residual_std_n"] ** 2, learn_r=True,
+                                         r_floor=(0.2 * o["residual_std_n"]) ** 2, outlier_sigma=5.0,
+                                         r_inflation=o["std_inflation"] ** 2)
+        self._block: list[tuple[float, np.ndarray]] = []
+        self._block_t0 = math.nan
+        self._block_ok = True
+        self._last: list[Estimate] = []
+
+    def _sample(self, u: TickInputs, upstream: Mapping[str, Estimate]):
+        vc, o = self.vc, self.opt
+        delta = u.get("steering_wheel_angle") / vc.i_s
+        a_x, a_y = u.get("accel_x"), u.get("accel_y")
+        ve = upstream.get("vx_mps")
+        rd = upstream.get("yaw_accel_radps2")
+        if not finite(delta, a_x, a_y) or ve is None or not ve.valid or rd is None or not rd.valid:
+            return None
+        if abs(delta) < o["min_steer_rad"] or abs(a_y) < o["min_ay_mps2"] or ve.value < o["v_min_mps"]:
+            return None
+        fx = [upstream.get(f"fx_{w}_n") for w in WHEELS]
+        if any(e is None or not e.valid for e in fx):
+            return None
+        m, _, _ = upstream_value(upstream, "mass_kg", vc.m, 0.1 * vc.m)
+        cda, _, _ = upstream_value(upstream, "drag_area_m2", 0.3 * vc.A_f, 0.2)
+        b = upstream.get("accel_offset_x_mps2")
+        b = b.value if b is not None and b.valid else 0.0
+        Fxf = fx[0].value + fx[1].value
+        Fxr = fx[2].value + fx[3].value
+        v = ve.value
+        Fyf = (Fxf * math.cos(delta) + Fxr - 0.5 * o["rho_air"] * cda * v * v - m * (a_x - b)) / math.sin(delta)
+        Fyr = m * a_y - Fyf * math.cos(delta) - Fxf * math.sin(delta)
+        return vc.L * Fyr, np.array([m * a_y, -rd.value])
+
+    def step(self, t: float, u: TickInputs, upstream: Mapping[str, Estimate]) -> list[Estimate]:
+        smp = self._sample(u, upstream)
+        if not finite(self._block_t0):
+            self._block_t0, self._block, self._block_ok = t, [], True
+        if smp is not None and finite(smp[0]):
+            self._block.append(smp)
+        else:
+            self._block_ok = False
+        if t - self._block_t0 >= self.opt["block_s"] - 1e-9:
+            if self._block_ok and len(self._block) >= 3:
+                self.rls.update(np.mean([b[1] for b in self._block], axis=0),
+                                float(np.mean([b[0] for b in self._block])))
+            self._block_t0, self._block, self._block_ok = t, [], True
+        (lf, Iz), (slf, sIz) = self.rls.theta, self.rls.std()
+        src = self.name
+        out = [estimate("cog_to_front_axle_m_planar", lf, slf,
+                        self.rls.n_updates > 20 and 0 < lf < self.vc.L and slf < 0.1 * self.vc.L, t, src),
+               estimate("yaw_inertia_kgm2_planar", Iz, sIz,
+                        self.rls.n_updates > 20 and Iz > 0 and sIz < 0.3 * abs(Iz), t, src)]
+        self._last = out
+        return out
+
+    def summary(self) -> dict[str, Any]:
+        return {e.name: e.as_dict() for e in self._last}

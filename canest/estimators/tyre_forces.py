@@ -1,0 +1,153 @@
+"""Tyre forces: longitudinal F_x per wheel, vertical F_z per wheel, lateral F_y per axle and wheel.
+
+Albinsson (2015) sec. 3.4 and Paper A.
+
+Longitudinal, per wheel i, from its rotational dynamics with the known motor torque (Paper A;
+the wheel terms of eq. 3.26/3.32, and eq. 3.30–3.31 for the friction brake)::
+
+    F_x,i = (T_EM,i - T_B,i - I_w ω̇_i) / R - f_r F_z,i         (N)
+
+``T_EM,i = T_EM,axle · gear ratio / 2`` (an open differential splits the axle torque equally),
+``T_B,i = G_i p_i`` from :mod:`canest.estimators.brake_torque`, ``ω̇_i`` from
+:mod:`canest.estimators.velocity`, ``f_r`` from :mod:`canest.estimators.inertial`. ``F_x`` is the
+net longitudinal force the wheel puts on the car (rolling resistance included, as in eq. 3.30),
+so ``Σ F_x = m a_x + ½ ρ C_dA v²`` (eq. 3.23 for small δ).
+
+Vertical, quasi-static load transfer with the measured specific forces (the accelerometer includes
+the grade and bank, Paper A)::
+
+    F_z,f = (m g l_r - m a_x h) / L,   F_z,r = (m g l_f + m a_x h) / L
+    F_z,fl/fr = F_z,f / 2 ∓ χ_f m a_y h / S,   F_z,rl/rr = F_z,r / 2 ∓ (1 - χ_f) m a_y h / S
+
+with the front roll-stiffness share ``χ_f`` (default: the static front load share).
+
+Lateral, per axle from the single-track equations (eq. 3.2–3.3; the thesis's eq. 3.19–3.20 are
+their steady-state form)::
+
+    F_yf = ((m a_y l_r + I_z ψ̈) / L - F_x,f sin δ) / cos δ
+    F_yr = (m a_y l_f - I_z ψ̈) / L
+
+and to the wheels in proportion to their vertical loads (sec. 3.4.1) — the approach the thesis
+evaluates and finds weak (a load-sensitive cornering stiffness or toe breaks the proportionality);
+the per-wheel values are published for comparison, not as trusted estimates.
+
+``m``, ``l_f``, ``I_z`` come from upstream estimates when valid (inertial, seatbelt), else the
+config's nominal values with a wide std — Paper A's point: the inertial parameters dominate the
+axle-force error (eq. 3.21–3.22). All outputs in N.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping
+
+from .base import Estimate, Estimator, TickInputs
+from ._common import WHEELS, LowPassDerivative, VehicleConstants, estimate, finite, options, upstream_value
+
+DEFAULTS = {
+    "roll_stiffness_front_share": 0.0,   # 0: the static front load share
+    "torque_scale_std": 0.015,
+    "wheel_accel_std_radps2": 1.0,
+    "accel_y_std_mps2": 0.05,
+    "yaw_accel_std_radps2": 0.03,
+    "fz_model_rel_std": 0.05,            # quasi-static load transfer vs. a real suspension
+    "f_r_default": 0.012,
+}
+
+
+class TyreForceEstimator(Estimator):
+    name = "tyre_forces"
+    inputs = ("em_torque_front", "em_torque_rear", "accel_x", "accel_y", "yaw_rate",
+              "steering_wheel_angle")
+    optional_inputs = ()
+
+    def __init__(self, loaded_config: Any = None, vehicle: VehicleConstants | None = None,
+                 **overrides: Any):
+        self.vc = vehicle or VehicleConstants.from_config(loaded_config)
+        self.opt = options(loaded_config, "tyre_forces", DEFAULTS)
+        self.opt.update(overrides)
+        self._yaw_acc = LowPassDerivative(0.05)
+        self._last: list[Estimate] = []
+
+    def step(self, t: float, u: TickInputs, upstream: Mapping[str, Estimate]) -> list[Estimate]:
+        vc, o = self.vc, self.opt
+        src = self.name
+        m, sm, _ = upstream_value(upstream, "mass_kg", vc.m, 0.1 * vc.m)
+        lf, slf, _ = upstream_value(upstream, "cog_to_front_axle_m", vc.l_f, 0.1 * vc.l_f)
+        Iz, sIz, _ = upstream_value(upstream, "yaw_inertia_kgm2", vc.I_z, 0.15 * vc.I_z)
+        fr, sfr, _ = upstream_value(upstream, "rolling_resistance_coeff", o["f_r_default"], 0.005)
+        b = upstream.get("accel_offset_x_mps2")
+        b = b.value if b is not None and b.valid else 0.0
+        L, h, S, R, g = vc.L, vc.h, vc.S, vc.R, vc.g
+        lr = L - lf
+        a_x = u.get("accel_x") - b
+        a_y = u.get("accel_y")
+        delta = u.get("steering_wheel_angle") / vc.i_s
+        r = u.get("yaw_rate")
+        r_dot = self._yaw_acc.update(t, r)
+        chi = o["roll_stiffness_front_share"] or lr / L
+
+        # ---- vertical loads --------------------------------------------------------------
+        fz_ok = finite(a_x, a_y)
+        Fzf = (m * g * lr - m * a_x * h) / L
+        Fzr = m * g - Fzf
+        dyf = chi * m * a_y * h / S
+        dyr = (1.0 - chi) * m * a_y * h / S
+        Fz = [Fzf / 2 - dyf, Fzf / 2 + dyf, Fzr / 2 - dyr, Fzr / 2 + dyr]
+        out = []
+        for i, w in enumerate(WHEELS):
+            static = m * g * ((lr if i < 2 else lf) / L) / 2
+            sfz = math.hypot(o["fz_model_rel_std"] * abs(Fz[i] - static) + 0.01 * static,
+                             static * math.hypot(sm / m, slf / L))
+            out.append(estimate(f"fz_{w}_n", Fz[i], sfz, fz_ok and Fz[i] >= 0.0, t, src))
+
+        # ---- longitudinal per wheel ----------------------------------------------------
+        tq = [u.get("em_torque_front") * vc.i_f / 2] * 2 + [u.get("em_torque_rear") * vc.i_r / 2] * 2
+        Fx = []
+        for i, w in enumerate(WHEELS):
+            wd = upstream.get(f"wheel_accel_{w}_radps2")
+            tb = upstream.get(f"brake_torque_{w}_nm")
+            tb_v, tb_s, tb_ok = (0.0, 0.0, True) if tb is None else (tb.value, tb.std, tb.valid)
+            if tb is None and (u.get(f"brake_pressure_{w}", 0.0) > 0.1e5):
+                tb_ok = False
+            ok = (wd is not None and wd.valid and tb_ok and finite(tq[i]) and fz_ok)
+            wdv = wd.value if wd is not None else math.nan
+            fx = (tq[i] - tb_v - vc.I_w * wdv) / R - fr * Fz[i]
+            s = math.hypot(o["torque_scale_std"] * tq[i] / R,
+                           (tb_s if finite(tb_s) else 0.0) / R,
+                           vc.I_w * o["wheel_accel_std_radps2"] / R,
+                           sfr * Fz[i] if finite(Fz[i]) else 0.0)
+            Fx.append((fx, s, ok))
+            out.append(estimate(f"fx_{w}_n", fx, s, ok, t, src))
+
+        # ---- lateral per axle (single track) and per wheel by load ---------------------
+        Fxf = Fx[0][0] + Fx[1][0]
+        ok_y = finite(a_y, delta, r_dot) and Fx[0][2] and Fx[1][2] and abs(delta) < 0.6
+        cd = math.cos(delta) if finite(delta) else math.nan
+        Fyf = ((m * a_y * lr + Iz * r_dot) / L - Fxf * math.sin(delta)) / cd if ok_y else math.nan
+        Fyr = (m * a_y * lf - Iz * r_dot) / L if ok_y else math.nan
+        if ok_y:
+            ay_s, rd_s = o["accel_y_std_mps2"], o["yaw_accel_std_radps2"]
+            # first-order propagation of m, l_f, I_z, a_y and ψ̈ uncertainties
+            sFyf = math.sqrt((a_y * lr / L * sm) ** 2 + ((-m * a_y + 0.0) / L * slf) ** 2
+                             + (r_dot / L * sIz) ** 2 + (m * lr / L * ay_s) ** 2
+                             + (Iz / L * rd_s) ** 2) / abs(cd)
+            sFyr = math.sqrt((a_y * lf / L * sm) ** 2 + (m * a_y / L * slf) ** 2
+                             + (r_dot / L * sIz) ** 2 + (m * lf / L * ay_s) ** 2
+                             + (Iz / L * rd_s) ** 2)
+        else:
+            sFyf = sFyr = math.nan
+        out.append(estimate("fy_front_n", Fyf, sFyf, ok_y, t, src))
+        out.append(estimate("fy_rear_n", Fyr, sFyr, ok_y, t, src))
+        for i, w in enumerate(WHEELS):
+            axle, pair = (Fyf, (Fz[0], Fz[1])) if i < 2 else (Fyr, (Fz[2], Fz[3]))
+            share = Fz[i] / (pair[0] + pair[1]) if (pair[0] + pair[1]) > 0 else math.nan
+            sd = (sFyf if i < 2 else sFyr)
+            out.append(estimate(f"fy_{w}_n", axle * share, sd * share if finite(share) else math.nan,
+                                ok_y and finite(share) and 0.0 <= share <= 1.0, t, src))
+        out.append(estimate("yaw_accel_radps2", r_dot, o["yaw_accel_std_radps2"], finite(r_dot), t, src))
+        self._last = out
+        return out
+
+    def summary(self) -> dict[str, Any]:
+        return {e.name: e.as_dict() for e in self._last
+                if e.name.startswith(("fx_", "fz_")) or e.name in ("fy_front_n", "fy_rear_n")}

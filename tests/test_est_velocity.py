@@ -1,0 +1,72 @@
+"""v_x and slip against synthetic truth: mixed driving, excitation (all four wheels slip),
+GPS at 1 Hz with dropouts/outage, and the accelerometer offset learnt at standstill."""
+from functools import lru_cache
+
+import numpy as np
+import pytest
+
+from canest.estimators.velocity import VelocityEstimator
+from est_physics import Recorder, Sensors, simulate, vehicle_config
+
+# accelerate, cruise, excite (front drive vs rear brake at constant speed), brake, stop, again
+SCHEDULE = [(4, 0, 0, 0), (10, 2.0, 0, 0), (12, 0, 0.02, 0.02), (None, -1.2, 0, 0), (4, 0, 0, 0),
+            (8, 2.5, 0, 0), (30, 0, 0, 0), (10, -1, 0, 0), (5, 1, 0, 0), (20, 0, 0, 0.03),
+            (None, -2, 0, 0), (5, 0, 0, 0)]
+EXCITATION = [(62.0, 69.0, 0.9), (102.0, 108.0, 0.8)]
+
+
+@lru_cache(maxsize=None)
+def run(outage: bool):
+    sen = Sensors(gps_outages=[(58.0, 75.0)] if outage else [])
+    d = simulate(T=118, seed=2, schedule=SCHEDULE, excitation=EXCITATION, sensors=sen)
+    est = VelocityEstimator(vehicle_config())
+    rec = Recorder([est], len(d["t"])).run(d)
+    return d, rec, est
+
+
+def rms(x):
+    return float(np.sqrt(np.mean(np.square(x))))
+
+
+@pytest.mark.parametrize("outage", [False, True])
+def test_vx_accuracy_inside_and_outside_excitation(outage):
+    d, rec, _ = run(outage)
+    tr = d["truth"]
+    assert np.abs(tr["slip"][tr["exc"]]).max() > 0.05      # the excitation really slips all four
+    err = rec.value["vx_mps"] - tr["vx"]
+    exc = tr["exc"]
+    assert rms(err[~exc]) <= 0.1
+    assert rms(err[exc]) <= 0.3
+    assert rec.valid["vx_mps"][200:].all()
+
+
+def test_vx_std_is_honest():
+    d, rec, _ = run(True)
+    err = rec.value["vx_mps"] - d["truth"]["vx"]
+    z = np.abs(err) / rec.std["vx_mps"]
+    ks = np.arange(100, len(z), 100)        # 1 Hz checkpoints
+    assert np.mean(z[ks] <= 2.0) >= 0.9
+
+
+def test_slip_ratios_outside_and_during_excitation():
+    d, rec, _ = run(False)
+    tr = d["truth"]
+    for i, w in enumerate(("fl", "fr", "rl", "rr")):
+        ok = rec.valid[f"slip_{w}"] & (tr["vx"] > 3.0)
+        e = rec.value[f"slip_{w}"][ok] - tr["slip"][ok, i]
+        assert rms(e) < 0.01, w
+    # during the excitation the front wheels spin and the rear ones are braked
+    k = np.flatnonzero(tr["exc"])[-50]
+    assert rec.value["slip_fl"][k] > 0.03 and rec.value["slip_rl"][k] < -0.03
+
+
+def test_accelerometer_offset_learnt_at_standstill():
+    d, rec, est = run(False)
+    truth = d["truth"]["accel_bias"]           # offset + g sin(mount pitch)
+    b, sb = rec.value["accel_offset_x_mps2"][-1], rec.std["accel_offset_x_mps2"][-1]
+    assert abs(b - truth) < 0.01
+    assert abs(b - truth) < 2 * sb
+    # grade from the accelerometer against the wheel-speed derivative
+    tr = d["truth"]
+    sel = rec.valid["road_grade_rad"] & (tr["vx"] > 5) & ~tr["exc"]
+    assert rms(rec.value["road_grade_rad"][sel] - tr["theta"][sel]) < 0.004
