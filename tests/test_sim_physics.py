@@ -191,3 +191,19 @@ def test_tyre_kernel_path_equals_the_reference_equations(params):
     fxp, _ = forces(P, kk, 0.0, 4500.0, 0.7)
     assert fxp.max() == pytest.approx(0.7 * 4500.0, rel=1e-4)
     assert (fxp[1] - fxp[0]) / (kk[1] - kk[0]) == pytest.approx(P.pkx1 * 4500.0, rel=1e-3)
+
+
+def test_abs_stop_from_100_kmh_stays_within_the_friction_limit():
+    """The library's ABS stop on dry road: the deceleration from the tyres never exceeds the
+    peak friction of the truth tyre (μ = 1, with its load sensitivity), down to standstill."""
+    from canest.sim.run import run_scenario
+
+    r = run_scenario("braking", seed=0)
+    tr = r.out.truth
+    c = lambda n: tr[:, TRUTH[n]]
+    P = r.params.tyre
+    tyre_decel = -(c("a_x") + (c("f_drag") + c("f_roll") + c("f_grade")) / c("mass"))
+    peak = sum(c("mu_" + w) * c("fz_" + w) * (1 + P.pdx2 * (c("fz_" + w) - P.fz0) / P.fz0)
+               for w in ("fl", "fr", "rl", "rr")) / c("mass")
+    assert tyre_decel.max() > 0.8 * G           # it is a hard stop
+    assert np.all(tyre_decel <= peak * 1.0005)

@@ -421,11 +421,11 @@ def _heavy():
 
 def _mixed(name, load, desc):
     return Scenario(
-        name, desc, duration_s=150.0, load=load,
+        name, desc, duration_s=100.0, load=load,
         road=Road(grade_points=((0.0, 0.0), (300.0, 0.0), (500.0, 0.04), (800.0, 0.04),
                                 (1000.0, -0.03), (1300.0, -0.03), (1500.0, 0.0))),
-        drive=[Standstill(2.0), City(duration_s=60.0), Highway(duration_s=55.0, speed_kmh=100.0),
-               Brake(0.0, decel=2.5), Standstill(4.0)])
+        drive=[Standstill(2.0), City(duration_s=42.0), Highway(duration_s=30.0, speed_kmh=100.0),
+               Brake(0.0, decel=2.5), Standstill(3.0)])
 
 
 def _excitation(surface):
@@ -433,7 +433,7 @@ def _excitation(surface):
         f"excitation_{surface}",
         f"Paper C active excitation on {surface}: front torque ramps while the rear axle holds the "
         "speed, once with the rear brakes and once with rear regeneration.",
-        duration_s=50.0, load=_light(), init_speed_kmh=50.0,
+        duration_s=45.0, load=_light(), init_speed_kmh=50.0,
         road=Road((Segment(0.0, surface),)),
         drive=[Cruise(50.0, 3.0), Excitation(50.0, hold="brake",
                                             torque_rate_nms=_EXCITATION_RATE[surface]),
@@ -452,33 +452,33 @@ LIBRARY: dict[str, Callable[[], Scenario]] = {
                                 duration_s=120.0, init_speed_kmh=80.0, drive=[Highway()]),
     "hard_acceleration": lambda: Scenario(
         "hard_acceleration", "Full-pedal launches from rest with traction control, then braking.",
-        duration_s=40.0, drive=[Standstill(2.0), Accelerate(100.0, hard=True), Cruise(100.0, 3.0),
+        duration_s=34.0, drive=[Standstill(2.0), Accelerate(100.0, hard=True), Cruise(100.0, 3.0),
                                 Brake(0.0, 3.0), Standstill(2.0), Accelerate(60.0, hard=True),
                                 Brake(0.0, 3.0), Standstill(2.0)]),
     "braking": lambda: Scenario(
-        "braking", "Moderate stops and an ABS stop from 100 km/h.", duration_s=60.0,
+        "braking", "Moderate stops and an ABS stop from 100 km/h.", duration_s=48.0,
         init_speed_kmh=60.0,
         drive=[Cruise(60.0, 3.0), Brake(0.0, 2.0), Standstill(2.0), Accelerate(80.0, 2.5),
                Brake(20.0, 4.0), Accelerate(100.0, 2.5), Cruise(100.0, 2.0),
                Brake(0.0, hard=True), Standstill(3.0)]),
     "cornering": lambda: Scenario(
         "cornering", "Steady-state circles left and right at rising speed (a_y up to ~5 m/s²).",
-        duration_s=90.0, init_speed_kmh=30.0,
+        duration_s=76.0, init_speed_kmh=30.0,
         drive=[Corner(40.0, 30.0, angle_deg=None, duration_s=12.0, direction="left"),
                Corner(40.0, 40.0, angle_deg=None, duration_s=12.0, direction="left"),
                Corner(40.0, 50.0, angle_deg=None, duration_s=12.0, direction="right"),
                Corner(60.0, 60.0, angle_deg=None, duration_s=12.0, direction="right"),
                Brake(0.0, 2.5), Standstill(2.0)]),
     "lane_change": lambda: Scenario(
-        "lane_change", "Lane changes at 60, 90 and 120 km/h.", duration_s=50.0, init_speed_kmh=60.0,
+        "lane_change", "Lane changes at 60, 90 and 120 km/h.", duration_s=45.0, init_speed_kmh=60.0,
         drive=[Cruise(60.0, 2.0), LaneChange(3.5, 3.0, "left"), LaneChange(3.5, 3.0, "right"),
                Cruise(90.0, 8.0), LaneChange(3.5, 3.5, "left"), LaneChange(3.5, 3.5, "right"),
                Cruise(120.0, 10.0), LaneChange(3.5, 4.0, "left"), LaneChange(3.5, 4.0, "right"),
                Cruise(120.0, 3.0)]),
     "coast_down": lambda: Scenario(
-        "coast_down", "Coast-downs in neutral from 120 km/h on a level dry road, no wind (drag and "
-        "rolling resistance).", duration_s=110.0, init_speed_kmh=120.0, load=_light(),
-        drive=[Cruise(120.0, 3.0), Coast(until_kmh=20.0), Accelerate(60.0, 2.0), Coast(until_kmh=15.0)]),
+        "coast_down", "A coast-down in neutral from 120 to 40 km/h on a level dry road, no wind "
+        "(drag and rolling resistance alone).", duration_s=118.0, init_speed_kmh=120.0, load=_light(),
+        drive=[Cruise(120.0, 3.0), Coast(until_kmh=40.0), Brake(0.0, 2.0)]),
     "standstill": lambda: Scenario(
         "standstill", "At rest with the brake held, occupants getting in, then a start from rest "
         "on a 6 % grade.", duration_s=30.0, road=Road(grade_points=((-50.0, 0.06), (200.0, 0.06))),
@@ -493,18 +493,18 @@ LIBRARY: dict[str, Callable[[], Scenario]] = {
                                   "and 120 kg of cargo."),
     "cornering_occupancy": lambda: Scenario(
         "cornering_occupancy", "Circles and lane changes; occupants get in and out at stops "
-        "(seatbelt flags, l_f and I_z change).", duration_s=130.0, load=_light(),
+        "(seatbelt flags, l_f and I_z change).", duration_s=120.0, load=_light(),
         drive=[Standstill(3.0),
-               Corner(40.0, 40.0, angle_deg=None, duration_s=10.0, direction="left"),
+               Corner(40.0, 40.0, angle_deg=None, duration_s=8.0, direction="left"),
                LaneChange(3.5, 3.0), Standstill(6.0, occupants={"driver": 78.0, "passenger": 64.0}),
-               Corner(40.0, 40.0, angle_deg=None, duration_s=10.0, direction="right"),
+               Corner(40.0, 40.0, angle_deg=None, duration_s=8.0, direction="right"),
                LaneChange(3.5, 3.0, "right"),
                Standstill(6.0, occupants={"driver": 78.0, "rear_left": 80.0, "rear_center": 72.0,
                                           "rear_right": 69.0}),
-               Corner(40.0, 40.0, angle_deg=None, duration_s=10.0, direction="left"),
+               Corner(40.0, 40.0, angle_deg=None, duration_s=8.0, direction="left"),
                LaneChange(3.5, 3.0),
                Standstill(6.0, occupants={"driver": 78.0}, cargo_kg=150.0),
-               Corner(40.0, 40.0, angle_deg=None, duration_s=10.0, direction="right"),
+               Corner(40.0, 40.0, angle_deg=None, duration_s=8.0, direction="right"),
                Brake(0.0, 2.5), Standstill(2.0)]),
     "excitation_dry": lambda: _excitation("dry"),
     "excitation_wet": lambda: _excitation("wet"),

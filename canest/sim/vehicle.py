@@ -297,8 +297,11 @@ def simulate(p: VehicleParams, road: Road, driver: Driver, duration_s: float, lo
             fzi = fz[i]
             fxi, fyi = mf_fn(kap[i], alp[i], fzi, mu_w[i], ks_w[i], ks_w[i] * kys[i])
             if w_lo > 0.0:
-                lim = mu_w[i] * fzi * 1.1
+                # never beyond the tyre's peak force D = μ (1 + p_D2 df_z) F_z
+                dfz = (fzi - T.fz0) / T.fz0
+                lim = mu_w[i] * fzi * (1.0 + T.pdx2 * dfz)
                 fxi = min(lim, max(-lim, fxi + w_lo * c_lo_x * (om[i] * ri - vcx)))
+                lim = mu_w[i] * fzi * (1.0 + T.pdy2 * dfz)
                 fyi = min(lim, max(-lim, fyi - w_lo * c_lo_y * vcy))
             fx[i], fy[i] = fxi, fyi
             # kinematic slip (truth) with a small floor on the speed
