@@ -67,10 +67,19 @@ class CompiledSignal:
         return raw * self.scale + self.offset
 
     # ---- batched -----------------------------------------------------------------------
-    def raw_batch(self, data: np.ndarray) -> np.ndarray:
-        """``data``: (N, L) uint8 with L > byte_hi. Returns int64/uint64 raw values (float bits as uint64)."""
+    def raw_batch(self, data: np.ndarray, words: Optional[tuple] = None) -> np.ndarray:
+        """``data``: (N, L) uint8 with L > byte_hi. Returns int64/uint64 raw values (float bits as uint64).
+
+        ``words``: for 8-byte payloads, the payload read once as a little- and a big-endian uint64
+        (``data.view('<u8')``, ``data.view('>u8')``); the window is then one shift of that word.
+        """
         nb = self.byte_hi - self.byte_lo + 1
-        if nb <= 8:
+        if words is not None and self.byte_hi < 8:
+            if self.little_endian:
+                raw = (words[0] >> np.uint64(8 * self.byte_lo + self.shift)) & np.uint64(self.mask)
+            else:
+                raw = (words[1] >> np.uint64(8 * (7 - self.byte_hi) + self.shift)) & np.uint64(self.mask)
+        elif nb <= 8:
             w = np.zeros(data.shape[0], dtype=np.uint64)
             for i, b in enumerate(range(self.byte_lo, self.byte_hi + 1)):
                 pos = i if self.little_endian else nb - 1 - i

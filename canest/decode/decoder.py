@@ -252,9 +252,13 @@ class Decoder:
         out: list[MessageColumns] = []
         if n == 0:
             return out
-        # group rows by (channel, id, extended) with one stable sort
-        key = (batch.channel.astype(np.int64) << 33) | (batch.arbitration_id.astype(np.int64) << 1) \
-            | batch.is_extended.astype(np.int64)
+        # group rows by (channel, id, extended) with one stable sort; for 11-bit IDs on a few
+        # channels the key fits 16 bits and numpy's stable sort is a radix sort
+        if len(batch.channels) <= 15 and not batch.is_extended.any():
+            key = (batch.channel.astype(np.int16) << np.int16(11)) | batch.arbitration_id.astype(np.int16)
+        else:
+            key = (batch.channel.astype(np.int64) << 33) | (batch.arbitration_id.astype(np.int64) << 1) \
+                | batch.is_extended.astype(np.int64)
         order = np.argsort(key, kind="stable")
         skey = key[order]
         bounds = np.flatnonzero(np.diff(skey)) + 1
@@ -284,22 +288,28 @@ class Decoder:
         if data.shape[1] < width:
             data = np.pad(data, ((0, 0), (0, width - data.shape[1])))
         m = len(rows)
-        reason = np.where(dlc < cm.length, SHORT, OK).astype(np.int8)
+        reason = np.where(dlc < cm.length, np.int8(SHORT), np.int8(OK))
         values: dict[str, np.ndarray] = {}
         present: dict[str, np.ndarray] = {}
         raws: dict[str, np.ndarray] = {}
+        words = None
+        if data.shape[1] == 8:
+            d8 = np.ascontiguousarray(data)
+            words = (d8.view("<u8").ravel(), d8.view(">u8").ravel())
+        dmin = int(dlc.min())
+        all_true = np.ones(m, bool)
         for s in cm.signals:
-            ok = dlc > s.byte_hi
+            ok = all_true if dmin > s.byte_hi else dlc > s.byte_hi
             if s.mux_signal is not None:
                 mraw = raws.get(s.mux_signal)
                 if mraw is None:
                     ok = np.zeros(m, bool)
                 else:
                     ok = ok & present[s.mux_signal] & np.isin(mraw, np.array(sorted(s.mux_ids), dtype=mraw.dtype))
-            raw = s.raw_batch(data)
+            raw = s.raw_batch(data, words)
             raws[s.name] = raw
             val = s.scaled_batch(raw)
-            if not ok.all():
+            if ok is not all_true and not ok.all():
                 val = np.where(ok, val.astype(np.float64) if val.dtype.kind in "iu" else val, np.nan)
             values[s.name] = val
             present[s.name] = ok
@@ -318,7 +328,9 @@ class Decoder:
             if st.algo is not None and can_check.any():
                 algo = cks.ALGORITHMS[st.algo]
                 # the checksum covers the frame's real payload: group rows by DLC
-                for L in np.unique(dlc[can_check]):
+                dl = dlc[can_check]
+                lens = [int(dl[0])] if int(dl.min()) == int(dl.max()) else np.unique(dl).tolist()
+                for L in lens:
                     sel = np.flatnonzero(can_check & (dlc == L))
                     calc = algo.compute_batch(cm.frame_id, data[sel, :L], cb)
                     bad = sel[calc != data[sel, cb]]

@@ -33,6 +33,9 @@ for _i, _c in enumerate(b"0123456789abcdef"):
 for _i, _c in enumerate(b"ABCDEF"):
     _HEX[_c] = 10 + _i
 
+_DIG = np.full(256, 255, np.uint8)
+_DIG[48:58] = np.arange(10, dtype=np.uint8)
+
 _LINE_RE = re.compile(rb"^\s*\((\d+(?:\.\d*)?)\)\s+(\S+)\s+([0-9A-Fa-f]{1,8})(#{1,2})(\S*)(?:\s+[TR])?\s*$")
 CAN_ERR_FLAG = 0x20000000
 
@@ -90,7 +93,12 @@ def _slow_line(line: bytes, lineno: int):
 
 
 def parse_chunk(buf: bytes, first_line: int = 1) -> ParseResult:
-    """Parse complete lines in ``buf`` (it may end without a newline)."""
+    """Parse complete lines in ``buf`` (it may end without a newline).
+
+    Three tiers: runs of consecutive lines of one length are parsed as a strided 2-D view of the
+    buffer (no copy, column arithmetic); other plain lines through a vectorized gather; anything
+    else line by line (:func:`_slow_line`).
+    """
     arr = np.frombuffer(buf, np.uint8)
     if arr.size == 0:
         return ParseResult(FrameBatch.empty())
@@ -104,6 +112,145 @@ def parse_chunk(buf: bytes, first_line: int = 1) -> ParseResult:
     # strip a trailing \r
     cr = (ends > starts) & (arr[np.maximum(ends - 1, 0)] == 13)
     ends = ends - cr
+    L = ends - starts
+    rest_mask = np.ones(nlines, bool)
+    pieces = []
+    # ---- tier 1: lines copied into a (n, W) array, parsed by columns per layout -------------
+    W = 64
+    cand = np.flatnonzero((L >= 12) & (L <= W))
+    if len(cand):
+        padded = np.concatenate((arr, np.zeros(W, np.uint8)))
+        V = np.lib.stride_tricks.sliding_window_view(padded, W)[starts[cand]]
+        Lc = L[cand]
+        todo = np.ones(len(cand), bool)
+        for _ in range(4):  # a few layouts (timestamp / channel / ID widths) per chunk
+            first = np.flatnonzero(todo)
+            if len(first) < 16:
+                break
+            got = _parse_layout(V, Lc, todo, int(first[0]))
+            if got is None:
+                break
+            ok, ts, ckeys, cid, ext, nbytes, data = got
+            rows = cand[ok]
+            rest_mask[rows] = False
+            todo &= ~ok
+            pieces.append((rows, ts[ok], ckeys[ok], cid[ok], ext[ok], nbytes[ok], data[ok]))
+            if todo.sum() < 0.01 * len(cand):
+                break
+    res_batch = _assemble_uniform(pieces, lineno) if pieces else None
+    sel = np.flatnonzero(rest_mask)
+    res = _parse_general(buf, arr, starts[sel], ends[sel], lineno[sel])
+    res.lines = nlines
+    if res_batch is not None:
+        if len(res.batch):
+            merged = FrameBatch.concat([res_batch, res.batch])
+            o = np.argsort(merged.source_rows, kind="stable")
+            res.batch = _take(merged, o)
+        else:
+            res.batch = res_batch
+    return res
+
+
+def _first(row: np.ndarray, ch: int, frm: int = 0) -> int:
+    idx = np.flatnonzero(row[frm:] == ch)
+    return int(idx[0]) + frm if len(idx) else -1
+
+
+def _parse_layout(V: np.ndarray, L: np.ndarray, todo: np.ndarray, r: int):
+    """Parse the rows of ``V`` (lines copied into fixed-width rows) that share row ``r``'s layout.
+
+    The layout (positions of ')' ' ' '#' and '.') is read off row ``r`` and checked on every row;
+    rows that differ, and anything unusual (CAN FD, remote, error frames, non-hex), are left for the
+    general path.
+    """
+    r0 = V[r, :L[r]]
+    if r0[0] != 40:
+        return None
+    p = _first(r0, 41)
+    if p < 3 or p + 3 >= len(r0) or r0[p + 1] != 32:
+        return None
+    q = _first(r0, 32, p + 2)
+    h = _first(r0, 35, q + 1) if q > 0 else -1
+    if q < 0 or h < 0 or (h - q - 1) not in (3, 8) or not (1 <= q - p - 2 <= 8):
+        return None
+    dot = _first(r0[:p], 46, 1)
+    n = V.shape[0]
+    ok = todo & (V[:, 0] == 40) & (V[:, p] == 41) & (V[:, p + 1] == 32) & (V[:, q] == 32) & (V[:, h] == 35)
+    nd = L - h - 1
+    ok &= (nd >= 0) & (nd <= 16) & (nd % 2 == 0)
+    # timestamp digits -> exact integer -> one correctly rounded division (== float(text))
+    dcols = [c for c in range(1, p) if c != dot]
+    if not dcols or len(dcols) > 16:
+        return None
+    D = _DIG[V[:, dcols]]
+    ok &= D.max(axis=1) <= 9
+    if dot > 0:
+        ok &= V[:, dot] == 46
+    # all partial sums are integers below 2**53, so the float64 dot product is exact
+    pow10 = 10.0 ** np.arange(D.shape[1] - 1, -1, -1)
+    acc = D.astype(np.float64) @ pow10
+    ok &= acc < float(1 << 53)
+    frac = (p - 1 - dot) if dot > 0 else 0
+    ts = acc / (10.0 ** frac)
+    # channel: no spaces inside, as a uint64 key (names up to 8 bytes)
+    C = V[:, p + 2:q]
+    ok &= (C != 32).all(axis=1)
+    ck = np.zeros((n, 8), np.uint8)
+    ck[:, :C.shape[1]] = C
+    ckeys = ck.view("<u8").ravel()
+    # ID
+    N = _HEX[V[:, q + 1:h]]
+    ok &= N.max(axis=1) != 255
+    cid = np.zeros(n, np.uint32)
+    for c in range(N.shape[1]):
+        cid = (cid << np.uint32(4)) | N[:, c].astype(np.uint32)
+    ext = np.full(n, (h - q - 1) == 8)
+    if (h - q - 1) == 8:
+        ok &= (cid <= 0x1FFFFFFF) & ((cid & CAN_ERR_FLAG) == 0)
+    # payload: up to 16 hex digits after '#'; the line end must come right after them
+    B = _HEX[V[:, h + 1:h + 17]] if h + 17 <= V.shape[1] else None
+    if B is None:
+        return None
+    used = np.arange(16, dtype=np.int64)[None, :] < nd[:, None]
+    B = np.where(used, B, np.uint8(0))
+    ok &= B.max(axis=1) != 255
+    data = ((B[:, 0::2] << 4) | B[:, 1::2]).astype(np.uint8)
+    return ok, ts, ckeys, cid, ext, (nd // 2).astype(np.uint8), data
+
+
+def _assemble_uniform(pieces, lineno) -> FrameBatch:
+    rows = np.concatenate([pc[0] for pc in pieces])
+    keys = np.concatenate([pc[2] for pc in pieces])
+    # few distinct channel names: a pass per name beats sorting strings
+    chan_idx = np.zeros(len(keys), np.int16)
+    names: list[str] = []
+    remaining = np.ones(len(keys), bool)
+    while remaining.any():
+        k = keys[np.argmax(remaining)]
+        m = keys == k
+        chan_idx[m] = len(names)
+        names.append(int(k).to_bytes(8, "little").rstrip(b"\0").decode("utf-8", "replace"))
+        remaining &= ~m
+        if len(names) > 64:  # pathological: many names, sort instead
+            u, inv = np.unique(keys, return_inverse=True)
+            chan_idx = inv.astype(np.int16)
+            names = [int(x).to_bytes(8, "little").rstrip(b"\0").decode("utf-8", "replace") for x in u]
+            break
+    nbytes = np.concatenate([pc[5] for pc in pieces])
+    b = FrameBatch(np.concatenate([pc[1] for pc in pieces]), chan_idx, names,
+                   np.concatenate([pc[3] for pc in pieces]), np.concatenate([pc[4] for pc in pieces]),
+                   np.zeros(len(rows), bool), nbytes, np.concatenate([pc[6] for pc in pieces]), lineno[rows])
+    if len(pieces) > 1 and not np.all(np.diff(b.source_rows) > 0):
+        b = _take(b, np.argsort(b.source_rows, kind="stable"))
+    return b
+
+
+def _parse_general(buf: bytes, arr: np.ndarray, starts: np.ndarray, ends: np.ndarray,
+                   lineno: np.ndarray) -> ParseResult:
+    """Vectorized gather over lines of any layout; what does not fit goes line by line."""
+    nlines = len(starts)
+    if nlines == 0:
+        return ParseResult(FrameBatch.empty())
     L = ends - starts
     ok = L >= 10
     ok &= arr[np.minimum(starts, arr.size - 1)] == ord("(")
