@@ -5,8 +5,8 @@ from an acceleration schedule) and the forces that make it happen are solved fro
 so the truth is exact by construction:
 
 - point mass ``m`` on a grade ``θ`` with rolling resistance ``f_r`` and drag ``½ ρ C_dA v²``;
-- four wheels with rotational inertia ``I_w`` and radius ``R``: ``I_w ω̇ = T - R F_x - f_r F_z R``
-  (``F_x`` the net longitudinal ground force, rolling resistance as a moment);
+- four wheels with rotational inertia ``I_w`` and radius ``R``: ``I_w ω̇ = T - T_b - R F_x``
+  (``F_x`` the tyre slip force; rolling resistance ``f_r F_z`` a separate contact force on the body);
 - tyres ``F_x = μ F_z tanh(C_n s / μ)`` (slip from force by the inverse), so slips are realistic
   and the excitation manoeuvre saturates them;
 - quasi-static load transfer (roll-stiffness split ``chi_f`` not equal to the weight split);
@@ -57,8 +57,20 @@ SEATS = {"driver": (1.2, 0.4), "passenger": (1.2, -0.4), "rear_left": (2.1, 0.45
          "rear_center": (2.1, 0.0), "rear_right": (2.1, -0.45)}
 
 
-def loaded_car(occupants: dict, cargo_kg: float = 0.0, cargo_x: float = 3.2, m0: float = 1800.0,
-               l_f0: float = 1.30, I_z0: float = 2900.0, **kw) -> Car:
+def _with_driver(m0, l_f0, I_z0, md=75.0, xd=1.2, yd=0.4):
+    m = m0 + md
+    lf = (m0 * l_f0 + md * xd) / m
+    return dict(mass_kg=m, cog_to_front_axle_m=lf,
+                yaw_inertia_kgm2=I_z0 + m0 * (l_f0 - lf) ** 2 + md * ((xd - lf) ** 2 + yd ** 2))
+
+
+# the config's nominal values: an unladen car of 1800 kg, l_f 1.30 m, I_z 2900 kg·m² with a 75 kg
+# driver (mass in running order); the synthetic truth's curb car differs from it on purpose
+NOMINAL = _with_driver(1800.0, 1.30, 2900.0)
+
+
+def loaded_car(occupants: dict, cargo_kg: float = 0.0, cargo_x: float = 3.2, m0: float = 1790.0,
+               l_f0: float = 1.28, I_z0: float = 2850.0, **kw) -> Car:
     """A car of unladen (m0, l_f0, I_z0) with occupants {seat: kg} and cargo (point masses)."""
     pts = [(mk, SEATS[s][0], SEATS[s][1]) for s, mk in occupants.items()]
     if cargo_kg:
@@ -82,6 +94,8 @@ class Sensors:
     gps_noise: float = 0.05
     gps_dropout: float = 0.15
     gps_outages: list = field(default_factory=list)   # [(t0, t1)]
+    wheel_floor_mps: float = 0.3   # wheel-speed sensors read 0 below this
+    gps_latency: float = 0.15
     yaw_offset: float = 0.001
     ay_offset: float = 0.02
 
@@ -205,7 +219,7 @@ def simulate(T: float = 120.0, car: Car | None = None, sensors: Sensors | None =
     brake_f = np.zeros(n)   # friction-brake force on the axle, N (>0 retarding)
     brake_r = np.zeros(n)
     for j in range(n):
-        Fn = F_need[j] - car.f_r * Fz_tot[j] * moving[j]   # net ground force needed
+        Fn = F_need[j]              # the slip forces carry the resistances too
         if not moving[j]:
             continue
         if Fn >= 0:
@@ -241,8 +255,8 @@ def simulate(T: float = 120.0, car: Car | None = None, sensors: Sensors | None =
     omega = vg * (1 + slip) / car.R
     omega[~moving] = 0.0
     omega_dot = np.gradient(omega, dt, axis=0)
-    # wheel torques from the wheel dynamics: T = I_w ω̇ + R F_x + f_r F_z R
-    T_w = car.I_w * omega_dot + car.R * Fx + car.f_r * Fz * car.R * moving[:, None]
+    # wheel torques from the wheel dynamics: T = I_w ω̇ + R F_x
+    T_w = car.I_w * omega_dot + car.R * Fx
     # friction brake torque on each wheel (drive side stays the motor's): T_w = T_mot - T_brake
     Tb = np.stack([brake_f / 2, brake_f / 2, brake_r / 2, brake_r / 2], axis=1) * car.R
     T_mot = T_w + Tb
@@ -253,7 +267,7 @@ def simulate(T: float = 120.0, car: Car | None = None, sensors: Sensors | None =
     T_axle_f = T_em_f * car.i_f
     T_axle_r = T_em_r * car.i_r
     T_mot_eq = np.stack([T_axle_f / 2, T_axle_f / 2, T_axle_r / 2, T_axle_r / 2], axis=1)
-    Fx_true = (T_mot_eq - Tb - car.I_w * omega_dot) / car.R - car.f_r * Fz * moving[:, None]
+    Fx_true = (T_mot_eq - Tb - car.I_w * omega_dot) / car.R
     p_f = brake_f / 2 * car.R / car.gain_f
     p_r = brake_r / 2 * car.R / car.gain_r
     # per-wheel lateral forces from a load-sensitive cornering stiffness
@@ -270,6 +284,7 @@ def simulate(T: float = 120.0, car: Car | None = None, sensors: Sensors | None =
     sig: dict[str, np.ndarray] = {}
     wn = omega + rng.normal(0, sen.wheel_noise, omega.shape) * moving[:, None]
     wn = np.round(wn / sen.wheel_quant) * sen.wheel_quant
+    wn[np.abs(wn) * car.R < sen.wheel_floor_mps] = 0.0
     for i, w in enumerate(W):
         sig[f"wheel_speed_{w}"] = wn[:, i]
     phi = sen.mount_pitch
@@ -290,7 +305,7 @@ def simulate(T: float = 120.0, car: Car | None = None, sensors: Sensors | None =
     for (a0, a1) in sen.gps_outages:
         keep &= ~((gps_t >= a0) & (gps_t < a1))
     gps_t = gps_t[keep]
-    gps_v = np.interp(gps_t, t, vx) + rng.normal(0, sen.gps_noise, gps_t.size)
+    gps_v = np.interp(gps_t - sen.gps_latency, t, vx) + rng.normal(0, sen.gps_noise, gps_t.size)
     idx = np.searchsorted(gps_t, t + 1e-9, side="right") - 1
     gps_val = np.where(idx >= 0, gps_v[np.clip(idx, 0, None)], np.nan)
     gps_age = np.where(idx >= 0, t - gps_t[np.clip(idx, 0, None)], np.inf)
@@ -363,8 +378,9 @@ def vehicle_config(car: Car | None = None, **extra):
              dict(name="rear_left", x_m=2.1, y_m=0.45), dict(name="rear_center", x_m=2.1, y_m=0.0),
              dict(name="rear_right", x_m=2.1, y_m=-0.45)]
     d = dict(id="synthetic", wheelbase_m=car.L, track_width_m=car.S, wheel_radius_m=car.R,
-             cog_height_m=car.h, mass_kg=1800.0, cog_to_front_axle_m=1.30,
-             yaw_inertia_kgm2=2900.0, frontal_area_m2=2.3, gear_ratio_front=car.i_f,
+             cog_height_m=car.h, mass_kg=NOMINAL["mass_kg"],
+             cog_to_front_axle_m=NOMINAL["cog_to_front_axle_m"],
+             yaw_inertia_kgm2=NOMINAL["yaw_inertia_kgm2"], frontal_area_m2=2.3, gear_ratio_front=car.i_f,
              gear_ratio_rear=car.i_r, steering_ratio=car.i_s, wheel_inertia_kgm2=car.I_w,
              seats=seats)
     d.update(extra)

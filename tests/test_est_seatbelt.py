@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 
 from canest.estimators.seatbelt import SeatbeltInertiaEstimator
-from est_physics import PAYLOADS, SEATS, run_chain, vehicle_config
+from est_physics import NOMINAL, PAYLOADS, SEATS, run_chain, vehicle_config
 
-NOMINAL_LF, NOMINAL_IZ = 1.30, 2900.0     # vehicle_config(): the unladen car
+NOMINAL_LF, NOMINAL_IZ = NOMINAL["cog_to_front_axle_m"], NOMINAL["yaw_inertia_kgm2"]
 
 
 @pytest.mark.parametrize("case", ["family", "full"])
@@ -41,9 +41,12 @@ def test_driver_only_stays_close():
 
 def test_point_masses_with_the_exact_mass():
     """With the exact total mass and occupants of the configured mass, the method is the
-    parallel-axis theorem: compare with an independent computation."""
+    parallel-axis theorem: compare with an independent computation (unladen car 1800 kg,
+    l_f 1.30 m, I_z 2900 kg·m², which the nominal values include with a 75 kg driver)."""
     vc = vehicle_config()
     est = SeatbeltInertiaEstimator(vc)
+    assert est.m0 == pytest.approx(1800.0) and est.lf0 == pytest.approx(1.30)
+    assert est.Iz0 == pytest.approx(2900.0)
     occ = {"driver": 75.0, "rear_right": 75.0}
     m = 1800.0 + 150.0
     lf_true = (1800 * 1.30 + 75 * 1.2 + 75 * 2.1) / m

@@ -43,7 +43,7 @@ from .rls import RecursiveLeastSquares
 
 DEFAULTS = {
     "gain_front_prior": 2.5e-4,      # N·m/Pa (25 N·m/bar)
-    "gain_rear_prior": 1.5e-4,
+    "gain_rear_prior": 1.25e-4,      # front:rear 2:1, a common brake bias at equal pressure
     "gain_prior_rel_std": 0.6,
     "model": "ratio",                # "ratio": known front/rear gain ratio (eq. 3.28's B_ratioF),
                                      # one scale on both gains; "axle": a gain per axle

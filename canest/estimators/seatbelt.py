@@ -4,8 +4,11 @@ Albinsson (2015) sec. 3.5 and Paper B propose two estimators; both are here so t
 compared on the same data.
 
 **Seatbelt method** (:class:`SeatbeltInertiaEstimator`, the one the thesis recommends). The
-unladen vehicle (``m_0, l_f0, I_z0``: the config's ``mass_kg``, ``cog_to_front_axle_m``,
-``yaw_inertia_kgm2`` unless ``[estimators.seatbelt]`` overrides them) carries point masses: an
+unladen vehicle (``m_0, l_f0, I_z0``) carries point masses. The config's ``mass_kg``,
+``cog_to_front_axle_m``, ``yaw_inertia_kgm2`` are taken as the vehicle in running order, i.e. with
+a driver of the first seat's ``occupant_mass_kg`` in the first seat (``nominal_load = "driver"``,
+the default; ``"empty"`` takes them as the unladen car), and the unladen values follow by the
+parallel-axis theorem; ``[estimators.seatbelt] unladen_*`` override them. The point masses are: an
 occupant at each seat whose belt is buckled (``seatbelt_<seat>`` roles, seat positions ``x_m``
 behind the front axle and ``y_m`` from the config) and, when the estimated mass (from
 :mod:`canest.estimators.inertial`) exceeds the vehicle plus its occupants, first heavier occupants
@@ -27,7 +30,7 @@ With the longitudinal forces known from the motor torque (Paper A), the planar e
 (eq. 3.23–3.25, single track) give, per sample, the front axle lateral force from the longitudinal
 balance and the rear one from the lateral balance::
 
-    F_yf = (F_x,f cos δ + F_x,r - ½ ρ C_dA v² - m a_x) / sin δ          (eq. 3.23)
+    F_yf = (F_x,f cos δ + F_x,r - f_r m g - ½ ρ C_dA v² - m a_x) / sin δ   (eq. 3.23)
     F_yr = m a_y - F_yf cos δ - F_x,f sin δ                              (eq. 3.24)
     L F_yr = l_f m a_y - I_z ψ̈                                           (eq. 3.25, rearranged)
 
@@ -52,7 +55,10 @@ from ._common import WHEELS, RHO_AIR, VehicleConstants, estimate, finite, option
 from .rls import RecursiveLeastSquares
 
 SEATBELT_DEFAULTS = {
-    "unladen_mass_kg": 0.0,            # 0: vehicle.mass_kg
+    "nominal_load": "driver",          # what the config's nominal mass/l_f/I_z include:
+                                       # "driver" (mass in running order: a driver in the first
+                                       # seat, of that seat's occupant mass) or "empty"
+    "unladen_mass_kg": 0.0,            # 0: from vehicle.mass_kg and nominal_load
     "unladen_cog_to_front_axle_m": 0.0,
     "unladen_yaw_inertia_kgm2": 0.0,
     "cargo_x_m": 0.0,                  # 0: 0.3 m behind the rear axle
@@ -78,9 +84,20 @@ class SeatbeltInertiaEstimator(Estimator):
         v = getattr(loaded_config, "vehicle", loaded_config)
         self.seats = [(s.name, s.x_m, s.y_m, s.occupant_mass_kg) for s in getattr(v, "seats", [])]
         self.optional_inputs = tuple(SEATBELT_PREFIX + s[0] for s in self.seats)
-        self.m0 = o["unladen_mass_kg"] or self.vc.m
-        self.lf0 = o["unladen_cog_to_front_axle_m"] or self.vc.l_f
-        self.Iz0 = o["unladen_yaw_inertia_kgm2"] or self.vc.I_z
+        if o["nominal_load"] not in ("driver", "empty"):
+            from ..config import ConfigError
+            raise ConfigError(f"estimators.seatbelt.nominal_load: expected 'driver' or 'empty', "
+                              f"got {o['nominal_load']!r}")
+        m0, lf0, Iz0 = self.vc.m, self.vc.l_f, self.vc.I_z
+        if o["nominal_load"] == "driver" and self.seats:
+            # remove the driver the nominal values include (parallel-axis theorem backwards)
+            _, xd, yd, md = self.seats[0]
+            m0 = self.vc.m - md
+            lf0 = (self.vc.m * self.vc.l_f - md * xd) / m0
+            Iz0 = self.vc.I_z - md * ((xd - self.vc.l_f) ** 2 + yd ** 2) - m0 * (lf0 - self.vc.l_f) ** 2
+        self.m0 = o["unladen_mass_kg"] or m0
+        self.lf0 = o["unladen_cog_to_front_axle_m"] or lf0
+        self.Iz0 = o["unladen_yaw_inertia_kgm2"] or Iz0
         self.cargo_x = o["cargo_x_m"] or self.vc.L + 0.3
         self._t_calc = -math.inf
         self._key = None
@@ -227,12 +244,15 @@ class PlanarInertiaEstimator(Estimator):
             return None
         m, _, _ = upstream_value(upstream, "mass_kg", vc.m, 0.1 * vc.m)
         cda, _, _ = upstream_value(upstream, "drag_area_m2", 0.3 * vc.A_f, 0.2)
+        fr, _, _ = upstream_value(upstream, "rolling_resistance_coeff", 0.012, 0.005)
         b = upstream.get("accel_offset_x_mps2")
         b = b.value if b is not None and b.valid else 0.0
         Fxf = fx[0].value + fx[1].value
         Fxr = fx[2].value + fx[3].value
         v = ve.value
-        Fyf = (Fxf * math.cos(delta) + Fxr - 0.5 * o["rho_air"] * cda * v * v - m * (a_x - b)) / math.sin(delta)
+        # F_x are slip forces: the rolling resistance f_r m g is a separate force on the body
+        Fyf = (Fxf * math.cos(delta) + Fxr - fr * m * vc.g - 0.5 * o["rho_air"] * cda * v * v
+               - m * (a_x - b)) / math.sin(delta)
         Fyr = m * a_y - Fyf * math.cos(delta) - Fxf * math.sin(delta)
         return vc.L * Fyr, np.array([m * a_y, -rd.value])
 

@@ -5,13 +5,14 @@ Albinsson (2015) sec. 3.4 and Paper A.
 Longitudinal, per wheel i, from its rotational dynamics with the known motor torque (Paper A;
 the wheel terms of eq. 3.26/3.32, and eq. 3.30–3.31 for the friction brake)::
 
-    F_x,i = (T_EM,i - T_B,i - I_w ω̇_i) / R - f_r F_z,i         (N)
+    F_x,i = (T_EM,i - T_B,i - I_w ω̇_i) / R                     (N)
 
 ``T_EM,i = T_EM,axle · gear ratio / 2`` (an open differential splits the axle torque equally),
 ``T_B,i = G_i p_i`` from :mod:`canest.estimators.brake_torque`, ``ω̇_i`` from
-:mod:`canest.estimators.velocity`, ``f_r`` from :mod:`canest.estimators.inertial`. ``F_x`` is the
-net longitudinal force the wheel puts on the car (rolling resistance included, as in eq. 3.30),
-so ``Σ F_x = m a_x + ½ ρ C_dA v²`` (eq. 3.23 for small δ).
+:mod:`canest.estimators.velocity`. ``F_x`` is the tyre's slip force (what the brush model of
+eq. 3.36 relates to the slip ratio); eq. 3.30–3.31 also subtract the rolling resistance,
+``F_x,3.30 = F_x - f_r F_z`` (``f_r`` from :mod:`canest.estimators.inertial`), and then
+``Σ (F_x - f_r F_z) = m a_x + ½ ρ C_dA v²`` (eq. 3.23 for small δ).
 
 Vertical, quasi-static load transfer with the measured specific forces (the accelerometer includes
 the grade and bank, Paper A)::
@@ -50,7 +51,6 @@ DEFAULTS = {
     "accel_y_std_mps2": 0.05,
     "yaw_accel_std_radps2": 0.03,
     "fz_model_rel_std": 0.05,            # quasi-static load transfer vs. a real suspension
-    "f_r_default": 0.012,
 }
 
 
@@ -74,7 +74,6 @@ class TyreForceEstimator(Estimator):
         m, sm, _ = upstream_value(upstream, "mass_kg", vc.m, 0.1 * vc.m)
         lf, slf, _ = upstream_value(upstream, "cog_to_front_axle_m", vc.l_f, 0.1 * vc.l_f)
         Iz, sIz, _ = upstream_value(upstream, "yaw_inertia_kgm2", vc.I_z, 0.15 * vc.I_z)
-        fr, sfr, _ = upstream_value(upstream, "rolling_resistance_coeff", o["f_r_default"], 0.005)
         b = upstream.get("accel_offset_x_mps2")
         b = b.value if b is not None and b.valid else 0.0
         L, h, S, R, g = vc.L, vc.h, vc.S, vc.R, vc.g
@@ -111,11 +110,10 @@ class TyreForceEstimator(Estimator):
                 tb_ok = False
             ok = (wd is not None and wd.valid and tb_ok and finite(tq[i]) and fz_ok)
             wdv = wd.value if wd is not None else math.nan
-            fx = (tq[i] - tb_v - vc.I_w * wdv) / R - fr * Fz[i]
+            fx = (tq[i] - tb_v - vc.I_w * wdv) / R
             s = math.hypot(o["torque_scale_std"] * tq[i] / R,
                            (tb_s if finite(tb_s) else 0.0) / R,
-                           vc.I_w * o["wheel_accel_std_radps2"] / R,
-                           sfr * Fz[i] if finite(Fz[i]) else 0.0)
+                           vc.I_w * o["wheel_accel_std_radps2"] / R, 5.0)
             Fx.append((fx, s, ok))
             out.append(estimate(f"fx_{w}_n", fx, s, ok, t, src))
 

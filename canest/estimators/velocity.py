@@ -7,7 +7,10 @@ drives the prediction, the wheel speeds and GPS speed correct it::
 
     v_x[k+1] = v_x[k] + (a_x[k] - β[k]) Δt           (process; β a random walk)
     ω_i R cos δ_i ± ψ̇ S/2 = v_x (1 + s_i) + noise    (each wheel i, s_i its slip ratio)
-    v_gps = v_x + noise                              (1 Hz, with dropouts)
+    v_gps(t - τ) = v_x(t - τ) + noise                (1 Hz, with dropouts; latency τ)
+
+Wheel-speed sensors read zero below about 0.3 m/s: all-zero wheels only bound ``0 ≤ v_x ≤ 0.3``
+until the accelerometer is quiet too, then a standstill pins ``v_x = 0``.
 
 Albinsson (2015) sec. 5.1 and Paper C motivate the design: during active tyre excitation all four
 wheels slip, so no wheel is a reference; the filter then coasts on the accelerometer (whose bias
@@ -20,8 +23,9 @@ dropped.
 Outputs (SI): ``vx_mps`` (m/s), ``slip_fl``.. (-, SAE sign: ``s = (ω R - v_x) / v_x``, positive
 when driving; the thesis's eq. 3.36 uses the opposite sign), ``wheel_accel_fl_radps2``..
 (ω̇ of each wheel, rad/s², used by the tyre-force and mass estimators, eq. 3.32),
-``accel_offset_x_mps2`` (the accelerometer offset learnt at standstill, assumed level ground on
-average over stops; persisted), ``road_grade_rad`` (``asin((β - b)/g)``), ``standstill`` (0/1).
+``accel_offset_x_mps2`` (the accelerometer offset learnt at standstill: each stop's mean a_x is a
+sample of ``b + g sin θ_stop``, fused assuming stops are level within ``standstill_grade_std_rad``;
+a stop beyond 3σ of the estimate is taken to be on a slope and not used; persisted), ``road_grade_rad`` (``asin((β - b)/g)``), ``standstill`` (0/1).
 """
 from __future__ import annotations
 
@@ -49,8 +53,13 @@ DEFAULTS = {
     "gate_min_mps": 0.12,
     "gate_rel": 0.01,
     "standstill_speed_radps": 0.05,
-    "standstill_grade_std_rad": 0.003, # assumed grade spread at stops (offset learning)
-    "offset_prior_std_mps2": 0.3,
+    "standstill_max_accel_mps2": 0.3,
+    "standstill_confirm_s": 0.3,
+    "wheel_speed_floor_mps": 0.3,      # wheel-speed sensors read 0 below this
+    "gps_latency_s": 0.15,             # fix time to frame time
+    "standstill_grade_std_rad": 0.005, # assumed grade spread at stops (offset learning)
+    "offset_prior_std_mps2": 0.1,      # offset + mounting pitch of a production IMU
+    "offset_gate_sigma": 3.0,          # a stop this far off is on a slope: not used
     "valid_std_mps": 0.5,
 }
 
@@ -82,6 +91,8 @@ class VelocityEstimator(Estimator):
         self._frozen = [False] * 4
         self._dw = [LowPassDerivative(0.04) for _ in WHEELS]
         self._gps_prev_age = math.inf
+        self._hist: deque = deque()
+        self._zero_since = math.nan
         self._gps_rejects = 0
         self._last_gps_t = -math.inf
         self._consensus_since = math.nan
@@ -93,6 +104,7 @@ class VelocityEstimator(Estimator):
         self.offset = 0.0
         self.offset_var = self.opt["offset_prior_std_mps2"] ** 2
         self.offset_stops = 0
+        self.offset_rejected_stops = 0
         static_front = self.vc.m * self.vc.g * (self.vc.L - self.vc.l_f) / self.vc.L
         self._fz_nom = [static_front / 2] * 2 + [(self.vc.m * self.vc.g - static_front) / 2] * 2
 
@@ -163,10 +175,19 @@ class VelocityEstimator(Estimator):
             sd = math.hypot(o["wheel_speed_std_mps"], sd_rel * abs(v_corr))
             z[i], r_var[i] = v_corr, sd * sd
 
-        # standstill: all usable wheels (at least two) at rest
+        # all usable wheels (at least two) read zero: the car is slower than the sensors' floor
         n_use = sum(usable)
-        still = n_use >= 2 and all(abs(omega[i]) < o["standstill_speed_radps"]
-                                   for i in range(4) if usable[i])
+        zero = n_use >= 2 and all(abs(omega[i]) < o["standstill_speed_radps"]
+                                  for i in range(4) if usable[i])
+        # standstill: zero wheels and no acceleration for a while (a launch starts before the
+        # wheel-speed sensors see anything)
+        quiet = finite(a_m) and abs(a_m - self.offset) < o["standstill_max_accel_mps2"]
+        if zero and quiet:
+            if not finite(self._zero_since):
+                self._zero_since = t
+        else:
+            self._zero_since = math.nan
+        still = zero and finite(self._zero_since) and t - self._zero_since >= o["standstill_confirm_s"]
 
         if not self._initialized:
             vals = [z[i] for i in range(4) if finite(z[i])]
@@ -192,6 +213,13 @@ class VelocityEstimator(Estimator):
 
         # ---- standstill: zero-velocity update, and learn the accelerometer offset ----------
         v_hat = float(kf.x[0, 0])
+        if zero and not still:
+            # below the sensors' floor but perhaps moving: 0 <= v <= v_floor
+            vf = o["wheel_speed_floor_mps"]
+            kf.update(np.array([[0.5 * vf]]), R=np.array([[(0.3 * vf) ** 2 + 1e-4]]),
+                      H=np.array([[1.0, 0.0]]))
+            self._last_accept_t = t
+            self._bad = [False] * 4
         if still:
             kf.update(np.array([[0.0]]), R=np.array([[0.01 ** 2]]), H=np.array([[1.0, 0.0]]))
             self._last_accept_t = t
@@ -204,8 +232,9 @@ class VelocityEstimator(Estimator):
                 while self._still_buf and t - self._still_buf[0][0] > 0.5:
                     self._still_sum += self._still_buf.popleft()[1]
                     self._still_n += 1
-        else:
+        if not still:
             self._close_stop()
+        if not zero:
             # ---- wheel updates with an innovation gate and hysteresis -----------------------
             Hs, zs, Rs = [], [], []
             P00 = float(kf.P[0, 0])
@@ -238,7 +267,15 @@ class VelocityEstimator(Estimator):
         # ---- GPS speed (new samples only) ---------------------------------------------------
         g_age = u.age("gps_speed")
         v_gps = u.get("gps_speed")
+        self._hist.append((t, float(kf.x[0, 0])))
+        while self._hist and t - self._hist[0][0] > 2.0:
+            self._hist.popleft()
         if finite(v_gps) and g_age < self._gps_prev_age and g_age < 0.5:
+            # the fix is age + latency old: compare it with the estimate of then, applied now
+            t_meas = t - g_age - o["gps_latency_s"]
+            v_then = next((v for (tt, v) in reversed(self._hist) if tt <= t_meas + 1e-9), None)
+            if v_then is not None:
+                v_gps = v_gps + (float(kf.x[0, 0]) - v_then)
             v_hat = float(kf.x[0, 0])
             Rg = o["gps_speed_std_mps"] ** 2
             S = float(kf.P[0, 0]) + Rg
@@ -284,10 +321,13 @@ class VelocityEstimator(Estimator):
         if finite(self._still_since) and self._still_n >= 50:
             mean = self._still_sum / self._still_n
             r = (self.vc.g * self.opt["standstill_grade_std_rad"]) ** 2 + 0.02 ** 2 / self._still_n
-            k = self.offset_var / (self.offset_var + r)
-            self.offset += k * (mean - self.offset)
-            self.offset_var *= (1.0 - k)
-            self.offset_stops += 1
+            if (mean - self.offset) ** 2 <= self.opt["offset_gate_sigma"] ** 2 * (self.offset_var + r):
+                k = self.offset_var / (self.offset_var + r)
+                self.offset += k * (mean - self.offset)
+                self.offset_var *= (1.0 - k)
+                self.offset_stops += 1
+            else:
+                self.offset_rejected_stops += 1
         self._still_since, self._still_sum, self._still_n = math.nan, 0.0, 0
 
     def _offset_now(self) -> tuple[float, float]:
@@ -295,6 +335,8 @@ class VelocityEstimator(Estimator):
         if finite(self._still_since) and self._still_n >= 50:
             mean = self._still_sum / self._still_n
             r = (self.vc.g * self.opt["standstill_grade_std_rad"]) ** 2 + 0.02 ** 2 / self._still_n
+            if (mean - self.offset) ** 2 > self.opt["offset_gate_sigma"] ** 2 * (self.offset_var + r):
+                return self.offset, self.offset_var
             k = self.offset_var / (self.offset_var + r)
             return self.offset + k * (mean - self.offset), self.offset_var * (1.0 - k)
         return self.offset, self.offset_var
