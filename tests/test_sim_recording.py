@@ -135,7 +135,7 @@ def test_deterministic_for_a_seed(cfg, tmp_path):
     logs = []
     for i, seed in enumerate((5, 5, 6)):
         r = run_scenario("city", seed=seed, duration_s=8.0, config=cfg)
-        res = write_recording(r, tmp_path / f"c{i}.log")
+        res = write_recording(r, tmp_path / f"c{i}.log.gz")
         logs.append(res["log"].read_bytes() + res["truth_csv"].read_bytes())
     assert logs[0] == logs[1]
     assert logs[0] != logs[2]

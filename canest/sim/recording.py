@@ -69,13 +69,19 @@ def _candump_lines(t, ids, ext, dlc, data) -> str:
     return out.getvalue()
 
 
+def _write_gz(path: Path, text: str) -> None:
+    """gzip without a time stamp or name in the header, so the same seed gives the same bytes."""
+    with open(path, "wb") as raw, gzip.GzipFile(filename="", mode="wb", fileobj=raw, mtime=0,
+                                                compresslevel=9) as fh:
+        fh.write(text.encode("ascii"))
+
+
 def write_log(path: Path, t, ids, ext, dlc, data) -> None:
     name = path.name.lower()
     if name.endswith(".log") or name.endswith(".log.gz"):
         text = _candump_lines(t, ids, ext, dlc, data)
         if name.endswith(".gz"):
-            with gzip.open(path, "wt", encoding="ascii", compresslevel=6) as fh:
-                fh.write(text)
+            _write_gz(path, text)
         else:
             path.write_text(text, encoding="ascii")
         return
@@ -122,17 +128,41 @@ def truth_table(run, t0: float = T0) -> tuple[list[str], np.ndarray]:
     return cols, table
 
 
+_FORMATS = (   # fixed resolutions, far below any sensor's, that compress well
+    (("slip_stiffness",), "%.0f"),                  # N per unit slip
+    (("slip",), "%.6f"),                            # slip ratio and slip angle (rad)
+    (("fx", "fy", "fz", "f_", "brake_torque", "drive_torque"), "%.1f"),   # N, N·m
+    (("brake_gain",), "%.5e"),                      # N·m/Pa
+    (("brake_pressure",), "%.0f"),                  # Pa
+    (("motor_torque",), "%.3f"),                    # N·m
+    (("motor_speed", "omega"), "%.4f"),             # rad/s
+    (("x_east", "y_north", "distance"), "%.3f"),    # m
+    (("heading", "grade", "delta", "yaw_rate", "yaw_acc"), "%.6f"),
+    (("v_x", "v_y", "a_x", "a_y"), "%.5f"),
+    (("mu",), "%.3f"),
+    (("mass", "yaw_inertia"), "%.2f"),
+    (("l_f", "cog_y", "cog_height"), "%.5f"),
+    (("occupied",), "%d"),
+)
+
+
+def _column_format(col: str) -> str:
+    if col in ("t", "t_sim"):
+        return "%.2f"                                # rows are on the 10 ms grid
+    for prefixes, fmt in _FORMATS:
+        if col.startswith(prefixes):
+            return fmt
+    return "%.7g"
+
+
 def write_truth_csv(path: Path, cols, table) -> None:
     buf = io.StringIO()
     buf.write(",".join(cols) + "\n")
-    # 100 Hz rows are on the 10 ms grid; positions keep 6 digits, the rest 5 significant ones
-    fmt = ["%.2f", "%.2f"] + ["%.6g" if c in ("x_east", "y_north", "distance", "heading") else "%.5g"
-                              for c in cols[2:]]
+    fmt = [_column_format(c) for c in cols]
     np.savetxt(buf, table, fmt=fmt, delimiter=",")
     text = buf.getvalue()
     if path.name.endswith(".gz"):
-        with gzip.open(path, "wt", encoding="ascii", compresslevel=9) as fh:
-            fh.write(text)
+        _write_gz(path, text)
     else:
         path.write_text(text, encoding="ascii")
 
