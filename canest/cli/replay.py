@@ -41,8 +41,12 @@ def run(args) -> int:
         raise InputError(f"--speed must be positive, got {args.speed}")
     for opt in ("out", "summary"):
         v = getattr(args, opt)
-        if v and not Path(v).resolve().parent.is_dir():
-            raise InputError(f"--{opt}: directory {Path(v).resolve().parent} does not exist")
+        if v:
+            parent = Path(v).resolve().parent
+            try:
+                parent.mkdir(parents=True, exist_ok=True)
+            except OSError as e:
+                raise InputError(f"--{opt}: cannot create directory {parent}: {e.strerror}") from None
     show = stderr_is_tty() if args.progress is None else args.progress
     if args.realtime:
         res = replay_realtime(path, loaded, out_mcap=args.out, summary_path=args.summary,

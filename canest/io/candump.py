@@ -433,22 +433,20 @@ def open_binary(path: Path):
     return open(path, "rb")
 
 
-def iter_candump(path: Path, chunk_bytes: int = 8 << 20, progress=None) -> Iterator[ParseResult]:
-    """Yield parse results chunk by chunk. ``progress(bytes_read)`` is called after each chunk."""
+def _chunks(path: Path, chunk_bytes: int):
+    """Yield ('chunk', bytes, first_line, bytes_read) for whole-line chunks, then maybe
+    ('tail', bytes, first_line, n) for a last line without newline, or ('error', exc, first_line, n)."""
     line = 1
     tail = b""
     with open_binary(path) as f:
         while True:
             try:
                 block = f.read(chunk_bytes)
-            except (EOFError, OSError, gzip.BadGzipFile) as e:  # truncated/corrupt .gz
+            except (EOFError, OSError) as e:  # truncated/corrupt .gz
                 if tail:
-                    r = parse_chunk(tail, line)
-                    yield r
-                    line += r.lines
-                bad = ParseResult(FrameBatch.empty())
-                bad.issues.append(LineIssue(line, f"compressed stream is truncated or corrupt ({e})"))
-                yield bad
+                    yield "chunk", tail, line, 0
+                    line += tail.count(b"\n") + (0 if tail.endswith(b"\n") else 1)
+                yield "error", e, line, 0
                 return
             if not block:
                 break
@@ -458,16 +456,51 @@ def iter_candump(path: Path, chunk_bytes: int = 8 << 20, progress=None) -> Itera
                 tail = buf
                 continue
             tail = buf[cut + 1:]
-            r = parse_chunk(buf[:cut + 1], line)
-            line += r.lines
-            if progress is not None:
-                progress(f.tell())
-            yield r
+            chunk = buf[:cut + 1]
+            yield "chunk", chunk, line, f.tell()
+            line += chunk.count(b"\n")
     if tail:
-        r = parse_chunk(tail, line)
-        if r.issues and r.issues[-1].line == line:
+        yield "tail", tail, line, 0
+
+
+def iter_candump(path: Path, chunk_bytes: int = 1 << 20, progress=None, workers: int = 2) -> Iterator[ParseResult]:
+    """Yield parse results chunk by chunk, in file order. ``progress(bytes_read)`` after each chunk.
+
+    Chunks are parsed on a small thread pool (numpy releases the GIL for most of the work) while
+    the caller decodes the previous ones.
+    """
+    from collections import deque
+    from concurrent.futures import ThreadPoolExecutor
+
+    def finish(kind, r, line):
+        if kind == "tail" and r.issues and r.issues[-1].line == line:
             r.issues[-1].message = "last line is truncated or garbled (" + r.issues[-1].message + ")"
-        yield r
+        return r
+
+    with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
+        pending: deque = deque()
+        for kind, payload, line, nread in _chunks(path, chunk_bytes):
+            if kind == "error":
+                while pending:
+                    k, fut, ln, nr = pending.popleft()
+                    yield finish(k, fut.result(), ln)
+                bad = ParseResult(FrameBatch.empty())
+                bad.issues.append(LineIssue(line, f"compressed stream is truncated or corrupt ({payload})"))
+                yield bad
+                return
+            pending.append((kind, pool.submit(parse_chunk, payload, line), line, nread))
+            while len(pending) > workers + 1:
+                k, fut, ln, nr = pending.popleft()
+                r = finish(k, fut.result(), ln)
+                if progress is not None and nr:
+                    progress(nr)
+                yield r
+        while pending:
+            k, fut, ln, nr = pending.popleft()
+            r = finish(k, fut.result(), ln)
+            if progress is not None and nr:
+                progress(nr)
+            yield r
 
 
 def sniff_candump(path: Path) -> bool:
