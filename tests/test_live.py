@@ -92,3 +92,42 @@ def test_live_ticks_follow_frame_time(demo_config_path):
     seen.clear()
     pipe.process(imu(5.0, 11))  # logger clock reset: time goes backwards
     assert [t for t, _ in seen] == [5.0]
+
+
+def test_monitor_shows_live_roles(capsys, rav4_config_path):
+    """canest monitor on a virtual bus: the table shows the roles decoded from frames a second bus sends."""
+    import threading
+
+    from canest.cli import main
+
+    msgs = rav4_messages(2000)
+    stop = threading.Event()
+
+    def sender():
+        with can.Bus(interface="virtual", channel="canest-mon") as tx:
+            time.sleep(0.5)
+            while not stop.is_set():  # keep the bus busy until the monitor has drawn its last table
+                for m in msgs:
+                    if stop.is_set():
+                        break
+                    tx.send(can.Message(arbitration_id=m.arbitration_id, data=m.data, is_extended_id=False))
+                    time.sleep(0.0005)
+
+    th = threading.Thread(target=sender, daemon=True)
+    th.start()
+    # the RAV4 config binds its DBC to can0: map this test's bus name onto it with a config copy
+    import tempfile
+    from pathlib import Path
+
+    cfg = Path(rav4_config_path).read_text().replace('channels = ["can0"]', 'channels = ["canest-mon"]')
+    with tempfile.TemporaryDirectory(dir=Path(rav4_config_path).parent) as d:
+        p = Path(d) / "mon.toml"
+        p.write_text(cfg.replace("../recordings", "../../recordings"))
+        rc = main(["monitor", "-i", "virtual", "-C", "canest-mon", "-c", str(p), "--duration", "2.5"])
+    stop.set()
+    th.join(timeout=5)
+    out = capsys.readouterr().out
+    assert rc == 0
+    assert "wheel_speed_fl" in out and "rad/s" in out
+    line = next(ln for ln in out.splitlines()[::-1] if "wheel_speed_fl" in ln)
+    assert " ok" in line
