@@ -21,8 +21,9 @@ the mass estimate corrects it)::
     l_f = (m_0 l_f0 + Σ m_j x_j) / (m_0 + Σ m_j)
     I_z = I_z0 + m_0 (l_f0 - l_f)² + Σ m_j ((x_j - l_f)² + y_j²)     (parallel-axis theorem)
 
-The std propagates the mass std, an occupant-mass spread (``occupant_std_kg``) and the cargo
-position spread (``cargo_x_std_m``) by finite differences. The thesis found this better than the
+The std propagates the mass std, an occupant-mass spread (``occupant_std_kg``), the cargo
+position spread (``cargo_x_std_m``) by finite differences, and the uncertainty of the unladen
+reference (``unladen_cog_std_m``, ``unladen_yaw_inertia_rel_std``). The thesis found this better than the
 nominal values on average, with the error for a given load case unknown; the std says how unknown.
 
 **Planar method** (:class:`PlanarInertiaEstimator`, Paper B's first approach, found not robust).
@@ -64,6 +65,8 @@ SEATBELT_DEFAULTS = {
     "cargo_x_m": 0.0,                  # 0: 0.3 m behind the rear axle
     "occupant_extra_max_kg": 20.0,     # excess mass first makes occupants heavier, up to this
     "cargo_x_std_m": 0.5,
+    "unladen_cog_std_m": 0.04,         # how well the nominal l_f is known
+    "unladen_yaw_inertia_rel_std": 0.05,
     "occupant_std_kg": 15.0,
     "update_period_s": 0.5,
     "valid_rel_std_lf": 0.1,
@@ -165,6 +168,10 @@ class SeatbeltInertiaEstimator(Estimator):
         lf4, Iz4 = self.distribute(m_hat, buckled, cargo_x=self.cargo_x + o["cargo_x_std_m"])
         var_lf += (lf4 - lf) ** 2
         var_iz += (Iz4 - Iz) ** 2
+        # the unladen reference itself (the config's nominal values are not the truth)
+        var_lf += (o["unladen_cog_std_m"] * self.m0 / m_hat) ** 2
+        var_iz += (o["unladen_yaw_inertia_rel_std"] * self.Iz0) ** 2 \
+            + (2 * self.m0 * abs(self.lf0 - lf) * o["unladen_cog_std_m"]) ** 2
         return lf, math.sqrt(var_lf), Iz, math.sqrt(var_iz)
 
     def step(self, t: float, u: TickInputs, upstream: Mapping[str, Estimate]) -> list[Estimate]:

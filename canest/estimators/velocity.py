@@ -44,7 +44,7 @@ DEFAULTS = {
     "gps_speed_std_mps": 0.08,
     "accel_noise_std_mps2": 0.15,      # white noise on a_x driving the prediction
     "bias_random_walk_mps2_per_sqrt_s": 0.02,  # β drift (grade changes), m/s²/√s
-    "slip_stiffness_per_load": 20.0,   # C_x / F_z, 1/unit slip, for the expected-slip correction
+    "slip_stiffness_per_load": 18.0,   # C_x / F_z, 1/unit slip, for the expected-slip correction
     "slip_compensation_uncertainty": 0.5,  # relative uncertainty of that correction
     "brake_slip_per_bar": 0.0004,      # unknown braking slip per bar of brake pressure (-)
     "max_wheel_slip_uncertainty": 0.015,  # a wheel with more unknown slip is not used
@@ -57,9 +57,9 @@ DEFAULTS = {
     "standstill_confirm_s": 0.3,
     "wheel_speed_floor_mps": 0.3,      # wheel-speed sensors read 0 below this
     "gps_latency_s": 0.15,             # fix time to frame time
-    "standstill_grade_std_rad": 0.005, # assumed grade spread at stops (offset learning)
+    "standstill_grade_std_rad": 0.003, # assumed grade spread at stops (offset learning)
     "offset_prior_std_mps2": 0.1,      # offset + mounting pitch of a production IMU
-    "offset_gate_sigma": 3.0,          # a stop this far off is on a slope: not used
+    "offset_gate_sigma": 2.5,          # a stop this far off is on a slope: not used
     "valid_std_mps": 0.5,
 }
 
@@ -172,7 +172,8 @@ class VelocityEstimator(Estimator):
                                 o["brake_slip_per_bar"] * p_bar)
             if sd_rel > o["max_wheel_slip_uncertainty"]:
                 continue   # too much unknown slip: not a reference now (excitation, hard braking)
-            sd = math.hypot(o["wheel_speed_std_mps"], sd_rel * abs(v_corr))
+            # the slip-model error is common to the wheels: it must not average out over them
+            sd = math.sqrt(o["wheel_speed_std_mps"] ** 2 + 4.0 * (sd_rel * v_corr) ** 2)
             z[i], r_var[i] = v_corr, sd * sd
 
         # all usable wheels (at least two) read zero: the car is slower than the sensors' floor
@@ -214,10 +215,12 @@ class VelocityEstimator(Estimator):
         # ---- standstill: zero-velocity update, and learn the accelerometer offset ----------
         v_hat = float(kf.x[0, 0])
         if zero and not still:
-            # below the sensors' floor but perhaps moving: 0 <= v <= v_floor
+            # below the sensors' floor but perhaps moving: the constraint 0 <= v <= v_floor
             vf = o["wheel_speed_floor_mps"]
-            kf.update(np.array([[0.5 * vf]]), R=np.array([[(0.3 * vf) ** 2 + 1e-4]]),
-                      H=np.array([[1.0, 0.0]]))
+            if v_hat > vf or v_hat < 0.0:
+                kf.update(np.array([[min(max(v_hat, 0.0), vf)]]), R=np.array([[0.02 ** 2]]),
+                          H=np.array([[1.0, 0.0]]))
+            kf.P[0, 0] = min(float(kf.P[0, 0]), (0.5 * vf) ** 2)
             self._last_accept_t = t
             self._bad = [False] * 4
         if still:

@@ -1,0 +1,259 @@
+"""Accuracy of the estimators on the simulator's recordings, against their truth.
+
+For each ``recordings/NAME.truth.json`` (layout ``canest-sim-truth/1``, see
+``canest/sim/recording.py``) the log it names is decoded with the config (default
+``config/demo-ev.toml``), the ticks are built by sample-and-hold exactly as ``canest replay`` builds
+them (:mod:`canest.pipeline`: decoder, :class:`~canest.bus.SeriesStore`, ``tick_grid``), the
+default estimator chain is stepped over them, and every estimate is compared with the truth CSV
+(interpolated to the tick times; both clocks are UNIX seconds).
+
+Metrics:
+
+- v_x: RMS error outside and inside the excitation windows (and while moving);
+- mass, f_r, C_dA, l_f, I_z, brake gains: the final value against the truth (per row for the
+  load-dependent ones), the reported std, and the fraction of 1 Hz checkpoints (after the estimate
+  first becomes valid) with the truth inside ±2σ;
+- F_x per wheel and F_y per axle: NRMSE = RMS error / (max - min of the truth) over the ticks
+  where the estimate is valid and the car moves; F_z per wheel: RMS error / mean load; per-wheel
+  F_y (distributed by the vertical load): NRMSE as for the axles.
+
+Usage::
+
+    python benchmarks/estimator_accuracy.py [recordings/*.truth.json ...] [--config C]
+        [--out docs/estimators.md] [--json results.json]
+
+Writes the table into ``docs/estimators.md`` between the markers
+``<!-- accuracy:begin -->`` and ``<!-- accuracy:end -->`` (creating the file if needed).
+"""
+from __future__ import annotations
+
+import argparse
+import gzip
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from canest.bus import SeriesStore  # noqa: E402
+from canest.config import load_config  # noqa: E402
+from canest.decode import Decoder  # noqa: E402
+from canest.estimators.base import TickInputs  # noqa: E402
+from canest.estimators.chain import default_estimators  # noqa: E402
+from canest.io.sources import iter_recording  # noqa: E402
+from canest.pipeline import EstimatorChain, tick_grid  # noqa: E402
+
+WHEELS = ("fl", "fr", "rl", "rr")
+BEGIN, END = "<!-- accuracy:begin -->", "<!-- accuracy:end -->"
+
+
+def read_truth_csv(path: Path) -> dict[str, np.ndarray]:
+    opener = gzip.open if path.name.endswith(".gz") else open
+    with opener(path, "rt", encoding="ascii") as fh:
+        cols = fh.readline().strip().split(",")
+        data = np.loadtxt(fh, delimiter=",", ndmin=2)
+    return {c: data[:, i] for i, c in enumerate(cols)}
+
+
+def run_chain(log: Path, loaded, tick_hz: float = 100.0):
+    """Decode ``log``, build ticks like ``canest replay``, run the chain; arrays per estimate."""
+    decoder = Decoder.from_config(loaded)
+    store = SeriesStore(loaded, decoder)
+    times = []
+    for res in iter_recording(log):
+        b = res.batch
+        if len(b):
+            for c in decoder.decode_batch(b):
+                store.add(c)
+            times.append(b.timestamp)
+    T = tick_grid(np.sort(np.concatenate(times)), tick_hz)
+    chain = EstimatorChain(default_estimators(loaded))
+    roles = [r for r in chain.roles if r in loaded.roles]
+    cols = {r: store.sample(r, T) for r in roles}
+    val: dict[str, np.ndarray] = {}
+    std: dict[str, np.ndarray] = {}
+    ok: dict[str, np.ndarray] = {}
+    n = len(T)
+    for i, t in enumerate(T):
+        u = TickInputs(float(t), {r: float(c[0][i]) for r, c in cols.items()},
+                       {r: bool(c[1][i]) for r, c in cols.items()},
+                       {r: float(c[2][i]) for r, c in cols.items()})
+        for _name, ests in chain.step(float(t), u):
+            for e in ests:
+                if e.name not in val:
+                    val[e.name] = np.full(n, np.nan)
+                    std[e.name] = np.full(n, np.nan)
+                    ok[e.name] = np.zeros(n, bool)
+                val[e.name][i], std[e.name][i], ok[e.name][i] = e.value, e.std, e.valid
+    return T, val, std, ok, chain
+
+
+def _rms(x) -> float:
+    x = np.asarray(x, float)
+    return float(np.sqrt(np.mean(x ** 2))) if x.size else math.nan
+
+
+def _nrmse(est, truth, sel) -> float:
+    if sel.sum() < 10:
+        return math.nan
+    rng = truth[sel].max() - truth[sel].min()
+    return _rms(est[sel] - truth[sel]) / rng if rng > 0 else math.nan
+
+
+def _param(name, val, std, ok, truth_series, T):
+    """Final value, error, std and ±2σ coverage at 1 Hz checkpoints once valid."""
+    v, s, g = val[name], std[name], ok[name]
+    if not g.any():
+        return dict(value=float(v[-1]), truth=float(truth_series[-1]), valid=False,
+                    err_rel=float(v[-1] / truth_series[-1] - 1), std=float(s[-1]), coverage=math.nan)
+    first = int(np.argmax(g))
+    ks = np.arange(first, len(T), 100)
+    ks = ks[g[ks]]
+    z = np.abs(v[ks] - truth_series[ks]) / s[ks]
+    return dict(value=float(v[-1]), truth=float(truth_series[-1]), valid=bool(g[-1]),
+                err_rel=float(v[-1] / truth_series[-1] - 1), std=float(s[-1]),
+                coverage=float(np.mean(z <= 2.0)) if len(ks) else math.nan,
+                t_valid_s=float(T[first] - T[0]))
+
+
+def evaluate(truth_json: Path, loaded) -> dict:
+    meta = json.loads(truth_json.read_text())
+    base = truth_json.parent
+    log = base / meta["files"]["log"]
+    tr = read_truth_csv(base / meta["files"]["truth_csv"])
+    t_wall = time.monotonic()
+    T, val, std, ok, chain = run_chain(log, loaded)
+    wall = time.monotonic() - t_wall
+
+    def at(col):
+        return np.interp(T, tr["t"], tr[col])
+
+    vx = at("v_x")
+    moving = vx > 0.5
+    exc = np.zeros(len(T), bool)
+    for ex in meta.get("excitations", []):
+        exc |= (T >= ex["t_start"]) & (T <= ex["t_end"])
+    r: dict = dict(name=meta["scenario"], duration_s=float(T[-1] - T[0]), wall_s=wall)
+    e = val["vx_mps"] - vx
+    r["vx_rms_outside"] = _rms(e[~exc & ok["vx_mps"]])
+    r["vx_rms_excitation"] = _rms(e[exc & ok["vx_mps"]]) if exc.any() else math.nan
+    r["vx_coverage"] = float(np.mean((np.abs(e) <= 2 * std["vx_mps"])[ok["vx_mps"]][::100]))
+    r["slip_rms"] = {w: _rms((val[f"slip_{w}"] - at(f"slip_{w}"))[ok[f"slip_{w}"] & (vx > 3)])
+                     for w in WHEELS}
+    v = meta["vehicle"]
+    r["mass"] = _param("mass_kg", val, std, ok, at("mass"), T)
+    r["f_r"] = _param("rolling_resistance_coeff", val, std, ok,
+                      np.full(len(T), v["rolling_resistance_coeff"]), T)
+    r["C_dA"] = _param("drag_area_m2", val, std, ok, np.full(len(T), v["drag_area_m2"]), T)
+    r["l_f"] = _param("cog_to_front_axle_m", val, std, ok, at("l_f"), T)
+    r["I_z"] = _param("yaw_inertia_kgm2", val, std, ok, at("yaw_inertia"), T)
+    r["l_f_planar"] = _param("cog_to_front_axle_m_planar", val, std, ok, at("l_f"), T)
+    r["I_z_planar"] = _param("yaw_inertia_kgm2_planar", val, std, ok, at("yaw_inertia"), T)
+    nom = loaded.vehicle
+    r["nominal"] = dict(l_f_err=float(nom.cog_to_front_axle_m - at("l_f")[-1]),
+                        I_z_err=float(nom.yaw_inertia_kgm2 - at("yaw_inertia")[-1]),
+                        mass_err=float(nom.mass_kg - at("mass")[-1]))
+    r["brake_gain"] = {w: _param(f"brake_gain_{w}", val, std, ok, at(f"brake_gain_{w}"), T)
+                       for w in WHEELS}
+    r["fx_nrmse"] = {w: _nrmse(val[f"fx_{w}_n"], at(f"fx_{w}"), ok[f"fx_{w}_n"] & moving)
+                     for w in WHEELS}
+    r["fz_rel_rmse"] = {}
+    for w in WHEELS:
+        sel = ok[f"fz_{w}_n"] & moving
+        tz = at(f"fz_{w}")
+        r["fz_rel_rmse"][w] = _rms((val[f"fz_{w}_n"] - tz)[sel]) / tz[sel].mean() if sel.any() else math.nan
+    r["fy_nrmse"] = {ax: _nrmse(val[f"fy_{ax}_n"], at(f"fy_{ax}"), ok[f"fy_{ax}_n"] & (vx > 3))
+                     for ax in ("front", "rear")}
+    r["fy_wheel_nrmse"] = {w: _nrmse(val[f"fy_{w}_n"], at(f"fy_{w}"), ok[f"fy_{w}_n"] & (vx > 3))
+                           for w in WHEELS}
+    r["nan_valid"] = sorted(n for n in val if np.any(ok[n] & ~np.isfinite(val[n])))
+    r["failures"] = dict(chain.failures)
+    return r
+
+
+def _f(x, fmt="{:.3f}"):
+    return "–" if x is None or (isinstance(x, float) and not math.isfinite(x)) else fmt.format(x)
+
+
+def table(results: list[dict]) -> str:
+    L = []
+    L.append("| recording | v_x RMS (outside / excitation) m/s | mass err (±σ) | f_r err | C_dA err "
+             "| l_f err seatbelt / nominal / planar | I_z err seatbelt / nominal / planar |")
+    L.append("| --- | --- | --- | --- | --- | --- | --- |")
+    for r in results:
+        m, fr, cd = r["mass"], r["f_r"], r["C_dA"]
+        lf, iz, lfp, izp, nom = r["l_f"], r["I_z"], r["l_f_planar"], r["I_z_planar"], r["nominal"]
+        L.append(
+            f"| {r['name']} | {_f(r['vx_rms_outside'])} / {_f(r['vx_rms_excitation'])} "
+            f"| {_f(100 * m['err_rel'], '{:+.2f}')} % (±{_f(100 * m['std'] / m['value'], '{:.1f}')} %)"
+            f"{'' if m['valid'] else ' invalid'} "
+            f"| {_f(100 * fr['err_rel'], '{:+.1f}')} %{'' if fr['valid'] else ' invalid'} "
+            f"| {_f(100 * cd['err_rel'], '{:+.1f}')} %{'' if cd['valid'] else ' invalid'} "
+            f"| {_f(lf['value'] - lf['truth'], '{:+.3f}')} / {_f(nom['l_f_err'], '{:+.3f}')} / "
+            f"{_f(lfp['value'] - lfp['truth'], '{:+.3f}')}{'' if lfp['valid'] else ' (invalid)'} m "
+            f"| {_f(iz['value'] - iz['truth'], '{:+.0f}')} / {_f(nom['I_z_err'], '{:+.0f}')} / "
+            f"{_f(izp['value'] - izp['truth'], '{:+.0f}')}{'' if izp['valid'] else ' (invalid)'} |")
+    L.append("")
+    L.append("| recording | F_x NRMSE fl/fr/rl/rr | F_y NRMSE front/rear | F_y per wheel (by F_z) "
+             "fl/fr/rl/rr | F_z rel. RMSE fl/fr/rl/rr | ±2σ coverage v_x / m / f_r / C_dA / l_f / I_z "
+             "| brake gain err fl/rl |")
+    L.append("| --- | --- | --- | --- | --- | --- | --- |")
+    for r in results:
+        pc = lambda d: " / ".join(_f(100 * d[w], "{:.1f}") for w in WHEELS) + " %"
+        cov = " / ".join(_f(x, "{:.2f}") for x in (r["vx_coverage"], r["mass"]["coverage"],
+                                                     r["f_r"]["coverage"], r["C_dA"]["coverage"],
+                                                     r["l_f"]["coverage"], r["I_z"]["coverage"]))
+        bg = r["brake_gain"]
+        L.append(f"| {r['name']} | {pc(r['fx_nrmse'])} | "
+                 f"{_f(100 * r['fy_nrmse']['front'], '{:.1f}')} / {_f(100 * r['fy_nrmse']['rear'], '{:.1f}')} % "
+                 f"| {pc(r['fy_wheel_nrmse'])} | {pc(r['fz_rel_rmse'])} | {cov} "
+                 f"| {_f(100 * bg['fl']['err_rel'], '{:+.1f}')} / {_f(100 * bg['rl']['err_rel'], '{:+.1f}')} %"
+                 f"{'' if bg['fl']['valid'] else ' (invalid)'} |")
+    return "\n".join(L)
+
+
+def write_doc(path: Path, text: str) -> None:
+    block = f"{BEGIN}\n{text}\n{END}"
+    if path.exists():
+        doc = path.read_text(encoding="utf-8")
+        if BEGIN in doc and END in doc:
+            a, b = doc.index(BEGIN), doc.index(END) + len(END)
+            path.write_text(doc[:a] + block + doc[b:], encoding="utf-8")
+            return
+        path.write_text(doc.rstrip() + "\n\n" + block + "\n", encoding="utf-8")
+        return
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("# Estimator accuracy\n\n" + block + "\n", encoding="utf-8")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("truth", nargs="*", type=Path)
+    ap.add_argument("--config", type=Path, default=ROOT / "config" / "demo-ev.toml")
+    ap.add_argument("--out", type=Path, default=ROOT / "docs" / "estimators.md")
+    ap.add_argument("--json", type=Path, default=None)
+    a = ap.parse_args(argv)
+    files = a.truth or sorted((ROOT / "recordings").glob("*.truth.json"))
+    if not files:
+        print("no recordings/*.truth.json (run `canest simulate` first)", file=sys.stderr)
+        return 2
+    loaded = load_config(a.config)
+    results = []
+    for f in files:
+        print(f"{f.name} ...", file=sys.stderr, flush=True)
+        results.append(evaluate(f, loaded))
+    text = table(results)
+    print(text)
+    write_doc(a.out, text)
+    if a.json:
+        a.json.write_text(json.dumps(results, indent=1, default=float))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
