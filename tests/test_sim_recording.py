@@ -215,3 +215,20 @@ def test_scenario_from_toml(tmp_path, cfg):
     bad.write_text('name = "b"\nduration_s = 1\n[[drive]]\nkind = "fly"\n')
     with pytest.raises(ValueError, match="unknown manoeuvre"):
         run_scenario(str(bad), config=cfg)
+
+
+def test_mcap_output_holds_the_same_frames(braking, braking_log, tmp_path):
+    from canest.io.mcap import iter_mcap_frames
+
+    res = write_recording(braking, tmp_path / "b.mcap")
+    got = [r.batch for r in iter_mcap_frames(res["log"])]
+    ts = np.concatenate([b.timestamp for b in got])
+    data = np.concatenate([b.data[:, :8] for b in got])
+    ids = np.concatenate([b.arbitration_id for b in got])
+    ref = _read(braking_log["log"])
+    assert len(ts) == len(ref)
+    np.testing.assert_allclose(ts, [m.timestamp for m in ref], atol=1e-6)
+    assert ids.tolist() == [m.arbitration_id for m in ref]
+    for k in range(0, len(ref), 997):
+        n = len(ref[k].data)
+        assert bytes(data[k, :n]) == bytes(ref[k].data)

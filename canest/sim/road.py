@@ -68,6 +68,19 @@ class Road:
         hi = starts[i + 1] if i + 1 < len(starts) else math.inf
         return lo, hi
 
+    def grade_piece(self, s: float) -> tuple[float, float, float, float, float]:
+        """The linear piece of θ(s) around s: (lo, hi, s_ref, θ(s_ref), dθ/ds), lo ≤ s < hi."""
+        gx = [p[0] for p in self.grade_points]
+        gy = [math.atan(p[1]) for p in self.grade_points]
+        if not gx:
+            return -math.inf, math.inf, 0.0, 0.0, 0.0
+        if s < gx[0]:
+            return -math.inf, gx[0], gx[0], gy[0], 0.0
+        if s >= gx[-1]:
+            return gx[-1], math.inf, gx[-1], gy[-1], 0.0
+        i = bisect.bisect_right(gx, s) - 1
+        return gx[i], gx[i + 1], gx[i], gy[i], (gy[i + 1] - gy[i]) / (gx[i + 1] - gx[i])
+
     def lookup(self):
         """Fast scalar look-ups for the kernel: (mu_at(s, right) -> (μ, λ_K), grade_at(s) -> (θ, dθ/ds))."""
         starts = [s.start_m for s in self.segments]

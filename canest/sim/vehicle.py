@@ -154,9 +154,11 @@ def simulate(p: VehicleParams, road: Road, driver: Driver, duration_s: float, lo
     tru = np.zeros((n_rec, len(TRUTH_COLUMNS)), dtype=np.float64)
 
     T = p.tyre
-    mu_at, grade_at = road.lookup()
+    mu_at, _grade_at = road.lookup()
     seg_bounds = road.segment_bounds
     seg_f = seg_r = (1.0, 0.0)   # empty: look up on the first step
+    grade_piece = road.grade_piece
+    g_lo, g_hi, g_ref, g_th0, dtheta_ds = 1.0, 0.0, 0.0, 0.0, 0.0
     L, tw = p.wheelbase_m, p.track_width_m
     Jw = p.wheel_inertia_kgm2
     radii = list(p.radii)
@@ -222,14 +224,17 @@ def simulate(p: VehicleParams, road: Road, driver: Driver, duration_s: float, lo
         t = k * dt
         o0, o1, o2, o3 = om
         # ---------------- road under each wheel ----------------
-        theta, dtheta_ds = grade_at(dist)
+        if not (g_lo <= dist < g_hi):
+            g_lo, g_hi, g_ref, g_th0, dtheta_ds = grade_piece(dist)
+        theta = g_th0 + dtheta_ds * (dist - g_ref)
         sf, sr = dist + lf, dist - lr
         if not (seg_f[0] <= sf < seg_f[1] and seg_r[0] <= sr < seg_r[1]):
             seg_f, seg_r = seg_bounds(sf), seg_bounds(sr)
             for i in range(4):
                 mu_w[i], ks_w[i] = mu_at(sf if i < 2 else sr, i % 2 == 1)
         # ---------------- controllers ----------------
-        if k % control_every == 0:
+        ctl_step = k % control_every == 0
+        if ctl_step:
             obs.t, obs.v_x, obs.v_y, obs.yaw_rate, obs.a_x = t, vx, vy, r, ax_prev
             obs.distance, obs.grade = dist, theta
             obs.omega[:] = om
@@ -333,7 +338,7 @@ def simulate(p: VehicleParams, road: Road, driver: Driver, duration_s: float, lo
                 alp[i] = 2.0
             elif alp[i] < -2.0:
                 alp[i] = -2.0
-            if k % control_every == 0:
+            if ctl_step:
                 # disc temperature (minutes) and the brake gain's fade, every control period
                 temp[i] += dt_ctl * (abs(tb_act[i] * om[i]) - B.cooling_w_per_k * (temp[i] - B.ambient_temp_c)) / heat_c[i]
                 kb[i] = kb0[i] * (1.0 + B.fade_per_kelvin * (temp[i] - B.reference_temp_c))
