@@ -116,18 +116,19 @@ def parse_chunk(buf: bytes, first_line: int = 1) -> ParseResult:
     rest_mask = np.ones(nlines, bool)
     pieces = []
     # ---- tier 1: lines copied into a (n, W) array, parsed by columns per layout -------------
-    W = 64
-    cand = np.flatnonzero((L >= 12) & (L <= W))
+    cand = np.flatnonzero((L >= 12) & (L <= 64))
     if len(cand):
+        W = int(L[cand].max())   # rows as wide as the longest plain line: copy no more than needed
         padded = np.concatenate((arr, np.zeros(W, np.uint8)))
         V = np.lib.stride_tricks.sliding_window_view(padded, W)[starts[cand]]
         Lc = L[cand]
+        VT = np.ascontiguousarray(V.T)
         todo = np.ones(len(cand), bool)
         for _ in range(4):  # a few layouts (timestamp / channel / ID widths) per chunk
             first = np.flatnonzero(todo)
             if len(first) < 16:
                 break
-            got = _parse_layout(V, Lc, todo, int(first[0]))
+            got = _parse_layout(V, Lc, todo, int(first[0]), VT)
             if got is None:
                 break
             ok, ts, ckeys, cid, ext, nbytes, data = got
@@ -156,12 +157,12 @@ def _first(row: np.ndarray, ch: int, frm: int = 0) -> int:
     return int(idx[0]) + frm if len(idx) else -1
 
 
-def _parse_layout(V: np.ndarray, L: np.ndarray, todo: np.ndarray, r: int):
+def _parse_layout(V: np.ndarray, L: np.ndarray, todo: np.ndarray, r: int, VT: Optional[np.ndarray] = None):
     """Parse the rows of ``V`` (lines copied into fixed-width rows) that share row ``r``'s layout.
 
     The layout (positions of ')' ' ' '#' and '.') is read off row ``r`` and checked on every row;
     rows that differ, and anything unusual (CAN FD, remote, error frames, non-hex), are left for the
-    general path.
+    general path. ``VT`` is ``V`` transposed and contiguous: column operations run along rows.
     """
     r0 = V[r, :L[r]]
     if r0[0] != 40:
@@ -174,47 +175,52 @@ def _parse_layout(V: np.ndarray, L: np.ndarray, todo: np.ndarray, r: int):
     if q < 0 or h < 0 or (h - q - 1) not in (3, 8) or not (1 <= q - p - 2 <= 8):
         return None
     dot = _first(r0[:p], 46, 1)
+    if VT is None:
+        VT = np.ascontiguousarray(V.T)
     n = V.shape[0]
-    ok = todo & (V[:, 0] == 40) & (V[:, p] == 41) & (V[:, p + 1] == 32) & (V[:, q] == 32) & (V[:, h] == 35)
+    ok = todo & (VT[0] == 40) & (VT[p] == 41) & (VT[p + 1] == 32) & (VT[q] == 32) & (VT[h] == 35)
     nd = L - h - 1
     ok &= (nd >= 0) & (nd <= 16) & (nd % 2 == 0)
     # timestamp digits -> exact integer -> one correctly rounded division (== float(text))
     dcols = [c for c in range(1, p) if c != dot]
     if not dcols or len(dcols) > 16:
         return None
-    D = _DIG[V[:, dcols]]
-    ok &= D.max(axis=1) <= 9
+    D = _DIG[VT[dcols]]                               # (k, n)
+    ok &= D.max(axis=0) <= 9
     if dot > 0:
-        ok &= V[:, dot] == 46
-    # all partial sums are integers below 2**53, so the float64 dot product is exact
-    pow10 = 10.0 ** np.arange(D.shape[1] - 1, -1, -1)
-    acc = D.astype(np.float64) @ pow10
+        ok &= VT[dot] == 46
+    # all partial sums are integers below 2**53, so the float64 product is exact
+    pow10 = 10.0 ** np.arange(D.shape[0] - 1, -1, -1)
+    acc = pow10 @ D.astype(np.float64)
     ok &= acc < float(1 << 53)
     frac = (p - 1 - dot) if dot > 0 else 0
     ts = acc / (10.0 ** frac)
     # channel: no spaces inside, as a uint64 key (names up to 8 bytes)
-    C = V[:, p + 2:q]
-    ok &= (C != 32).all(axis=1)
-    ck = np.zeros((n, 8), np.uint8)
-    ck[:, :C.shape[1]] = C
-    ckeys = ck.view("<u8").ravel()
+    C = VT[p + 2:q]
+    ok &= (C != 32).all(axis=0)
+    ck = np.zeros((8, n), np.uint8)
+    ck[:C.shape[0]] = C
+    ckeys = np.ascontiguousarray(ck.T).view("<u8").ravel()
     # ID
-    N = _HEX[V[:, q + 1:h]]
-    ok &= N.max(axis=1) != 255
+    N = _HEX[VT[q + 1:h]]
+    ok &= N.max(axis=0) != 255
     cid = np.zeros(n, np.uint32)
-    for c in range(N.shape[1]):
-        cid = (cid << np.uint32(4)) | N[:, c].astype(np.uint32)
+    for c in range(N.shape[0]):
+        cid = (cid << np.uint32(4)) | N[c].astype(np.uint32)
     ext = np.full(n, (h - q - 1) == 8)
     if (h - q - 1) == 8:
         ok &= (cid <= 0x1FFFFFFF) & ((cid & CAN_ERR_FLAG) == 0)
-    # payload: up to 16 hex digits after '#'; the line end must come right after them
-    B = _HEX[V[:, h + 1:h + 17]] if h + 17 <= V.shape[1] else None
-    if B is None:
-        return None
-    used = np.arange(16, dtype=np.int64)[None, :] < nd[:, None]
-    B = np.where(used, B, np.uint8(0))
-    ok &= B.max(axis=1) != 255
-    data = ((B[:, 0::2] << 4) | B[:, 1::2]).astype(np.uint8)
+    # payload: up to 16 hex digits after '#'; the line ends right after them
+    nc = min(16, VT.shape[0] - h - 1)
+    nc -= nc % 2
+    ok &= nd <= nc
+    data = np.zeros((n, 8), np.uint8)
+    if nc > 0:
+        B = _HEX[VT[h + 1:h + 1 + nc]]                 # (nc, n)
+        used = np.arange(nc, dtype=np.int64)[:, None] < nd[None, :]
+        B = np.where(used, B, np.uint8(0))
+        ok &= B.max(axis=0) != 255
+        data[:, :nc // 2] = ((B[0::2] << 4) | B[1::2]).T
     return ok, ts, ckeys, cid, ext, (nd // 2).astype(np.uint8), data
 
 
