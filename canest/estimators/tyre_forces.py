@@ -111,9 +111,9 @@ class TyreForceEstimator(Estimator):
             ok = (wd is not None and wd.valid and tb_ok and finite(tq[i]) and fz_ok)
             wdv = wd.value if wd is not None else math.nan
             fx = (tq[i] - tb_v - vc.I_w * wdv) / R
+            wds = wd.std if wd is not None and finite(wd.std) else o["wheel_accel_std_radps2"]
             s = math.hypot(o["torque_scale_std"] * tq[i] / R,
-                           (tb_s if finite(tb_s) else 0.0) / R,
-                           vc.I_w * o["wheel_accel_std_radps2"] / R, 5.0)
+                           (tb_s if finite(tb_s) else 0.0) / R, vc.I_w * wds / R, 5.0)
             Fx.append((fx, s, ok))
             out.append(estimate(f"fx_{w}_n", fx, s, ok, t, src))
 

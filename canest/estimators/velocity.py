@@ -49,6 +49,8 @@ DEFAULTS = {
     "brake_slip_per_bar": 0.0004,      # unknown braking slip per bar of brake pressure (-)
     "max_wheel_slip_uncertainty": 0.015,  # a wheel with more unknown slip is not used
     "wheel_radius_rel_std": 0.001,     # common-mode error of the rolling radius (-)
+    "frozen_s": 0.5,                   # unchanged this long while others move: frozen sensor
+    "frozen_zero_s": 3.0,              # ... at zero: a locked wheel first, a failed sensor later
     "gate_sigma": 3.5,
     "gate_min_mps": 0.12,
     "gate_rel": 0.01,
@@ -140,7 +142,10 @@ class VelocityEstimator(Estimator):
         for i in range(4):
             others = sum(1 for j in range(4) if j != i and finite(self._changed_t[j])
                          and t - self._changed_t[j] < 0.1)
-            if finite(omega[i]) and finite(self._changed_t[i]) and t - self._changed_t[i] > 0.5 \
+            # a wheel at exactly 0 while the others turn is a locked wheel (plausible for a
+            # moment); held at 0 for long, or held at any other value, it is a failed sensor
+            hold = o["frozen_zero_s"] if finite(omega[i]) and abs(omega[i]) < 1e-9 else o["frozen_s"]
+            if finite(omega[i]) and finite(self._changed_t[i]) and t - self._changed_t[i] > hold \
                     and others >= 2:
                 self._frozen[i] = True
         usable = [finite(omega[i]) and not self._frozen[i] for i in range(4)]
@@ -364,11 +369,11 @@ class VelocityEstimator(Estimator):
             out.append(estimate(f"slip_{w}", s, ss, sok, t, src))
         a_fallback = (u.get("accel_x") - float(self.kf.x[1, 0])) / vc.R
         for i, w in enumerate(WHEELS):
-            wd = wdot[i]
+            wd, sd = wdot[i], 1.0
             valid = finite(wd)
             if not valid and finite(a_fallback):   # frozen/missing wheel: use the vehicle's
-                wd, valid = a_fallback, ok
-            out.append(estimate(f"wheel_accel_{w}_radps2", wd, 1.0, valid, t, src))
+                wd, valid, sd = a_fallback, ok, 5.0
+            out.append(estimate(f"wheel_accel_{w}_radps2", wd, sd, valid, t, src))
         b, bvar = self._offset_now()
         out.append(estimate("accel_offset_x_mps2", b, math.sqrt(bvar), True, t, src))
         beta = float(self.kf.x[1, 0])
