@@ -207,3 +207,34 @@ def test_abs_stop_from_100_kmh_stays_within_the_friction_limit():
                for w in ("fl", "fr", "rl", "rr")) / c("mass")
     assert tyre_decel.max() > 0.8 * G           # it is a hard stop
     assert np.all(tyre_decel <= peak * 1.0005)
+
+
+def test_brake_gains_fade_as_the_discs_heat():
+    """Friction stops heat the discs (C dT/dt = T_b|ω| − h ΔT): the gain k_b drops by β ΔT, and the
+    brake torque stays k_b · p once the lags have settled."""
+    from canest.sim.run import run_scenario
+
+    r = run_scenario("brake_fade", seed=0, duration_s=40.0)
+    tr = r.out.truth
+    c = lambda n: tr[:, TRUTH[n]]
+    B = r.params.brakes
+    g = c("brake_gain_fl")
+    assert g[0] == pytest.approx(B.gain_nm_per_pa[0], rel=1e-5)       # starts at T_ref
+    assert g.min() < 0.97 * g[0]                                      # ≥ 50 K hotter
+    steady = (c("brake_pressure_fl") > 20e5) & (np.abs(np.gradient(c("brake_pressure_fl"))) < 1e3) \
+        & (c("omega_fl") > 5.0)
+    assert steady.sum() > 100
+    np.testing.assert_allclose(c("brake_torque_fl")[steady], (g * c("brake_pressure_fl"))[steady],
+                               rtol=0.01)
+
+
+def test_vehicle_overrides_from_a_scenario(tmp_path):
+    from canest.sim.run import run_scenario
+
+    p = tmp_path / "o.toml"
+    p.write_text('name = "o"\nduration_s = 2\ninit_speed_kmh = 50\n[vehicle]\nrolling_resistance = 0.02\n'
+                 '[vehicle.sensors]\nimu_mount_pitch_rad = 0.0\n[[drive]]\nkind = "coast"\n')
+    r = run_scenario(str(p))
+    assert r.params.rolling_resistance == 0.02 and r.params.sensors.imu_mount_pitch_rad == 0.0
+    fz = sum(r.out.truth[:, TRUTH["fz_" + w]] for w in ("fl", "fr", "rl", "rr"))
+    np.testing.assert_allclose(r.out.truth[50:, TRUTH["f_roll"]], 0.02 * fz[50:], rtol=1e-6)

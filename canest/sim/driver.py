@@ -70,8 +70,13 @@ class Controllers:
                  steering_noise_rad: float = 0.0015):
         self.p, self.nom, self.rng, self.dt = p, nominal, rng, dt
         self.front_share = front_share
-        self.regen_max_force = regen_max_g * nominal.mass_kg * G
+        # the VCU knows what its motors can regenerate (at the wheels)
+        regen_cap = (p.front.regen_torque_max_nm * nominal.gear_front
+                     + p.rear.regen_torque_max_nm * nominal.gear_rear) / nominal.wheel_radius_m
+        self.regen_max_force = min(regen_max_g * nominal.mass_kg * G, regen_cap)
         self.v_ref: Optional[float] = None
+        self.a_ref = 0.0
+        self.jerk_ref = 6.0          # m/s³
         self.e_int = 0.0
         self.force = 0.0
         self.tcs = [1.0, 1.0]        # torque factor per axle
@@ -83,6 +88,7 @@ class Controllers:
 
     def reset_speed(self, v: float) -> None:
         self.v_ref = v
+        self.a_ref = 0.0
         self.e_int = 0.0
 
     # --- helpers ---------------------------------------------------------------------------
@@ -136,11 +142,18 @@ class Controllers:
         n, dt = self.nom, self.dt
         if self.v_ref is None:
             self.reset_speed(o.v_x)
-        # speed reference, rate limited
+        # speed reference with limited acceleration and jerk (a driver eases in and out)
         dv = tgt.v - self.v_ref
-        step = min(max(dv, -tgt.decel * dt), tgt.accel * dt)
-        self.v_ref += step
-        a_ref = step / dt
+        a_des = min(max(1.5 * dv, -tgt.decel), tgt.accel)
+        if tgt.v <= 0.05 and self.v_ref > 0.0:
+            a_des = min(a_des, -min(tgt.decel, 1.0))      # finish the stop, don't creep
+        jerk = self.jerk_ref * dt
+        self.a_ref += min(max(a_des - self.a_ref, -jerk), jerk)
+        v_new = self.v_ref + self.a_ref * dt
+        if (v_new - tgt.v) * (self.v_ref - tgt.v) < 0.0:  # reached the target
+            v_new, self.a_ref = tgt.v, 0.0
+        self.v_ref = v_new
+        a_ref = self.a_ref
         e = self.v_ref - o.v_x
         c = Command(gear=tgt.gear, delta=self._steer(o, tgt), load=tgt.load)
         rf, gf, gr = n.wheel_radius_m, n.gear_front, n.gear_rear

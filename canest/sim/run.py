@@ -1,7 +1,7 @@
 """Run a scenario: truth parameters from the config, the driver, the vehicle kernel."""
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, is_dataclass, replace
 from pathlib import Path
 from typing import Callable, Optional
 
@@ -29,6 +29,26 @@ class SimRun:
     rng_seed_sequence: np.random.SeedSequence
 
 
+def apply_overrides(obj, overrides: dict):
+    """``dataclasses.replace`` that descends into nested parameter dataclasses:
+    ``{"rolling_resistance": 0.013, "sensors": {"imu_mount_pitch_rad": 0.0}}``."""
+    if not overrides:
+        return obj
+    known = {f.name for f in fields(obj)}
+    kw = {}
+    for k, v in overrides.items():
+        if k not in known:
+            raise ValueError(f"vehicle.{k}: unknown parameter of {type(obj).__name__} "
+                             f"(known: {', '.join(sorted(known))})")
+        cur = getattr(obj, k)
+        if isinstance(v, dict) and is_dataclass(cur):
+            v = apply_overrides(cur, v)
+        elif isinstance(v, list):
+            v = tuple(v)
+        kw[k] = v
+    return replace(obj, **kw)
+
+
 def _streams(seed: int):
     """Independent, reproducible random streams (driver, sensors) for a seed."""
     ss = np.random.SeedSequence(seed)
@@ -42,9 +62,7 @@ def run_scenario(scenario: Scenario | str, seed: int = 0, duration_s: Optional[f
     sc = get_scenario(scenario) if isinstance(scenario, str) else scenario
     cfg = config if config is not None and not isinstance(config, (str, Path)) else load_config(
         config or DEFAULT_CONFIG)
-    p = params_from_config(cfg)
-    if sc.vehicle:
-        p = replace(p, **sc.vehicle)
+    p = apply_overrides(params_from_config(cfg), sc.vehicle)
     v = cfg.vehicle
     nominal = NominalVehicle(mass_kg=v.mass_kg, wheelbase_m=v.wheelbase_m, wheel_radius_m=v.wheel_radius_m,
                              gear_front=v.gear_ratio_front, gear_rear=v.gear_ratio_rear,

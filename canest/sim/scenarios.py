@@ -485,6 +485,12 @@ LIBRARY: dict[str, Callable[[], Scenario]] = {
         load=LoadCase({"driver": 78.0}),
         drive=[Standstill(10.0, occupants={"driver": 78.0, "passenger": 64.0}),
                Accelerate(30.0, 1.5), Cruise(30.0, 4.0), Brake(0.0, 2.0), Standstill(5.0)]),
+    "brake_fade": lambda: Scenario(
+        "brake_fade", "Repeated friction-brake stops from 100 km/h at 5 m/s² (regeneration off): "
+        "the discs heat up and the brake gains fade.", duration_s=80.0, load=_light(),
+        vehicle={"front": {"regen_torque_max_nm": 0.0}, "rear": {"regen_torque_max_nm": 0.0}},
+        drive=[Standstill(1.0)] + [m for _ in range(4) for m in (
+            Accelerate(100.0, 3.0), Brake(0.0, 5.0), Standstill(1.0))]),
     "mixed_light": lambda: _mixed("mixed_light", _light(), "City, grades and highway with the driver "
                                   "alone."),
     "mixed_medium": lambda: _mixed("mixed_medium", _medium(), "City, grades and highway with three "
@@ -493,7 +499,7 @@ LIBRARY: dict[str, Callable[[], Scenario]] = {
                                   "and 120 kg of cargo."),
     "cornering_occupancy": lambda: Scenario(
         "cornering_occupancy", "Circles and lane changes; occupants get in and out at stops "
-        "(seatbelt flags, l_f and I_z change).", duration_s=120.0, load=_light(),
+        "(seatbelt flags, l_f and I_z change).", duration_s=125.0, load=_light(),
         drive=[Standstill(3.0),
                Corner(40.0, 40.0, angle_deg=None, duration_s=8.0, direction="left"),
                LaneChange(3.5, 3.0), Standstill(6.0, occupants={"driver": 78.0, "passenger": 64.0}),
