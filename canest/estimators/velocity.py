@@ -17,7 +17,8 @@ wheels slip, so no wheel is a reference; the filter then coasts on the accelerom
 β it has learnt from free-rolling wheels and GPS) and takes GPS when it comes. A wheel is used
 only while its speed agrees with the prediction (innovation gate with hysteresis), its expected
 slip from the known motor torque (``s ≈ F_x / (C_x F_z)``) is compensated and adds to its noise,
-friction braking adds noise, and a frozen sensor (value unchanged while the others move) is
+friction braking adds noise, no wheel is used while the front and rear axles disagree (one
+driven, the other braked), and a frozen sensor (value unchanged while the others move) is
 dropped.
 
 Outputs (SI): ``vx_mps`` (m/s), ``slip_fl``.. (-, SAE sign: ``s = (ω R - v_x) / v_x``, positive
@@ -49,6 +50,9 @@ DEFAULTS = {
     "brake_slip_per_bar": 0.0004,      # unknown braking slip per bar of brake pressure (-)
     "max_wheel_slip_uncertainty": 0.015,  # a wheel with more unknown slip is not used
     "wheel_radius_rel_std": 0.001,     # common-mode error of the rolling radius (-)
+    "axle_split_mps": 0.1,             # front/rear mean wheel speeds further apart than this
+    "axle_split_rel": 0.01,            # (+ this fraction of v_x): no wheel is a reference
+    "axle_split_hold_s": 0.3,
     "frozen_s": 0.5,                   # unchanged this long while others move: frozen sensor
     "frozen_zero_s": 3.0,              # ... at zero: a locked wheel first, a failed sensor later
     "gate_sigma": 3.5,
@@ -94,6 +98,7 @@ class VelocityEstimator(Estimator):
         self._dw = [LowPassDerivative(0.04) for _ in WHEELS]
         self._gps_prev_age = math.inf
         self._hist: deque = deque()
+        self._axle_split_t = -math.inf
         self._zero_since = math.nan
         self._gps_rejects = 0
         self._last_gps_t = -math.inf
@@ -181,6 +186,17 @@ class VelocityEstimator(Estimator):
             sd = math.sqrt(o["wheel_speed_std_mps"] ** 2 + 4.0 * (sd_rel * v_corr) ** 2)
             z[i], r_var[i] = v_corr, sd * sd
 
+        # the axles disagree (one drives, the other brakes: the Paper C excitation, or a
+        # split-μ surface): neither is a reference until they agree again
+        zf = [z[i] for i in (0, 1) if finite(z[i])]
+        zr = [z[i] for i in (2, 3) if finite(z[i])]
+        if zf and zr and self._initialized:
+            split = abs(sum(zf) / len(zf) - sum(zr) / len(zr))
+            if split > o["axle_split_mps"] + o["axle_split_rel"] * abs(float(kf.x[0, 0])):
+                z, r_var = [math.nan] * 4, [math.inf] * 4
+                self._axle_split_t = t
+            elif t - self._axle_split_t < o["axle_split_hold_s"]:
+                z, r_var = [math.nan] * 4, [math.inf] * 4
         # all usable wheels (at least two) read zero: the car is slower than the sensors' floor
         n_use = sum(usable)
         zero = n_use >= 2 and all(abs(omega[i]) < o["standstill_speed_radps"]
