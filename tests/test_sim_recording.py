@@ -232,3 +232,51 @@ def test_mcap_output_holds_the_same_frames(braking, braking_log, tmp_path):
     for k in range(0, len(ref), 997):
         n = len(ref[k].data)
         assert bytes(data[k, :n]) == bytes(ref[k].data)
+
+
+def test_gnss_yaw_rate_and_steering_follow_the_truth(cfg, db, tmp_path):
+    """GNSS (1 Hz, late by its latency), yaw rate and steering wheel angle on a left circle."""
+    import math
+
+    r = run_scenario("cornering", seed=1, duration_s=14.0, config=cfg)
+    res = write_recording(r, tmp_path / "c.log")
+    tr = r.out.truth
+    t = tr[:, TRUTH["t"]] + T0
+    S = r.params.sensors
+    msgs = _read(res["log"])
+
+    def decoded(name):
+        m = db.get_message_by_name(name)
+        rows = [(x.timestamp, m.decode(bytes(x.data), decode_choices=False)) for x in msgs
+                if x.arbitration_id == m.frame_id]
+        return np.array([a for a, _ in rows]), rows
+
+    ts, rows = decoded("GPS_POSITION")
+    lat = np.array([d["GPS_LATITUDE"] for _, d in rows])
+    lon = np.array([d["GPS_LONGITUDE"] for _, d in rows])
+    lat0, lon0 = S.gps_origin_deg
+    yn = np.radians(lat - lat0) * 6_378_137.0
+    xe = np.radians(lon - lon0) * 6_378_137.0 * math.cos(math.radians(lat0))
+    tf = ts - S.tx_latency_s - S.gps_latency_s          # when the fix was taken
+    ex = xe - np.interp(tf, t, tr[:, TRUTH["x_east"]])
+    ey = yn - np.interp(tf, t, tr[:, TRUTH["y_north"]])
+    assert len(ts) >= 13 and np.hypot(ex, ey).max() < 6.0
+    ts, rows = decoded("GPS_VELOCITY")
+    spd = np.array([d["GPS_SPEED"] for _, d in rows])
+    hdg = np.array([d["GPS_HEADING"] for _, d in rows])
+    tf = ts - S.tx_latency_s - S.gps_latency_s
+    np.testing.assert_allclose(spd, np.interp(tf, t, tr[:, TRUTH["v_x"]]), atol=0.25)
+    # compass course: north at the start, turning left (counter-clockwise) = decreasing course
+    psi = np.interp(tf, t, tr[:, TRUTH["heading"]])
+    want = np.degrees(math.pi / 2 - psi) % 360.0
+    dh = (hdg - want + 180.0) % 360.0 - 180.0
+    assert np.abs(dh).max() < 3.0
+    ts, rows = decoded("IMU")
+    yaw = np.radians([d["YAW_RATE"] for _, d in rows])
+    np.testing.assert_allclose(yaw - np.interp(ts - S.tx_latency_s, t, tr[:, TRUTH["yaw_rate"]]),
+                               S.gyro_bias_rad_s[2], atol=6 * S.gyro_noise_rad_s)
+    assert np.interp(ts, t, tr[:, TRUTH["yaw_rate"]]).max() > 0.15     # a left turn: r > 0
+    ts, rows = decoded("STEERING")
+    sw = np.radians([d["STEERING_WHEEL_ANGLE"] for _, d in rows])
+    want = np.interp(ts - S.tx_latency_s, t, tr[:, TRUTH["delta"]]) * r.params.steering_ratio
+    np.testing.assert_allclose(sw, want, atol=6 * S.steering_noise_rad + np.radians(0.1) + 0.01)
