@@ -280,3 +280,10 @@ def test_gnss_yaw_rate_and_steering_follow_the_truth(cfg, db, tmp_path):
     sw = np.radians([d["STEERING_WHEEL_ANGLE"] for _, d in rows])
     want = np.interp(ts - S.tx_latency_s, t, tr[:, TRUTH["delta"]]) * r.params.steering_ratio
     np.testing.assert_allclose(sw, want, atol=6 * S.steering_noise_rad + np.radians(0.1) + 0.01)
+
+
+@pytest.mark.parametrize("name", sorted(__import__("canest.sim.scenarios", fromlist=["LIBRARY"]).LIBRARY))
+def test_every_library_scenario_starts_cleanly(name, cfg):
+    r = run_scenario(name, seed=0, duration_s=3.0, config=cfg)
+    assert np.all(np.isfinite(r.out.truth)) and np.all(np.isfinite(r.out.src))
+    assert r.manoeuvres and r.manoeuvres[0]["t_start"] == 0.0
