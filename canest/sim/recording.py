@@ -176,6 +176,9 @@ def _excitation_truth(run, ex: dict, t0: float) -> dict:
     fz = c("fz_fl") + c("fz_fr")
     fx = c("fx_front")
     util = np.abs(fx) / np.maximum(mu * fz, 1e-9)
+    P = run.params.tyre
+    peak = sum(c("mu_" + w) * c("fz_" + w) * (1 + P.pdx2 * (c("fz_" + w) - P.fz0) / P.fz0)
+               for w in ("fl", "fr")) / np.maximum(fz, 1e-9)
     d = dict(ex)
     d.update(t_start=ex["t_start"] + t0, t_end=ex["t_end"] + t0, t_start_sim=ex["t_start"],
              t_end_sim=ex["t_end"],
@@ -184,6 +187,8 @@ def _excitation_truth(run, ex: dict, t0: float) -> dict:
              slip_stiffness_n_per_wheel={"fl": float(c("slip_stiffness_fl").mean()),
                                          "fr": float(c("slip_stiffness_fr").mean())},
              fz_axle_n=float(fz.mean()),
+             peak_friction_coeff=float(peak.mean()),
+             fx_axle_max_n=float(np.abs(fx).max()),
              max_friction_utilization=float(util.max()),
              max_slip=float(max(c("slip_fl").max(), c("slip_fr").max())),
              rear_slip_min=float(min(c("slip_rl").min(), c("slip_rr").min())),
