@@ -83,13 +83,42 @@ class EstimatorChain:
         return out
 
     def summary(self) -> dict:
-        s: dict = {}
+        """The summary's ``estimates``: flat numbers per estimate plus the full records.
+
+        For an estimate ``mass_kg`` it holds ``mass_kg`` (value), ``mass_kg_std`` and the unit-last
+        spelling ``mass_std_kg``, ``mass_kg_valid`` and ``mass_kg_t_updated``; ``details`` keeps
+        each estimator's records (value, std, valid, t_updated, source). Lists an estimator
+        publishes (e.g. ``friction``) are kept as they are.
+        """
+        detail: dict = {}
         for e in self.estimators:
             try:
-                s.update(e.summary())
+                detail.update(e.summary())
             except Exception:
                 log.exception("estimator %s summary failed", e.name)
-        return s
+        return flatten_estimates(detail)
+
+
+_UNIT_SUFFIXES = ("_kgm2", "_kg", "_m2", "_mps2", "_mps", "_m", "_n", "_nm", "_rad", "_s")
+
+
+def flatten_estimates(detail: dict) -> dict:
+    out: dict = {}
+    for name, rec in detail.items():
+        if not isinstance(rec, dict) or "value" not in rec:
+            out[name] = rec
+            continue
+        out[name] = rec.get("value")
+        out[f"{name}_std"] = rec.get("std")
+        for suf in _UNIT_SUFFIXES:
+            if name.endswith(suf) and len(name) > len(suf):
+                out[f"{name[:-len(suf)]}_std{suf}"] = rec.get("std")
+                break
+        out[f"{name}_valid"] = bool(rec.get("valid", False))
+        out[f"{name}_t_updated"] = rec.get("t_updated")
+    if detail:
+        out["details"] = detail
+    return out
 
 
 def tick_grid(frame_times: np.ndarray, tick_hz: float, gap_s: float = DEFAULT_GAP_S) -> np.ndarray:
