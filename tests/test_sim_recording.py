@@ -287,3 +287,22 @@ def test_every_library_scenario_starts_cleanly(name, cfg):
     r = run_scenario(name, seed=0, duration_s=3.0, config=cfg)
     assert np.all(np.isfinite(r.out.truth)) and np.all(np.isfinite(r.out.src))
     assert r.manoeuvres and r.manoeuvres[0]["t_start"] == 0.0
+
+
+def test_mu_by_segment_under_each_wheel_and_excitations_per_surface(cfg):
+    from canest.sim.recording import truth_json
+
+    r = run_scenario("excitation_surfaces", seed=0, config=cfg)
+    d = truth_json(r, t0=0.0)
+    assert [e["mu"] for e in d["excitations"]] == [1.0, 0.6, 0.3]
+    segs = d["road"]["segments"]
+    for e, s in zip(d["excitations"], segs):
+        assert s["t_start"] <= e["t_start"] and e["t_end"] <= s["t_end"]
+    tr = r.out.truth
+    dist, lf = tr[:, TRUTH["distance"]], tr[:, TRUTH["l_f"]]
+    L = r.params.wheelbase_m
+    for w, pos in (("fl", dist + lf), ("rr", dist - (L - lf))):
+        mu = tr[:, TRUTH["mu_" + w]]
+        k = int(np.argmax(mu < 1.0))                      # this wheel reaches the wet segment
+        assert pos[k - 1] < 400.0 <= pos[k] + 0.2
+    assert segs[1]["t_start"] == pytest.approx(tr[int(np.argmax(dist >= 400.0)), TRUTH["t"]], abs=0.011)

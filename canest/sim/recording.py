@@ -247,6 +247,8 @@ def truth_json(run, t0: float = T0, files: Optional[dict] = None) -> dict:
                   "contact force (so eq. 3.30/3.31's F_x = fx − f_r F_z)",
             "a_x": "acceleration of the CoG along body x (v_x' − r v_y), without gravity",
             "grade": "road pitch angle theta = atan(rise/run), uphill positive",
+            "road_segments": "distance ranges along the path; t_start/t_end are when the CoG is on "
+                             "the segment (each wheel meets it at its own position: mu_<wheel>)",
             "slip_stiffness": "dF_x/dslip at slip = 0 of the truth tyre at its load and slip angle "
                               "(N per unit slip): the C_Fsigma_x of the brush model (eq. 3.36)",
             "brake_torque": "friction brake torque on the wheel, positive against forward rotation",

@@ -112,10 +112,16 @@ class Cruise:
     accel: float = 1.5
     decel: float = 2.0
     curvature: float = 0.0
+    until_m: Optional[float] = None     # instead of the duration: until this travelled distance
 
     def run(self, ctx):
-        yield from _until(ctx, self.duration_s, v=self.speed_kmh * KMH, accel=self.accel,
-                          decel=self.decel, curvature=self.curvature)
+        tgt = dict(v=self.speed_kmh * KMH, accel=self.accel, decel=self.decel, curvature=self.curvature)
+        if self.until_m is None:
+            yield from _until(ctx, self.duration_s, **tgt)
+            return
+        t0 = ctx.t
+        while ctx.obs.distance < self.until_m and ctx.t - t0 < 3600.0:
+            yield Target(**tgt)
 
 
 @manoeuvre
@@ -512,6 +518,15 @@ LIBRARY: dict[str, Callable[[], Scenario]] = {
                Standstill(6.0, occupants={"driver": 78.0}, cargo_kg=150.0),
                Corner(40.0, 40.0, angle_deg=None, duration_s=8.0, direction="right"),
                Brake(0.0, 2.5), Standstill(2.0)]),
+    "excitation_surfaces": lambda: Scenario(
+        "excitation_surfaces", "One drive over dry (0–400 m), wet (400–800 m) and snow (from 800 m) "
+        "with a brake-held excitation on each surface.", duration_s=85.0, load=_light(),
+        init_speed_kmh=50.0,
+        road=Road((Segment(0.0, "dry"), Segment(400.0, "wet"), Segment(800.0, "snow"))),
+        drive=[Cruise(50.0, 3.0), Excitation(50.0, torque_rate_nms=60.0, settle_s=1.0),
+               Cruise(50.0, until_m=440.0), Excitation(50.0, torque_rate_nms=35.0, settle_s=1.0),
+               Cruise(50.0, until_m=840.0), Excitation(50.0, torque_rate_nms=20.0, settle_s=1.0),
+               Brake(0.0, 2.0), Standstill(2.0)]),
     "excitation_dry": lambda: _excitation("dry"),
     "excitation_wet": lambda: _excitation("wet"),
     "excitation_snow": lambda: _excitation("snow"),
