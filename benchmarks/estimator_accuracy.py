@@ -90,7 +90,27 @@ def run_chain(log: Path, loaded, tick_hz: float = 100.0):
                     std[e.name] = np.full(n, np.nan)
                     ok[e.name] = np.zeros(n, bool)
                 val[e.name][i], std[e.name][i], ok[e.name][i] = e.value, e.std, e.valid
-    return T, val, std, ok, chain
+    signals = {r: c[0] for r, c in cols.items()}
+    return T, val, std, ok, chain, signals
+
+
+def naive_batch(signals, vx_true, loaded, with_wheel_inertia: bool):
+    """Batch least squares on eq. 3.32 with the raw accelerometer (no offset, no gating beyond
+    'moving, not braking, straight'), optionally without the wheel-inertia term."""
+    v = loaded.vehicle
+    R = v.wheel_radius_m
+    y = (signals["em_torque_front"] * v.gear_ratio_front + signals["em_torque_rear"] * v.gear_ratio_rear) / R
+    if with_wheel_inertia:
+        w = np.mean([signals[f"wheel_speed_{x}"] for x in WHEELS], axis=0)
+        y = y - 4 * v.wheel_inertia_kgm2 * np.gradient(w, 0.01) / R
+    p = np.max([signals.get(f"brake_pressure_{x}", np.zeros_like(y)) for x in WHEELS], axis=0)
+    sel = (vx_true > 3) & (p < 0.3e5) & (np.abs(signals["steering_wheel_angle"] / v.steering_ratio) < 0.03)
+    sel &= np.isfinite(y) & np.isfinite(signals["accel_x"])
+    H = np.column_stack([signals["accel_x"], np.full_like(y, 9.80665), 0.6 * vx_true ** 2])
+    if sel.sum() < 10:
+        return math.nan, math.nan, math.nan
+    m, mfr, cda = np.linalg.lstsq(H[sel], y[sel], rcond=None)[0]
+    return float(m), float(mfr / m), float(cda)
 
 
 def _rms(x) -> float:
@@ -127,7 +147,7 @@ def evaluate(truth_json: Path, loaded) -> dict:
     log = base / meta["files"]["log"]
     tr = read_truth_csv(base / meta["files"]["truth_csv"])
     t_wall = time.monotonic()
-    T, val, std, ok, chain = run_chain(log, loaded)
+    T, val, std, ok, chain, signals = run_chain(log, loaded)
     wall = time.monotonic() - t_wall
 
     def at(col):
@@ -150,6 +170,11 @@ def evaluate(truth_json: Path, loaded) -> dict:
     r["f_r"] = _param("rolling_resistance_coeff", val, std, ok,
                       np.full(len(T), v["rolling_resistance_coeff"]), T)
     r["C_dA"] = _param("drag_area_m2", val, std, ok, np.full(len(T), v["drag_area_m2"]), T)
+    for tag, wi in (("naive", True), ("naive_no_wheel_inertia", False)):
+        m_n, fr_n, cda_n = naive_batch(signals, vx, loaded, wi)
+        r[tag] = dict(mass_err_rel=m_n / at("mass")[-1] - 1,
+                      f_r_err_rel=fr_n / v["rolling_resistance_coeff"] - 1,
+                      C_dA_err_rel=cda_n / v["drag_area_m2"] - 1)
     r["l_f"] = _param("cog_to_front_axle_m", val, std, ok, at("l_f"), T)
     r["I_z"] = _param("yaw_inertia_kgm2", val, std, ok, at("yaw_inertia"), T)
     r["l_f_planar"] = _param("cog_to_front_axle_m_planar", val, std, ok, at("l_f"), T)
@@ -214,6 +239,15 @@ def table(results: list[dict]) -> str:
                  f"| {pc(r['fy_wheel_nrmse'])} | {pc(r['fz_rel_rmse'])} | {cov} "
                  f"| {_f(100 * bg['fl']['err_rel'], '{:+.1f}')} / {_f(100 * bg['rl']['err_rel'], '{:+.1f}')} %"
                  f"{'' if bg['fl']['valid'] else ' (invalid)'} |")
+    L.append("")
+    L.append("| recording | canest m / f_r / C_dA err | naive batch LS, raw a_x (with I_w) | "
+             "naive, raw a_x, no I_w |")
+    L.append("| --- | --- | --- | --- |")
+    for r in results:
+        pct = lambda x: _f(100 * x, "{:+.1f}") + " %"
+        ours = " / ".join(pct(r[k]["err_rel"]) for k in ("mass", "f_r", "C_dA"))
+        nv = lambda d: " / ".join(pct(d[k]) for k in ("mass_err_rel", "f_r_err_rel", "C_dA_err_rel"))
+        L.append(f"| {r['name']} | {ours} | {nv(r['naive'])} | {nv(r['naive_no_wheel_inertia'])} |")
     return "\n".join(L)
 
 
