@@ -306,3 +306,23 @@ def test_mu_by_segment_under_each_wheel_and_excitations_per_surface(cfg):
         k = int(np.argmax(mu < 1.0))                      # this wheel reaches the wet segment
         assert pos[k - 1] < 400.0 <= pos[k] + 0.2
     assert segs[1]["t_start"] == pytest.approx(tr[int(np.argmax(dist >= 400.0)), TRUTH["t"]], abs=0.011)
+
+
+@pytest.mark.parametrize("body, needle", [
+    ('[load]\noccupants = { pilot = 80.0 }\n', "no seat named 'pilot'"),
+    ('[vehicle]\nwings = 2\n', "vehicle.wings"),
+    ('[[drive]]\nkind = "standstill"\noccupants = { trunk = 1.0 }\n', "drive[0]"),
+    ('[[drive]]\nkind = "cruise"\nspeed = 3\n', "drive[0] (cruise)"),
+])
+def test_cli_rejects_bad_scenarios_with_a_message(tmp_path, capsys, body, needle):
+    p = tmp_path / "bad.toml"
+    p.write_text('name = "bad"\nduration_s = 1\n' + body)
+    assert main(["simulate", "--scenario", str(p), "--out", str(tmp_path / "x.log"), "--no-progress"]) == 2
+    assert needle in capsys.readouterr().err
+    assert not (tmp_path / "x.log").exists()
+
+
+def test_cli_rejects_bad_numbers(tmp_path):
+    out = str(tmp_path / "x.log")
+    assert main(["simulate", "--scenario", "city", "--seed", "-1", "--out", out]) == 2
+    assert main(["simulate", "--scenario", "city", "--duration", "0", "--out", out]) == 2

@@ -43,8 +43,10 @@ def run(args) -> int:
         raise InputError("--scenario NAME is required (or --list)")
     if not args.out:
         raise InputError("--out PATH is required (e.g. recordings/NAME.log)")
-    if args.duration is not None and not (0 < args.duration <= 24 * 3600):
-        raise InputError(f"--duration must be in (0, 86400] s, got {args.duration}")
+    if args.seed < 0:
+        raise InputError(f"--seed must be 0 or more, got {args.seed}")
+    if args.duration is not None and not (0.05 <= args.duration <= 24 * 3600):
+        raise InputError(f"--duration must be in [0.05, 86400] s, got {args.duration}")
     out = Path(args.out)
     if not out.resolve().parent.is_dir():
         raise InputError(f"--out: directory {out.resolve().parent} does not exist")
@@ -61,6 +63,11 @@ def run(args) -> int:
         raise InputError(str(e)) from None
     show = stderr_is_tty() if args.progress is None else args.progress
     dur = args.duration if args.duration is not None else sc.duration_s
+    try:
+        from ..sim.run import check_scenario
+        check_scenario(sc, cfg)
+    except ValueError as e:
+        raise InputError(f"--scenario {args.scenario}: {e}") from None
     t0 = time.perf_counter()
     if show:
         from rich.console import Console

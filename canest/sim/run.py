@@ -49,6 +49,24 @@ def apply_overrides(obj, overrides: dict):
     return replace(obj, **kw)
 
 
+def check_scenario(sc: Scenario, config) -> None:
+    """Raise ValueError for what would fail later: unknown vehicle overrides, unknown seats."""
+    from .params import inertia_of
+
+    p = apply_overrides(params_from_config(config), sc.vehicle)
+    try:
+        inertia_of(p, sc.load)
+    except KeyError as e:
+        raise ValueError(f"load: {e.args[0]}") from None
+    for i, m in enumerate(sc.drive):
+        occ = getattr(m, "occupants", None)
+        if occ:
+            try:
+                inertia_of(p, replace(sc.load, occupants=occ))
+            except KeyError as e:
+                raise ValueError(f"drive[{i}] ({m.kind}): {e.args[0]}") from None
+
+
 def _streams(seed: int):
     """Independent, reproducible random streams (driver, sensors) for a seed."""
     ss = np.random.SeedSequence(seed)
