@@ -326,3 +326,28 @@ def test_cli_rejects_bad_numbers(tmp_path):
     out = str(tmp_path / "x.log")
     assert main(["simulate", "--scenario", "city", "--seed", "-1", "--out", out]) == 2
     assert main(["simulate", "--scenario", "city", "--duration", "0", "--out", out]) == 2
+
+
+def test_optional_body_roll_and_pitch_reach_the_imu(cfg):
+    """With roll/pitch gradients the accelerometer sees g·φ laterally and −g·θ_b longitudinally
+    (a production car's lateral accelerometer over-reads in a steady turn by K_φ a_y)."""
+    from dataclasses import replace
+
+    sc = __import__("canest.sim.scenarios", fromlist=["get_scenario"]).get_scenario("cornering")
+    sc = replace(sc, vehicle={"sensors": {"body_roll_gradient_rad_per_g": 0.07,
+                                          "body_pitch_gradient_rad_per_g": 0.025}})
+    r = run_scenario(sc, seed=0, duration_s=14.0, config=cfg)
+    imu = {f.name: f for f in build_frames(r, 0)}["IMU"]
+    rows = imu.sample_rows
+    ay_true = r.out.src[rows, __import__("canest.sim.vehicle", fromlist=["SRC"]).SRC["a_y"]]
+    steady = (rows * r.out.dt > 6.0) & (rows * r.out.dt < 11.0)
+    S = r.params.sensors
+    meas = imu.values["ACCEL_Y"][steady] - S.accel_bias[1]
+    assert ay_true[steady].mean() > 1.5
+    assert meas.mean() == pytest.approx(ay_true[steady].mean() * (1 + 0.07), rel=0.01)
+    rates = {f.name: f for f in build_frames(r, 0)}["IMU_RATES"]
+    roll = np.radians(rates.values["ROLL_RATE"]) - S.gyro_bias_rad_s[0]
+    tr = rates.sample_rows * r.out.dt
+    phi = np.cumsum(roll) * 0.01                          # the body rolled in at the corner entry
+    k = int(np.searchsorted(tr, 8.0))
+    assert phi[k] == pytest.approx(0.07 * ay_true[steady].mean() / G, rel=0.2)

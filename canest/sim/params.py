@@ -119,6 +119,12 @@ class SensorParams:
     gps_heading_noise_rad: float = 0.01
     gps_origin_deg: tuple[float, float] = (57.7089, 11.9746)   # Gothenburg
     jitter_s: float = 0.0004       # std of frame timestamp jitter
+    # body roll and pitch on the suspension, seen only by the IMU (off by default: the shipped
+    # recordings neglect them); typical values are 0.07 rad/g roll and 0.025 rad/g pitch
+    body_roll_gradient_rad_per_g: float = 0.0    # roll φ = K_φ a_y/g (ISO: right side down > 0)
+    body_pitch_gradient_rad_per_g: float = 0.0   # pitch θ_b = −K_θ a_x/g (ISO: nose down > 0)
+    body_frequency_hz: float = 1.6               # second-order body response to a_x, a_y
+    body_damping_ratio: float = 0.6
     tx_latency_s: float = 0.0015   # sample → frame on the bus
 
 

@@ -123,8 +123,14 @@ def truth_table(run, t0: float = T0) -> tuple[list[str], np.ndarray]:
     for t_change, load, _ in run.out.load_changes:
         for j, s in enumerate(seats):
             occ[t >= t_change, j] = 1.0 if load.occupied(s) else 0.0
-    cols = ["t", "t_sim"] + TRUTH_COLUMNS[1:] + ["occupied_" + s for s in seats]
-    table = np.column_stack([t + t0, t, tr[:, 1:], occ])
+    # the body's roll and pitch on its suspension (what the IMU is tilted by; 0 unless enabled)
+    from .sensors import SensorModels
+
+    phi, thb, _, _ = SensorModels(run, run.seed).body_angles()
+    rows = np.minimum(np.round(t / run.out.dt).astype(int), len(phi) - 1)
+    cols = (["t", "t_sim"] + TRUTH_COLUMNS[1:] + ["body_roll", "body_pitch"]
+            + ["occupied_" + s for s in seats])
+    table = np.column_stack([t + t0, t, tr[:, 1:], phi[rows], thb[rows], occ])
     return cols, table
 
 
@@ -137,7 +143,7 @@ _FORMATS = (   # fixed resolutions, far below any sensor's, that compress well
     (("motor_torque",), "%.3f"),                    # N·m
     (("motor_speed", "omega"), "%.4f"),             # rad/s
     (("x_east", "y_north", "distance"), "%.3f"),    # m
-    (("heading", "grade", "delta", "yaw_rate", "yaw_acc"), "%.6f"),
+    (("heading", "grade", "delta", "yaw_rate", "yaw_acc", "body_"), "%.6f"),
     (("v_x", "v_y", "a_x", "a_y"), "%.5f"),
     (("mu",), "%.3f"),
     (("mass", "yaw_inertia"), "%.2f"),
@@ -255,6 +261,8 @@ def truth_json(run, t0: float = T0, files: Optional[dict] = None) -> dict:
             "drive_torque": "motor torque at the wheel (gear ratio, open differential: half each)",
             "heading": "rad counter-clockwise from east; gps_heading on CAN is the compass course",
             "pitch_rate_can": "ISO 8855: positive nose-down (climbing onto a steeper grade is negative)",
+            "body_roll_pitch": "body_roll (right side down > 0) and body_pitch (nose down > 0) of the "
+                               "body on its suspension, rad; they tilt only the IMU (see sensors)",
         },
         "vehicle": {
             "mass_kg": first.mass_kg,
@@ -299,6 +307,10 @@ def truth_json(run, t0: float = T0, files: Optional[dict] = None) -> dict:
         "sensors": {
             "imu_position_m": {"x_behind_front_axle": S.imu_x_m, "y_left": S.imu_y_m},
             "imu_mount_pitch_rad": S.imu_mount_pitch_rad,
+            "body_roll_gradient_rad_per_g": S.body_roll_gradient_rad_per_g,
+            "body_pitch_gradient_rad_per_g": S.body_pitch_gradient_rad_per_g,
+            "body_frequency_hz": S.body_frequency_hz,
+            "body_damping_ratio": S.body_damping_ratio,
             "accel_bias_mps2": dict(zip("xyz", S.accel_bias)),
             "accel_noise_mps2": S.accel_noise,
             "gyro_bias_rad_s": dict(zip(("roll", "pitch", "yaw"), S.gyro_bias_rad_s)),

@@ -86,12 +86,34 @@ class SensorModels:
         self.cfg = run.config
         self._steer_rate = None
         self._gps = None
+        self._body = None
 
     def col(self, name, rows):
         return self.src[rows, SRC[name]].astype(np.float64)
 
     def noise(self, what, n, std):
         return _rng(self.seed, what).normal(0.0, std, n) if std > 0 else np.zeros(n)
+
+    def body_angles(self):
+        """Body roll φ and pitch θ_b (rad, ISO) and their rates on the 1 ms grid: a quasi-static
+        gradient on a_y, a_x through a second-order body response (zero when the gradients are 0)."""
+        if self._body is None:
+            S = self.p.sensors
+            n = self.src.shape[0]
+            if S.body_roll_gradient_rad_per_g == 0.0 and S.body_pitch_gradient_rad_per_g == 0.0:
+                z = np.zeros(n)
+                self._body = (z, z, z, z)
+            else:
+                from scipy.signal import bilinear, lfilter
+
+                w = 2 * math.pi * S.body_frequency_hz
+                b, a = bilinear([w * w], [1.0, 2 * S.body_damping_ratio * w, w * w], fs=1.0 / self.dt)
+                ax = self.src[:, SRC["a_x"]].astype(np.float64)
+                ay = self.src[:, SRC["a_y"]].astype(np.float64)
+                phi = lfilter(b, a, S.body_roll_gradient_rad_per_g * ay / G)
+                th = lfilter(b, a, -S.body_pitch_gradient_rad_per_g * ax / G)
+                self._body = (phi, th, np.gradient(phi, self.dt), np.gradient(th, self.dt))
+        return self._body
 
     def _imu_specific_force(self, rows):
         S = self.p.sensors
@@ -103,8 +125,12 @@ class SensorModels:
         fx = ax - rdot * dy - r * r * dx + G * np.sin(theta)
         fy = ay + rdot * dx - r * r * dy
         fz = G * np.cos(theta)
-        ph = S.imu_mount_pitch_rad
-        return (fx * math.cos(ph) - fz * math.sin(ph), fy, fx * math.sin(ph) + fz * math.cos(ph))
+        phi, thb, _, _ = self.body_angles()
+        phi, ph = phi[rows], S.imu_mount_pitch_rad + thb[rows]
+        # sensor axes pitched nose-down by ph, then rolled right-side-down by φ (small body angles)
+        fx_s = fx * np.cos(ph) - fz * np.sin(ph)
+        fz_p = fx * np.sin(ph) + fz * np.cos(ph)
+        return (fx_s, fy * np.cos(phi) + fz_p * np.sin(phi), -fy * np.sin(phi) + fz_p * np.cos(phi))
 
     def _gps_track(self):
         if self._gps is None:
@@ -138,6 +164,8 @@ class SensorModels:
         if role in ("roll_rate", "pitch_rate", "yaw_rate"):
             k = ("roll_rate", "pitch_rate", "yaw_rate").index(role)
             true = np.zeros(n) if k == 0 else self.col(role, rows)
+            if k < 2:      # the body's own roll and pitch rates
+                true = true + self.body_angles()[2 + k][rows]
             return true + S.gyro_bias_rad_s[k] + self.noise(role, n, S.gyro_noise_rad_s)
         if role == "steering_wheel_angle":
             return self.col("delta", rows) * self.p.steering_ratio + self.noise(role, n, S.steering_noise_rad)
