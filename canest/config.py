@@ -99,13 +99,53 @@ class SignalMap(_Strict):
     timeout_s: Optional[float] = Field(None, gt=0)
 
 
+class Gateway(_Strict):
+    """``[gateway]``: CAN output of the estimates (see docs/gateway.md). Sends nothing by default."""
+
+    enabled: bool = Field(False, description="global enable of CAN transmission")
+    listen_only: bool = Field(True, description="never transmit (the default); set false to send")
+    channel: Optional[str] = Field(None, description="bus channel to transmit on; default: the "
+                                   "first channel of canest run")
+    dbc: Optional[str] = Field(None, description="output DBC (relative to the config file); "
+                               "default: the shipped dbc/canest.dbc")
+    messages: Optional[list[str]] = Field(None, description="output messages enabled for TX "
+                                          "(names in the output DBC); default: every message "
+                                          "except CANEST_EXCITATION_REQ")
+    actuation: bool = Field(False, description="allow CANEST_EXCITATION_REQ (actuation requests)")
+    stale_cycles: float = Field(5.0, gt=0, description="an estimate not refreshed for this many "
+                                "cycle times of its message is sent as invalid")
+    min_interval_fraction: float = Field(0.5, gt=0, le=1.0, description="rate limit: frames of one "
+                                         "ID at least this fraction of its GenMsgCycleTime apart")
+    max_burst: int = Field(2, ge=1, le=16, description="rate limit: at most this many frames of one "
+                           "ID in any window of one cycle time")
+
+
+class Daemon(_Strict):
+    """``[daemon]``: the ``canest run`` loop (MCAP rotation, disk floor, reconnects, status)."""
+
+    rotate_size_mb: float = Field(256.0, gt=0, description="start a new MCAP file beyond this size")
+    rotate_interval_s: float = Field(3600.0, gt=0, description="start a new MCAP file after this long")
+    min_free_mb: float = Field(512.0, ge=0, description="delete the oldest logs while free space "
+                               "on the log disk is below this")
+    max_total_mb: Optional[float] = Field(None, gt=0, description="also keep the logs' total under this")
+    flush_interval_s: float = Field(0.5, gt=0, le=5.0, description="MCAP flush period (bounds a kill -9 loss)")
+    status_interval_s: float = Field(1.0, gt=0, description="status line (log + MCAP) period")
+    reconnect_initial_s: float = Field(0.25, gt=0, description="first retry delay of a lost bus")
+    reconnect_max_s: float = Field(5.0, gt=0, description="retry delay cap (exponential backoff)")
+    persist_interval_s: float = Field(300.0, gt=0, description="save learned parameters this often")
+    tick_hz: float = Field(100.0, gt=0, le=1000.0, description="estimator tick rate")
+    write_signals: bool = Field(True, description="log decoded signals to the MCAP, not just frames")
+    status_file: Optional[str] = Field(None, description="JSON status file read by canest status; "
+                                       "default: status.json in the log directory")
+
+
 class Config(_Strict):
     vehicle: Vehicle
     dbc: Dbc
     signals: dict[str, Union[str, SignalMap]] = Field(default_factory=dict)
     estimators: dict[str, Any] = Field(default_factory=dict)
-    gateway: dict[str, Any] = Field(default_factory=dict)
-    daemon: dict[str, Any] = Field(default_factory=dict)
+    gateway: Gateway = Field(default_factory=Gateway)
+    daemon: Daemon = Field(default_factory=Daemon)
     state: dict[str, Any] = Field(default_factory=dict)
 
 
@@ -237,9 +277,9 @@ def _bind_role(role: str, spec, loaded: LoadedConfig, seat_names: set[str], sour
         if seat_names and seat not in seat_names:
             raise ConfigError(f"{source}: {key}: no seat named {seat!r} in vehicle.seats "
                               f"(seats: {', '.join(sorted(seat_names))})")
-    sm = SignalMap(signal=spec) if isinstance(spec, str) else spec
-    if isinstance(spec, str) and spec.count(".") != 1:
+    if isinstance(spec, str) and (spec.count(".") != 1 or spec.startswith(".") or spec.endswith(".")):
         raise ConfigError(f"{source}: {key}: expected \"MESSAGE.SIGNAL\", got {spec!r}")
+    sm = SignalMap(signal=spec) if isinstance(spec, str) else spec
     msg_name, sig_name = sm.signal.split(".")
     found = None
     for db, df in zip(loaded.databases, loaded.dbc_files):

@@ -310,7 +310,7 @@ def _parse_general(buf: bytes, arr: np.ndarray, starts: np.ndarray, ends: np.nda
     data = (bn[:, 0::2] << 4) | bn[:, 1::2]
     # timestamps: gather the digits between '(' and ')' into fixed-width strings
     tl = g_p - g_s - 1
-    TW = int(tl.max()) if ng else 1
+    TW = max(1, int(tl.max())) if ng else 1
     tcols = np.arange(TW)
     tidx = g_s[:, None] + 1 + tcols[None, :]
     tch = arr.take(tidx, mode="clip").copy()
@@ -336,7 +336,7 @@ def _parse_general(buf: bytes, arr: np.ndarray, starts: np.ndarray, ends: np.nda
         can_id, ext, nbytes, data, ts = can_id[keep], ext[keep], nbytes[keep], data[keep], ts[keep]
     # channels: few distinct names
     cl = g_q - g_p - 2
-    CW = int(cl.max()) if len(good) else 1
+    CW = max(1, int(cl.max())) if len(good) else 1
     ccols = np.arange(CW)
     cidx = g_p[:, None] + 2 + ccols[None, :]
     cch = arr.take(cidx, mode="clip").copy()

@@ -58,7 +58,7 @@ class McapSink:
         self.flush_interval_s = flush_interval_s
         self._last_flush = time.monotonic()
         self.messages = 0
-        self._seq = 0
+        self._seqs: dict[int, int] = {}
         self.closed = False
 
     # ---- plumbing ----------------------------------------------------------------------------
@@ -75,9 +75,11 @@ class McapSink:
 
     def _add(self, cid: int, t: float, payload: dict) -> None:
         ns = _ns(t)
-        self._w.add_message(channel_id=cid, log_time=ns, publish_time=ns, sequence=self._seq,
+        # sequence numbers count per channel, so a reader can tell when records went missing
+        seq = self._seqs.get(cid, 0)
+        self._w.add_message(channel_id=cid, log_time=ns, publish_time=ns, sequence=seq,
                             data=json.dumps(payload, separators=(",", ":"), allow_nan=False).encode())
-        self._seq += 1
+        self._seqs[cid] = seq + 1
         self.messages += 1
 
     def maybe_flush(self) -> None:
@@ -161,8 +163,9 @@ class McapReadIssue(Exception):
     pass
 
 
-def iter_mcap_records(path) -> Iterator[tuple]:
-    """Yield ``(topic, schema_name, log_time_ns, data_bytes)`` for every message, in file order.
+def iter_mcap_records(path, with_sequence: bool = False) -> Iterator[tuple]:
+    """Yield ``(topic, schema_name, log_time_ns, data_bytes)`` for every message, in file order
+    (with ``with_sequence``, the message's sequence number is a fifth item).
 
     Reads linearly (no summary needed), so files cut off by a crash read up to the last complete
     record; then raises :class:`McapReadIssue` with the byte offset.
@@ -184,7 +187,10 @@ def iter_mcap_records(path) -> Iterator[tuple]:
                         channels[r.id] = (r.topic, r.schema_id)
                     elif isinstance(r, Message):
                         topic, sid = channels.get(r.channel_id, ("?", 0))
-                        yield topic, schemas.get(sid, ""), r.log_time, r.data
+                        if with_sequence:
+                            yield topic, schemas.get(sid, ""), r.log_time, r.data, r.sequence
+                        else:
+                            yield topic, schemas.get(sid, ""), r.log_time, r.data
         except Exception as e:
             if isinstance(e, GeneratorExit):
                 raise
@@ -203,11 +209,19 @@ def iter_mcap_frames(path, batch_size: int = 65536, progress=None) -> Iterator[P
     frames: list[Frame] = []
     seen_schema = False
     n = 0
+    next_seq: dict[str, int] = {}
     try:
-        for topic, schema, _t, data in iter_mcap_records(path):
+        for topic, schema, _t, data, seq in iter_mcap_records(path, with_sequence=True):
             if schema != "canest.CanFrame":
                 continue
             seen_schema = True
+            # canest numbers each channel's messages 0, 1, 2, ...: a jump means records were
+            # lost to corruption (a damaged record header makes the reader skip it)
+            exp = next_seq.get(topic)
+            if exp is not None and seq != exp:
+                raise McapReadIssue(f"MCAP file is corrupt: {topic} message {exp} is followed by "
+                                    f"{seq} ({abs(seq - exp)} missing or out of order)")
+            next_seq[topic] = seq + 1
             try:
                 d = json.loads(data)
                 frames.append(Frame(float(d["t"]) if "t" in d else d["timestamp"]["sec"] + d["timestamp"]["nsec"] * 1e-9,
