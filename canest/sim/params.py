@@ -36,7 +36,7 @@ class TyreParams:
 
     fz0: float = 4500.0
     # longitudinal, pure slip (4.E9–4.E18 of Pacejka 2012)
-    cx: float = 1.45          # shape C_x (sliding at κ→∞: sin(C_x π/2) = 0.79 of the peak)
+    cx: float = 1.45          # shape C_x (sliding at κ→∞: sin(C_x π/2) = 0.76 of the peak)
     pdx2: float = -0.06       # peak load sensitivity: μ_x = μ (1 + p_Dx2 df_z)
     ex: float = 0.3           # curvature E_x
     pkx1: float = 16.0        # K_x / F_z at nominal load (per unit slip ratio)
