@@ -14,9 +14,11 @@ Sensor models (errors from :class:`~canest.sim.params.SensorParams`):
   (an ABS sensor cannot resolve creeping), and the sign is lost (no direction);
 - accelerometer: the specific force at the IMU position, a_imu = a_cg + ṙ × d + r × (r × d),
   plus gravity on the grade (f_x = a_x + g sin θ, f_z = g cos θ), rotated by the mounting pitch φ
-  (f_x' = f_x cos φ − f_z sin φ, f_z' = f_x sin φ + f_z cos φ), plus a constant bias and noise;
-- gyros: yaw rate r, pitch rate −dθ/dt·… (ISO 8855, positive nose-down), roll rate 0, each
-  with a bias and noise (roll and pitch motion of the body are not modelled);
+  (f_x' = f_x cos φ − f_z sin φ, f_z' = f_x sin φ + f_z cos φ) and, optionally, by the body's
+  pitch and roll on its suspension, plus a constant bias and noise;
+- gyros: yaw rate r, pitch rate −dθ/dt from the road grade (ISO 8855, positive nose-down), roll
+  rate 0 — plus the body's own roll and pitch rates when those are enabled — each with a bias
+  and noise;
 - steering wheel: δ · steering ratio + noise, and its rate;
 - motors: the inverter's torque estimate (1 + ε) T + offset + noise, and the shaft speed;
 - brake pressures: line pressure + offset + noise, never negative, 0 below 0.1 bar;
