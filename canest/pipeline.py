@@ -330,8 +330,7 @@ class LivePipeline:
             self.bus.publish_decoded(df)
         self._run_ticks(t, inclusive=True)
         if self.sink is not None:
-            from .frame import FrameBatch
-            self.sink.write_frames(FrameBatch.from_frames([frame]))
+            self.sink.write_frame(frame)
             if df is not None and self.write_signals:
                 self.sink.write_decoded_frame(df)
                 if not df.valid:

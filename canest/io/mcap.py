@@ -103,6 +103,15 @@ class McapSink:
                                "fd": bool(batch.is_fd[i]), "dlc": n, "data": batch.data[i, :n].tobytes().hex()})
         self.maybe_flush()
 
+    def write_frame(self, frame) -> None:
+        """One raw frame (the per-frame path)."""
+        cid = self._channel(FRAMES_TOPIC, "canest.CanFrame")
+        t = frame.timestamp
+        self._add(cid, t, {"timestamp": _time(t), "t": t, "channel": frame.channel, "id": frame.arbitration_id,
+                           "extended": frame.is_extended, "fd": frame.is_fd, "dlc": len(frame.data),
+                           "data": frame.data.hex()})
+        self.maybe_flush()
+
     def write_decoded(self, cols) -> None:
         """One message on ``/signals/<MESSAGE>`` per decoded frame (a MessageColumns)."""
         cid = self._channel(f"/signals/{cols.message.name}", "canest.DecodedMessage")
