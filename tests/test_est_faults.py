@@ -213,3 +213,25 @@ def test_implausible_torque_never_poisons_the_stored_mass(tmp_path):
     store = ParameterStore(tmp_path / "p.json")
     store.save("synthetic", {"inertial": st})
     assert store.load("synthetic")["inertial"]["rls"]["theta"][0] == pytest.approx(m_hit)
+
+
+def test_an_accelerometer_with_the_wrong_sign_is_detected_and_not_used():
+    from canest.estimators.inertial import InertialEstimator
+    from canest.estimators.velocity import VelocityEstimator
+    d = simulate(T=90, seed=12, lateral=False)
+    vc = vehicle_config()
+    ests = [VelocityEstimator(vc), InertialEstimator(vc)]
+    flip = {"accel_x": lambda t, v, ok: (-v, ok)}
+    rec = Recorder(ests, len(d["t"])).run(d, faults=flip)
+    t = d["t"]
+    plaus = rec.value["accel_x_plausible"]
+    assert plaus[t < 5].all() and not plaus[t > 40].any()
+    late = t > 40
+    err = rec.value["vx_mps"][late] - d["truth"]["vx"][late]
+    assert np.sqrt(np.mean(err ** 2)) < 0.15
+    assert ests[1].n_blocks < 150      # learnt little before the check, nothing after
+
+
+def test_a_good_accelerometer_stays_plausible():
+    _, rec, _ = run()
+    assert rec.value["accel_x_plausible"][np.isfinite(rec.value["accel_x_plausible"])].min() == 1.0

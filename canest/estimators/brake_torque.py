@@ -107,6 +107,9 @@ class BrakeTorqueEstimator(Estimator):
             return None
         if u.get("abs_active", 0.0) > 0.5 or u.get("esc_active", 0.0) > 0.5:
             return None
+        ap = upstream.get("accel_x_plausible")
+        if ap is not None and (not ap.valid or ap.value < 0.5):
+            return None
         if abs(u.get("steering_wheel_angle", 0.0) / vc.i_s) > o["max_steer_rad"]:
             return None
         for w in WHEELS:

@@ -22,7 +22,8 @@ so the raw accelerometer can be used and the offset, learnt separately at stands
 
 Gating (Paper B's conditions for an informative, model-consistent sample): speed in
 [v_min, v_max]; no friction braking (pressures and pedal), no ABS/TCS/ESC, no gear change in the
-last seconds; small steering and lateral acceleration (cornering resistance is not modelled);
+last seconds; an accelerometer that follows the wheels' dv/dt (``accel_x_plausible``); small
+steering and lateral acceleration (cornering resistance is not modelled);
 no large wheel slip (not during tyre excitation); fresh, valid signals; ``|a_x|`` not too large;
 and an acceleration level — samples with ``|a_x| < a_min`` are used only at cruising speed, where
 they inform f_r and C_dA. Ticks are averaged over blocks of 0.1 s and a block is used only if every
@@ -155,6 +156,9 @@ class InertialEstimator(Estimator):
     def _gate(self, t: float, u: TickInputs, upstream: Mapping[str, Estimate],
               a_m: float, v: float) -> bool:
         o = self.opt
+        ap = upstream.get("accel_x_plausible")
+        if ap is not None and (not ap.valid or ap.value < 0.5):
+            return False
         if not (o["v_min_mps"] <= v <= o["v_max_mps"]) or abs(a_m) > o["a_max_mps2"]:
             return False
         if abs(a_m - self._offset(upstream)[0]) < o["a_min_mps2"] and v < o["v_cruise_min_mps"]:

@@ -246,6 +246,9 @@ class PlanarInertiaEstimator(Estimator):
             return None
         if abs(delta) < o["min_steer_rad"] or abs(a_y) < o["min_ay_mps2"] or ve.value < o["v_min_mps"]:
             return None
+        ap = upstream.get("accel_x_plausible")
+        if ap is not None and (not ap.valid or ap.value < 0.5):
+            return None
         fx = [upstream.get(f"fx_{w}_n") for w in WHEELS]
         if any(e is None or not e.valid for e in fx):
             return None

@@ -79,6 +79,10 @@ class TyreForceEstimator(Estimator):
         L, h, S, R, g = vc.L, vc.h, vc.S, vc.R, vc.g
         lr = L - lf
         a_x = u.get("accel_x") - b
+        ap = upstream.get("accel_x_plausible")
+        ax_bad = ap is not None and (not ap.valid or ap.value < 0.5)
+        if ax_bad:   # a_x does not follow the wheels: no longitudinal load transfer from it
+            a_x = 0.0
         a_y = u.get("accel_y")
         delta = u.get("steering_wheel_angle") / vc.i_s
         r = u.get("yaw_rate")
@@ -96,7 +100,8 @@ class TyreForceEstimator(Estimator):
         for i, w in enumerate(WHEELS):
             static = m * g * ((lr if i < 2 else lf) / L) / 2
             sfz = math.hypot(o["fz_model_rel_std"] * abs(Fz[i] - static) + 0.01 * static,
-                             static * math.hypot(sm / m, slf / L))
+                             static * math.hypot(sm / m, slf / L),
+                             0.15 * static if ax_bad else 0.0)
             out.append(estimate(f"fz_{w}_n", Fz[i], sfz, fz_ok and Fz[i] >= 0.0, t, src))
 
         # ---- longitudinal per wheel ----------------------------------------------------

@@ -24,6 +24,9 @@ dropped.
 Outputs (SI): ``vx_mps`` (m/s), ``slip_fl``.. (-, SAE sign: ``s = (ω R - v_x) / v_x``, positive
 when driving; the thesis's eq. 3.36 uses the opposite sign), ``wheel_accel_fl_radps2``..
 (ω̇ of each wheel, rad/s², used by the tyre-force and mass estimators, eq. 3.32),
+``accel_x_plausible`` (1 while a_x follows the wheels' dv/dt — regression slope within 0.5–1.5
+over ~30 s; a wrong sign or scale in the config, or a dead sensor, makes it 0 and the filter then
+runs on the wheels alone; the mass and brake estimators stop using a_x),
 ``accel_offset_x_mps2`` (the accelerometer offset learnt at standstill: each stop's mean a_x is a
 sample of ``b + g sin θ_stop``, fused assuming stops are level within ``standstill_grade_std_rad``;
 a stop beyond 3σ of the estimate is taken to be on a slope and not used; persisted), ``road_grade_rad`` (``asin((β - b)/g)``), ``standstill`` (0/1).
@@ -53,6 +56,9 @@ DEFAULTS = {
     "axle_split_mps": 0.1,             # front/rear mean wheel speeds further apart than this
     "axle_split_rel": 0.01,            # (+ this fraction of v_x): no wheel is a reference
     "axle_split_hold_s": 0.3,
+    "accel_check_time_constant_s": 30.0,  # a_x against the wheels' dv/dt, over this long
+    "accel_check_min_var": 0.05,       # (m/s²)² of dv/dt needed to judge
+    "accel_check_slope_range": (0.5, 1.5),
     "frozen_s": 0.5,                   # unchanged this long while others move: frozen sensor
     "frozen_zero_s": 3.0,              # ... at zero: a locked wheel first, a failed sensor later
     "gate_sigma": 3.5,
@@ -99,6 +105,13 @@ class VelocityEstimator(Estimator):
         self._gps_prev_age = math.inf
         self._hist: deque = deque()
         self._axle_split_t = -math.inf
+        self.accel_plausible = True
+        self.accel_slope = math.nan
+        self._dirty_t = -math.inf
+        self._acc_stats = {"x": 0.0, "y": 0.0, "xx": 0.0, "xy": 0.0, "n": 0.0}
+        self._wheel_dv = LowPassDerivative(0.3)
+        self._a_lp = math.nan
+        self._t_a = math.nan
         self._zero_since = math.nan
         self._gps_rejects = 0
         self._last_gps_t = -math.inf
@@ -225,7 +238,7 @@ class VelocityEstimator(Estimator):
             kf.P = kf.P + np.diag([1.0, 0.01])
             dt = 0.0
         if dt > 0.0:
-            acc_ok = finite(a_m)
+            acc_ok = finite(a_m) and self.accel_plausible
             a_in = a_m if acc_ok else float(kf.x[1, 0])
             sa = o["accel_noise_std_mps2"] if acc_ok else 3.0
             qb = o["bias_random_walk_mps2_per_sqrt_s"] ** 2 * dt
@@ -258,6 +271,7 @@ class VelocityEstimator(Estimator):
                     self._still_n += 1
         if not still:
             self._close_stop()
+        zs_used: list = []
         if not zero:
             # ---- wheel updates with an innovation gate and hysteresis -----------------------
             Hs, zs, Rs = [], [], []
@@ -281,12 +295,20 @@ class VelocityEstimator(Estimator):
                     Hs.append([1.0, 0.0])
                     zs.append([z[i]])
                     Rs.append(r_var[i])
+            zs_used = zs
             if zs:
                 kf.update(np.array(zs), R=np.diag(Rs), H=np.array(Hs))
                 self._last_accept_t = t
                 self._consensus_since = math.nan
             else:
                 self._recover_from_wheels(t, z, r_var)
+
+        # ---- is a_x the derivative of the wheel speeds? (only while all wheels are clean
+        # references: a spinning or braked wheel's dv/dt is not the car's)
+        clean = (not zero and n_use >= 2 and len(zs_used) == n_use)
+        if not clean:
+            self._dirty_t = t
+        self._check_accel(t, a_m, z if t - self._dirty_t >= 1.0 else [math.nan] * 4, zero)
 
         # ---- GPS speed (new samples only) ---------------------------------------------------
         g_age = u.age("gps_speed")
@@ -315,9 +337,46 @@ class VelocityEstimator(Estimator):
         self._gps_prev_age = g_age if finite(v_gps) else math.inf
         return self._outputs(t, u, z, omega, wdot, delta, psi_dot, still, True)
 
+    def _check_accel(self, t: float, a_m: float, z: list[float], zero: bool) -> None:
+        """Is a_x the derivative of the wheel speeds? (a wrong sign or scale in the config, a
+        dead sensor): an exponentially weighted regression of a_x on the wheels' dv/dt."""
+        vals = [v for v in z if finite(v)]
+        dv = self._wheel_dv.update(t, sum(vals) / len(vals)) if len(vals) >= 2 and not zero else \
+            self._wheel_dv.update(t, math.nan)
+        if not finite(a_m):
+            self._a_lp = math.nan
+            return
+        h = t - self._t_a if finite(self._t_a) else math.nan
+        if not finite(self._a_lp) or not (finite(h) and 0 < h <= 0.25):
+            self._a_lp = a_m
+            h = 0.01
+        else:
+            self._a_lp += h / (self._wheel_dv.tau + h) * (a_m - self._a_lp)
+        self._t_a = t
+        if not finite(dv):
+            return
+        w = min(1.0, h / self.opt["accel_check_time_constant_s"])
+        st = self._acc_stats
+        for k, val in (("x", dv), ("y", self._a_lp), ("xx", dv * dv), ("xy", dv * self._a_lp)):
+            st[k] = (1 - w) * st[k] + w * val
+        st["n"] = (1 - w) * st["n"] + w
+        if st["n"] < 0.3:
+            return
+        mx, my = st["x"] / st["n"], st["y"] / st["n"]
+        var = st["xx"] / st["n"] - mx * mx
+        if var < self.opt["accel_check_min_var"]:
+            return
+        slope = (st["xy"] / st["n"] - mx * my) / var
+        self.accel_slope = slope
+        lo, hi = self.opt["accel_check_slope_range"]
+        if self.accel_plausible and not (lo <= slope <= hi):
+            self.accel_plausible = False
+        elif not self.accel_plausible and (lo + 0.1 <= slope <= hi - 0.1):
+            self.accel_plausible = True
+
     def _recover_from_wheels(self, t: float, z: list[float], r_var: list[float]) -> None:
-        """No wheel accepted: re-anchor on wheels that agree across both axles for 0.5 s."""
-        if t - self._last_accept_t < 1.0 or t - self._last_gps_t < 3.0:
+        """No wheel accepted: re-anchor on wheels that agree across both axles for 0.3 s."""
+        if t - self._last_accept_t < 0.5 or t - self._last_gps_t < 3.0:
             return
         front = [z[i] for i in (0, 1) if finite(z[i])]
         rear = [z[i] for i in (2, 3) if finite(z[i])]
@@ -330,9 +389,11 @@ class VelocityEstimator(Estimator):
         if spread <= self.opt["gate_min_mps"] + 2 * self.opt["gate_rel"] * abs(med):
             if not finite(self._consensus_since):
                 self._consensus_since = t
-            elif t - self._consensus_since >= 0.5:
+            elif t - self._consensus_since >= 0.3:
+                nu = med - float(self.kf.x[0, 0])
                 self.kf.x[0, 0] = med
                 self.kf.P[0, 0] = max(float(self.kf.P[0, 0]), 0.3 ** 2)
+                self.kf.P[1, 1] = max(float(self.kf.P[1, 1]), min(1.0, (nu / 1.0) ** 2))
                 self.kf.P[0, 1] = self.kf.P[1, 0] = 0.0
                 self._bad = [False] * 4
                 self._last_accept_t = t
@@ -399,6 +460,10 @@ class VelocityEstimator(Estimator):
         out.append(estimate("accel_bias_x_mps2", beta, math.sqrt(max(float(self.kf.P[1, 1]), 0.0)),
                             v_ok, t, src))
         out.append(estimate("standstill", 1.0 if still else 0.0, 0.0, ok, t, src))
+        out.append(estimate("accel_x_plausible", 1.0 if self.accel_plausible else 0.0, 0.0,
+                            True, t, src))
+        out.append(estimate("accel_x_slope", self.accel_slope, math.nan,
+                            finite(self.accel_slope), t, src))
         self._last = out
         return out
 
