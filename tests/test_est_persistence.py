@@ -90,3 +90,25 @@ def test_the_whole_chain_saves_and_restores(tmp_path):
     save(chain, store, vc.id)
     names = restore(default_estimators(vc), store, vc.id)
     assert {"velocity", "inertial", "brake_torque"} <= set(names)
+
+
+def test_chain_helpers_use_the_config_state_path(tmp_path):
+    from canest.config import parse_config
+    from canest.estimators.chain import load_learned, save_learned
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    import sys
+    if sys.version_info >= (3, 11):
+        import tomllib
+    else:
+        import tomli as tomllib
+    data = tomllib.loads((root / "config" / "demo-ev.toml").read_text())
+    data["state"] = {"path": "learned/params.json"}
+    loaded = parse_config(data, source="test", base_dir=root / "config", path=tmp_path / "c.toml")
+    chain = default_estimators(loaded)
+    chain[0].offset, chain[0].offset_var = 0.03, 1e-4
+    save_learned(chain, loaded)
+    assert (tmp_path / "learned" / "params.json").is_file()
+    fresh = default_estimators(loaded)
+    assert "velocity" in load_learned(fresh, loaded)
+    assert fresh[0].offset == pytest.approx(0.03)

@@ -13,11 +13,13 @@ Learned parameters persist per ``vehicle.id`` (:mod:`canest.estimators.persisten
 """
 from __future__ import annotations
 
-from typing import Any
+from pathlib import Path
+from typing import Any, Iterable, Optional, Union
 
 from .base import Estimator
 from .brake_torque import BrakeTorqueEstimator
 from .inertial import InertialEstimator
+from .persistence import open_store, restore, save
 from .seatbelt import PlanarInertiaEstimator, SeatbeltInertiaEstimator
 from .tyre_forces import TyreForceEstimator
 from .velocity import VelocityEstimator
@@ -28,3 +30,16 @@ def default_estimators(loaded_config: Any) -> list[Estimator]:
     return [VelocityEstimator(loaded_config), InertialEstimator(loaded_config),
             BrakeTorqueEstimator(loaded_config), SeatbeltInertiaEstimator(loaded_config),
             TyreForceEstimator(loaded_config), PlanarInertiaEstimator(loaded_config)]
+
+
+def load_learned(estimators: Iterable[Estimator], loaded_config: Any,
+                 path: Optional[Union[str, Path]] = None) -> list[str]:
+    """Restore the learned parameters of ``vehicle.id`` (``[state] path`` or ``path``) into the
+    estimators; returns the names restored. A missing or corrupt file restores nothing."""
+    return restore(estimators, open_store(loaded_config, path), loaded_config.vehicle.id)
+
+
+def save_learned(estimators: Iterable[Estimator], loaded_config: Any,
+                 path: Optional[Union[str, Path]] = None) -> None:
+    """Store the learned parameters of ``vehicle.id`` atomically (non-finite states are skipped)."""
+    save(estimators, open_store(loaded_config, path), loaded_config.vehicle.id)

@@ -50,6 +50,7 @@ DEFAULTS = {
     "bias_random_walk_mps2_per_sqrt_s": 0.02,  # β drift (grade changes), m/s²/√s
     "slip_stiffness_per_load": 18.0,   # C_x / F_z, 1/unit slip, for the expected-slip correction
     "slip_compensation_uncertainty": 0.5,  # relative uncertainty of that correction
+    "brake_slip_uncertainty": 0.8,     # ... when braking (surface and brake split unknown)
     "brake_slip_per_bar": 0.0004,      # unknown braking slip per bar of brake pressure (-)
     "max_wheel_slip_uncertainty": 0.015,  # a wheel with more unknown slip is not used
     "wheel_radius_rel_std": 0.001,     # common-mode error of the rolling radius (-)
@@ -191,8 +192,8 @@ class VelocityEstimator(Estimator):
             s_exp = max(-0.2, min(0.2, s_exp))
             v_corr = v_w / (1.0 + s_exp)
             # relative uncertainty of the wheel as a speed reference: the slip we cannot predict
-            sd_rel = math.hypot(o["slip_compensation_uncertainty"] * s_exp,
-                                o["brake_slip_per_bar"] * p_bar)
+            unc = o["brake_slip_uncertainty"] if p_bar > 0.5 else o["slip_compensation_uncertainty"]
+            sd_rel = math.hypot(unc * s_exp, o["brake_slip_per_bar"] * p_bar)
             if sd_rel > o["max_wheel_slip_uncertainty"]:
                 continue   # too much unknown slip: not a reference now (excitation, hard braking)
             # the slip-model error is common to the wheels: it must not average out over them
