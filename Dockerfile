@@ -1,6 +1,11 @@
-# canest as a container. SocketCAN interfaces live in the host's network namespace: run with
+# canest as a container. SocketCAN interfaces live in the host's network namespace, so the
+# container must share it (--network host); the interfaces are set up on the host:
+#   docker build -t canest .
 #   docker run --rm --network host -v /var/lib/canest:/data canest \
-#       run --config /app/config/demo-ev.toml --interface socketcan --channel can0 --out-dir /data
+#       run --config /app/config/demo-ev.toml --interface socketcan --channel can0 --out-dir /data/logs \
+#           --state /data/params.json
+#   docker run --rm -v /var/lib/canest:/data canest status --dir /data/logs
+# docker stop sends SIGTERM: canest flushes the MCAP, saves learned parameters and exits 0.
 FROM python:3.11-slim
 
 ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1
@@ -9,10 +14,15 @@ COPY pyproject.toml README.md ./
 COPY canest ./canest
 COPY dbc ./dbc
 COPY config ./config
+# the local source tree is installed (its dependencies are bounded in pyproject.toml)
+# hadolint ignore=DL3013
 RUN pip install --no-cache-dir ".[mf4]" \
-    && useradd --system --uid 10001 --home-dir /data --shell /usr/sbin/nologin canest \
-    && mkdir -p /data && chown canest /data
-USER canest
+    && groupadd --system --gid 10001 canest \
+    && useradd --system --uid 10001 --gid canest --home-dir /data --shell /usr/sbin/nologin canest \
+    && mkdir -p /data && chown 10001:10001 /data
+# numeric, so the host resolves it (files in the /data volume belong to uid 10001)
+USER 10001:10001
 VOLUME ["/data"]
+STOPSIGNAL SIGTERM
 ENTRYPOINT ["canest"]
 CMD ["--help"]

@@ -1,26 +1,46 @@
-"""The ``canest run`` loop: live buses → per-frame pipeline → MCAP log, until SIGTERM/SIGINT.
+"""The ``canest run`` daemon: live buses → per-frame pipeline → MCAP log and CAN output, unattended.
 
-This is the foundation's daemon: it opens the buses, decodes and estimates per frame, writes a
-time-stamped MCAP file in the output directory (flushed at least every 0.5 s, so a ``kill -9``
-loses about a second at most), logs a status line periodically and on SIGTERM/SIGINT flushes and
-exits 0. Rotation, reconnects, persistence and CAN output are the gateway's (see docs).
+- Several buses at once, each read by its own :class:`BusLink` thread into one inbox. A link that
+  fails (bus-off, interface down, interface missing at start) keeps retrying with exponential
+  backoff; the main loop logs a gap event into the MCAP, marks every signal last seen on that bus
+  stale, and logs the recovery when the interface returns.
+- The MCAP log rotates by size and by time (:class:`LogRotator`); file names are UTC timestamps,
+  so they sort by time; while free disk space is below the floor (or the logs exceed their total
+  budget) the oldest files are deleted first. Each file is flushed at least every 0.5 s, so a
+  ``kill -9`` loses about a second at most.
+- Learned parameters are restored at start, saved periodically and on exit.
+- SIGTERM/SIGINT: stop reading, flush and close the MCAP, persist, exit 0 (well within 2 s).
+- A status line every ``status_interval_s`` (Python log + MCAP ``/log``), a JSON status file that
+  ``canest status`` reads, and the ``CANEST_STATUS`` frame on CAN through the gateway.
 """
 from __future__ import annotations
 
+import json
 import logging
+import math
+import os
+import queue
+import shutil
 import signal
 import threading
 import time
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Optional
+from typing import Callable, Optional
+
+import can
 
 from .config import LoadedConfig
-from .io.live import open_live
+from .errors import InputError
+from .frame import Frame
+from .io.live import open_bus
 from .io.mcap import McapSink
 from .pipeline import LivePipeline
 
 log = logging.getLogger("canest.daemon")
+
+CAN_ERR_BUSOFF = 0x40          # linux/can/error.h: error class "bus off"
+STATES = {"INIT": 0, "RUNNING": 1, "DEGRADED": 2, "FAULT": 3}
 
 
 def mcap_name(now: Optional[float] = None) -> str:
@@ -28,60 +48,529 @@ def mcap_name(now: Optional[float] = None) -> str:
     return f"canest-{t.strftime('%Y%m%dT%H%M%S')}-{t.microsecond // 1000:03d}Z.mcap"
 
 
+def interface_up(channel: str) -> Optional[bool]:
+    """IFF_UP of a SocketCAN interface; None when it does not exist."""
+    try:
+        flags = int(Path(f"/sys/class/net/{channel}/flags").read_text().strip(), 16)
+    except (OSError, ValueError):
+        return None
+    return bool(flags & 1)
+
+
+class BusDown(Exception):
+    pass
+
+
+# ---- one bus ------------------------------------------------------------------------------------
+class BusLink:
+    """Reads one bus into ``inbox`` on a thread; reconnects with backoff when the bus fails.
+
+    Events go into the inbox in order with the frames: ``("down", channel, reason, wall_t)`` and
+    ``("up", channel, "", wall_t)``.
+    """
+
+    def __init__(self, interface: str, channel: str, inbox, initial_s: float = 0.25, max_s: float = 5.0,
+                 max_queue: int = 200_000, open_fn: Callable[..., can.BusABC] = open_bus,
+                 on_bus: Optional[Callable[[Optional[can.BusABC]], None]] = None):
+        self.interface = interface
+        self.channel = channel
+        self.inbox = inbox
+        self.initial_s = initial_s
+        self.max_s = max_s
+        self.max_queue = max_queue
+        self.open_fn = open_fn
+        self.on_bus = on_bus
+        self.bus: Optional[can.BusABC] = None
+        self.state = "connecting"
+        self.frames = 0
+        self.dropped = 0
+        self.error_frames = 0
+        self.reconnects = 0
+        self.last_error = ""
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=f"canest-rx-{channel}", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self, timeout: float = 0.5) -> None:
+        self._stop.set()
+        self._thread.join(timeout=timeout)
+
+    def _event(self, kind: str, reason: str = "") -> None:
+        self.state = kind
+        self.inbox.put((kind, self.channel, reason, time.time()))
+
+    def _check_up(self) -> None:
+        if self.interface == "socketcan":
+            up = interface_up(self.channel)
+            if not up:
+                raise BusDown(f"interface {self.channel} is {'missing' if up is None else 'down'}")
+
+    def _run(self) -> None:
+        delay = self.initial_s
+        announced_down = False
+        while not self._stop.is_set():
+            try:
+                self._check_up()
+                bus = self.open_fn(self.interface, self.channel)
+            except (InputError, BusDown) as e:
+                if not announced_down:
+                    self.last_error = str(e)
+                    self._event("down", str(e))
+                    announced_down = True
+                self._stop.wait(delay)
+                delay = min(delay * 2.0, self.max_s)
+                continue
+            self.bus = bus
+            if self.on_bus:
+                self.on_bus(bus)
+            if announced_down or self.reconnects:
+                self.reconnects += 1
+            else:
+                self.reconnects = 0
+            self._event("up")
+            announced_down = False
+            delay = self.initial_s
+            try:
+                self._read(bus)
+            except Exception as e:  # any bus failure: report, close, retry
+                self.last_error = f"{type(e).__name__}: {e}"
+                if not self._stop.is_set():
+                    self._event("down", self.last_error)
+                    announced_down = True
+            finally:
+                self.bus = None
+                if self.on_bus:
+                    self.on_bus(None)
+                try:
+                    bus.shutdown()
+                except Exception:
+                    pass
+            if announced_down:
+                self._stop.wait(delay)
+
+    def _read(self, bus: can.BusABC) -> None:
+        put = self.inbox.put
+        qsize = self.inbox.qsize
+        channel = self.channel
+        last_check = time.monotonic()
+        while not self._stop.is_set():
+            msg = bus.recv(timeout=0.1)
+            if msg is None:
+                self._check_up()  # a vcan that goes down raises nothing on the socket
+                last_check = time.monotonic()
+                continue
+            if msg.is_error_frame:
+                self.error_frames += 1
+                if msg.arbitration_id & CAN_ERR_BUSOFF:
+                    raise BusDown(f"bus-off on {channel}")
+                continue
+            if msg.is_remote_frame:
+                continue
+            if qsize() >= self.max_queue:
+                self.dropped += 1
+                continue
+            put(Frame(msg.timestamp, channel, msg.arbitration_id, msg.is_extended_id, msg.is_fd,
+                      bytes(msg.data)))
+            self.frames += 1
+            if self.frames & 0x3FF == 0 and time.monotonic() - last_check > 1.0:
+                self._check_up()
+                last_check = time.monotonic()
+
+
+# ---- the log files ------------------------------------------------------------------------------
+class LogRotator:
+    """The current MCAP file; rotates by size and time, deletes the oldest at the disk floor."""
+
+    def __init__(self, out_dir, rotate_size_mb: float = 256.0, rotate_interval_s: float = 3600.0,
+                 min_free_mb: float = 512.0, max_total_mb: Optional[float] = None,
+                 flush_interval_s: float = 0.5, clock: Callable[[], float] = time.monotonic):
+        self.out_dir = Path(out_dir)
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        self.rotate_bytes = rotate_size_mb * 1e6
+        self.rotate_interval_s = rotate_interval_s
+        self.min_free = min_free_mb * 1e6
+        self.max_total = max_total_mb * 1e6 if max_total_mb else None
+        self.flush_interval_s = flush_interval_s
+        self.clock = clock
+        self.sink: Optional[McapSink] = None
+        self.opened_at = 0.0
+        self.deleted: list[str] = []
+        self.files_opened = 0
+
+    @property
+    def path(self) -> Optional[Path]:
+        return self.sink.path if self.sink else None
+
+    def open(self) -> McapSink:
+        p = self.out_dir / mcap_name()
+        k = 1
+        while p.exists():  # two rotations within one millisecond
+            p = self.out_dir / (mcap_name()[:-5] + f"-{k:02d}.mcap")
+            k += 1
+        self.sink = McapSink(p, flush_interval_s=self.flush_interval_s)
+        self.opened_at = self.clock()
+        self.files_opened += 1
+        return self.sink
+
+    def due(self) -> Optional[str]:
+        if self.sink is None:
+            return "no file"
+        if self.clock() - self.opened_at >= self.rotate_interval_s:
+            return "time"
+        try:
+            if self.sink._fh.tell() >= self.rotate_bytes:
+                return "size"
+        except (OSError, ValueError):
+            return "file error"
+        return None
+
+    def rotate(self, reason: str) -> McapSink:
+        old = self.sink
+        if old is not None:
+            old.log(time.time(), "info", f"log rotated ({reason})", name="daemon")
+            old.close()
+        new = self.open()
+        if old is not None:
+            new.log(time.time(), "info", f"continues {old.path.name} (rotated: {reason})", name="daemon")
+        return new
+
+    def files(self) -> list[Path]:
+        return sorted(self.out_dir.glob("canest-*.mcap"))
+
+    def enforce_disk(self) -> list[str]:
+        """Delete the oldest finished logs while below the free-space floor or over the budget."""
+        removed = []
+        for p in self.files():
+            if self.sink is not None and p == self.sink.path:
+                break
+            try:
+                free = shutil.disk_usage(self.out_dir).free
+            except OSError:
+                break
+            total = sum(f.stat().st_size for f in self.files()) if self.max_total else 0
+            if free >= self.min_free and (self.max_total is None or total <= self.max_total):
+                break
+            try:
+                p.unlink()
+            except OSError as e:
+                log.warning("cannot delete old log %s: %s", p, e)
+                break
+            removed.append(p.name)
+        self.deleted.extend(removed)
+        return removed
+
+    def close(self) -> None:
+        if self.sink is not None:
+            self.sink.close()
+
+
+# ---- the daemon ---------------------------------------------------------------------------------
+def write_status(path: Path, status: dict) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(status, indent=1, default=str) + "\n")
+    os.replace(tmp, path)
+
+
 class Daemon:
     def __init__(self, loaded: LoadedConfig, interface: str, channels: list[str], out_dir,
-                 status_interval_s: float = 10.0, tick_hz: float = 100.0):
+                 status_interval_s: Optional[float] = None, tick_hz: Optional[float] = None,
+                 open_fn: Callable[..., can.BusABC] = open_bus, state_path=None,
+                 estimators=None):
         self.loaded = loaded
+        self.cfg = loaded.model.daemon
         self.interface = interface
-        self.channels = channels
+        self.channels = list(dict.fromkeys(channels))
         self.out_dir = Path(out_dir)
-        self.status_interval_s = status_interval_s
-        self.tick_hz = tick_hz
+        self.status_interval_s = status_interval_s or self.cfg.status_interval_s
+        self.tick_hz = tick_hz or self.cfg.tick_hz
+        self.open_fn = open_fn
+        self.state_path = state_path
+        self._estimators = estimators
         self.stop_event = threading.Event()
+        self.inbox: "queue.SimpleQueue" = queue.SimpleQueue()
         self.frames = 0
-        self.path: Optional[Path] = None
+        self.links: dict[str, BusLink] = {}
+        self.messages_on: dict[str, set[str]] = {ch: set() for ch in self.channels}
+        self.down_since: dict[str, float] = {}
+        self.gaps = 0
+        self.status: dict = {}
+        self.rotator: Optional[LogRotator] = None
+        self.gateway = None
+        self.pipe: Optional[LivePipeline] = None
+        self.store = None
+        self.status_path = Path(self.cfg.status_file) if self.cfg.status_file else self.out_dir / "status.json"
+        if not self.status_path.is_absolute() and self.cfg.status_file and loaded.path is not None:
+            self.status_path = Path(loaded.path).parent / self.status_path
+
+    @property
+    def path(self) -> Optional[Path]:
+        return self.rotator.path if self.rotator else None
 
     def request_stop(self, *_):
         self.stop_event.set()
 
-    def run(self, duration: Optional[float] = None) -> int:
-        self.out_dir.mkdir(parents=True, exist_ok=True)
-        src = open_live(self.interface, self.channels)
-        self.path = self.out_dir / mcap_name()
-        sink = McapSink(self.path)
-        pipe = LivePipeline(self.loaded, sink=sink, tick_hz=self.tick_hz)
-        sink.log(time.time(), "info", f"canest run: interface={self.interface} channels={','.join(self.channels)}",
-                 name="daemon")
-        t0 = time.monotonic()
-        last_status = t0
-        n_last = 0
+    # ---- parts -----------------------------------------------------------------------------
+    def _setup_gateway(self) -> None:
+        from .gateway import Gateway
+
+        g = self.loaded.model.gateway
+        self.tx_channel = g.channel or self.channels[0]
+        if self.tx_channel not in self.channels:
+            from .config import ConfigError
+            raise ConfigError(f"gateway.channel {self.tx_channel!r} is not one of the buses "
+                              f"({', '.join(self.channels)})")
+        self.gateway = Gateway.from_config(self.loaded)
+        self.pipe.on_estimates.append(self.gateway.on_estimates)
+
+    def _setup_persistence(self) -> list[str]:
+        from .estimators import persistence
+
+        ests = self.pipe.chain.estimators
+        if not ests:
+            return []
+        self.store = persistence.open_store(self.loaded, self.state_path)
         try:
-            for fr in src.frames(timeout=0.05):
-                if fr is not None:
-                    pipe.process(fr)
-                    self.frames += 1
-                else:
-                    sink.maybe_flush()
+            return persistence.restore(ests, self.store, self.loaded.vehicle.id)
+        except Exception:
+            log.exception("restoring learned parameters failed; starting from priors")
+            return []
+
+    def persist(self) -> bool:
+        if self.store is None:
+            return False
+        from .estimators import persistence
+        try:
+            persistence.save(self.pipe.chain.estimators, self.store, self.loaded.vehicle.id)
+            return True
+        except Exception as e:
+            log.error("saving learned parameters to %s failed: %s", self.store.path, e)
+            return False
+
+    def _on_bus(self, channel: str):
+        def cb(bus):
+            if self.gateway is not None and channel == self.tx_channel:
+                self.gateway.tx.set_bus(bus)
+        return cb
+
+    # ---- events ----------------------------------------------------------------------------
+    def _mark_stale(self, channel: str, t: float) -> int:
+        """Publish an invalid sample for every role and signal last seen on ``channel``."""
+        bus = self.pipe.bus
+        names = self.messages_on.get(channel, set())
+        n = 0
+        for role, b in self.loaded.roles.items():
+            if b.message in names and (b.channel is None or b.channel == channel):
+                bus.publish(t, role, math.nan, False)
+                n += 1
+        for cm in self.pipe.decoder.all_messages():
+            if cm.name in names:
+                for s in cm.signals:
+                    bus.publish(t, f"{cm.name}.{s.name}", math.nan, False)
+        return n
+
+    def _handle_event(self, ev) -> None:
+        kind, channel, reason, wall = ev
+        sink = self.rotator.sink
+        if kind == "down":
+            if channel in self.down_since:
+                return
+            self.down_since[channel] = wall
+            self.gaps += 1
+            t = self.pipe._last_t if self.pipe._last_t is not None else wall
+            n = self._mark_stale(channel, t)
+            msg = f"gap: bus {channel} down ({reason}); {n} signals marked stale; retrying"
+            log.warning(msg)
+            sink.log(wall, "error", msg, name="daemon")
+        elif kind == "up":
+            since = self.down_since.pop(channel, None)
+            if since is not None:
+                msg = f"bus {channel} back after a gap of {wall - since:.1f} s"
+                log.warning(msg)
+                sink.log(wall, "warning", msg, name="daemon")
+            else:
+                sink.log(wall, "info", f"bus {channel} up", name="daemon")
+
+    # ---- status ----------------------------------------------------------------------------
+    def _stale_roles(self) -> list[str]:
+        pipe = self.pipe
+        if pipe._last_t is None:
+            return sorted(pipe.loaded.roles)
+        now = pipe._last_t
+        return sorted(r for r in pipe.loaded.roles if not pipe.bus.latest(r, now).valid)
+
+    def _estimator_states(self) -> dict:
+        latest = self.pipe.chain.latest
+        out = {}
+        for e in self.pipe.chain.estimators:
+            mine = [v for v in latest.values() if v.source == e.name]
+            out[e.name] = {"estimates": len(mine), "valid": sum(bool(v.valid) for v in mine),
+                           "failures": self.pipe.chain.failures.get(e.name, 0)}
+        return out
+
+    def _status(self, dt: float, last_counts: dict) -> dict:
+        buses = {}
+        for ch, link in self.links.items():
+            buses[ch] = {"state": link.state, "frames": link.frames,
+                         "frames_per_s": round((link.frames - last_counts.get(ch, 0)) / dt, 1) if dt > 0 else 0.0,
+                         "dropped": link.dropped, "error_frames": link.error_frames,
+                         "reconnects": link.reconnects, "last_error": link.last_error}
+            last_counts[ch] = link.frames
+        stale = self._stale_roles()
+        st = self.pipe.decoder.stats
+        down = [ch for ch, l in self.links.items() if l.state != "up"]
+        if self.frames == 0:
+            state = "INIT" if not down else "FAULT" if len(down) == len(self.links) else "INIT"
+        elif len(down) == len(self.links):
+            state = "FAULT"
+        elif down or stale or self.pipe.chain.failures:
+            state = "DEGRADED"
+        else:
+            state = "RUNNING"
+        gw = {}
+        if self.gateway is not None:
+            s = self.gateway.tx.safety
+            gw = {"transmitting": s.transmitting, "channel": self.tx_channel, "sent": dict(self.gateway.sent),
+                  "sent_invalid": dict(self.gateway.sent_invalid), "blocked": dict(s.blocked),
+                  "tx_errors": self.gateway.tx.errors}
+        return {"pid": os.getpid(), "updated_at": time.time(), "state": state,
+                "uptime_s": round(time.monotonic() - self._t0, 1), "interval_s": self.status_interval_s,
+                "file": str(self.path) if self.path else None, "files_opened": self.rotator.files_opened,
+                "deleted_files": len(self.rotator.deleted), "frames": self.frames,
+                "frames_per_s": round(sum(b["frames_per_s"] for b in buses.values()), 1),
+                "dropped": sum(b["dropped"] for b in buses.values()),
+                "invalid_frames": st.invalid, "unknown_id_frames": st.unknown, "gaps": self.gaps,
+                "buses": buses, "stale_signals": stale, "estimators": self._estimator_states(),
+                "ticks": self.pipe.chain.steps, "gateway": gw}
+
+    def _publish_status(self, status: dict) -> None:
+        busline = " ".join(f"{ch}={b['state']}:{b['frames_per_s']:.0f}/s" for ch, b in status["buses"].items())
+        est = " ".join(f"{n}={v['valid']}/{v['estimates']}" for n, v in status["estimators"].items())
+        msg = (f"status {status['state']}: {busline} dropped={status['dropped']} "
+               f"stale={len(status['stale_signals'])} invalid={status['invalid_frames']} "
+               f"estimators[{est}]")
+        log.info(msg)
+        self.rotator.sink.log(time.time(), "info", msg, name="status")
+        try:
+            write_status(self.status_path, status)
+        except OSError as e:
+            log.warning("cannot write %s: %s", self.status_path, e)
+        if self.gateway is not None:
+            self.gateway.set_status(state=STATES[status["state"]],
+                                    actuation_enabled=float(self.loaded.model.gateway.actuation),
+                                    frames_per_s=min(status["frames_per_s"], 65535),
+                                    dropped_frames=min(status["dropped"], 65535),
+                                    stale_signals=min(len(status["stale_signals"]), 255))
+
+    # ---- the loop --------------------------------------------------------------------------
+    def run(self, duration: Optional[float] = None) -> int:
+        c = self.cfg
+        self._t0 = time.monotonic()
+        self.rotator = LogRotator(self.out_dir, c.rotate_size_mb, c.rotate_interval_s, c.min_free_mb,
+                                  c.max_total_mb, c.flush_interval_s)
+        self.rotator.enforce_disk()
+        sink = self.rotator.open()
+        pipe = self.pipe = LivePipeline(self.loaded, sink=sink, tick_hz=self.tick_hz,
+                                        write_signals=c.write_signals, estimators=self._estimators)
+        self._setup_gateway()
+        restored = self._setup_persistence()
+        sink.log(time.time(), "info", f"canest run: interface={self.interface} channels={','.join(self.channels)} "
+                 f"tx={'on ' + self.tx_channel if self.gateway.tx.safety.transmitting else 'off (listen-only)'} "
+                 f"restored={','.join(restored) or '-'}", name="daemon")
+        for ch in self.channels:
+            self.links[ch] = BusLink(self.interface, ch, self.inbox, c.reconnect_initial_s, c.reconnect_max_s,
+                                     open_fn=self.open_fn, on_bus=self._on_bus(ch))
+            self.links[ch].start()
+        self.gateway.start()
+        last_status = last_persist = last_house = time.monotonic()
+        counts: dict = {}
+        get = self.inbox.get
+        get_nowait = self.inbox.get_nowait
+        process = pipe.process
+        messages_on = self.messages_on
+        try:
+            while not self.stop_event.is_set():
+                try:
+                    item = get(timeout=0.05)
+                except queue.Empty:
+                    item = None
+                n = 0
+                while item is not None:
+                    if type(item) is Frame:
+                        df = process(item)
+                        if df is not None:
+                            s = messages_on.get(item.channel)
+                            if s is not None and df.message.name not in s:
+                                s.add(df.message.name)
+                        n += 1
+                    else:
+                        self._handle_event(item)
+                    if n >= 512:
+                        break
+                    try:
+                        item = get_nowait()
+                    except queue.Empty:
+                        item = None
+                self.frames += n
                 m = time.monotonic()
-                if m - last_status >= self.status_interval_s:
-                    fps = (self.frames - n_last) / (m - last_status)
-                    st = pipe.decoder.stats
-                    msg = (f"status: {fps:.0f} frames/s, {self.frames} frames, {st.invalid} invalid, "
-                           f"{st.unknown} unknown ID")
-                    log.info(msg)
-                    sink.log(time.time(), "info", msg, name="daemon")
-                    last_status, n_last = m, self.frames
-                if self.stop_event.is_set() or (duration is not None and m - t0 >= duration):
-                    break
+                if m - last_house >= 0.1:
+                    last_house = m
+                    self.rotator.sink.maybe_flush()
+                    reason = self.rotator.due()
+                    if reason:
+                        pipe.sink = self.rotator.rotate(reason)
+                        for name in self.rotator.enforce_disk():
+                            pipe.sink.log(time.time(), "warning", f"deleted old log {name} (disk floor)", name="daemon")
+                    if m - last_status >= self.status_interval_s:
+                        self.status = self._status(m - last_status, counts)
+                        self._publish_status(self.status)
+                        last_status = m
+                        for name in self.rotator.enforce_disk():
+                            pipe.sink.log(time.time(), "warning", f"deleted old log {name} (disk floor)", name="daemon")
+                    if m - last_persist >= c.persist_interval_s:
+                        self.persist()
+                        last_persist = m
+                    if duration is not None and m - self._t0 >= duration:
+                        break
         finally:
-            src.stop()
-            sink.log(time.time(), "info", f"canest run: stopping after {self.frames} frames", name="daemon")
-            sink.close()
+            self._shutdown()
         return 0
 
+    def _shutdown(self) -> None:
+        t0 = time.monotonic()
+        if self.gateway is not None:
+            self.gateway.stop()
+        for link in self.links.values():
+            link._stop.set()
+        for link in self.links.values():
+            link.stop(timeout=0.3)
+        # frames already received are still logged
+        try:
+            while True:
+                item = self.inbox.get_nowait()
+                if type(item) is Frame and time.monotonic() - t0 < 0.5:
+                    self.pipe.process(item)
+                    self.frames += 1
+        except queue.Empty:
+            pass
+        saved = self.persist()
+        if self.rotator is not None and self.rotator.sink is not None:
+            self.rotator.sink.log(time.time(), "info", f"canest run: stopping after {self.frames} frames"
+                                  f"{'; learned parameters saved' if saved else ''}", name="daemon")
+            self.rotator.close()
+        if self.status:
+            self.status["state"] = "STOPPED"
+            self.status["updated_at"] = time.time()
+            try:
+                write_status(self.status_path, self.status)
+            except OSError:
+                pass
 
-def run_daemon(loaded: LoadedConfig, interface: str, channels: list[str], out_dir, duration=None) -> int:
-    d = Daemon(loaded, interface, channels, out_dir)
+
+def run_daemon(loaded: LoadedConfig, interface: str, channels: list[str], out_dir, duration=None,
+               state_path=None) -> int:
+    d = Daemon(loaded, interface, channels, out_dir, state_path=state_path)
     old = {s: signal.signal(s, d.request_stop) for s in (signal.SIGTERM, signal.SIGINT)}
     try:
         return d.run(duration=duration)

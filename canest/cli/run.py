@@ -1,4 +1,4 @@
-"""``canest run``: the daemon — live buses in, MCAP log out, until SIGTERM/SIGINT."""
+"""``canest run``: the daemon — live buses in, MCAP logs and CAN output out, until SIGTERM/SIGINT."""
 from __future__ import annotations
 
 from ..errors import InputError
@@ -7,13 +7,17 @@ from ._common import add_config_args, load, split_list
 
 def register(sub) -> None:
     p = sub.add_parser("run", help="run as a daemon on live CAN buses, logging to MCAP",
-                       description="Decode live CAN buses, run the estimators and log everything to "
-                       "an MCAP file in --out-dir. SIGTERM/SIGINT flush the log and exit 0.")
+                       description="Decode live CAN buses, run the estimators, log everything to "
+                       "rotating MCAP files in --out-dir and (when [gateway] enables it) send the "
+                       "estimates on CAN. Lost buses are retried with backoff. SIGTERM/SIGINT flush "
+                       "the log, save learned parameters and exit 0.")
     p.add_argument("--interface", "-i", required=True, help="python-can interface (socketcan, virtual, …)")
     p.add_argument("--channel", "-C", required=True, action="append", help="bus channel (repeatable / comma separated)")
     add_config_args(p)
-    p.add_argument("--out-dir", "-o", required=True, metavar="D", help="directory for the MCAP logs")
+    p.add_argument("--out-dir", "-o", required=True, metavar="D", help="directory for the MCAP logs and status.json")
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: run until signalled)")
+    p.add_argument("--state", default=None, metavar="FILE", help="learned-parameter file (default: [state] path, "
+                   "$CANEST_STATE or ~/.local/state/canest/params.json)")
     p.set_defaults(func=run)
 
 
@@ -24,4 +28,5 @@ def run(args) -> int:
     channels = split_list(args.channel)
     if not channels:
         raise InputError("--channel: give at least one channel")
-    return run_daemon(loaded, args.interface, channels, args.out_dir, duration=args.duration)
+    return run_daemon(loaded, args.interface, channels, args.out_dir, duration=args.duration,
+                      state_path=args.state)

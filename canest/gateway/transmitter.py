@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 from typing import Callable, Iterable, Mapping, Optional
 
+from ..config import ConfigError
 from ..estimators.base import Estimate
 from .encoder import E2ECounter, Encoder
 from .outputs import ACTUATION_MESSAGE, STATUS_MESSAGE, OutputMessage, build_outputs, default_output_dbc
@@ -27,8 +28,8 @@ from .safety import SafeTx, TxRule, TxSafety
 log = logging.getLogger(__name__)
 
 
-class GatewayError(ValueError):
-    pass
+class GatewayError(ConfigError):
+    """The ``[gateway]`` table does not fit the output DBC (names the key and what was expected)."""
 
 
 class Gateway:

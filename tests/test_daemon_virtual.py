@@ -1,0 +1,187 @@
+"""The daemon on python-can's ``virtual`` interface (a real python-can bus, in process): several
+buses, CAN output read back by an independent reader, status file and ``canest status``, learned
+parameters persisted, a bus missing at start and failing mid-run recovering with gap events, and
+SIGTERM → exit 0 within 2 s."""
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+import uuid
+
+import can
+import pytest
+
+from canest.config import load_config
+from canest.daemon import Daemon
+from canest.errors import InputError
+from canest.io.live import open_bus
+
+from daemon_helpers import ROOT, log_messages, mcap_records, recorded_frames, write_demo_config
+from gateway_helpers import counter_of, e2e_ok, output_db
+
+
+def feed(channel, frames, seconds, stop_at=None):
+    """Send recorded frames on ``channel`` at their recorded pace for ``seconds``."""
+    tx = can.Bus(interface="virtual", channel=channel)
+    try:
+        t0, f0 = time.monotonic(), frames[0].timestamp
+        for fr in frames:
+            wait = (fr.timestamp - f0) - (time.monotonic() - t0)
+            if wait > 0:
+                time.sleep(wait)
+            if time.monotonic() - t0 > seconds:
+                break
+            tx.send(can.Message(arbitration_id=fr.arbitration_id, data=fr.data, is_extended_id=fr.is_extended))
+    finally:
+        tx.shutdown()
+
+
+def test_daemon_two_buses_gateway_output_status_and_persistence(tmp_path, capsys):
+    a, b = f"a-{uuid.uuid4().hex[:6]}", f"b-{uuid.uuid4().hex[:6]}"
+    cfg = write_demo_config(tmp_path, gateway="enabled = true\nlisten_only = false",
+                            daemon="status_interval_s = 0.5\nrotate_size_mb = 0.1")
+    loaded = load_config(cfg)
+    out = tmp_path / "logs"
+    d = Daemon(loaded, "virtual", [a, b], out, state_path=tmp_path / "params.json")
+    rx = can.Bus(interface="virtual", channel=a)  # the independent reader of canest's output
+    th = threading.Thread(target=d.run, kwargs={"duration": 5.0})
+    th.start()
+    time.sleep(0.3)
+    frames = recorded_frames(6000)
+    f2 = threading.Thread(target=feed, args=(b, frames[::7], 3.0))  # a second bus with a little traffic
+    f2.start()
+    feed(a, frames, 3.0)
+    f2.join()
+    th.join(timeout=10)
+    assert not th.is_alive()
+    got = []
+    while (m := rx.recv(0)) is not None:
+        got.append(m)
+    rx.shutdown()
+    db = output_db()
+    outs = [m for m in got if m.arbitration_id >= 0x6A0]
+    assert {m.arbitration_id for m in outs} == set(range(0x6A0, 0x6AB))  # every output but the actuation
+    last = {}
+    for m in outs:
+        assert e2e_ok(m.arbitration_id, m.data)
+        c = counter_of(db, m.arbitration_id, m.data)
+        if m.arbitration_id in last:
+            assert c == (last[m.arbitration_id] + 1) % 16
+        last[m.arbitration_id] = c
+    # the valid velocity frames carry what the estimator logged to the MCAP
+    files = sorted(out.glob("canest-*.mcap"))
+    assert len(files) >= 2, "0.1 MB rotation did not happen"
+    logged_vx = [e["estimates"]["vx_mps"]["value"] for f in files for topic, _t, e in mcap_records(f)
+                 if topic == "/estimates/velocity" and e["estimates"]["vx_mps"]["valid"]]
+    vel = [db.decode_message(0x6A1, m.data) for m in outs if m.arbitration_id == 0x6A1]
+    valid_vel = [v for v in vel if v["VX_MPS_VALID"]]
+    assert len(valid_vel) > 50 and logged_vx
+    assert all(min(abs(v["VX_MPS"] - x) for x in logged_vx) <= 0.006 for v in valid_vel)
+    assert vel[-1]["VX_MPS_VALID"] == 0  # traffic stopped 2 s before the end: sent invalid
+    # every frame received is in the logs (split over the rotated files)
+    n_logged = sum(1 for f in files for topic, _t, _d in mcap_records(f) if topic == "/can/frames")
+    assert n_logged == d.frames == d.links[a].frames + d.links[b].frames
+    assert d.links[b].frames > 0 and d.links[a].dropped == 0
+    # status file, canest status, persistence
+    st = json.loads((out / "status.json").read_text())
+    assert st["state"] == "STOPPED" and set(st["buses"]) == {a, b}
+    from canest.cli import main
+    assert main(["status", "--dir", str(out)]) == 1  # stopped
+    text = capsys.readouterr().out
+    assert "STOPPED" in text and f"bus {a}: up" in text and "estimator velocity" in text
+    saved = json.loads((tmp_path / "params.json").read_text())
+    assert "velocity" in saved["vehicles"]["demo-ev"]["estimators"] or saved["vehicles"]["demo-ev"]["estimators"]
+
+
+class FailingBus(can.BusABC):
+    """A real virtual bus that fails like a bus-off / downed interface after ``n`` frames."""
+
+    def __init__(self, channel, n):
+        self._inner = can.Bus(interface="virtual", channel=channel)
+        self.n = n
+        self.channel_info = channel
+        super().__init__(channel=channel)
+
+    def _recv_internal(self, timeout):
+        if self.n <= 0:
+            raise can.CanOperationError("simulated bus-off")
+        m = self._inner.recv(timeout)
+        if m is not None:
+            self.n -= 1
+        return m, False
+
+    def send(self, msg, timeout=None):
+        self._inner.send(msg, timeout)
+
+    def shutdown(self):
+        self._inner.shutdown()
+        super().shutdown()
+
+
+def test_bus_missing_at_start_then_failing_recovers_with_gap_events(tmp_path):
+    a, b = f"a-{uuid.uuid4().hex[:6]}", f"b-{uuid.uuid4().hex[:6]}"
+    cfg = write_demo_config(tmp_path, daemon="status_interval_s = 0.3\nreconnect_initial_s = 0.1\n"
+                                             "reconnect_max_s = 0.2")
+    calls = {"n": 0}
+
+    def open_fn(interface, channel, **kw):
+        if channel != b:
+            return open_bus(interface, channel)
+        calls["n"] += 1
+        if calls["n"] <= 2:
+            raise InputError(f"cannot open CAN bus channel={channel!r}: No such device")
+        if calls["n"] == 3:
+            return FailingBus(channel, 300)
+        return open_bus(interface, channel)
+
+    d = Daemon(load_config(cfg), "virtual", [a, b], tmp_path / "logs", open_fn=open_fn, estimators=[])
+    th = threading.Thread(target=d.run, kwargs={"duration": 4.0})
+    th.start()
+    time.sleep(0.6)  # b came up after two failed opens
+    assert d.links[b].state == "up"
+    feed(b, recorded_frames(3000), 2.5)
+    th.join(timeout=10)
+    assert not th.is_alive()
+    assert calls["n"] == 4 and d.links[b].reconnects == 2 and d.links[a].state == "up"
+    msgs = log_messages(sorted((tmp_path / "logs").glob("*.mcap")))
+    gaps = [m for m in msgs if m.startswith(f"gap: bus {b} down")]
+    backs = [m for m in msgs if m.startswith(f"bus {b} back after a gap")]
+    assert len(gaps) == 2 and len(backs) == 2, msgs
+    assert "No such device" in gaps[0] and "simulated bus-off" in gaps[1]
+    n_stale = int(gaps[1].split(";")[1].split()[0])
+    assert n_stale >= 20  # every role of the demo EV's bus went stale at once
+    assert any(m.startswith("status DEGRADED") or m.startswith("status FAULT") for m in msgs)
+    assert d.frames >= 300
+
+
+def test_sigterm_exits_0_within_2_s_with_log_and_parameters(tmp_path):
+    ch = f"s-{uuid.uuid4().hex[:6]}"
+    cfg = write_demo_config(tmp_path, daemon="status_interval_s = 0.2")
+    out = tmp_path / "logs"
+    state = tmp_path / "params.json"
+    proc = subprocess.Popen([sys.executable, "-m", "canest", "run", "-i", "virtual", "-C", ch, "-c", str(cfg),
+                             "-o", str(out), "--state", str(state)], stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while not (out / "status.json").exists():
+            assert proc.poll() is None, proc.stderr.read()
+            assert time.monotonic() < deadline
+            time.sleep(0.1)
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        rc = proc.wait(timeout=10)
+        dt = time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert rc == 0 and dt < 2.0, (rc, dt, proc.stderr.read())
+    (f,) = out.glob("*.mcap")
+    from mcap.reader import make_reader
+    with open(f, "rb") as fh:
+        assert make_reader(fh).get_summary() is not None  # finished properly, not cut off
+    assert any("stopping after" in m for m in log_messages([f]))
+    assert json.loads(state.read_text())["vehicles"]["demo-ev"]["estimators"]
