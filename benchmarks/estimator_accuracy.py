@@ -21,9 +21,13 @@ Usage::
 
     python benchmarks/estimator_accuracy.py [recordings/*.truth.json ...] [--config C]
         [--out docs/estimators.md] [--json results.json]
+    python benchmarks/estimator_accuracy.py --long      # also the 5-minute drives
 
 Writes the table into ``docs/estimators.md`` between the markers
-``<!-- accuracy:begin -->`` and ``<!-- accuracy:end -->`` (creating the file if needed).
+``<!-- accuracy:begin -->`` and ``<!-- accuracy:end -->`` (creating the file if needed). With
+``--long`` it first simulates ``benchmarks/scenarios/*.toml`` (five minutes of mixed driving at
+each of three payloads, the issue's accuracy target) into a temporary directory with
+:mod:`canest.sim` and writes their table between ``<!-- accuracy-long:begin/end -->``.
 """
 from __future__ import annotations
 
@@ -50,6 +54,7 @@ from canest.pipeline import EstimatorChain, tick_grid  # noqa: E402
 
 WHEELS = ("fl", "fr", "rl", "rr")
 BEGIN, END = "<!-- accuracy:begin -->", "<!-- accuracy:end -->"
+BEGIN_LONG, END_LONG = "<!-- accuracy-long:begin -->", "<!-- accuracy-long:end -->"
 
 
 def read_truth_csv(path: Path) -> dict[str, np.ndarray]:
@@ -251,12 +256,12 @@ def table(results: list[dict]) -> str:
     return "\n".join(L)
 
 
-def write_doc(path: Path, text: str) -> None:
-    block = f"{BEGIN}\n{text}\n{END}"
+def write_doc(path: Path, text: str, begin: str = BEGIN, end: str = END) -> None:
+    block = f"{begin}\n{text}\n{end}"
     if path.exists():
         doc = path.read_text(encoding="utf-8")
-        if BEGIN in doc and END in doc:
-            a, b = doc.index(BEGIN), doc.index(END) + len(END)
+        if begin in doc and end in doc:
+            a, b = doc.index(begin), doc.index(end) + len(end)
             path.write_text(doc[:a] + block + doc[b:], encoding="utf-8")
             return
         path.write_text(doc.rstrip() + "\n\n" + block + "\n", encoding="utf-8")
@@ -271,6 +276,8 @@ def main(argv=None) -> int:
     ap.add_argument("--config", type=Path, default=ROOT / "config" / "demo-ev.toml")
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "estimators.md")
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--long", action="store_true",
+                    help="also simulate and evaluate benchmarks/scenarios/*.toml (5-minute drives)")
     a = ap.parse_args(argv)
     files = a.truth or sorted((ROOT / "recordings").glob("*.truth.json"))
     if not files:
@@ -284,6 +291,21 @@ def main(argv=None) -> int:
     text = table(results)
     print(text)
     write_doc(a.out, text)
+    if a.long:
+        import tempfile
+        from canest.sim.recording import write_recording
+        from canest.sim.run import run_scenario
+        long_results = []
+        with tempfile.TemporaryDirectory() as tmp:
+            for sc in sorted((ROOT / "benchmarks" / "scenarios").glob("*.toml")):
+                print(f"{sc.name}: simulating ...", file=sys.stderr, flush=True)
+                run = run_scenario(str(sc), seed=0, config=loaded)
+                paths = write_recording(run, Path(tmp) / (sc.stem + ".log.gz"))
+                long_results.append(evaluate(Path(paths["truth_json"]), loaded))
+        text_long = table(long_results)
+        print(text_long)
+        write_doc(a.out, text_long, BEGIN_LONG, END_LONG)
+        results += long_results
     if a.json:
         a.json.write_text(json.dumps(results, indent=1, default=float))
     return 0
