@@ -123,3 +123,33 @@ def test_no_update_while_braking_or_during_excitation():
         inner = idx[(idx > idx[0] + 20) & (idx < idx[-1])]
         assert counts[inner[-1]] - counts[inner[0]] <= 1
     assert counts[-1] > 50     # but it did learn while accelerating
+
+
+def test_t_updated_is_the_time_of_the_last_update():
+    d, rec, ests = run_chain("family")
+    inertial = next(e for e in ests if e.name == "inertial")
+    last = inertial._last[0]
+    assert last.name == "mass_kg"
+    assert last.t_updated == inertial.t_learned
+    assert d["t"][0] < last.t_updated <= d["t"][-1]
+
+
+def test_t_updated_stays_while_nothing_is_learned():
+    from canest.estimators.velocity import VelocityEstimator
+    sched = [(3, 0, 0, 0), (8, 2.0, 0, 0), (None, -1.0, 0, 0), (10, 0, 0, 0)]
+    d = simulate(T=40, seed=4, schedule=sched, lateral=False)
+    vc = vehicle_config()
+    vel, ine = VelocityEstimator(vc), InertialEstimator(vc)
+    seen = []
+    for k in range(len(d["t"])):
+        u = tick_inputs(d, k)
+        up = {}
+        for e in (vel, ine):
+            for x in e.step(u.t, u, up):
+                up[x.name] = x
+        seen.append(up["mass_kg"].t_updated)
+    seen = np.array(seen)
+    assert np.isnan(seen[:100]).all()                  # never learned yet
+    slow = np.flatnonzero(d["truth"]["vx"] > 3.0)[-1]    # below v_min from here on
+    assert np.nanmax(seen) <= d["t"][slow] + 0.11
+    assert np.all(seen[slow + 20:] == seen[-1])

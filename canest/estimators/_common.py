@@ -18,10 +18,13 @@ def finite(*xs: float) -> bool:
 
 def estimate(name: str, value: float, std: float, valid: bool, t_updated: float,
              source: str) -> Estimate:
-    """An :class:`Estimate` that is never valid with a non-finite value (or std)."""
-    ok = bool(valid) and finite(value) and (std is None or not math.isfinite(std) or std >= 0)
-    if ok and std is not None and not math.isfinite(std) and not math.isnan(std):
-        ok = False  # infinite std: nothing is known
+    """An :class:`Estimate` that is never valid with a non-finite value.
+
+    ``std`` may be NaN (no standard deviation defined); an infinite or negative std makes the
+    estimate invalid (nothing is known).
+    """
+    std_ok = std is None or math.isnan(std) or (math.isfinite(std) and std >= 0.0)
+    ok = bool(valid) and finite(value) and std_ok
     return Estimate(name, float(value) if value is not None else math.nan,
                     float(std) if std is not None else math.nan, ok, float(t_updated), source)
 

@@ -88,6 +88,7 @@ class BrakeTorqueEstimator(Estimator):
         self._block: list[tuple[float, np.ndarray]] = []
         self._block_t0 = math.nan
         self._block_ok = True
+        self.t_learned = math.nan      # last RLS update: the gains' t_updated
         self._last: list[Estimate] = []
 
     def pressures(self, u: TickInputs) -> list[float]:
@@ -147,7 +148,8 @@ class BrakeTorqueEstimator(Estimator):
             if self._block_ok and len(self._block) >= 2:
                 yb = float(np.mean([b[0] for b in self._block]))
                 hb = np.mean([b[1] for b in self._block], axis=0)
-                self.rls.update(hb, yb)
+                if self.rls.update(hb, yb):
+                    self.t_learned = t
             self._block_t0, self._block, self._block_ok = t, [], True
         return self._outputs(t, press)
 
@@ -166,7 +168,7 @@ class BrakeTorqueEstimator(Estimator):
         gain_ok = [bool(0.0 < th[a] and sd[a] < self.opt["valid_rel_std"] * th[a]) for a in (0, 1)]
         for i, w in enumerate(WHEELS):
             a = 0 if i < 2 else 1
-            out.append(estimate(f"brake_gain_{w}", th[a], sd[a], gain_ok[a], t, src))
+            out.append(estimate(f"brake_gain_{w}", th[a], sd[a], gain_ok[a], self.t_learned, src))
         for i, w in enumerate(WHEELS):
             a = 0 if i < 2 else 1
             p = press[i]

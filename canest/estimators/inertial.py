@@ -36,7 +36,8 @@ A change of seatbelt state widens the mass covariance by an occupant's mass; a s
 ``load_stop_s`` (and a restart from the persisted state) widens it by ``load_std_kg``, keeping
 ``f_r`` (the covariance grows along ``∂θ/∂m = [1, f_r', 0]``).
 
-Units: kg, - , m²; SI inside.
+Their ``t_updated`` is the time of the last RLS update (restored with the state; NaN if never
+learned). Units: kg, - , m²; SI inside.
 """
 from __future__ import annotations
 
@@ -119,6 +120,7 @@ class InertialEstimator(Estimator):
         self._still_since = math.nan
         self._stop_widened = False
         self.n_blocks = 0
+        self.t_learned = math.nan      # time of the last RLS update (the estimates' t_updated)
         self._last: list[Estimate] = []
 
     # ---------------------------------------------------------------------------------------
@@ -234,6 +236,7 @@ class InertialEstimator(Estimator):
                 hb = np.mean([b[1] for b in self._block], axis=0)
                 if self.rls.update(hb, yb):
                     self.n_blocks += 1
+                    self.t_learned = t
             self._block_t0, self._block, self._block_ok = t, [], True
         return self._outputs(t, upstream)
 
@@ -258,17 +261,21 @@ class InertialEstimator(Estimator):
         m, fr, cda, sm, sfr, sc = self.parameters(upstream)
         src = self.name
         plaus_m = finite(m) and 0.3 * self.vc.m < m < 3.0 * self.vc.m
-        out = [estimate("mass_kg", m, sm, plaus_m and sm < o["mass_valid_rel_std"] * m, t, src),
+        tl = self.t_learned     # learned parameters: updated when data last changed them
+        out = [estimate("mass_kg", m, sm, plaus_m and sm < o["mass_valid_rel_std"] * m, tl, src),
                estimate("rolling_resistance_coeff", fr, sfr,
-                        plaus_m and 0.0 < fr < 0.05 and sfr < o["f_r_valid_std"], t, src),
+                        plaus_m and 0.0 < fr < 0.05 and sfr < o["f_r_valid_std"], tl, src),
                estimate("drag_area_m2", cda, sc,
-                        plaus_m and 0.05 < cda < 3.0 and sc < o["drag_area_valid_std_m2"], t, src)]
+                        plaus_m and 0.05 < cda < 3.0 and sc < o["drag_area_valid_std_m2"], tl, src)]
         self._last = out
         return out
 
     # ---------------------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
-        return {"rls": self.rls.state_dict(), "belts": dict(self._belts)}
+        st = {"rls": self.rls.state_dict(), "belts": dict(self._belts)}
+        if finite(self.t_learned):
+            st["t_learned"] = self.t_learned
+        return st
 
     def load_state(self, state: Mapping[str, Any]) -> None:
         rls = state.get("rls") if isinstance(state, Mapping) else None
@@ -282,6 +289,9 @@ class InertialEstimator(Estimator):
                 and 0.0 < probe.theta[2] < 5.0):
             return
         self.rls.load_state(rls)
+        tl = state.get("t_learned")
+        if isinstance(tl, (int, float)) and finite(float(tl)):
+            self.t_learned = float(tl)
         # the car may have been loaded while parked
         self._widen_mass(self.opt["load_std_kg"])
         belts = state.get("belts") or {}

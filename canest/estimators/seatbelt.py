@@ -234,6 +234,7 @@ class PlanarInertiaEstimator(Estimator):
         self._block: list[tuple[float, np.ndarray]] = []
         self._block_t0 = math.nan
         self._block_ok = True
+        self.t_learned = math.nan
         self._last: list[Estimate] = []
 
     def _sample(self, u: TickInputs, upstream: Mapping[str, Estimate]):
@@ -276,15 +277,17 @@ class PlanarInertiaEstimator(Estimator):
             self._block_ok = False
         if t - self._block_t0 >= self.opt["block_s"] - 1e-9:
             if self._block_ok and len(self._block) >= 3:
-                self.rls.update(np.mean([b[1] for b in self._block], axis=0),
-                                float(np.mean([b[0] for b in self._block])))
+                if self.rls.update(np.mean([b[1] for b in self._block], axis=0),
+                                   float(np.mean([b[0] for b in self._block]))):
+                    self.t_learned = t
             self._block_t0, self._block, self._block_ok = t, [], True
         (lf, Iz), (slf, sIz) = self.rls.theta, self.rls.std()
         src = self.name
+        tl = self.t_learned
         out = [estimate("cog_to_front_axle_m_planar", lf, slf,
-                        self.rls.n_updates > 20 and 0 < lf < self.vc.L and slf < 0.1 * self.vc.L, t, src),
+                        self.rls.n_updates > 20 and 0 < lf < self.vc.L and slf < 0.1 * self.vc.L, tl, src),
                estimate("yaw_inertia_kgm2_planar", Iz, sIz,
-                        self.rls.n_updates > 20 and Iz > 0 and sIz < 0.3 * abs(Iz), t, src)]
+                        self.rls.n_updates > 20 and Iz > 0 and sIz < 0.3 * abs(Iz), tl, src)]
         self._last = out
         return out
 
