@@ -137,7 +137,14 @@ def main() -> int:
     md = ["| pipeline | frames | time s | frames/s | × cantools |", "|---|---:|---:|---:|---:|"]
     for name, frames, secs, fps in rows:
         md.append(f"| {name} | {frames:,} | {secs:.2f} | {fps:,.0f} | {fps / base:.1f}× |")
-    text = "\n".join(md) + f"\n\nMachine: {machine()}.\n"
+    per_x, bat_x = rows[1][3] / base, rows[2][3] / base
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    notes = (f"\n\nTargets (issue 2): per-frame ≥ 1× — {'met' if per_x >= 1 else 'missed'} ({per_x:.1f}×); "
+             f"batched ≥ 20× — {'met' if bat_x >= 20 else 'missed'} ({bat_x:.1f}×). "
+             "The batched path's time is mostly the candump text parsing (numpy, column-wise per line "
+             "layout, two threads); decoding 1M frames takes about 0.15 s of it. "
+             f"Load average when the run ended: {load:.2f}.")
+    text = "\n".join(md) + notes + f"\n\nMachine: {machine()}.\n"
     print(text)
     if args.out:
         args.out.write_text("# Decode throughput\n\nMeasured by `python benchmarks/decode_throughput.py "

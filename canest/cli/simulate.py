@@ -31,7 +31,7 @@ def register(sub) -> None:
 
 def run(args) -> int:
     from ..sim.recording import write_recording
-    from ..sim.run import DEFAULT_CONFIG, run_scenario
+    from ..sim.run import default_config, run_scenario
     from ..sim.scenarios import LIBRARY, get_scenario
 
     if args.list:
@@ -56,7 +56,7 @@ def run(args) -> int:
         raise InputError(str(e.args[0])) from None
     except (OSError, ValueError) as e:
         raise InputError(f"--scenario {args.scenario}: {e}") from None
-    cfg_path = Path(args.config) if args.config else DEFAULT_CONFIG
+    cfg_path = Path(args.config) if args.config else default_config()
     try:
         cfg = load_config(cfg_path)
     except ConfigError as e:

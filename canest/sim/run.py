@@ -16,6 +16,17 @@ from .vehicle import InitialState, KernelOutput, simulate
 DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "config" / "demo-ev.toml"
 
 
+def default_config() -> Path:
+    """The shipped demo config: in the source tree (clone or editable install), else
+    ``config/demo-ev.toml`` under the working directory (a regular install run from a clone)."""
+    for p in (DEFAULT_CONFIG, Path.cwd() / "config" / "demo-ev.toml"):
+        if p.is_file():
+            return p
+    from ..errors import InputError
+    raise InputError("the shipped config/demo-ev.toml is not next to this installation; "
+                     "pass --config PATH (e.g. config/demo-ev.toml of a canest clone)")
+
+
 @dataclass
 class SimRun:
     scenario: Scenario
@@ -79,7 +90,7 @@ def run_scenario(scenario: Scenario | str, seed: int = 0, duration_s: Optional[f
                  progress: Optional[Callable[[float], None]] = None) -> SimRun:
     sc = get_scenario(scenario) if isinstance(scenario, str) else scenario
     cfg = config if config is not None and not isinstance(config, (str, Path)) else load_config(
-        config or DEFAULT_CONFIG)
+        config or default_config())
     p = apply_overrides(params_from_config(cfg), sc.vehicle)
     v = cfg.vehicle
     nominal = NominalVehicle(mass_kg=v.mass_kg, wheelbase_m=v.wheelbase_m, wheel_radius_m=v.wheel_radius_m,
