@@ -51,6 +51,7 @@ class Car:
     chi_f: float = 0.58        # roll-stiffness share of the front axle
     gain_f: float = 3.0e-4     # brake gain, N·m/Pa (30 N·m/bar)
     gain_r: float = 1.6e-4
+    drive_front_share: float = 0.4   # of the drive and regen force (1.0: front motor only)
 
 
 SEATS = {"driver": (1.2, 0.4), "passenger": (1.2, -0.4), "rear_left": (2.1, 0.45),
@@ -222,12 +223,14 @@ def simulate(T: float = 120.0, car: Car | None = None, sensors: Sensors | None =
         Fn = F_need[j]              # the slip forces carry the resistances too
         if not moving[j]:
             continue
+        sf = car.drive_front_share
         if Fn >= 0:
-            F_front[j], F_rear[j] = 0.4 * Fn, 0.6 * Fn
+            F_front[j], F_rear[j] = sf * Fn, (1 - sf) * Fn
         else:
             regen = max(Fn, -regen_max)
             fric = Fn - regen
-            F_front[j], F_rear[j] = 0.5 * regen, 0.5 * regen
+            rf = 0.5 if sf < 1.0 else 1.0
+            F_front[j], F_rear[j] = rf * regen, (1 - rf) * regen
             brake_f[j], brake_r[j] = -0.65 * fric, -0.35 * fric
             F_front[j] -= brake_f[j]
             F_rear[j] -= brake_r[j]

@@ -153,3 +153,15 @@ def test_t_updated_stays_while_nothing_is_learned():
     slow = np.flatnonzero(d["truth"]["vx"] > 3.0)[-1]    # below v_min from here on
     assert np.nanmax(seen) <= d["t"][slow] + 0.11
     assert np.all(seen[slow + 20:] == seen[-1])
+
+
+def test_single_motor_car_without_a_rear_torque_role():
+    car = loaded_car(**PAYLOADS["family"])
+    car.drive_front_share = 1.0
+    d = simulate(T=120, seed=6, car=car, sensors=Sensors(torque_scale=1.0))
+    del d["sig"]["em_torque_rear"]            # the car has no rear motor: the role is not mapped
+    assert np.allclose(d["truth"]["Fx"][:, 2][d["sig"]["brake_pressure_rl"] < 1e3], 0, atol=60)
+    vc = vehicle_config()
+    rec = Recorder([VelocityEstimator(vc), InertialEstimator(vc)], len(d["t"])).run(d)
+    assert rec.valid["mass_kg"][-1]
+    assert abs(rec.value["mass_kg"][-1] - car.m) < 0.015 * car.m

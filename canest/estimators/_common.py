@@ -116,3 +116,9 @@ def upstream_value(upstream: Mapping[str, Estimate], name: str, default: float,
     if e is not None and e.valid and finite(e.value):
         return e.value, (e.std if finite(e.std) else default_std), True
     return default, default_std, False
+
+
+def motor_torque(u: Any, role: str) -> float:
+    """A motor's torque role: 0 when the car has no such motor (role not mapped), NaN when the
+    role is mapped but its value is invalid or stale."""
+    return u.get(role) if u.has(role) else 0.0

@@ -38,7 +38,8 @@ from typing import Any, Mapping
 import numpy as np
 
 from .base import Estimate, Estimator, TickInputs
-from ._common import WHEELS, RHO_AIR, VehicleConstants, estimate, finite, options, upstream_value
+from ._common import (WHEELS, RHO_AIR, VehicleConstants, estimate, finite, motor_torque, options,
+                      upstream_value)
 from .rls import RecursiveLeastSquares
 
 DEFAULTS = {
@@ -118,7 +119,7 @@ class BrakeTorqueEstimator(Estimator):
             if s is None or not s.valid or s.value < -o["max_lock_slip"]:
                 return None
         a_m = u.get("accel_x")
-        tf, tr = u.get("em_torque_front", 0.0), u.get("em_torque_rear", 0.0)
+        tf, tr = motor_torque(u, "em_torque_front"), motor_torque(u, "em_torque_rear")
         wdot = [upstream.get(f"wheel_accel_{w}_radps2") for w in WHEELS]
         if not finite(a_m, tf, tr) or any(e is None or not e.valid for e in wdot):
             return None

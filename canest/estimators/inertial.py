@@ -48,7 +48,7 @@ import numpy as np
 
 from ..units import SEATBELT_PREFIX
 from .base import Estimate, Estimator, TickInputs
-from ._common import WHEELS, RHO_AIR, VehicleConstants, estimate, finite, options
+from ._common import WHEELS, RHO_AIR, VehicleConstants, estimate, finite, motor_torque, options
 from .rls import RecursiveLeastSquares
 
 DEFAULTS = {
@@ -166,7 +166,7 @@ class InertialEstimator(Estimator):
         if abs(a_m - self._offset(upstream)[0]) < o["a_min_mps2"] and v < o["v_cruise_min_mps"]:
             return False
         for r in ("em_torque_front", "em_torque_rear", "accel_x"):
-            if u.age(r) > o["max_age_s"]:
+            if u.has(r) and u.age(r) > o["max_age_s"]:
                 return False
         p_common = u.get("brake_pressure", 0.0)
         for w in WHEELS:
@@ -201,7 +201,7 @@ class InertialEstimator(Estimator):
     def regressor(self, u: TickInputs, upstream: Mapping[str, Estimate]):
         """(y, h, v) of eq. 3.32 at this tick, or None when an input is missing."""
         vc = self.vc
-        tf, tr = u.get("em_torque_front"), u.get("em_torque_rear")
+        tf, tr = motor_torque(u, "em_torque_front"), motor_torque(u, "em_torque_rear")
         a_m = u.get("accel_x")
         ve = upstream.get("vx_mps")
         if ve is None or not ve.valid or not finite(tf, tr, a_m, ve.value):

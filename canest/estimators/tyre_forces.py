@@ -42,7 +42,8 @@ import math
 from typing import Any, Mapping
 
 from .base import Estimate, Estimator, TickInputs
-from ._common import WHEELS, LowPassDerivative, VehicleConstants, estimate, finite, options, upstream_value
+from ._common import (WHEELS, LowPassDerivative, VehicleConstants, estimate, finite, motor_torque,
+                      options, upstream_value)
 
 DEFAULTS = {
     "roll_stiffness_front_share": 0.0,   # 0: the static front load share
@@ -105,7 +106,8 @@ class TyreForceEstimator(Estimator):
             out.append(estimate(f"fz_{w}_n", Fz[i], sfz, fz_ok and Fz[i] >= 0.0, t, src))
 
         # ---- longitudinal per wheel ----------------------------------------------------
-        tq = [u.get("em_torque_front") * vc.i_f / 2] * 2 + [u.get("em_torque_rear") * vc.i_r / 2] * 2
+        tq = [motor_torque(u, "em_torque_front") * vc.i_f / 2] * 2 \
+            + [motor_torque(u, "em_torque_rear") * vc.i_r / 2] * 2
         Fx = []
         for i, w in enumerate(WHEELS):
             wd = upstream.get(f"wheel_accel_{w}_radps2")

@@ -41,7 +41,8 @@ import numpy as np
 from filterpy.kalman import KalmanFilter
 
 from .base import Estimate, Estimator, TickInputs
-from ._common import (WHEELS, LowPassDerivative, VehicleConstants, estimate, finite, options)
+from ._common import (WHEELS, LowPassDerivative, VehicleConstants, estimate, finite, motor_torque,
+                      options)
 
 DEFAULTS = {
     "wheel_speed_std_mps": 0.05,       # wheel-speed noise incl. quantization, m/s
@@ -131,8 +132,8 @@ class VelocityEstimator(Estimator):
 
     # ---------------------------------------------------------------------------------------
     def _wheel_torques(self, u: TickInputs) -> list[float]:
-        tf = u.get("em_torque_front", 0.0) * self.vc.i_f / 2.0
-        tr = u.get("em_torque_rear", 0.0) * self.vc.i_r / 2.0
+        tf = motor_torque(u, "em_torque_front") * self.vc.i_f / 2.0
+        tr = motor_torque(u, "em_torque_rear") * self.vc.i_r / 2.0
         return [tf, tf, tr, tr]
 
     def _pressures(self, u: TickInputs) -> list[float]:
@@ -187,13 +188,16 @@ class VelocityEstimator(Estimator):
             if p_bar > 0.5 and finite(a_m):
                 # friction braking: unknown split, assume force by load: F_x/F_z ≈ a_x/g
                 s_exp = (a_m - self.offset) / (vc.g * o["slip_stiffness_per_load"])
-            else:
+                s_unc = o["brake_slip_uncertainty"] * abs(s_exp)
+            elif finite(torques[i]):
                 s_exp = (torques[i] / vc.R) / (o["slip_stiffness_per_load"] * self._fz_nom[i])
+                s_unc = o["slip_compensation_uncertainty"] * abs(s_exp)
+            else:    # the motor's torque is unknown just now: no correction, a moderate doubt
+                s_exp, s_unc = 0.0, 0.5 * o["max_wheel_slip_uncertainty"]
             s_exp = max(-0.2, min(0.2, s_exp))
             v_corr = v_w / (1.0 + s_exp)
             # relative uncertainty of the wheel as a speed reference: the slip we cannot predict
-            unc = o["brake_slip_uncertainty"] if p_bar > 0.5 else o["slip_compensation_uncertainty"]
-            sd_rel = math.hypot(unc * s_exp, o["brake_slip_per_bar"] * p_bar)
+            sd_rel = math.hypot(s_unc, o["brake_slip_per_bar"] * p_bar)
             if sd_rel > o["max_wheel_slip_uncertainty"]:
                 continue   # too much unknown slip: not a reference now (excitation, hard braking)
             # the slip-model error is common to the wheels: it must not average out over them
