@@ -137,6 +137,8 @@ class Daemon(_Strict):
     write_signals: bool = Field(True, description="log decoded signals to the MCAP, not just frames")
     status_file: Optional[str] = Field(None, description="JSON status file read by canest status; "
                                        "default: status.json in the log directory")
+    gil_switch_interval_s: float = Field(0.0005, gt=0, le=0.1, description="sys.setswitchinterval "
+                                         "of the daemon (latency between reader and main threads)")
 
 
 class Config(_Strict):

@@ -15,6 +15,7 @@
 """
 from __future__ import annotations
 
+import gc
 import json
 import logging
 import math
@@ -22,6 +23,7 @@ import os
 import queue
 import shutil
 import signal
+import sys
 import threading
 import time
 from datetime import datetime, timezone
@@ -40,6 +42,9 @@ from .pipeline import LivePipeline
 log = logging.getLogger("canest.daemon")
 
 CAN_ERR_BUSOFF = 0x40          # linux/can/error.h: error class "bus off"
+# Frames of several buses reach the inbox from one thread each, so their receive timestamps can be
+# out of order by a scheduling quantum; below this the later frame takes the earlier's time.
+REORDER_S = 0.05
 STATES = {"INIT": 0, "RUNNING": 1, "DEGRADED": 2, "FAULT": 3}
 
 
@@ -295,6 +300,7 @@ class Daemon:
         self.messages_on: dict[str, set[str]] = {ch: set() for ch in self.channels}
         self.down_since: dict[str, float] = {}
         self.gaps = 0
+        self.reordered = 0
         self.status: dict = {}
         self.rotator: Optional[LogRotator] = None
         self.gateway = None
@@ -441,6 +447,7 @@ class Daemon:
                 "frames_per_s": round(sum(b["frames_per_s"] for b in buses.values()), 1),
                 "dropped": sum(b["dropped"] for b in buses.values()),
                 "invalid_frames": st.invalid, "unknown_id_frames": st.unknown, "gaps": self.gaps,
+                "reordered_frames": self.reordered,
                 "buses": buses, "stale_signals": stale, "estimators": self._estimator_states(),
                 "ticks": self.pipe.chain.steps, "gateway": gw}
 
@@ -467,6 +474,9 @@ class Daemon:
     def run(self, duration: Optional[float] = None) -> int:
         c = self.cfg
         self._t0 = time.monotonic()
+        # the reader, TX and main threads share the GIL; the default 5 ms switch interval would put
+        # whole milliseconds between a frame's arrival and its processing
+        sys.setswitchinterval(c.gil_switch_interval_s)
         self.rotator = LogRotator(self.out_dir, c.rotate_size_mb, c.rotate_interval_s, c.min_free_mb,
                                   c.max_total_mb, c.flush_interval_s)
         self.rotator.enforce_disk()
@@ -483,12 +493,17 @@ class Daemon:
                                      open_fn=self.open_fn, on_bus=self._on_bus(ch))
             self.links[ch].start()
         self.gateway.start()
+        # everything loaded so far (DBCs, estimators, libraries) lives until exit: keep it out of
+        # the cyclic collector, whose full passes over it would stall the loop for tens of ms
+        gc.collect()
+        gc.freeze()
         last_status = last_persist = last_house = time.monotonic()
         counts: dict = {}
         get = self.inbox.get
         get_nowait = self.inbox.get_nowait
         process = pipe.process
         messages_on = self.messages_on
+        last_t = -math.inf
         try:
             while not self.stop_event.is_set():
                 try:
@@ -498,6 +513,16 @@ class Daemon:
                 n = 0
                 while item is not None:
                     if type(item) is Frame:
+                        t = item.timestamp
+                        if t < last_t:
+                            if last_t - t < REORDER_S:  # another bus's thread got in first: keep time monotonic
+                                item = Frame(last_t, item.channel, item.arbitration_id, item.is_extended,
+                                             item.is_fd, item.data)
+                                self.reordered += 1
+                            else:
+                                last_t = t  # a real clock step: the pipeline restarts its tick grid
+                        else:
+                            last_t = t
                         df = process(item)
                         if df is not None:
                             s = messages_on.get(item.channel)
