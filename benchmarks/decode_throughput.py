@@ -118,6 +118,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--frames", type=int, default=1_000_000)
     ap.add_argument("--out", type=Path, default=None, help="write the markdown table here")
+    ap.add_argument("--repeat", type=int, default=3, help="runs per pipeline; the fastest counts (default 3)")
     args = ap.parse_args()
     cfg = load_config(ROOT / "config" / "rav4.toml")
     with tempfile.TemporaryDirectory() as d:
@@ -130,7 +131,8 @@ def main() -> int:
                          ("canest per-frame (decode_frame + validity + signal bus)", lambda: bench_per_frame(log, cfg)),
                          ("canest batched (vectorized reader + decode_batch + columnar bus)",
                           lambda: bench_batched(log, cfg))):
-            frames, secs = fn()
+            runs = [fn() for _ in range(max(1, args.repeat))]
+            frames, secs = min(runs, key=lambda r: r[1])
             rows.append((name, frames, secs, frames / secs))
             print(f"{name}: {frames} frames in {secs:.2f} s = {frames / secs:,.0f} frames/s", file=sys.stderr)
     base = rows[0][3]
@@ -141,15 +143,17 @@ def main() -> int:
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     notes = (f"\n\nTargets (issue 2): per-frame ≥ 1× — {'met' if per_x >= 1 else 'missed'} ({per_x:.1f}×); "
              f"batched ≥ 20× — {'met' if bat_x >= 20 else 'missed'} ({bat_x:.1f}×). "
-             "The batched path's time is mostly the candump text parsing (numpy, column-wise per line "
-             "layout, two threads); decoding 1M frames takes about 0.15 s of it. "
+             "The batched path's time is mostly the candump text parsing (compiled scanner or numpy, on "
+             "two threads); decoding 1M frames takes about 0.15 s of it. "
              f"Load average when the run ended: {load:.2f}.")
     text = "\n".join(md) + notes + f"\n\nMachine: {machine()}.\n"
     print(text)
     if args.out:
         args.out.write_text("# Decode throughput\n\nMeasured by `python benchmarks/decode_throughput.py "
                             f"--frames {args.frames}` on one {args.frames:,}-frame candump log (the real RAV4 "
-                            "drive repeated, 61.8 % of its frames known to the DBC on can0).\n\n" + text)
+                            "drive repeated; 38 % of its frames are messages of the DBC on can0, the rest are "
+                            f"counted as unknown IDs). Fastest of {args.repeat} runs per pipeline. The batched "
+                            "reader uses numba when installed (`canest[fast]`), numpy otherwise.\n\n" + text)
     return 0
 
 

@@ -5,14 +5,15 @@ accepts a :class:`FrameBatch`; a single frame is a batch of one.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Iterable, Optional, Sequence
+from dataclasses import dataclass
+from typing import Iterable, NamedTuple, Optional, Sequence
 
 import numpy as np
 
 
-@dataclass(frozen=True)
-class Frame:
+class Frame(NamedTuple):
+    """One frame. A named tuple: cheap to build on the per-frame path, immutable."""
+
     timestamp: float
     channel: str
     arbitration_id: int
@@ -77,11 +78,15 @@ class FrameBatch:
                    np.array([len(f.data) for f in frames], np.uint8), data)
 
     def frames(self) -> Iterable[Frame]:
-        for i in range(len(self)):
-            n = int(self.dlc[i])
-            yield Frame(float(self.timestamp[i]), self.channels[int(self.channel[i])],
-                        int(self.arbitration_id[i]), bool(self.is_extended[i]), bool(self.is_fd[i]),
-                        self.data[i, :n].tobytes())
+        # columns to Python objects in bulk (C loops), then one tuple per frame
+        w = self.data.shape[1]
+        raw = np.ascontiguousarray(self.data).tobytes()
+        names = self.channels
+        for i, (t, c, a, x, f, n) in enumerate(zip(self.timestamp.tolist(), self.channel.tolist(),
+                                                    self.arbitration_id.tolist(), self.is_extended.tolist(),
+                                                    self.is_fd.tolist(), self.dlc.tolist())):
+            o = i * w
+            yield Frame(t, names[c], a, x, f, raw[o:o + n])
 
     @staticmethod
     def concat(batches: Sequence["FrameBatch"]) -> "FrameBatch":

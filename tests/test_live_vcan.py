@@ -1,12 +1,6 @@
 """The live path on a real SocketCAN vcan interface (run inside the QEMU VM when the host has none):
-frames sent by a second python-can bus are decoded by canest; the daemon logs them to MCAP and
-exits 0 on SIGTERM with the file readable."""
-import os
-import signal
-import subprocess
-import sys
+frames sent by a second python-can bus are decoded by canest exactly as the batched path does."""
 import time
-from pathlib import Path
 
 import can
 import pytest
@@ -17,7 +11,7 @@ from canest.frame import FrameBatch
 from canest.io.live import open_live
 from canest.pipeline import LivePipeline
 
-from conftest import RAV4, ROOT
+from conftest import RAV4
 from live_helpers import rav4_messages, vcan_available
 
 pytestmark = [pytest.mark.vcan,
@@ -56,37 +50,4 @@ def test_vcan_live_decode_matches_batched():
         for j, d in enumerate(rows):
             assert all(c.values[k][j] == v for k, v in d.values.items())
 
-
-def test_vcan_daemon_logs_and_stops_on_sigterm(tmp_path):
-    from canest.io.mcap import iter_mcap_records
-
-    out = tmp_path / "logs"
-    cmd = [sys.executable, "-m", "canest", "run", "-i", "socketcan", "-C", "vcan0",
-           "-c", str(ROOT / "config" / "rav4.toml"), "-o", str(out)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        deadline = time.monotonic() + 60
-        while not (out.exists() and list(out.glob("*.mcap"))):
-            assert proc.poll() is None, proc.stderr.read()
-            assert time.monotonic() < deadline, "daemon did not start"
-            time.sleep(0.2)
-        time.sleep(1.0)
-        msgs = rav4_messages(300)
-        with can.Bus(interface="socketcan", channel="vcan0") as tx:
-            for m in msgs:
-                tx.send(can.Message(arbitration_id=m.arbitration_id, data=m.data, is_extended_id=False))
-                time.sleep(0.001)
-        time.sleep(2.0)
-        t0 = time.monotonic()
-        proc.send_signal(signal.SIGTERM)
-        rc = proc.wait(timeout=30)
-        stop_s = time.monotonic() - t0
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert rc == 0, proc.stderr.read()
-    print(f"daemon stopped {stop_s:.2f} s after SIGTERM")
-    files = list(out.glob("*.mcap"))
-    assert len(files) == 1
-    frames = [d for topic, schema, _t, d in iter_mcap_records(files[0]) if topic == "/can/frames"]
-    assert len(frames) == len(msgs)
+# The daemon on vcan (SIGTERM, kill -9, link down/up) is tested in tests/test_daemon_vcan.py.

@@ -174,3 +174,29 @@ def test_unknown_format_and_missing_file(tmp_path):
         iter_recording(p)
     with pytest.raises(InputError, match="not found"):
         iter_recording(tmp_path / "nope.log")
+
+
+def test_compiled_and_numpy_candump_paths_agree(monkeypatch):
+    """The optional numba scanner and the numpy tiers give the same frames, counts and issues."""
+    from canest.io import candump_jit
+
+    if not candump_jit.AVAILABLE:
+        pytest.skip("numba not installed (pip install 'canest[fast]')")
+    rng = np.random.default_rng(7)
+    lines = open(RAV4 / "can.log", "rb").read().splitlines()[:5000]
+    extra = [b"(1.000000) can0 123#R", b"(2.000000) vcan1 123##1AABBCCDD", b"(2.5) can0 20000080#00",
+             b"garbage", b"(3.0) can0 7FF#123", b"", b"(4.0)  can0   7FF#11", b"# comment",
+             b"(5.0) c0 12345678#0011223344556677", b"(6.0) can0 800#00", b"(7.0) can0 7FF#1122 T"]
+    for x in extra:
+        lines.insert(int(rng.integers(0, len(lines))), x)
+    buf = b"\n".join(lines) + b"\n(9.0) can0 1"
+
+    def run():
+        r = parse_chunk(buf, 1)
+        return (list(r.batch.frames()), [str(i) for i in r.issues], r.remote_frames, r.error_frames, r.lines)
+
+    jit = run()
+    monkeypatch.setattr(candump_jit, "AVAILABLE", False)
+    ref = run()
+    assert jit == ref
+    assert len(jit[1]) == 4 and jit[2] == 1 and jit[3] == 1

@@ -138,6 +138,27 @@ class CompiledMessage:
         return (self.frame_id, self.is_extended)
 
     @property
+    def fast8(self) -> tuple[list, list]:
+        """For 8-byte payloads: (plain signals as shift/mask tuples on a 64-bit word, the rest).
+
+        Plain = integer, not multiplexed, inside the first 8 bytes. Signed values are sign-extended
+        with ``sbit`` (the sign bit) and ``full`` (2**length).
+        """
+        f = self.__dict__.get("_fast8")
+        if f is None:
+            fast, rest = [], []
+            for s in self.signals:
+                if s.is_float or s.mux_signal is not None or s.byte_hi >= 8:
+                    rest.append(s)
+                    continue
+                sh = 8 * s.byte_lo + s.shift if s.little_endian else 8 * (7 - s.byte_hi) + s.shift
+                sbit = (1 << (s.length - 1)) if s.is_signed else 0
+                fast.append((s.name, s.little_endian, sh, s.mask, sbit, 1 << s.length, s.scale, s.offset))
+            f = (fast, rest)
+            self.__dict__["_fast8"] = f
+        return f
+
+    @property
     def min_length(self) -> int:
         """Bytes a frame must have for every signal to be decodable (cantools' message length)."""
         return self.length

@@ -86,8 +86,13 @@ class DecodeStats:
     unknown: int = 0
     by_reason: dict[str, int] = field(default_factory=dict)
     by_message: dict[str, dict[str, int]] = field(default_factory=dict)
-    unknown_ids: dict[str, int] = field(default_factory=dict)
+    _unknown: dict[tuple, int] = field(default_factory=dict)   # (channel, id) -> frames
     checksum_unchecked: set = field(default_factory=set)
+
+    @property
+    def unknown_ids(self) -> dict[str, int]:
+        """Frames per unknown ID, keyed ``"channel:HEXID"``."""
+        return {f"{c}:{i:X}": n for (c, i), n in self._unknown.items()}
 
     def count_invalid(self, channel: str, name: str, reason: int, n: int = 1) -> None:
         r = REASONS[reason]
@@ -199,9 +204,10 @@ class Decoder:
         self.stats.frames += 1
         entry = self.messages_for(frame.channel).get((frame.arbitration_id, frame.is_extended))
         if entry is None:
-            self.stats.unknown += 1
-            k = f"{frame.channel}:{frame.arbitration_id:X}"
-            self.stats.unknown_ids[k] = self.stats.unknown_ids.get(k, 0) + 1
+            st = self.stats
+            st.unknown += 1
+            k = (frame.channel, frame.arbitration_id)
+            st._unknown[k] = st._unknown.get(k, 0) + 1
             return None
         cm, setting = entry
         st = self._state_for(frame.channel, cm, setting)
@@ -212,7 +218,20 @@ class Decoder:
         values: dict[str, float] = {}
         raws: dict[str, int] = {}
         n = len(data)
-        for s in cm.signals:
+        rest = cm.signals
+        if n == 8:
+            # the payload read once as little- and big-endian integers; each plain signal is then a
+            # shift and a mask of one of them (same windows as CompiledSignal.raw_one)
+            fast, rest = cm.fast8
+            wle = int.from_bytes(data, "little")
+            wbe = int.from_bytes(data, "big")
+            for name, le, sh, mask, sbit, full, scale, offset in fast:
+                raw = ((wle if le else wbe) >> sh) & mask
+                if sbit and raw & sbit:
+                    raw -= full
+                raws[name] = raw
+                values[name] = raw * scale + offset
+        for s in rest:
             if s.byte_hi >= n:
                 continue
             if s.mux_signal is not None:
@@ -272,8 +291,8 @@ class Decoder:
             entry = self.messages_for(ch_name).get((fid, ext))
             if entry is None:
                 self.stats.unknown += len(rows)
-                k = f"{ch_name}:{fid:X}"
-                self.stats.unknown_ids[k] = self.stats.unknown_ids.get(k, 0) + len(rows)
+                k = (ch_name, fid)
+                self.stats._unknown[k] = self.stats._unknown.get(k, 0) + len(rows)
                 continue
             out.append(self._decode_rows(batch, rows, ch_name, *entry))
         return out

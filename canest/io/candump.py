@@ -112,6 +112,10 @@ def parse_chunk(buf: bytes, first_line: int = 1) -> ParseResult:
     # strip a trailing \r
     cr = (ends > starts) & (arr[np.maximum(ends - 1, 0)] == 13)
     ends = ends - cr
+    from . import candump_jit
+
+    if candump_jit.AVAILABLE:
+        return _parse_jit(buf, arr, starts, ends, lineno)
     L = ends - starts
     rest_mask = np.ones(nlines, bool)
     pieces = []
@@ -149,6 +153,59 @@ def parse_chunk(buf: bytes, first_line: int = 1) -> ParseResult:
             res.batch = _take(merged, o)
         else:
             res.batch = res_batch
+    return res
+
+
+def _channel_names(keys: np.ndarray) -> tuple[np.ndarray, list[str]]:
+    """Channel names packed as little-endian uint64 keys -> (index per row, names)."""
+    chan_idx = np.zeros(len(keys), np.int16)
+    names: list[str] = []
+    remaining = np.ones(len(keys), bool)
+    while remaining.any():
+        k = keys[np.argmax(remaining)]
+        m = keys == k
+        chan_idx[m] = len(names)
+        names.append(int(k).to_bytes(8, "little").rstrip(b"\0").decode("utf-8", "replace"))
+        remaining &= ~m
+        if len(names) > 64:  # pathological: many names, sort instead
+            u, inv = np.unique(keys, return_inverse=True)
+            return inv.astype(np.int16), [int(x).to_bytes(8, "little").rstrip(b"\0").decode("utf-8", "replace")
+                                          for x in u]
+    return chan_idx, names
+
+
+def _parse_jit(buf: bytes, arr: np.ndarray, starts: np.ndarray, ends: np.ndarray, lineno: np.ndarray) -> ParseResult:
+    """All lines through the compiled scanner; what it does not take goes line by line."""
+    from . import candump_jit
+    from ..frame import Frame
+
+    ts, ckey, cid, ext, fd, dlc, data, status = candump_jit.scan(arr, starts, ends, 64)
+    good = np.flatnonzero(status == 0)
+    w = max(8, int(dlc[good].max()) if len(good) else 8)
+    chan_idx, names = _channel_names(ckey[good])
+    batch = FrameBatch(ts[good], chan_idx, names, cid[good], ext[good], fd[good], dlc[good],
+                       np.ascontiguousarray(data[good, :w]), lineno[good])
+    res = ParseResult(batch, lines=len(starts))
+    res.remote_frames = int((status == 1).sum())
+    res.error_frames = int((status == 2).sum())
+    rest = np.flatnonzero(status == 4)
+    if len(rest):
+        frames = []
+        for i in rest:
+            kind, val = _slow_line(buf[starts[i]:ends[i]], int(lineno[i]))
+            if kind == "frame":
+                frames.append((int(lineno[i]), val))
+            elif kind == "remote":
+                res.remote_frames += 1
+            elif kind == "error":
+                res.error_frames += 1
+            elif kind == "issue":
+                res.issues.append(val)
+        if frames:
+            fb = FrameBatch.from_frames([Frame(v[0], v[1], v[2], v[3], v[4], v[5]) for _, v in frames])
+            fb.source_rows = np.array([ln for ln, _ in frames], np.int64)
+            merged = FrameBatch.concat([res.batch, fb])
+            res.batch = _take(merged, np.argsort(merged.source_rows, kind="stable"))
     return res
 
 
