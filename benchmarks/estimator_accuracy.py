@@ -231,8 +231,8 @@ def table(results: list[dict]) -> str:
     L.append("")
     L.append("| recording | F_x NRMSE fl/fr/rl/rr | F_y NRMSE front/rear | F_y per wheel (by F_z) "
              "fl/fr/rl/rr | F_z rel. RMSE fl/fr/rl/rr | ±2σ coverage v_x / m / f_r / C_dA / l_f / I_z "
-             "| brake gain err fl/rl |")
-    L.append("| --- | --- | --- | --- | --- | --- | --- |")
+             "| brake gain err fl/rl | slip RMS (max over wheels) |")
+    L.append("| --- | --- | --- | --- | --- | --- | --- | --- |")
     for r in results:
         pc = lambda d: " / ".join(_f(100 * d[w], "{:.1f}") for w in WHEELS) + " %"
         cov = " / ".join(_f(x, "{:.2f}") for x in (r["vx_coverage"], r["mass"]["coverage"],
@@ -243,7 +243,8 @@ def table(results: list[dict]) -> str:
                  f"{_f(100 * r['fy_nrmse']['front'], '{:.1f}')} / {_f(100 * r['fy_nrmse']['rear'], '{:.1f}')} % "
                  f"| {pc(r['fy_wheel_nrmse'])} | {pc(r['fz_rel_rmse'])} | {cov} "
                  f"| {_f(100 * bg['fl']['err_rel'], '{:+.1f}')} / {_f(100 * bg['rl']['err_rel'], '{:+.1f}')} %"
-                 f"{'' if bg['fl']['valid'] else ' (invalid)'} |")
+                 f"{'' if bg['fl']['valid'] else ' (invalid)'} "
+                 f"| {_f(max(r['slip_rms'].values()), '{:.4f}')} |")
     L.append("")
     L.append("| recording | canest m / f_r / C_dA err | naive batch LS, raw a_x (with I_w) | "
              "naive, raw a_x, no I_w |")
