@@ -114,3 +114,19 @@ def test_replay_main_job_mcap_and_summary(tmp_path, rav4_config_path):
     res2 = replay(out, load_config(rav4_config_path))
     for k in ("frames", "decoded_frames", "invalid_frames", "unknown_id_frames", "roles"):
         assert res2.summary[k] == s[k]
+
+
+def test_combustion_car_holds_torque_based_priors(rav4_config_path):
+    """The RAV4 reports engine torque, not EM torque: the wheels' drive torque is unknown, so the
+    torque-as-sensor estimates (mass, f_r, C_dA, brake gains, F_x) must hold their priors,
+    invalid — while v_x (wheel speeds + accelerometer) follows the car's own speed."""
+    import csv
+
+    loaded = load_config(rav4_config_path)
+    e = replay(RAV4 / "can.log", loaded).summary["estimates"]
+    assert e["mass_kg"] == pytest.approx(loaded.vehicle.mass_kg) and e["mass_kg_valid"] is False
+    assert e["rolling_resistance_coeff_valid"] is False and e["drag_area_m2_valid"] is False
+    assert all(e[f"fx_{w}_n_valid"] is False for w in ("fl", "fr", "rl", "rr"))
+    sp = list(csv.DictReader(open(RAV4 / "speed.csv")))
+    assert e["vx_mps_valid"] is True
+    assert e["vx_mps"] == pytest.approx(float(sp[-1]["speed_mps"]), abs=0.3)

@@ -120,5 +120,12 @@ def upstream_value(upstream: Mapping[str, Estimate], name: str, default: float,
 
 def motor_torque(u: Any, role: str) -> float:
     """A motor's torque role: 0 when the car has no such motor (role not mapped), NaN when the
-    role is mapped but its value is invalid or stale."""
+    role is mapped but its value is invalid or stale.
+
+    NaN too when the drive torque at the wheels is not known at all: no EM torque role is mapped
+    (a combustion car), or an engine torque is mapped besides (its gear and clutch are unknown).
+    The torque-as-sensor estimators then hold their priors instead of fitting to a zero force.
+    """
+    if u.has("ice_torque") or not (u.has("em_torque_front") or u.has("em_torque_rear")):
+        return math.nan
     return u.get(role) if u.has(role) else 0.0

@@ -68,6 +68,7 @@ class BrakeTorqueEstimator(Estimator):
     optional_inputs = tuple(f"brake_pressure_{w}" for w in WHEELS) + (
         "brake_pressure", "em_torque_front", "em_torque_rear", "steering_wheel_angle",
         "abs_active", "esc_active")
+    optional_inputs += ("ice_torque",)  # mapped: the drive torque is unknown (motor_torque)
 
     def __init__(self, loaded_config: Any = None, vehicle: VehicleConstants | None = None,
                  **overrides: Any):

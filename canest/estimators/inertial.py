@@ -89,6 +89,7 @@ class InertialEstimator(Estimator):
     optional_inputs = ("brake_pressure_fl", "brake_pressure_fr", "brake_pressure_rl",
                        "brake_pressure_rr", "brake_pressure", "brake_pedal", "steering_wheel_angle",
                        "accel_y", "gear", "abs_active", "tcs_active", "esc_active")
+    optional_inputs += ("ice_torque",)  # mapped: the drive torque is unknown (motor_torque)
 
     def __init__(self, loaded_config: Any = None, vehicle: VehicleConstants | None = None,
                  **overrides: Any):

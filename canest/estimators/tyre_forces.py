@@ -60,6 +60,7 @@ class TyreForceEstimator(Estimator):
     inputs = ("em_torque_front", "em_torque_rear", "accel_x", "accel_y", "yaw_rate",
               "steering_wheel_angle")
     optional_inputs = ()
+    optional_inputs += ("ice_torque",)  # mapped: the drive torque is unknown (motor_torque)
 
     def __init__(self, loaded_config: Any = None, vehicle: VehicleConstants | None = None,
                  **overrides: Any):

@@ -84,6 +84,7 @@ class VelocityEstimator(Estimator):
     optional_inputs = ("gps_speed", "yaw_rate", "steering_wheel_angle", "em_torque_front",
                        "em_torque_rear", "brake_pressure_fl", "brake_pressure_fr",
                        "brake_pressure_rl", "brake_pressure_rr", "brake_pressure", "abs_active")
+    optional_inputs += ("ice_torque",)  # mapped: the drive torque is unknown (motor_torque)
 
     def __init__(self, loaded_config: Any = None, vehicle: VehicleConstants | None = None,
                  **overrides: Any):
