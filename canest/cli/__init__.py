@@ -12,7 +12,7 @@ import sys
 
 from ..errors import CanestError
 
-COMMANDS = ["decode", "inspect", "monitor", "replay", "run", "status", "simulate", "crlb"]
+COMMANDS = ["decode", "inspect", "monitor", "replay", "run", "status", "simulate", "crlb", "plot"]
 
 
 def build_parser() -> argparse.ArgumentParser:
