@@ -56,6 +56,9 @@ def test_daemon_two_buses_gateway_output_status_and_persistence(tmp_path, capsys
     f2.start()
     feed(a, frames, 3.0)
     f2.join()
+    from canest.cli.status import read_status_frame
+    st_can = read_status_frame("virtual", a, 1.5)  # canest status --interface: the CANEST_STATUS frame
+    assert st_can["crc_ok"] and st_can["state"] in ("RUNNING", "DEGRADED")
     th.join(timeout=10)
     assert not th.is_alive()
     got = []

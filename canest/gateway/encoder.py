@@ -87,7 +87,9 @@ class Encoder:
             sig[om.counter] = counter
         if om.crc:
             sig[om.crc] = 0
-        data = bytearray(om.db_message.encode(sig, scaling=True, padding=False, strict=True))
+        # every value was clipped to its signal's range above, so cantools' own range checks
+        # (strict=True, 3x the cost of the encode) would only repeat them
+        data = bytearray(om.db_message.encode(sig, scaling=True, padding=False, strict=False))
         if om.crc:
             checksum.fill(om.frame_id, data, om.crc_byte, om.checksum)
         return bytes(data)

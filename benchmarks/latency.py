@@ -1,0 +1,330 @@
+"""Latency and load of ``canest run``: frame in → estimate out on the bus, and frames dropped.
+
+Two modes (figures in the README and docs/gateway.md say which machine each comes from):
+
+``--mode virtual`` (the host): the real daemon (:class:`canest.daemon.Daemon`: one reader thread
+per bus, the per-frame pipeline with the estimator chain, MCAP logging, the gateway sending on
+the first bus) fed through python-can's ``virtual`` interface from a sender thread, over four
+buses, at each ``--rates`` total frames/s for ``--seconds``. Reported per rate:
+
+- sustained frames/s that the daemon processed, frames dropped (sent − processed);
+- per-frame latency: from the frame's receive timestamp (set by the bus) to the end of its
+  processing (decode, signal bus, estimator ticks it triggers, MCAP, CAN output), p50/p99/max;
+- frame → CAN output latency: for every output frame, from the receive timestamp of the input
+  frame whose tick produced it to the return of ``bus.send``, p50/p99/max.
+
+``--mode vcan`` (the VM; needs SocketCAN): a sender *process* paces frames on vcan0..vcan3 at
+``--rates``; first a bare python-can receive loop (``bus.recv()`` on four buses, one thread each,
+counting), then ``canest run``'s daemon on the same traffic. Reported: frames received and CPU
+seconds per frame of each, and canest's throughput as a ratio to the bare loop
+(bare CPU per frame / canest CPU per frame), plus canest's latencies as above.
+
+    python benchmarks/latency.py --mode virtual --rates 1000,8000,32000 --seconds 5
+    scripts/vcan-vm.sh -- python benchmarks/latency.py --mode vcan --rates 500,1000 --seconds 5
+
+``--profile out.prof`` runs cProfile over the daemon's main loop (the first rate only).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import os
+import platform
+import sys
+import threading
+import time
+import uuid
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+def machine() -> str:
+    cpu = platform.processor() or ""
+    try:
+        for ln in Path("/proc/cpuinfo").read_text().splitlines():
+            if ln.startswith("model name"):
+                cpu = ln.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return (f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, "
+            f"Linux {platform.release()}")
+
+
+def frames_pool(n=20000):
+    from canest.io.sources import iter_recording
+    out = []
+    for res in iter_recording(ROOT / "recordings" / "mixed_light.log.gz"):
+        b = res.batch
+        for i in range(len(b)):
+            out.append((int(b.arbitration_id[i]), bytes(b.data[i, :int(b.dlc[i])])))
+            if len(out) >= n:
+                return out
+    return out
+
+
+def config(tmp: Path, tx: bool = True, signals: bool = True):
+    from canest.config import load_config
+    body = (ROOT / "config" / "demo-ev.toml").read_text().replace(
+        'files = ["../dbc/vehicle.dbc"]', f'files = ["{ROOT / "dbc" / "vehicle.dbc"}"]')
+    body += (f'\n[gateway]\ndbc = "{ROOT / "dbc" / "canest.dbc"}"\nenabled = {str(tx).lower()}\n'
+             f'listen_only = {str(not tx).lower()}\n[daemon]\nstatus_interval_s = 1.0\nmin_free_mb = 0\n'
+             f'write_signals = {str(signals).lower()}\n')
+    p = tmp / "bench.toml"
+    p.write_text(body)
+    return load_config(p)
+
+
+def pct(xs):
+    if not len(xs):
+        return {"p50_ms": None, "p99_ms": None, "max_ms": None, "n": 0}
+    a = np.asarray(xs) * 1e3
+    return {"p50_ms": round(float(np.percentile(a, 50)), 3), "p99_ms": round(float(np.percentile(a, 99)), 3),
+            "max_ms": round(float(a.max()), 3), "n": int(len(a))}
+
+
+class Instrumented:
+    """Wraps a daemon's pipeline to time every frame and every CAN output frame."""
+
+    def __init__(self, daemon):
+        self.d = daemon
+        self.per_frame = []
+        self.to_output = []
+
+    def install(self):
+        pipe = self.d.pipe
+        orig = pipe.process
+        lat = self.per_frame
+
+        def process(fr):
+            df = orig(fr)
+            lat.append(time.time() - fr.timestamp)
+            return df
+        pipe.process = process
+        self.d.gateway.on_sent.append(self._sent)
+
+    def _sent(self, om, data, now):
+        t_in = self.d.pipe._last_t
+        if t_in is not None and threading.current_thread().name == "daemon-main":
+            self.to_output.append(time.time() - t_in)
+
+
+ESTIMATORS = None  # None: the default chain; []: no estimators (--no-estimators)
+
+
+def run_daemon_thread(loaded, interface, channels, out_dir, seconds, profile=None):
+    from canest.daemon import Daemon
+    d = Daemon(loaded, interface, channels, out_dir, estimators=ESTIMATORS)
+    inst = {}
+    orig_setup = d._setup_gateway
+
+    def setup():
+        orig_setup()
+        inst["i"] = Instrumented(d)
+        inst["i"].install()
+    d._setup_gateway = setup
+    result = {}
+
+    def target():
+        t_cpu = time.thread_time()
+        if profile:
+            import cProfile
+            pr = cProfile.Profile()
+            pr.enable()
+        d.run(duration=seconds)
+        if profile:
+            pr.disable()
+            pr.dump_stats(profile)
+        result["main_cpu_s"] = time.thread_time() - t_cpu
+    th = threading.Thread(target=target, name="daemon-main")
+    th.start()
+    while "i" not in inst or any(l.state != "up" for l in d.links.values()) or len(d.links) < len(channels):
+        time.sleep(0.01)
+    return d, th, inst, result
+
+
+# ---- host: python-can virtual ------------------------------------------------------------------
+def bench_virtual(rate, seconds, profile=None, tx=True, signals=True):
+    import tempfile
+
+    import can
+    pool = frames_pool()
+    tag = uuid.uuid4().hex[:6]
+    channels = [f"b{i}-{tag}" for i in range(4)]
+    with tempfile.TemporaryDirectory() as tmp:
+        loaded = config(Path(tmp), tx=tx, signals=signals)
+        d, th, inst, result = run_daemon_thread(loaded, "virtual", channels, Path(tmp) / "logs", seconds + 2.0,
+                                                profile=profile)
+        senders = [can.Bus(interface="virtual", channel=c) for c in channels]
+        sent = 0
+        t0 = time.monotonic()
+        cpu0 = time.process_time()
+        k = 0
+        while True:
+            el = time.monotonic() - t0
+            if el >= seconds:
+                break
+            due = int(el * rate)
+            while sent < due:  # paced in 1 ms steps, round-robin over the four buses
+                cid, data = pool[k % len(pool)]
+                senders[k % 4].send(can.Message(arbitration_id=cid, data=data, is_extended_id=False))
+                k += 1
+                sent += 1
+            time.sleep(0.0005)
+        t_send = time.monotonic() - t0
+        deadline = time.monotonic() + 3.0
+        while d.frames < sent and time.monotonic() < deadline:
+            time.sleep(0.01)
+        t_done = time.monotonic() - t0
+        processed = d.frames
+        d.request_stop()
+        th.join(10)
+        for s in senders:
+            s.shutdown()
+        cpu = time.process_time() - cpu0
+    i = inst["i"]
+    skip = int(0.5 * rate)  # leave out the first half second (start-up)
+    return {"rate_target": rate, "sent": sent, "send_rate": round(sent / t_send), "processed": processed,
+            "dropped": sent - processed, "sustained_fps": round(processed / max(t_done, 1e-9)),
+            "catch_up_s": round(t_done - t_send, 3), "per_frame": pct(i.per_frame[skip:]),
+            "frame_to_can_out": pct(i.to_output[int(0.5 * 100):]), "process_cpu_s": round(cpu, 2),
+            "cpu_per_frame_us": round(cpu / max(processed, 1) * 1e6, 1)}
+
+
+# ---- VM: real vcan -------------------------------------------------------------------------------
+def _sender(channels, rate, seconds, pool, start_evt, out_q):
+    import can
+    buses = [can.Bus(interface="socketcan", channel=c) for c in channels]
+    start_evt.wait()
+    sent = 0
+    t0 = time.monotonic()
+    k = 0
+    while True:
+        el = time.monotonic() - t0
+        if el >= seconds:
+            break
+        due = int(el * rate)
+        while sent < due:
+            cid, data = pool[k % len(pool)]
+            try:
+                buses[k % len(buses)].send(can.Message(arbitration_id=cid, data=data, is_extended_id=False))
+                sent += 1
+            except can.CanError:
+                time.sleep(0.0005)
+            k += 1
+        time.sleep(0.0005)
+    out_q.put((sent, time.monotonic() - t0))
+    for b in buses:
+        b.shutdown()
+
+
+def bare_receive(channels, rate, seconds, pool):
+    import can
+    buses = [can.Bus(interface="socketcan", channel=c) for c in channels]
+    counts = [0] * len(buses)
+    stop = threading.Event()
+
+    def rx(i):
+        b = buses[i]
+        while not stop.is_set():
+            if b.recv(0.1) is not None:
+                counts[i] += 1
+    ths = [threading.Thread(target=rx, args=(i,)) for i in range(len(buses))]
+    for t in ths:
+        t.start()
+    ctx = mp.get_context("fork")
+    ev, q = ctx.Event(), ctx.Queue()
+    p = ctx.Process(target=_sender, args=(channels, rate, seconds, pool, ev, q))
+    p.start()
+    time.sleep(0.3)
+    cpu0 = time.process_time()
+    ev.set()
+    sent, t_send = q.get()
+    time.sleep(1.0)
+    stop.set()
+    for t in ths:
+        t.join()
+    cpu = time.process_time() - cpu0
+    p.join()
+    for b in buses:
+        b.shutdown()
+    n = sum(counts)
+    return {"sent": sent, "send_rate": round(sent / t_send), "received": n, "dropped": sent - n,
+            "cpu_s": round(cpu, 2), "cpu_per_frame_us": round(cpu / max(n, 1) * 1e6, 1)}
+
+
+def canest_receive(channels, rate, seconds, pool, signals=True):
+    import tempfile
+    with tempfile.TemporaryDirectory() as tmp:
+        loaded = config(Path(tmp), signals=signals)
+        d, th, inst, _ = run_daemon_thread(loaded, "socketcan", channels, Path(tmp) / "logs", seconds + 30)
+        ctx = mp.get_context("fork")
+        ev, q = ctx.Event(), ctx.Queue()
+        p = ctx.Process(target=_sender, args=(channels, rate, seconds, pool, ev, q))
+        p.start()
+        time.sleep(0.3)
+        cpu0 = time.process_time()
+        ev.set()
+        sent, t_send = q.get()
+        deadline = time.monotonic() + 10
+        while d.frames < sent and time.monotonic() < deadline:
+            time.sleep(0.05)
+        processed = d.frames
+        cpu = time.process_time() - cpu0
+        d.request_stop()
+        th.join(10)
+        p.join()
+    i = inst["i"]
+    return {"sent": sent, "send_rate": round(sent / t_send), "received": processed, "dropped": sent - processed,
+            "cpu_s": round(cpu, 2), "cpu_per_frame_us": round(cpu / max(processed, 1) * 1e6, 1),
+            "per_frame": pct(i.per_frame[int(0.5 * rate):]), "frame_to_can_out": pct(i.to_output[50:])}
+
+
+def bench_vcan(rate, seconds, signals=True):
+    channels = ["vcan0", "vcan1", "vcan2", "vcan3"]
+    pool = frames_pool(5000)
+    bare = bare_receive(channels, rate, seconds, pool)
+    ce = canest_receive(channels, rate, seconds, pool, signals=signals)
+    ratio = bare["cpu_per_frame_us"] / ce["cpu_per_frame_us"] if ce["cpu_per_frame_us"] else None
+    return {"rate_target": rate, "bare_python_can": bare, "canest": ce,
+            "canest_throughput_vs_bare": round(ratio, 3) if ratio else None}
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--mode", choices=["virtual", "vcan"], default="virtual")
+    ap.add_argument("--rates", default="1000,8000,32000", help="total frames/s over the four buses")
+    ap.add_argument("--seconds", type=float, default=5.0)
+    ap.add_argument("--profile", default=None, help="cProfile output of the daemon main loop (first rate)")
+    ap.add_argument("--no-signals", action="store_true", help="daemon.write_signals = false (log raw frames only)")
+    ap.add_argument("--no-estimators", action="store_true", help="run the daemon without the estimator chain "
+                    "(decode, signal bus, MCAP, gateway only)")
+    ap.add_argument("--json", default=None, help="also write the results here")
+    args = ap.parse_args()
+    import logging
+    logging.basicConfig(level=logging.WARNING)
+    logging.getLogger("canest.daemon").setLevel(logging.WARNING)
+    rates = [int(float(r)) for r in args.rates.split(",")]
+    global ESTIMATORS
+    if args.no_estimators:
+        ESTIMATORS = []
+    out = {"machine": machine(), "mode": args.mode, "seconds": args.seconds,
+           "write_signals": not args.no_signals, "estimators": not args.no_estimators, "results": []}
+    for k, r in enumerate(rates):
+        res = bench_virtual(r, args.seconds, profile=args.profile if k == 0 else None,
+                            signals=not args.no_signals) if args.mode == "virtual" \
+            else bench_vcan(r, args.seconds, signals=not args.no_signals)
+        out["results"].append(res)
+        print(json.dumps(res), flush=True)
+    print(f"machine: {out['machine']}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(out, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()
