@@ -48,16 +48,19 @@ def test_daemon_two_buses_gateway_output_status_and_persistence(tmp_path, capsys
     out = tmp_path / "logs"
     d = Daemon(loaded, "virtual", [a, b], out, state_path=tmp_path / "params.json")
     rx = can.Bus(interface="virtual", channel=a)  # the independent reader of canest's output
-    th = threading.Thread(target=d.run, kwargs={"duration": 5.0})
+    th = threading.Thread(target=d.run, kwargs={"duration": 7.0})
     th.start()
-    time.sleep(0.3)
+    deadline = time.monotonic() + 30
+    while len(d.links) < 2 or any(link.state != "up" for link in list(d.links.values())):
+        assert th.is_alive() and time.monotonic() < deadline, "daemon did not start"
+        time.sleep(0.05)
     frames = recorded_frames(6000)
     f2 = threading.Thread(target=feed, args=(b, frames[::7], 3.0))  # a second bus with a little traffic
     f2.start()
     feed(a, frames, 3.0)
     f2.join()
     from canest.cli.status import read_status_frame
-    st_can = read_status_frame("virtual", a, 1.5)  # canest status --interface: the CANEST_STATUS frame
+    st_can = read_status_frame("virtual", a, 2.5)  # canest status --interface: the CANEST_STATUS frame
     assert st_can["crc_ok"] and st_can["state"] in ("RUNNING", "DEGRADED")
     th.join(timeout=10)
     assert not th.is_alive()
