@@ -8,6 +8,7 @@ Each later estimator reads the earlier ones' estimates of the same tick through 
     seatbelt        l_f, I_z from the mass estimate and the seatbelts         (Paper B)
     tyre_forces     F_x, F_z per wheel, F_y per axle and wheel                (Paper A, eq. 3.17–3.25)
     planar_inertia  l_f, I_z from the planar equations (for comparison)       (Paper B)
+    friction        μ, slip stiffness per excitation window (brush + shape)   (Paper C, sec. 3.6)
 
 Learned parameters persist per ``vehicle.id`` (:mod:`canest.estimators.persistence`).
 """
@@ -18,6 +19,7 @@ from typing import Any, Iterable, Optional, Union
 
 from .base import Estimator
 from .brake_torque import BrakeTorqueEstimator
+from .friction import FrictionEstimator
 from .inertial import InertialEstimator
 from .persistence import open_store, restore, save
 from .seatbelt import PlanarInertiaEstimator, SeatbeltInertiaEstimator
@@ -29,7 +31,8 @@ def default_estimators(loaded_config: Any) -> list[Estimator]:
     """The estimator chain for a loaded config, in run order (see the module docstring)."""
     return [VelocityEstimator(loaded_config), InertialEstimator(loaded_config),
             BrakeTorqueEstimator(loaded_config), SeatbeltInertiaEstimator(loaded_config),
-            TyreForceEstimator(loaded_config), PlanarInertiaEstimator(loaded_config)]
+            TyreForceEstimator(loaded_config), PlanarInertiaEstimator(loaded_config),
+            FrictionEstimator(loaded_config)]
 
 
 def load_learned(estimators: Iterable[Estimator], loaded_config: Any,

@@ -1,0 +1,377 @@
+"""Tyre-road friction μ and slip stiffness per excitation (Albinsson 2015, sec. 3.6, ch. 6, Paper C).
+
+During an active excitation (Paper C) one axle is driven and the other holds the speed: the two
+axles' forces have opposite signs at a near-constant speed, and no wheel rolls freely. The
+estimator detects such windows from the signals, buffers per tick the excited axle's mean wheel
+ground speed ω R, its tyre force ``F_x`` (``fx_<w>_n`` of :mod:`.tyre_forces`: EM torque and
+wheel dynamics, eq. 3.30–3.31) and load ``F_z``, and at the window's end fits the tyre curve to
+force versus slip (:mod:`.friction_fit`):
+
+- **baseline** — the thesis method: the brush model, eq. 3.36, by nonlinear least squares;
+- **improved** — a Magic-Formula curve whose shape (c, E) is learned across the vehicle's
+  well-excited windows and persisted (``state_dict``/``load_state``); before any is learned a
+  generic passenger-car shape is used.
+
+The velocity is fitted with them (Paper C): the slip uses ``v_x = v̂_x(t₀) + ∫(a_x − β̂) dt + δv``,
+the velocity estimate at the window's start (when the wheels still rolled freely) carried through
+the window by the accelerometer, with the offset ``δv`` a third fitted parameter (prior: the
+velocity estimate's std). The velocity estimator itself is weak while all wheels slip.
+
+The published std of μ (and C) is the fit's ``σ̂²(JᵀJ)⁻¹`` (residual autocorrelation included)
+combined with the model error (baseline: its distance to the shape model; improved: the
+extrapolation of the shape beyond the data's utilization) and the sensors' scale errors (the
+torque scale and the F_z estimate scale μ). The CRLB (:func:`.crlb.crlb`) for the same N and
+utilization is reported beside it: a floor, not the std.
+
+Passive windows: when one axle's utilization ``|F_x|/F_z`` happens to be high in ordinary
+driving, the same fit runs and the record is flagged ``passive``.
+
+Outputs (estimate names; ``dbc/canest.dbc`` CANEST_FRICTION): ``mu``, ``slip_stiffness``,
+``axle`` (0 front, 1 rear), ``passive`` — the latest valid window's (improved method). The
+per-window list (both methods) is ``summary()["friction"]``.
+"""
+from __future__ import annotations
+
+import logging
+import math
+from typing import Any, Mapping, Optional
+
+import numpy as np
+
+from ._common import WHEELS, VehicleConstants, estimate, finite, options
+from .base import Estimate, Estimator, TickInputs
+from .crlb import crlb
+from .friction_fit import DEFAULT_SHAPE, fit_shape, fit_window
+
+log = logging.getLogger(__name__)
+
+DEFAULTS = {
+    "min_axle_util": 0.03,        # |F_x|/F_z each axle must exceed for an excitation
+    "max_accel_mps2": 1.0,        # |a_x| during an excitation (near-constant speed)
+    "min_speed_mps": 3.0,
+    "end_hold_s": 0.2,            # the condition must fail this long to end a window
+    "pre_trigger_s": 2.0,         # samples kept from before the trigger (the ramp's low slip)
+    "max_window_s": 20.0,         # longer: aborted
+    "max_invalid_s": 0.2,         # inputs invalid this long inside a window: aborted
+    "min_samples": 100,           # shorter windows are rejected (1 s at 100 Hz)
+    "min_utilization": 0.5,       # max |F_x|/(μ̂F_z) a valid window must reach
+    "max_mu_std": 0.15,           # a valid μ has at most this std
+    "passive_util_on": 0.3,       # passive window opens at this axle utilization …
+    "passive_util_off": 0.1,      # … and closes below this
+    "passive_min_utilization": 0.6,
+    "shape_min_utilization": 0.85,  # windows that teach the tyre shape
+    "torque_scale_std": 0.02,     # relative, as tyre_forces
+    "fz_scale_std": 0.03,         # relative: nominal mass and l_f (the load estimate's error)
+}
+
+
+class _Window:
+    __slots__ = ("kind", "axle", "t0", "t_last_ok", "t_fail", "rows", "v0", "v0_std", "beta",
+                 "v_int", "t_prev", "a_prev", "aborted")
+
+    def __init__(self, kind: str, axle: int, t0: float, v0: float, v0_std: float, beta: float):
+        self.kind, self.axle, self.t0 = kind, axle, t0
+        self.t_last_ok = t0
+        self.t_fail: Optional[float] = None
+        self.rows: list[tuple[float, float, float, float, float]] = []   # t, ωR, v, F_x, F_z
+        self.v0, self.v0_std, self.beta = v0, v0_std, beta
+        self.v_int = v0
+        self.t_prev: Optional[float] = None
+        self.a_prev = math.nan
+        self.aborted = ""
+
+
+class FrictionEstimator(Estimator):
+    """μ and slip stiffness per excitation window, baseline (brush) and improved (shape model)."""
+
+    name = "friction"
+    inputs = ("wheel_speed_fl", "wheel_speed_fr", "wheel_speed_rl", "wheel_speed_rr", "accel_x")
+    optional_inputs = ("gps_latitude", "gps_longitude", "brake_pressure_fl", "brake_pressure_fr",
+                       "brake_pressure_rl", "brake_pressure_rr")
+
+    def __init__(self, loaded_config: Any = None, vehicle: VehicleConstants | None = None,
+                 **overrides):
+        self.vc = vehicle or VehicleConstants.from_config(loaded_config)
+        self.opt = options(loaded_config, "friction", DEFAULTS)
+        self.opt.update(overrides)
+        self.records: list[dict] = []
+        self._win: Optional[_Window] = None
+        self._latest: Optional[dict] = None
+        # the learned tyre shape: inverse-variance pooled (c, E) over well-excited windows
+        self.shape_info = np.zeros(2)       # Σ 1/σ²
+        self.shape_sum = np.zeros(2)        # Σ x/σ²
+        self.shape_count = 0
+        self.shape_t_updated = math.nan
+        self._out: list[Estimate] = []
+        self._pre: list[tuple] = []         # (t, ωR f, ωR r, a_x, F f, F r, F_z f, F_z r, v, v_std, β)
+
+    # ---- the learned shape ------------------------------------------------------------------
+    @property
+    def shape(self) -> tuple[float, float]:
+        if self.shape_count < 2 or not np.all(self.shape_info > 0):
+            return DEFAULT_SHAPE   # one window's shape is too uncertain to replace the prior
+        x = self.shape_sum / self.shape_info
+        return float(x[0]), float(x[1])
+
+    @property
+    def shape_std(self) -> tuple[float, float]:
+        if self.shape_count == 0 or not np.all(self.shape_info > 0):
+            return (math.nan, math.nan)
+        s = 1.0 / np.sqrt(self.shape_info)
+        return float(s[0]), float(s[1])
+
+    def state_dict(self) -> dict[str, Any]:
+        if self.shape_count == 0:
+            return {}
+        return {"shape": list(self.shape), "shape_info": [float(x) for x in self.shape_info],
+                "shape_count": int(self.shape_count), "t_updated": self.shape_t_updated}
+
+    def load_state(self, state: Mapping[str, Any]) -> None:
+        try:
+            sh = [float(x) for x in state["shape"]]
+            info = np.array([float(x) for x in state["shape_info"]])
+            n = int(state["shape_count"])
+        except (KeyError, TypeError, ValueError):
+            return
+        if not (len(sh) == 2 and info.shape == (2,) and np.all(np.isfinite(info))
+                and np.all(info > 0) and n > 0 and 1.0 < sh[0] < 2.0 and -2.0 <= sh[1] < 1.0):
+            return
+        self.shape_info = info
+        self.shape_sum = info * np.array(sh)
+        self.shape_count = n
+        t = state.get("t_updated", math.nan)
+        self.shape_t_updated = float(t) if isinstance(t, (int, float)) else math.nan
+
+    # ---- per tick -----------------------------------------------------------------------------
+    def step(self, t: float, u: TickInputs, upstream: Mapping[str, Estimate]) -> list[Estimate]:
+        o = self.opt
+        R = self.vc.R
+
+        def up(name):
+            e = upstream.get(name)
+            return e.value if e is not None and e.valid else math.nan
+
+        fx = [up(f"fx_{w}_n") for w in WHEELS]
+        fz = [up(f"fz_{w}_n") for w in WHEELS]
+        om = [u.get(f"wheel_speed_{w}") for w in WHEELS]
+        a_x = u.get("accel_x")
+        v = up("vx_mps")
+        ve = upstream.get("vx_mps")
+        v_std = ve.std if ve is not None and finite(ve.std) else 0.05
+        beta = up("accel_bias_x_mps2")
+        beta = beta if finite(beta) else 0.0
+        F = (fx[0] + fx[1], fx[2] + fx[3])
+        Fz = (fz[0] + fz[1], fz[2] + fz[3])
+        wr = (0.5 * (om[0] + om[1]) * R, 0.5 * (om[2] + om[3]) * R)
+        ax_ok = [finite(F[i], Fz[i], wr[i]) and Fz[i] > 0 for i in (0, 1)]
+        util = [abs(F[i]) / Fz[i] if ax_ok[i] else 0.0 for i in (0, 1)]
+        # an axle's force is unknown while its friction brake's gain is not yet learned: a clear
+        # brake pressure there still says "braking" (the other axle of a brake-held excitation)
+        brake = [max(u.get(f"brake_pressure_{w}", 0.0) for w in pair) > 0.5e5
+                 for pair in (("fl", "fr"), ("rl", "rr"))]
+        ok = finite(a_x) and (ax_ok[0] or ax_ok[1])
+
+        def opposite(i):   # axle i driven/braked against the other, clearly
+            j = 1 - i
+            if not ax_ok[i] or util[i] <= o["min_axle_util"]:
+                return False
+            if ax_ok[j]:
+                return F[i] * F[j] < 0.0 and util[j] > o["min_axle_util"]
+            return F[i] > 0.0 and brake[j]
+
+        excite = (ok and finite(v) and abs(v) >= o["min_speed_mps"]
+                  and abs(a_x - beta) < o["max_accel_mps2"] and (opposite(0) or opposite(1)))
+        w = self._win
+        if w is None:
+            kind = None
+            if excite:
+                kind = "excitation"
+            elif ok and finite(v) and abs(v) >= o["min_speed_mps"] and max(util) >= o["passive_util_on"]:
+                kind = "passive"
+            if kind is not None:
+                axle = 0 if (util[0] >= util[1] if kind == "passive" else opposite(0)) else 1
+                self._win = w = self._open(kind, axle, t, v, v_std, beta)
+        if ok and finite(v):
+            self._pre.append((t, wr[0], wr[1], a_x, F[0], F[1], Fz[0], Fz[1], v, v_std, beta))
+        else:
+            self._pre.clear()
+        while self._pre and t - self._pre[0][0] > o["pre_trigger_s"]:
+            self._pre.pop(0)
+        if w is not None:
+            cond = excite if w.kind == "excitation" else (
+                ok and finite(v) and util[w.axle] >= o["passive_util_off"] and not excite)
+            if ok:
+                # the velocity through the window: v̂(t₀) and the integrated accelerometer
+                if w.t_prev is not None and finite(w.a_prev):
+                    w.v_int += 0.5 * (w.a_prev + a_x - 2.0 * w.beta) * (t - w.t_prev)
+                w.t_prev, w.a_prev = t, a_x
+                w.t_last_ok = t
+                if cond and ax_ok[w.axle]:
+                    w.rows.append((t, wr[w.axle], w.v_int, F[w.axle], Fz[w.axle]))
+            elif t - w.t_last_ok > o["max_invalid_s"]:
+                w.aborted = "inputs invalid"
+            if t - w.t0 > o["max_window_s"]:
+                w.aborted = "too long"
+            if cond:
+                w.t_fail = None
+            elif w.t_fail is None:
+                w.t_fail = t
+            if w.aborted or (w.t_fail is not None and t - w.t_fail >= o["end_hold_s"]):
+                self._close(w, u)
+                self._win = None
+        self._out = self._outputs(t)
+        return self._out
+
+    def _open(self, kind: str, axle: int, t: float, v: float, v_std: float, beta: float) -> _Window:
+        """A new window, started from the pre-trigger buffer: the ramp's first, low-slip part
+        (before both axles' forces were clear of zero) is where C and the velocity show best."""
+        pre = self._pre
+        if not pre:
+            return _Window(kind, axle, t, v, v_std, beta)
+        t0, *_r, v0, v0_std, beta0 = pre[0]
+        w = _Window(kind, axle, t0, v0, v0_std, beta0)
+        for (tk, wf, wrr, ak, Ff, Fr, Zf, Zr, _v, _s, _b) in pre:
+            if w.t_prev is not None:
+                w.v_int += 0.5 * (w.a_prev + ak - 2.0 * w.beta) * (tk - w.t_prev)
+            w.t_prev, w.a_prev = tk, ak
+            row = (tk, wf if axle == 0 else wrr, w.v_int, Ff if axle == 0 else Fr,
+                   Zf if axle == 0 else Zr)
+            if finite(*row):
+                w.rows.append(row)
+        return w
+
+    # ---- window end ---------------------------------------------------------------------------
+    def _close(self, w: _Window, u: TickInputs) -> None:
+        o = self.opt
+        rows = np.array(w.rows, dtype=float).reshape(-1, 5)
+        if len(rows) and w.kind == "excitation":
+            # the ramp up only: after the peak force the torque returns (relaxation hysteresis)
+            sgn = 1.0 if rows[:, 3].sum() >= 0 else -1.0
+            rows = rows[: int(np.argmax(sgn * rows[:, 3])) + 1]
+        rec: dict[str, Any] = {
+            "t_start": float(rows[0, 0]) if len(rows) else w.t0,
+            "t_end": float(rows[-1, 0]) if len(rows) else w.t0,
+            "axle": "front" if w.axle == 0 else "rear", "passive": w.kind == "passive",
+            "mu": None, "mu_std": None, "slip_stiffness": None, "slip_stiffness_std": None,
+            "max_utilization": None, "samples": int(len(rows)), "valid": False, "reason": "",
+            "gps_latitude": None, "gps_longitude": None,
+        }
+        lat, lon = u.get("gps_latitude"), u.get("gps_longitude")
+        if finite(lat, lon):
+            rec["gps_latitude"], rec["gps_longitude"] = float(lat), float(lon)
+        if w.aborted:
+            rec["reason"] = f"aborted: {w.aborted}"
+        elif len(rows) < o["min_samples"]:
+            rec["reason"] = f"short: {len(rows)} samples < {o['min_samples']}"
+        else:
+            try:
+                self._fit(rows, w, rec)
+            except (ValueError, np.linalg.LinAlgError, FloatingPointError) as exc:
+                rec["reason"] = f"fit failed: {exc}"
+        if w.kind == "excitation" or rec["valid"]:
+            self.records.append(rec)   # passive windows that taught nothing are not kept
+        if rec["valid"]:
+            self._latest = rec
+
+    def _fit(self, rows: np.ndarray, w: _Window, rec: dict) -> None:
+        o = self.opt
+        t, wr, v, f, fz = rows.T
+        kw = dict(t_rel=t - t[0], dv_prior_std=max(w.v0_std, 0.005))
+        base = fit_window(wr, v, f, fz, model="brush", **kw)
+        shape = self.shape
+        imp = fit_window(wr, v, f, fz, model="mf", shape=shape, **kw)
+        fzm = float(np.mean(fz))
+        sens = math.hypot(o["torque_scale_std"], o["fz_scale_std"])   # relative, on μ
+        gap = abs(base.mu - imp.mu)
+        gap_c = abs(base.slip_stiffness - imp.slip_stiffness)
+        # baseline: its model error is read as its distance to the shape model (the brush curve's
+        # fixed shape is the error; the MF curve spans the real tyre's shapes)
+        b_mu_std = math.sqrt(base.std_mu ** 2 + gap ** 2 + (sens * base.mu) ** 2)
+        b_c_std = math.sqrt(base.std_slip_stiffness ** 2 + gap_c ** 2
+                            + (o["torque_scale_std"] * base.slip_stiffness) ** 2)
+        # improved: the shape's uncertainty matters the more, the farther below the peak the
+        # data stop (the peak is extrapolated); a learned shape narrows it
+        u_max = min(max(imp.max_utilization, 0.0), 1.0)
+        learned = self.shape_count >= 2
+        k_shape = 0.15 if learned else 0.3
+        ext = k_shape * gap + 0.2 * (1.0 - u_max) ** 2 * imp.mu
+        i_mu_std = math.sqrt(imp.std_mu ** 2 + ext ** 2 + (sens * imp.mu) ** 2)
+        i_c_std = math.sqrt(imp.std_slip_stiffness ** 2 + (k_shape * gap_c) ** 2
+                            + (o["torque_scale_std"] * imp.slip_stiffness) ** 2)
+        try:
+            noise = max(imp.noise_var, 1.0)
+            cb = crlb(imp.mu, imp.slip_stiffness, fzm, noise, min(max(u_max, 0.05), 0.99), len(f))
+            crlb_mu, crlb_c = cb.std_mu, cb.std_slip_stiffness
+        except Exception:   # noqa: BLE001 - the bound is a diagnostic only
+            crlb_mu = crlb_c = math.nan
+        min_u = o["passive_min_utilization"] if w.kind == "passive" else o["min_utilization"]
+
+        def ok(fit, mu_std):
+            return bool(fit.valid and math.isfinite(mu_std) and mu_std <= o["max_mu_std"]
+                        and fit.max_utilization >= min_u)
+
+        valid = ok(imp, i_mu_std)
+        rec.update(mu=imp.mu, mu_std=i_mu_std, slip_stiffness=imp.slip_stiffness,
+                   slip_stiffness_std=i_c_std, max_utilization=imp.max_utilization,
+                   valid=valid, velocity_offset_mps=imp.dv, velocity_offset_std_mps=imp.std_dv,
+                   mu_fit_std=imp.std_mu, crlb_mu_std=crlb_mu, crlb_slip_stiffness_std=crlb_c,
+                   fz_n=fzm, shape=list(shape), shape_learned=learned,
+                   reason="" if valid else "not excited enough or uncertain",
+                   baseline={"method": "brush eq. 3.36", "mu": base.mu, "mu_std": b_mu_std,
+                             "mu_fit_std": base.std_mu, "slip_stiffness": base.slip_stiffness,
+                             "slip_stiffness_std": b_c_std,
+                             "max_utilization": base.max_utilization,
+                             "velocity_offset_mps": base.dv, "valid": ok(base, b_mu_std)})
+        # a well-excited excitation teaches the tyre shape (the vehicle's, kept across drives)
+        if w.kind == "excitation" and valid and imp.max_utilization >= o["shape_min_utilization"]:
+            sf = fit_shape(wr, v, f, fz, shape0=shape, **kw)
+            sd = np.array(sf.shape_std)
+            lo_c, hi_c = 1.05, 1.95
+            if (sf.success and np.all(np.isfinite(sd)) and np.all(sd > 0) and sd[0] < 0.15
+                    and lo_c + 0.01 < sf.shape[0] < hi_c - 0.01):
+                info = 1.0 / sd ** 2
+                self.shape_info = self.shape_info + info
+                self.shape_sum = self.shape_sum + info * np.array(sf.shape)
+                self.shape_count += 1
+                self.shape_t_updated = float(t[-1])
+                rec["shape_fit"] = list(sf.shape)
+
+    # ---- outputs ------------------------------------------------------------------------------
+    def _outputs(self, t: float) -> list[Estimate]:
+        r = self._latest
+        src = self.name
+        if r is None:
+            nan = math.nan
+            return [estimate("mu", nan, nan, False, t, src),
+                    estimate("slip_stiffness", nan, nan, False, t, src),
+                    estimate("axle", nan, nan, False, t, src),
+                    estimate("passive", nan, nan, False, t, src)]
+        tu = r["t_end"]
+        return [estimate("mu", r["mu"], r["mu_std"], True, tu, src),
+                estimate("slip_stiffness", r["slip_stiffness"], r["slip_stiffness_std"], True, tu, src),
+                estimate("axle", 0.0 if r["axle"] == "front" else 1.0, 0.0, True, tu, src),
+                estimate("passive", 1.0 if r["passive"] else 0.0, 0.0, True, tu, src)]
+
+    def finish(self, u: Optional[TickInputs] = None) -> None:
+        """Close a window still open at the end of a replay (it is kept as aborted)."""
+        if self._win is not None:
+            self._win.aborted = "recording ended"
+            self._close(self._win, u or TickInputs(math.nan, {}, {}, {}))
+            self._win = None
+
+    def summary(self) -> dict[str, Any]:
+        def clean(x):
+            if isinstance(x, dict):
+                return {k: clean(v) for k, v in x.items()}
+            if isinstance(x, (list, tuple)):
+                return [clean(v) for v in x]
+            if isinstance(x, (float, np.floating)):
+                return float(x) if math.isfinite(x) else None
+            if isinstance(x, np.bool_):
+                return bool(x)
+            return x
+        out = {e.name: e.as_dict() for e in self._out if e.name in ("mu", "slip_stiffness")}
+        out.update({"friction": clean(self.records),
+                "friction_shape": {"shape": list(self.shape), "std": clean(list(self.shape_std)),
+                                   "learned_from": self.shape_count}})
+        return out

@@ -1,0 +1,163 @@
+"""Friction estimator (thesis sec. 3.6, Paper C) against physics: Magic-Formula data made here
+with known μ and C, and the simulator's excitation recordings with their truth."""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from canest.estimators._common import VehicleConstants
+from canest.estimators.base import Estimate, TickInputs
+from canest.estimators.friction import FrictionEstimator
+from canest.estimators.friction_fit import fit_window
+
+ROOT = Path(__file__).resolve().parents[1]
+VC = VehicleConstants(id="t", L=2.77, S=1.6, R=0.33, h=0.55, m=1900.0, l_f=1.35, I_z=3000.0,
+                      A_f=2.3, i_f=9.0, i_r=9.0, i_s=15.0, I_w=1.2)
+
+
+def magic_formula(kappa, mu, C, fz, c=1.45, E=0.3):
+    """An independent Pacejka pure-slip curve (the simulator's shape): slope C, peak μF_z."""
+    D = mu * fz
+    B = C / (c * D)
+    x = B * kappa
+    return D * np.sin(c * np.arctan(x - E * (x - np.arctan(x))))
+
+
+def ramp(mu, C, fz, util, n=500, v=13.9, noise=60.0, dv=0.0, seed=0):
+    """A slip ramp to the friction utilization ``util`` of the MF curve; measured forces noisy;
+    ``dv``: the velocity the estimator believes is off by this much."""
+    rng = np.random.default_rng(seed)
+    k = np.linspace(0.0, 0.3, 4000)
+    f = magic_formula(k, mu, C, fz)
+    kmax = k[np.argmax(f >= util * mu * fz)] if util < 0.999 else k[np.argmax(f)]
+    kap = np.linspace(0.0, kmax, n)
+    wr = v * (1.0 + kap)
+    fx = magic_formula(kap, mu, C, fz) + rng.normal(0.0, noise, n)
+    return wr, np.full(n, v - dv), fx, np.full(n, fz)
+
+
+@pytest.mark.parametrize("mu,C", [(1.0, 150000.0), (0.6, 135000.0), (0.3, 90000.0)])
+def test_shape_model_recovers_mu_and_c_from_magic_formula_data(mu, C):
+    wr, v, fx, fz = ramp(mu, C, 9800.0, util=0.95)
+    fit = fit_window(wr, v, fx, fz, model="mf", shape=(1.45, 0.3))
+    assert abs(fit.mu - mu) < 0.02 and abs(fit.slip_stiffness / C - 1) < 0.05
+
+
+def test_brush_baseline_overestimates_mu_below_the_peak_as_the_issue_says():
+    wr, v, fx, fz = ramp(1.0, 150000.0, 9800.0, util=0.7, noise=20.0)
+    base = fit_window(wr, v, fx, fz, model="brush", fit_dv=False)
+    imp = fit_window(wr, v, fx, fz, model="mf", shape=(1.45, 0.3), fit_dv=False)
+    assert base.mu - 1.0 > 0.03          # the brush curve's flat peak: μ too high
+    assert abs(imp.mu - 1.0) < abs(base.mu - 1.0)
+    assert abs(base.slip_stiffness / 150000.0 - 1) < 0.15
+
+
+def test_velocity_offset_is_fitted():
+    wr, v, fx, fz = ramp(0.6, 135000.0, 9800.0, util=0.95, dv=0.05)
+    fit = fit_window(wr, v, fx, fz, model="mf", shape=(1.45, 0.3), dv_prior_std=0.1)
+    assert abs(fit.dv - 0.05) < 0.02
+    assert abs(fit.mu - 0.6) < 0.02 and abs(fit.slip_stiffness / 135000 - 1) < 0.06
+
+
+def test_fit_rejects_too_few_or_nan_samples():
+    with pytest.raises(ValueError):
+        fit_window([14.0] * 5, [14.0] * 5, [0.0] * 5, [9000.0] * 5)
+    wr, v, fx, fz = ramp(1.0, 150000.0, 9800.0, util=0.9, n=50)
+    fx[3] = np.nan
+    with pytest.raises(ValueError):
+        fit_window(wr, v, fx, fz)
+
+
+# ---- the estimator on synthetic ticks --------------------------------------------------------
+def _ticks(est, n_ramp, mu=0.6, C=135000.0, util=0.95, v=13.9, stop_early=False):
+    """Cruise, then a front drive / rear brake ramp (vehicle-force neutral), then cruise."""
+    fz_axle = 9800.0
+    wr, _, fx, _ = ramp(mu, C, fz_axle, util=util, n=n_ramp, v=v, noise=40.0)
+    seq = [(v, 0.0)] * 300 + list(zip(wr, fx)) + [(v, 0.0)] * 100
+    out = []
+    for k, (w_r, f) in enumerate(seq):
+        t = 1000.0 + 0.01 * k
+        om = w_r / VC.R
+        vals = {"wheel_speed_fl": om, "wheel_speed_fr": om, "wheel_speed_rl": v / VC.R * 0.99,
+                "wheel_speed_rr": v / VC.R * 0.99, "accel_x": 0.0}
+        u = TickInputs(t, vals, {r: True for r in vals}, {r: 0.0 for r in vals})
+        up = {"vx_mps": Estimate("vx_mps", v, 0.02, True, t),
+              "accel_bias_x_mps2": Estimate("accel_bias_x_mps2", 0.0, 0.01, True, t)}
+        for i, w in enumerate(("fl", "fr", "rl", "rr")):
+            fw = (f if i < 2 else -f) / 2
+            up[f"fx_{w}_n"] = Estimate(f"fx_{w}_n", fw, 50.0, True, t)
+            up[f"fz_{w}_n"] = Estimate(f"fz_{w}_n", fz_axle / 2, 100.0, True, t)
+        out.append(est.step(t, u, up))
+    return out
+
+
+def test_estimator_publishes_mu_from_a_synthetic_excitation():
+    est = FrictionEstimator(vehicle=VC)
+    out = _ticks(est, 500)
+    last = {e.name: e for e in out[-1]}
+    assert last["mu"].valid and abs(last["mu"].value - 0.6) < 0.05
+    assert abs(last["slip_stiffness"].value / 135000 - 1) < 0.1
+    assert last["axle"].value == 0.0 and last["passive"].value == 0.0
+    rec = est.summary()["friction"]
+    assert len(rec) == 1 and rec[0]["valid"] and rec[0]["samples"] >= 400
+    for k in ("t_start", "t_end", "axle", "mu", "mu_std", "slip_stiffness", "slip_stiffness_std",
+              "max_utilization", "samples", "valid", "gps_latitude", "gps_longitude", "passive"):
+        assert k in rec[0]
+    assert rec[0]["baseline"]["mu"] is not None
+    assert rec[0]["crlb_mu_std"] <= rec[0]["mu_std"]      # the CRLB is a floor
+
+
+def test_short_window_is_rejected_and_nothing_valid_is_nan():
+    est = FrictionEstimator(vehicle=VC, pre_trigger_s=0.0)
+    out = _ticks(est, 40)
+    rec = est.summary()["friction"]
+    assert rec and not rec[0]["valid"] and rec[0]["reason"].startswith("short")
+    for ests in out:
+        for e in ests:
+            assert not (e.valid and not math.isfinite(e.value))
+    assert not {e.name: e for e in out[-1]}["mu"].valid
+
+
+def test_shape_state_round_trip_and_rejects_garbage():
+    est = FrictionEstimator(vehicle=VC)
+    est.load_state({"shape": [1.4, 0.2], "shape_info": [400.0, 100.0], "shape_count": 3,
+                    "t_updated": 5.0})
+    assert est.shape == pytest.approx((1.4, 0.2))
+    other = FrictionEstimator(vehicle=VC)
+    other.load_state(est.state_dict())
+    assert other.shape == pytest.approx((1.4, 0.2))
+    bad = FrictionEstimator(vehicle=VC)
+    bad.load_state({"shape": [float("nan"), 0.2], "shape_info": [1, 1], "shape_count": 2})
+    bad.load_state({"shape": [5.0, 0.2], "shape_info": [1, 1], "shape_count": 2})
+    assert bad.shape_count == 0
+
+
+# ---- the simulator's recordings through the replay ------------------------------------------
+@pytest.fixture(scope="module")
+def demo():
+    from canest.config import load_config
+    return load_config(ROOT / "config" / "demo-ev.toml")
+
+
+@pytest.mark.parametrize("surface", ["dry", "wet", "snow"])
+def test_recordings_through_replay(surface, demo, tmp_path):
+    from canest.pipeline import replay
+    log = ROOT / "recordings" / f"excitation_{surface}.log.gz"
+    truth = json.loads((ROOT / "recordings" / f"excitation_{surface}.truth.json").read_text())
+    res = replay(log, demo)
+    fr = res.summary["estimates"]["friction"]
+    ex = [r for r in fr if not r["passive"]]
+    assert len(ex) == len(truth["excitations"])
+    inside = 0
+    for r, tr in zip(ex, truth["excitations"]):
+        assert r["valid"] and r["axle"] == "front"
+        assert abs(r["t_end"] - tr["t_end"]) < 0.5
+        mu_t, c_t = tr["peak_friction_coeff"], tr["slip_stiffness_n"]
+        assert abs(r["mu"] - mu_t) <= 0.05
+        assert abs(r["slip_stiffness"] / c_t - 1) <= 0.10
+        inside += abs(r["mu"] - mu_t) <= 2 * r["mu_std"]
+    assert inside == len(ex)
