@@ -182,8 +182,10 @@ def bench_virtual(rate, seconds, profile=None, tx=True, signals=True):
             time.sleep(0.01)
         t_done = time.monotonic() - t0
         processed = d.frames
+        log_queue = len(d.out._q)  # MCAP writes still waiting for the writer thread
         d.request_stop()
         th.join(10)
+        log_dropped = d.out.dropped
         for s in senders:
             s.shutdown()
         cpu = time.process_time() - cpu0
@@ -192,7 +194,8 @@ def bench_virtual(rate, seconds, profile=None, tx=True, signals=True):
     return {"rate_target": rate, "sent": sent, "send_rate": round(sent / t_send), "processed": processed,
             "dropped": sent - processed, "sustained_fps": round(processed / max(t_done, 1e-9)),
             "catch_up_s": round(t_done - t_send, 3), "per_frame": pct(i.per_frame[skip:]),
-            "frame_to_can_out": pct(i.to_output[int(0.5 * 100):]), "process_cpu_s": round(cpu, 2),
+            "frame_to_can_out": pct(i.to_output[int(0.5 * 100):]), "log_queue_at_end": log_queue,
+            "log_dropped": log_dropped, "process_cpu_s": round(cpu, 2),
             "cpu_per_frame_us": round(cpu / max(processed, 1) * 1e6, 1)}
 
 

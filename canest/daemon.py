@@ -185,6 +185,99 @@ class BusLink:
 
 
 # ---- the log files ------------------------------------------------------------------------------
+class DeferredSink:
+    """Hands MCAP writes to a writer thread, so JSON encoding and chunk compression do not sit
+    between a frame's arrival and the estimates going out on CAN.
+
+    The calls keep their order; ``drain()`` waits until everything queued is written (rotation,
+    shutdown). Beyond ``max_queue`` pending writes (a writer that cannot keep up) further writes
+    are dropped and counted, so memory stays bounded.
+    """
+
+    _METHODS = ("write_frame", "write_decoded_frame", "write_estimates", "log")
+
+    def __init__(self, sink: McapSink, max_queue: int = 500_000):
+        import collections
+        self.sink = sink
+        self.max_queue = max_queue
+        self.dropped = 0
+        self._q: "collections.deque" = collections.deque()
+        self._wake = threading.Event()
+        self._idle = threading.Event()
+        self._idle.set()
+        self._stop = False
+        self._lock = threading.Lock()   # held while the writer uses the sink
+        self._thread = threading.Thread(target=self._run, name="canest-mcap-writer", daemon=True)
+        self._thread.start()
+        for name in self._METHODS:
+            setattr(self, name, self._deferred(name))
+
+    def _deferred(self, name):
+        q, wake = self._q, self._wake
+
+        def call(*args, **kwargs):
+            if len(q) >= self.max_queue:
+                self.dropped += 1
+                return
+            q.append((name, args, kwargs))
+            if not wake.is_set():
+                wake.set()
+        return call
+
+    def _run(self) -> None:
+        q = self._q
+        while True:
+            self._wake.wait(0.1)
+            self._wake.clear()
+            with self._lock:
+                sink = self.sink
+                while q:
+                    self._idle.clear()
+                    name, args, kwargs = q.popleft()
+                    try:
+                        getattr(sink, name)(*args, **kwargs)
+                    except Exception:  # a bad record must not stop the log
+                        log.exception("MCAP write %s failed", name)
+                try:
+                    sink.maybe_flush()
+                except Exception:
+                    log.exception("MCAP flush failed")
+                self._idle.set()
+            if self._stop and not q:
+                return
+
+    @property
+    def path(self):
+        return self.sink.path
+
+    def maybe_flush(self) -> None:  # the writer thread flushes
+        pass
+
+    def drain(self, timeout: float = 5.0) -> None:
+        deadline = time.monotonic() + timeout
+        while (self._q or not self._idle.is_set()) and time.monotonic() < deadline:
+            self._wake.set()
+            time.sleep(0.001)
+
+    def switch(self, open_next: Callable[[], McapSink]) -> None:
+        """Write out what is queued, then continue in the sink ``open_next()`` returns (rotation)."""
+        self.drain()
+        with self._lock:
+            self.sink = open_next()
+
+    def close(self, timeout: float = 1.0) -> None:
+        """Write out what is queued (at most ``timeout`` s: SIGTERM must end promptly), then close."""
+        self.drain(timeout)
+        if self._q:
+            self.dropped += len(self._q)
+            self._q.clear()
+        self._stop = True
+        self._wake.set()
+        self._thread.join(timeout=2.0)
+        with self._lock:
+            self.sink.close()
+
+
 class LogRotator:
     """The current MCAP file; rotates by size and time, deletes the oldest at the disk floor."""
 
@@ -303,6 +396,7 @@ class Daemon:
         self.reordered = 0
         self.status: dict = {}
         self.rotator: Optional[LogRotator] = None
+        self.out: Optional[DeferredSink] = None
         self.gateway = None
         self.pipe: Optional[LivePipeline] = None
         self.store = None
@@ -378,7 +472,7 @@ class Daemon:
 
     def _handle_event(self, ev) -> None:
         kind, channel, reason, wall = ev
-        sink = self.rotator.sink
+        sink = self.out
         if kind == "down":
             if channel in self.down_since:
                 return
@@ -447,7 +541,7 @@ class Daemon:
                 "frames_per_s": round(sum(b["frames_per_s"] for b in buses.values()), 1),
                 "dropped": sum(b["dropped"] for b in buses.values()),
                 "invalid_frames": st.invalid, "unknown_id_frames": st.unknown, "gaps": self.gaps,
-                "reordered_frames": self.reordered,
+                "reordered_frames": self.reordered, "log_dropped": self.out.dropped if self.out else 0,
                 "buses": buses, "stale_signals": stale, "estimators": self._estimator_states(),
                 "ticks": self.pipe.chain.steps, "gateway": gw}
 
@@ -458,7 +552,7 @@ class Daemon:
                f"stale={len(status['stale_signals'])} invalid={status['invalid_frames']} "
                f"estimators[{est}]")
         log.info(msg)
-        self.rotator.sink.log(time.time(), "info", msg, name="status")
+        self.out.log(time.time(), "info", msg, name="status")
         try:
             write_status(self.status_path, status)
         except OSError as e:
@@ -480,7 +574,7 @@ class Daemon:
         self.rotator = LogRotator(self.out_dir, c.rotate_size_mb, c.rotate_interval_s, c.min_free_mb,
                                   c.max_total_mb, c.flush_interval_s)
         self.rotator.enforce_disk()
-        sink = self.rotator.open()
+        sink = self.out = DeferredSink(self.rotator.open())
         pipe = self.pipe = LivePipeline(self.loaded, sink=sink, tick_hz=self.tick_hz,
                                         write_signals=c.write_signals, estimators=self._estimators)
         self._setup_gateway()
@@ -541,18 +635,17 @@ class Daemon:
                 m = time.monotonic()
                 if m - last_house >= 0.1:
                     last_house = m
-                    self.rotator.sink.maybe_flush()
                     reason = self.rotator.due()
                     if reason:
-                        pipe.sink = self.rotator.rotate(reason)
+                        self.out.switch(lambda: self.rotator.rotate(reason))
                         for name in self.rotator.enforce_disk():
-                            pipe.sink.log(time.time(), "warning", f"deleted old log {name} (disk floor)", name="daemon")
+                            self.out.log(time.time(), "warning", f"deleted old log {name} (disk floor)", name="daemon")
                     if m - last_status >= self.status_interval_s:
                         self.status = self._status(m - last_status, counts)
                         self._publish_status(self.status)
                         last_status = m
                         for name in self.rotator.enforce_disk():
-                            pipe.sink.log(time.time(), "warning", f"deleted old log {name} (disk floor)", name="daemon")
+                            self.out.log(time.time(), "warning", f"deleted old log {name} (disk floor)", name="daemon")
                     if m - last_persist >= c.persist_interval_s:
                         self.persist()
                         last_persist = m
@@ -580,9 +673,10 @@ class Daemon:
         except queue.Empty:
             pass
         saved = self.persist()
-        if self.rotator is not None and self.rotator.sink is not None:
-            self.rotator.sink.log(time.time(), "info", f"canest run: stopping after {self.frames} frames"
+        if self.out is not None:
+            self.out.log(time.time(), "info", f"canest run: stopping after {self.frames} frames"
                                   f"{'; learned parameters saved' if saved else ''}", name="daemon")
+            self.out.close()
             self.rotator.close()
         if self.status:
             self.status["state"] = "STOPPED"

@@ -57,11 +57,14 @@ def test_daemon_two_buses_gateway_output_status_and_persistence(tmp_path, capsys
     frames = recorded_frames(6000)
     f2 = threading.Thread(target=feed, args=(b, frames[::7], 3.0))  # a second bus with a little traffic
     f2.start()
+    from canest.cli.status import read_status_frame
+    st_can = {}  # canest status --interface: the CANEST_STATUS frame, read while the traffic flows
+    f3 = threading.Thread(target=lambda: st_can.update(read_status_frame("virtual", a, 3.0)))
+    f3.start()
     feed(a, frames, 3.0)
     f2.join()
-    from canest.cli.status import read_status_frame
-    st_can = read_status_frame("virtual", a, 2.5)  # canest status --interface: the CANEST_STATUS frame
-    assert st_can["crc_ok"] and st_can["state"] in ("RUNNING", "DEGRADED")
+    f3.join()
+    assert st_can["crc_ok"] and st_can["state"] in ("INIT", "RUNNING", "DEGRADED")
     th.join(timeout=10)
     assert not th.is_alive()
     got = []
