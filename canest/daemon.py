@@ -196,7 +196,7 @@ class DeferredSink:
 
     _METHODS = ("write_frame", "write_decoded_frame", "write_estimates", "log")
 
-    def __init__(self, sink: McapSink, max_queue: int = 500_000):
+    def __init__(self, sink: McapSink, max_queue: int = 200_000):
         import collections
         self.sink = sink
         self.max_queue = max_queue
@@ -680,6 +680,7 @@ class Daemon:
             self.rotator.close()
         if self.status:
             self.status["state"] = "STOPPED"
+            self.status["log_dropped"] = self.out.dropped if self.out else 0
             self.status["updated_at"] = time.time()
             try:
                 write_status(self.status_path, self.status)
