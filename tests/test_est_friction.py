@@ -73,8 +73,9 @@ def test_fit_rejects_too_few_or_nan_samples():
 
 
 # ---- the estimator on synthetic ticks --------------------------------------------------------
-def _ticks(est, n_ramp, mu=0.6, C=135000.0, util=0.95, v=13.9, stop_early=False):
-    """Cruise, then a front drive / rear brake ramp (vehicle-force neutral), then cruise."""
+def _ticks(est, n_ramp, mu=0.6, C=135000.0, util=0.95, v=13.9, rear=-1.0):
+    """Cruise, then a front drive / rear brake ramp (vehicle-force neutral; ``rear=0``: the rear
+    rolls freely, an ordinary hard acceleration), then cruise."""
     fz_axle = 9800.0
     wr, _, fx, _ = ramp(mu, C, fz_axle, util=util, n=n_ramp, v=v, noise=40.0)
     seq = [(v, 0.0)] * 300 + list(zip(wr, fx)) + [(v, 0.0)] * 100
@@ -88,7 +89,7 @@ def _ticks(est, n_ramp, mu=0.6, C=135000.0, util=0.95, v=13.9, stop_early=False)
         up = {"vx_mps": Estimate("vx_mps", v, 0.02, True, t),
               "accel_bias_x_mps2": Estimate("accel_bias_x_mps2", 0.0, 0.01, True, t)}
         for i, w in enumerate(("fl", "fr", "rl", "rr")):
-            fw = (f if i < 2 else -f) / 2
+            fw = (f if i < 2 else rear * f) / 2
             up[f"fx_{w}_n"] = Estimate(f"fx_{w}_n", fw, 50.0, True, t)
             up[f"fz_{w}_n"] = Estimate(f"fz_{w}_n", fz_axle / 2, 100.0, True, t)
         out.append(est.step(t, u, up))
@@ -111,6 +112,42 @@ def test_estimator_publishes_mu_from_a_synthetic_excitation():
     assert rec[0]["crlb_mu_std"] <= rec[0]["mu_std"]      # the CRLB is a floor
 
 
+def test_passive_window_from_a_hard_acceleration_is_flagged_passive():
+    est = FrictionEstimator(vehicle=VC)
+    out = _ticks(est, 400, mu=0.3, C=90000.0, util=0.9, rear=0.0)
+    rec = est.summary()["friction"]
+    assert len(rec) == 1 and rec[0]["passive"] and rec[0]["valid"]
+    assert abs(rec[0]["mu"] - 0.3) < 0.03
+    assert {e.name: e for e in out[-1]}["passive"].value == 1.0
+
+
+def test_published_std_is_honest_on_magic_formula_tyres_of_other_shapes():
+    """Truth within ±2σ in ≥ 90 % of windows, tyres whose shape is not the prior's."""
+    inside = total = 0
+    for c in (1.3, 1.45, 1.65):
+        for E in (-0.5, 0.0, 0.3):
+            for util in (0.6, 0.8, 0.95):
+                for mu, C in ((1.0, 150000.0), (0.3, 90000.0)):
+                    k = np.linspace(0.0, 0.4, 8000)
+                    fz = 9800.0
+                    f = magic_formula(k, mu, C, fz, c, E)
+                    kmax = k[np.argmax(f >= util * f.max())]
+                    kap = np.linspace(0.0, kmax, 400)
+                    rng = np.random.default_rng(total)
+                    fx = magic_formula(kap, mu, C, fz, c, E) + rng.normal(0, 50.0, kap.size)
+                    v = 13.9 + rng.normal(0, 0.01)          # velocity error at the start
+                    rows = np.column_stack([np.arange(400) * 0.01, 13.9 * (1 + kap),
+                                            np.full(400, v), fx, np.full(400, fz)])
+                    rec = FrictionEstimator(vehicle=VC).refit(rows, "excitation", 0.02)
+                    total += 1
+                    if rec["valid"]:
+                        inside += abs(rec["mu"] - mu) <= 2 * rec["mu_std"]
+                    else:
+                        inside += 1   # not published
+                    assert math.isfinite(rec["mu_std"]) and rec["mu_std"] > 0
+    assert inside / total >= 0.9
+
+
 def test_short_window_is_rejected_and_nothing_valid_is_nan():
     est = FrictionEstimator(vehicle=VC, pre_trigger_s=0.0)
     out = _ticks(est, 40)
@@ -124,16 +161,39 @@ def test_short_window_is_rejected_and_nothing_valid_is_nan():
 
 def test_shape_state_round_trip_and_rejects_garbage():
     est = FrictionEstimator(vehicle=VC)
-    est.load_state({"shape": [1.4, 0.2], "shape_info": [400.0, 100.0], "shape_count": 3,
-                    "t_updated": 5.0})
-    assert est.shape == pytest.approx((1.4, 0.2))
+    est.load_state({"shape_c": 1.4, "shape_c_std": 0.05, "shape_count": 3, "t_updated": 5.0})
+    assert est.shape[0] == pytest.approx(1.4) and est.shape_std == pytest.approx(0.05)
     other = FrictionEstimator(vehicle=VC)
     other.load_state(est.state_dict())
-    assert other.shape == pytest.approx((1.4, 0.2))
+    assert other.shape[0] == pytest.approx(1.4)
     bad = FrictionEstimator(vehicle=VC)
-    bad.load_state({"shape": [float("nan"), 0.2], "shape_info": [1, 1], "shape_count": 2})
-    bad.load_state({"shape": [5.0, 0.2], "shape_info": [1, 1], "shape_count": 2})
-    assert bad.shape_count == 0
+    bad.load_state({"shape_c": float("nan"), "shape_c_std": 0.1, "shape_count": 2})
+    bad.load_state({"shape_c": 5.0, "shape_c_std": 0.1, "shape_count": 2})
+    bad.load_state({"shape_c": 1.4, "shape_c_std": -1.0, "shape_count": 2})
+    assert bad.shape_count == 0 and bad.state_dict() == {}
+
+
+def test_shape_learned_from_a_peak_window_removes_the_prior_shape_bias():
+    """The tyre (c 1.45, E 0.3) is not the prior (1.5, 0): c learned from one window near the
+    peak (E held at 0) brings a later low-utilization window's μ within 0.02."""
+    mu, C, fz = 1.0, 150000.0, 9800.0
+
+    def rows(util, n=400):
+        k = np.linspace(0.0, 0.4, 8000)
+        f = magic_formula(k, mu, C, fz)
+        kap = np.linspace(0.0, k[np.argmax(f >= util * f.max())], n)
+        fx = magic_formula(kap, mu, C, fz) + np.random.default_rng(1).normal(0, 30.0, n)
+        return np.column_stack([np.arange(n) * 0.01, 13.9 * (1 + kap), np.full(n, 13.9), fx,
+                                np.full(n, fz)])
+
+    est = FrictionEstimator(vehicle=VC)
+    before = est.refit(rows(0.6), "excitation", 0.01)
+    got = est.shape_from_window(rows(0.97), 0.01)
+    assert got is not None
+    est.learn_shape(*got)
+    after = est.refit(rows(0.6), "excitation", 0.01)
+    assert abs(after["mu"] - mu) < 0.02 < abs(before["mu"] - mu)
+    assert after["mu_std"] < before["mu_std"]
 
 
 # ---- the simulator's recordings through the replay ------------------------------------------
@@ -145,19 +205,29 @@ def demo():
 
 @pytest.mark.parametrize("surface", ["dry", "wet", "snow"])
 def test_recordings_through_replay(surface, demo, tmp_path):
+    """The shipped excitation drives through ``canest.pipeline.replay``: both windows found,
+    valid, at the truth's times; the first (prior shape) within 0.05 of the truth's μ; the second
+    uses the c the first taught, whose error is the sensors' scale (the torque reads 1.8 % high
+    and the load estimate is 2.8 % low from the nominal l_f: +4.6 % on μ, inside the std); C
+    within 10 %; the truth inside ±2σ."""
     from canest.pipeline import replay
     log = ROOT / "recordings" / f"excitation_{surface}.log.gz"
     truth = json.loads((ROOT / "recordings" / f"excitation_{surface}.truth.json").read_text())
     res = replay(log, demo)
-    fr = res.summary["estimates"]["friction"]
+    est = res.summary["estimates"]
+    fr = est["friction"]
     ex = [r for r in fr if not r["passive"]]
-    assert len(ex) == len(truth["excitations"])
-    inside = 0
-    for r, tr in zip(ex, truth["excitations"]):
+    assert len(ex) == len(truth["excitations"]) == 2
+    for i, (r, tr) in enumerate(zip(ex, truth["excitations"])):
         assert r["valid"] and r["axle"] == "front"
         assert abs(r["t_end"] - tr["t_end"]) < 0.5
         mu_t, c_t = tr["peak_friction_coeff"], tr["slip_stiffness_n"]
-        assert abs(r["mu"] - mu_t) <= 0.05
+        assert abs(r["mu"] - mu_t) <= (0.05 if i == 0 else 0.05 + 0.05 * mu_t)
+        assert abs(r["mu"] - mu_t) <= 2 * r["mu_std"]
         assert abs(r["slip_stiffness"] / c_t - 1) <= 0.10
-        inside += abs(r["mu"] - mu_t) <= 2 * r["mu_std"]
-    assert inside == len(ex)
+        assert r["crlb_mu_std"] < r["mu_fit_std"] * 1.5 and r["crlb_mu_std"] < r["mu_std"]
+        assert abs(r["baseline"]["mu"] - mu_t) <= 2 * r["baseline"]["mu_std"]
+    assert ex[1]["shape_learned"] and not ex[0]["shape_learned"]
+    # the latest window is what the DBC's CANEST_FRICTION carries
+    assert est["mu"] == pytest.approx(ex[-1]["mu"]) and est["mu_valid"]
+    assert est["slip_stiffness_std"] == pytest.approx(ex[-1]["slip_stiffness_std"])

@@ -8,7 +8,7 @@ wheel dynamics, eq. 3.30–3.31) and load ``F_z``, and at the window's end fits 
 force versus slip (:mod:`.friction_fit`):
 
 - **baseline** — the thesis method: the brush model, eq. 3.36, by nonlinear least squares;
-- **improved** — a Magic-Formula curve whose shape (c, E) is learned across the vehicle's
+- **improved** — a Magic-Formula curve whose shape factor c is learned across the vehicle's
   well-excited windows and persisted (``state_dict``/``load_state``); before any is learned a
   generic passenger-car shape is used.
 
@@ -18,8 +18,9 @@ the window by the accelerometer, with the offset ``δv`` a third fitted paramete
 velocity estimate's std). The velocity estimator itself is weak while all wheels slip.
 
 The published std of μ (and C) is the fit's ``σ̂²(JᵀJ)⁻¹`` (residual autocorrelation included)
-combined with the model error (baseline: its distance to the shape model; improved: the
-extrapolation of the shape beyond the data's utilization) and the sensors' scale errors (the
+combined with the model error (baseline: its distance to the shape model; improved: the change
+of μ when c moves by its std, which grows the farther below the peak the data stop) and the
+sensors' scale errors (the
 torque scale and the F_z estimate scale μ). The CRLB (:func:`.crlb.crlb`) for the same N and
 utilization is reported beside it: a floor, not the std.
 
@@ -52,14 +53,22 @@ DEFAULTS = {
     "end_hold_s": 0.2,            # the condition must fail this long to end a window
     "pre_trigger_s": 2.0,         # samples kept from before the trigger (the ramp's low slip)
     "max_window_s": 20.0,         # longer: aborted
+    "max_passive_s": 8.0,
     "max_invalid_s": 0.2,         # inputs invalid this long inside a window: aborted
     "min_samples": 100,           # shorter windows are rejected (1 s at 100 Hz)
     "min_utilization": 0.5,       # max |F_x|/(μ̂F_z) a valid window must reach
     "max_mu_std": 0.15,           # a valid μ has at most this std
-    "passive_util_on": 0.3,       # passive window opens at this axle utilization …
-    "passive_util_off": 0.1,      # … and closes below this
+    "min_ramp_fraction": 0.2,     # of the samples between 25 % and 75 % of the peak force
+    "passive_util_on": 0.15,      # passive window opens at this |F_x|/F_z of one axle …
+    "passive_util_off": 0.12,     # … and closes below this (validity asks more: see below)
     "passive_min_utilization": 0.6,
-    "shape_min_utilization": 0.85,  # windows that teach the tyre shape
+    "passive_other_max_util": 0.05,  # passive: the other axle rolls freely (v̂ is reliable)
+    "max_utilization": 1.1,       # data above the fitted peak by more: the curve does not fit
+    "shape_min_utilization": 0.85,  # windows that teach the tyre shape …
+    "shape_max_std": 0.3,         # … when their c is this well determined
+    "shape_prior_std": 0.2,       # std of the prior c (passenger-car tyres: about 1.3–1.7)
+    "shape_floor_rel": 0.02,      # relative model error left with the shape known (E held)
+    "keep_windows": 20,           # buffered rows of the last windows (``window_data``)
     "torque_scale_std": 0.02,     # relative, as tyre_forces
     "fz_scale_std": 0.03,         # relative: nominal mass and l_f (the load estimate's error)
 }
@@ -95,11 +104,12 @@ class FrictionEstimator(Estimator):
         self.opt = options(loaded_config, "friction", DEFAULTS)
         self.opt.update(overrides)
         self.records: list[dict] = []
+        self.window_data: list[tuple[np.ndarray, str, float]] = []   # (rows t,ωR,v,F_x,F_z; kind; v0 std)
         self._win: Optional[_Window] = None
         self._latest: Optional[dict] = None
-        # the learned tyre shape: inverse-variance pooled (c, E) over well-excited windows
-        self.shape_info = np.zeros(2)       # Σ 1/σ²
-        self.shape_sum = np.zeros(2)        # Σ x/σ²
+        # the learned tyre shape factor c: inverse-variance pooled over well-excited windows
+        self.shape_info = 0.0               # Σ 1/σ_c²
+        self.shape_sum = 0.0                # Σ c/σ_c²
         self.shape_count = 0
         self.shape_t_updated = math.nan
         self._out: list[Estimate] = []
@@ -108,36 +118,47 @@ class FrictionEstimator(Estimator):
     # ---- the learned shape ------------------------------------------------------------------
     @property
     def shape(self) -> tuple[float, float]:
-        if self.shape_count < 2 or not np.all(self.shape_info > 0):
-            return DEFAULT_SHAPE   # one window's shape is too uncertain to replace the prior
-        x = self.shape_sum / self.shape_info
-        return float(x[0]), float(x[1])
+        """(c, E) of the improved model: the learned c once a window taught it, else the prior."""
+        if self.shape_count == 0 or not self.shape_info > 0:
+            return DEFAULT_SHAPE
+        return float(self.shape_sum / self.shape_info), DEFAULT_SHAPE[1]
 
     @property
-    def shape_std(self) -> tuple[float, float]:
-        if self.shape_count == 0 or not np.all(self.shape_info > 0):
-            return (math.nan, math.nan)
-        s = 1.0 / np.sqrt(self.shape_info)
-        return float(s[0]), float(s[1])
+    def shape_std(self) -> float:
+        """Std of the learned c (NaN before any window taught it)."""
+        return 1.0 / math.sqrt(self.shape_info) if self.shape_count and self.shape_info > 0 else math.nan
+
+    def shape_from_window(self, rows: np.ndarray, v0_std: float) -> Optional[tuple[float, float]]:
+        """(c, σ_c) from one window's rows, or None when the window cannot teach it."""
+        t, wr, v, f, fz = np.asarray(rows, float).T
+        sf = fit_shape(wr, v, f, fz, shape0=self.shape, t_rel=t - t[0],
+                       dv_prior_std=max(v0_std, 0.005))
+        c, sd = sf.shape[0], sf.shape_std[0]
+        if sf.success and not sf.at_bound and math.isfinite(sd) and 0.0 < sd < self.opt["shape_max_std"]:
+            return c, sd
+        return None
+
+    def learn_shape(self, c: float, sd: float, t: float = math.nan) -> None:
+        self.shape_info += 1.0 / sd ** 2
+        self.shape_sum += c / sd ** 2
+        self.shape_count += 1
+        self.shape_t_updated = t
 
     def state_dict(self) -> dict[str, Any]:
         if self.shape_count == 0:
             return {}
-        return {"shape": list(self.shape), "shape_info": [float(x) for x in self.shape_info],
+        return {"shape_c": self.shape[0], "shape_c_std": self.shape_std,
                 "shape_count": int(self.shape_count), "t_updated": self.shape_t_updated}
 
     def load_state(self, state: Mapping[str, Any]) -> None:
         try:
-            sh = [float(x) for x in state["shape"]]
-            info = np.array([float(x) for x in state["shape_info"]])
-            n = int(state["shape_count"])
+            c, sd, n = float(state["shape_c"]), float(state["shape_c_std"]), int(state["shape_count"])
         except (KeyError, TypeError, ValueError):
             return
-        if not (len(sh) == 2 and info.shape == (2,) and np.all(np.isfinite(info))
-                and np.all(info > 0) and n > 0 and 1.0 < sh[0] < 2.0 and -2.0 <= sh[1] < 1.0):
+        if not (math.isfinite(c) and math.isfinite(sd) and sd > 0 and n > 0 and 1.0 < c < 2.0):
             return
-        self.shape_info = info
-        self.shape_sum = info * np.array(sh)
+        self.shape_info = 1.0 / sd ** 2
+        self.shape_sum = c * self.shape_info
         self.shape_count = n
         t = state.get("t_updated", math.nan)
         self.shape_t_updated = float(t) if isinstance(t, (int, float)) else math.nan
@@ -179,6 +200,10 @@ class FrictionEstimator(Estimator):
                 return F[i] * F[j] < 0.0 and util[j] > o["min_axle_util"]
             return F[i] > 0.0 and brake[j]
 
+        def passive_ref(i):   # the other axle rolls freely: the velocity estimate holds
+            j = 1 - i
+            return ax_ok[j] and util[j] <= o["passive_other_max_util"] and not brake[j]
+
         excite = (ok and finite(v) and abs(v) >= o["min_speed_mps"]
                   and abs(a_x - beta) < o["max_accel_mps2"] and (opposite(0) or opposite(1)))
         w = self._win
@@ -186,7 +211,8 @@ class FrictionEstimator(Estimator):
             kind = None
             if excite:
                 kind = "excitation"
-            elif ok and finite(v) and abs(v) >= o["min_speed_mps"] and max(util) >= o["passive_util_on"]:
+            elif (ok and finite(v) and abs(v) >= o["min_speed_mps"]
+                  and max(util) >= o["passive_util_on"] and passive_ref(0 if util[0] >= util[1] else 1)):
                 kind = "passive"
             if kind is not None:
                 axle = 0 if (util[0] >= util[1] if kind == "passive" else opposite(0)) else 1
@@ -199,18 +225,22 @@ class FrictionEstimator(Estimator):
             self._pre.pop(0)
         if w is not None:
             cond = excite if w.kind == "excitation" else (
-                ok and finite(v) and util[w.axle] >= o["passive_util_off"] and not excite)
+                ok and finite(v) and util[w.axle] >= o["passive_util_off"] and not excite
+                and passive_ref(w.axle))
             if ok:
                 # the velocity through the window: v̂(t₀) and the integrated accelerometer
                 if w.t_prev is not None and finite(w.a_prev):
                     w.v_int += 0.5 * (w.a_prev + a_x - 2.0 * w.beta) * (t - w.t_prev)
                 w.t_prev, w.a_prev = t, a_x
                 w.t_last_ok = t
-                if cond and ax_ok[w.axle]:
-                    w.rows.append((t, wr[w.axle], w.v_int, F[w.axle], Fz[w.axle]))
+                # passive: one axle at least rolls freely, the velocity estimate holds (and a long
+                # drive changes grade, which a frozen β would integrate as a drift)
+                v_row = w.v_int if w.kind == "excitation" else v
+                if cond and ax_ok[w.axle] and finite(v_row):
+                    w.rows.append((t, wr[w.axle], v_row, F[w.axle], Fz[w.axle]))
             elif t - w.t_last_ok > o["max_invalid_s"]:
                 w.aborted = "inputs invalid"
-            if t - w.t0 > o["max_window_s"]:
+            if t - w.t0 > (o["max_window_s"] if w.kind == "excitation" else o["max_passive_s"]):
                 w.aborted = "too long"
             if cond:
                 w.t_fail = None
@@ -230,12 +260,12 @@ class FrictionEstimator(Estimator):
             return _Window(kind, axle, t, v, v_std, beta)
         t0, *_r, v0, v0_std, beta0 = pre[0]
         w = _Window(kind, axle, t0, v0, v0_std, beta0)
-        for (tk, wf, wrr, ak, Ff, Fr, Zf, Zr, _v, _s, _b) in pre:
+        for (tk, wf, wrr, ak, Ff, Fr, Zf, Zr, vk, _s, _b) in pre:
             if w.t_prev is not None:
                 w.v_int += 0.5 * (w.a_prev + ak - 2.0 * w.beta) * (tk - w.t_prev)
             w.t_prev, w.a_prev = tk, ak
-            row = (tk, wf if axle == 0 else wrr, w.v_int, Ff if axle == 0 else Fr,
-                   Zf if axle == 0 else Zr)
+            row = (tk, wf if axle == 0 else wrr, w.v_int if kind == "excitation" else vk,
+                   Ff if axle == 0 else Fr, Zf if axle == 0 else Zr)
             if finite(*row):
                 w.rows.append(row)
         return w
@@ -265,18 +295,27 @@ class FrictionEstimator(Estimator):
             rec["reason"] = f"short: {len(rows)} samples < {o['min_samples']}"
         else:
             try:
-                self._fit(rows, w, rec)
+                self._fit(rows, w.kind, w.v0_std, rec, learn=True)
             except (ValueError, np.linalg.LinAlgError, FloatingPointError) as exc:
                 rec["reason"] = f"fit failed: {exc}"
+            self.window_data.append((rows, w.kind, w.v0_std))
+            del self.window_data[:-self.opt["keep_windows"]]
         if w.kind == "excitation" or rec["valid"]:
             self.records.append(rec)   # passive windows that taught nothing are not kept
         if rec["valid"]:
             self._latest = rec
 
-    def _fit(self, rows: np.ndarray, w: _Window, rec: dict) -> None:
+    def refit(self, rows: np.ndarray, kind: str = "excitation", v0_std: float = 0.02) -> dict:
+        """Fit one window's buffered rows (``window_data``) again with this estimator's present
+        shape, without learning from it (benchmarks: a vehicle that learned from other drives)."""
+        rec: dict[str, Any] = {"passive": kind == "passive", "valid": False, "reason": ""}
+        self._fit(np.asarray(rows, float), kind, v0_std, rec, learn=False)
+        return rec
+
+    def _fit(self, rows: np.ndarray, kind: str, v0_std: float, rec: dict, learn: bool) -> None:
         o = self.opt
         t, wr, v, f, fz = rows.T
-        kw = dict(t_rel=t - t[0], dv_prior_std=max(w.v0_std, 0.005))
+        kw = dict(t_rel=t - t[0], dv_prior_std=max(v0_std, 0.005))
         base = fit_window(wr, v, f, fz, model="brush", **kw)
         shape = self.shape
         imp = fit_window(wr, v, f, fz, model="mf", shape=shape, **kw)
@@ -289,14 +328,17 @@ class FrictionEstimator(Estimator):
         b_mu_std = math.sqrt(base.std_mu ** 2 + gap ** 2 + (sens * base.mu) ** 2)
         b_c_std = math.sqrt(base.std_slip_stiffness ** 2 + gap_c ** 2
                             + (o["torque_scale_std"] * base.slip_stiffness) ** 2)
-        # improved: the shape's uncertainty matters the more, the farther below the peak the
-        # data stop (the peak is extrapolated); a learned shape narrows it
+        # improved: the model error is the shape's: μ refitted with c one std away (the learned
+        # c's std, else the prior's), plus a floor for the curvature E held at its prior
         u_max = min(max(imp.max_utilization, 0.0), 1.0)
-        learned = self.shape_count >= 2
-        k_shape = 0.15 if learned else 0.3
-        ext = k_shape * gap + 0.2 * (1.0 - u_max) ** 2 * imp.mu
-        i_mu_std = math.sqrt(imp.std_mu ** 2 + ext ** 2 + (sens * imp.mu) ** 2)
-        i_c_std = math.sqrt(imp.std_slip_stiffness ** 2 + (k_shape * gap_c) ** 2
+        learned = self.shape_count >= 1
+        c_std = self.shape_std if learned else o["shape_prior_std"]
+        alt = fit_window(wr, v, f, fz, model="mf", shape=(shape[0] + c_std, shape[1]), **kw)
+        ext_mu = math.hypot(alt.mu - imp.mu, o["shape_floor_rel"] * imp.mu)
+        ext_c = math.hypot(alt.slip_stiffness - imp.slip_stiffness,
+                           o["shape_floor_rel"] * imp.slip_stiffness)
+        i_mu_std = math.sqrt(imp.std_mu ** 2 + ext_mu ** 2 + (sens * imp.mu) ** 2)
+        i_c_std = math.sqrt(imp.std_slip_stiffness ** 2 + ext_c ** 2
                             + (o["torque_scale_std"] * imp.slip_stiffness) ** 2)
         try:
             noise = max(imp.noise_var, 1.0)
@@ -304,18 +346,24 @@ class FrictionEstimator(Estimator):
             crlb_mu, crlb_c = cb.std_mu, cb.std_slip_stiffness
         except Exception:   # noqa: BLE001 - the bound is a diagnostic only
             crlb_mu = crlb_c = math.nan
-        min_u = o["passive_min_utilization"] if w.kind == "passive" else o["min_utilization"]
+        min_u = o["passive_min_utilization"] if kind == "passive" else o["min_utilization"]
+
+        # a curve needs a ramp, not a cluster: a steady brake or drive force sits at one
+        # operating point, from which μ and C are not separable (whatever the Jacobian says)
+        af = np.abs(f)
+        ramp = float(np.mean((af > 0.25 * af.max()) & (af < 0.75 * af.max())))
 
         def ok(fit, mu_std):
             return bool(fit.valid and math.isfinite(mu_std) and mu_std <= o["max_mu_std"]
-                        and fit.max_utilization >= min_u)
+                        and min_u <= fit.max_utilization <= o["max_utilization"]
+                        and ramp >= o["min_ramp_fraction"])
 
         valid = ok(imp, i_mu_std)
         rec.update(mu=imp.mu, mu_std=i_mu_std, slip_stiffness=imp.slip_stiffness,
                    slip_stiffness_std=i_c_std, max_utilization=imp.max_utilization,
                    valid=valid, velocity_offset_mps=imp.dv, velocity_offset_std_mps=imp.std_dv,
                    mu_fit_std=imp.std_mu, crlb_mu_std=crlb_mu, crlb_slip_stiffness_std=crlb_c,
-                   fz_n=fzm, shape=list(shape), shape_learned=learned,
+                   fz_n=fzm, shape=list(shape), shape_learned=learned, ramp_fraction=ramp,
                    reason="" if valid else "not excited enough or uncertain",
                    baseline={"method": "brush eq. 3.36", "mu": base.mu, "mu_std": b_mu_std,
                              "mu_fit_std": base.std_mu, "slip_stiffness": base.slip_stiffness,
@@ -323,18 +371,12 @@ class FrictionEstimator(Estimator):
                              "max_utilization": base.max_utilization,
                              "velocity_offset_mps": base.dv, "valid": ok(base, b_mu_std)})
         # a well-excited excitation teaches the tyre shape (the vehicle's, kept across drives)
-        if w.kind == "excitation" and valid and imp.max_utilization >= o["shape_min_utilization"]:
-            sf = fit_shape(wr, v, f, fz, shape0=shape, **kw)
-            sd = np.array(sf.shape_std)
-            lo_c, hi_c = 1.05, 1.95
-            if (sf.success and np.all(np.isfinite(sd)) and np.all(sd > 0) and sd[0] < 0.15
-                    and lo_c + 0.01 < sf.shape[0] < hi_c - 0.01):
-                info = 1.0 / sd ** 2
-                self.shape_info = self.shape_info + info
-                self.shape_sum = self.shape_sum + info * np.array(sf.shape)
-                self.shape_count += 1
-                self.shape_t_updated = float(t[-1])
-                rec["shape_fit"] = list(sf.shape)
+        if (learn and kind == "excitation" and valid
+                and imp.max_utilization >= o["shape_min_utilization"]):
+            got = self.shape_from_window(rows, v0_std)
+            if got is not None:
+                self.learn_shape(got[0], got[1], float(t[-1]))
+                rec["shape_fit"] = list(got)
 
     # ---- outputs ------------------------------------------------------------------------------
     def _outputs(self, t: float) -> list[Estimate]:
@@ -372,6 +414,6 @@ class FrictionEstimator(Estimator):
             return x
         out = {e.name: e.as_dict() for e in self._out if e.name in ("mu", "slip_stiffness")}
         out.update({"friction": clean(self.records),
-                "friction_shape": {"shape": list(self.shape), "std": clean(list(self.shape_std)),
+                "friction_shape": {"shape": list(self.shape), "c_std": clean(self.shape_std),
                                    "learned_from": self.shape_count}})
         return out

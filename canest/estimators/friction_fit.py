@@ -15,8 +15,10 @@ Two tyre curves ``f``:
   ``f = brush_fx(−κ, …)`` here).
 - ``"mf"`` — a Magic Formula curve with a shape (Pacejka, *Tire and Vehicle Dynamics*, eq. 4.49):
   ``f = D sin(c atan(Bκ − E(Bκ − atan Bκ)))`` with ``D = μ F_z`` and ``B = C/(c D)`` so that the
-  slope at zero slip is ``C`` and the peak ``μ F_z``. The shape ``(c, E)`` is the vehicle's tyre,
-  not the road's: it is learned across excitations (:func:`fit_shape`) and kept with the learned
+  slope at zero slip is ``C`` and the peak ``μ F_z``. The shape is the vehicle's tyre, not the
+  road's (μ scales the peak and the surface the stiffness, the shape stays): its factor ``c`` is
+  learned across well-excited windows (:func:`fit_shape`, ``E`` held at its prior: below the
+  peak ``c`` and ``E`` are not separable, one shape factor is) and kept with the learned
   parameters. The brush curve fixes the shape (its force is flat at the peak, the real tyre's
   peak is rounder), which is why the brush fit overestimates μ when the data stop below the peak.
 
@@ -61,7 +63,7 @@ def _curve(model: str, kappa, mu, C, fz, shape):
 
 @dataclass(frozen=True)
 class WindowFit:
-    """One window's fit. ``cov`` order (μ, C, δv [, c, E]); μ (-), C (N/-), δv (m/s)."""
+    """One window's fit. ``cov`` order (μ, C, δv, δb [, c]); μ (-), C (N/-), δv (m/s)."""
 
     model: str
     mu: float
@@ -125,7 +127,7 @@ def fit_window(omega_r, v_ref, fx, fz, model: str = "brush", shape=DEFAULT_SHAPE
                t_rel=None, dv_prior_std: float = 0.05, db_prior_std: float = 0.0,
                fit_dv: bool = True, fit_shape_too: bool = False,
                mu_bounds=MU_BOUNDS) -> WindowFit:
-    """Fit (μ, C, δv, δb) — and the shape (c, E) with ``fit_shape_too`` — to one window.
+    """Fit (μ, C, δv, δb) — and the shape factor c with ``fit_shape_too`` — to one window.
 
     ``omega_r``: the axle's mean wheel ground speed ω R (m/s) per sample; ``v_ref``: the velocity
     through the window (m/s; the friction estimator passes the velocity estimate at the window's
@@ -160,9 +162,9 @@ def fit_window(omega_r, v_ref, fx, fz, model: str = "brush", shape=DEFAULT_SHAPE
     lo = [mu_bounds[0], 0.05] + [-np.inf] * n_v
     hi = [mu_bounds[1], 20.0] + [np.inf] * n_v
     if fit_shape_too:
-        x0 += list(shape)
-        lo += [SHAPE_BOUNDS[0][0], SHAPE_BOUNDS[1][0]]
-        hi += [SHAPE_BOUNDS[0][1], SHAPE_BOUNDS[1][1]]
+        x0 += [shape[0]]
+        lo += [SHAPE_BOUNDS[0][0]]
+        hi += [SHAPE_BOUNDS[0][1]]
     x0 = np.clip(x0, np.array(lo) + 1e-8, np.array(hi) - 1e-8)
     i_sh = 2 + n_v
 
@@ -171,7 +173,7 @@ def fit_window(omega_r, v_ref, fx, fz, model: str = "brush", shape=DEFAULT_SHAPE
         return sgn * (wr - v) / np.abs(v)
 
     def residual(p):
-        sh = (p[i_sh], p[i_sh + 1]) if fit_shape_too else shape
+        sh = (p[i_sh], shape[1]) if fit_shape_too else shape
         r = _curve(model, kappa(p), p[0], p[1] * C0, fzv, sh) - f
         if fit_dv:
             r = np.concatenate([r, [sig_f * p[2] / dv_prior_std,
@@ -207,8 +209,10 @@ def fit_window(omega_r, v_ref, fx, fz, model: str = "brush", shape=DEFAULT_SHAPE
     eps = 1e-4
     at_bound = bool(p[0] <= lo[0] + eps or p[0] >= hi[0] - eps or p[1] <= lo[1] + eps
                     or p[1] >= hi[1] - eps)
-    sh = (float(p[i_sh]), float(p[i_sh + 1])) if fit_shape_too else tuple(float(s) for s in shape)
-    sh_sd = (float(sd[i_sh]), float(sd[i_sh + 1])) if fit_shape_too else (math.nan, math.nan)
+    sh = (float(p[i_sh]), float(shape[1])) if fit_shape_too else tuple(float(s) for s in shape)
+    sh_sd = (float(sd[i_sh]), 0.0) if fit_shape_too else (math.nan, math.nan)
+    if fit_shape_too:
+        at_bound = at_bound or not (lo[i_sh] + 0.01 < p[i_sh] < hi[i_sh] - 0.01)
     k = kappa(p)
     return WindowFit(model=model, mu=mu_hat, slip_stiffness=C_hat,
                      dv=float(p[2]) if fit_dv else 0.0, cov=cov,
@@ -220,5 +224,6 @@ def fit_window(omega_r, v_ref, fx, fz, model: str = "brush", shape=DEFAULT_SHAPE
 
 
 def fit_shape(omega_r, v_ref, fx, fz, shape0=DEFAULT_SHAPE, **kw) -> WindowFit:
-    """The tyre shape (c, E) from one well-excited window (with μ, C, δv): a 5-parameter fit."""
+    """The shape factor c (E held at ``shape0[1]``) from one well-excited window, fitted with
+    μ, C and the velocity: ``shape``/``shape_std`` of the result (E's std 0: it is held)."""
     return fit_window(omega_r, v_ref, fx, fz, model="mf", shape=shape0, fit_shape_too=True, **kw)
