@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, Optional, Union
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, ValidationError, field_validator
 
 from . import units as U
 from .errors import CanestError
@@ -102,8 +102,9 @@ class SignalMap(_Strict):
 class Gateway(_Strict):
     """``[gateway]``: CAN output of the estimates (see docs/gateway.md). Sends nothing by default."""
 
-    enabled: bool = Field(False, description="global enable of CAN transmission")
-    listen_only: bool = Field(True, description="never transmit (the default); set false to send")
+    # strict booleans: a string such as listen_only = "no" must not silently turn transmission on
+    enabled: StrictBool = Field(False, description="global enable of CAN transmission")
+    listen_only: StrictBool = Field(True, description="never transmit (the default); set false to send")
     channel: Optional[str] = Field(None, description="bus channel to transmit on; default: the "
                                    "first channel of canest run")
     dbc: Optional[str] = Field(None, description="output DBC (relative to the config file); "
@@ -111,7 +112,7 @@ class Gateway(_Strict):
     messages: Optional[list[str]] = Field(None, description="output messages enabled for TX "
                                           "(names in the output DBC); default: every message "
                                           "except CANEST_EXCITATION_REQ")
-    actuation: bool = Field(False, description="allow CANEST_EXCITATION_REQ (actuation requests)")
+    actuation: StrictBool = Field(False, description="allow CANEST_EXCITATION_REQ (actuation requests)")
     stale_cycles: float = Field(5.0, gt=0, description="an estimate not refreshed for this many "
                                 "cycle times of its message is sent as invalid")
     min_interval_fraction: float = Field(0.5, gt=0, le=1.0, description="rate limit: frames of one "

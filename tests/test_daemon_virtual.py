@@ -194,3 +194,24 @@ def test_sigterm_exits_0_within_2_s_with_log_and_parameters(tmp_path):
         assert make_reader(fh).get_summary() is not None  # finished properly, not cut off
     assert any("stopping after" in m for m in log_messages([f]))
     assert json.loads(state.read_text())["vehicles"]["demo-ev"]["estimators"]
+
+
+def test_bus_off_error_frame_reconnects(tmp_path):
+    """A bus-off error frame (CAN_ERR_BUSOFF, as SocketCAN reports it) takes the link down and back."""
+    ch = f"e-{uuid.uuid4().hex[:6]}"
+    cfg = write_demo_config(tmp_path, daemon="reconnect_initial_s = 0.1")
+    d = Daemon(load_config(cfg), "virtual", [ch], tmp_path / "logs", estimators=[])
+    th = threading.Thread(target=d.run, kwargs={"duration": 2.5})
+    th.start()
+    deadline = time.monotonic() + 30
+    while ch not in d.links or d.links[ch].state != "up":
+        assert th.is_alive() and time.monotonic() < deadline
+        time.sleep(0.05)
+    with can.Bus(interface="virtual", channel=ch) as tx:
+        tx.send(can.Message(arbitration_id=0x40, is_error_frame=True, is_extended_id=False, data=bytes(8)))
+    th.join(timeout=10)
+    link = d.links[ch]
+    assert link.error_frames == 1 and link.reconnects == 1 and link.state == "up"
+    msgs = log_messages(sorted((tmp_path / "logs").glob("*.mcap")))
+    assert any(m.startswith(f"gap: bus {ch} down") and f"bus-off on {ch}" in m for m in msgs), msgs
+    assert any(m.startswith(f"bus {ch} back after a gap") for m in msgs)
