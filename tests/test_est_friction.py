@@ -221,6 +221,9 @@ def test_recordings_through_replay(surface, demo, tmp_path):
     for i, (r, tr) in enumerate(zip(ex, truth["excitations"])):
         assert r["valid"] and r["axle"] == "front"
         assert abs(r["t_end"] - tr["t_end"]) < 0.5
+        assert tr["t_start"] - 0.5 < r["t_start"] < tr["t_start"] + 2.0
+        assert r["t_data_start"] <= tr["t_start"] + 0.1
+        assert r["gps_latitude"] is not None and 57 < r["gps_latitude"] < 58
         mu_t, c_t = tr["peak_friction_coeff"], tr["slip_stiffness_n"]
         assert abs(r["mu"] - mu_t) <= (0.05 if i == 0 else 0.05 + 0.05 * mu_t)
         assert abs(r["mu"] - mu_t) <= 2 * r["mu_std"]

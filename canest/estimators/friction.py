@@ -75,11 +75,12 @@ DEFAULTS = {
 
 
 class _Window:
-    __slots__ = ("kind", "axle", "t0", "t_last_ok", "t_fail", "rows", "v0", "v0_std", "beta",
+    __slots__ = ("kind", "axle", "t0", "t_trigger", "t_last_ok", "t_fail", "rows", "v0", "v0_std", "beta",
                  "v_int", "t_prev", "a_prev", "aborted")
 
     def __init__(self, kind: str, axle: int, t0: float, v0: float, v0_std: float, beta: float):
         self.kind, self.axle, self.t0 = kind, axle, t0
+        self.t_trigger = t0
         self.t_last_ok = t0
         self.t_fail: Optional[float] = None
         self.rows: list[tuple[float, float, float, float, float]] = []   # t, ωR, v, F_x, F_z
@@ -260,6 +261,7 @@ class FrictionEstimator(Estimator):
             return _Window(kind, axle, t, v, v_std, beta)
         t0, *_r, v0, v0_std, beta0 = pre[0]
         w = _Window(kind, axle, t0, v0, v0_std, beta0)
+        w.t_trigger = t
         for (tk, wf, wrr, ak, Ff, Fr, Zf, Zr, vk, _s, _b) in pre:
             if w.t_prev is not None:
                 w.v_int += 0.5 * (w.a_prev + ak - 2.0 * w.beta) * (tk - w.t_prev)
@@ -279,7 +281,8 @@ class FrictionEstimator(Estimator):
             sgn = 1.0 if rows[:, 3].sum() >= 0 else -1.0
             rows = rows[: int(np.argmax(sgn * rows[:, 3])) + 1]
         rec: dict[str, Any] = {
-            "t_start": float(rows[0, 0]) if len(rows) else w.t0,
+            "t_start": float(w.t_trigger),      # detected; the fit's data start earlier:
+            "t_data_start": float(rows[0, 0]) if len(rows) else w.t0,   # the pre-trigger ramp
             "t_end": float(rows[-1, 0]) if len(rows) else w.t0,
             "axle": "front" if w.axle == 0 else "rear", "passive": w.kind == "passive",
             "mu": None, "mu_std": None, "slip_stiffness": None, "slip_stiffness_std": None,
