@@ -73,7 +73,7 @@ def test_fit_rejects_too_few_or_nan_samples():
 
 
 # ---- the estimator on synthetic ticks --------------------------------------------------------
-def _ticks(est, n_ramp, mu=0.6, C=135000.0, util=0.95, v=13.9, rear=-1.0):
+def _ticks(est, n_ramp, mu=0.6, C=135000.0, util=0.95, v=13.9, rear=-1.0, gap=()):
     """Cruise, then a front drive / rear brake ramp (vehicle-force neutral; ``rear=0``: the rear
     rolls freely, an ordinary hard acceleration), then cruise."""
     fz_axle = 9800.0
@@ -85,7 +85,10 @@ def _ticks(est, n_ramp, mu=0.6, C=135000.0, util=0.95, v=13.9, rear=-1.0):
         om = w_r / VC.R
         vals = {"wheel_speed_fl": om, "wheel_speed_fr": om, "wheel_speed_rl": v / VC.R * 0.99,
                 "wheel_speed_rr": v / VC.R * 0.99, "accel_x": 0.0}
-        u = TickInputs(t, vals, {r: True for r in vals}, {r: 0.0 for r in vals})
+        valid = {r: True for r in vals}
+        if k in gap:   # the accelerometer's frames stop (stale)
+            valid["accel_x"] = False
+        u = TickInputs(t, vals, valid, {r: 0.0 for r in vals})
         up = {"vx_mps": Estimate("vx_mps", v, 0.02, True, t),
               "accel_bias_x_mps2": Estimate("accel_bias_x_mps2", 0.0, 0.01, True, t)}
         for i, w in enumerate(("fl", "fr", "rl", "rr")):
@@ -146,6 +149,15 @@ def test_published_std_is_honest_on_magic_formula_tyres_of_other_shapes():
                         inside += 1   # not published
                     assert math.isfinite(rec["mu_std"]) and rec["mu_std"] > 0
     assert inside / total >= 0.9
+
+
+def test_window_with_lost_inputs_is_aborted_not_published():
+    est = FrictionEstimator(vehicle=VC)
+    out = _ticks(est, 500, gap=range(500, 560))
+    rec = est.summary()["friction"]
+    assert rec and all(not r["valid"] for r in rec)
+    assert rec[0]["reason"] == "aborted: inputs invalid"
+    assert not {e.name: e for e in out[-1]}["mu"].valid
 
 
 def test_short_window_is_rejected_and_nothing_valid_is_nan():
