@@ -30,6 +30,8 @@ from canest.bus import SeriesStore, SignalBus  # noqa: E402
 from canest.config import load_config  # noqa: E402
 from canest.decode import Decoder  # noqa: E402
 from canest.io.candump import iter_candump  # noqa: E402
+from canest.io.sources import coalesce  # noqa: E402
+from canest.pipeline import REPLAY_BATCH  # noqa: E402
 
 RAV4 = ROOT / "recordings" / "rav4"
 
@@ -93,7 +95,7 @@ def bench_batched(path: Path, cfg) -> tuple[int, float]:
     store = SeriesStore(cfg, dec)
     n = 0
     t = time.perf_counter()
-    for r in iter_candump(path):
+    for r in coalesce(iter_candump(path), REPLAY_BATCH):  # as canest replay batches them
         n += len(r.batch)
         for c in dec.decode_batch(r.batch):
             store.add(c)

@@ -155,14 +155,24 @@ def main() -> int:
         stop_s = time.monotonic() - t_term
         sent = counter[0]
         logged = count_logged(logs)
+        status = {}
+        if (logs / "status.json").exists():
+            try:
+                status = json.loads((logs / "status.json").read_text())
+            except ValueError:
+                pass
+        err_tail = daemon.stderr.read()[-2000:] if daemon.stderr else ""
     growth = samples[-1]["rss_mib"] - samples[max(0, len(samples) // 4)]["rss_mib"] if samples else float("nan")
     res = {"duration_s": args.duration, "rate_offered": args.rate, "sent": sent, "logged": logged,
            "dropped": sent - logged, "rss_start_mib": samples[0]["rss_mib"] if samples else None,
            "rss_end_mib": samples[-1]["rss_mib"] if samples else None, "rss_growth_mib": round(growth, 1),
            "stop_after_sigterm_s": round(stop_s, 2), "exit_code": rc,
+           "daemon_frames": status.get("frames"), "daemon_buses": status.get("buses"),
            "machine": f"{platform.node()} {platform.machine()} {os.cpu_count()} cores, "
                       f"{'QEMU VM' if os.environ.get('CANEST_IN_VCAN_VM') else 'host'}"}
     print(json.dumps(res, indent=2))
+    if res["dropped"] or rc != 0:
+        print("daemon stderr (tail):\n" + err_tail, file=sys.stderr)
     if args.json:
         args.json.write_text(json.dumps({"result": res, "samples": samples}, indent=2))
     if args.out:

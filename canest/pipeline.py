@@ -33,6 +33,7 @@ log = logging.getLogger(__name__)
 
 DEFAULT_TICK_HZ = 100.0
 DEFAULT_GAP_S = 1.0
+REPLAY_BATCH = 262_144   # frames per batched decode in replay
 
 
 def default_estimators(loaded: LoadedConfig) -> list[Estimator]:
@@ -166,7 +167,8 @@ def replay(input_path, loaded: LoadedConfig, out_mcap=None, summary_path=None,
     all_times = []
     t_wall = time.monotonic()
     try:
-        for res in iter_recording(path, progress=(lambda b: progress(b, None)) if progress else None):
+        for res in iter_recording(path, progress=(lambda b: progress(b, None)) if progress else None,
+                                  min_batch=REPLAY_BATCH):
             b = res.batch
             remote += res.remote_frames
             errors += res.error_frames

@@ -497,9 +497,8 @@ def open_binary(path: Path):
 
 
 def _chunks(path: Path, chunk_bytes: int):
-    """Yield ('chunk', bytes, first_line, bytes_read) for whole-line chunks, then maybe
-    ('tail', bytes, first_line, n) for a last line without newline, or ('error', exc, first_line, n)."""
-    line = 1
+    """Yield ('chunk', bytes, bytes_read) for whole-line chunks, then maybe ('tail', bytes, n) for
+    a last line without newline, or ('error', exc, n)."""
     tail = b""
     with open_binary(path) as f:
         while True:
@@ -507,9 +506,8 @@ def _chunks(path: Path, chunk_bytes: int):
                 block = f.read(chunk_bytes)
             except (EOFError, OSError) as e:  # truncated/corrupt .gz
                 if tail:
-                    yield "chunk", tail, line, 0
-                    line += tail.count(b"\n") + (0 if tail.endswith(b"\n") else 1)
-                yield "error", e, line, 0
+                    yield "tail", tail, 0
+                yield "error", e, 0
                 return
             if not block:
                 break
@@ -519,51 +517,56 @@ def _chunks(path: Path, chunk_bytes: int):
                 tail = buf
                 continue
             tail = buf[cut + 1:]
-            chunk = buf[:cut + 1]
-            yield "chunk", chunk, line, f.tell()
-            line += chunk.count(b"\n")
+            yield "chunk", buf[:cut + 1], f.tell()
     if tail:
-        yield "tail", tail, line, 0
+        yield "tail", tail, 0
+
+
+def _renumber(r: ParseResult, offset: int) -> ParseResult:
+    if offset:
+        if r.batch.source_rows is not None:
+            r.batch.source_rows = r.batch.source_rows + offset
+        for i in r.issues:
+            i.line += offset
+    return r
 
 
 def iter_candump(path: Path, chunk_bytes: int = 1 << 20, progress=None, workers: int = 2) -> Iterator[ParseResult]:
     """Yield parse results chunk by chunk, in file order. ``progress(bytes_read)`` after each chunk.
 
-    Chunks are parsed on a small thread pool (numpy releases the GIL for most of the work) while
-    the caller decodes the previous ones.
+    Chunks are parsed on a small thread pool (numba and numpy release the GIL for most of the
+    work) while the caller decodes the previous ones; line numbers are assigned in order after.
     """
     from collections import deque
     from concurrent.futures import ThreadPoolExecutor
 
-    def finish(kind, r, line):
+    line = 1
+
+    def take(kind, fut, nread):
+        nonlocal line
+        r = _renumber(fut.result(), line - 1)
         if kind == "tail" and r.issues and r.issues[-1].line == line:
             r.issues[-1].message = "last line is truncated or garbled (" + r.issues[-1].message + ")"
+        line += r.lines
+        if progress is not None and nread:
+            progress(nread)
         return r
 
     with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
         pending: deque = deque()
-        for kind, payload, line, nread in _chunks(path, chunk_bytes):
+        for kind, payload, nread in _chunks(path, chunk_bytes):
             if kind == "error":
                 while pending:
-                    k, fut, ln, nr = pending.popleft()
-                    yield finish(k, fut.result(), ln)
+                    yield take(*pending.popleft())
                 bad = ParseResult(FrameBatch.empty())
                 bad.issues.append(LineIssue(line, f"compressed stream is truncated or corrupt ({payload})"))
                 yield bad
                 return
-            pending.append((kind, pool.submit(parse_chunk, payload, line), line, nread))
+            pending.append((kind, pool.submit(parse_chunk, payload, 1), nread))
             while len(pending) > workers + 1:
-                k, fut, ln, nr = pending.popleft()
-                r = finish(k, fut.result(), ln)
-                if progress is not None and nr:
-                    progress(nr)
-                yield r
+                yield take(*pending.popleft())
         while pending:
-            k, fut, ln, nr = pending.popleft()
-            r = finish(k, fut.result(), ln)
-            if progress is not None and nr:
-                progress(nr)
-            yield r
+            yield take(*pending.popleft())
 
 
 def sniff_candump(path: Path) -> bool:

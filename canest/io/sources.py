@@ -33,8 +33,46 @@ def recording_kind(path: Path) -> str:
                      f"(supported: {', '.join(SUPPORTED)}, and .gz of the text formats)")
 
 
-def iter_recording(path, progress=None) -> Iterator[ParseResult]:
-    """Yield :class:`ParseResult` chunks (frames + issues) of a recording file."""
+def coalesce(results: Iterator[ParseResult], min_frames: int) -> Iterator[ParseResult]:
+    """Merge consecutive chunks until each holds at least ``min_frames`` frames (the batched
+    decoder's per-message overhead is then paid once per large batch, not per read chunk)."""
+    from ..frame import FrameBatch
+
+    pend: list[ParseResult] = []
+    n = 0
+    for r in results:
+        pend.append(r)
+        n += len(r.batch)
+        if n >= min_frames or r.issues:
+            yield _merge(pend)
+            pend, n = [], 0
+    if pend:
+        yield _merge(pend)
+
+
+def _merge(parts: list[ParseResult]) -> ParseResult:
+    from ..frame import FrameBatch
+
+    if len(parts) == 1:
+        return parts[0]
+    out = ParseResult(FrameBatch.concat([p.batch for p in parts]))
+    for p in parts:
+        out.issues += p.issues
+        out.remote_frames += p.remote_frames
+        out.error_frames += p.error_frames
+        out.lines += p.lines
+    return out
+
+
+def iter_recording(path, progress=None, min_batch: int = 0) -> Iterator[ParseResult]:
+    """Yield :class:`ParseResult` chunks (frames + issues) of a recording file.
+
+    ``min_batch``: merge read chunks into batches of at least this many frames."""
+    it = _iter_recording(path, progress)
+    return coalesce(it, min_batch) if min_batch > 0 else it
+
+
+def _iter_recording(path, progress=None) -> Iterator[ParseResult]:
     p = Path(path)
     if not p.exists():
         raise InputError(f"{p}: recording not found")
