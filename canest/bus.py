@@ -31,6 +31,18 @@ class Sample:
     age: float
 
 
+class _MsgLatest:
+    """Latest frame of one message: its values (DBC units) as decoded, kept by reference."""
+
+    __slots__ = ("values", "t_valid", "t_last", "last_ok")
+
+    def __init__(self):
+        self.values: dict = {}
+        self.t_valid = -math.inf
+        self.t_last = -math.inf
+        self.last_ok = False
+
+
 class _Latest:
     __slots__ = ("value", "t_valid", "t_last", "last_ok")
 
@@ -64,6 +76,7 @@ class SignalBus:
         for b in self.roles.values():
             self._by_message.setdefault(b.message, []).append(b)
         self._latest: dict[str, _Latest] = {}
+        self._msgs: dict[str, _MsgLatest] = {}
         self.keep_signals = keep_signals
         self.samples = {r: 0 for r in self.roles}
         self.valid_samples = {r: 0 for r in self.roles}
@@ -84,9 +97,15 @@ class SignalBus:
         """Publish a decoded frame's signals and roles; returns the role samples published."""
         t = df.timestamp
         if self.keep_signals:
-            prefix = df.message.name + "."
-            for k, v in df.values.items():
-                self.publish(t, prefix + k, v, df.valid)
+            # MESSAGE.SIGNAL samples: one record per message, the decoded dict kept as it is
+            e = self._msgs.get(df.message.name)
+            if e is None:
+                e = self._msgs[df.message.name] = _MsgLatest()
+            e.t_last = t
+            e.last_ok = df.valid
+            if df.valid:
+                e.values = df.values
+                e.t_valid = t
         out = []
         for b in self._by_message.get(df.message.name, ()):
             if b.channel is not None and b.channel != df.channel:
@@ -104,10 +123,20 @@ class SignalBus:
             cb(t, out)
         return out
 
+    def signal_names(self) -> list[str]:
+        """Every MESSAGE.SIGNAL seen so far."""
+        return sorted(f"{m}.{k}" for m, e in self._msgs.items() for k in e.values)
+
     def latest(self, name: str, now: float) -> Sample:
         s = self._latest.get(name)
         if s is None:
-            return Sample(math.nan, -math.inf, False, math.inf)
+            msg, dot, sig = name.partition(".")
+            e = self._msgs.get(msg) if dot else None
+            if e is None or sig not in e.values:
+                return Sample(math.nan, -math.inf, False, math.inf)
+            v = e.values[sig]
+            age = now - e.t_valid
+            return Sample(v, e.t_valid, e.last_ok and v == v, age)
         age = now - s.t_valid
         timeout = self.timeouts.get(name, math.inf)
         return Sample(s.value, s.t_valid, s.last_ok and age <= timeout, age)

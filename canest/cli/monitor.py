@@ -62,7 +62,7 @@ def build_table(pipe: LivePipeline, meter: RateMeter, now: float, show_signals: 
         t.add_row(role, "" if s.value != s.value else f"{s.value:.5g}", unit, f"{meter.rate(role, now):.1f}",
                   "" if not math.isfinite(s.age) else f"{s.age:.2f}", state, style=style)
     if show_signals:
-        for name in sorted(k for k in pipe.bus._latest if "." in k):
+        for name in pipe.bus.signal_names():
             s = pipe.bus.latest(name, now)
             t.add_row(name, f"{s.value:.6g}", "", f"{meter.rate(name, now):.1f}",
                       "" if not math.isfinite(s.age) else f"{s.age:.2f}", "ok" if s.valid else "invalid")
