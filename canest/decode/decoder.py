@@ -272,17 +272,39 @@ class Decoder:
         if n == 0:
             return out
         # group rows by (channel, id, extended) with one stable sort; for 11-bit IDs on a few
-        # channels the key fits 16 bits and numpy's stable sort is a radix sort
+        # channels the key fits 16 bits: unknown IDs are counted with a bincount and left out of
+        # the sort, and numpy's stable sort of the rest is a radix sort
         if len(batch.channels) <= 15 and not batch.is_extended.any():
             key = (batch.channel.astype(np.int16) << np.int16(11)) | batch.arbitration_id.astype(np.int16)
+            table = np.zeros(len(batch.channels) << 11, bool)
+            for ci, ch in enumerate(batch.channels):
+                for (fid, ext) in self.messages_for(ch):
+                    if not ext and fid < 2048:
+                        table[(ci << 11) | fid] = True
+            known = table[key]
+            if not known.all():
+                counts = np.bincount(key[~known], minlength=len(table))
+                for k in np.flatnonzero(counts):
+                    c = int(counts[k])
+                    uk = (batch.channels[int(k) >> 11], int(k) & 0x7FF)
+                    self.stats.unknown += c
+                    self.stats._unknown[uk] = self.stats._unknown.get(uk, 0) + c
+                sel = np.flatnonzero(known)
+                if len(sel) == 0:
+                    return out
+                order = sel[np.argsort(key[sel], kind="stable")]
+                skey = key[order]
+                return self._decode_groups(batch, order, skey, out)
         else:
             key = (batch.channel.astype(np.int64) << 33) | (batch.arbitration_id.astype(np.int64) << 1) \
                 | batch.is_extended.astype(np.int64)
         order = np.argsort(key, kind="stable")
-        skey = key[order]
+        return self._decode_groups(batch, order, key[order], out)
+
+    def _decode_groups(self, batch: FrameBatch, order: np.ndarray, skey: np.ndarray, out: list) -> list:
         bounds = np.flatnonzero(np.diff(skey)) + 1
         starts = np.concatenate(([0], bounds))
-        ends = np.concatenate((bounds, [n]))
+        ends = np.concatenate((bounds, [len(order)]))
         for a, b in zip(starts, ends):
             rows = order[a:b]
             ch_name = batch.channels[int(batch.channel[rows[0]])]
