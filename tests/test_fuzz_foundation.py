@@ -23,9 +23,9 @@ from conftest import DATA, ROOT, RAV4, VEHICLE, write_config
 
 FULL = os.environ.get("CANEST_FUZZ") == "full"
 N = 3000 if FULL else 150  # full: 3 x 3000 + 2 x 600 = 10,200 cases
-settings.register_profile("canest", deadline=None, suppress_health_check=[HealthCheck.too_slow,
-                                                                           HealthCheck.function_scoped_fixture])
-settings.load_profile("canest")
+# per-test settings (not a global profile: loading one would override hypothesis' own CI profile
+# for every other test module)
+_HC = [HealthCheck.too_slow, HealthCheck.function_scoped_fixture]
 
 
 def _dbs():
@@ -47,7 +47,7 @@ DBS = _dbs()
 MSGS = [(i, m) for i, db in enumerate(DBS) for m in db.messages]
 
 
-@settings(max_examples=N)
+@settings(max_examples=N, deadline=None, suppress_health_check=_HC)
 @given(st.data())
 def test_random_frames_never_crash_and_are_counted(data):
     db_i, msg = data.draw(st.sampled_from(MSGS))
@@ -80,7 +80,7 @@ _line = st.one_of(
 )
 
 
-@settings(max_examples=N)
+@settings(max_examples=N, deadline=None, suppress_health_check=_HC)
 @given(st.lists(_line, max_size=30), st.integers(0, 5))
 def test_random_candump_lines_give_frames_or_line_issues(lines, cut):
     good = b"(1.000000) can0 123#0011223344556677"
@@ -96,7 +96,7 @@ def test_random_candump_lines_give_frames_or_line_issues(lines, cut):
     assert fr[0].data == bytes.fromhex("0011223344556677")
 
 
-@settings(max_examples=max(20, N // 5))
+@settings(max_examples=max(20, N // 5), deadline=None, suppress_health_check=_HC)
 @given(st.integers(0, 2**32 - 1), st.integers(1, 40))
 def test_corrupted_mcap_reads_up_to_the_damage(tmp_path_factory, seed, nflip):
     from canest.io.sources import iter_recording
@@ -125,7 +125,7 @@ def test_corrupted_mcap_reads_up_to_the_damage(tmp_path_factory, seed, nflip):
     assert [f.data for f in got] == [f.data for f in frames[: len(got)]]
 
 
-@settings(max_examples=max(20, N // 5))
+@settings(max_examples=max(20, N // 5), deadline=None, suppress_health_check=_HC)
 @given(st.binary(max_size=400), st.integers(0, 2000))
 def test_malformed_dbc_is_a_config_error(tmp_path_factory, junk, pos):
     d = tmp_path_factory.mktemp("dbc")
@@ -145,7 +145,7 @@ _values = st.one_of(st.none(), st.booleans(), st.integers(), st.floats(allow_nan
                     st.lists(st.integers(), max_size=2), st.dictionaries(st.text(max_size=3), st.integers(), max_size=2))
 
 
-@settings(max_examples=N)
+@settings(max_examples=N, deadline=None, suppress_health_check=_HC)
 @given(st.dictionaries(st.sampled_from(["vehicle", "dbc", "signals", "estimators", "bogus"]), _values, max_size=4),
        st.dictionaries(st.sampled_from(["wheel_speed_fl", "accel_x", "foo", "seatbelt_x", "yaw_rate"]),
                        st.one_of(_values, st.sampled_from(["IMU.ACCEL_X", "IMU.NOPE", "X", "A.B.C"]),
