@@ -21,8 +21,11 @@ import logging
 import math
 import os
 import queue
+import select
 import shutil
 import signal
+import socket
+import struct
 import sys
 import threading
 import time
@@ -64,6 +67,11 @@ def interface_up(channel: str) -> Optional[bool]:
 
 class BusDown(Exception):
     pass
+
+
+_CAN_HDR = struct.Struct("=IB")          # struct can_frame / canfd_frame: can_id, len
+_TIMESPEC = struct.Struct("@ll")         # SO_TIMESTAMPNS ancillary data
+_CAN_EFF_FLAG, _CAN_RTR_FLAG, _CAN_ERR_FLAG = 0x80000000, 0x40000000, 0x20000000
 
 
 # ---- one bus ------------------------------------------------------------------------------------
@@ -138,7 +146,11 @@ class BusLink:
             announced_down = False
             delay = self.initial_s
             try:
-                self._read(bus)
+                sock = getattr(bus, "socket", None) if self.interface == "socketcan" else None
+                if isinstance(sock, socket.socket):
+                    self._read_socketcan(bus, sock)
+                else:
+                    self._read(bus)
             except Exception as e:  # any bus failure: report, close, retry
                 self.last_error = f"{type(e).__name__}: {e}"
                 if not self._stop.is_set():
@@ -154,6 +166,57 @@ class BusLink:
                     pass
             if announced_down:
                 self._stop.wait(delay)
+
+    def _read_socketcan(self, bus: can.BusABC, sock: socket.socket) -> None:
+        """Batched reads straight from python-can's SocketCAN socket: wait for the first frame, then
+        take everything already queued in the socket (up to 256) and hand it over as one list.
+
+        Same parsing as python-can's ``capture_message`` (struct can_frame / canfd_frame and the
+        SO_TIMESTAMPNS receive time python-can enables), without building a ``can.Message`` per frame.
+        """
+        put = self.inbox.put
+        qsize = self.inbox.qsize
+        channel = self.channel
+        recvmsg = sock.recvmsg
+        unpack_hdr = _CAN_HDR.unpack_from
+        unpack_ts = _TIMESPEC.unpack_from
+        anc = socket.CMSG_SPACE(_TIMESPEC.size)
+        # non-blocking socket + poll: a recv with MSG_DONTWAIT on a socket in timeout mode would
+        # still wait out the timeout in CPython
+        sock.setblocking(False)
+        poller = select.poll()
+        poller.register(sock, select.POLLIN | select.POLLERR)
+        while not self._stop.is_set():
+            if not poller.poll(100):
+                self._check_up()
+                continue
+            batch = []
+            while len(batch) < 256:
+                try:
+                    cf, ancdata, _flags, _addr = recvmsg(72, anc)
+                except (BlockingIOError, InterruptedError):
+                    break
+                can_id, length = unpack_hdr(cf)
+                if can_id & _CAN_ERR_FLAG:
+                    self.error_frames += 1
+                    if can_id & CAN_ERR_BUSOFF:
+                        raise BusDown(f"bus-off on {channel}")
+                elif not can_id & _CAN_RTR_FLAG:
+                    if ancdata:
+                        sec, nsec = unpack_ts(ancdata[0][2])
+                        t = sec + nsec * 1e-9
+                    else:
+                        t = time.time()
+                    ext = bool(can_id & _CAN_EFF_FLAG)
+                    batch.append(Frame(t, channel, can_id & (0x1FFFFFFF if ext else 0x7FF), ext,
+                                       len(cf) == 72, cf[8:8 + length]))
+            if not batch:
+                continue
+            if qsize() >= self.max_queue:
+                self.dropped += len(batch)
+                continue
+            put(batch)
+            self.frames += len(batch)
 
     def _read(self, bus: can.BusABC) -> None:
         put = self.inbox.put
@@ -598,6 +661,24 @@ class Daemon:
         process = pipe.process
         messages_on = self.messages_on
         last_t = -math.inf
+
+        def handle(fr: Frame) -> None:
+            nonlocal last_t
+            t = fr.timestamp
+            if t < last_t:
+                if last_t - t < REORDER_S:  # another bus's thread got in first: keep time monotonic
+                    fr = Frame(last_t, fr.channel, fr.arbitration_id, fr.is_extended, fr.is_fd, fr.data)
+                    self.reordered += 1
+                else:
+                    last_t = t  # a real clock step: the pipeline restarts its tick grid
+            else:
+                last_t = t
+            df = process(fr)
+            if df is not None:
+                seen = messages_on.get(fr.channel)
+                if seen is not None and df.message.name not in seen:
+                    seen.add(df.message.name)
+
         try:
             while not self.stop_event.is_set():
                 try:
@@ -607,22 +688,12 @@ class Daemon:
                 n = 0
                 while item is not None:
                     if type(item) is Frame:
-                        t = item.timestamp
-                        if t < last_t:
-                            if last_t - t < REORDER_S:  # another bus's thread got in first: keep time monotonic
-                                item = Frame(last_t, item.channel, item.arbitration_id, item.is_extended,
-                                             item.is_fd, item.data)
-                                self.reordered += 1
-                            else:
-                                last_t = t  # a real clock step: the pipeline restarts its tick grid
-                        else:
-                            last_t = t
-                        df = process(item)
-                        if df is not None:
-                            s = messages_on.get(item.channel)
-                            if s is not None and df.message.name not in s:
-                                s.add(df.message.name)
+                        handle(item)
                         n += 1
+                    elif type(item) is list:  # a batch from a SocketCAN reader
+                        for fr in item:
+                            handle(fr)
+                        n += len(item)
                     else:
                         self._handle_event(item)
                     if n >= 512:
@@ -667,9 +738,10 @@ class Daemon:
         try:
             while True:
                 item = self.inbox.get_nowait()
-                if type(item) is Frame and time.monotonic() - t0 < 0.5:
-                    self.pipe.process(item)
-                    self.frames += 1
+                for fr in (item if type(item) is list else [item]):
+                    if type(fr) is Frame and time.monotonic() - t0 < 0.5:
+                        self.pipe.process(fr)
+                        self.frames += 1
         except queue.Empty:
             pass
         saved = self.persist()
