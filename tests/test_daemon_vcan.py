@@ -5,7 +5,8 @@
 - ``kill -9`` of ``canest run`` while frames flow: the last MCAP reads back to within about a
   second of the kill (what is lost is counted);
 - ``ip link set vcan1 down/up`` under the running daemon: it keeps running, logs the gap, sends the
-  estimates as invalid meanwhile, and recovers when the interface returns.
+  estimates as invalid meanwhile, and recovers when the interface returns; vcan9, missing at start,
+  is picked up when it is created.
 """
 import json
 import os
@@ -128,7 +129,7 @@ def test_vcan_daemon_link_down_up_then_kill_9(tmp_path):
                                    "reconnect_max_s = 0.5\nwrite_signals = false")
     out = tmp_path / "logs"
     env = dict(os.environ, CANEST_STATE=str(tmp_path / "params.json"))
-    proc = subprocess.Popen([sys.executable, "-m", "canest", "run", "-i", "socketcan", "-C", "vcan0,vcan1",
+    proc = subprocess.Popen([sys.executable, "-m", "canest", "run", "-i", "socketcan", "-C", "vcan0,vcan1,vcan9",
                              "-c", str(cfg), "-o", str(out)], stderr=subprocess.PIPE, text=True, env=env)
     col = Collector("vcan0")
     col.start()
@@ -172,6 +173,16 @@ def test_vcan_daemon_link_down_up_then_kill_9(tmp_path):
         tx.shutdown()
         tx = can.Bus(interface="socketcan", channel="vcan1")
         time.sleep(1.0)  # the daemon's backoff (≤ 0.5 s) brings the link back
+        # vcan9 was missing at start: it appears now and the daemon picks it up
+        r = subprocess.run("ip link add dev vcan9 type vcan && ip link set vcan9 up", shell=True,
+                           capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr
+        time.sleep(1.0)
+        with can.Bus(interface="socketcan", channel="vcan9") as tx9:
+            for f in frames[:20]:
+                tx9.send(can.Message(arbitration_id=f.arbitration_id, data=f.data, is_extended_id=False))
+                time.sleep(0.02)
+        time.sleep(1.0)
         send_for(3.0)
         assert proc.poll() is None, "the daemon died"
         t_kill = time.time()
@@ -183,6 +194,7 @@ def test_vcan_daemon_link_down_up_then_kill_9(tmp_path):
             proc.kill()
         got = col.finish()
         subprocess.run(["ip", "link", "set", "vcan1", "up"], capture_output=True)
+        subprocess.run(["ip", "link", "del", "vcan9"], capture_output=True)
     files = sorted(out.glob("canest-*.mcap"))
     assert len(files) == 1
     recs = mcap_records(files[0])
@@ -193,7 +205,9 @@ def test_vcan_daemon_link_down_up_then_kill_9(tmp_path):
     # every frame the daemon had processed a second before the kill is in the file
     done = [n for t, n in history if t <= t_kill - 1.0]
     assert done, "no status from a second before the kill"
-    print(f"kill -9: {len(logged)} of {len(sent)} frames readable; the last logged frame was received "
+    n9 = sum(1 for topic, _t, d in recs if topic == "/can/frames" and d["channel"] == "vcan9")
+    print(f"kill -9: {len(logged) - n9} of {len(sent)} frames sent on vcan1 readable (and {n9} from vcan9); "
+          f"the last logged frame was received "
           f"{t_kill - last:.2f} s before the kill; {lost} frames sent after it were lost; the daemon "
           f"had processed {done[-1]} frames 1 s before the kill")
     assert len(logged) >= done[-1]
@@ -201,6 +215,9 @@ def test_vcan_daemon_link_down_up_then_kill_9(tmp_path):
     msgs = log_messages(files)
     assert any(m.startswith("gap: bus vcan1 down") for m in msgs), msgs
     assert any(m.startswith("bus vcan1 back after a gap") for m in msgs), msgs
+    assert any(m.startswith("gap: bus vcan9 down") and "missing" in m for m in msgs), msgs
+    assert any(m.startswith("bus vcan9 back after a gap") for m in msgs), msgs
+    assert sum(1 for topic, _t, d in recs if topic == "/can/frames" and d["channel"] == "vcan9") == 20
     assert any(t > t_up + 1.0 for t in logged), "no frames logged after the interface returned"
     # CAN output meanwhile: CRC-checked status frames throughout; velocity invalid while vcan1 was down
     db = output_db()
@@ -208,8 +225,7 @@ def test_vcan_daemon_link_down_up_then_kill_9(tmp_path):
     status = [t for t, m in got if m.arbitration_id == 0x6A0]
     assert len(status) >= 5
     # (frames still queued when vcan1 went down are processed late in the slow VM and may give valid
-    # estimates for a while; once the estimates go invalid they stay invalid until vcan1 returns)
+    # estimates for a while; by the end of the 2 s outage every velocity frame is invalid)
     vel_down = [db.decode_message(0x6A1, m.data)["VX_MPS_VALID"] for t, m in got
-                if m.arbitration_id == 0x6A1 and t_down < t < t_up]
-    assert vel_down and vel_down[-1] == 0, vel_down
-    assert not any(vel_down[vel_down.index(0):]), vel_down
+                if m.arbitration_id == 0x6A1 and t_up - 0.7 < t < t_up]
+    assert vel_down and not any(vel_down), vel_down
