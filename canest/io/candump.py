@@ -177,7 +177,6 @@ def _channel_names(keys: np.ndarray) -> tuple[np.ndarray, list[str]]:
 def _parse_jit(buf: bytes, arr: np.ndarray, starts: np.ndarray, ends: np.ndarray, lineno: np.ndarray) -> ParseResult:
     """All lines through the compiled scanner; what it does not take goes line by line."""
     from . import candump_jit
-    from ..frame import Frame
 
     ts, ckey, cid, ext, fd, dlc, data, status = candump_jit.scan(arr, starts, ends, 64)
     good = np.flatnonzero(status == 0)
@@ -188,25 +187,31 @@ def _parse_jit(buf: bytes, arr: np.ndarray, starts: np.ndarray, ends: np.ndarray
     res = ParseResult(batch, lines=len(starts))
     res.remote_frames = int((status == 1).sum())
     res.error_frames = int((status == 2).sum())
-    rest = np.flatnonzero(status == 4)
-    if len(rest):
-        frames = []
-        for i in rest:
-            kind, val = _slow_line(buf[starts[i]:ends[i]], int(lineno[i]))
-            if kind == "frame":
-                frames.append((int(lineno[i]), val))
-            elif kind == "remote":
-                res.remote_frames += 1
-            elif kind == "error":
-                res.error_frames += 1
-            elif kind == "issue":
-                res.issues.append(val)
-        if frames:
-            fb = FrameBatch.from_frames([Frame(v[0], v[1], v[2], v[3], v[4], v[5]) for _, v in frames])
-            fb.source_rows = np.array([ln for ln, _ in frames], np.int64)
-            merged = FrameBatch.concat([res.batch, fb])
-            res.batch = _take(merged, np.argsort(merged.source_rows, kind="stable"))
+    _slow_lines(buf, starts, ends, lineno, np.flatnonzero(status == 4), res)
     return res
+
+
+def _slow_lines(buf: bytes, starts, ends, lineno, rows: np.ndarray, res: ParseResult) -> None:
+    """Lines the vectorized tiers did not take, one by one: frames are merged into ``res.batch``
+    in line order, remote/error frames counted, the rest reported as issues."""
+    from ..frame import Frame
+
+    frames = []
+    for i in rows:
+        kind, val = _slow_line(buf[starts[i]:ends[i]], int(lineno[i]))
+        if kind == "frame":
+            frames.append((int(lineno[i]), val))
+        elif kind == "remote":
+            res.remote_frames += 1
+        elif kind == "error":
+            res.error_frames += 1
+        elif kind == "issue":
+            res.issues.append(val)
+    if frames:
+        fb = FrameBatch.from_frames([Frame(*v) for _, v in frames])
+        fb.source_rows = np.array([ln for ln, _ in frames], np.int64)
+        merged = FrameBatch.concat([res.batch, fb])
+        res.batch = _take(merged, np.argsort(merged.source_rows, kind="stable"))
 
 
 def _first(row: np.ndarray, ch: int, frm: int = 0) -> int:
@@ -405,26 +410,7 @@ def _parse_general(buf: bytes, arr: np.ndarray, starts: np.ndarray, ends: np.nda
                                  np.zeros(len(good), bool), nbytes.astype(np.uint8),
                                  data.astype(np.uint8), lineno[good]), lines=nlines)
     # ---- slow path for the rest ------------------------------------------------------------
-    rest = np.flatnonzero(~ok)
-    if len(rest):
-        frames = []
-        for i in rest:
-            kind, val = _slow_line(buf[starts[i]:ends[i]], int(lineno[i]))
-            if kind == "frame":
-                frames.append((int(lineno[i]), val))
-            elif kind == "remote":
-                res.remote_frames += 1
-            elif kind == "error":
-                res.error_frames += 1
-            elif kind == "issue":
-                res.issues.append(val)
-        if frames:
-            from ..frame import Frame
-            fb = FrameBatch.from_frames([Frame(v[0], v[1], v[2], v[3], v[4], v[5]) for _, v in frames])
-            fb.source_rows = np.array([ln for ln, _ in frames], np.int64)
-            merged = FrameBatch.concat([res.batch, fb])
-            o = np.argsort(merged.source_rows, kind="stable")
-            res.batch = _take(merged, o)
+    _slow_lines(buf, starts, ends, lineno, np.flatnonzero(~ok), res)
     return res
 
 
