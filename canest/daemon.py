@@ -527,10 +527,18 @@ class Daemon:
             if b.message in names and (b.channel is None or b.channel == channel):
                 bus.publish(t, role, math.nan, False)
                 n += 1
-        for cm in self.pipe.decoder.all_messages():
-            if cm.name in names:
-                for s in cm.signals:
-                    bus.publish(t, f"{cm.name}.{s.name}", math.nan, False)
+        msgs = getattr(bus, "_msgs", None)  # MESSAGE.SIGNAL samples: one record per message
+        if msgs is not None:
+            for name in names:
+                e = msgs.get(name)
+                if e is not None:  # the next valid frame of the message sets it valid again
+                    e.last_ok = False
+                    e.t_last = t
+        else:
+            for cm in self.pipe.decoder.all_messages():
+                if cm.name in names:
+                    for s in cm.signals:
+                        bus.publish(t, f"{cm.name}.{s.name}", math.nan, False)
         return n
 
     def _handle_event(self, ev) -> None:

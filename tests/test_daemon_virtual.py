@@ -165,6 +165,10 @@ def test_bus_missing_at_start_then_failing_recovers_with_gap_events(tmp_path):
     assert n_stale >= 20  # every role of the demo EV's bus went stale at once
     assert any(m.startswith("status DEGRADED") or m.startswith("status FAULT") for m in msgs)
     assert d.frames >= 300
+    # after the recovery the bus's roles and MESSAGE.SIGNAL samples are valid again
+    t_end = d.pipe._last_t
+    assert d.pipe.bus.latest("wheel_speed_fl", t_end).valid
+    assert d.pipe.bus.latest("WHEEL_SPEEDS.WHEEL_SPEED_FL", t_end).valid
 
 
 def test_sigterm_exits_0_within_2_s_with_log_and_parameters(tmp_path):
