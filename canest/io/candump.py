@@ -157,7 +157,9 @@ def parse_chunk(buf: bytes, first_line: int = 1) -> ParseResult:
 
 
 def _channel_names(keys: np.ndarray) -> tuple[np.ndarray, list[str]]:
-    """Channel names packed as little-endian uint64 keys -> (index per row, names)."""
+    """Channel names packed as little-endian uint64 keys -> (index per row, names).
+
+    Few distinct names: a pass per name beats sorting strings."""
     chan_idx = np.zeros(len(keys), np.int16)
     names: list[str] = []
     remaining = np.ones(len(keys), bool)
@@ -289,21 +291,7 @@ def _parse_layout(V: np.ndarray, L: np.ndarray, todo: np.ndarray, r: int, VT: Op
 def _assemble_uniform(pieces, lineno) -> FrameBatch:
     rows = np.concatenate([pc[0] for pc in pieces])
     keys = np.concatenate([pc[2] for pc in pieces])
-    # few distinct channel names: a pass per name beats sorting strings
-    chan_idx = np.zeros(len(keys), np.int16)
-    names: list[str] = []
-    remaining = np.ones(len(keys), bool)
-    while remaining.any():
-        k = keys[np.argmax(remaining)]
-        m = keys == k
-        chan_idx[m] = len(names)
-        names.append(int(k).to_bytes(8, "little").rstrip(b"\0").decode("utf-8", "replace"))
-        remaining &= ~m
-        if len(names) > 64:  # pathological: many names, sort instead
-            u, inv = np.unique(keys, return_inverse=True)
-            chan_idx = inv.astype(np.int16)
-            names = [int(x).to_bytes(8, "little").rstrip(b"\0").decode("utf-8", "replace") for x in u]
-            break
+    chan_idx, names = _channel_names(keys)
     nbytes = np.concatenate([pc[5] for pc in pieces])
     b = FrameBatch(np.concatenate([pc[1] for pc in pieces]), chan_idx, names,
                    np.concatenate([pc[3] for pc in pieces]), np.concatenate([pc[4] for pc in pieces]),
