@@ -12,7 +12,8 @@ import sys
 
 from ..errors import CanestError
 
-COMMANDS = ["decode", "inspect", "monitor", "replay", "run", "status", "simulate", "crlb", "plot"]
+COMMANDS = ["decode", "inspect", "monitor", "replay", "run", "status", "simulate", "crlb", "plot",
+            "friction_map"]
 
 
 def build_parser() -> argparse.ArgumentParser:
