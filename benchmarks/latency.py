@@ -80,6 +80,11 @@ def config(tmp: Path, tx: bool = True, signals: bool = True):
     return load_config(p)
 
 
+def bus_of(cid: int) -> int:
+    """Each message on one of the four buses, as on a vehicle (its counter stays consecutive)."""
+    return (cid * 2654435761 >> 7) % 4
+
+
 def pct(xs):
     if not len(xs):
         return {"p50_ms": None, "p99_ms": None, "max_ms": None, "n": 0}
@@ -109,9 +114,41 @@ class Instrumented:
         self.d.gateway.on_sent.append(self._sent)
 
     def _sent(self, om, data, now):
-        t_in = self.d.pipe._last_t
-        if t_in is not None and threading.current_thread().name == "daemon-main":
-            self.to_output.append(time.time() - t_in)
+        # sent right after a tick (on the tick thread): from the receive time of the frame that
+        # made the tick due; the gateway's timer thread (no new tick) is not counted
+        if threading.current_thread().name == "canest-ticks":
+            t_in = self.d.ticker.t_frame
+            if t_in is not None:
+                self.to_output.append(time.time() - t_in)
+
+
+def thread_cpu(tids) -> float:
+    """CPU seconds (user + system) of these OS threads of this process, from /proc."""
+    tick = os.sysconf("SC_CLK_TCK")
+    total = 0.0
+    for tid in tids:
+        try:
+            f = Path(f"/proc/self/task/{tid}/stat").read_text().rsplit(")", 1)[1].split()
+            total += (int(f[11]) + int(f[12])) / tick
+        except (OSError, IndexError, ValueError):
+            pass
+    return total
+
+
+def process_cpu(pid) -> float:
+    try:
+        f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return 0.0
+
+
+def daemon_tids(d, main_tid):
+    """The daemon's own threads: main loop, readers, tick worker, MCAP shipper, gateway timer."""
+    ths = [l._thread for l in d.links.values()] + [d.ticker._thread, d.out._thread]
+    if d.gateway is not None and d.gateway._thread is not None:
+        ths.append(d.gateway._thread)
+    return [main_tid] + [t.native_id for t in ths if t.native_id is not None]
 
 
 ESTIMATORS = None  # None: the default chain; []: no estimators (--no-estimators)
@@ -131,6 +168,7 @@ def run_daemon_thread(loaded, interface, channels, out_dir, seconds, profile=Non
     result = {}
 
     def target():
+        result["main_tid"] = threading.get_native_id()
         t_cpu = time.thread_time()
         if profile:
             import cProfile
@@ -161,18 +199,22 @@ def bench_virtual(rate, seconds, profile=None, tx=True, signals=True):
         d, th, inst, result = run_daemon_thread(loaded, "virtual", channels, Path(tmp) / "logs", seconds + 2.0,
                                                 profile=profile)
         senders = [can.Bus(interface="virtual", channel=c) for c in channels]
+        msgs = [(senders[bus_of(cid)], can.Message(arbitration_id=cid, data=data, is_extended_id=False))
+                for cid, data in pool]
         sent = 0
+        tids = daemon_tids(d, result["main_tid"])
         t0 = time.monotonic()
         cpu0 = time.process_time()
+        dcpu0, wcpu0 = thread_cpu(tids), process_cpu(d.out.pid)
         k = 0
         while True:
             el = time.monotonic() - t0
             if el >= seconds:
                 break
             due = int(el * rate)
-            while sent < due:  # paced in 1 ms steps, round-robin over the four buses
-                cid, data = pool[k % len(pool)]
-                senders[k % 4].send(can.Message(arbitration_id=cid, data=data, is_extended_id=False))
+            while sent < due:  # paced in 0.5 ms steps; each message on its own bus
+                b, m = msgs[k % len(msgs)]
+                b.send(m)
                 k += 1
                 sent += 1
             time.sleep(0.0005)
@@ -182,7 +224,8 @@ def bench_virtual(rate, seconds, profile=None, tx=True, signals=True):
             time.sleep(0.01)
         t_done = time.monotonic() - t0
         processed = d.frames
-        log_queue = len(d.out._q)  # MCAP writes still waiting for the writer thread
+        dcpu, wcpu = thread_cpu(tids) - dcpu0, process_cpu(d.out.pid) - wcpu0
+        log_queue = d.out.pending  # MCAP records not yet shipped to the writer process
         d.request_stop()
         th.join(10)
         log_dropped = d.out.dropped
@@ -195,8 +238,12 @@ def bench_virtual(rate, seconds, profile=None, tx=True, signals=True):
             "dropped": sent - processed, "sustained_fps": round(processed / max(t_done, 1e-9)),
             "catch_up_s": round(t_done - t_send, 3), "per_frame": pct(i.per_frame[skip:]),
             "frame_to_can_out": pct(i.to_output[int(0.5 * 100):]), "log_queue_at_end": log_queue,
-            "log_dropped": log_dropped, "process_cpu_s": round(cpu, 2),
-            "cpu_per_frame_us": round(cpu / max(processed, 1) * 1e6, 1)}
+            "log_dropped": log_dropped, "ticks_skipped": d.ticker.skipped, "process_cpu_s": round(cpu, 2),
+            "cpu_per_frame_us": round(cpu / max(processed, 1) * 1e6, 1),
+            # the daemon's own threads (not the sender thread): frames/s one core sustains
+            "daemon_cpu_per_frame_us": round(dcpu / max(processed, 1) * 1e6, 1),
+            "daemon_capacity_fps_one_core": round(processed / dcpu) if dcpu > 0 else None,
+            "writer_process_cpu_per_frame_us": round(wcpu / max(processed, 1) * 1e6, 1)}
 
 
 # ---- VM: real vcan -------------------------------------------------------------------------------

@@ -20,6 +20,7 @@ import json
 import logging
 import math
 import os
+import pickle
 import queue
 import select
 import shutil
@@ -34,13 +35,14 @@ from pathlib import Path
 from typing import Callable, Optional
 
 import can
+import numpy as np
 
 from .config import LoadedConfig
 from .errors import InputError
 from .frame import Frame
 from .io.live import open_bus
 from .io.mcap import McapSink
-from .pipeline import LivePipeline
+from .pipeline import LivePipeline, TickWorker
 
 log = logging.getLogger("canest.daemon")
 
@@ -248,97 +250,225 @@ class BusLink:
 
 
 # ---- the log files ------------------------------------------------------------------------------
-class DeferredSink:
-    """Hands MCAP writes to a writer thread, so JSON encoding and chunk compression do not sit
-    between a frame's arrival and the estimates going out on CAN.
+class ProcessSink:
+    """MCAP writing in a child process, so the frame path only appends to a queue.
 
-    The calls keep their order; ``drain()`` waits until everything queued is written (rotation,
-    shutdown). Beyond ``max_queue`` pending writes (a writer that cannot keep up) further writes
-    are dropped and counted, so memory stays bounded.
+    JSON encoding, chunk compression and the decoded-signal channels run in a writer process (on
+    the other core where there is one, and never under the daemon's GIL):
+
+    - the pipeline's writes are appended, in order, to a deque: a frame as it is (the ``Frame``
+      named tuple, nothing copied), estimates and log events as tagged tuples;
+    - a shipper thread sends what is queued every ``ship_interval_s`` (20 ms) to the writer as one
+      pickled list (frames as plain tuples: ≈ 0.5 µs per frame);
+    - the writer (forked at start, before any reader thread) writes ``/can/frames`` and, with
+      ``decoder``, decodes each run of frames with :meth:`~canest.decode.Decoder.decode_batch` —
+      the batched path over the same compiled description as the live per-frame path, its own
+      per-message state fed the same frames in the same order, so the logged signals and validity
+      flags equal the live ones — and writes ``/signals/<MESSAGE>`` and the invalid-frame warnings.
+      It flushes the file at least every ``flush_interval_s``.
+
+    A ``kill -9`` of the daemon closes the pipe: the writer writes what it got, finishes the file
+    and exits, so only the last ≤ 20 ms of records are lost. The writer ignores SIGINT/SIGTERM
+    (the daemon closes it). Beyond ``max_pending`` queued records (a writer that cannot keep up)
+    further records are dropped and counted (``dropped``), so memory stays bounded.
     """
 
-    _METHODS = ("write_frame", "write_decoded_frame", "write_estimates", "log")
-
-    def __init__(self, sink: McapSink, max_queue: int = 200_000):
+    def __init__(self, rotator: "LogRotator", decoder=None, max_pending: int = 200_000,
+                 ship_interval_s: float = 0.02):
         import collections
-        self.sink = sink
-        self.max_queue = max_queue
+        from multiprocessing import Pipe
+
+        self.rotator = rotator
+        self.max_pending = max_pending
+        self.ship_interval_s = ship_interval_s
         self.dropped = 0
+        self.shipped = 0
         self._q: "collections.deque" = collections.deque()
-        self._wake = threading.Event()
-        self._idle = threading.Event()
-        self._idle.set()
-        self._stop = False
-        self._lock = threading.Lock()   # held while the writer uses the sink
-        self._thread = threading.Thread(target=self._run, name="canest-mcap-writer", daemon=True)
-        self._thread.start()
-        for name in self._METHODS:
-            setattr(self, name, self._deferred(name))
-
-    def _deferred(self, name):
-        q, wake = self._q, self._wake
-
-        def call(*args, **kwargs):
-            if len(q) >= self.max_queue:
-                self.dropped += 1
-                return
-            q.append((name, args, kwargs))
-            if not wake.is_set():
-                wake.set()
-        return call
-
-    def _run(self) -> None:
-        q = self._q
-        while True:
-            self._wake.wait(0.1)
-            self._wake.clear()
-            with self._lock:
-                sink = self.sink
-                while q:
-                    self._idle.clear()
-                    name, args, kwargs = q.popleft()
-                    try:
-                        getattr(sink, name)(*args, **kwargs)
-                    except Exception:  # a bad record must not stop the log
-                        log.exception("MCAP write %s failed", name)
+        path = rotator.new_path()
+        rx, tx = Pipe(duplex=False)
+        pid = os.fork()
+        if pid == 0:  # the writer process: never returns into the daemon's code
+            code = 0
+            try:
+                tx.close()
+                _writer_process(rx, path, rotator.flush_interval_s, decoder)
+            except BaseException:
+                code = 1
                 try:
-                    sink.maybe_flush()
-                except Exception:
-                    log.exception("MCAP flush failed")
-                self._idle.set()
-            if self._stop and not q:
-                return
+                    log.exception("MCAP writer process failed")
+                except BaseException:
+                    pass
+            finally:
+                os._exit(code)
+        rx.close()
+        self.pid = pid
+        self._tx = tx
+        self._send_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._writer_gone = False
+        self._thread = threading.Thread(target=self._run, name="canest-mcap-ship", daemon=True)
+        self._thread.start()
 
-    @property
-    def path(self):
-        return self.sink.path
+    # ---- the pipeline's sink interface (called on the frame and tick threads) ------------------
+    def write_frame(self, frame: Frame) -> None:
+        q = self._q
+        if len(q) >= self.max_pending:
+            self.dropped += 1
+            return
+        q.append(frame)
 
-    def maybe_flush(self) -> None:  # the writer thread flushes
+    def write_decoded_frame(self, df) -> None:  # the writer decodes the frames itself (batched)
         pass
 
-    def drain(self, timeout: float = 5.0) -> None:
-        deadline = time.monotonic() + timeout
-        while (self._q or not self._idle.is_set()) and time.monotonic() < deadline:
-            self._wake.set()
-            time.sleep(0.001)
+    def write_estimates(self, t: float, estimator: str, estimates) -> None:
+        if len(self._q) >= self.max_pending:
+            self.dropped += 1
+            return
+        self._q.append(("e", t, estimator, list(estimates)))
 
-    def switch(self, open_next: Callable[[], McapSink]) -> None:
-        """Write out what is queued, then continue in the sink ``open_next()`` returns (rotation)."""
-        self.drain()
-        with self._lock:
-            self.sink = open_next()
+    def log(self, t: float, level: str, message: str, name: str = "canest", file: str = "", line: int = 0) -> None:
+        self._q.append(("l", t, level, message, name, file, line))  # events are never dropped
+
+    def maybe_flush(self) -> None:  # the writer process flushes
+        pass
+
+    @property
+    def path(self) -> Optional[Path]:
+        return self.rotator.path
+
+    @property
+    def pending(self) -> int:
+        return len(self._q)
+
+    # ---- rotation and shutdown (the main thread) ------------------------------------------------
+    def rotate(self, reason: str) -> Path:
+        """Continue in a new file: everything queued so far goes to the current one."""
+        old = self.rotator.path
+        new = self.rotator.new_path()
+        self._q.append(("s", str(new), reason, old.name if old else ""))
+        self.ship()
+        return new
+
+    def ship(self) -> None:
+        with self._send_lock:
+            q = self._q
+            n = len(q)
+            if not n or self._writer_gone:
+                return
+            pop = q.popleft
+            F = Frame
+            ops = [op[:6] if type(op) is F else op for op in [pop() for _ in range(n)]]
+            try:
+                self._tx.send_bytes(pickle.dumps(ops, protocol=pickle.HIGHEST_PROTOCOL))
+                self.shipped += n
+            except (OSError, ValueError) as e:
+                self._writer_gone = True
+                self.dropped += n
+                log.error("MCAP writer process gone (%s); records are no longer logged", e)
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.ship_interval_s):
+            try:
+                self.ship()
+            except Exception:
+                log.exception("shipping MCAP records failed")
+
+    def writer_alive(self) -> bool:
+        try:
+            pid, _ = os.waitpid(self.pid, os.WNOHANG)
+        except ChildProcessError:
+            return False
+        return pid == 0
 
     def close(self, timeout: float = 1.0) -> None:
-        """Write out what is queued (at most ``timeout`` s: SIGTERM must end promptly), then close."""
-        self.drain(timeout)
-        if self._q:
-            self.dropped += len(self._q)
-            self._q.clear()
-        self._stop = True
-        self._wake.set()
-        self._thread.join(timeout=2.0)
-        with self._lock:
-            self.sink.close()
+        """Send what is queued, then wait (at most ``timeout`` s: SIGTERM must end promptly) for
+        the writer to finish the file; a writer still behind finishes it on its own."""
+        self._stop.set()
+        self._thread.join(timeout=1.0)
+        self._q.append(("c",))
+        self.ship()
+        with self._send_lock:
+            try:
+                self._tx.close()
+            except OSError:
+                pass
+        deadline = time.monotonic() + timeout
+        while self.writer_alive():
+            if time.monotonic() >= deadline:
+                log.warning("the MCAP writer is still finishing %s; it completes in the background",
+                            self.path)
+                threading.Thread(target=self._reap, daemon=True).start()
+                return
+            time.sleep(0.005)
+
+    def _reap(self) -> None:
+        try:
+            os.waitpid(self.pid, 0)
+        except ChildProcessError:
+            pass
+
+
+def _writer_process(rx, path: Path, flush_interval_s: float, decoder) -> None:
+    """The writer process's loop (see :class:`ProcessSink`)."""
+    from .decode.decoder import REASONS
+    from .frame import FrameBatch
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    logging.getLogger("canest.decode").setLevel(logging.ERROR)  # the daemon's decoder says it once
+    sink = McapSink(path, flush_interval_s=flush_interval_s)
+    frames: list = []
+
+    def write_frames() -> None:
+        batch = FrameBatch.from_frames([Frame(*f) for f in frames])
+        frames.clear()
+        sink.write_frames(batch)
+        if decoder is not None:
+            for cols in decoder.decode_batch(batch):
+                sink.write_decoded(cols)
+                for i in np.flatnonzero(~cols.valid):
+                    sink.log(float(cols.timestamp[i]), "warning", f"invalid frame {cols.channel}:"
+                             f"{cols.message.name} ({REASONS[int(cols.reason[i])]})", name="decode")
+
+    done = False
+    while not done:
+        if not rx.poll(min(flush_interval_s, 0.1)):
+            sink.maybe_flush()
+            continue
+        try:
+            ops = pickle.loads(rx.recv_bytes())
+        except (EOFError, OSError):
+            break  # the daemon is gone (kill -9): finish the file
+        for op in ops:
+            try:
+                if type(op[0]) is not str:
+                    frames.append(op)
+                    continue
+                if frames:
+                    write_frames()
+                tag = op[0]
+                if tag == "e":
+                    sink.write_estimates(op[1], op[2], op[3])
+                elif tag == "l":
+                    sink.log(*op[1:])
+                elif tag == "s":
+                    sink.log(time.time(), "info", f"log rotated ({op[2]})", name="daemon")
+                    sink.close()
+                    sink = McapSink(Path(op[1]), flush_interval_s=flush_interval_s)
+                    sink.log(time.time(), "info", f"continues {op[3]} (rotated: {op[2]})", name="daemon")
+                elif tag == "c":
+                    done = True
+            except Exception:  # a bad record must not stop the log
+                frames.clear()
+                log.exception("MCAP write failed")
+        try:
+            if frames:
+                write_frames()
+        except Exception:
+            frames.clear()
+            log.exception("MCAP write failed")
+        sink.maybe_flush()
+    sink.close()
 
 
 class LogRotator:
@@ -356,36 +486,44 @@ class LogRotator:
         self.flush_interval_s = flush_interval_s
         self.clock = clock
         self.sink: Optional[McapSink] = None
+        self._path: Optional[Path] = None   # the current file when another process writes it
         self.opened_at = 0.0
         self.deleted: list[str] = []
         self.files_opened = 0
 
     @property
     def path(self) -> Optional[Path]:
-        return self.sink.path if self.sink else None
+        return self.sink.path if self.sink else self._path
 
-    def open(self) -> McapSink:
+    def new_path(self) -> Path:
+        """Name the next file (sortable UTC time) and make it the current one, without opening it
+        (the :class:`ProcessSink` writer opens it)."""
         p = self.out_dir / mcap_name()
         k = 1
-        while p.exists():  # two rotations within one millisecond
+        while p.exists() or p == self._path:  # two rotations within one millisecond
             p = self.out_dir / (mcap_name()[:-5] + f"-{k:02d}.mcap")
             k += 1
-        self.sink = McapSink(p, flush_interval_s=self.flush_interval_s)
+        self._path = p
         self.opened_at = self.clock()
         self.files_opened += 1
+        return p
+
+    def open(self) -> McapSink:
+        self.sink = McapSink(self.new_path(), flush_interval_s=self.flush_interval_s)
         return self.sink
 
     def due(self) -> Optional[str]:
-        if self.sink is None:
+        if self.path is None:
             return "no file"
         if self.clock() - self.opened_at >= self.rotate_interval_s:
             return "time"
         try:
-            if self.sink._fh.tell() >= self.rotate_bytes:
-                return "size"
+            size = self.sink._fh.tell() if self.sink is not None else self.path.stat().st_size
+        except FileNotFoundError:   # the writer process has not created it yet
+            return None
         except (OSError, ValueError):
             return "file error"
-        return None
+        return "size" if size >= self.rotate_bytes else None
 
     def rotate(self, reason: str) -> McapSink:
         old = self.sink
@@ -459,9 +597,10 @@ class Daemon:
         self.reordered = 0
         self.status: dict = {}
         self.rotator: Optional[LogRotator] = None
-        self.out: Optional[DeferredSink] = None
+        self.out: Optional[ProcessSink] = None
         self.gateway = None
         self.pipe: Optional[LivePipeline] = None
+        self.ticker: Optional[TickWorker] = None
         self.store = None
         self.status_path = Path(self.cfg.status_file) if self.cfg.status_file else self.out_dir / "status.json"
         if not self.status_path.is_absolute() and self.cfg.status_file and loaded.path is not None:
@@ -505,7 +644,8 @@ class Daemon:
             return False
         from .estimators import persistence
         try:
-            persistence.save(self.pipe.chain.estimators, self.store, self.loaded.vehicle.id)
+            with self._chain_lock():
+                persistence.save(self.pipe.chain.estimators, self.store, self.loaded.vehicle.id)
             return True
         except Exception as e:
             log.error("saving learned parameters to %s failed: %s", self.store.path, e)
@@ -571,11 +711,16 @@ class Daemon:
         now = pipe._last_t
         return sorted(r for r in pipe.loaded.roles if not pipe.bus.latest(r, now).valid)
 
+    def _chain_lock(self):
+        import contextlib
+        return self.ticker.lock if self.ticker is not None else contextlib.nullcontext()
+
     def _estimator_states(self) -> dict:
-        latest = self.pipe.chain.latest
+        with self._chain_lock():
+            latest = list(self.pipe.chain.latest.values())
         out = {}
         for e in self.pipe.chain.estimators:
-            mine = [v for v in latest.values() if v.source == e.name]
+            mine = [v for v in latest if v.source == e.name]
             out[e.name] = {"estimates": len(mine), "valid": sum(bool(v.valid) for v in mine),
                            "failures": self.pipe.chain.failures.get(e.name, 0)}
         return out
@@ -613,6 +758,8 @@ class Daemon:
                 "dropped": sum(b["dropped"] for b in buses.values()),
                 "invalid_frames": st.invalid, "unknown_id_frames": st.unknown, "gaps": self.gaps,
                 "reordered_frames": self.reordered, "log_dropped": self.out.dropped if self.out else 0,
+                "log_pending": self.out.pending if self.out else 0,
+                "ticks_skipped": self.ticker.skipped if self.ticker else 0,
                 "buses": buses, "stale_signals": stale, "estimators": self._estimator_states(),
                 "ticks": self.pipe.chain.steps, "gateway": gw}
 
@@ -645,9 +792,14 @@ class Daemon:
         self.rotator = LogRotator(self.out_dir, c.rotate_size_mb, c.rotate_interval_s, c.min_free_mb,
                                   c.max_total_mb, c.flush_interval_s)
         self.rotator.enforce_disk()
-        sink = self.out = DeferredSink(self.rotator.open())
+        # the writer process is forked first, before any thread of ours exists; it decodes the
+        # logged frames itself (batched), so the pipeline only hands it the raw frames
+        from .decode import Decoder
+        sink = self.out = ProcessSink(self.rotator, Decoder.from_config(self.loaded) if c.write_signals else None)
         pipe = self.pipe = LivePipeline(self.loaded, sink=sink, tick_hz=self.tick_hz,
-                                        write_signals=c.write_signals, estimators=self._estimators)
+                                        write_signals=False, estimators=self._estimators)
+        # estimator ticks on their own thread: a slow tick does not hold up the frames behind it
+        self.ticker = TickWorker(pipe).start()
         self._setup_gateway()
         restored = self._setup_persistence()
         sink.log(time.time(), "info", f"canest run: interface={self.interface} channels={','.join(self.channels)} "
@@ -716,7 +868,7 @@ class Daemon:
                     last_house = m
                     reason = self.rotator.due()
                     if reason:
-                        self.out.switch(lambda: self.rotator.rotate(reason))
+                        self.out.rotate(reason)
                         for name in self.rotator.enforce_disk():
                             self.out.log(time.time(), "warning", f"deleted old log {name} (disk floor)", name="daemon")
                     if m - last_status >= self.status_interval_s:
@@ -752,6 +904,8 @@ class Daemon:
                         self.frames += 1
         except queue.Empty:
             pass
+        if self.ticker is not None:
+            self.ticker.stop(timeout=max(0.05, 0.7 - (time.monotonic() - t0)))
         saved = self.persist()
         if self.out is not None:
             self.out.log(time.time(), "info", f"canest run: stopping after {self.frames} frames"

@@ -293,6 +293,9 @@ class LivePipeline:
         self._last_t: Optional[float] = None
         self.write_signals = write_signals
         self.on_estimates: list[Callable[[float, list], None]] = []
+        # None: ticks run inline; else called as (T, inputs, t_frame) and the tick runs elsewhere
+        # (:class:`TickWorker`): the inputs are still sampled here, at the tick time
+        self.tick_sink: Optional[Callable[[float, TickInputs, float], None]] = None
 
     def _next_tick(self) -> float:
         return self._t0 + self._k * self.dt
@@ -305,14 +308,22 @@ class LivePipeline:
             if T > now or (T == now and not inclusive):
                 break
             u = self.bus.tick_inputs(T, self.roles)
-            outs = self.chain.step(T, u)
-            if self.sink is not None:
-                for name, ests in outs:
-                    if ests:
-                        self.sink.write_estimates(T, name, ests)
-            for cb in self.on_estimates:
-                cb(T, outs)
+            if self.tick_sink is not None:
+                self.tick_sink(T, u, now)
+            else:
+                self.step(T, u)
             self._k += 1
+
+    def step(self, T: float, u: TickInputs) -> list:
+        """One estimator tick on sampled inputs: the chain, the sink, the ``on_estimates`` callbacks."""
+        outs = self.chain.step(T, u)
+        if self.sink is not None:
+            for name, ests in outs:
+                if ests:
+                    self.sink.write_estimates(T, name, ests)
+        for cb in self.on_estimates:
+            cb(T, outs)
+        return outs
 
     def process(self, frame: Frame):
         t = frame.timestamp
@@ -340,6 +351,71 @@ class LivePipeline:
                     self.sink.log(t, "warning", f"invalid frame {df.channel}:{df.message.name} "
                                   f"({REASONS[df.reason]})", name="decode")
         return df
+
+
+class TickWorker:
+    """Runs a :class:`LivePipeline`'s estimator ticks on their own thread, so that a slow tick
+    (the chain's p99 is several ms) never holds up the frames behind it.
+
+    The frame thread still samples each tick's inputs at the tick time (``bus.tick_inputs``), so
+    the estimators see exactly the inputs of the inline path; the worker steps the chain on them
+    in tick order and calls the sink and the ``on_estimates`` callbacks (the gateway). Hold
+    :attr:`lock` to read or save the estimators' state from another thread.
+
+    When the chain cannot keep up (more than ``max_backlog`` ticks waiting), further ticks are
+    skipped and counted (:attr:`skipped`) instead of queueing without bound; the estimators then
+    see a longer step. ``t_frame`` of the tick being stepped is the receive time of the frame
+    that made it due (for the frame → CAN latency).
+    """
+
+    def __init__(self, pipe: LivePipeline, max_backlog: int = 100):
+        import queue
+        import threading
+        self.pipe = pipe
+        self.max_backlog = max_backlog
+        self.lock = threading.RLock()
+        self.skipped = 0
+        self.t_frame: Optional[float] = None
+        self._q: "queue.SimpleQueue" = queue.SimpleQueue()
+        self._thread = threading.Thread(target=self._run, name="canest-ticks", daemon=True)
+        pipe.tick_sink = self.submit
+
+    def start(self) -> "TickWorker":
+        self._thread.start()
+        return self
+
+    def submit(self, T: float, u: TickInputs, t_frame: float) -> None:
+        if self._q.qsize() >= self.max_backlog:
+            self.skipped += 1
+            return
+        self._q.put((T, u, t_frame))
+
+    @property
+    def backlog(self) -> int:
+        return self._q.qsize()
+
+    def _run(self) -> None:
+        get = self._q.get
+        step = self.pipe.step
+        while True:
+            item = get()
+            if item is None:
+                return
+            T, u, t_frame = item
+            with self.lock:
+                self.t_frame = t_frame
+                try:
+                    step(T, u)
+                except Exception:  # the chain counts estimator failures; this is a sink/callback bug
+                    log.exception("estimator tick at t=%.3f failed", T)
+
+    def stop(self, timeout: float = 0.5) -> None:
+        """Step the ticks already queued (within ``timeout``), then stop; later ticks run inline."""
+        if self.pipe.tick_sink == self.submit:
+            self.pipe.tick_sink = None
+        self._q.put(None)
+        if self._thread.is_alive():
+            self._thread.join(timeout)
 
 
 def replay_realtime(input_path, loaded: LoadedConfig, out_mcap=None, summary_path=None,
