@@ -68,6 +68,9 @@ def frames_pool(n=20000):
     return out
 
 
+SWITCH_INTERVAL = None  # --switch-interval: daemon.gil_switch_interval_s (None: the default)
+
+
 def config(tmp: Path, tx: bool = True, signals: bool = True):
     from canest.config import load_config
     body = (ROOT / "config" / "demo-ev.toml").read_text().replace(
@@ -75,9 +78,30 @@ def config(tmp: Path, tx: bool = True, signals: bool = True):
     body += (f'\n[gateway]\ndbc = "{ROOT / "dbc" / "canest.dbc"}"\nenabled = {str(tx).lower()}\n'
              f'listen_only = {str(not tx).lower()}\n[daemon]\nstatus_interval_s = 1.0\nmin_free_mb = 0\n'
              f'write_signals = {str(signals).lower()}\n')
+    if SWITCH_INTERVAL is not None:
+        body += f'gil_switch_interval_s = {SWITCH_INTERVAL}\n'
     p = tmp / "bench.toml"
     p.write_text(body)
     return load_config(p)
+
+
+FAST_SEND = True  # --slow-send: python-can's VirtualBus.send (a deepcopy per message and receiver)
+
+
+def virtual_send(bus, msg) -> None:
+    """What python-can's ``VirtualBus.send`` does — a new message with the send time as its
+    timestamp, put into every other receiver's queue of the channel — without its ``deepcopy``
+    (≈ 25 µs of the shared GIL per frame: the sender shares the daemon's process)."""
+    import can
+    t = time.time()
+    for q in bus.channel:
+        if q is bus.queue:
+            continue
+        m = object.__new__(can.Message)
+        m.timestamp, m.arbitration_id, m.is_extended_id = t, msg.arbitration_id, msg.is_extended_id
+        m.is_remote_frame = m.is_error_frame = m.is_fd = m.bitrate_switch = m.error_state_indicator = False
+        m.channel, m.dlc, m.data, m.is_rx = bus.channel_id, msg.dlc, msg.data, True
+        q.put(m)
 
 
 def bus_of(cid: int) -> int:
@@ -201,6 +225,7 @@ def bench_virtual(rate, seconds, profile=None, tx=True, signals=True):
         senders = [can.Bus(interface="virtual", channel=c) for c in channels]
         msgs = [(senders[bus_of(cid)], can.Message(arbitration_id=cid, data=data, is_extended_id=False))
                 for cid, data in pool]
+        send = virtual_send if FAST_SEND else (lambda b, m: b.send(m))
         sent = 0
         tids = daemon_tids(d, result["main_tid"])
         t0 = time.monotonic()
@@ -214,7 +239,7 @@ def bench_virtual(rate, seconds, profile=None, tx=True, signals=True):
             due = int(el * rate)
             while sent < due:  # paced in 0.5 ms steps; each message on its own bus
                 b, m = msgs[k % len(msgs)]
-                b.send(m)
+                send(b, m)
                 k += 1
                 sent += 1
             time.sleep(0.0005)
@@ -354,13 +379,20 @@ def main():
     ap.add_argument("--no-signals", action="store_true", help="daemon.write_signals = false (log raw frames only)")
     ap.add_argument("--no-estimators", action="store_true", help="run the daemon without the estimator chain "
                     "(decode, signal bus, MCAP, gateway only)")
+    ap.add_argument("--slow-send", action="store_true",
+                    help="host sender: python-can's VirtualBus.send (deepcopy per message) instead of "
+                    "the same without the copy")
+    ap.add_argument("--switch-interval", type=float, default=None,
+                    help="daemon.gil_switch_interval_s (default: the config default)")
     ap.add_argument("--json", default=None, help="also write the results here")
     args = ap.parse_args()
     import logging
     logging.basicConfig(level=logging.WARNING)
     logging.getLogger("canest.daemon").setLevel(logging.WARNING)
     rates = [int(float(r)) for r in args.rates.split(",")]
-    global ESTIMATORS
+    global ESTIMATORS, SWITCH_INTERVAL, FAST_SEND
+    FAST_SEND = not args.slow_send
+    SWITCH_INTERVAL = args.switch_interval
     if args.no_estimators:
         ESTIMATORS = []
     out = {"machine": machine(), "mode": args.mode, "seconds": args.seconds,

@@ -50,6 +50,7 @@ CAN_ERR_BUSOFF = 0x40          # linux/can/error.h: error class "bus off"
 # Frames of several buses reach the inbox from one thread each, so their receive timestamps can be
 # out of order by a scheduling quantum; below this the later frame takes the earlier's time.
 REORDER_S = 0.05
+WRITER_NICE = 5                # the MCAP writer process runs at a lower CPU priority
 STATES = {"INIT": 0, "RUNNING": 1, "DEGRADED": 2, "FAULT": 3}
 
 
@@ -221,30 +222,45 @@ class BusLink:
             self.frames += len(batch)
 
     def _read(self, bus: can.BusABC) -> None:
+        """Other interfaces, through python-can's ``recv``: wait for a frame, then take every frame
+        already queued (``recv(timeout=0)`` until none, up to 256) and hand them over as one list."""
         put = self.inbox.put
         qsize = self.inbox.qsize
         channel = self.channel
+        recv = bus.recv
+        # python-can's virtual bus keeps a queue.Queue: ask it whether more is waiting (an empty
+        # recv(timeout=0) costs ≈ 9 µs there); other interfaces are asked with recv(timeout=0)
+        waiting = getattr(getattr(bus, "queue", None), "qsize", None)
         last_check = time.monotonic()
         while not self._stop.is_set():
-            msg = bus.recv(timeout=0.1)
+            msg = recv(timeout=0.1)
             if msg is None:
                 self._check_up()  # a vcan that goes down raises nothing on the socket
                 last_check = time.monotonic()
                 continue
-            if msg.is_error_frame:
-                self.error_frames += 1
-                if msg.arbitration_id & CAN_ERR_BUSOFF:
-                    raise BusDown(f"bus-off on {channel}")
-                continue
-            if msg.is_remote_frame:
+            batch = []
+            while msg is not None:
+                if msg.is_error_frame:
+                    self.error_frames += 1
+                    if msg.arbitration_id & CAN_ERR_BUSOFF:
+                        if batch:
+                            put(batch)
+                            self.frames += len(batch)
+                        raise BusDown(f"bus-off on {channel}")
+                elif not msg.is_remote_frame:
+                    batch.append(Frame(msg.timestamp, channel, msg.arbitration_id, msg.is_extended_id,
+                                       msg.is_fd, bytes(msg.data)))
+                if len(batch) >= 256 or (waiting is not None and not waiting()):
+                    break
+                msg = recv(timeout=0)
+            if not batch:
                 continue
             if qsize() >= self.max_queue:
-                self.dropped += 1
+                self.dropped += len(batch)
                 continue
-            put(Frame(msg.timestamp, channel, msg.arbitration_id, msg.is_extended_id, msg.is_fd,
-                      bytes(msg.data)))
-            self.frames += 1
-            if self.frames & 0x3FF == 0 and time.monotonic() - last_check > 1.0:
+            put(batch if len(batch) > 1 else batch[0])
+            self.frames += len(batch)
+            if self.frames & 0x3FF < len(batch) and time.monotonic() - last_check > 1.0:
                 self._check_up()
                 last_check = time.monotonic()
 
@@ -415,6 +431,10 @@ def _writer_process(rx, path: Path, flush_interval_s: float, decoder) -> None:
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    try:  # logging is throughput, not latency: the frame path gets the CPU first
+        os.nice(WRITER_NICE)
+    except OSError:
+        pass
     logging.getLogger("canest.decode").setLevel(logging.ERROR)  # the daemon's decoder says it once
     sink = McapSink(path, flush_interval_s=flush_interval_s)
     frames: list = []

@@ -1,0 +1,176 @@
+"""The daemon's hot path: the MCAP writer process (raw frames shipped, signals decoded there in
+batches) logs what the per-frame path decoded, survives the daemon's death with a finished file,
+and the estimator ticks run off the frame thread with the inline path's inputs and results."""
+import math
+import os
+import threading
+import time
+
+import pytest
+
+from canest.config import load_config
+from canest.daemon import LogRotator, ProcessSink
+from canest.decode import Decoder
+from canest.estimators.base import Estimate
+from canest.pipeline import LivePipeline, TickWorker
+
+from daemon_helpers import log_messages, mcap_records, recorded_frames, write_demo_config
+
+
+def _loaded(tmp_path):
+    return load_config(write_demo_config(tmp_path))
+
+
+def test_writer_process_logs_the_live_decode_in_order(tmp_path):
+    loaded = _loaded(tmp_path)
+    frames = recorded_frames(3000)
+    # a damaged frame (bad checksum byte) among them: invalid in both paths
+    bad = frames[500]
+    frames[500] = bad._replace(data=bytes([bad.data[0] ^ 0xFF]) + bad.data[1:])
+    rot = LogRotator(tmp_path / "logs", min_free_mb=0)
+    sink = ProcessSink(rot, Decoder.from_config(loaded))
+    live = Decoder.from_config(loaded)
+    expect = []
+    for k, fr in enumerate(frames):
+        sink.write_frame(fr)
+        df = live.decode_frame(fr)
+        if df is not None:
+            expect.append((df.message.name, df.timestamp, df.valid, df.values))
+        if k == 1500:
+            sink.log(fr.timestamp, "info", "halfway", name="test")
+            sink.write_estimates(fr.timestamp, "e", [Estimate("x_m", 1.5, 0.1, True, fr.timestamp, "e")])
+    sink.close(timeout=10.0)
+    recs = mcap_records(rot.path)
+    raw = [d for topic, _t, d in recs if topic == "/can/frames"]
+    assert [(d["t"], d["id"], d["data"]) for d in raw] == \
+        [(f.timestamp, f.arbitration_id, f.data.hex()) for f in frames]
+    got = [(topic[len("/signals/"):], d["t"], d["valid"], d["signals"]) for topic, _t, d in recs
+           if topic.startswith("/signals/")]
+    assert len(got) == len(expect) > 2000
+    by_msg = {}
+    for name, t, valid, sig in got:
+        by_msg.setdefault(name, []).append((t, valid, sig))
+    for name, t, valid, values in expect:
+        t2, valid2, sig = by_msg[name].pop(0)  # per message in time order
+        assert (t2, valid2) == (t, valid)
+        assert sig.keys() == values.keys()
+        for k, v in values.items():
+            assert (sig[k] is None and not math.isfinite(v)) or sig[k] == pytest.approx(v, rel=1e-12, abs=1e-12)
+    assert sum(1 for *_x, valid, _v in expect if not valid) >= 1
+    msgs = log_messages([rot.path])
+    assert "halfway" in msgs and any(m.startswith("invalid frame") for m in msgs)
+    est = [d for topic, _t, d in recs if topic == "/estimates/e"]
+    assert est[0]["estimates"]["x_m"]["value"] == 1.5
+
+
+def test_writer_finishes_the_file_when_the_daemon_dies(tmp_path):
+    """kill -9 of the daemon closes the pipe: the writer writes what it was sent and finishes the
+    file (here the 'daemon' is a forked child that exits without closing anything)."""
+    frames = recorded_frames(2000)
+    logs = tmp_path / "logs"
+    pid = os.fork()
+    if pid == 0:
+        try:
+            rot = LogRotator(logs, min_free_mb=0)
+            sink = ProcessSink(rot)
+            for fr in frames:
+                sink.write_frame(fr)
+            time.sleep(0.2)  # shipped after 20 ms
+        finally:
+            os._exit(0)  # no close, no flush: like kill -9
+    os.waitpid(pid, 0)
+    deadline = time.monotonic() + 10
+    while True:
+        files = sorted(logs.glob("canest-*.mcap"))
+        raw = [d for f in files for topic, _t, d in mcap_records(f) if topic == "/can/frames"]
+        if len(raw) == len(frames) or time.monotonic() > deadline:
+            break
+        time.sleep(0.05)
+    assert len(files) == 1 and len(raw) == len(frames)
+    from mcap.reader import make_reader
+    with open(files[0], "rb") as f:  # finished: the summary is there
+        assert make_reader(f).get_summary() is not None
+
+
+def test_rotation_through_the_writer_process(tmp_path):
+    rot = LogRotator(tmp_path, min_free_mb=0)
+    sink = ProcessSink(rot)
+    frames = recorded_frames(900)
+    first = rot.path
+    for fr in frames[:400]:
+        sink.write_frame(fr)
+    second = sink.rotate("test")
+    for fr in frames[400:]:
+        sink.write_frame(fr)
+    sink.close(timeout=10.0)
+    assert first != second and rot.files() == [first, second] and rot.files_opened == 2
+    n = [sum(1 for topic, _t, _d in mcap_records(p) if topic == "/can/frames") for p in (first, second)]
+    assert n == [400, 500]
+    assert any("rotated (test)" in m for m in log_messages([first]))
+    assert any(m.startswith(f"continues {first.name}") for m in log_messages([second]))
+
+
+def _run(loaded, frames, worker: bool):
+    pipe = LivePipeline(loaded)
+    outs = []
+    pipe.on_estimates.append(lambda T, o: outs.append((T, {e.name: (e.value, e.valid) for _n, es in o for e in es})))
+    tw = TickWorker(pipe, max_backlog=10_000).start() if worker else None
+    for fr in frames:
+        pipe.process(fr)
+    if tw is not None:
+        tw.stop(timeout=60)
+        assert tw.skipped == 0
+    return outs
+
+
+def test_tick_worker_steps_the_inline_ticks(tmp_path):
+    """Ticks on the worker thread: same tick times, same inputs, same estimates as inline."""
+    loaded = _loaded(tmp_path)
+    frames = recorded_frames(8000)
+    inline = _run(loaded, frames, False)
+    threaded = _run(loaded, frames, True)
+    assert len(inline) > 100
+    assert [t for t, _ in threaded] == [t for t, _ in inline]
+    for (_t, a), (_t2, b) in zip(inline, threaded):
+        assert a.keys() == b.keys()
+        for k in a:
+            va, vb = a[k], b[k]
+            assert va[1] == vb[1] and (va[0] == vb[0] or (math.isnan(va[0]) and math.isnan(vb[0])))
+
+
+class Slow:
+    """A test estimator whose tick takes 20 ms of CPU."""
+
+    name = "slow"
+    inputs = ("wheel_speed_fl",)
+
+    def step(self, t, u, upstream):
+        t_end = time.thread_time() + 0.02
+        while time.thread_time() < t_end:
+            pass
+        return [Estimate("slow_x", 1.0, 0.1, True, t, "slow")]
+
+
+def test_a_slow_tick_does_not_hold_up_frames_and_the_backlog_is_bounded(tmp_path):
+    loaded = _loaded(tmp_path)
+    pipe = LivePipeline(loaded, estimators=[Slow()], tick_hz=100)
+    tw = TickWorker(pipe, max_backlog=20).start()
+    frames = recorded_frames(6000)
+    f0 = frames[0].timestamp
+    per_frame = []
+    t0 = time.monotonic()
+    for fr in frames:  # at the recorded pace: every tick is 20 ms of CPU per 10 ms of frames
+        wait = (fr.timestamp - f0) - (time.monotonic() - t0)
+        if wait > 0:
+            time.sleep(wait)
+        a = time.perf_counter()
+        pipe.process(fr)
+        per_frame.append(time.perf_counter() - a)
+        if fr.timestamp - f0 > 1.5:
+            break
+    tw.stop(timeout=2.0)
+    per_frame.sort()
+    # inline, every frame that makes a tick due would wait 20 ms; with the worker a frame waits at
+    # most for the GIL (a few switch intervals)
+    assert per_frame[int(0.99 * len(per_frame))] < 0.010
+    assert tw.skipped > 0 and pipe.chain.steps <= 100
