@@ -355,13 +355,17 @@ def classify_input(path: Path) -> str:
 
 def _load_json(path: Path) -> Any:
     try:
+        if path.name.lower().endswith(".gz"):
+            import gzip
+            with gzip.open(path, "rt", encoding="utf-8") as fh:
+                return json.loads(fh.read())
         return json.loads(path.read_text(encoding="utf-8"))
-    except UnicodeDecodeError:
+    except (UnicodeDecodeError, EOFError):
         raise InputError(f"{path}: not a UTF-8 text file") from None
     except json.JSONDecodeError as e:
         raise InputError(f"{path}: not JSON (line {e.lineno}, column {e.colno}: {e.msg})") from None
     except OSError as e:
-        raise InputError(f"{path}: cannot read: {e.strerror}") from None
+        raise InputError(f"{path}: cannot read: {e.strerror or e}") from None
 
 
 def _summary_records(obj: Any, path: Path) -> list:

@@ -184,6 +184,10 @@ def test_cli_merges_summaries_and_maps_and_reports(tmp_path, capsys):
     assert "bad.json: not JSON (line 1" in err and "other.json: not a canest replay summary" in err
     assert "m1.geojson: a map of 50 m cells" in err and "--cell-m 50" in err
     assert json.loads((tmp_path / "x.geojson").read_text())["canest"]["stats"]["summaries"] == 1
+    # nothing readable: no map written (an existing one is not replaced by an empty map)
+    assert main(["friction-map", str(bad), "--out", str(tmp_path / "m1.geojson"), "--no-progress"]) == 1
+    assert "not written" in capsys.readouterr().err
+    assert read_map(tmp_path / "m1.geojson").cells
     # a missing file, a bad cell size: exit 2
     assert main(["friction-map", str(tmp_path / "nope.json"), "--out", str(tmp_path / "y.geojson")]) == 2
     assert "nope.json: no such file" in capsys.readouterr().err

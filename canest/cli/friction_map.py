@@ -65,6 +65,9 @@ def run(args) -> int:
         m = build_map(paths, **kw)
     for err in m.stats.errors:
         print(f"canest friction-map: error: {err}", file=sys.stderr)
+    if m.stats.files == 0:
+        print(f"canest friction-map: no input could be read; {out} not written", file=sys.stderr)
+        return 1
     write_map(m, out)
     print(f"canest friction-map: {m.stats.line()}; {len(m.cells)} cells of {m.cell_m:g} m → {out}",
           file=sys.stderr)
