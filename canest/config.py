@@ -142,6 +142,65 @@ class Daemon(_Strict):
                                          "of the daemon (latency between reader and main threads)")
 
 
+class Planner(_Strict):
+    """``[planner]``: the excitation planner (:mod:`canest.estimators.excitation`, docs/friction.md).
+
+    It always computes and logs its plan; the request reaches the bus only when ``[gateway]``
+    enables actuation. Angles rad, rates rad/s, speeds m/s, pressures Pa, torques N·m at the
+    motor shaft, slips as ratios."""
+
+    enabled: StrictBool = Field(True, description="plan excitations (False: always IDLE, request 0)")
+    # --- entry gates (all must hold for arm_s before the ramp starts) ---
+    arm_s: float = Field(2.0, ge=0.0, le=30.0, description="all gates hold this long (ARMED) before the ramp")
+    min_speed_mps: float = Field(8.0, gt=0, description="speed window, lower end")
+    max_speed_mps: float = Field(22.0, gt=0, description="speed window, upper end")
+    max_steering_wheel_angle_rad: float = Field(0.08, gt=0, description="straight driving: |steering wheel angle|")
+    max_yaw_rate_rad_s: float = Field(0.03, gt=0, description="straight driving: |yaw rate|")
+    max_lateral_accel_mps2: float = Field(0.6, gt=0, description="straight driving: |a_y|")
+    max_long_accel_mps2: float = Field(0.6, gt=0, description="near-constant speed when arming: |a_x − bias|")
+    max_accel_pedal: float = Field(0.4, ge=0, le=1.0, description="small driver input: accelerator (0..1)")
+    max_accel_pedal_change: float = Field(0.15, gt=0, le=1.0, description="abort: accelerator moved this much "
+                                          "since arming")
+    max_brake_pressure_pa: float = Field(1.0e5, ge=0, description="small driver input: any wheel's brake pressure")
+    max_signal_age_s: float = Field(0.1, gt=0, description="fresh signals: every input refreshed within this")
+    refresh_time_s: float = Field(60.0, ge=0, description="friction known recently here: a valid estimate "
+                                  "younger than this …")
+    refresh_distance_m: float = Field(800.0, ge=0, description="… and nearer than this (travelled) blocks a new one")
+    cooldown_s: float = Field(5.0, ge=0, description="after DONE or ABORT, wait this long")
+    # --- the plan (CRLB, sec. 3.6.2) ---
+    target_std_mu: float = Field(0.012, gt=0, description="CRLB std of μ the planned ramp must reach")
+    mu_prior: float = Field(1.0, gt=0, le=2.0, description="μ assumed before any estimate (the high end: "
+                            "the slip limit ends the ramp early on a slippery road)")
+    slip_stiffness_per_load: float = Field(15.0, gt=0, description="prior C / F_z of an axle before any estimate")
+    force_noise_var_n2: float = Field(8500.0, gt=0, description="σ² of the axle force (CRLB)")
+    min_utilization: float = Field(0.5, gt=0, lt=1.0, description="smallest planned peak |F_x|/(μ F_z)")
+    max_utilization: float = Field(0.9, gt=0, lt=1.0, description="largest planned peak |F_x|/(μ F_z)")
+    min_ramp_s: float = Field(1.5, gt=0, description="shortest ramp")
+    max_ramp_s: float = Field(6.0, gt=0, description="longest ramp")
+    max_front_torque_nm: float = Field(300.0, gt=0, description="largest front request (shaft)")
+    max_rear_torque_nm: float = Field(300.0, gt=0, description="largest |rear request| (shaft, regen)")
+    max_ramp_rate_nms: float = Field(150.0, gt=0, description="fastest front torque ramp, N·m/s")
+    ramp_down_s: float = Field(0.5, gt=0, description="DONE: torque back to zero over this")
+    # --- abort conditions (during RAMP and DONE; each aborts at once) ---
+    target_slip: float = Field(0.07, gt=0, description="front slip that ends the ramp (DONE): the tyre is "
+                               "well into its nonlinear range")
+    max_slip: float = Field(0.12, gt=0, description="abort: front slip beyond this")
+    max_rear_slip: float = Field(0.15, gt=0, description="abort: rear (holding) slip beyond −this")
+    max_speed_change_mps: float = Field(1.0, gt=0, description="abort: speed moved this much since the ramp began")
+    max_lateral_deviation_m: float = Field(0.5, gt=0, description="abort: lateral drift from the path at "
+                                           "the ramp start")
+    max_heading_change_rad: float = Field(0.05, gt=0, description="abort: heading change since the ramp start")
+    abort_hold_s: float = Field(0.1, ge=0, description="REQ_ABORT stays set this long after an abort")
+
+    @field_validator("max_speed_mps")
+    @classmethod
+    def _window(cls, v, info):
+        lo = info.data.get("min_speed_mps")
+        if lo is not None and v <= lo:
+            raise ValueError(f"must be above min_speed_mps ({lo})")
+        return v
+
+
 class Config(_Strict):
     vehicle: Vehicle
     dbc: Dbc
@@ -149,6 +208,7 @@ class Config(_Strict):
     estimators: dict[str, Any] = Field(default_factory=dict)
     gateway: Gateway = Field(default_factory=Gateway)
     daemon: Daemon = Field(default_factory=Daemon)
+    planner: Planner = Field(default_factory=Planner)
     state: dict[str, Any] = Field(default_factory=dict)
 
 

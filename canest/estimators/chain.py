@@ -9,6 +9,7 @@ Each later estimator reads the earlier ones' estimates of the same tick through 
     tyre_forces     F_x, F_z per wheel, F_y per axle and wheel                (Paper A, eq. 3.17–3.25)
     planar_inertia  l_f, I_z from the planar equations (for comparison)       (Paper B)
     friction        μ, slip stiffness per excitation window (brush + shape)   (Paper C, sec. 3.6)
+    excitation      the excitation planner: gates, CRLB-sized ramp, requests (sec. 3.6.3, ch. 6)
 
 Learned parameters persist per ``vehicle.id`` (:mod:`canest.estimators.persistence`).
 """
@@ -19,6 +20,7 @@ from typing import Any, Iterable, Optional, Union
 
 from .base import Estimator
 from .brake_torque import BrakeTorqueEstimator
+from .excitation import ExcitationPlanner
 from .friction import FrictionEstimator
 from .inertial import InertialEstimator
 from .persistence import open_store, restore, save
@@ -32,7 +34,7 @@ def default_estimators(loaded_config: Any) -> list[Estimator]:
     return [VelocityEstimator(loaded_config), InertialEstimator(loaded_config),
             BrakeTorqueEstimator(loaded_config), SeatbeltInertiaEstimator(loaded_config),
             TyreForceEstimator(loaded_config), PlanarInertiaEstimator(loaded_config),
-            FrictionEstimator(loaded_config)]
+            FrictionEstimator(loaded_config), ExcitationPlanner(loaded_config)]
 
 
 def load_learned(estimators: Iterable[Estimator], loaded_config: Any,

@@ -1,0 +1,447 @@
+"""The excitation planner (issue 5): each gate, the CRLB-sized neutral-force ramp, the state
+machine, and (hypothesis) that no active request ever leaves the gateway while a gate fails and
+that an abort reaches the bus in the next EXCITATION_REQ cycle."""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import cantools
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from canest.config import Planner, load_config
+from canest.estimators.base import Estimate, TickInputs
+from canest.estimators.crlb import crlb
+from canest.estimators.excitation import (ABORT, ABORT_CODES, ARMED, COOLDOWN, DONE, IDLE, RAMP,
+                                          ExcitationPlanner, plan_ramp)
+from canest.gateway import Gateway, GatewayError
+from canest.sim.closed_loop import closed_loop_config
+
+ROOT = Path(__file__).resolve().parents[1]
+DT = 0.01
+V = 15.0          # m/s, inside the default speed window
+R = 0.33
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return load_config(ROOT / "config" / "demo-ev.toml")
+
+
+@pytest.fixture(scope="module")
+def req_msg():
+    return cantools.database.load_file(str(ROOT / "dbc" / "canest.dbc")).get_message_by_name(
+        "CANEST_EXCITATION_REQ")
+
+
+class Car:
+    """Signals of a straight cruise at V whose front motor follows the planner's request."""
+
+    def __init__(self, cfg, planner):
+        self.roles = list(cfg.roles)
+        self.p = planner
+        self.over: dict[str, float] = {}
+        self.invalid: set[str] = set()
+        self.aged: set[str] = set()
+        self.v = V
+        self.mu: Estimate | None = None
+
+    def inputs(self, t):
+        vals = {r: 0.0 for r in self.roles}
+        for w in ("fl", "fr", "rl", "rr"):
+            vals[f"wheel_speed_{w}"] = self.v / R
+        vals["accel_z"] = 9.81
+        vals["gear"] = 3.0
+        vals["em_torque_front"] = 20.0 + self.p.torque_front
+        vals["em_torque_rear"] = 30.0 + self.p.torque_rear
+        vals.update(self.over)
+        valid = {r: r not in self.invalid for r in self.roles}
+        age = {r: (0.5 if r in self.aged else 0.01) for r in self.roles}
+        return TickInputs(t, vals, valid, age)
+
+    def upstream(self, t):
+        up = {"vx_mps": Estimate("vx_mps", self.v, 0.05, True, t),
+              "fz_fl_n": Estimate("fz_fl_n", 4800.0, 100.0, True, t),
+              "fz_fr_n": Estimate("fz_fr_n", 4800.0, 100.0, True, t)}
+        if self.mu is not None:
+            up["mu"] = self.mu
+        return up
+
+    def step(self, t):
+        return {e.name: e.value for e in self.p.step(t, self.inputs(t), self.upstream(t))}
+
+
+def drive(car, t0, t1):
+    k0, k1 = int(round(t0 / DT)), int(round(t1 / DT))
+    return [(k * DT, car.step(k * DT)) for k in range(k0, k1)]
+
+
+def ramping(cfg, **over):
+    p = ExcitationPlanner(cfg, **over)
+    car = Car(cfg, p)
+    drive(car, 0.0, 3.0)           # ticks up to 2.99 s: the next tick is 3.0 s
+    assert p.state == RAMP and p.torque_front > 0
+    return p, car
+
+
+# ---- the plan ---------------------------------------------------------------------------------
+def test_plan_is_the_smallest_utilization_then_the_fewest_samples(cfg):
+    p = ExcitationPlanner(cfg)
+    o, vc = p.opt, p.vc
+    fz, mu, c = 9600.0, 1.0, 15 * 9600.0
+    plan = plan_ramp(o, mu, c, fz, vc, 100.0)
+    assert plan is not None and plan.std_mu <= o.target_std_mu
+    assert crlb(mu, c, fz, o.force_noise_var_n2, plan.util, plan.samples).std_mu <= o.target_std_mu
+    # one step lower in utilization: even the longest ramp misses the target
+    n_max = int(o.max_ramp_s * 100)
+    assert crlb(mu, c, fz, o.force_noise_var_n2, plan.util - 0.05, n_max).std_mu > o.target_std_mu
+    # one sample fewer misses it
+    assert crlb(mu, c, fz, o.force_noise_var_n2, plan.util, plan.samples - 1).std_mu > o.target_std_mu
+    assert plan.peak_torque_nm == pytest.approx(plan.util * mu * fz * vc.R / vc.i_f)
+    assert plan.rate_nms <= o.max_ramp_rate_nms
+    assert plan.rate_nms * plan.duration_s == pytest.approx(plan.peak_torque_nm)
+    # a tighter target needs more utilization or more samples
+    tight = plan_ramp(Planner(**{**o.model_dump(), "target_std_mu": 0.006}), mu, c, fz, vc, 100.0)
+    assert (tight.util, tight.samples) > (plan.util, plan.samples)
+
+
+def test_plan_limited_by_torque_and_rate(cfg):
+    p = ExcitationPlanner(cfg)
+    vc = p.vc
+    o = Planner(max_front_torque_nm=50.0)
+    assert plan_ramp(o, 1.0, 15 * 9600.0, 9600.0, vc, 100.0) is None          # needs ~200 N·m
+    assert plan_ramp(o, 0.2, 15 * 9600.0, 9600.0, vc, 100.0) is not None      # low μ: little torque
+    free = plan_ramp(Planner(), 1.0, 15 * 9600.0, 9600.0, vc, 100.0)
+    slow = plan_ramp(Planner(max_ramp_rate_nms=0.95 * free.rate_nms), 1.0, 15 * 9600.0, 9600.0, vc, 100.0)
+    assert slow.util == free.util and slow.rate_nms <= 0.95 * free.rate_nms + 1e-9
+    assert slow.samples > free.samples
+    # a rate so low that the ramp outlasts max_ramp_s: no plan
+    assert plan_ramp(Planner(max_ramp_rate_nms=20.0), 1.0, 15 * 9600.0, 9600.0, vc, 100.0) is None
+    # the planner refuses to arm when no ramp fits: gate "crlb"
+    q = ExcitationPlanner(cfg, max_front_torque_nm=50.0)
+    car = Car(cfg, q)
+    drive(car, 0.0, 3.0)
+    assert q.state == IDLE and q.blocked_by == "crlb" and q.torque_front == 0.0
+
+
+# ---- the neutral-force profile and the state machine -------------------------------------------
+def test_ramp_is_vehicle_force_neutral_and_runs_the_state_machine(cfg):
+    p = ExcitationPlanner(cfg, cooldown_s=1.0)
+    car = Car(cfg, p)
+    trace = drive(car, 0.0, 12.0)
+    states = [int(o["req_state"]) for _, o in trace]
+    seq = [s for i, s in enumerate(states) if i == 0 or s != states[i - 1]]
+    assert seq[:5] == [ARMED, RAMP, DONE, COOLDOWN, IDLE]
+    plan = p.plan
+    vc = p.vc
+    t_ramp = next(t for t, o in trace if o["req_state"] == RAMP)
+    t_done = next(t for t, o in trace if o["req_state"] == DONE)
+    assert t_ramp == pytest.approx(p.opt.arm_s, abs=0.02)
+    for t, o in trace:
+        tf, tr = o["torque_req_front_nm"], o["torque_req_rear_nm"]
+        # the axle forces cancel: T_f i_f / R + T_r i_r / R = 0
+        assert abs(tf * vc.i_f + tr * vc.i_r) / vc.R < 1e-6
+        assert (o["req_active"] == 1.0) == (o["req_state"] in (RAMP, DONE))
+        if o["req_state"] == RAMP and t < t_done:
+            assert tf == pytest.approx(plan.rate_nms * (t - t_ramp), abs=1e-6)
+        if o["req_active"] == 0.0:
+            assert tf == 0.0 and tr == 0.0
+    peak = max(o["torque_req_front_nm"] for _, o in trace)
+    assert peak == pytest.approx(plan.peak_torque_nm, rel=0.01)
+    assert p.attempts[0]["outcome"] == "done" and p.attempts[0]["end"] == "peak_torque"
+
+
+def test_target_slip_ends_the_ramp_done_not_abort(cfg):
+    p, car = ramping(cfg)
+    sl = p.opt.target_slip + 0.005
+    car.over.update({"wheel_speed_fl": V * (1 + sl) / R, "wheel_speed_fr": V * (1 + sl) / R})
+    car.step(3.0)
+    assert p.state == DONE and p.attempts == [] and p._cur["end"] == "target_slip"
+
+
+# ---- each gate: blocks arming, and aborts a running ramp at once ---------------------------------
+V_HI = 30.0
+GATES = [
+    ("steering", {"steering_wheel_angle": 0.2}),
+    ("yaw_rate", {"yaw_rate": -0.1}),
+    ("lateral_accel", {"accel_y": 1.5}),
+    ("accel_pedal", {"accel_pedal": 0.8}),
+    ("brake", {"brake_pressure_fl": 5e5}),
+    ("brake", {"brake_pedal": 1.0}),
+    ("abs", {"abs_active": 1.0}),
+    ("esc", {"esc_active": 1.0}),
+    ("tcs", {"tcs_active": 1.0}),
+    ("speed_window", {f"wheel_speed_{w}": V_HI / R for w in ("fl", "fr", "rl", "rr")}),
+]
+
+
+@pytest.mark.parametrize("gate,over", GATES, ids=[f"{g}-{next(iter(o))}" for g, o in GATES])
+def test_gate_blocks_arming(cfg, gate, over):
+    p = ExcitationPlanner(cfg)
+    car = Car(cfg, p)
+    car.over.update(over)
+    if gate == "speed_window":
+        car.v = V_HI
+    trace = drive(car, 0.0, 4.0)
+    assert p.state == IDLE and p.blocked_by == gate
+    assert all(o["req_active"] == 0.0 and o["torque_req_front_nm"] == 0.0 for _, o in trace)
+
+
+@pytest.mark.parametrize("gate,over", GATES, ids=[f"{g}-{next(iter(o))}" for g, o in GATES])
+def test_gate_aborts_the_ramp_at_once(cfg, gate, over):
+    p, car = ramping(cfg)
+    car.over.update(over)
+    o = car.step(3.0)
+    assert p.state == ABORT and p.abort_reason == gate
+    assert o["req_active"] == 0.0 and o["req_abort"] == 1.0
+    assert o["torque_req_front_nm"] == 0.0 and o["torque_req_rear_nm"] == 0.0
+    assert o["abort_reason"] == ABORT_CODES[gate]
+    assert p.attempts[-1]["outcome"] == "aborted" and p.attempts[-1]["reason"] == gate
+
+
+@pytest.mark.parametrize("how", ["invalid", "stale"])
+def test_signals_gate(cfg, how):
+    p, car = ramping(cfg)
+    (car.invalid if how == "invalid" else car.aged).add("yaw_rate")
+    o = car.step(3.0)
+    assert p.abort_reason == "signals" and o["req_active"] == 0.0
+    q = ExcitationPlanner(cfg)
+    car2 = Car(cfg, q)
+    (car2.invalid if how == "invalid" else car2.aged).add("wheel_speed_rl")
+    drive(car2, 0.0, 4.0)
+    assert q.state == IDLE and q.blocked_by == "signals"
+
+
+def test_slip_and_speed_change_abort(cfg):
+    p, car = ramping(cfg)
+    car.over.update({"wheel_speed_fl": V * 1.2 / R, "wheel_speed_fr": V * 1.2 / R})
+    car.step(3.0)
+    assert p.abort_reason == "front_slip"
+    p, car = ramping(cfg)
+    car.over.update({"wheel_speed_rl": V * 0.8 / R, "wheel_speed_rr": V * 0.8 / R})
+    car.step(3.0)
+    assert p.abort_reason == "rear_slip"
+    p, car = ramping(cfg)
+    car.over["accel_x"] = 3.0            # the integrated speed leaves ±1 m/s within 0.4 s
+    out = drive(car, 3.0, 3.5)
+    assert p.abort_reason == "speed_change"
+    t_abort = next(t for t, o in out if o["req_abort"] == 1.0)
+    assert t_abort - 3.0 == pytest.approx(1.0 / 3.0, abs=0.02)
+
+
+def test_heading_and_lateral_deviation_abort(cfg):
+    p, car = ramping(cfg, max_lateral_deviation_m=100.0)
+    car.over["yaw_rate"] = 0.025         # inside the yaw-rate gate, but the heading drifts
+    drive(car, 3.0, 6.0)
+    assert p.abort_reason == "heading_change"
+    p, car = ramping(cfg)
+    car.over["yaw_rate"] = 0.025
+    drive(car, 3.0, 6.0)
+    assert p.abort_reason == "lateral_deviation"
+
+
+def test_actuator_fault_aborts(cfg):
+    """The front motor does not follow the request (e.g. listen-only: nothing was sent)."""
+    p = ExcitationPlanner(cfg)
+    car = Car(cfg, p)
+    car.over["em_torque_front"] = 20.0
+    drive(car, 0.0, 8.0)
+    assert p.attempts and p.attempts[0]["reason"] == "fault"
+    assert p.attempts[0]["peak_request_nm"] < 60.0
+
+
+def test_recent_estimate_gate_and_disabled(cfg):
+    p = ExcitationPlanner(cfg, refresh_time_s=5.0, refresh_distance_m=1e6)
+    car = Car(cfg, p)
+    car.mu = Estimate("mu", 0.8, 0.03, True, 0.0, "friction")
+    drive(car, 0.0, 4.0)
+    assert p.state == IDLE and p.blocked_by == "recent_estimate"
+    drive(car, 4.0, 7.5)                  # 5 s after the estimate: allowed again
+    assert p.state in (ARMED, RAMP)
+    assert p.plan is None or p.plan.mu == pytest.approx(0.8)
+    q = ExcitationPlanner(cfg, enabled=False)
+    car = Car(cfg, q)
+    drive(car, 0.0, 4.0)
+    assert q.state == IDLE and q.blocked_by == "enabled"
+
+
+def test_internal_error_drops_the_request(cfg, monkeypatch):
+    p, car = ramping(cfg)
+    monkeypatch.setattr(p, "_instant_gates", lambda u: 1 / 0)
+    o = car.step(3.0)
+    assert p.abort_reason == "fault" and o["req_active"] == 0.0 and o["torque_req_front_nm"] == 0.0
+
+
+def test_config_section_is_validated(tmp_path):
+    from canest.config import ConfigError
+    src = (ROOT / "config" / "demo-ev.toml").read_text().replace('"../dbc/vehicle.dbc"',
+                                                               f'"{ROOT / "dbc" / "vehicle.dbc"}"')
+    (tmp_path / "a.toml").write_text(src + "\n[planner]\nmax_slip = 0.1\narm_s = 1\n")
+    assert load_config(tmp_path / "a.toml").model.planner.max_slip == 0.1
+    (tmp_path / "b.toml").write_text(src + "\n[planner]\nmax_slipp = 0.1\n")
+    with pytest.raises(ConfigError, match="max_slipp"):
+        load_config(tmp_path / "b.toml")
+    (tmp_path / "c.toml").write_text(src + "\n[planner]\nmin_speed_mps = 20\nmax_speed_mps = 10\n")
+    with pytest.raises(ConfigError, match="max_speed_mps"):
+        load_config(tmp_path / "c.toml")
+
+
+# ---- the gateway: listen-only by default, the safety layer, decoded frames ---------------------
+class Capture:
+    def __init__(self):
+        self.sent = []
+
+    def send(self, msg, timeout=None):
+        self.sent.append((self.now, bytes(msg.data)))
+
+
+def make_gateway(loaded, cap):
+    return Gateway.from_config(loaded, bus=cap, clock=lambda: cap.now)
+
+
+def test_listen_only_by_default_never_sends(cfg):
+    from dataclasses import replace
+    from canest.config import Gateway as GatewayCfg
+    # the default config: the request is not even among the messages
+    cap = Capture()
+    cap.now = 0.0
+    g = make_gateway(cfg, cap)
+    assert all(om.name != "CANEST_EXCITATION_REQ" for om in g.messages)
+    # asking for it without actuation is an error
+    bad = replace(cfg, model=cfg.model.model_copy(update={"gateway": GatewayCfg(
+        enabled=True, listen_only=False, messages=["CANEST_EXCITATION_REQ"])}))
+    with pytest.raises(GatewayError, match="actuation"):
+        make_gateway(bad, cap)
+    # actuation allowed but listen-only (closed_loop_config(actuation=False)): nothing goes out
+    p, car = ramping(cfg)
+    g = make_gateway(closed_loop_config(cfg, actuation=False), cap)
+    for k in range(300, 400):
+        cap.now = k * DT
+        g.on_estimates(cap.now, [("excitation", p.step(cap.now, car.inputs(cap.now), car.upstream(cap.now)))])
+    assert p.torque_front > 0 and cap.sent == []
+
+
+def run_with_gateway(cfg, car_fn, ticks, req_msg, **over):
+    """Step a planner on ``car_fn(k, car)``-modified signals, publish into a transmitting gateway;
+    returns per tick (t, outputs, instant gates of the test's own evaluation) and the frames."""
+    p = ExcitationPlanner(cfg, **over)
+    car = Car(cfg, p)
+    cap = Capture()
+    g = make_gateway(closed_loop_config(cfg, actuation=True), cap)
+    rows = []
+    for k in range(ticks):
+        t = k * DT
+        cap.now = t
+        car_fn(k, car)
+        u = car.inputs(t)
+        outs = p.step(t, u, car.upstream(t))
+        g.on_estimates(t, [("excitation", outs)])
+        rows.append((t, {e.name: e.value for e in outs}, gates_fail(p.opt, u), p.state))
+    frames = [(t, req_msg.decode(d, decode_choices=False)) for t, d in cap.sent]
+    return rows, frames
+
+
+def gates_fail(o, u):
+    """The instantaneous gates, evaluated here from the thresholds (not by the planner)."""
+    fails = []
+    roles = ["wheel_speed_fl", "wheel_speed_fr", "wheel_speed_rl", "wheel_speed_rr", "yaw_rate",
+             "steering_wheel_angle", "accel_x", "accel_y", "accel_pedal", "brake_pedal",
+             "brake_pressure_fl", "brake_pressure_fr", "brake_pressure_rl", "brake_pressure_rr",
+             "abs_active", "esc_active", "tcs_active", "em_torque_front", "em_torque_rear"]
+    if not all(u.valid(r) and u.age(r) <= o.max_signal_age_s for r in roles if u.has(r)):
+        return ["signals"]
+    x = {r: u.get(r) for r in roles}
+    v = sum(x[f"wheel_speed_{w}"] for w in ("fl", "fr", "rl", "rr")) * R / 4
+    if not (o.min_speed_mps <= v <= o.max_speed_mps):
+        fails.append("speed_window")
+    if abs(x["steering_wheel_angle"]) > o.max_steering_wheel_angle_rad:
+        fails.append("steering")
+    if abs(x["yaw_rate"]) > o.max_yaw_rate_rad_s:
+        fails.append("yaw_rate")
+    if abs(x["accel_y"]) > o.max_lateral_accel_mps2:
+        fails.append("lateral_accel")
+    if x["accel_pedal"] > o.max_accel_pedal:
+        fails.append("accel_pedal")
+    if x["brake_pedal"] >= 0.5 or max(x[f"brake_pressure_{w}"] for w in ("fl", "fr", "rl", "rr")) > o.max_brake_pressure_pa:
+        fails.append("brake")
+    for f in ("abs_active", "esc_active", "tcs_active"):
+        if x[f] >= 0.5:
+            fails.append(f)
+    return fails
+
+
+#: perturbation → (role, value range for x in [0, 1]); flags take 0/1, "nan" a NaN
+PERTURB = {
+    "steering": ("steering_wheel_angle", (-0.5, 0.5)), "yaw": ("yaw_rate", (-0.2, 0.2)),
+    "ay": ("accel_y", (-3.0, 3.0)), "pedal": ("accel_pedal", (0.0, 1.0)),
+    "brake_p": ("brake_pressure_rl", (0.0, 3e5)), "wheel": ("wheel_speed_fr", (0.0, 100.0)),
+    "ax": ("accel_x", (-4.0, 4.0)), "brake_pedal": ("brake_pedal", None),
+    "abs": ("abs_active", None), "esc": ("esc_active", None), "tcs": ("tcs_active", None),
+    "nan": ("yaw_rate", None),
+}
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow,
+                                                                 HealthCheck.function_scoped_fixture])
+@given(events=st.lists(st.tuples(st.integers(0, 799), st.integers(1, 150),
+                                 st.sampled_from(sorted(PERTURB) + ["invalid", "stale"]),
+                                 st.floats(0.0, 1.0)), max_size=4))
+def test_property_no_active_request_while_a_gate_fails_and_abort_next_cycle(cfg, req_msg, events):
+    # fast arming and cooldown so a 8 s trace holds several attempts
+    over = dict(arm_s=0.3, cooldown_s=0.3, max_ramp_s=3.0, min_ramp_s=1.0, target_std_mu=0.03)
+
+    def apply(k, car):
+        car.over.clear()
+        car.invalid.clear()
+        car.aged.clear()
+        for start, dur, kind, x in events:
+            if not (start <= k < start + dur):
+                continue
+            if kind == "invalid":
+                car.invalid.add("steering_wheel_angle")
+            elif kind == "stale":
+                car.aged.add("wheel_speed_rr")
+            else:
+                role, rng = PERTURB[kind]
+                if rng is not None:
+                    a, b = rng
+                    car.over[role] = a + (b - a) * x
+                elif kind == "nan":
+                    car.over[role] = math.nan
+                else:
+                    car.over[role] = 1.0 if x >= 0.5 else 0.0
+
+    rows, frames = run_with_gateway(cfg, apply, 800, req_msg, **over)
+    cycle = 0.01
+    fi = 0
+    prev_state = IDLE
+    for t, o, fails, state in rows:
+        while fi < len(frames) and frames[fi][0] < t - 1e-9:
+            fi += 1
+        nxt = frames[fi] if fi < len(frames) else None
+        if fails:
+            assert o["req_active"] == 0.0 and o["torque_req_front_nm"] == 0.0 and o["torque_req_rear_nm"] == 0.0
+            assert nxt is not None and nxt[0] <= t + cycle + 1e-9
+            d = nxt[1]
+            assert d["REQ_ACTIVE"] == 0 and d["TORQUE_REQ_FRONT_NM"] == 0.0 and d["TORQUE_REQ_REAR_NM"] == 0.0
+        if state == ABORT and prev_state in (RAMP, DONE):
+            assert nxt is not None and nxt[0] <= t + cycle + 1e-9
+            d = nxt[1]
+            assert d["REQ_ABORT"] == 1 and d["REQ_ACTIVE"] == 0 and d["TORQUE_REQ_FRONT_NM"] == 0.0
+        prev_state = state
+    # and the converse over the frames: an active frame only after ticks whose gates all held
+    gate_ok = {round(t, 6): not fails for t, _o, fails, _s in rows}
+    for t, d in frames:
+        if d["REQ_ACTIVE"] == 1 or d["TORQUE_REQ_FRONT_NM"] != 0.0:
+            assert gate_ok[round(t, 6)]
+            assert d["REQ_ABORT"] == 0
+
+
+def test_property_harness_sees_ramps(cfg, req_msg):
+    """The trace the property test perturbs does ramp when nothing fails (the test can fail)."""
+    over = dict(arm_s=0.3, cooldown_s=0.3, max_ramp_s=3.0, min_ramp_s=1.0, target_std_mu=0.03)
+    rows, frames = run_with_gateway(cfg, lambda k, car: None, 800, req_msg, **over)
+    active = [d for _t, d in frames if d["REQ_ACTIVE"] == 1]
+    assert len(active) > 100 and max(d["TORQUE_REQ_FRONT_NM"] for d in active) > 50
+    assert len(frames) == pytest.approx(800, abs=2)     # one EXCITATION_REQ per 10 ms cycle
