@@ -5,6 +5,8 @@ import math
 from dataclasses import dataclass
 from typing import Any, Mapping, Optional
 
+import numpy as np
+
 from ..units import G0
 from .base import Estimate
 
@@ -107,6 +109,45 @@ class LowPassDerivative:
         self.value = d if not finite(self.value) else self.value + a * (d - self.value)
         self._y, self._t = y, t
         return self.value
+
+
+class BlockAverage:
+    """Averages regression samples ``(y, h)`` over blocks of ``block_s`` seconds of ticks.
+
+    The estimators that fit a regression (eq. 3.32, eq. 3.26–3.28, the planar equations) average
+    the ticks of each block before one RLS update: it cuts the per-tick noise and the time
+    correlation of the residuals. A block counts only if *every* tick in it gave a sample (one
+    gated-out or invalid tick spoils the block: the model may not hold around it) and it has at
+    least ``min_samples`` of them.
+    """
+
+    __slots__ = ("block_s", "min_samples", "_t0", "_y", "_h", "_ok")
+
+    def __init__(self, block_s: float, min_samples: int = 3):
+        self.block_s = block_s
+        self.min_samples = min_samples
+        self._t0 = math.nan
+        self._y: list[float] = []
+        self._h: list[Any] = []
+        self._ok = True
+
+    def add(self, t: float, sample: Optional[tuple[float, Any]]) -> Optional[tuple[float, Any]]:
+        """Add this tick's sample (``None`` or a non-finite ``y``: the tick failed the gate);
+        returns the block's mean ``(y, h)`` when a complete, usable block ends here, else None."""
+        if not finite(self._t0):
+            self._t0, self._y, self._h, self._ok = t, [], [], True
+        if sample is not None and finite(sample[0]):
+            self._y.append(sample[0])
+            self._h.append(sample[1])
+        else:
+            self._ok = False
+        if t - self._t0 < self.block_s - 1e-9:
+            return None
+        out = None
+        if self._ok and len(self._y) >= self.min_samples:
+            out = (float(np.mean(self._y)), np.mean(self._h, axis=0))
+        self._t0, self._y, self._h, self._ok = t, [], [], True
+        return out
 
 
 def upstream_value(upstream: Mapping[str, Estimate], name: str, default: float,

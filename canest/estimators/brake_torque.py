@@ -38,8 +38,8 @@ from typing import Any, Mapping
 import numpy as np
 
 from .base import Estimate, Estimator, TickInputs
-from ._common import (WHEELS, RHO_AIR, VehicleConstants, estimate, finite, motor_torque, options,
-                      upstream_value)
+from ._common import (WHEELS, RHO_AIR, BlockAverage, VehicleConstants, estimate, finite, motor_torque,
+                      options, upstream_value)
 from .rls import RecursiveLeastSquares
 
 DEFAULTS = {
@@ -87,9 +87,7 @@ class BrakeTorqueEstimator(Estimator):
                                          r_floor=(0.5 * o["residual_std_n"]) ** 2,
                                          r_time_constant=100.0, outlier_sigma=6.0,
                                          P_max=self._prior[1] * 4.0, r_inflation=o["std_inflation"] ** 2)
-        self._block: list[tuple[float, np.ndarray]] = []
-        self._block_t0 = math.nan
-        self._block_ok = True
+        self._blocks = BlockAverage(o["block_s"], min_samples=2)
         self.t_learned = math.nan      # last RLS update: the gains' t_updated
         self._last: list[Estimate] = []
 
@@ -140,19 +138,9 @@ class BrakeTorqueEstimator(Estimator):
     def step(self, t: float, u: TickInputs, upstream: Mapping[str, Estimate]) -> list[Estimate]:
         press = self.pressures(u)
         smp = self._sample(u, upstream, press)
-        if not finite(self._block_t0):
-            self._block_t0, self._block, self._block_ok = t, [], True
-        if smp is not None and finite(smp[0]):
-            self._block.append(smp)
-        else:
-            self._block_ok = False
-        if t - self._block_t0 >= self.opt["block_s"] - 1e-9:
-            if self._block_ok and len(self._block) >= 2:
-                yb = float(np.mean([b[0] for b in self._block]))
-                hb = np.mean([b[1] for b in self._block], axis=0)
-                if self.rls.update(hb, yb):
-                    self.t_learned = t
-            self._block_t0, self._block, self._block_ok = t, [], True
+        block = self._blocks.add(t, smp)
+        if block is not None and self.rls.update(block[1], block[0]):
+            self.t_learned = t
         return self._outputs(t, press)
 
     def gains(self) -> tuple[np.ndarray, np.ndarray]:

@@ -48,7 +48,8 @@ import numpy as np
 
 from ..units import SEATBELT_PREFIX
 from .base import Estimate, Estimator, TickInputs
-from ._common import WHEELS, RHO_AIR, VehicleConstants, estimate, finite, motor_torque, options
+from ._common import (WHEELS, RHO_AIR, BlockAverage, VehicleConstants, estimate, finite, motor_torque,
+                      options)
 from .rls import RecursiveLeastSquares
 
 DEFAULTS = {
@@ -112,9 +113,7 @@ class InertialEstimator(Estimator):
                                          r_floor=(0.5 * o["residual_std_n"]) ** 2,
                                          r_time_constant=300.0, outlier_sigma=6.0,
                                          r_inflation=o["std_inflation"] ** 2)
-        self._block: list[tuple[float, np.ndarray]] = []
-        self._block_t0 = math.nan
-        self._block_ok = True
+        self._blocks = BlockAverage(o["block_s"], min_samples=3)
         self._gear = math.nan
         self._gear_changed_t = -math.inf
         self._belts: dict[str, float] = {}
@@ -225,20 +224,10 @@ class InertialEstimator(Estimator):
         if reg is not None:
             y, h, v = reg
             ok = finite(y) and abs(y) < 3.0 * self.vc.m * self.vc.g and self._gate(t, u, upstream, h[0], v)
-        if not finite(self._block_t0):
-            self._block_t0, self._block, self._block_ok = t, [], True
-        if ok:
-            self._block.append((y, h))
-        else:
-            self._block_ok = False
-        if t - self._block_t0 >= self.opt["block_s"] - 1e-9:
-            if self._block_ok and len(self._block) >= 3:
-                yb = float(np.mean([b[0] for b in self._block]))
-                hb = np.mean([b[1] for b in self._block], axis=0)
-                if self.rls.update(hb, yb):
-                    self.n_blocks += 1
-                    self.t_learned = t
-            self._block_t0, self._block, self._block_ok = t, [], True
+        block = self._blocks.add(t, (y, h) if ok else None)
+        if block is not None and self.rls.update(block[1], block[0]):
+            self.n_blocks += 1
+            self.t_learned = t
         return self._outputs(t, upstream)
 
     # ---------------------------------------------------------------------------------------

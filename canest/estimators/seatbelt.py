@@ -52,7 +52,8 @@ import numpy as np
 
 from ..units import SEATBELT_PREFIX
 from .base import Estimate, Estimator, TickInputs
-from ._common import WHEELS, RHO_AIR, VehicleConstants, estimate, finite, options, upstream_value
+from ._common import (WHEELS, RHO_AIR, BlockAverage, VehicleConstants, estimate, finite, options,
+                      upstream_value)
 from .rls import RecursiveLeastSquares
 
 SEATBELT_DEFAULTS = {
@@ -231,9 +232,7 @@ class PlanarInertiaEstimator(Estimator):
                                          r=o["residual_std_n"] ** 2, learn_r=True,
                                          r_floor=(0.2 * o["residual_std_n"]) ** 2, outlier_sigma=5.0,
                                          r_inflation=o["std_inflation"] ** 2)
-        self._block: list[tuple[float, np.ndarray]] = []
-        self._block_t0 = math.nan
-        self._block_ok = True
+        self._blocks = BlockAverage(o["block_s"], min_samples=3)
         self.t_learned = math.nan
         self._last: list[Estimate] = []
 
@@ -268,19 +267,9 @@ class PlanarInertiaEstimator(Estimator):
         return vc.L * Fyr, np.array([m * a_y, -rd.value])
 
     def step(self, t: float, u: TickInputs, upstream: Mapping[str, Estimate]) -> list[Estimate]:
-        smp = self._sample(u, upstream)
-        if not finite(self._block_t0):
-            self._block_t0, self._block, self._block_ok = t, [], True
-        if smp is not None and finite(smp[0]):
-            self._block.append(smp)
-        else:
-            self._block_ok = False
-        if t - self._block_t0 >= self.opt["block_s"] - 1e-9:
-            if self._block_ok and len(self._block) >= 3:
-                if self.rls.update(np.mean([b[1] for b in self._block], axis=0),
-                                   float(np.mean([b[0] for b in self._block]))):
-                    self.t_learned = t
-            self._block_t0, self._block, self._block_ok = t, [], True
+        block = self._blocks.add(t, self._sample(u, upstream))
+        if block is not None and self.rls.update(block[1], block[0]):
+            self.t_learned = t
         (lf, Iz), (slf, sIz) = self.rls.theta, self.rls.std()
         src = self.name
         tl = self.t_learned
