@@ -25,12 +25,13 @@ def register(sub) -> None:
     p = sub.add_parser("plot", help="plot an estimate against time (and truth) to PNG",
                        description="Read the /estimates/* channels of an MCAP file written by canest "
                        "replay/run and draw one estimate with its ±2σ band; valid stretches solid, "
-                       "invalid ones faded. With --truth (a simulator .truth.csv[.gz] or .truth.json) "
+                       "invalid ones faded. With --truth (a simulator .truth.csv[.gz], .truth.json or .mcap) "
                        "the truth is drawn too.")
     p.add_argument("file", metavar="FILE.mcap")
     p.add_argument("--estimate", "-e", required=True, action="append",
                    help="estimate name, e.g. mass_kg (repeatable: one panel each)")
-    p.add_argument("--truth", metavar="TRUTH", help="simulator truth: NAME.truth.csv[.gz] (its .truth.json is found beside it)")
+    p.add_argument("--truth", metavar="TRUTH", help="simulator truth: NAME.truth.csv[.gz] (its .truth.json is found beside it) "
+                   "or the NAME.mcap that canest simulate wrote (its /truth topics)")
     p.add_argument("--truth-column", action="append", default=[], metavar="EST=COLUMN",
                    help="map an estimate to a truth column when the name differs from the built-in map")
     p.add_argument("--out", "-o", required=True, metavar="PLOT.png")
@@ -60,6 +61,21 @@ def read_truth(path: Path, columns: dict[str, str]):
         raise InputError(f"--truth: {p}: no such file")
     series, scalars = {}, {}
     js = p
+    if p.suffix.lower() == ".mcap":
+        # an MCAP written by `canest simulate` carries the truth on /truth and /truth/meta
+        from ..sim.recording import read_mcap_truth
+        try:
+            tr, meta = read_mcap_truth(p)
+        except McapReadIssue as e:
+            raise InputError(f"--truth: {p}: {e}") from None
+        if not tr and meta is None:
+            raise InputError(f"--truth: {p}: no /truth topic (not an MCAP written by canest simulate)")
+        t = tr.get("t")
+        for est, col in columns.items():
+            if t is not None and col in tr:
+                series[est] = (t.tolist(), tr[col].tolist())
+        scalars = {k: v for k, v in (meta or {}).get("vehicle", {}).items() if isinstance(v, (int, float))}
+        return series, scalars
     if p.name.endswith((".csv", ".csv.gz")):
         stem = p.name[: -len(".csv.gz")] if p.name.endswith(".gz") else p.name[: -len(".csv")]
         js = p.with_name(stem + ".json")

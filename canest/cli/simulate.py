@@ -16,13 +16,17 @@ def register(sub) -> None:
         description="Drive the demo electric vehicle (two-track body, Magic Formula tyres, two "
         "motors, friction brakes, production-car sensors) through a scenario and write what a logger "
         "on its CAN bus records (format by suffix: .log candump, .log.gz, .asc, .blf, .csv, .trc, "
-        ".mcap), plus NAME.truth.json and NAME.truth.csv next to it. Deterministic for a seed.")
+        ".mcap), plus NAME.truth.json and NAME.truth.csv next to it; an .mcap also holds the truth on "
+        "its /truth and /truth/meta topics. Deterministic for a seed.")
     p.add_argument("--scenario", "-s", metavar="NAME", help="library scenario (see --list) or a .toml file")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--duration", type=float, metavar="S", help="override the scenario's duration, s")
     p.add_argument("--out", "-o", metavar="PATH", help="output log, e.g. recordings/NAME.log")
     p.add_argument("--config", "-c", metavar="C", help="vehicle config (default: the shipped config/demo-ev.toml)")
     p.add_argument("--gzip-truth", action="store_true", help="write NAME.truth.csv.gz")
+    p.add_argument("--truth-rate", type=float, metavar="HZ",
+                   help="rate of the truth time series (a divisor of 100 Hz, e.g. 20; default 100); "
+                   "the physics always runs at 1 ms")
     p.add_argument("--list", action="store_true", help="list the scenarios and exit")
     p.add_argument("--progress", dest="progress", action="store_true", default=None, help="show a progress bar")
     p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
@@ -47,6 +51,9 @@ def run(args) -> int:
         raise InputError(f"--seed must be 0 or more, got {args.seed}")
     if args.duration is not None and not (0.05 <= args.duration <= 24 * 3600):
         raise InputError(f"--duration must be in [0.05, 86400] s, got {args.duration}")
+    if args.truth_rate is not None:
+        if not (args.truth_rate > 0 and abs(100.0 / args.truth_rate - round(100.0 / args.truth_rate)) < 1e-6):
+            raise InputError(f"--truth-rate must divide 100 Hz (100, 50, 20, 10, 5, ...), got {args.truth_rate:g}")
     out = Path(args.out)
     if not out.resolve().parent.is_dir():
         raise InputError(f"--out: directory {out.resolve().parent} does not exist")
@@ -83,7 +90,8 @@ def run(args) -> int:
     else:
         run_ = run_scenario(sc, seed=args.seed, duration_s=dur, config=cfg)
     t1 = time.perf_counter()
-    res = write_recording(run_, out, gzip_csv=True if args.gzip_truth else None)
+    res = write_recording(run_, out, gzip_csv=True if args.gzip_truth else None,
+                          truth_rate_hz=args.truth_rate)
     t2 = time.perf_counter()
     print(f"canest simulate: {sc.name}, seed {args.seed}, {dur:.1f} s simulated in {t1 - t0:.1f} s "
           f"(+{t2 - t1:.1f} s writing): {res['frames']} frames -> {res['log']}, truth -> "

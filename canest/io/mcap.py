@@ -43,6 +43,10 @@ def _num(x) -> Optional[float]:
     return x if math.isfinite(x) else None
 
 
+json_number = _num
+json_time = _time
+
+
 class McapSink:
     """Writes frames, decoded signals, role samples, estimates and log events to one MCAP file."""
 
@@ -62,12 +66,13 @@ class McapSink:
         self.closed = False
 
     # ---- plumbing ----------------------------------------------------------------------------
-    def _channel(self, topic: str, schema: str) -> int:
+    def _channel(self, topic: str, schema: str, schema_json: Optional[dict] = None) -> int:
         cid = self._channels.get(topic)
         if cid is None:
             sid = self._schemas.get(schema)
             if sid is None:
-                sid = self._w.register_schema(name=schema, encoding="jsonschema", data=schema_bytes(schema))
+                data = json.dumps(schema_json).encode() if schema_json is not None else schema_bytes(schema)
+                sid = self._w.register_schema(name=schema, encoding="jsonschema", data=data)
                 self._schemas[schema] = sid
             cid = self._w.register_channel(topic=topic, message_encoding="json", schema_id=sid)
             self._channels[topic] = cid
@@ -92,6 +97,17 @@ class McapSink:
         self._last_flush = time.monotonic()
 
     # ---- content -----------------------------------------------------------------------------
+    def write_message(self, topic: str, schema: str, t: float, payload: dict,
+                      schema_json: Optional[dict] = None) -> None:
+        """One JSON message on any topic (e.g. the simulator's ``/truth``).
+
+        ``schema`` names a JSON schema: one of canest's (:mod:`canest.io.mcap_schemas`) or, with
+        ``schema_json``, the caller's own (registered on first use). Payload floats must be finite
+        (NaN/inf go as ``null``: pass them through :func:`json_number`). Flushes like every writer
+        here: the chunk in progress reaches the disk within ``flush_interval_s``."""
+        self._add(self._channel(topic, schema, schema_json), t, payload)
+        self.maybe_flush()
+
     def write_frames(self, batch: FrameBatch) -> None:
         cid = self._channel(FRAMES_TOPIC, "canest.CanFrame")
         ts, ids, dlc = batch.timestamp, batch.arbitration_id, batch.dlc

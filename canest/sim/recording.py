@@ -9,7 +9,13 @@ Files for ``--out recordings/NAME.log``:
   (raw frames channel).
 - ``NAME.truth.json`` — scalar truth (parameters, load cases, road segments with their time and
   distance ranges, excitation windows with the truth slip stiffness, sensor errors).
-- ``NAME.truth.csv`` (``.truth.csv.gz`` when asked) — the truth time series at 100 Hz.
+- ``NAME.truth.csv`` (``.truth.csv.gz`` when asked) — the truth time series, by default at the
+  kernel's 100 Hz truth rate, or decimated to ``truth_rate_hz`` (the shipped recordings: 10 Hz).
+- For ``.mcap`` the MCAP holds the truth too, next to the raw frames (``/can/frames``):
+  ``/truth`` one message per truth row (the CSV's columns as numbers, the same values as the CSV
+  to its printed resolution, schema ``canest.SimTruth``) and ``/truth/meta`` one message holding
+  the ``.truth.json`` document (schema ``canest.SimTruthMeta``). canest's MCAP frame readers skip
+  both. :func:`read_mcap_truth` reads them back.
 
 One clock: the log's timestamps and the truth's ``t`` are UNIX seconds, ``t = T0 + t_sim`` with
 ``T0 = 1_700_000_000.0``; ``t_sim`` is in the truth too.
@@ -76,7 +82,28 @@ def _write_gz(path: Path, text: str) -> None:
         fh.write(text.encode("ascii"))
 
 
-def write_log(path: Path, t, ids, ext, dlc, data) -> None:
+TRUTH_TOPIC = "/truth"
+TRUTH_META_TOPIC = "/truth/meta"
+
+
+def _truth_schema(cols) -> dict:
+    from ..io.mcap_schemas import TIME
+
+    props = {"timestamp": TIME}
+    props.update({c: {"type": ["number", "null"]} for c in cols})
+    return {"title": "canest.SimTruth", "type": "object", "properties": props,
+            "description": "simulator truth, one row of NAME.truth.csv (SI units, see /truth/meta "
+                           "'conventions'); t is UNIX seconds on the log's clock"}
+
+
+TRUTH_META_SCHEMA = {"title": "canest.SimTruthMeta", "type": "object",
+                     "properties": {"timestamp": {"type": "object"}, "truth": {"type": "object"}},
+                     "description": "the NAME.truth.json document (format canest-sim-truth/1)"}
+
+
+def write_log(path: Path, t, ids, ext, dlc, data, truth=None) -> None:
+    """Write the frames in the format of ``path``'s suffix. ``truth`` = (columns, rows, meta
+    dict) goes into an ``.mcap`` as the ``/truth`` and ``/truth/meta`` topics (ignored otherwise)."""
     name = path.name.lower()
     if name.endswith(".log") or name.endswith(".log.gz"):
         text = _candump_lines(t, ids, ext, dlc, data)
@@ -92,10 +119,32 @@ def write_log(path: Path, t, ids, ext, dlc, data) -> None:
         batch = FrameBatch(timestamp=t, channel=np.zeros(len(t), np.int16), channels=[CHANNEL],
                            arbitration_id=ids, is_extended=ext, is_fd=np.zeros(len(t), bool),
                            dlc=dlc, data=data)
+        from ..io.mcap import json_number, json_time
+
         with McapSink(path) as sink:
-            step = 65536
+            k = 0
+            if truth is not None:
+                tcols, trows, meta = truth
+                schema = _truth_schema(tcols)
+                ti = tcols.index("t")
+                sink.write_message(TRUTH_META_TOPIC, "canest.SimTruthMeta", float(trows[0, ti]) if len(trows) else T0,
+                                   {"timestamp": json_time(float(trows[0, ti]) if len(trows) else T0),
+                                    "truth": meta}, schema_json=TRUTH_META_SCHEMA)
+            step = 8192          # ~10 s of frames, then the truth rows up to their time
             for a in range(0, len(t), step):
                 sink.write_frames(batch_slice(batch, a, a + step))
+                if truth is not None:
+                    t_end = float(t[min(a + step, len(t)) - 1]) if a + step < len(t) else math.inf
+                    while k < len(trows) and trows[k, ti] <= t_end:
+                        row = trows[k]
+                        msg = {"timestamp": json_time(float(row[ti]))}
+                        msg.update({c: json_number(v) for c, v in zip(tcols, row.tolist())})
+                        sink.write_message(TRUTH_TOPIC, "canest.SimTruth", float(row[ti]), msg,
+                                           schema_json=schema)
+                        k += 1
+        return
+    if name.endswith(".db"):
+        _write_sqlite(path, t, ids, ext, dlc, data)
         return
     import can
 
@@ -103,6 +152,26 @@ def write_log(path: Path, t, ids, ext, dlc, data) -> None:
         for ti, i, e, n, row in zip(t.tolist(), ids.tolist(), ext.tolist(), dlc.tolist(), data):
             logger.on_message_received(can.Message(timestamp=ti, arbitration_id=i, is_extended_id=e,
                                                    dlc=n, data=bytes(row[:n]), channel=CHANNEL))
+
+
+def _write_sqlite(path: Path, t, ids, ext, dlc, data) -> None:
+    """python-can's SQLite layout (``can.SqliteReader`` reads it). Written here because
+    python-can 4.6's ``SqliteWriter`` stops after its first 500-message batch when ``stop()``
+    comes while its queue is still full (1524 frames in, 501 in the file)."""
+    import sqlite3
+
+    if path.exists():
+        path.unlink()
+    con = sqlite3.connect(path)
+    try:
+        con.execute("CREATE TABLE messages (ts REAL, arbitration_id INTEGER, extended INTEGER, "
+                    "remote INTEGER, error INTEGER, dlc INTEGER, data BLOB)")
+        con.executemany("INSERT INTO messages VALUES (?, ?, ?, 0, 0, ?, ?)",
+                        ((ti, i, int(e), n, bytes(row[:n])) for ti, i, e, n, row in
+                         zip(t.tolist(), ids.tolist(), ext.tolist(), dlc.tolist(), data)))
+        con.commit()
+    finally:
+        con.close()
 
 
 def batch_slice(b, a: int, z: int):
@@ -114,9 +183,24 @@ def batch_slice(b, a: int, z: int):
 
 
 # --------------------------------------------------------------------------------------------
-def truth_table(run, t0: float = T0) -> tuple[list[str], np.ndarray]:
-    """The truth time series with absolute time, sim time and seat occupancy columns."""
-    tr = run.out.truth
+def truth_stride(run, rate_hz: Optional[float]) -> int:
+    """Rows of the kernel's truth series per written row for ``rate_hz`` (None: every row)."""
+    tt = run.out.truth[:, TRUTH["t"]]
+    native = 1.0 / (tt[1] - tt[0]) if len(tt) > 1 else 100.0
+    if rate_hz is None:
+        return 1
+    k = native / rate_hz
+    if rate_hz <= 0 or rate_hz > native + 1e-9 or abs(k - round(k)) > 1e-6:
+        raise ValueError(f"truth rate {rate_hz:g} Hz: must divide the kernel's {native:.0f} Hz "
+                         f"(e.g. {native:.0f}, {native / 2:.0f}, {native / 5:.0f}, {native / 10:.0f})")
+    return int(round(k))
+
+
+def truth_table(run, t0: float = T0, rate_hz: Optional[float] = None) -> tuple[list[str], np.ndarray]:
+    """The truth time series with absolute time, sim time and seat occupancy columns; with
+    ``rate_hz`` every k-th row of the kernel's 100 Hz series (samples, not averages: each row is
+    the state at its time; the physics itself always runs at 1 ms)."""
+    tr = run.out.truth[:: truth_stride(run, rate_hz)]
     seats = [s for s, _x, _y in run.params.seats]
     occ = np.zeros((tr.shape[0], len(seats)))
     t = tr[:, TRUTH["t"]]
@@ -161,16 +245,21 @@ def _column_format(col: str) -> str:
     return "%.7g"
 
 
-def write_truth_csv(path: Path, cols, table) -> None:
+def truth_csv_text(cols, table) -> str:
     buf = io.StringIO()
     buf.write(",".join(cols) + "\n")
     fmt = [_column_format(c) for c in cols]
     np.savetxt(buf, table, fmt=fmt, delimiter=",")
-    text = buf.getvalue()
+    return buf.getvalue()
+
+
+def write_truth_csv(path: Path, cols, table) -> str:
+    text = truth_csv_text(cols, table)
     if path.name.endswith(".gz"):
         _write_gz(path, text)
     else:
         path.write_text(text, encoding="ascii")
+    return text
 
 
 def _excitation_truth(run, ex: dict, t0: float) -> dict:
@@ -202,7 +291,8 @@ def _excitation_truth(run, ex: dict, t0: float) -> dict:
     return d
 
 
-def truth_json(run, t0: float = T0, files: Optional[dict] = None) -> dict:
+def truth_json(run, t0: float = T0, files: Optional[dict] = None,
+               rate_hz: Optional[float] = None) -> dict:
     p, tr, sc = run.params, run.out.truth, run.scenario
     t = tr[:, TRUTH["t"]]
     dist = tr[:, TRUTH["distance"]]
@@ -242,7 +332,8 @@ def truth_json(run, t0: float = T0, files: Optional[dict] = None) -> dict:
         "t0": t0,
         "clock": "log timestamps and truth 't' are UNIX seconds: t = t0 + t_sim",
         "dt_s": run.out.dt,
-        "truth_rate_hz": round(1.0 / (t[1] - t[0])) if len(t) > 1 else None,
+        "truth_rate_hz": (round(1.0 / (t[1] - t[0]) / truth_stride(run, rate_hz))
+                          if len(t) > 1 else None),
         "files": files or {},
         "conventions": {
             "axes": "ISO 8855 vehicle axes at the CoG: x forward, y left, z up; yaw rate CCW positive",
@@ -355,17 +446,50 @@ def _jsonable(x):
     return x
 
 
-def write_recording(run, out: Path, gzip_csv: Optional[bool] = None, t0: float = T0) -> dict:
-    """Write the log and the truth next to it; returns {kind: path}."""
+def write_recording(run, out: Path, gzip_csv: Optional[bool] = None, t0: float = T0,
+                    truth_rate_hz: Optional[float] = None) -> dict:
+    """Write the log and the truth next to it (and, for ``.mcap``, inside it); returns {kind: path}.
+
+    ``truth_rate_hz``: rate of the written truth series (default: every 10 ms kernel row)."""
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
+    truth_stride(run, truth_rate_hz)                      # a bad rate fails before any file is written
     frames = build_frames(run, run.seed)
     t, ids, ext, dlc, data = merge_frames(frames, t0)
-    write_log(out, t, ids, ext, dlc, data)
     gz = out.name.endswith(".gz") if gzip_csv is None else gzip_csv
     jpath, cpath = truth_paths(out, gz)
-    cols, table = truth_table(run, t0)
-    write_truth_csv(cpath, cols, table)
+    cols, table = truth_table(run, t0, truth_rate_hz)
+    text = write_truth_csv(cpath, cols, table)
     files = {"log": out.name, "truth_csv": cpath.name, "frames": int(len(t))}
-    jpath.write_text(json.dumps(_jsonable(truth_json(run, t0, files)), indent=1) + "\n", encoding="utf-8")
+    is_mcap = out.name.lower().endswith(".mcap")
+    if is_mcap:
+        files["truth_topics"] = [TRUTH_TOPIC, TRUTH_META_TOPIC]
+    meta = _jsonable(truth_json(run, t0, files, truth_rate_hz))
+    truth = None
+    if is_mcap:
+        # the values exactly as the CSV prints them, so both truth files agree
+        rows = np.loadtxt(io.StringIO(text), delimiter=",", skiprows=1, ndmin=2)
+        truth = (cols, rows, meta)
+    write_log(out, t, ids, ext, dlc, data, truth=truth)
+    jpath.write_text(json.dumps(meta, indent=1) + "\n", encoding="utf-8")
     return {"log": out, "truth_json": jpath, "truth_csv": cpath, "frames": len(t)}
+
+
+def read_mcap_truth(path) -> tuple[dict[str, np.ndarray], Optional[dict]]:
+    """The ``/truth`` series ({column: array}, time-ordered) and the ``/truth/meta`` document of
+    an MCAP written by ``canest simulate``; ({}, None) when it holds no truth."""
+    from ..io.mcap import iter_mcap_records
+
+    rows: list[dict] = []
+    meta = None
+    for topic, _schema, _t, data in iter_mcap_records(path):
+        if topic == TRUTH_TOPIC:
+            rows.append(json.loads(data))
+        elif topic == TRUTH_META_TOPIC:
+            meta = json.loads(data).get("truth")
+    if not rows:
+        return {}, meta
+    cols = [c for c in rows[0] if c != "timestamp"]
+    series = {c: np.array([np.nan if r.get(c) is None else r[c] for r in rows], float) for c in cols}
+    order = np.argsort(series["t"], kind="stable")
+    return {c: v[order] for c, v in series.items()}, meta
