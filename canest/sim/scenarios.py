@@ -79,6 +79,16 @@ def _reach_speed(ctx: Context, v: float, accel: float = 1.5, decel: float = 2.0,
         yield Target(v=v, accel=accel, decel=decel)
 
 
+def _speed_change(ctx: Context, going: Callable[[], bool], target: Target,
+                  timeout: float = 60.0) -> Iterator[Target]:
+    """Hold ``target`` while ``going()`` (at most ``timeout``), then restart the speed reference
+    from the speed reached (accelerate and brake)."""
+    t0 = ctx.t
+    while going() and ctx.t - t0 < timeout:
+        yield target
+    ctx.ctl.reset_speed(max(ctx.v, 0.0))
+
+
 # --------------------------------------------------------------------------------------------
 @manoeuvre
 class Standstill:
@@ -134,10 +144,9 @@ class Accelerate:
     hard: bool = False
 
     def run(self, ctx):
-        v, t0 = self.to_kmh * KMH, ctx.t
-        while ctx.v < v - 0.3 and ctx.t - t0 < 60.0:
-            yield Target(v=v, accel=self.accel, mode="full_throttle" if self.hard else "drive")
-        ctx.ctl.reset_speed(ctx.v)
+        v = self.to_kmh * KMH
+        yield from _speed_change(ctx, lambda: ctx.v < v - 0.3,
+                                 Target(v=v, accel=self.accel, mode="full_throttle" if self.hard else "drive"))
 
 
 @manoeuvre
@@ -150,10 +159,9 @@ class Brake:
     hard: bool = False
 
     def run(self, ctx):
-        v, t0 = self.to_kmh * KMH, ctx.t
-        while ctx.v > v + 0.05 and ctx.t - t0 < 60.0:
-            yield Target(v=v, decel=self.decel, mode="hard_brake" if self.hard else "drive")
-        ctx.ctl.reset_speed(max(ctx.v, 0.0))
+        v = self.to_kmh * KMH
+        yield from _speed_change(ctx, lambda: ctx.v > v + 0.05,
+                                 Target(v=v, decel=self.decel, mode="hard_brake" if self.hard else "drive"))
         if v <= 0.0:
             yield from _until(ctx, 1.0, mode="hold")
 
