@@ -146,17 +146,22 @@ class Instrumented:
                 self.to_output.append(time.time() - t_in)
 
 
-def thread_cpu(tids) -> float:
-    """CPU seconds (user + system) of these OS threads of this process, from /proc."""
+def thread_cpu(tids) -> dict:
+    """CPU seconds (user + system) of these OS threads of this process, from /proc, per thread."""
     tick = os.sysconf("SC_CLK_TCK")
-    total = 0.0
+    out = {}
     for tid in tids:
         try:
             f = Path(f"/proc/self/task/{tid}/stat").read_text().rsplit(")", 1)[1].split()
-            total += (int(f[11]) + int(f[12])) / tick
+            out[tid] = (int(f[11]) + int(f[12])) / tick
         except (OSError, IndexError, ValueError):
             pass
-    return total
+    return out
+
+
+def cpu_delta(a: dict, b: dict) -> float:
+    """CPU seconds between two :func:`thread_cpu` readings, over the threads in both."""
+    return sum(b[t] - a[t] for t in a if t in b)
 
 
 def process_cpu(pid) -> float:
@@ -249,7 +254,7 @@ def bench_virtual(rate, seconds, profile=None, tx=True, signals=True):
             time.sleep(0.01)
         t_done = time.monotonic() - t0
         processed = d.frames
-        dcpu, wcpu = thread_cpu(tids) - dcpu0, process_cpu(d.out.pid) - wcpu0
+        dcpu, wcpu = cpu_delta(dcpu0, thread_cpu(tids)), process_cpu(d.out.pid) - wcpu0
         log_queue = d.out.pending  # MCAP records not yet shipped to the writer process
         d.request_stop()
         th.join(10)
@@ -343,14 +348,15 @@ def canest_receive(channels, rate, seconds, pool, signals=True):
         p = ctx.Process(target=_sender, args=(channels, rate, seconds, pool, ev, q))
         p.start()
         time.sleep(0.3)
-        cpu0 = time.process_time()
+        cpu0, wcpu0 = time.process_time(), process_cpu(d.out.pid)
         ev.set()
         sent, t_send = q.get()
         deadline = time.monotonic() + 10
         while d.frames < sent and time.monotonic() < deadline:
             time.sleep(0.05)
         processed = d.frames
-        cpu = time.process_time() - cpu0
+        # canest's CPU includes its MCAP writer process
+        cpu = time.process_time() - cpu0 + process_cpu(d.out.pid) - wcpu0
         d.request_stop()
         th.join(10)
         p.join()

@@ -4,10 +4,14 @@
   fails (bus-off, interface down, interface missing at start) keeps retrying with exponential
   backoff; the main loop logs a gap event into the MCAP, marks every signal last seen on that bus
   stale, and logs the recovery when the interface returns.
+- The frame path (main thread) only decodes each frame (per-frame path), publishes it on the
+  signal bus and samples the inputs of the ticks it makes due; the estimator chain and the CAN
+  output run on a :class:`~canest.pipeline.TickWorker` thread, and the MCAP log is written by a
+  forked writer process (:class:`ProcessSink`) that decodes the logged frames in batches.
 - The MCAP log rotates by size and by time (:class:`LogRotator`); file names are UTC timestamps,
   so they sort by time; while free disk space is below the floor (or the logs exceed their total
-  budget) the oldest files are deleted first. Each file is flushed at least every 0.5 s, so a
-  ``kill -9`` loses about a second at most.
+  budget) the oldest files are deleted first. Records reach the writer within 20 ms and the file
+  is flushed at least every 0.5 s; after a ``kill -9`` the writer finishes the file.
 - Learned parameters are restored at start, saved periodically and on exit.
 - SIGTERM/SIGINT: stop reading, flush and close the MCAP, persist, exit 0 (well within 2 s).
 - A status line every ``status_interval_s`` (Python log + MCAP ``/log``), a JSON status file that
@@ -779,6 +783,7 @@ class Daemon:
                 "invalid_frames": st.invalid, "unknown_id_frames": st.unknown, "gaps": self.gaps,
                 "reordered_frames": self.reordered, "log_dropped": self.out.dropped if self.out else 0,
                 "log_pending": self.out.pending if self.out else 0,
+                "writer_pid": self.out.pid if self.out else None,
                 "ticks_skipped": self.ticker.skipped if self.ticker else 0,
                 "buses": buses, "stale_signals": stale, "estimators": self._estimator_states(),
                 "ticks": self.pipe.chain.steps, "gateway": gw}
