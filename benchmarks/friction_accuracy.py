@@ -118,10 +118,14 @@ def run_one(args) -> list[dict]:
                        base_c_std=b["slip_stiffness_std"], base_valid=b["valid"],
                        crlb_std=r["crlb_mu_std"], fit_std=r["mu_fit_std"])
             # the window's buffered rows, for the learned-shape refit (matched by end time)
-            for rows, kind, v0s in data:
+            for rows, kind, v0s, scale in data:
                 if kind == "excitation" and abs(rows[-1, 0] - r["t_end"]) < 0.02:
                     row["_rows"] = rows.tolist()
                     row["_v0_std"] = v0s
+                    row["_scale"] = scale
+            fb = r.get("force_balance") or {}
+            row.update(fb_used=bool(fb.get("used")), fb_scale=r.get("torque_scale"),
+                       fb_mismatch=fb.get("mismatch"))
         # truth-fed: truth slip, force and load over the truth window (model error alone)
         m = (tr["t"] >= ex["t_start"]) & (tr["t"] <= ex["t_end"])
         kap = 0.5 * (tr["slip_fl"][m] + tr["slip_fr"][m])
@@ -148,7 +152,10 @@ def learned_refits(rows: list[dict]) -> None:
     for r in rows:
         if "_rows" not in r or not r.get("imp_valid") or r["util_est"] < probe.opt["shape_min_utilization"]:
             continue
-        got = probe.shape_from_window(np.asarray(r["_rows"]), r["_v0_std"])
+        rws = np.array(r["_rows"])
+        if r.get("_scale"):     # the estimator learns c from the force-balance scaled force
+            rws[:, 3] /= r["_scale"]["scale"]
+        got = probe.shape_from_window(rws, r["_v0_std"])
         if got is not None:
             fits.append((r["seed"], r["surface"], got[0], got[1]))
     for r in rows:
@@ -160,9 +167,13 @@ def learned_refits(rows: list[dict]) -> None:
                 fe.learn_shape(c, sd)
         if fe.shape_count == 0:
             continue
-        rec = fe.refit(np.asarray(r["_rows"]), "excitation", r["_v0_std"])
+        rec = fe.refit(np.asarray(r["_rows"]), "excitation", r["_v0_std"], scale=r.get("_scale"))
         r.update(lrn_mu=rec["mu"], lrn_std=rec["mu_std"], lrn_c=rec["slip_stiffness"],
                  lrn_valid=rec["valid"], lrn_shape=list(fe.shape), lrn_n=fe.shape_count)
+        # the same without the force balance: the nominal torque scale (the previous method)
+        nom = fe.refit(np.asarray(r["_rows"]), "excitation", r["_v0_std"], scale=None)
+        r.update(nom_mu=nom["mu"], nom_std=nom["mu_std"], nom_c=nom["slip_stiffness"],
+                 nom_valid=nom["valid"])
         tf = r["_truth"]
         f = fit_window(tf[1], tf[0], tf[2], tf[3], fit_dv=False, model="mf", shape=fe.shape)
         r["tf_lrn_mu"], r["tf_lrn_c"] = f.mu, f.slip_stiffness
@@ -190,14 +201,15 @@ def _stats(rows, key, std_key=None, c_key=None, valid_key=None):
     return d
 
 
-def table(rows: list[dict], seeds: int, wall: float) -> str:
+def table(rows: list[dict], seeds: int, wall: float, load=None) -> str:
     L = []
     L.append("| surface | util bin | method | windows | μ bias | μ RMSE | max abs μ err | abs μ err ≤ 0.05 | "
              "valid: n, abs μ err ≤ 0.05 | C bias | max abs C err | abs C err ≤ 10 % | median μ std | ±2σ coverage |")
     L.append("| --- | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
     methods = (("baseline (brush eq. 3.36)", "base_mu", "base_std", "base_c", "base_valid"),
-               ("improved, prior shape", "imp_mu", "imp_std", "imp_c", "imp_valid"),
-               ("improved, learned shape", "lrn_mu", "lrn_std", "lrn_c", "lrn_valid"),
+               ("improved, prior shape + force balance", "imp_mu", "imp_std", "imp_c", "imp_valid"),
+               ("improved, learned shape, nominal torque scale", "nom_mu", "nom_std", "nom_c", "nom_valid"),
+               ("improved, learned shape + force balance", "lrn_mu", "lrn_std", "lrn_c", "lrn_valid"),
                ("truth-fed brush", "tf_base_mu", None, "tf_base_c", None),
                ("truth-fed MF, prior shape", "tf_imp_mu", None, "tf_imp_c", None),
                ("truth-fed MF, learned shape", "tf_lrn_mu", None, "tf_lrn_c", None))
@@ -236,8 +248,30 @@ def table(rows: list[dict], seeds: int, wall: float) -> str:
                 f"{max(r.get('lrn_n', 0) for r in rows)} windows; the prior c is {DEFAULT_SHAPE[0]}, "
                 f"the truth tyre's (c, E) = (1.45, 0.30)." if shapes else ""))
     L.append("")
+    L.append("By hold (mean relative μ error of the learned-shape estimate without → with the force "
+             "balance; the balance's measured front/hold scale mismatch d and the front scale it "
+             "applies; the sim's front motor reads +1.8 %, the rear −1.2 %):")
+    L.append("")
+    L.append("| surface | hold | windows | rel. μ err, nominal scale | rel. μ err, force balance | mismatch d | applied front scale |")
+    L.append("| --- | --- | ---: | ---: | ---: | ---: | ---: |")
+    for s in SURF:
+        for hold in ("brake", "regen"):
+            sel = [r for r in rows if r["surface"] == s and r["hold"] == hold
+                   and r.get("lrn_mu") is not None and r.get("nom_mu") is not None]
+            if not sel:
+                continue
+            en = np.mean([r["nom_mu"] / r["mu_true"] - 1 for r in sel])
+            el = np.mean([r["lrn_mu"] / r["mu_true"] - 1 for r in sel])
+            dm = [r["fb_mismatch"] for r in sel if r.get("fb_mismatch") is not None]
+            sc = [r["fb_scale"] for r in sel if r.get("fb_scale") is not None]
+            L.append(f"| {s} | {hold} | {len(sel)} | {100 * en:+.1f} % | {100 * el:+.1f} % | "
+                     f"{100 * np.mean(dm):+.1f} % | {np.mean(sc):.4f} |" if dm and sc else
+                     f"| {s} | {hold} | {len(sel)} | {100 * en:+.1f} % | {100 * el:+.1f} % | – | – |")
+    L.append("")
+    la = load or (math.nan, math.nan)
     L.append(f"Machine: {_cpu()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
-             f"{platform.system()} {platform.release()}; {wall:.0f} s wall (shared cores).")
+             f"{platform.system()} {platform.release()}; {wall:.0f} s wall (shared cores; 1-min load "
+             f"average {la[0]:.2f} at the start, {la[1]:.2f} at the end).")
     return "\n".join(L)
 
 
@@ -270,12 +304,13 @@ def main(argv=None) -> int:
     ap.add_argument("--json", type=Path, default=None)
     a = ap.parse_args(argv)
     t0 = time.monotonic()
+    load0 = os.getloadavg()[0]
     jobs = [(s, k) for k in range(a.seeds) for s in SURF]
     with mp.get_context("spawn").Pool(a.jobs) as pool:
         rows = [r for part in pool.imap(run_one, jobs) for r in part]
     learned_refits(rows)
     wall = time.monotonic() - t0
-    text = table(rows, a.seeds, wall)
+    text = table(rows, a.seeds, wall, (load0, os.getloadavg()[0]))
     print(text)
     write_doc(a.out, text)
     if a.json:

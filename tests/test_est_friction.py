@@ -73,9 +73,10 @@ def test_fit_rejects_too_few_or_nan_samples():
 
 
 # ---- the estimator on synthetic ticks --------------------------------------------------------
-def _ticks(est, n_ramp, mu=0.6, C=135000.0, util=0.95, v=13.9, rear=-1.0, gap=()):
+def _ticks(est, n_ramp, mu=0.6, C=135000.0, util=0.95, v=13.9, rear=-1.0, gap=(), front_scale=1.0):
     """Cruise, then a front drive / rear brake ramp (vehicle-force neutral; ``rear=0``: the rear
-    rolls freely, an ordinary hard acceleration), then cruise."""
+    rolls freely, an ordinary hard acceleration), then cruise. ``front_scale``: the front axle's
+    force reads this many times the truth (a motor torque gain error)."""
     fz_axle = 9800.0
     wr, _, fx, _ = ramp(mu, C, fz_axle, util=util, n=n_ramp, v=v, noise=40.0)
     seq = [(v, 0.0)] * 300 + list(zip(wr, fx)) + [(v, 0.0)] * 100
@@ -92,7 +93,7 @@ def _ticks(est, n_ramp, mu=0.6, C=135000.0, util=0.95, v=13.9, rear=-1.0, gap=()
         up = {"vx_mps": Estimate("vx_mps", v, 0.02, True, t),
               "accel_bias_x_mps2": Estimate("accel_bias_x_mps2", 0.0, 0.01, True, t)}
         for i, w in enumerate(("fl", "fr", "rl", "rr")):
-            fw = (f if i < 2 else rear * f) / 2
+            fw = (f * front_scale if i < 2 else rear * f) / 2
             up[f"fx_{w}_n"] = Estimate(f"fx_{w}_n", fw, 50.0, True, t)
             up[f"fz_{w}_n"] = Estimate(f"fz_{w}_n", fz_axle / 2, 100.0, True, t)
         out.append(est.step(t, u, up))
@@ -113,6 +114,60 @@ def test_estimator_publishes_mu_from_a_synthetic_excitation():
         assert k in rec[0]
     assert rec[0]["baseline"]["mu"] is not None
     assert rec[0]["crlb_mu_std"] <= rec[0]["mu_std"]      # the CRLB is a floor
+
+
+def _balance_rows(d_e, d_h, n=600, m=1900.0, res=300.0, rel_std=(0.02, 0.02), seed=0):
+    """Force-balance rows (F_e, σF_e, F_h, σF_h, a_x − β, m) of a speed-held excitation whose
+    axles read (1 + d_e) and (1 + d_h) times their true forces."""
+    rng = np.random.default_rng(seed)
+    fe = np.linspace(0.0, 8000.0, n)
+    fh = res - fe                         # the holding axle keeps m a_x = F_e + F_h − F_res = 0
+    acc = rng.normal(0.0, 0.03, n)        # accelerometer noise (m/s²)
+    fe_m, fh_m = (1 + d_e) * fe, (1 + d_h) * fh
+    return np.column_stack([fe_m, rel_std[0] * np.abs(fe_m) + 5, fh_m, rel_std[1] * np.abs(fh_m) + 5,
+                            acc, np.full(n, m)])
+
+
+def test_force_balance_measures_the_relative_scale_and_splits_it_by_the_priors():
+    est = FrictionEstimator(vehicle=VC)
+    # front +1.8 %, rear −1.2 % (the mismatch is 3 %), equal priors: half of it is the front's
+    sc = est.axle_scale(_balance_rows(0.018, -0.012))
+    assert sc["used"] and sc["mismatch"] == pytest.approx(0.030, abs=0.002)
+    assert sc["scale"] == pytest.approx(1.015, abs=0.002)
+    assert sc["scale_std"] == pytest.approx(0.02 / math.sqrt(2), rel=0.1)
+    assert abs(sc["scale"] - 1.018) < 2 * sc["scale_std"]
+    # both axles equally wrong: the balance cannot see it (the absolute scale is unobservable)
+    sc = est.axle_scale(_balance_rows(0.02, 0.02))
+    assert sc["scale"] == pytest.approx(1.0, abs=0.002)
+    # a holding axle known worse (a brake gain, 6 %) takes most of the mismatch
+    sc = est.axle_scale(_balance_rows(0.0, -0.05, rel_std=(0.02, 0.06)))
+    assert 1.0 < sc["scale"] < 1.01 and abs(sc["scale"] - 1.0) < 2 * sc["scale_std"]
+    # an implausible mismatch (30 %) is not used; a hold force unknown: no balance
+    assert not est.axle_scale(_balance_rows(0.3, 0.0))["used"]
+    rows = _balance_rows(0.02, 0.0)
+    rows[:, 2] = np.nan
+    sc = est.axle_scale(rows)
+    assert not sc["used"] and sc["scale"] == 1.0 and sc["scale_std"] == est.opt["torque_scale_std"]
+
+
+def test_force_balance_moves_mu_toward_the_truth_in_a_window():
+    """A front force reading 4 % high over a rear that reads true: μ without the balance is 4 %
+    above the estimate from true forces; with it half the mismatch is removed and the published
+    std still covers the truth."""
+    recs = {}
+    for fb, scale in ((False, 1.0), (False, 1.04), (True, 1.04)):
+        est = FrictionEstimator(vehicle=VC, force_balance=fb)
+        _ticks(est, 500, front_scale=scale)
+        (recs[fb, scale],) = est.summary()["friction"]
+    ref, off, on = recs[False, 1.0], recs[False, 1.04], recs[True, 1.04]
+    assert off["mu"] == pytest.approx(1.04 * ref["mu"], rel=0.003)
+    assert off["torque_scale"] == 1.0 and on["force_balance"]["used"]
+    assert on["force_balance"]["mismatch"] == pytest.approx(0.04, abs=0.005)
+    assert on["torque_scale"] > 1.01
+    assert on["mu"] == pytest.approx(off["mu"] / on["torque_scale"], rel=0.01)
+    assert on["mu"] == pytest.approx(1.02 * ref["mu"], rel=0.006)
+    assert abs(on["mu"] - 0.6) < 2 * on["mu_std"]
+    assert on["baseline"]["mu"] == pytest.approx(off["baseline"]["mu"])   # the thesis method as is
 
 
 def test_passive_window_from_a_hard_acceleration_is_flagged_passive():

@@ -17,12 +17,18 @@ the velocity estimate at the window's start (when the wheels still rolled freely
 the window by the accelerometer, with the offset ``δv`` a third fitted parameter (prior: the
 velocity estimate's std). The velocity estimator itself is weak while all wheels slip.
 
+The excited axle's force scale (motor torque gain) is corrected by the vehicle's force balance
+(eq. 3.23): the holding axle keeps the speed, so the balance's residual against the excited
+axle's force measures the two axles' relative scale, split between them by their priors
+(:meth:`FrictionEstimator.axle_scale`); the improved fit uses the corrected force, the baseline
+the force as read (the thesis method as it is).
+
 The published std of μ (and C) is the fit's ``σ̂²(JᵀJ)⁻¹`` (residual autocorrelation included)
 combined with the model error (baseline: its distance to the shape model; improved: the change
 of μ when c moves by its std, which grows the farther below the peak the data stop) and the
-sensors' scale errors (the
-torque scale and the F_z estimate scale μ). The CRLB (:func:`.crlb.crlb`) for the same N and
-utilization is reported beside it: a floor, not the std.
+sensors' scale errors (the torque scale — after the force balance its posterior std — and the
+F_z estimate scale μ). The CRLB (:func:`.crlb.crlb`) for the same N and utilization is reported
+beside it: a floor, not the std.
 
 Passive windows: when one axle's utilization ``|F_x|/F_z`` happens to be high in ordinary
 driving, the same fit runs and the record is flagged ``passive``.
@@ -38,6 +44,7 @@ import math
 from typing import Any, Mapping, Optional
 
 import numpy as np
+from scipy.stats import linregress
 
 from ._common import WHEELS, VehicleConstants, estimate, finite, options
 from .base import Estimate, Estimator, TickInputs
@@ -70,13 +77,23 @@ DEFAULTS = {
     "shape_floor_rel": 0.02,      # relative model error left with the shape known (E held)
     "keep_windows": 20,           # buffered rows of the last windows (``window_data``)
     "torque_scale_std": 0.02,     # relative, as tyre_forces
+    "force_balance": True,        # the excited axle's scale from the vehicle's force balance
     "fz_scale_std": 0.03,         # relative: nominal mass and l_f (the load estimate's error)
 }
 
 
+def _lag1(res: np.ndarray) -> float:
+    """Lag-1 autocorrelation of residuals, clipped to [0, 0.95] (as the window fits)."""
+    r = res - res.mean()
+    d = float(r @ r)
+    if d <= 0.0 or r.size < 4:
+        return 0.0
+    return float(np.clip((r[1:] @ r[:-1]) / d, 0.0, 0.95))
+
+
 class _Window:
-    __slots__ = ("kind", "axle", "t0", "t_trigger", "t_last_ok", "t_fail", "rows", "v0", "v0_std", "beta",
-                 "v_int", "t_prev", "a_prev", "aborted")
+    __slots__ = ("kind", "axle", "t0", "t_trigger", "t_last_ok", "t_fail", "rows", "bal", "v0", "v0_std",
+                 "beta", "v_int", "t_prev", "a_prev", "aborted")
 
     def __init__(self, kind: str, axle: int, t0: float, v0: float, v0_std: float, beta: float):
         self.kind, self.axle, self.t0 = kind, axle, t0
@@ -84,6 +101,9 @@ class _Window:
         self.t_last_ok = t0
         self.t_fail: Optional[float] = None
         self.rows: list[tuple[float, float, float, float, float]] = []   # t, ωR, v, F_x, F_z
+        # per row, for the force balance: F_x and its std of the excited and the holding axle,
+        # the accelerometer a_x − β̂, the mass
+        self.bal: list[tuple[float, float, float, float, float, float]] = []
         self.v0, self.v0_std, self.beta = v0, v0_std, beta
         self.v_int = v0
         self.t_prev: Optional[float] = None
@@ -114,7 +134,8 @@ class FrictionEstimator(Estimator):
         self.shape_count = 0
         self.shape_t_updated = math.nan
         self._out: list[Estimate] = []
-        self._pre: list[tuple] = []         # (t, ωR f, ωR r, a_x, F f, F r, F_z f, F_z r, v, v_std, β)
+        self._pre: list[tuple] = []         # (t, ωR f, ωR r, a_x, F f, F r, F_z f, F_z r, v, v_std, β,
+        #                                     σF f, σF r, m)
 
     # ---- the learned shape ------------------------------------------------------------------
     @property
@@ -174,6 +195,9 @@ class FrictionEstimator(Estimator):
             return e.value if e is not None and e.valid else math.nan
 
         fx = [up(f"fx_{w}_n") for w in WHEELS]
+        sfx = [upstream[f"fx_{w}_n"].std if f"fx_{w}_n" in upstream else math.nan for w in WHEELS]
+        m_est = up("mass_kg")
+        m_est = m_est if finite(m_est) and m_est > 0 else self.vc.m
         fz = [up(f"fz_{w}_n") for w in WHEELS]
         om = [u.get(f"wheel_speed_{w}") for w in WHEELS]
         a_x = u.get("accel_x")
@@ -183,6 +207,8 @@ class FrictionEstimator(Estimator):
         beta = up("accel_bias_x_mps2")
         beta = beta if finite(beta) else 0.0
         F = (fx[0] + fx[1], fx[2] + fx[3])
+        # an axle's two wheels share its motor's (and brake gain's) scale error: the stds add
+        sF = (sfx[0] + sfx[1], sfx[2] + sfx[3])
         Fz = (fz[0] + fz[1], fz[2] + fz[3])
         wr = (0.5 * (om[0] + om[1]) * R, 0.5 * (om[2] + om[3]) * R)
         ax_ok = [finite(F[i], Fz[i], wr[i]) and Fz[i] > 0 for i in (0, 1)]
@@ -219,7 +245,8 @@ class FrictionEstimator(Estimator):
                 axle = 0 if (util[0] >= util[1] if kind == "passive" else opposite(0)) else 1
                 self._win = w = self._open(kind, axle, t, v, v_std, beta)
         if ok and finite(v):
-            self._pre.append((t, wr[0], wr[1], a_x, F[0], F[1], Fz[0], Fz[1], v, v_std, beta))
+            self._pre.append((t, wr[0], wr[1], a_x, F[0], F[1], Fz[0], Fz[1], v, v_std, beta,
+                              sF[0], sF[1], m_est))
         else:
             self._pre.clear()
         while self._pre and t - self._pre[0][0] > o["pre_trigger_s"]:
@@ -239,6 +266,8 @@ class FrictionEstimator(Estimator):
                 v_row = w.v_int if w.kind == "excitation" else v
                 if cond and ax_ok[w.axle] and finite(v_row):
                     w.rows.append((t, wr[w.axle], v_row, F[w.axle], Fz[w.axle]))
+                    j = 1 - w.axle
+                    w.bal.append((F[w.axle], sF[w.axle], F[j], sF[j], a_x - w.beta, m_est))
             elif t - w.t_last_ok > o["max_invalid_s"]:
                 w.aborted = "inputs invalid"
             if t - w.t0 > (o["max_window_s"] if w.kind == "excitation" else o["max_passive_s"]):
@@ -259,10 +288,10 @@ class FrictionEstimator(Estimator):
         pre = self._pre
         if not pre:
             return _Window(kind, axle, t, v, v_std, beta)
-        t0, *_r, v0, v0_std, beta0 = pre[0]
+        t0, v0, v0_std, beta0 = pre[0][0], pre[0][8], pre[0][9], pre[0][10]
         w = _Window(kind, axle, t0, v0, v0_std, beta0)
         w.t_trigger = t
-        for (tk, wf, wrr, ak, Ff, Fr, Zf, Zr, vk, _s, _b) in pre:
+        for (tk, wf, wrr, ak, Ff, Fr, Zf, Zr, vk, _s, _b, sf, sr, mk) in pre:
             if w.t_prev is not None:
                 w.v_int += 0.5 * (w.a_prev + ak - 2.0 * w.beta) * (tk - w.t_prev)
             w.t_prev, w.a_prev = tk, ak
@@ -270,16 +299,20 @@ class FrictionEstimator(Estimator):
                    Ff if axle == 0 else Fr, Zf if axle == 0 else Zr)
             if finite(*row):
                 w.rows.append(row)
+                w.bal.append((Ff, sf, Fr, sr, ak - w.beta, mk) if axle == 0
+                             else (Fr, sr, Ff, sf, ak - w.beta, mk))
         return w
 
     # ---- window end ---------------------------------------------------------------------------
     def _close(self, w: _Window, u: TickInputs) -> None:
         o = self.opt
         rows = np.array(w.rows, dtype=float).reshape(-1, 5)
+        bal = np.array(w.bal, dtype=float).reshape(-1, 6)
         if len(rows) and w.kind == "excitation":
             # the ramp up only: after the peak force the torque returns (relaxation hysteresis)
             sgn = 1.0 if rows[:, 3].sum() >= 0 else -1.0
             rows = rows[: int(np.argmax(sgn * rows[:, 3])) + 1]
+            bal = bal[: len(rows)]
         rec: dict[str, Any] = {
             "t_start": float(w.t_trigger),      # detected; the fit's data start earlier:
             "t_data_start": float(rows[0, 0]) if len(rows) else w.t0,   # the pre-trigger ramp
@@ -297,38 +330,111 @@ class FrictionEstimator(Estimator):
         elif len(rows) < o["min_samples"]:
             rec["reason"] = f"short: {len(rows)} samples < {o['min_samples']}"
         else:
+            scale = (self.axle_scale(bal) if w.kind == "excitation" and o["force_balance"]
+                     else None)
             try:
-                self._fit(rows, w.kind, w.v0_std, rec, learn=True)
+                self._fit(rows, w.kind, w.v0_std, rec, learn=True, scale=scale)
             except (ValueError, np.linalg.LinAlgError, FloatingPointError) as exc:
                 rec["reason"] = f"fit failed: {exc}"
-            self.window_data.append((rows, w.kind, w.v0_std))
+            self.window_data.append((rows, w.kind, w.v0_std, scale))
             del self.window_data[:-self.opt["keep_windows"]]
         if w.kind == "excitation" or rec["valid"]:
             self.records.append(rec)   # passive windows that taught nothing are not kept
         if rec["valid"]:
             self._latest = rec
 
-    def refit(self, rows: np.ndarray, kind: str = "excitation", v0_std: float = 0.02) -> dict:
-        """Fit one window's buffered rows (``window_data``) again with this estimator's present
-        shape, without learning from it (benchmarks: a vehicle that learned from other drives)."""
+    def refit(self, rows: np.ndarray, kind: str = "excitation", v0_std: float = 0.02,
+              scale: Optional[Mapping[str, Any]] = None) -> dict:
+        """Fit one window's buffered rows (``window_data``: rows, kind, v0 std, force-balance
+        scale) again with this estimator's present shape, without learning from it (benchmarks:
+        a vehicle that learned from other drives)."""
         rec: dict[str, Any] = {"passive": kind == "passive", "valid": False, "reason": ""}
-        self._fit(np.asarray(rows, float), kind, v0_std, rec, learn=False)
+        self._fit(np.asarray(rows, float), kind, v0_std, rec, learn=False, scale=scale)
         return rec
 
-    def _fit(self, rows: np.ndarray, kind: str, v0_std: float, rec: dict, learn: bool) -> None:
+    # ---- the torque scale from the vehicle's force balance -------------------------------------
+    def axle_scale(self, bal: np.ndarray) -> dict[str, Any]:
+        """The excited axle's force scale from the force balance of the whole vehicle.
+
+        Newton on the body (thesis eq. 3.23 with δ ≈ 0 and no lateral force; drag and rolling
+        resistance lumped in ``F_res``): ``m (a_x − β) = F_e + F_h − F_res``. The forces read from the sensors carry scale errors
+        ``F̃ = (1 + δ) F`` (motor torque gain, learned brake gain). Over an excitation the speed
+        is held, so ``F_h ≈ const − F_e`` and the resistances are constant, and the balance's
+        residual ``r = m (a_x − β) − F̃_e − F̃_h = r₀ − (δ_e − δ_h) F_e`` is linear in the
+        excited axle's force: its slope (a least-squares line, std with the residuals' AR(1)
+        factor) measures the *relative* scale ``d = δ_e − δ_h``. The absolute scale is not
+        observable (the mass estimate absorbs it, issue 4), so ``d`` is split by the Gaussian
+        posterior of independent priors ``δ_e ~ N(0, σ_e²)``, ``δ_h ~ N(0, σ_h²)`` with
+        ``σ`` each axle's published relative force std (``fx_<w>_n``: torque scale, brake-gain
+        std)::
+
+            δ_e = σ_e² d / (σ_e² + σ_h² + σ_d²),  var δ_e = σ_e² (σ_h² + σ_d²) / (σ_e² + σ_h² + σ_d²)
+
+        With equal priors half the mismatch is the excited axle's and its std drops by √2; a
+        hold axle known worse (a brake gain) leaves more of it to the hold axle. A friction
+        brake's gain is learned against the motor torque (eq. 3.26–3.28), so a brake-held
+        window shows (almost) no mismatch: the two scales are then one and stay unobserved. A mismatch
+        beyond 4 σ of the priors is read as something else (grade change, a wrong mass) and
+        not used. Returns ``scale`` (1 + δ_e, divides the excited axle's force), ``scale_std``
+        and the diagnostics.
+        """
         o = self.opt
-        t, wr, v, f, fz = rows.T
+        out: dict[str, Any] = {"scale": 1.0, "scale_std": o["torque_scale_std"], "used": False}
+        if len(bal) == 0:
+            out["reason"] = "no samples"
+            return out
+        fe, sfe, fh, sfh, acc, m = bal.T
+        ok = np.isfinite(fe) & np.isfinite(fh) & np.isfinite(acc) & np.isfinite(m)
+        if np.count_nonzero(ok) < o["min_samples"]:
+            out["reason"] = "the holding axle's force is unknown"
+            return out
+        fe, sfe, fh, sfh, acc, m = (x[ok] for x in (fe, sfe, fh, sfh, acc, m))
+
+        def rel_std(f, sf):   # the relative std of an axle's force where it is largest
+            k = int(np.argmax(np.abs(f)))
+            r = sf[k] / abs(f[k]) if abs(f[k]) > 0 and math.isfinite(sf[k]) else math.nan
+            return float(np.clip(r, 0.005, 0.5)) if math.isfinite(r) else o["torque_scale_std"]
+
+        s_e, s_h = rel_std(fe, sfe), rel_std(fh, sfh)
+        r = m * acc - fe - fh
+        lr = linregress(fe, r)
+        res = r - (lr.intercept + lr.slope * fe)
+        rho = _lag1(res)
+        d = -float(lr.slope)
+        s_d = float(lr.stderr) * math.sqrt((1.0 + rho) / (1.0 - rho))
+        S = s_e ** 2 + s_h ** 2 + s_d ** 2
+        out.update(mismatch=d, mismatch_std=s_d, prior_std_excited=s_e, prior_std_hold=s_h,
+                   samples=int(fe.size))
+        if not (math.isfinite(d) and math.isfinite(s_d)):
+            out["reason"] = "no fit"
+            return out
+        if abs(d) > 4.0 * math.sqrt(S):
+            out["reason"] = "mismatch implausible"
+            return out
+        de = s_e ** 2 * d / S
+        out.update(scale=1.0 + de, scale_std=math.sqrt(s_e ** 2 * (s_h ** 2 + s_d ** 2) / S),
+                   used=True, reason="")
+        return out
+
+    def _fit(self, rows: np.ndarray, kind: str, v0_std: float, rec: dict, learn: bool,
+             scale: Optional[Mapping[str, Any]] = None) -> None:
+        o = self.opt
+        t, wr, v, f_raw, fz = rows.T
+        sc = float(scale["scale"]) if scale else 1.0
+        sc_std = float(scale["scale_std"]) if scale else o["torque_scale_std"]
+        f = f_raw / sc          # the excited axle's force, its scale from the force balance
         kw = dict(t_rel=t - t[0], dv_prior_std=max(v0_std, 0.005))
-        base = fit_window(wr, v, f, fz, model="brush", **kw)
+        base = fit_window(wr, v, f_raw, fz, model="brush", **kw)   # the thesis method as it is
         shape = self.shape
         imp = fit_window(wr, v, f, fz, model="mf", shape=shape, **kw)
         fzm = float(np.mean(fz))
-        sens = math.hypot(o["torque_scale_std"], o["fz_scale_std"])   # relative, on μ
-        gap = abs(base.mu - imp.mu)
-        gap_c = abs(base.slip_stiffness - imp.slip_stiffness)
+        sens = math.hypot(sc_std, o["fz_scale_std"])   # relative, on μ
+        b_sens = math.hypot(o["torque_scale_std"], o["fz_scale_std"])
+        gap = abs(base.mu - imp.mu * sc)
+        gap_c = abs(base.slip_stiffness - imp.slip_stiffness * sc)
         # baseline: its model error is read as its distance to the shape model (the brush curve's
         # fixed shape is the error; the MF curve spans the real tyre's shapes)
-        b_mu_std = math.sqrt(base.std_mu ** 2 + gap ** 2 + (sens * base.mu) ** 2)
+        b_mu_std = math.sqrt(base.std_mu ** 2 + gap ** 2 + (b_sens * base.mu) ** 2)
         b_c_std = math.sqrt(base.std_slip_stiffness ** 2 + gap_c ** 2
                             + (o["torque_scale_std"] * base.slip_stiffness) ** 2)
         # improved: the model error is the shape's: μ refitted with c one std away (the learned
@@ -342,7 +448,7 @@ class FrictionEstimator(Estimator):
                            o["shape_floor_rel"] * imp.slip_stiffness)
         i_mu_std = math.sqrt(imp.std_mu ** 2 + ext_mu ** 2 + (sens * imp.mu) ** 2)
         i_c_std = math.sqrt(imp.std_slip_stiffness ** 2 + ext_c ** 2
-                            + (o["torque_scale_std"] * imp.slip_stiffness) ** 2)
+                            + (sc_std * imp.slip_stiffness) ** 2)
         try:
             noise = max(imp.noise_var, 1.0)
             cb = crlb(imp.mu, imp.slip_stiffness, fzm, noise, min(max(u_max, 0.05), 0.99), len(f))
@@ -353,7 +459,7 @@ class FrictionEstimator(Estimator):
 
         # a curve needs a ramp, not a cluster: a steady brake or drive force sits at one
         # operating point, from which μ and C are not separable (whatever the Jacobian says)
-        af = np.abs(f)
+        af = np.abs(f_raw)
         ramp = float(np.mean((af > 0.25 * af.max()) & (af < 0.75 * af.max())))
 
         def ok(fit, mu_std):
@@ -367,6 +473,8 @@ class FrictionEstimator(Estimator):
                    valid=valid, velocity_offset_mps=imp.dv, velocity_offset_std_mps=imp.std_dv,
                    mu_fit_std=imp.std_mu, crlb_mu_std=crlb_mu, crlb_slip_stiffness_std=crlb_c,
                    fz_n=fzm, shape=list(shape), shape_learned=learned, ramp_fraction=ramp,
+                   torque_scale=sc, torque_scale_std=sc_std,
+                   force_balance=dict(scale) if scale else None,
                    reason="" if valid else "not excited enough or uncertain",
                    baseline={"method": "brush eq. 3.36", "mu": base.mu, "mu_std": b_mu_std,
                              "mu_fit_std": base.std_mu, "slip_stiffness": base.slip_stiffness,
@@ -376,7 +484,7 @@ class FrictionEstimator(Estimator):
         # a well-excited excitation teaches the tyre shape (the vehicle's, kept across drives)
         if (learn and kind == "excitation" and valid
                 and imp.max_utilization >= o["shape_min_utilization"]):
-            got = self.shape_from_window(rows, v0_std)
+            got = self.shape_from_window(np.column_stack([t, wr, v, f, fz]), v0_std)
             if got is not None:
                 self.learn_shape(got[0], got[1], float(t[-1]))
                 rec["shape_fit"] = list(got)
