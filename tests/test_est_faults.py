@@ -163,6 +163,19 @@ def test_nan_torque_invalidates_fx_and_recovers():
     assert rec.valid["fx_fl_n"][after].all()
 
 
+def test_nan_front_torque_leaves_the_rear_axle_lateral_force():
+    """F_yf needs F_x,f (its sin δ term); F_yr = (m a_y l_f − I_z ψ̈)/L does not, so it stays
+    valid and right while the front torque is unknown (as on a combustion car)."""
+    d, rec, _ = run()
+    sel = window(d, NAN_TORQUE)
+    assert not rec.valid["fy_front_n"][sel].any()
+    assert rec.valid["fy_rear_n"][sel].all() and rec.valid["fy_rl_n"][sel].all()
+    tr = d["truth"]
+    e = rec.value["fy_rear_n"][sel] - tr["Fyr"][sel]
+    scale = max(np.abs(tr["Fyr"][sel]).max(), 200.0)
+    assert np.sqrt(np.mean(e ** 2)) < 0.1 * scale
+
+
 def test_parameters_survive_the_faults():
     d, rec, _ = run()
     car = d["car"]

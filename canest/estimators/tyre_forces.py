@@ -127,29 +127,32 @@ class TyreForceEstimator(Estimator):
 
         # ---- lateral per axle (single track) and per wheel by load ---------------------
         Fxf = Fx[0][0] + Fx[1][0]
-        ok_y = finite(a_y, delta, r_dot) and Fx[0][2] and Fx[1][2] and abs(delta) < 0.6
+        # the rear axle needs no F_x: it is known without a drive torque (a combustion car)
+        ok_yr = finite(a_y, r_dot)
+        ok_yf = ok_yr and finite(delta) and Fx[0][2] and Fx[1][2] and abs(delta) < 0.6
         cd = math.cos(delta) if finite(delta) else math.nan
-        Fyf = ((m * a_y * lr + Iz * r_dot) / L - Fxf * math.sin(delta)) / cd if ok_y else math.nan
-        Fyr = (m * a_y * lf - Iz * r_dot) / L if ok_y else math.nan
-        if ok_y:
-            ay_s, rd_s = o["accel_y_std_mps2"], o["yaw_accel_std_radps2"]
-            # first-order propagation of m, l_f, I_z, a_y and ψ̈ uncertainties
+        Fyf = ((m * a_y * lr + Iz * r_dot) / L - Fxf * math.sin(delta)) / cd if ok_yf else math.nan
+        Fyr = (m * a_y * lf - Iz * r_dot) / L if ok_yr else math.nan
+        sFyf = sFyr = math.nan
+        ay_s, rd_s = o["accel_y_std_mps2"], o["yaw_accel_std_radps2"]
+        # first-order propagation of m, l_f, I_z, a_y and ψ̈ uncertainties
+        if ok_yf:
             sFyf = math.sqrt((a_y * lr / L * sm) ** 2 + ((-m * a_y + 0.0) / L * slf) ** 2
                              + (r_dot / L * sIz) ** 2 + (m * lr / L * ay_s) ** 2
                              + (Iz / L * rd_s) ** 2) / abs(cd)
+        if ok_yr:
             sFyr = math.sqrt((a_y * lf / L * sm) ** 2 + (m * a_y / L * slf) ** 2
                              + (r_dot / L * sIz) ** 2 + (m * lf / L * ay_s) ** 2
                              + (Iz / L * rd_s) ** 2)
-        else:
-            sFyf = sFyr = math.nan
-        out.append(estimate("fy_front_n", Fyf, sFyf, ok_y, t, src))
-        out.append(estimate("fy_rear_n", Fyr, sFyr, ok_y, t, src))
+        out.append(estimate("fy_front_n", Fyf, sFyf, ok_yf, t, src))
+        out.append(estimate("fy_rear_n", Fyr, sFyr, ok_yr, t, src))
         for i, w in enumerate(WHEELS):
             axle, pair = (Fyf, (Fz[0], Fz[1])) if i < 2 else (Fyr, (Fz[2], Fz[3]))
             share = Fz[i] / (pair[0] + pair[1]) if (pair[0] + pair[1]) > 0 else math.nan
             sd = (sFyf if i < 2 else sFyr)
             out.append(estimate(f"fy_{w}_n", axle * share, sd * share if finite(share) else math.nan,
-                                ok_y and finite(share) and 0.0 <= share <= 1.0, t, src))
+                                (ok_yf if i < 2 else ok_yr) and finite(share) and 0.0 <= share <= 1.0,
+                                t, src))
         out.append(estimate("yaw_accel_radps2", r_dot, o["yaw_accel_std_radps2"], finite(r_dot), t, src))
         self._last = out
         return out
