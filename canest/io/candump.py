@@ -45,10 +45,11 @@ class LineIssue:
     line: int
     message: str
     text: str = ""
+    unit: str = "line"          # what ``line`` counts: "line", or "byte" in a binary file
 
     def __str__(self) -> str:
         t = self.text if len(self.text) < 80 else self.text[:77] + "..."
-        return f"line {self.line}: {self.message}" + (f": {t!r}" if t else "")
+        return f"{self.unit} {self.line}: {self.message}" + (f": {t!r}" if t else "")
 
 
 @dataclass

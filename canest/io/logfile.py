@@ -1,14 +1,31 @@
 """Recordings through python-can's readers: every format python-can reads, chosen by suffix.
 
-``.asc .blf .csv .db .log .mf4 .trc`` (and ``.gz`` of the text ones). A reader that fails part-way
-(truncated BLF, garbled ASC line, corrupt MF4) ends the recording there with a reported issue that
-says after how many frames and where; every frame read before it is kept.
+``.asc .blf .csv .db .log .mf4 .trc`` (and ``.gz`` of the text ones). python-can parses; canest
+makes its failures visible and bounded:
+
+- **Text formats** (ASC, CSV, TRC, python-can's ``.log``) are fed to the reader one line at a
+  time. A line that is not UTF-8, that the reader raises on, or that looks like a frame but gives
+  none (a cut-off ASC line, a TRC line python-can warns about) is an issue naming its line; the
+  reader is then restarted after that line with the file's header lines replayed (ASC base and
+  date, CSV column line, TRC version and columns), so every good frame before *and after* a bad
+  line is read.
+- **BLF**: each container is checked before python-can parses it (its zlib stream must end
+  and inflate to the declared size: python-can does not check, and a damaged container can give
+  wrong bytes silently); a damaged one is an issue at its byte offset and reading goes on at the
+  next object header; a file cut off is reported with the offsets and keeps the frames up to
+  the cut.
+- **Every format**: a frame whose DLC disagrees with its data length, or with a non-finite
+  timestamp, is an issue, not a frame (python-can builds such messages without checking).
 """
 from __future__ import annotations
 
+import gzip
 import logging
+import math
+import os
+import re
 from pathlib import Path
-from typing import Iterator
+from typing import Callable, Iterator, Optional
 
 import can
 
@@ -18,6 +35,8 @@ from .candump import LineIssue, ParseResult
 log = logging.getLogger(__name__)
 
 PYTHON_CAN_SUFFIXES = (".asc", ".blf", ".csv", ".db", ".log", ".mf4", ".trc")
+TEXT_SUFFIXES = (".asc", ".csv", ".trc", ".log")
+MAX_ISSUES = 10_000          # a file of nothing but garbage still ends (each issue costs a restart)
 
 
 def _channel_name(ch) -> str:
@@ -28,25 +47,97 @@ def _channel_name(ch) -> str:
     return str(ch)
 
 
+def _base_suffix(path: Path) -> str:
+    s = [x.lower() for x in path.suffixes]
+    if len(s) >= 2 and s[-1] == ".gz":
+        return s[-2]
+    return s[-1] if s else ""
+
+
+def _bad_frame(msg: can.Message) -> Optional[str]:
+    """Why a message python-can built is not a frame canest should use (None: it is fine)."""
+    if not math.isfinite(msg.timestamp):
+        return f"timestamp {msg.timestamp} is not finite"
+    n = len(msg.data)
+    if not msg.is_fd and msg.dlc != n:
+        return f"DLC {msg.dlc} but {n} data bytes (line cut off?)"
+    if not msg.is_fd and n > 8:
+        return f"{n} data bytes in a classic CAN frame"
+    if msg.arbitration_id < 0 or msg.arbitration_id >= (1 << (29 if msg.is_extended_id else 11)):
+        return f"arbitration ID 0x{msg.arbitration_id:X} out of range"
+    return None
+
+
+class _Collector:
+    """Frames, counts and issues into ParseResult chunks of ``batch_size`` frames."""
+
+    def __init__(self, batch_size: int, progress):
+        self.batch_size, self.progress = batch_size, progress
+        self.frames: list[Frame] = []
+        self.issues: list[LineIssue] = []
+        self.remote = self.errors = 0
+        self.n = 0
+        self.n_issues = 0
+
+    def add(self, msg: can.Message, where: int, unit: str = "line") -> Optional[ParseResult]:
+        if msg.is_remote_frame:
+            self.remote += 1
+        elif msg.is_error_frame:
+            self.errors += 1
+        else:
+            why = _bad_frame(msg)
+            if why is not None:
+                self.issue(where, f"not a valid frame: {why}", unit=unit)
+            else:
+                self.frames.append(Frame.from_can_message(msg, _channel_name(msg.channel)))
+                self.n += 1
+        if len(self.frames) >= self.batch_size:
+            if self.progress is not None:
+                self.progress(None)
+            return self.take()
+        return None
+
+    def issue(self, where: int, message: str, text: str = "", unit: str = "line") -> None:
+        self.n_issues += 1
+        self.issues.append(LineIssue(where, message, text, unit))
+
+    def take(self) -> ParseResult:
+        res = ParseResult(FrameBatch.from_frames(self.frames) if self.frames else FrameBatch.empty())
+        res.issues, res.remote_frames, res.error_frames = self.issues, self.remote, self.errors
+        self.frames, self.issues, self.remote, self.errors = [], [], 0, 0
+        return res
+
+
 def iter_python_can(path: Path, batch_size: int = 65536, progress=None) -> Iterator[ParseResult]:
+    path = Path(path)
+    base = _base_suffix(path)
+    if base in TEXT_SUFFIXES:
+        return _iter_text(path, base, batch_size, progress)
+    if base == ".blf" and not path.name.lower().endswith(".gz"):
+        return _iter_blf(path, batch_size, progress)
+    return _iter_generic(path, batch_size, progress)
+
+
+def _open_error(path: Path, e: Exception) -> ParseResult:
+    res = ParseResult(FrameBatch.empty())
+    if isinstance(e, ImportError):
+        hint = f"{path}: cannot read this format: {e}"
+        if path.suffix.lower() == ".mf4":
+            hint += " (install the mf4 extra: pip install 'canest[mf4]')"
+        res.issues.append(LineIssue(0, hint))
+    else:
+        res.issues.append(LineIssue(0, f"cannot open as {path.suffix} recording: {type(e).__name__}: {e}"))
+    return res
+
+
+# ---- generic (SQLite, MF4, and anything else python-can reads) ------------------------------
+def _iter_generic(path: Path, batch_size: int, progress) -> Iterator[ParseResult]:
     try:
         reader = can.LogReader(str(path))
-    except ImportError as e:
-        raise_hint = f"{path}: cannot read this format: {e}"
-        if path.suffix.lower() == ".mf4":
-            raise_hint += " (install the mf4 extra: pip install 'canest[mf4]')"
-        res = ParseResult(FrameBatch.empty())
-        res.issues.append(LineIssue(0, raise_hint))
-        yield res
-        return
     except Exception as e:  # python-can raises various types on a broken header
-        res = ParseResult(FrameBatch.empty())
-        res.issues.append(LineIssue(0, f"cannot open as {path.suffix} recording: {type(e).__name__}: {e}"))
-        yield res
+        yield _open_error(path, e)
         return
-    frames: list[Frame] = []
-    n = 0
-    remote = errors = 0
+    col = _Collector(batch_size, progress)
     it = iter(reader)
     try:
         while True:
@@ -55,34 +146,426 @@ def iter_python_can(path: Path, batch_size: int = 65536, progress=None) -> Itera
             except StopIteration:
                 break
             except Exception as e:
-                res = ParseResult(FrameBatch.from_frames(frames) if frames else FrameBatch.empty())
-                res.remote_frames, res.error_frames = remote, errors
-                where = f"after frame {n}"
-                res.issues.append(LineIssue(n + 1, f"recording is truncated or corrupt {where}: "
-                                            f"{type(e).__name__}: {e}"))
-                yield res
-                return
-            if msg.is_remote_frame:
-                remote += 1
-                continue
-            if msg.is_error_frame:
-                errors += 1
-                continue
-            frames.append(Frame.from_can_message(msg, _channel_name(msg.channel)))
-            n += 1
-            if len(frames) >= batch_size:
-                res = ParseResult(FrameBatch.from_frames(frames))
-                res.remote_frames, res.error_frames = remote, errors
-                remote = errors = 0
-                frames = []
-                if progress is not None:
-                    progress(None)
-                yield res
+                col.issue(col.n + 1, f"recording is truncated or corrupt after frame {col.n}: "
+                          f"{type(e).__name__}: {e}", unit="frame")
+                break
+            out = col.add(msg, col.n + 1, unit="frame")
+            if out is not None:
+                yield out
     finally:
         try:
             reader.stop()
         except Exception:  # pragma: no cover - best effort close
             pass
-    res = ParseResult(FrameBatch.from_frames(frames) if frames else FrameBatch.empty())
-    res.remote_frames, res.error_frames = remote, errors
-    yield res
+    yield col.take()
+
+
+# ---- text formats ---------------------------------------------------------------------------
+_READERS: dict[str, Callable] = {".asc": can.ASCReader, ".csv": can.CSVReader, ".trc": can.TRCReader,
+                                 ".log": can.CanutilsLogReader}
+
+
+def _line_check(base: str, header_text: str) -> Callable[[str, can.Message], Optional[str]]:
+    """What python-can accepts too leniently: a CSV flag other than 0/1 reads as 0; a data byte of
+    one hex digit (an ASC/TRC line cut inside its last byte) reads as a different value."""
+    if base == ".csv":
+        def csv_flags(line: str, msg) -> Optional[str]:
+            f = line.strip().split(",")
+            if len(f) == 7 and any(x not in ("0", "1") for x in f[2:5]):
+                return f"extended/remote/error flags must be 0 or 1, got {','.join(f[2:5])}"
+            return None
+        return csv_flags
+    if base in (".asc", ".trc") and not re.search(r"^\s*base\s+dec", header_text, re.I | re.M):
+        def hex_bytes(line: str, msg) -> Optional[str]:
+            n = len(msg.data)
+            if msg.is_remote_frame or n == 0:
+                return None
+            parts = line.split()
+            if base == ".asc":
+                if len(parts) < 6 or parts[4].lower() != "d":
+                    return None               # CAN FD and other layouts: python-can's parse stands
+                toks = parts[6:6 + n]
+            else:
+                toks = parts[-n:]
+            if any(len(t) != 2 for t in toks):
+                return f"data bytes must be two hex digits each, got {' '.join(toks)}"
+            return None
+        return hex_bytes
+    return lambda line, msg: None
+
+
+def _frame_like(base: str) -> Callable[[str, int], bool]:
+    """Lines that should give a frame (a line that does not is reported, not dropped silently)."""
+    if base == ".asc":
+        events = ("errorframe", "statistic", "status", "j1939", "start of")
+        direction = re.compile(r"\s(Rx|Tx)\s", re.I)
+
+        def asc(line: str, lineno: int) -> bool:
+            parts = line.strip().split(None, 2)
+            if not parts:
+                return False
+            if direction.search(line):
+                return True
+            if not parts[0][:1].isdigit():
+                return False
+            if len(parts) >= 2 and parts[1].isalpha() and parts[1].upper() != "CANFD":
+                return False                     # "12.3 CAN 1 Status:...", "0.0 Start of ..."
+            rest = parts[-1].lower() if len(parts) == 3 else ""
+            return not rest.startswith(events)
+        return asc
+    if base == ".trc":
+        return lambda line, lineno: bool(line.strip()) and not line.lstrip().startswith(";")
+    if base == ".csv":         # every line after the column line
+        return lambda line, lineno: lineno > 1 and bool(line.strip())
+    return lambda line, lineno: bool(line.strip())
+
+
+class _Lines:
+    """A text file for python-can's readers, one line at a time: counts lines, decodes each
+    on its own (a bad byte spoils one line, not a buffer), replays header lines on a restart."""
+
+    def __init__(self, fh, replay: list[tuple[int, str]], lineno: int, col: _Collector,
+                 frame_like: Callable[[str], bool]):
+        self.fh, self.replay, self.lineno, self.col = fh, list(replay), lineno, col
+        self.frame_like = frame_like          # (text, line number) -> should give a frame
+        self.cur = 0                        # line number of the line handed out last
+        self.cur_text = ""
+        self.cur_gave_frame = True
+        self.cur_replayed = False
+        self.cur_complete = True
+        self.fed: list[tuple[int, str]] = []
+        self.closed = False
+
+    def _done_with_current(self) -> None:
+        if not self.cur_gave_frame and not self.cur_replayed and self.cur_text.strip() and (
+                self.frame_like(self.cur_text, self.cur) or not self.cur_complete):
+            why = ("the file ends inside this line (cut off?)" if not self.cur_complete
+                   else "line looks like a frame but the reader skipped it")
+            self.col.issue(self.cur, why, self.cur_text.strip())
+        self.cur_gave_frame = True
+
+    def __iter__(self):
+        return self
+
+    def __next__(self) -> str:
+        self._done_with_current()
+        if self.replay:
+            self.cur, self.cur_text = self.replay.pop(0)
+            self.cur_replayed = True
+            self.fed.append((self.cur, self.cur_text))
+            return self.cur_text
+        while True:
+            raw = self.fh.readline()
+            if not raw:
+                raise StopIteration
+            self.lineno += 1
+            try:
+                text = raw.decode("utf-8")
+            except UnicodeDecodeError as e:
+                self.col.issue(self.lineno, f"not UTF-8 text ({e.reason} at column {e.start + 1})",
+                               raw.decode("utf-8", "replace").strip())
+                continue
+            self.cur, self.cur_text, self.cur_gave_frame, self.cur_replayed = self.lineno, text, False, False
+            self.cur_complete = text.endswith("\n")
+            self.fed.append((self.cur, text))
+            return text
+
+    def readline(self) -> str:
+        try:
+            return next(self)
+        except StopIteration:
+            return ""
+
+    def read(self, n: int = -1) -> str:            # pragma: no cover - the readers iterate lines
+        return "".join(iter(self))
+
+    def close(self) -> None:
+        self.closed = True
+
+
+class _Warnings(logging.Handler):
+    """python-can's readers log (not raise) some skipped lines: make them issues."""
+
+    def __init__(self, lines_ref: list):
+        super().__init__(logging.WARNING)
+        self.lines_ref = lines_ref
+
+    def emit(self, record: logging.LogRecord) -> None:
+        lines = self.lines_ref[0]
+        if lines is not None and lines.cur > 0 and lines.cur_text.strip():
+            lines.col.issue(lines.cur, f"python-can: {record.getMessage()}"[:200])
+            lines.cur_gave_frame = True
+
+
+def _iter_text(path: Path, base: str, batch_size: int, progress) -> Iterator[ParseResult]:
+    import zlib
+
+    make = _READERS[base]
+    try:
+        fh = gzip.open(path, "rb") if path.name.lower().endswith(".gz") else open(path, "rb")
+    except OSError as e:
+        yield _open_error(path, e)
+        return
+    col = _Collector(batch_size, progress)
+    frame_like = _frame_like(base)
+    header: list[tuple[int, str]] = []    # the lines before the first frame, replayed on a restart
+    header_done = False
+    lineno = 0
+    ref: list = [None]
+    handler = _Warnings(ref)
+    pclog = logging.getLogger("can.io")
+    pclog.addHandler(handler)
+    propagate, pclog.propagate = pclog.propagate, False   # they become issues, not stderr noise
+    last_fail = None
+    check = None
+    try:
+        while True:
+            lines = _Lines(fh, header, lineno, col, frame_like)
+            ref[0] = lines
+            try:
+                for msg in make(lines):
+                    if not header_done:
+                        header, header_done = lines.fed[:-1], True
+                    lines.cur_gave_frame = True
+                    if check is None:
+                        check = _line_check(base, "".join(t for _n, t in header))
+                    why = check(lines.cur_text, msg)
+                    if why is not None:
+                        col.issue(lines.cur, f"not a valid frame: {why}", lines.cur_text.strip())
+                        continue
+                    if not lines.cur_complete:
+                        # the file ends inside this line: its last field may be cut short
+                        col.issue(lines.cur, "the file ends inside this line (cut off?): frame left out",
+                                  lines.cur_text.strip())
+                        continue
+                    out = col.add(msg, lines.cur)
+                    if out is not None:
+                        yield out
+                lines._done_with_current()
+                break
+            except (gzip.BadGzipFile, EOFError, zlib.error) as e:
+                col.issue(lines.lineno + 1, f"compressed stream is corrupt or cut off: {type(e).__name__}: {e}")
+                break
+            except Exception as e:  # python-can raises whatever its parsing hits
+                bad = lines.cur
+                col.issue(bad, f"{make.__name__}: {type(e).__name__}: {e}"[:200], lines.cur_text.strip())
+                lines.cur_gave_frame = True
+                # restart after the bad line, with the header lines (less the bad one) replayed
+                header = [x for x in (header if header_done else lines.fed) if x[0] != bad]
+                state = (lines.lineno, len(header))
+                if state == last_fail or col.n_issues > MAX_ISSUES:
+                    col.issue(bad, "giving up on the rest of this file")
+                    break
+                last_fail, lineno = state, lines.lineno
+            finally:
+                ref[0] = None
+    finally:
+        pclog.removeHandler(handler)
+        pclog.propagate = propagate
+        fh.close()
+    yield col.take()
+
+
+# ---- BLF ------------------------------------------------------------------------------------
+class _CheckedBLF:
+    """A BLF file as python-can's reader should see it: every container checked first.
+
+    python-can inflates each container without checking that the zlib stream ended, so a
+    damaged container can give wrong bytes and no error. Here each top-level object is read
+    on its own: a zlib container must inflate completely to its declared size, else it is left
+    out and reported at its byte offset; after a gap the next container is handed over
+    uncompressed from its first object header (an object split across the gap is lost, never
+    misread); a container cut off by the end of the file gives what it holds up to the cut.
+    Objects other than containers pass through as they are."""
+
+    def __init__(self, fh, size: int, header_size: int, col: _Collector):
+        self.fh, self.size, self.col = fh, size, col
+        fh.seek(0)
+        self.header = fh.read(header_size)
+        self.buf = bytearray(self.header)
+        self.pos = header_size               # next top-level object in the file
+        self.resync = False                  # after a gap: start at the next object header
+        self.gap = False                     # a gap: end this reader (its split object is lost)
+        self.at = header_size                # offset of the object being handed out
+
+    def _issue(self, where: int, msg: str) -> None:
+        self.col.issue(where, msg, unit="byte")
+
+    def _container(self, data: bytes) -> bytes:
+        import struct
+
+        body = struct.pack("<H6xL4x", 0, len(data)) + data
+        n = 16 + len(body)
+        return struct.pack("<4sHHLL", b"LOBJ", 16, 1, n, 10) + body + bytes(n % 4)
+
+    def _next_object(self) -> bool:
+        import struct
+        import zlib
+
+        if self.pos + 16 > self.size:
+            if self.pos < self.size:
+                self._issue(self.pos, f"file is truncated: {self.size - self.pos} bytes of an "
+                            f"object header at the end")
+            return False
+        self.fh.seek(self.pos)
+        head = self.fh.read(16)
+        sig, _hs, _hv, obj_size, obj_type = struct.unpack("<4sHHLL", head)
+        if sig != b"LOBJ" or obj_size < 16:
+            nxt = _next_object(self.fh, self.pos + 1, self.size)
+            self._issue(self.pos, f"no BLF object here (signature {sig!r}, size {obj_size}): "
+                        f"skipped {nxt - self.pos} bytes to the next object")
+            self.pos, self.resync = nxt, True
+            return self._gap()
+        start, end = self.pos, self.pos + obj_size
+        self.at = start
+        body = head + self.fh.read(obj_size - 16)
+        cut = end > self.size
+        self.pos = end + obj_size % 4
+        if obj_type != 10:
+            # BLF since version 2 keeps every object in containers (python-can reads nothing
+            # else at the top level): another type here is a damaged container header
+            self._issue(start, f"object at byte {start} is of type {obj_type}, not a container: "
+                        f"skipped")
+            self.resync = True
+            return self._gap() if not cut else False
+        if len(body) < 32:
+            self._issue(start, "file is truncated inside a container header")
+            return False
+        method, usize = struct.unpack_from("<H6xL4x", body, 16)
+        raw = body[32:]
+        if method == 2:
+            z = zlib.decompressobj()
+            try:
+                data = z.decompress(raw)
+                ok = z.eof and not z.unused_data.strip(b"\x00") and len(data) == usize
+            except zlib.error as e:
+                data, ok = b"", False
+                why = str(e)
+            else:
+                why = (f"inflates to {len(data)} of {usize} bytes" if len(data) != usize
+                       else "its zlib stream does not end")
+            if cut:
+                # a cut container: what inflated up to the cut is right (deflate output is a
+                # prefix), a corrupt one gives nothing
+                self._issue(start, f"file is truncated: the container at byte {start} ends at "
+                            f"byte {end}, the file at byte {self.size} (frames up to the cut are kept)")
+                if data:
+                    self._emit(data)
+                return False
+            if not ok:
+                self._issue(start, f"damaged container at byte {start}..{end}: {why}; its "
+                            f"frames are left out")
+                self.resync = True
+                return self._gap()
+            self._emit(data)
+            return True
+        if method == 0:
+            data = raw[:usize] if usize else raw
+            if cut:
+                self._issue(start, f"file is truncated: the container at byte {start} ends at "
+                            f"byte {end}, the file at byte {self.size}")
+            self._emit(data)
+            return not cut
+        self._issue(start, f"container at byte {start} has an unknown compression method {method}")
+        self.resync = True
+        return self._gap() if not cut else False
+
+    def _gap(self) -> bool:
+        """End the current python-can reader here: the object it holds a part of is lost, and a
+        fresh reader (no leftover bytes) starts at the next object header."""
+        self.gap = self.pos < self.size
+        return False
+
+    def restart(self) -> None:
+        self.gap = False
+        self.buf = bytearray(self.header) + self.buf
+
+    def _emit(self, data: bytes) -> None:
+        if self.resync:
+            i = data.find(b"LOBJ")
+            if i < 0:
+                return                       # all of it belongs to an object split by the gap
+            data, self.resync = data[i:], False
+            self.buf += self._container(data)
+            return
+        self.buf += self._container(data)
+
+    def read(self, n: int = -1) -> bytes:
+        while (n < 0 or len(self.buf) < n) and self._next_object():
+            pass
+        if n < 0:
+            n = len(self.buf)
+        out = bytes(self.buf[:n])
+        del self.buf[:n]
+        return out
+
+    def close(self) -> None:
+        pass
+
+
+def _next_object(fh, pos: int, size: int) -> int:
+    """Offset of the next b"LOBJ" at or after ``pos`` (``size`` if none)."""
+    fh.seek(pos)
+    tail = b""
+    base = pos
+    while True:
+        chunk = fh.read(1 << 16)
+        if not chunk:
+            return size
+        buf = tail + chunk
+        i = buf.find(b"LOBJ")
+        if i >= 0:
+            return base - len(tail) + i
+        tail = buf[-3:]
+        base += len(chunk)
+
+
+def _iter_blf(path: Path, batch_size: int, progress) -> Iterator[ParseResult]:
+    import struct
+
+    size = os.path.getsize(path)
+    col = _Collector(batch_size, progress)
+    try:
+        fh = open(path, "rb")
+        head = fh.read(144)
+        sig, header_size = struct.unpack_from("<4sL", head) if len(head) >= 8 else (b"", 0)
+        if sig != b"LOGG" or not 8 <= header_size <= size:
+            raise ValueError(f"not a BLF file (signature {sig!r}, header size {header_size})")
+        declared_size = struct.unpack_from("<Q", head, 16)[0] if len(head) >= 24 else 0
+        src = _CheckedBLF(fh, size, header_size, col)
+        reader = can.BLFReader(src)
+    except Exception as e:
+        yield _open_error(path, e)
+        return
+
+    class _Warn(logging.Handler):
+        def emit(self, record):
+            col.issue(src.at, f"python-can: {record.getMessage()}"[:200], unit="byte")
+
+    handler = _Warn(logging.WARNING)
+    pclog = logging.getLogger("can.io")
+    pclog.addHandler(handler)
+    propagate, pclog.propagate = pclog.propagate, False
+    try:
+        while True:
+            try:
+                for msg in reader:
+                    out = col.add(msg, src.at, unit="byte")
+                    if out is not None:
+                        yield out
+            except Exception as e:  # what the checks above did not catch: stop here, say where
+                col.issue(src.at, f"BLF object at this offset is damaged: {type(e).__name__}: {e}"[:200],
+                          unit="byte")
+                break
+            if not src.gap or col.n_issues > MAX_ISSUES:
+                break
+            src.restart()
+            reader = can.BLFReader(src)
+        if declared_size > size and not any("truncated" in i.message for i in col.issues):
+            col.issue(size, f"file is truncated: its header says {declared_size} bytes, it has {size}",
+                      unit="byte")
+    finally:
+        pclog.removeHandler(handler)
+        pclog.propagate = propagate
+        fh.close()
+    yield col.take()

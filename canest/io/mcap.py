@@ -254,7 +254,8 @@ def iter_mcap_frames(path, batch_size: int = 65536, progress=None) -> Iterator[P
                                     bytes.fromhex(d["data"])))
             except (ValueError, KeyError, TypeError) as e:
                 res = ParseResult(FrameBatch.from_frames(frames) if frames else FrameBatch.empty())
-                res.issues.append(LineIssue(n + 1, f"malformed canest.CanFrame message #{n + 1}: {e}"))
+                res.issues.append(LineIssue(n + 1, f"malformed canest.CanFrame message #{n + 1}: {e}",
+                                            unit="frame"))
                 frames = []
                 yield res
                 continue
@@ -264,7 +265,7 @@ def iter_mcap_frames(path, batch_size: int = 65536, progress=None) -> Iterator[P
                 frames = []
     except McapReadIssue as e:
         res = ParseResult(FrameBatch.from_frames(frames) if frames else FrameBatch.empty())
-        res.issues.append(LineIssue(n + 1, f"{e} (after {n} frames)"))
+        res.issues.append(LineIssue(n + 1, f"{e} (after {n} frames)", unit="frame"))
         yield res
         return
     res = ParseResult(FrameBatch.from_frames(frames) if frames else FrameBatch.empty())
