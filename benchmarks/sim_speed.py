@@ -32,21 +32,24 @@ def main() -> None:
     frames = build_frames(run, run.seed)
     merged = merge_frames(frames)
     t2 = time.perf_counter()
+    c2 = time.process_time()
     with tempfile.TemporaryDirectory() as d:
         write_log(Path(d) / "x.log", *merged)
         cols, table = truth_table(run)
         write_truth_csv(Path(d) / "x.truth.csv", cols, table)
         size = (Path(d) / "x.log").stat().st_size
     t3 = time.perf_counter()
+    c3 = time.process_time()
     n = len(merged[0])
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-          f"Python {platform.python_version()}")
+          f"Python {platform.python_version()}, load average {os.getloadavg()[0]:.2f}")
     print(f"{a.scenario}, {a.duration:.0f} s simulated at 1 ms steps ({int(a.duration * 1000)} steps)")
-    print(f"  vehicle + driver kernel : {t1 - t0:6.2f} s  ({(t1 - t0) / a.duration * 1e3:.1f} ms per simulated s; "
-          f"CPU {c1 - c0:.2f} s)")
-    print(f"  sensors + encoding      : {t2 - t1:6.2f} s  ({n} frames, {n / max(t2 - t1, 1e-9):,.0f} frames/s)")
-    print(f"  candump + truth CSV     : {t3 - t2:6.2f} s  ({size / 1e6:.1f} MB log)")
-    print(f"  total                   : {t3 - t0:6.2f} s  = {a.duration / (t3 - t0):.0f}x real time")
+    print(f"  vehicle + driver kernel : {t1 - t0:6.2f} s wall, CPU {c1 - c0:6.2f} s "
+          f"({(c1 - c0) / a.duration * 1e3:.1f} ms CPU per simulated s)")
+    print(f"  sensors + encoding      : {t2 - t1:6.2f} s wall, CPU {c2 - c1:6.2f} s  ({n} frames)")
+    print(f"  candump + truth CSV     : {t3 - t2:6.2f} s wall, CPU {c3 - c2:6.2f} s  ({size / 1e6:.1f} MB log)")
+    print(f"  total                   : {t3 - t0:6.2f} s wall, CPU {c3 - c0:6.2f} s  "
+          f"= {a.duration / (t3 - t0):.0f}x real time ({a.duration / (c3 - c0):.0f}x on an idle core)")
 
 
 if __name__ == "__main__":

@@ -12,7 +12,6 @@ tests/test_fuzz_foundation.py for the rest of the ≥ 10,000).
 """
 from __future__ import annotations
 
-import io
 import os
 import re
 import struct

@@ -283,18 +283,36 @@ class _Lines:
         self.closed = True
 
 
-class _Warnings(logging.Handler):
-    """python-can's readers log (not raise) some skipped lines: make them issues."""
+class _PythonCanWarnings(logging.Handler):
+    """python-can's readers log (not raise) some skipped lines and objects: while a file is read,
+    each such warning becomes an issue through ``on_warning(message)`` instead of stderr noise."""
 
-    def __init__(self, lines_ref: list):
+    def __init__(self, on_warning: Callable[[str], None]):
         super().__init__(logging.WARNING)
-        self.lines_ref = lines_ref
+        self.on_warning = on_warning
+        self.log = logging.getLogger("can.io")
+        self.propagate = True
 
     def emit(self, record: logging.LogRecord) -> None:
-        lines = self.lines_ref[0]
+        self.on_warning(f"python-can: {record.getMessage()}"[:200])
+
+    def __enter__(self):
+        self.log.addHandler(self)
+        self.propagate, self.log.propagate = self.log.propagate, False
+        return self
+
+    def __exit__(self, *exc):
+        self.log.removeHandler(self)
+        self.log.propagate = self.propagate
+
+
+def _text_warning(ref: list) -> Callable[[str], None]:
+    def on_warning(message: str) -> None:
+        lines = ref[0]
         if lines is not None and lines.cur > 0 and lines.cur_text.strip():
-            lines.col.issue(lines.cur, f"python-can: {record.getMessage()}"[:200])
+            lines.col.issue(lines.cur, message)
             lines.cur_gave_frame = True
+    return on_warning
 
 
 def _iter_text(path: Path, base: str, batch_size: int, progress) -> Iterator[ParseResult]:
@@ -312,13 +330,11 @@ def _iter_text(path: Path, base: str, batch_size: int, progress) -> Iterator[Par
     header_done = False
     lineno = 0
     ref: list = [None]
-    handler = _Warnings(ref)
-    pclog = logging.getLogger("can.io")
-    pclog.addHandler(handler)
-    propagate, pclog.propagate = pclog.propagate, False   # they become issues, not stderr noise
     last_fail = None
     check = None
+    warnings = _PythonCanWarnings(_text_warning(ref))
     try:
+        warnings.__enter__()
         while True:
             lines = _Lines(fh, header, lineno, col, frame_like)
             ref[0] = lines
@@ -360,8 +376,7 @@ def _iter_text(path: Path, base: str, batch_size: int, progress) -> Iterator[Par
             finally:
                 ref[0] = None
     finally:
-        pclog.removeHandler(handler)
-        pclog.propagate = propagate
+        warnings.__exit__()
         fh.close()
     yield col.take()
 
@@ -538,15 +553,9 @@ def _iter_blf(path: Path, batch_size: int, progress) -> Iterator[ParseResult]:
         yield _open_error(path, e)
         return
 
-    class _Warn(logging.Handler):
-        def emit(self, record):
-            col.issue(src.at, f"python-can: {record.getMessage()}"[:200], unit="byte")
-
-    handler = _Warn(logging.WARNING)
-    pclog = logging.getLogger("can.io")
-    pclog.addHandler(handler)
-    propagate, pclog.propagate = pclog.propagate, False
+    warnings = _PythonCanWarnings(lambda message: col.issue(src.at, message, unit="byte"))
     try:
+        warnings.__enter__()
         while True:
             try:
                 for msg in reader:
@@ -565,7 +574,6 @@ def _iter_blf(path: Path, batch_size: int, progress) -> Iterator[ParseResult]:
             col.issue(size, f"file is truncated: its header says {declared_size} bytes, it has {size}",
                       unit="byte")
     finally:
-        pclog.removeHandler(handler)
-        pclog.propagate = propagate
+        warnings.__exit__()
         fh.close()
     yield col.take()
