@@ -26,8 +26,13 @@ Usage::
 Writes the table into ``docs/estimators.md`` between the markers
 ``<!-- accuracy:begin -->`` and ``<!-- accuracy:end -->`` (creating the file if needed). With
 ``--long`` it first simulates ``benchmarks/scenarios/*.toml`` (five minutes of mixed driving at
-each of three payloads, the issue's accuracy target) into a temporary directory with
-:mod:`canest.sim` and writes their table between ``<!-- accuracy-long:begin/end -->``.
+each of three payloads, the issue's accuracy target, plus the driver-only car that the config's
+nominal values describe) into a temporary directory with :mod:`canest.sim` and writes their table
+between ``<!-- accuracy-long:begin/end -->``. Last, between ``<!-- accuracy-payload:begin/end -->``:
+l_f and I_z per load case of every drive (seatbelt / nominal / planar, their ±2σ coverage, and
+l_f from the axles' slip stiffness split as a candidate for the unladen reference), and the same
+comparison from the load model alone (true mass given), which shows when the seatbelt method can
+beat the nominal values at all.
 """
 from __future__ import annotations
 
@@ -55,6 +60,7 @@ from canest.pipeline import EstimatorChain, tick_grid  # noqa: E402
 WHEELS = ("fl", "fr", "rl", "rr")
 BEGIN, END = "<!-- accuracy:begin -->", "<!-- accuracy:end -->"
 BEGIN_LONG, END_LONG = "<!-- accuracy-long:begin -->", "<!-- accuracy-long:end -->"
+BEGIN_PAYLOAD, END_PAYLOAD = "<!-- accuracy-payload:begin -->", "<!-- accuracy-payload:end -->"
 
 
 def read_truth_csv(path: Path) -> dict[str, np.ndarray]:
@@ -201,9 +207,158 @@ def evaluate(truth_json: Path, loaded) -> dict:
                      for ax in ("front", "rear")}
     r["fy_wheel_nrmse"] = {w: _nrmse(val[f"fy_{w}_n"], at(f"fy_{w}"), ok[f"fy_{w}_n"] & (vx > 3))
                            for w in WHEELS}
+    r["load_cases"] = load_case_rows(meta, tr, T, val, std, ok, loaded)
     r["nan_valid"] = sorted(n for n in val if np.any(ok[n] & ~np.isfinite(val[n])))
     r["failures"] = dict(chain.failures)
     return r
+
+
+def slip_stiffness_split_lf(tr, L: float, t0: float, t1: float) -> float:
+    """l_f from the axles' slip stiffness ratio, computed from the *truth* slips and forces.
+
+    A candidate for learning the unladen car's l_f: in the linear range ``s = F_x / K`` with
+    ``K ≈ c F_z`` for the same tyres front and rear, so ``K_f / K_r = F_zf / F_zr`` and
+    ``l_f = L K_r / (K_f + K_r)``. Fed with the simulator's exact slips and slip forces this is
+    the method's best case (a real estimator has measured slips); its error is the bias of the
+    model (load sensitivity of K / F_z, axle compliance), not of the measurement.
+    """
+    sel = (tr["t"] >= t0) & (tr["t"] < t1) & (tr["v_x"] > 5.0) & (np.abs(tr["delta"]) < 0.01)
+    sel &= np.max([tr[f"brake_pressure_{w}"] for w in WHEELS], axis=0) < 1e4
+    if sel.sum() < 200:
+        return math.nan
+    inv_k = []
+    for ax in (("fl", "fr"), ("rl", "rr")):
+        s = 0.5 * (tr[f"slip_{ax[0]}"] + tr[f"slip_{ax[1]}"])[sel]
+        f = (tr[f"fx_{ax[0]}"] + tr[f"fx_{ax[1]}"])[sel]
+        if np.ptp(f) < 500.0:
+            return math.nan
+        inv_k.append(np.polyfit(f, s, 1)[0])
+    k_f, k_r = 1.0 / inv_k[0], 1.0 / inv_k[1]
+    return float(L * k_r / (k_f + k_r))
+
+
+def load_case_rows(meta, tr, T, val, std, ok, loaded, settle_s: float = 0.5) -> list[dict]:
+    """l_f and I_z per load case of the drive: seatbelt, nominal and planar against the truth.
+
+    Each case is judged at its end (the last tick ``settle_s`` before the next load change, or
+    the end of the drive); its ±2σ coverage over 1 Hz checkpoints inside the case where the
+    estimate is valid.
+    """
+    nom = loaded.vehicle
+    cases = meta.get("load_cases") or []
+    rows = []
+    for k, lc in enumerate(cases):
+        t0 = lc["t"]
+        t1 = cases[k + 1]["t"] if k + 1 < len(cases) else T[-1] + 1.0
+        inside = (T >= t0) & (T < t1 - settle_s)
+        if not inside.any():
+            continue
+        i = int(np.flatnonzero(inside)[-1])
+        occ = {s: m for s, m in lc["occupants"].items() if m > 0}
+        nominal_load = set(occ) <= {nom.seats[0].name} if nom.seats else not occ
+        row = dict(case=", ".join(f"{s} {m:.0f}" for s, m in occ.items())
+                   + (f", cargo {lc['cargo_kg']:.0f}" if lc["cargo_kg"] > 0 else ""),
+                   t_s=float(T[i] - T[0]), mass=lc["mass_kg"], nominal_load=bool(nominal_load and
+                                                                              lc["cargo_kg"] == 0))
+        for q, truth, nomv, names in (
+                ("l_f", lc["cog_to_front_axle_m"], nom.cog_to_front_axle_m,
+                 ("cog_to_front_axle_m", "cog_to_front_axle_m_planar")),
+                ("I_z", lc["yaw_inertia_kgm2"], nom.yaw_inertia_kgm2,
+                 ("yaw_inertia_kgm2", "yaw_inertia_kgm2_planar"))):
+            row[q] = dict(truth=truth, nominal_err=nomv - truth)
+            for tag, n in zip(("seatbelt", "planar"), names):
+                ks = np.flatnonzero(inside)[::100]
+                ks = ks[ok[n][ks]]
+                z = np.abs(val[n][ks] - truth) / std[n][ks]
+                row[q][tag] = dict(err=float(val[n][i] - truth), std=float(std[n][i]),
+                                   valid=bool(ok[n][i]),
+                                   coverage=float(np.mean(z <= 2.0)) if len(ks) else math.nan)
+        row["l_f"]["slip_stiffness_split_err"] = slip_stiffness_split_lf(
+            tr, nom.wheelbase_m, t0, t1) - lc["cog_to_front_axle_m"]
+        rows.append(row)
+    return rows
+
+
+def _verdict(sb: float, nom: float, nominal_load: bool) -> str:
+    if nominal_load:
+        return "= nominal (nominal load)"
+    return "closer" if abs(sb) < abs(nom) else "**farther**"
+
+
+def payload_table(results: list[dict]) -> str:
+    """One row per load case of every drive: l_f and I_z, seatbelt / nominal / planar."""
+    L = ["| drive | load case (kg) | m | l_f err seatbelt (±σ) / nominal / planar (±σ) m | seatbelt vs nominal "
+         "| I_z err seatbelt (±σ) / nominal / planar (±σ) kg·m² | seatbelt vs nominal "
+         "| ±2σ coverage seatbelt l_f / I_z, planar l_f / I_z | l_f from axle slip stiffness (truth slips) |",
+         "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in results:
+        for c in r.get("load_cases", []):
+            cells = []
+            for q, unit_fmt in (("l_f", "{:+.3f}"), ("I_z", "{:+.0f}")):
+                d = c[q]
+                sb, pl = d["seatbelt"], d["planar"]
+                sfmt = "{:.3f}" if q == "l_f" else "{:.0f}"
+                cells.append(f"{_f(sb['err'], unit_fmt)} (±{_f(sb['std'], sfmt)})"
+                             f"{'' if sb['valid'] else ' invalid'} / {_f(d['nominal_err'], unit_fmt)} / "
+                             f"{_f(pl['err'], unit_fmt)} (±{_f(pl['std'], sfmt)}){'' if pl['valid'] else ' invalid'}")
+                cells.append(_verdict(sb["err"], d["nominal_err"], c["nominal_load"]))
+            cov = " / ".join(_f(x, "{:.2f}") for x in (
+                c["l_f"]["seatbelt"]["coverage"], c["I_z"]["seatbelt"]["coverage"],
+                c["l_f"]["planar"]["coverage"], c["I_z"]["planar"]["coverage"]))
+            L.append(f"| {r['name']} | {c['case']} | {c['mass']:.0f} | " + " | ".join(cells)
+                     + f" | {cov} | {_f(c['l_f']['slip_stiffness_split_err'], '{:+.3f}')} m |")
+    return "\n".join(L)
+
+
+def load_model_table(loaded) -> str:
+    """Seatbelt vs nominal over load cases, from the load model alone (no driving).
+
+    The simulator's truth load model (:func:`canest.sim.params.inertia_of`) gives l_f and I_z of
+    each load case; the seatbelt estimator is given the true total mass with a 1.5 % std and
+    the seat belts. This isolates what the method can do when the mass is right: its error is
+    the unladen reference's plus the load model's (cargo position, occupant/cargo split).
+    """
+    from canest.estimators.seatbelt import SeatbeltInertiaEstimator
+    from canest.sim.params import LoadCase, inertia_of, params_from_config
+    p = params_from_config(loaded)
+    sb = SeatbeltInertiaEstimator(loaded)
+    # the same method on the simulator's true curb car: what remains is the load model's error
+    sb_true_ref = SeatbeltInertiaEstimator(loaded, unladen_mass_kg=p.curb_mass_kg,
+                                           unladen_cog_to_front_axle_m=p.curb_cog_x_m,
+                                           unladen_yaw_inertia_kgm2=p.curb_yaw_inertia_kgm2)
+    seats = [s[0] for s in sb.seats]
+    nom = loaded.vehicle
+    cases = [({"driver": 78.0}, 0.0), ({"driver": 78.0, "passenger": 64.0}, 0.0),
+             ({"driver": 78.0, "rear_left": 70.0}, 0.0), ({"driver": 78.0}, 40.0),
+             ({"driver": 78.0, "passenger": 64.0}, 30.0),
+             ({"driver": 78.0, "passenger": 64.0, "rear_left": 30.0}, 60.0),
+             ({"driver": 78.0, "rear_left": 80.0, "rear_center": 72.0, "rear_right": 69.0}, 0.0),
+             ({"driver": 78.0}, 150.0),
+             ({"driver": 92.0, "passenger": 81.0, "rear_left": 74.0, "rear_center": 68.0,
+               "rear_right": 77.0}, 120.0)]
+    L = [f"unladen reference (from the config's nominal car with a {nom.seats[0].occupant_mass_kg:.0f} kg "
+         f"driver): m₀ {sb.m0:.0f} kg, l_f0 {sb.lf0:.3f} m, I_z0 {sb.Iz0:.0f} kg·m²; simulator truth "
+         f"(curb): {p.curb_mass_kg:.0f} kg, {p.curb_cog_x_m:.3f} m, {p.curb_yaw_inertia_kgm2:.0f} kg·m²",
+         "",
+         "| load case (kg) | m | l_f truth | l_f err seatbelt (±σ) / nominal | l_f err, true unladen ref. "
+         "| I_z truth | I_z err seatbelt (±σ) / nominal | I_z err, true unladen ref. |",
+         "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for occ, cargo in cases:
+        inn = inertia_of(p, LoadCase(occ, cargo))
+        buckled = [s in occ for s in seats]
+        lf, slf, iz, siz = sb._compute(inn.mass_kg, 0.015 * inn.mass_kg, buckled)
+        lf_t, _, iz_t, _ = sb_true_ref._compute(inn.mass_kg, 0.015 * inn.mass_kg, buckled)
+        e_lf, n_lf = lf - inn.cog_x_m, nom.cog_to_front_axle_m - inn.cog_x_m
+        e_iz, n_iz = iz - inn.yaw_inertia_kgm2, nom.yaw_inertia_kgm2 - inn.yaw_inertia_kgm2
+        nominal_load = set(occ) <= {seats[0]} and not cargo
+        mark = lambda e, n: " (nominal load)" if nominal_load else "" if abs(e) < abs(n) else " ✗"
+        name = ", ".join(f"{s} {m:.0f}" for s, m in occ.items()) + (f", cargo {cargo:.0f}" if cargo else "")
+        L.append(f"| {name} | {inn.mass_kg:.0f} | {inn.cog_x_m:.3f} | {e_lf:+.3f} (±{slf:.3f}) / "
+                 f"{n_lf:+.3f}{mark(e_lf, n_lf)} | {lf_t - inn.cog_x_m:+.3f} | {inn.yaw_inertia_kgm2:.0f} "
+                 f"| {e_iz:+.0f} (±{siz:.0f}) / {n_iz:+.0f}{mark(e_iz, n_iz)} | {iz_t - inn.yaw_inertia_kgm2:+.0f} |")
+    L.append("")
+    L.append("✗: the seatbelt value is farther from the truth than the nominal value.")
+    return "\n".join(L)
 
 
 def _f(x, fmt="{:.3f}"):
@@ -257,6 +412,22 @@ def table(results: list[dict]) -> str:
     return "\n".join(L)
 
 
+def machine_line(t_start: float, load_start: tuple) -> str:
+    """Where and under what load the figures were measured (the machine is shared)."""
+    import os
+    import platform
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo", encoding="ascii", errors="replace") as fh:
+            cpu = next((ln.split(":", 1)[1].strip() for ln in fh if ln.startswith("model name")), cpu)
+    except OSError:
+        pass
+    la = os.getloadavg()
+    return (f"Measured on {cpu}, {os.cpu_count()} cores, Python {platform.python_version()}; load average "
+            f"(1 min) {load_start[0]:.1f} at the start, {la[0]:.1f} at the end; "
+            f"{time.monotonic() - t_start:.0f} s wall time ({time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}).")
+
+
 def write_doc(path: Path, text: str, begin: str = BEGIN, end: str = END) -> None:
     block = f"{begin}\n{text}\n{end}"
     if path.exists():
@@ -284,6 +455,8 @@ def main(argv=None) -> int:
     if not files:
         print("no recordings/*.truth.json (run `canest simulate` first)", file=sys.stderr)
         return 2
+    import os
+    t_start, load_start = time.monotonic(), os.getloadavg()
     loaded = load_config(a.config)
     results = []
     for f in files:
@@ -307,6 +480,10 @@ def main(argv=None) -> int:
         print(text_long)
         write_doc(a.out, text_long, BEGIN_LONG, END_LONG)
         results += long_results
+    text_payload = (payload_table(results) + "\n\n" + load_model_table(loaded) + "\n\n"
+                    + machine_line(t_start, load_start))
+    print(text_payload)
+    write_doc(a.out, text_payload, BEGIN_PAYLOAD, END_PAYLOAD)
     if a.json:
         a.json.write_text(json.dumps(results, indent=1, default=float))
     return 0

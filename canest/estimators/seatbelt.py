@@ -25,6 +25,10 @@ The std propagates the mass std, an occupant-mass spread (``occupant_std_kg``), 
 position spread (``cargo_x_std_m``) by finite differences, and the uncertainty of the unladen
 reference (``unladen_cog_std_m``, ``unladen_yaw_inertia_rel_std``). The thesis found this better than the
 nominal values on average, with the error for a given load case unknown; the std says how unknown.
+The error is the unladen reference's (no load model sees it: with the nominal load the method
+returns the nominal values, and a light load can leave it farther from the truth than they are)
+plus the load model's (cargo position, occupants/cargo split); a measured reference
+(``unladen_*``, e.g. from axle scales) removes the first.
 
 **Planar method** (:class:`PlanarInertiaEstimator`, Paper B's first approach, found not robust).
 With the longitudinal forces known from the motor torque (Paper A), the planar equations of motion
