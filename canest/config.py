@@ -162,6 +162,9 @@ class Planner(_Strict):
     max_accel_pedal_change: float = Field(0.15, gt=0, le=1.0, description="abort: accelerator moved this much "
                                           "since arming")
     max_brake_pressure_pa: float = Field(1.0e5, ge=0, description="small driver input: any wheel's brake pressure")
+    max_pitch_rate_rad_s: float = Field(0.001, gt=0, description="steady grade: |mean pitch rate| since "
+                                        "arming (a grade change reads as acceleration in the ramp's "
+                                        "velocity); when pitch_rate is mapped")
     max_signal_age_s: float = Field(0.1, gt=0, description="fresh signals: every input refreshed within this")
     refresh_time_s: float = Field(60.0, ge=0, description="friction known recently here: a valid estimate "
                                   "younger than this …")
@@ -190,6 +193,8 @@ class Planner(_Strict):
     max_lateral_deviation_m: float = Field(0.5, gt=0, description="abort: lateral drift from the path at "
                                            "the ramp start")
     max_heading_change_rad: float = Field(0.05, gt=0, description="abort: heading change since the ramp start")
+    max_grade_change_rad: float = Field(0.005, gt=0, description="abort: pitch (∫ pitch rate) since the "
+                                        "ramp start; when pitch_rate is mapped")
     abort_hold_s: float = Field(0.1, ge=0, description="REQ_ABORT stays set this long after an abort")
 
     @field_validator("max_speed_mps")

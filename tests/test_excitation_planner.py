@@ -445,3 +445,25 @@ def test_property_harness_sees_ramps(cfg, req_msg):
     active = [d for _t, d in frames if d["REQ_ACTIVE"] == 1]
     assert len(active) > 100 and max(d["TORQUE_REQ_FRONT_NM"] for d in active) > 50
     assert len(frames) == pytest.approx(800, abs=2)     # one EXCITATION_REQ per 10 ms cycle
+
+
+def test_grade_gates(cfg):
+    """A changing road grade blocks arming (mean pitch rate) and aborts a ramp (∫ pitch rate)."""
+    p = ExcitationPlanner(cfg)
+    car = Car(cfg, p)
+    car.over["pitch_rate"] = 0.002          # a vertical curve: 2 % per 150 m at 15 m/s
+    seen = []
+    for k in range(400):
+        o = car.step(k * DT)
+        seen.append(p.blocked_by)
+        assert o["req_state"] in (IDLE, ARMED) and o["torque_req_front_nm"] == 0.0
+    assert "grade" in seen and p.attempts == []
+    del car.over["pitch_rate"]              # the grade steadies: it arms and ramps again
+    drive(car, 4.0, 7.0)
+    assert p.state == RAMP
+    p, car = ramping(cfg)
+    car.over["pitch_rate"] = 0.004          # inside no entry gate while ramping: the integral aborts
+    out = drive(car, 3.0, 5.0)
+    assert p.abort_reason == "grade_change"
+    t_abort = next(t for t, o in out if o["req_abort"] == 1.0)
+    assert t_abort - 3.0 == pytest.approx(p.opt.max_grade_change_rad / 0.004, abs=0.03)

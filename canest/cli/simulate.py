@@ -27,6 +27,14 @@ def register(sub) -> None:
     p.add_argument("--truth-rate", type=float, metavar="HZ",
                    help="rate of the truth time series (a divisor of 100 Hz, e.g. 20; default 100); "
                    "the physics always runs at 1 ms")
+    p.add_argument("--closed-loop", action="store_true",
+                   help="run canest in the loop: the car's frames go through the live pipeline "
+                   "(estimators and the excitation planner), the gateway's CANEST_EXCITATION_REQ "
+                   "goes back to the car, which applies it (docs/friction.md, 'Excitation planner'); "
+                   "the log holds the requests too, NAME.truth.json the planner's ramps and each "
+                   "friction window against the truth")
+    p.add_argument("--listen-only", action="store_true",
+                   help="with --closed-loop: the planner plans, the gateway sends nothing")
     p.add_argument("--list", action="store_true", help="list the scenarios and exit")
     p.add_argument("--progress", dest="progress", action="store_true", default=None, help="show a progress bar")
     p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
@@ -47,6 +55,8 @@ def run(args) -> int:
         raise InputError("--scenario NAME is required (or --list)")
     if not args.out:
         raise InputError("--out PATH is required (e.g. recordings/NAME.log)")
+    if args.listen_only and not args.closed_loop:
+        raise InputError("--listen-only needs --closed-loop")
     if args.seed < 0:
         raise InputError(f"--seed must be 0 or more, got {args.seed}")
     if args.duration is not None and not (0.05 <= args.duration <= 24 * 3600):
@@ -75,6 +85,15 @@ def run(args) -> int:
         check_scenario(sc, cfg)
     except ValueError as e:
         raise InputError(f"--scenario {args.scenario}: {e}") from None
+    sim = run_scenario
+    if args.closed_loop:
+        from ..sim.closed_loop import run_closed_loop
+
+        def sim(sc, **kw):
+            try:
+                return run_closed_loop(sc, actuation=not args.listen_only, keep_frames=True, **kw)
+            except ValueError as e:
+                raise InputError(f"--scenario {args.scenario}: {e}") from None
     t0 = time.perf_counter()
     if show:
         from rich.console import Console
@@ -84,14 +103,26 @@ def run(args) -> int:
                       TextColumn("{task.completed:.0f}/{task.total:.0f} s"), TimeRemainingColumn(),
                       console=Console(file=sys.stderr)) as prog:
             task = prog.add_task("sim", total=dur)
-            run_ = run_scenario(sc, seed=args.seed, duration_s=dur, config=cfg,
-                                progress=lambda f: prog.update(task, completed=f * dur))
+            run_ = sim(sc, seed=args.seed, duration_s=dur, config=cfg,
+                       progress=lambda f: prog.update(task, completed=f * dur))
             prog.update(task, completed=dur)
     else:
-        run_ = run_scenario(sc, seed=args.seed, duration_s=dur, config=cfg)
+        run_ = sim(sc, seed=args.seed, duration_s=dur, config=cfg)
     t1 = time.perf_counter()
-    res = write_recording(run_, out, gzip_csv=True if args.gzip_truth else None,
-                          truth_rate_hz=args.truth_rate)
+    if args.closed_loop:
+        from ..sim.closed_loop import friction_vs_truth, write_closed_loop
+
+        res = write_closed_loop(run_, out, gzip_csv=True if args.gzip_truth else None,
+                                truth_rate_hz=args.truth_rate)
+        pl = run_.summary.get("excitation_planner", {})
+        wins = ", ".join(f"μ {w['mu']:.3f} (truth {w['mu_true']:.3f}{'' if w['valid'] else ', invalid'})"
+                         for w in friction_vs_truth(run_) if w["mu"] is not None) or "none"
+        print(f"canest simulate --closed-loop: {pl.get('excitations', 0)} excitations, "
+              f"{pl.get('aborts', 0)} aborts {pl.get('aborts_by_reason', {})}; friction windows: {wins}",
+              file=sys.stderr)
+    else:
+        res = write_recording(run_, out, gzip_csv=True if args.gzip_truth else None,
+                              truth_rate_hz=args.truth_rate)
     t2 = time.perf_counter()
     print(f"canest simulate: {sc.name}, seed {args.seed}, {dur:.1f} s simulated in {t1 - t0:.1f} s "
           f"(+{t2 - t1:.1f} s writing): {res['frames']} frames -> {res['log']}, truth -> "

@@ -18,6 +18,7 @@ State machine (one step per chain tick, after ``friction``)::
 Entry gates (each named, thresholds in ``[planner]``, :class:`canest.config.Planner`):
 ``signals`` (every input valid and refreshed within ``max_signal_age_s``), ``steering``,
 ``yaw_rate``, ``lateral_accel`` (straight driving), ``long_accel`` (near-constant speed),
+``grade`` (the mean pitch rate since arming: a steady road grade),
 ``speed_window``, ``accel_pedal``, ``brake`` (small driver inputs), ``abs``, ``esc``, ``tcs`` (no
 stability-system activity), ``recent_estimate`` (no valid μ within ``refresh_time_s`` *and*
 ``refresh_distance_m``), ``cooldown``, ``crlb`` (a ramp within the torque and rate limits meets
@@ -35,7 +36,8 @@ request is ``−T_f i_f / i_r`` (equal wheel radii: the axle forces cancel).
 Abort conditions (RAMP and DONE; each drops the request at once, the reason is published):
 the entry gates that are instantaneous (signals, steering, yaw rate, a_y, speed window, pedal,
 brake, ABS/ESC/TCS), and, relative to the ramp start, ``accel_pedal`` change, ``speed_change``
-(v̂ₜ₀ + ∫(a_x − β̂) dt), ``heading_change`` (∫ r dt), ``lateral_deviation`` (∫ v sin ψ dt),
+(v̂ₜ₀ + ∫(a_x − β̂) dt), ``heading_change`` (∫ r dt), ``lateral_deviation`` (∫ v sin ψ dt), ``grade_change``
+(∫ pitch rate dt: a grade change would read as acceleration in the ramp's velocity),
 ``front_slip``/``rear_slip`` against that velocity, and ``fault`` (the measured front motor
 torque does not follow the request, a gap in the ticks, an internal error).
 
@@ -66,21 +68,22 @@ STATE_NAMES = ("IDLE", "ARMED", "RAMP", "DONE", "ABORT", "COOLDOWN")
 ABORT_CODES = {"steering": 1, "yaw_rate": 2, "lateral_accel": 3, "lateral_deviation": 4,
                "heading_change": 5, "speed_window": 6, "speed_change": 7, "accel_pedal": 8,
                "brake": 9, "abs": 10, "esc": 11, "tcs": 12, "front_slip": 13, "rear_slip": 14,
-               "signals": 15, "fault": 16, "long_accel": 17, "disabled": 18}
+               "signals": 15, "fault": 16, "long_accel": 17, "disabled": 18, "grade_change": 19}
 
 REQUIRED = ("wheel_speed_fl", "wheel_speed_fr", "wheel_speed_rl", "wheel_speed_rr", "yaw_rate",
             "steering_wheel_angle", "accel_x", "accel_y")
 #: checked when the config maps them (a car without the signal cannot report that input)
 CHECKED_IF_MAPPED = ("accel_pedal", "brake_pedal", "brake_pressure", "brake_pressure_fl",
                      "brake_pressure_fr", "brake_pressure_rl", "brake_pressure_rr", "abs_active",
-                     "esc_active", "tcs_active", "em_torque_front", "em_torque_rear")
+                     "esc_active", "tcs_active", "em_torque_front", "em_torque_rear", "pitch_rate")
 BRAKE_ROLES = ("brake_pressure", "brake_pressure_fl", "brake_pressure_fr", "brake_pressure_rl",
                "brake_pressure_rr")
 #: entry gates in the order they are reported (the first failing one is ``blocked_by``)
 ENTRY_GATES = ("enabled", "signals", "speed_window", "steering", "yaw_rate", "lateral_accel",
-               "long_accel", "accel_pedal", "brake", "abs", "esc", "tcs", "cooldown",
+               "long_accel", "grade", "accel_pedal", "brake", "abs", "esc", "tcs", "cooldown",
                "recent_estimate", "crlb")
 #: the instantaneous gates that also abort a running excitation
+KEEP_ATTEMPTS = 500
 INSTANT_GATES = ("signals", "speed_window", "steering", "yaw_rate", "lateral_accel", "accel_pedal",
                  "brake", "abs", "esc", "tcs")
 
@@ -175,14 +178,17 @@ class ExcitationPlanner(Estimator):
         self._mu_hat = (math.nan, math.nan)       # latest valid μ, C of the front axle
         self._plan_cache: dict[tuple, Optional[Plan]] = {}
         self.plan: Optional[Plan] = None
-        self.attempts: list[dict] = []
+        self.attempts: list[dict] = []          # the last KEEP_ATTEMPTS ramps
+        self.counts = {"excitations": 0, "aborts": 0}
+        self.aborts_by_reason: dict[str, int] = {}
         self._cur: Optional[dict] = None
         self.torque_front = 0.0
         self.torque_rear = 0.0
         self._t_cool_end = -math.inf
         self._out: list[Estimate] = []
         # ramp reference (set when the ramp starts)
-        self._t_ramp0 = self._v0 = self._v_int = self._psi = self._y = 0.0
+        self._t_ramp0 = self._v0 = self._v_int = self._psi = self._y = self._theta = 0.0
+        self._pitch_sum = self._pitch_n = 0.0
         self._pedal0 = math.nan
         self._tq_front0 = math.nan
         self._t_done = 0.0
@@ -233,6 +239,9 @@ class ExcitationPlanner(Estimator):
                 self._v_int += (a_x - beta) * dt
             if finite(r):
                 self._psi += r * dt
+            q = u.get("pitch_rate")
+            if finite(q):
+                self._theta += q * dt
             self._y += self._v_int * math.sin(self._psi) * dt
             vr = max(self._v_int, 1.0)
             self.front_slip = (0.5 * (om[0] + om[1]) * R - self._v_int) / vr if finite(om[0], om[1]) else math.nan
@@ -244,6 +253,7 @@ class ExcitationPlanner(Estimator):
                 "speed_change": abs(self._v_int - self._v0) <= o.max_speed_change_mps,
                 "heading_change": abs(self._psi) <= o.max_heading_change_rad,
                 "lateral_deviation": abs(self._y) <= o.max_lateral_deviation_m,
+                "grade_change": abs(self._theta) <= o.max_grade_change_rad,
                 "front_slip": finite(self.front_slip) and self.front_slip <= o.max_slip,
                 "rear_slip": finite(self.rear_slip) and self.rear_slip >= -o.max_rear_slip,
                 "fault": not gap and not self._actuator_fault(t, u),
@@ -288,6 +298,14 @@ class ExcitationPlanner(Estimator):
         g["signals"] = g["signals"] and finite(v_hat)
         g["speed_window"] = g["speed_window"] and finite(v_hat) and o.min_speed_mps <= v_hat <= o.max_speed_mps
         g["cooldown"] = t >= self._t_cool_end
+        q = u.get("pitch_rate")
+        if self.state == ARMED and finite(q):
+            self._pitch_sum += q
+            self._pitch_n += 1
+        # the mean over ≥ 0.5 s of arming (one sample's gyro noise is larger than the limit)
+        # (only while ARMED: the mean starts afresh with every arming)
+        g["grade"] = (self.state != ARMED or not u.has("pitch_rate") or self._pitch_n < 0.5 * self.tick_hz
+                      or abs(self._pitch_sum / self._pitch_n) <= o.max_pitch_rate_rad_s)
         g["recent_estimate"] = self._friction_stale(t, u)
         plan = None
         if all(g[k] for k in ENTRY_GATES if k != "crlb"):
@@ -312,6 +330,7 @@ class ExcitationPlanner(Estimator):
                          "end": None, "plan": None, "peak_request_nm": 0.0}
             p = u.get("accel_pedal") if u.has("accel_pedal") else math.nan
             self._pedal0 = p
+            self._pitch_sum = self._pitch_n = 0.0
             return
         if self.state == ARMED and t - self.t_state >= o.arm_s:
             self.plan = plan
@@ -321,7 +340,7 @@ class ExcitationPlanner(Estimator):
                                  "mu_assumed": plan.mu, "fz_n": plan.fz}
             self._cur["t_ramp"] = t
             self._t_ramp0, self._v0, self._v_int = t, v_hat, v_hat
-            self._psi = self._y = 0.0
+            self._psi = self._y = self._theta = 0.0
             p = u.get("accel_pedal") if u.has("accel_pedal") else math.nan
             self._pedal0 = p if finite(p) else self._pedal0
             self._tq_front0 = u.get("em_torque_front") if u.has("em_torque_front") else math.nan
@@ -440,6 +459,12 @@ class ExcitationPlanner(Estimator):
             self._cur.update(t_end=t, outcome=outcome, reason=reason)
             if keep:
                 self.attempts.append(self._cur)
+                del self.attempts[:-KEEP_ATTEMPTS]
+                if outcome == "done":
+                    self.counts["excitations"] += 1
+                elif outcome == "aborted":
+                    self.counts["aborts"] += 1
+                    self.aborts_by_reason[reason] = self.aborts_by_reason.get(reason, 0) + 1
             self._cur = None
 
     # ---- outputs -------------------------------------------------------------------------------------
@@ -457,12 +482,6 @@ class ExcitationPlanner(Estimator):
                 estimate("abort_reason", code, nan, True, t, src)]
 
     def summary(self) -> dict[str, Any]:
-        done = [a for a in self.attempts if a["outcome"] == "done"]
-        aborted = [a for a in self.attempts if a["outcome"] == "aborted"]
-        by_reason: dict[str, int] = {}
-        for a in aborted:
-            by_reason[a["reason"]] = by_reason.get(a["reason"], 0) + 1
-
         def clean(x):
             if isinstance(x, dict):
                 return {k: clean(v) for k, v in x.items()}
@@ -470,6 +489,7 @@ class ExcitationPlanner(Estimator):
                 return x if math.isfinite(x) else None
             return x
         return {"excitation_planner": {"state": STATE_NAMES[self.state], "blocked_by": self.blocked_by,
-                                       "excitations": len(done), "aborts": len(aborted),
-                                       "aborts_by_reason": by_reason,
+                                       "excitations": self.counts["excitations"],
+                                       "aborts": self.counts["aborts"],
+                                       "aborts_by_reason": dict(self.aborts_by_reason),
                                        "attempts": [clean(a) for a in self.attempts]}}

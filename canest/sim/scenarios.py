@@ -459,6 +459,26 @@ def _excitation(surface):
 _EXCITATION_RATE = {"dry": 60.0, "wet": 35.0, "snow": 20.0}
 
 
+def _mixed_long():
+    """Five minutes over dry, wet and snow with long straight constant-speed stretches and no
+    scripted excitation: the closed loop's drive (:mod:`canest.sim.closed_loop`)."""
+    return Scenario(
+        "mixed_long", "Five minutes of city, straight cruising, corners and highway over dry "
+        "(0–1300 m), wet (1300–2400 m), snow (2400–3000 m) and dry again; no scripted "
+        "excitation (for the closed loop: canest's planner excites).",
+        duration_s=320.0, load=_light(),
+        road=Road((Segment(0.0, "dry"), Segment(1300.0, "wet"), Segment(2400.0, "snow"),
+                   Segment(3000.0, "dry")),
+                  grade_points=((0.0, 0.0), (600.0, 0.0), (800.0, 0.02), (1100.0, 0.02),
+                                (1300.0, 0.0))),
+        drive=[Standstill(2.0), City(duration_s=40.0, max_kmh=50.0), Accelerate(60.0, 1.5),
+               Cruise(60.0, until_m=900.0), Corner(80.0, 45.0, angle_deg=90.0, direction="left"),
+               Cruise(50.0, 8.0), Cruise(55.0, until_m=2000.0), LaneChange(3.5, 4.0, "left"),
+               Corner(100.0, 45.0, angle_deg=60.0, direction="right"),
+               Cruise(45.0, until_m=2950.0), Cruise(70.0, 30.0), Highway(duration_s=20.0, speed_kmh=100.0),
+               Brake(0.0, 2.5), Standstill(3.0)])
+
+
 LIBRARY: dict[str, Callable[[], Scenario]] = {
     "city": lambda: Scenario("city", "Stop-and-go city driving up to 50 km/h with junction turns.",
                              duration_s=120.0, drive=[Standstill(2.0), City()]),
@@ -535,6 +555,7 @@ LIBRARY: dict[str, Callable[[], Scenario]] = {
                Cruise(50.0, until_m=440.0), Excitation(50.0, torque_rate_nms=35.0, settle_s=1.0),
                Cruise(50.0, until_m=840.0), Excitation(50.0, torque_rate_nms=20.0, settle_s=1.0),
                Brake(0.0, 2.0), Standstill(2.0)]),
+    "mixed_long": _mixed_long,
     "excitation_dry": lambda: _excitation("dry"),
     "excitation_wet": lambda: _excitation("wet"),
     "excitation_snow": lambda: _excitation("snow"),

@@ -144,13 +144,18 @@ class KernelOutput:
 def simulate(p: VehicleParams, road: Road, driver: Driver, duration_s: float, load: LoadCase,
              dt: float = 0.001, control_every: int = 10, record_every: int = 10,
              init: Optional[InitialState] = None, wind_east_north: tuple[float, float] = (0.0, 0.0),
-             progress: Optional[Callable[[float], None]] = None) -> KernelOutput:
+             progress: Optional[Callable[[float], None]] = None,
+             src_buffer: Optional[array] = None) -> KernelOutput:
     """Integrate the vehicle for ``duration_s`` under ``driver`` (called every ``control_every``
-    steps with an :class:`Observation`, returning a :class:`Command`)."""
+    steps with an :class:`Observation`, returning a :class:`Command`).
+
+    ``src_buffer``: an empty ``array("f")`` to record the sensor-source rows into, so a driver
+    can read the rows recorded so far while the run goes on (the closed loop,
+    :mod:`canest.sim.closed_loop`); by default a private one."""
     init = init or InitialState()
     n = int(round(duration_s / dt))
     n_rec = (n + record_every - 1) // record_every
-    src_buf = array("f")       # rows of SRC_COLUMNS, appended (cheaper than numpy row writes)
+    src_buf = array("f") if src_buffer is None else src_buffer   # rows of SRC_COLUMNS, appended
     tru = np.zeros((n_rec, len(TRUTH_COLUMNS)), dtype=np.float64)
 
     T = p.tyre

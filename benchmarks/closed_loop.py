@@ -1,0 +1,109 @@
+"""Closed-loop friction estimation in the simulator (issue 5): canest's planner excites the car.
+
+For each seed the ``mixed_long`` scenario (five minutes over dry, wet and snow, no scripted
+excitation) runs through :func:`canest.sim.closed_loop.run_closed_loop`: the simulated car's CAN
+frames go through canest's live pipeline (per-frame decoder, estimator chain, excitation
+planner), the gateway sends CANEST_EXCITATION_REQ, the car's VCU applies it. Reported per seed:
+the planner's excitations and aborts (by reason), the friction estimator's excitation windows,
+and each window's μ against the simulator's truth (the tyre's peak force coefficient at the
+axle's load over the window), with the machine and its load average.
+
+    python benchmarks/closed_loop.py --seeds 0,1,2 [--scenario mixed_long] [--jobs 2] [--json out.json]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+def run_seed(args) -> dict:
+    scenario, seed = args
+    from canest.sim.closed_loop import friction_vs_truth, run_closed_loop
+
+    t0 = time.perf_counter()
+    res = run_closed_loop(scenario, seed=seed, keep_frames=False)
+    wall = time.perf_counter() - t0
+    pl = res.summary["excitation_planner"]
+    rows = friction_vs_truth(res)
+    return {"seed": seed, "scenario": scenario, "duration_s": res.run.duration_s, "wall_s": wall,
+            "excitations": pl["excitations"], "aborts": pl["aborts"],
+            "aborts_by_reason": pl["aborts_by_reason"],
+            "attempts": [{k: a[k] for k in ("t_ramp", "t_end", "outcome", "reason", "end", "peak_request_nm")}
+                         | {"util_planned": (a["plan"] or {}).get("util"),
+                            "mu_assumed": (a["plan"] or {}).get("mu_assumed")} for a in pl["attempts"]],
+            "windows": rows, "vcu": {"received": res.vcu.received, "rejected": res.vcu.rejected,
+                                     "active_frames": res.vcu.active_frames}}
+
+
+def table(results: list[dict]) -> str:
+    lines = ["| seed | excitations | aborts (reason) | windows | valid | μ true → estimate (±std) per window | max abs μ err (valid) | wall s |",
+             "| ---: | ---: | --- | ---: | ---: | --- | ---: | ---: |"]
+    for r in results:
+        ab = ", ".join(f"{k} {v}" for k, v in sorted(r["aborts_by_reason"].items())) or "–"
+        w = r["windows"]
+        val = [x for x in w if x["valid"]]
+        cells = "; ".join(f"{x['mu_true']:.2f} → {x['mu']:.3f} ± {x['mu_std']:.3f}{'' if x['valid'] else ' (invalid)'}"
+                          for x in w if x["mu"] is not None)
+        err = max((abs(x["mu_error"]) for x in val), default=float("nan"))
+        lines.append(f"| {r['seed']} | {r['excitations']} | {r['aborts']} ({ab}) | {len(w)} | {len(val)} | "
+                     f"{cells} | {err:.3f} | {r['wall_s']:.0f} |")
+    allv = [x for r in results for x in r["windows"] if x["valid"]]
+    if allv:
+        import numpy as np
+        e = np.array([x["mu_error"] for x in allv])
+        by = {}
+        for x in allv:
+            by.setdefault(round(x["mu_true"], 1), []).append(x["mu_error"])
+        lines.append("")
+        lines.append(f"Valid windows: {len(allv)}; μ error mean {e.mean():+.3f}, RMSE "
+                     f"{np.sqrt(np.mean(e ** 2)):.3f}, max abs {np.abs(e).max():.3f}; "
+                     f"abs error ≤ 0.05 in {np.mean(np.abs(e) <= 0.05):.0%}; truth within ±2σ in "
+                     f"{np.mean([abs(x['mu_error']) <= 2 * x['mu_std'] for x in allv]):.0%}. By surface (true μ): "
+                     + ", ".join(f"{k:.1f}: n {len(v)}, RMSE {np.sqrt(np.mean(np.square(v))):.3f}"
+                                 for k, v in sorted(by.items(), reverse=True)) + ".")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seeds", default="0,1,2", help="comma-separated seeds (default 0,1,2)")
+    ap.add_argument("--scenario", default="mixed_long")
+    ap.add_argument("--jobs", type=int, default=1, help="processes (the machine has 2 shared cores)")
+    ap.add_argument("--json", metavar="PATH", help="write the per-seed results as JSON")
+    a = ap.parse_args(argv)
+    seeds = [int(s) for s in a.seeds.split(",") if s.strip()]
+    t0 = time.perf_counter()
+    jobs = [(a.scenario, s) for s in seeds]
+    if a.jobs > 1:
+        with ProcessPoolExecutor(a.jobs) as ex:
+            results = list(ex.map(run_seed, jobs))
+    else:
+        results = [run_seed(j) for j in jobs]
+    print(table(results))
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    print(f"\nMachine: {cpu}, {os.cpu_count()} cores, Python {platform.python_version()}; "
+          f"{len(seeds)} runs in {time.perf_counter() - t0:.0f} s wall with {a.jobs} job(s); "
+          f"load average at the end {os.getloadavg()[0]:.2f}")
+    if a.json:
+        Path(a.json).write_text(json.dumps(results, indent=1, default=float) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

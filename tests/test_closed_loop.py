@@ -1,0 +1,124 @@
+"""The closed loop in the simulator (issue 5): simulated car → CAN → canest (decoder, chain,
+planner) → gateway → CANEST_EXCITATION_REQ → the car's VCU → motor torques. Checked against the
+simulator's truth (motor torques, μ of the road)."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from canest.config import load_config
+from canest.sim.closed_loop import friction_vs_truth, run_closed_loop, write_closed_loop
+from canest.sim.road import Road, Segment
+from canest.sim.scenarios import Cruise, Excitation, Scenario
+from canest.sim.vehicle import TRUTH
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return load_config(ROOT / "config" / "demo-ev.toml")
+
+
+def straight(surface="dry", duration=9.0):
+    return Scenario("straight", "straight cruise", duration_s=duration, init_speed_kmh=50.0,
+                    road=Road((Segment(0.0, surface),)), drive=[Cruise(50.0, 600.0)])
+
+
+@pytest.fixture(scope="module")
+def dry(cfg):
+    return run_closed_loop(straight("dry"), seed=1, config=cfg)
+
+
+def test_closed_loop_excites_and_estimates_mu(dry):
+    res = dry
+    pl = res.summary["excitation_planner"]
+    assert pl["excitations"] == 1 and pl["aborts"] == 0
+    att = res.planner.attempts[0]
+    assert att["outcome"] == "done"
+    # the car received every request intact, applied the active ones
+    assert res.vcu.rejected == 0 and res.vcu.received == len(res.tx_frames)
+    assert res.vcu.active_frames > 300
+    # the truth: the front motor's torque rose by the planned peak, the rear fell by the same
+    # (vehicle-force neutral), the speed held
+    tr = res.run.out.truth
+    t = tr[:, TRUTH["t"]]
+    t_ramp = att["t_ramp"] - 1_700_000_000.0
+    before = (t > t_ramp - 1.0) & (t < t_ramp)
+    win = (t > t_ramp) & (t < att["t_end"] - 1_700_000_000.0)
+    tf = tr[:, TRUTH["motor_torque_front"]]
+    trr = tr[:, TRUTH["motor_torque_rear"]]
+    peak = att["plan"]["peak_torque_nm"]
+    assert tf[win].max() - tf[before].mean() == pytest.approx(peak, rel=0.1)
+    assert trr[before].mean() - trr[win].min() == pytest.approx(peak, rel=0.15)
+    v = tr[:, TRUTH["v_x"]]
+    assert np.ptp(v[win]) < 0.6
+    # the friction estimate of that window, against the road's truth
+    rows = friction_vs_truth(res)
+    assert len(rows) == 1 and rows[0]["valid"]
+    assert abs(rows[0]["mu_error"]) <= 0.06
+    assert abs(rows[0]["slip_stiffness"] / rows[0]["slip_stiffness_true"] - 1) <= 0.15
+
+
+def test_closed_loop_log_replays(dry, cfg, tmp_path):
+    """What a logger saw (the car's frames and canest's requests) replays to the same window."""
+    from canest.pipeline import replay
+
+    files = write_closed_loop(dry, tmp_path / "cl.log")
+    text = Path(files["log"]).read_text()
+    assert " 6AB#" in text
+    res = replay(files["log"], cfg)
+    recs = [r for r in res.summary["estimates"]["friction"] if not r["passive"]]
+    live = [r for r in dry.friction.records if not r["passive"]]
+    assert len(recs) == len(live) == 1 and recs[0]["valid"]
+    assert recs[0]["mu"] == pytest.approx(live[0]["mu"], abs=0.03)
+
+
+def test_listen_only_closed_loop_sends_nothing(cfg):
+    """Actuation disabled: the planner plans and aborts (the torque does not follow), nothing
+    reaches the car, the motors never see an excitation."""
+    res = run_closed_loop(straight("dry", 4.0), seed=2, config=cfg, actuation=False)
+    assert res.tx_frames == [] and res.vcu.received == 0
+    atts = res.planner.attempts
+    assert atts and atts[0]["reason"] == "fault"
+    tr = res.run.out.truth
+    tf = tr[:, TRUTH["motor_torque_front"]]
+    assert tf[tr[:, TRUTH["t"]] > 1.0].max() < tf[tr[:, TRUTH["t"]] > 1.0].min() + 15.0
+
+
+def test_scripted_excitations_are_refused(cfg):
+    sc = straight()
+    sc.drive = [Cruise(50.0, 2.0), Excitation(50.0)]
+    with pytest.raises(ValueError, match="scripts excitations"):
+        run_closed_loop(sc, config=cfg, duration_s=1.0)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not os.environ.get("CANEST_SLOW"), reason="set CANEST_SLOW=1 (≈ 6 min)")
+def test_long_mixed_drive_closed_loop(cfg):
+    res = run_closed_loop("mixed_long", seed=0, config=cfg, keep_frames=False)
+    rows = friction_vs_truth(res)
+    valid = [r for r in rows if r["valid"]]
+    assert len(valid) >= 3
+    assert {round(r["mu_true"], 1) for r in valid} >= {1.0, 0.6, 0.3}
+    assert np.median([abs(r["mu_error"]) for r in valid]) <= 0.05
+
+
+def test_cli_closed_loop(tmp_path, capsys):
+    import json
+
+    from canest.cli import main
+
+    out = tmp_path / "cl.log"
+    assert main(["simulate", "--scenario", "mixed_long", "--closed-loop", "--duration", "3",
+                 "--out", str(out), "--no-progress"]) == 0
+    meta = json.loads((tmp_path / "cl.truth.json").read_text())
+    assert meta["closed_loop"]["planner"]["state"] in ("IDLE", "ARMED")
+    assert meta["closed_loop"]["vcu"]["received"] > 250          # one request per 10 ms
+    assert "excitations" in capsys.readouterr().err
+    assert main(["simulate", "--scenario", "excitation_dry", "--closed-loop", "--duration", "1",
+                 "--out", str(out)]) == 2
+    assert main(["simulate", "--scenario", "mixed_long", "--listen-only", "--out", str(out)]) == 2
