@@ -274,8 +274,9 @@ def demo():
 def test_recordings_through_replay(surface, demo, tmp_path):
     """The shipped excitation drives through ``canest.pipeline.replay``: both windows found,
     valid, at the truth's times; the first (prior shape) within 0.05 of the truth's μ; the second
-    uses the c the first taught, whose error is the sensors' scale (the torque reads 1.8 % high
-    and the load estimate is 2.8 % low from the nominal l_f: +4.6 % on μ, inside the std); C
+    uses the c the first taught, whose error is the sensors' scale (the torque reads 1.8 % high,
+    half of the regeneration-held window's front/rear mismatch is removed by the force balance,
+    and the load estimate is 2.8 % low from the nominal l_f: +3–5 % on μ, inside the std); C
     within 10 %; the truth inside ±2σ."""
     from canest.pipeline import replay
     log = ROOT / "recordings" / f"excitation_{surface}.log.gz"
@@ -298,6 +299,13 @@ def test_recordings_through_replay(surface, demo, tmp_path):
         assert r["crlb_mu_std"] < r["mu_fit_std"] * 1.5 and r["crlb_mu_std"] < r["mu_std"]
         assert abs(r["baseline"]["mu"] - mu_t) <= 2 * r["baseline"]["mu_std"]
     assert ex[1]["shape_learned"] and not ex[0]["shape_learned"]
+    # the force balance: the regeneration-held window (the second) sees the front +1.8 % against
+    # the rear −1.2 % and takes about half of the 3 % as the front's scale
+    hold = [tr["hold"] for tr in truth["excitations"]]
+    regen = ex[hold.index("regen")]
+    assert regen["force_balance"]["used"]
+    assert regen["force_balance"]["mismatch"] == pytest.approx(0.030, abs=0.006)
+    assert 1.008 < regen["torque_scale"] < 1.02
     # the latest window is what the DBC's CANEST_FRICTION carries
     assert est["mu"] == pytest.approx(ex[-1]["mu"]) and est["mu_valid"]
     assert est["slip_stiffness_std"] == pytest.approx(ex[-1]["slip_stiffness_std"])
