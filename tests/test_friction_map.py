@@ -222,6 +222,21 @@ def test_cli_replays_a_simulated_excitation_drive(tmp_path, capsys):
         assert _haversine(s, w, LAT0, LON0) < 2000
 
 
+def test_process_pool_gives_the_local_result(tmp_path):
+    rng = np.random.default_rng(6)
+    paths = [str(_summary(tmp_path / f"p{k}.summary.json", _random_records(rng, 20, 1.7e9 + 50 * k)))
+             for k in range(3)]
+    assert build_map(paths, jobs=2).to_geojson() == build_map(paths).to_geojson()
+
+
+def test_a_bad_config_is_exit_2(tmp_path, capsys):
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text("[vehicle]\nid = 3\n")
+    s = _summary(tmp_path / "s.summary.json", [])
+    assert main(["friction-map", str(s), "--config", str(cfg), "--out", str(tmp_path / "m.geojson")]) == 2
+    assert "bad.toml" in capsys.readouterr().err
+
+
 def test_dask_cluster_gives_the_local_result(tmp_path):
     distributed = pytest.importorskip("dask.distributed")
     rng = np.random.default_rng(5)

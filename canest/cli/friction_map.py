@@ -40,7 +40,8 @@ def register(sub) -> None:
 def run(args) -> int:
     paths = [str(check_input(x)) for x in args.inputs]
     if args.config:
-        check_input(args.config)
+        from ..config import load_config
+        load_config(check_input(args.config))   # a bad config is the user's error, once (exit 2)
     if args.jobs < 1:
         raise InputError(f"--jobs must be at least 1, got {args.jobs}")
     if args.tick_hz is not None and not 0 < args.tick_hz <= 10000:
