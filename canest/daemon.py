@@ -664,12 +664,19 @@ class Daemon:
             return []
 
     def persist(self) -> bool:
+        """Save the learned parameters now (the tick thread must not be running), or, while it
+        runs, on the tick thread between two ticks (returns False then: saved later)."""
         if self.store is None:
             return False
+        if self.ticker is not None and self.ticker._thread.is_alive():
+            self.ticker.call(self._persist_now)
+            return False
+        return self._persist_now()
+
+    def _persist_now(self) -> bool:
         from .estimators import persistence
         try:
-            with self._chain_lock():
-                persistence.save(self.pipe.chain.estimators, self.store, self.loaded.vehicle.id)
+            persistence.save(self.pipe.chain.estimators, self.store, self.loaded.vehicle.id)
             return True
         except Exception as e:
             log.error("saving learned parameters to %s failed: %s", self.store.path, e)
@@ -735,13 +742,10 @@ class Daemon:
         now = pipe._last_t
         return sorted(r for r in pipe.loaded.roles if not pipe.bus.latest(r, now).valid)
 
-    def _chain_lock(self):
-        import contextlib
-        return self.ticker.lock if self.ticker is not None else contextlib.nullcontext()
-
     def _estimator_states(self) -> dict:
-        with self._chain_lock():
-            latest = list(self.pipe.chain.latest.values())
+        # one C-level copy under the GIL (the tick thread updates the dict; no lock: a lock the
+        # busy tick thread re-takes at once would starve this thread)
+        latest = list(self.pipe.chain.latest.values())
         out = {}
         for e in self.pipe.chain.estimators:
             mine = [v for v in latest if v.source == e.name]
@@ -931,7 +935,9 @@ class Daemon:
             pass
         if self.ticker is not None:
             self.ticker.stop(timeout=max(0.05, 0.7 - (time.monotonic() - t0)))
-        saved = self.persist()
+            if self.ticker._thread.is_alive():  # a tick still running: let it end, then save here
+                self.ticker._thread.join(0.3)
+        saved = self._persist_now() if self.store is not None else False
         if self.out is not None:
             self.out.log(time.time(), "info", f"canest run: stopping after {self.frames} frames"
                                   f"{'; learned parameters saved' if saved else ''}", name="daemon")

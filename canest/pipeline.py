@@ -359,21 +359,23 @@ class TickWorker:
 
     The frame thread still samples each tick's inputs at the tick time (``bus.tick_inputs``), so
     the estimators see exactly the inputs of the inline path; the worker steps the chain on them
-    in tick order and calls the sink and the ``on_estimates`` callbacks (the gateway). Hold
-    :attr:`lock` to read or save the estimators' state from another thread.
+    in tick order and calls the sink and the ``on_estimates`` callbacks (the gateway).
 
-    When the chain cannot keep up (more than ``max_backlog`` ticks waiting), further ticks are
-    skipped and counted (:attr:`skipped`) instead of queueing without bound; the estimators then
-    see a longer step. ``t_frame`` of the tick being stepped is the receive time of the frame
-    that made it due (for the frame → CAN latency).
+    When the chain falls behind (more than ``max_backlog`` ticks waiting: a CPU too slow for the
+    tick rate), the worker steps the newest waiting tick and skips the older ones, counted in
+    :attr:`skipped`; the estimators then see a longer step (they use the tick times), and the
+    estimates stay at most about a tick behind instead of falling ever further back.
+
+    Other threads must not touch the estimators while the worker runs: :meth:`call` runs a
+    function on the worker between two ticks (e.g. saving learned parameters). ``t_frame`` of the
+    tick being stepped is the receive time of the frame that made it due (frame → CAN latency).
     """
 
-    def __init__(self, pipe: LivePipeline, max_backlog: int = 100):
+    def __init__(self, pipe: LivePipeline, max_backlog: int = 2):
         import queue
         import threading
         self.pipe = pipe
         self.max_backlog = max_backlog
-        self.lock = threading.RLock()
         self.skipped = 0
         self.t_frame: Optional[float] = None
         self._q: "queue.SimpleQueue" = queue.SimpleQueue()
@@ -385,29 +387,53 @@ class TickWorker:
         return self
 
     def submit(self, T: float, u: TickInputs, t_frame: float) -> None:
-        if self._q.qsize() >= self.max_backlog:
-            self.skipped += 1
-            return
         self._q.put((T, u, t_frame))
+
+    def call(self, fn: Callable[[], object]) -> None:
+        """Run ``fn()`` on the worker thread, after the ticks already queued."""
+        self._q.put(fn)
 
     @property
     def backlog(self) -> int:
         return self._q.qsize()
 
     def _run(self) -> None:
-        get = self._q.get
+        import queue
+        q = self._q
         step = self.pipe.step
-        while True:
-            item = get()
+        stopping = False
+        while not stopping:
+            item = q.get()
             if item is None:
                 return
-            T, u, t_frame = item
-            with self.lock:
-                self.t_frame = t_frame
+            if callable(item):
                 try:
-                    step(T, u)
-                except Exception:  # the chain counts estimator failures; this is a sink/callback bug
-                    log.exception("estimator tick at t=%.3f failed", T)
+                    item()
+                except Exception:
+                    log.exception("call on the tick thread failed")
+                continue
+            while q.qsize() > self.max_backlog:  # behind: the newest tick, the older ones skipped
+                try:
+                    nxt = q.get_nowait()
+                except queue.Empty:
+                    break
+                if nxt is None:
+                    stopping = True
+                    break
+                if callable(nxt):
+                    try:
+                        nxt()
+                    except Exception:
+                        log.exception("call on the tick thread failed")
+                    continue
+                item = nxt
+                self.skipped += 1
+            T, u, t_frame = item
+            self.t_frame = t_frame
+            try:
+                step(T, u)
+            except Exception:  # the chain counts estimator failures; this is a sink/callback bug
+                log.exception("estimator tick at t=%.3f failed", T)
 
     def stop(self, timeout: float = 0.5) -> None:
         """Step the ticks already queued (within ``timeout``), then stop; later ticks run inline."""

@@ -151,10 +151,12 @@ class Slow:
         return [Estimate("slow_x", 1.0, 0.1, True, t, "slow")]
 
 
-def test_a_slow_tick_does_not_hold_up_frames_and_the_backlog_is_bounded(tmp_path):
+def test_a_slow_tick_does_not_hold_up_frames_and_estimates_stay_current(tmp_path):
     loaded = _loaded(tmp_path)
     pipe = LivePipeline(loaded, estimators=[Slow()], tick_hz=100)
-    tw = TickWorker(pipe, max_backlog=20).start()
+    stepped = []
+    pipe.on_estimates.append(lambda T, outs: stepped.append(T))
+    tw = TickWorker(pipe).start()
     frames = recorded_frames(6000)
     f0 = frames[0].timestamp
     per_frame = []
@@ -168,9 +170,14 @@ def test_a_slow_tick_does_not_hold_up_frames_and_the_backlog_is_bounded(tmp_path
         per_frame.append(time.perf_counter() - a)
         if fr.timestamp - f0 > 1.5:
             break
+    lag = pipe._next_tick() - stepped[-1]
     tw.stop(timeout=2.0)
     per_frame.sort()
     # inline, every frame that makes a tick due would wait 20 ms; with the worker a frame waits at
     # most for the GIL (a few switch intervals)
     assert per_frame[int(0.99 * len(per_frame))] < 0.010
-    assert tw.skipped > 0 and pipe.chain.steps <= 100
+    # the worker skips what it cannot do (at most 75 ticks of 20 ms CPU fit in 1.5 s) and stays
+    # a few ticks behind
+    assert 5 <= pipe.chain.steps <= 80 and tw.skipped >= 150 - 80 - 5
+    assert lag < 0.5  # queued without bound it would be ~1 s here (1.5 s of ticks, < half stepped)
+    assert stepped == sorted(stepped)

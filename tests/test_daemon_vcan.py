@@ -8,6 +8,7 @@
   estimates as invalid meanwhile, and recovers when the interface returns; vcan9, missing at start,
   is picked up when it is created.
 """
+import bisect
 import json
 import os
 import signal
@@ -70,12 +71,14 @@ def test_vcan_round_trip_equals_the_estimates(tmp_path):
              E("fx_fl_n", 0.0), E("fx_fr_n", 4.0), E("fx_rl_n", 8.0), E("fx_rr_n", float("nan"))]]
     gw.start()
     marks = []
+    pubs = []  # wall time of every publish: a frame long after the last one may rightly be stale
     try:
         for ests in sets:
             marks.append(time.time())
             t_end = time.monotonic() + 0.6
             while time.monotonic() < t_end:
                 gw.publish(ests)
+                pubs.append(time.time())
                 time.sleep(0.01)
     finally:
         gw.stop()
@@ -92,8 +95,9 @@ def test_vcan_round_trip_equals_the_estimates(tmp_path):
             assert c == (last[m.arbitration_id] + 1) % 16
         last[m.arbitration_id] = c
         phase = 1 if t > marks[1] + 0.15 else 0 if marks[0] + 0.15 < t < marks[1] else None
-        if phase is None:
-            continue
+        k = bisect.bisect_right(pubs, t) - 1
+        if phase is None or k < 0 or t - pubs[k] > 0.05:
+            continue  # between the phases, or the VM stalled the publisher for 5 cycles (stale)
         d, ex = db.decode_message(m.arbitration_id, m.data), expect[phase]
         n_checked += 1
         if m.arbitration_id == 0x6A1:
@@ -136,7 +140,7 @@ def test_vcan_daemon_link_down_up_then_kill_9(tmp_path):
     sent = []  # wall time of every frame sent to the daemon
     history = []  # (status updated_at, frames the daemon had processed by then)
     try:
-        deadline = time.monotonic() + 180
+        deadline = time.monotonic() + 300  # imports alone take minutes in the emulated VM on a loaded host
         while not (out / "status.json").exists():
             assert proc.poll() is None, proc.stderr.read()
             assert time.monotonic() < deadline, "daemon did not start"
