@@ -18,7 +18,8 @@ a child process with one probe added: each frame's latency, from its kernel rece
 (SO_TIMESTAMPNS) to the end of its processing in the main loop (decode, signal bus, the estimator
 ticks it triggers, MCAP queueing, CAN output), is collected; every ``--sample`` s the probe thread
 writes that interval's percentiles and a cumulative log-binned histogram (bounded memory) to a
-JSON-lines file. ``--tick-hz`` overrides ``[daemon] tick_hz``.
+JSON-lines file. ``--tick-hz`` overrides ``[daemon] tick_hz``; below the drive's own rate the
+``[dbc] timeout_cycles`` is stretched by the same factor as the message periods.
 
 Every ``--sample`` s the harness records the daemon's RSS (VmRSS) and CPU (utime+stime from
 /proc), frames sent / received by the daemon's bus link / processed (from ``status.json``), the
@@ -65,7 +66,7 @@ HIST_LO, HIST_DECADES, HIST_PER_DECADE = 1e-5, 8, 20
 def daemon_child(argv: list[str]) -> int:
     """Run canest run's daemon with the latency probe. argv: probe_file sample_s tick_hz config
     interface channel out_dir state_file."""
-    probe_file, sample_s, tick_hz, config, interface, channel, out_dir, state = argv
+    probe_file, sample_s, tick_hz, speed, config, interface, channel, out_dir, state = argv
     import dataclasses
 
     import numpy as np
@@ -75,6 +76,12 @@ def daemon_child(argv: list[str]) -> int:
     from canest.pipeline import LivePipeline
 
     loaded = load_config(config)
+    if float(speed) < 1.0:
+        # the drive replayed slower than its schedule: a message's period is 1/speed times its
+        # GenMsgCycleTime, so stretch the staleness timeout alike (else every message would be stale
+        # between its frames and every counter check a resync)
+        dbc = loaded.model.dbc.model_copy(update={"timeout_cycles": loaded.model.dbc.timeout_cycles / float(speed)})
+        loaded = dataclasses.replace(loaded, model=loaded.model.model_copy(update={"dbc": dbc}))
     if float(tick_hz) > 0:
         d = loaded.model.daemon.model_copy(update={"tick_hz": float(tick_hz)})
         loaded = dataclasses.replace(loaded, model=loaded.model.model_copy(update={"daemon": d}))
@@ -385,8 +392,9 @@ def main() -> int:
     logs.mkdir(parents=True, exist_ok=True)
     probe_file = work / "probe.jsonl"
     status_path = logs / "status.json"
+    natural = len(frames) / (frames[-1][0] - frames[0][0])
     cmd = [sys.executable, str(Path(__file__).resolve()), "_daemon", str(probe_file), str(args.sample),
-           str(args.tick_hz), args.config, args.interface, args.channel, str(logs), str(work / "params.json")]
+           str(args.tick_hz), str(args.rate / natural), args.config, args.interface, args.channel, str(logs), str(work / "params.json")]
     err_path = work / "daemon.stderr"
     err_f = open(err_path, "w")
     t_launch = time.monotonic()
