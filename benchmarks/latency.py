@@ -376,6 +376,29 @@ def bench_vcan(rate, seconds, signals=True):
             "canest_throughput_vs_bare": round(ratio, 3) if ratio else None}
 
 
+def _lat(d) -> str:
+    return "—" if d["p50_ms"] is None else f"{d['p50_ms']:.2f} / {d['p99_ms']:.1f} / {d['max_ms']:.0f}"
+
+
+def markdown(out) -> str:
+    """The results as markdown table rows (the docs' tables)."""
+    rows = []
+    for r in out["results"]:
+        if out["mode"] == "virtual":
+            rows.append(f"| {r['rate_target']:,} | {r['sent']:,} ({r['send_rate']:,}/s) | {r['processed']:,} "
+                        f"| {r['sent'] - r['processed']:,} | {r['sustained_fps']:,} | {r['catch_up_s']:.2f} "
+                        f"| {_lat(r['per_frame'])} | {_lat(r['frame_to_can_out'])} | {r['daemon_cpu_per_frame_us']:.0f} "
+                        f"| {r['writer_process_cpu_per_frame_us']:.0f} | {r['log_queue_at_end']:,} / {r['log_dropped']:,} "
+                        f"| {r['ticks_skipped']} |")
+        else:
+            b, c = r["bare_python_can"], r["canest"]
+            rows.append(f"| {r['rate_target']:,} | {b['received']:,} of {b['sent']:,} ({b['send_rate']}/s), "
+                        f"{b['cpu_per_frame_us'] / 1e3:.2f} ms | {c['received']:,} of {c['sent']:,} "
+                        f"({c['send_rate']}/s), {c['cpu_per_frame_us'] / 1e3:.2f} ms "
+                        f"| {r['canest_throughput_vs_bare']} | {_lat(c['per_frame'])} | {_lat(c['frame_to_can_out'])} |")
+    return "\n".join(rows)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--mode", choices=["virtual", "vcan"], default="virtual")
@@ -409,7 +432,8 @@ def main():
             else bench_vcan(r, args.seconds, signals=not args.no_signals)
         out["results"].append(res)
         print(json.dumps(res), flush=True)
-    print(f"machine: {out['machine']}")
+    print(f"machine: {out['machine']}; load average {os.getloadavg()[0]:.1f} at the end")
+    print(markdown(out))
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=1) + "\n")
 

@@ -10,7 +10,7 @@
   forked writer process (:class:`ProcessSink`) that decodes the logged frames in batches.
 - The MCAP log rotates by size and by time (:class:`LogRotator`); file names are UTC timestamps,
   so they sort by time; while free disk space is below the floor (or the logs exceed their total
-  budget) the oldest files are deleted first. Records reach the writer within 20 ms and the file
+  budget) the oldest files are deleted first. Records reach the writer within 50 ms and the file
   is flushed at least every 0.5 s; after a ``kill -9`` the writer finishes the file.
 - Learned parameters are restored at start, saved periodically and on exit.
 - SIGTERM/SIGINT: stop reading, flush and close the MCAP, persist, exit 0 (well within 2 s).
@@ -278,23 +278,23 @@ class ProcessSink:
 
     - the pipeline's writes are appended, in order, to a deque: a frame as it is (the ``Frame``
       named tuple, nothing copied), estimates and log events as tagged tuples;
-    - a shipper thread sends what is queued every ``ship_interval_s`` (20 ms) to the writer as one
+    - a shipper thread sends what is queued every ``ship_interval_s`` (50 ms) to the writer as one
       pickled list (frames as plain tuples: ≈ 0.5 µs per frame);
     - the writer (forked at start, before any reader thread) writes ``/can/frames`` and, with
-      ``decoder``, decodes each run of frames with :meth:`~canest.decode.Decoder.decode_batch` —
+      ``decoder``, decodes the frames of each shipment with :meth:`~canest.decode.Decoder.decode_batch` —
       the batched path over the same compiled description as the live per-frame path, its own
       per-message state fed the same frames in the same order, so the logged signals and validity
       flags equal the live ones — and writes ``/signals/<MESSAGE>`` and the invalid-frame warnings.
       It flushes the file at least every ``flush_interval_s``.
 
     A ``kill -9`` of the daemon closes the pipe: the writer writes what it got, finishes the file
-    and exits, so only the last ≤ 20 ms of records are lost. The writer ignores SIGINT/SIGTERM
+    and exits, so only the last ≤ 50 ms of records are lost. The writer ignores SIGINT/SIGTERM
     (the daemon closes it). Beyond ``max_pending`` queued records (a writer that cannot keep up)
     further records are dropped and counted (``dropped``), so memory stays bounded.
     """
 
     def __init__(self, rotator: "LogRotator", decoder=None, max_pending: int = 200_000,
-                 ship_interval_s: float = 0.02):
+                 ship_interval_s: float = 0.05):
         import collections
         from multiprocessing import Pipe
 
@@ -468,9 +468,11 @@ def _writer_process(rx, path: Path, flush_interval_s: float, decoder) -> None:
                 if type(op[0]) is not str:
                     frames.append(op)
                     continue
-                if frames:
-                    write_frames()
                 tag = op[0]
+                # the frames of a shipment are decoded as one batch (estimates and events between
+                # them carry their own log times); a file switch or the end writes them first
+                if frames and tag in ("s", "c"):
+                    write_frames()
                 if tag == "e":
                     sink.write_estimates(op[1], op[2], op[3])
                 elif tag == "l":
