@@ -19,13 +19,12 @@ from canest.sim.recording import read_mcap_truth, write_recording
 from canest.sim.run import run_scenario
 from canest.sim.vehicle import TRUTH
 
-ROOT = Path(__file__).resolve().parents[1]
-CFG = ROOT / "config" / "demo-ev.toml"
+from conftest import ROOT
 
 
 @pytest.fixture(scope="module")
 def cfg():
-    return load_config(CFG)
+    return load_config(ROOT / "config" / "demo-ev.toml")
 
 
 @pytest.fixture(scope="module")
