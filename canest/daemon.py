@@ -54,6 +54,7 @@ CAN_ERR_BUSOFF = 0x40          # linux/can/error.h: error class "bus off"
 # Frames of several buses reach the inbox from one thread each, so their receive timestamps can be
 # out of order by a scheduling quantum; below this the later frame takes the earlier's time.
 REORDER_S = 0.05
+SHUTDOWN_S = 1.7               # SIGTERM → the MCAP finished and exit, within issue 6's 2 s
 WRITER_NICE = 5                # the MCAP writer process runs at a lower CPU priority
 STATES = {"INIT": 0, "RUNNING": 1, "DEGRADED": 2, "FAULT": 3}
 
@@ -79,6 +80,9 @@ class BusDown(Exception):
 _CAN_HDR = struct.Struct("=IB")          # struct can_frame / canfd_frame: can_id, len
 _TIMESPEC = struct.Struct("@ll")         # SO_TIMESTAMPNS ancillary data
 _CAN_EFF_FLAG, _CAN_RTR_FLAG, _CAN_ERR_FLAG = 0x80000000, 0x40000000, 0x20000000
+_SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
+_SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)
+_U32 = struct.Struct("=I")
 
 
 # ---- one bus ------------------------------------------------------------------------------------
@@ -104,6 +108,9 @@ class BusLink:
         self.state = "connecting"
         self.frames = 0
         self.dropped = 0
+        self.kernel_dropped = 0       # dropped by the kernel (socket buffer full), SO_RXQ_OVFL
+        self.queued_in = 0            # frames put into the inbox (this thread)
+        self.queued_out = 0           # frames the main loop took out of it (the main thread)
         self.error_frames = 0
         self.reconnects = 0
         self.last_error = ""
@@ -182,12 +189,19 @@ class BusLink:
         SO_TIMESTAMPNS receive time python-can enables), without building a ``can.Message`` per frame.
         """
         put = self.inbox.put
-        qsize = self.inbox.qsize
         channel = self.channel
         recvmsg = sock.recvmsg
         unpack_hdr = _CAN_HDR.unpack_from
         unpack_ts = _TIMESPEC.unpack_from
-        anc = socket.CMSG_SPACE(_TIMESPEC.size)
+        # the kernel's count of frames it dropped on this socket (receive buffer full) comes
+        # with every frame once SO_RXQ_OVFL is set
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, _SO_RXQ_OVFL, 1)
+            anc = socket.CMSG_SPACE(_TIMESPEC.size) + socket.CMSG_SPACE(4)
+        except OSError:
+            anc = socket.CMSG_SPACE(_TIMESPEC.size)
+        kbase = self.kernel_dropped
+        t = 0.0
         # non-blocking socket + poll: a recv with MSG_DONTWAIT on a socket in timeout mode would
         # still wait out the timeout in CPython
         sock.setblocking(False)
@@ -209,27 +223,32 @@ class BusLink:
                     if can_id & CAN_ERR_BUSOFF:
                         raise BusDown(f"bus-off on {channel}")
                 elif not can_id & _CAN_RTR_FLAG:
-                    if ancdata:
-                        sec, nsec = unpack_ts(ancdata[0][2])
-                        t = sec + nsec * 1e-9
-                    else:
+                    tsok = False
+                    for _lvl, typ, cdata in ancdata:
+                        if typ == _SO_TIMESTAMPNS:
+                            sec, nsec = unpack_ts(cdata)
+                            t = sec + nsec * 1e-9
+                            tsok = True
+                        elif typ == _SO_RXQ_OVFL:
+                            self.kernel_dropped = kbase + _U32.unpack_from(cdata)[0]
+                    if not tsok:
                         t = time.time()
                     ext = bool(can_id & _CAN_EFF_FLAG)
                     batch.append(Frame(t, channel, can_id & (0x1FFFFFFF if ext else 0x7FF), ext,
                                        len(cf) == 72, cf[8:8 + length]))
             if not batch:
                 continue
-            if qsize() >= self.max_queue:
+            if self.queued_in - self.queued_out >= self.max_queue:
                 self.dropped += len(batch)
                 continue
             put(batch)
+            self.queued_in += len(batch)
             self.frames += len(batch)
 
     def _read(self, bus: can.BusABC) -> None:
         """Other interfaces, through python-can's ``recv``: wait for a frame, then take every frame
         already queued (``recv(timeout=0)`` until none, up to 256) and hand them over as one list."""
         put = self.inbox.put
-        qsize = self.inbox.qsize
         channel = self.channel
         recv = bus.recv
         # python-can's virtual bus keeps a queue.Queue: ask it whether more is waiting (an empty
@@ -249,6 +268,7 @@ class BusLink:
                     if msg.arbitration_id & CAN_ERR_BUSOFF:
                         if batch:
                             put(batch)
+                            self.queued_in += len(batch)
                             self.frames += len(batch)
                         raise BusDown(f"bus-off on {channel}")
                 elif not msg.is_remote_frame:
@@ -259,10 +279,11 @@ class BusLink:
                 msg = recv(timeout=0)
             if not batch:
                 continue
-            if qsize() >= self.max_queue:
+            if self.queued_in - self.queued_out >= self.max_queue:
                 self.dropped += len(batch)
                 continue
             put(batch if len(batch) > 1 else batch[0])
+            self.queued_in += len(batch)
             self.frames += len(batch)
             if self.frames & 0x3FF < len(batch) and time.monotonic() - last_check > 1.0:
                 self._check_up()
@@ -304,14 +325,17 @@ class ProcessSink:
         self.dropped = 0
         self.shipped = 0
         self._q: "collections.deque" = collections.deque()
+        self.unwritten = 0          # records the writer skipped to meet the shutdown deadline
         path = rotator.new_path()
         rx, tx = Pipe(duplex=False)
+        back_rx, back_tx = Pipe(duplex=False)
         pid = os.fork()
         if pid == 0:  # the writer process: never returns into the daemon's code
             code = 0
             try:
                 tx.close()
-                _writer_process(rx, path, rotator.flush_interval_s, decoder)
+                back_rx.close()
+                _writer_process(rx, path, rotator.flush_interval_s, decoder, back_tx)
             except BaseException:
                 code = 1
                 try:
@@ -321,8 +345,10 @@ class ProcessSink:
             finally:
                 os._exit(code)
         rx.close()
+        back_tx.close()
         self.pid = pid
         self._tx = tx
+        self._back = back_rx
         self._send_lock = threading.Lock()
         self._stop = threading.Event()
         self._writer_gone = False
@@ -377,14 +403,19 @@ class ProcessSink:
                 return
             pop = q.popleft
             F = Frame
-            ops = [op[:6] if type(op) is F else op for op in [pop() for _ in range(n)]]
-            try:
-                self._tx.send_bytes(pickle.dumps(ops, protocol=pickle.HIGHEST_PROTOCOL))
-                self.shipped += n
-            except (OSError, ValueError) as e:
-                self._writer_gone = True
-                self.dropped += n
-                log.error("MCAP writer process gone (%s); records are no longer logged", e)
+            while n > 0:  # in pieces, so that the writer can act on a hurry request between them
+                k = min(n, 20_000)
+                ops = [op[:6] if type(op) is F else op for op in [pop() for _ in range(k)]]
+                n -= k
+                try:
+                    self._tx.send_bytes(pickle.dumps(ops, protocol=pickle.HIGHEST_PROTOCOL))
+                    self.shipped += k
+                except (OSError, ValueError) as e:
+                    self._writer_gone = True
+                    self.dropped += k + n
+                    q.clear()
+                    log.error("MCAP writer process gone (%s); records are no longer logged", e)
+                    return
 
     def _run(self) -> None:
         while not self._stop.wait(self.ship_interval_s):
@@ -400,26 +431,45 @@ class ProcessSink:
             return False
         return pid == 0
 
-    def close(self, timeout: float = 1.0) -> None:
-        """Send what is queued, then wait (at most ``timeout`` s: SIGTERM must end promptly) for
-        the writer to finish the file; a writer still behind finishes it on its own."""
-        self._stop.set()
-        self._thread.join(timeout=1.0)
-        self._q.append(("c",))
-        self.ship()
-        with self._send_lock:
-            try:
-                self._tx.close()
-            except OSError:
-                pass
+    def close(self, timeout: float = 1.0, hurry_before_s: float = 0.5) -> int:
+        """Send what is queued and wait for the writer to finish the file, within ``timeout`` s
+        (SIGTERM must end promptly): ``hurry_before_s`` before the deadline a writer still behind
+        is told (SIGUSR1) to skip the frames and estimates it has not written yet, log how many,
+        and finish the file. Returns (and sets :attr:`unwritten`) that number."""
         deadline = time.monotonic() + timeout
+        self._stop.set()
+        self._q.append(("c",))
+
+        def final():
+            self._thread.join()  # its send may wait for a writer that is behind
+            self.ship()
+            with self._send_lock:
+                try:
+                    self._tx.close()
+                except OSError:
+                    pass
+        sender = threading.Thread(target=final, name="canest-mcap-close", daemon=True)
+        sender.start()  # may block on a full pipe while the writer is behind
+        hurried = False
         while self.writer_alive():
-            if time.monotonic() >= deadline:
-                log.warning("the MCAP writer is still finishing %s; it completes in the background",
-                            self.path)
+            now = time.monotonic()
+            if not hurried and now >= deadline - hurry_before_s:
+                hurried = True
+                try:
+                    os.kill(self.pid, signal.SIGUSR1)
+                except OSError:
+                    pass
+            if now >= deadline:
+                log.warning("the MCAP writer is still finishing %s at the shutdown deadline", self.path)
                 threading.Thread(target=self._reap, daemon=True).start()
-                return
+                break
             time.sleep(0.005)
+        try:
+            if self._back.poll(0.05):
+                self.unwritten = int(self._back.recv())
+        except (EOFError, OSError, ValueError):
+            pass
+        return self.unwritten
 
     def _reap(self) -> None:
         try:
@@ -428,13 +478,19 @@ class ProcessSink:
             pass
 
 
-def _writer_process(rx, path: Path, flush_interval_s: float, decoder) -> None:
+def _writer_process(rx, path: Path, flush_interval_s: float, decoder, back=None) -> None:
     """The writer process's loop (see :class:`ProcessSink`)."""
     from .decode.decoder import REASONS
     from .frame import FrameBatch
 
+    # the daemon's heap came with the fork: keep it out of this process's cyclic collector too
+    # (a full pass over it costs seconds in the emulated VM and copies every page it touches)
+    gc.freeze()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    hurry = []  # SIGUSR1 (the daemon's shutdown deadline): skip frames and estimates, finish the file
+    signal.signal(signal.SIGUSR1, lambda *_: hurry.append(1))
+    unwritten = 0
     try:  # logging is throughput, not latency: the frame path gets the CPU first
         os.nice(WRITER_NICE)
     except OSError:
@@ -444,15 +500,20 @@ def _writer_process(rx, path: Path, flush_interval_s: float, decoder) -> None:
     frames: list = []
 
     def write_frames() -> None:
-        batch = FrameBatch.from_frames([Frame(*f) for f in frames])
+        nonlocal unwritten
+        for a in range(0, len(frames), 1024):
+            if hurry:
+                unwritten += len(frames) - a
+                break
+            batch = FrameBatch.from_frames([Frame(*f) for f in frames[a:a + 1024]])
+            sink.write_frames(batch)
+            if decoder is not None:
+                for cols in decoder.decode_batch(batch):
+                    sink.write_decoded(cols)
+                    for i in np.flatnonzero(~cols.valid):
+                        sink.log(float(cols.timestamp[i]), "warning", f"invalid frame {cols.channel}:"
+                                 f"{cols.message.name} ({REASONS[int(cols.reason[i])]})", name="decode")
         frames.clear()
-        sink.write_frames(batch)
-        if decoder is not None:
-            for cols in decoder.decode_batch(batch):
-                sink.write_decoded(cols)
-                for i in np.flatnonzero(~cols.valid):
-                    sink.log(float(cols.timestamp[i]), "warning", f"invalid frame {cols.channel}:"
-                             f"{cols.message.name} ({REASONS[int(cols.reason[i])]})", name="decode")
 
     done = False
     while not done:
@@ -474,7 +535,10 @@ def _writer_process(rx, path: Path, flush_interval_s: float, decoder) -> None:
                 if frames and tag in ("s", "c"):
                     write_frames()
                 if tag == "e":
-                    sink.write_estimates(op[1], op[2], op[3])
+                    if hurry:
+                        unwritten += 1
+                    else:
+                        sink.write_estimates(op[1], op[2], op[3])
                 elif tag == "l":
                     sink.log(*op[1:])
                 elif tag == "s":
@@ -494,7 +558,15 @@ def _writer_process(rx, path: Path, flush_interval_s: float, decoder) -> None:
             frames.clear()
             log.exception("MCAP write failed")
         sink.maybe_flush()
+    if unwritten:
+        sink.log(time.time(), "warning", f"{unwritten} frames/estimates not written: the shutdown "
+                 f"deadline came first", name="daemon")
     sink.close()
+    if back is not None:
+        try:
+            back.send(unwritten)
+        except OSError:
+            pass
 
 
 class LogRotator:
@@ -760,7 +832,8 @@ class Daemon:
         for ch, link in self.links.items():
             buses[ch] = {"state": link.state, "frames": link.frames,
                          "frames_per_s": round((link.frames - last_counts.get(ch, 0)) / dt, 1) if dt > 0 else 0.0,
-                         "dropped": link.dropped, "error_frames": link.error_frames,
+                         "dropped": link.dropped + link.kernel_dropped, "kernel_dropped": link.kernel_dropped,
+                         "queued": link.queued_in - link.queued_out, "error_frames": link.error_frames,
                          "reconnects": link.reconnects, "last_error": link.last_error}
             last_counts[ch] = link.frames
         stale = self._stale_roles()
@@ -851,6 +924,7 @@ class Daemon:
         get_nowait = self.inbox.get_nowait
         process = pipe.process
         messages_on = self.messages_on
+        links = self.links
         last_t = -math.inf
 
         def handle(fr: Frame) -> None:
@@ -881,10 +955,16 @@ class Daemon:
                     if type(item) is Frame:
                         handle(item)
                         n += 1
-                    elif type(item) is list:  # a batch from a SocketCAN reader
+                        lk = links.get(item.channel)
+                        if lk is not None:
+                            lk.queued_out += 1
+                    elif type(item) is list:  # a batch from a reader
                         for fr in item:
                             handle(fr)
                         n += len(item)
+                        lk = links.get(item[0].channel) if item else None
+                        if lk is not None:
+                            lk.queued_out += len(item)
                     else:
                         self._handle_event(item)
                     if n >= 512:
@@ -925,14 +1005,19 @@ class Daemon:
             link._stop.set()
         for link in self.links.values():
             link.stop(timeout=0.3)
-        # frames already received are still logged
+        # frames already received are still processed and logged (for at most 0.5 s; the rest
+        # are counted)
+        unprocessed = 0
         try:
             while True:
                 item = self.inbox.get_nowait()
                 for fr in (item if type(item) is list else [item]):
-                    if type(fr) is Frame and time.monotonic() - t0 < 0.5:
-                        self.pipe.process(fr)
-                        self.frames += 1
+                    if type(fr) is Frame:
+                        if time.monotonic() - t0 < 0.5:
+                            self.pipe.process(fr)
+                            self.frames += 1
+                        else:
+                            unprocessed += 1
         except queue.Empty:
             pass
         if self.ticker is not None:
@@ -940,14 +1025,23 @@ class Daemon:
             if self.ticker._thread.is_alive():  # a tick still running: let it end, then save here
                 self.ticker._thread.join(0.3)
         saved = self._persist_now() if self.store is not None else False
+        unwritten = 0
         if self.out is not None:
             self.out.log(time.time(), "info", f"canest run: stopping after {self.frames} frames"
-                                  f"{'; learned parameters saved' if saved else ''}", name="daemon")
-            self.out.close()
+                         f"{f' ({unprocessed} received frames not processed)' if unprocessed else ''}"
+                         f"{'; learned parameters saved' if saved else ''}", name="daemon")
+            # the file is finished before we return, inside the 2 s SIGTERM budget
+            unwritten = self.out.close(timeout=max(0.3, SHUTDOWN_S - (time.monotonic() - t0)))
             self.rotator.close()
+        if unprocessed or unwritten:
+            log.warning("at exit: %d received frames not processed, %d frames/estimates not written "
+                        "to the MCAP", unprocessed, unwritten)
         if self.status:
             self.status["state"] = "STOPPED"
             self.status["log_dropped"] = self.out.dropped if self.out else 0
+            self.status["unprocessed_at_exit"] = unprocessed
+            self.status["unwritten_at_exit"] = unwritten
+            self.status["log_pending"] = 0
             self.status["updated_at"] = time.time()
             try:
                 write_status(self.status_path, self.status)

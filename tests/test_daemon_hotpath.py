@@ -181,3 +181,31 @@ def test_a_slow_tick_does_not_hold_up_frames_and_estimates_stay_current(tmp_path
     assert 5 <= pipe.chain.steps <= 80 and tw.skipped >= 150 - 80 - 5
     assert lag < 0.5  # queued without bound it would be ~1 s here (1.5 s of ticks, < half stepped)
     assert stepped == sorted(stepped)
+
+
+def test_close_meets_its_deadline_and_counts_what_was_not_written(tmp_path):
+    """A writer far behind at shutdown is hurried: the file is finished within the deadline and
+    every frame is either in it or counted as not written."""
+    loaded = _loaded(tmp_path)
+    base = recorded_frames(20000)
+    span = base[-1].timestamp - base[0].timestamp + 0.01
+    frames = [fr._replace(timestamp=fr.timestamp + k * span) for k in range(5) for fr in base]
+    rot = LogRotator(tmp_path / "logs", min_free_mb=0)
+    sink = ProcessSink(rot, Decoder.from_config(loaded), max_pending=10**6)
+    for fr in frames:  # ~3 s of writer work (JSON, decoded signals) queued at once
+        sink.write_frame(fr)
+    t0 = time.monotonic()
+    unwritten = sink.close(timeout=0.8)
+    took = time.monotonic() - t0
+    assert took < 1.0
+    while sink.writer_alive():  # on a loaded machine the hurried writer may need a moment more
+        assert time.monotonic() - t0 < 3.0, "the hurried writer did not finish"
+        time.sleep(0.01)
+    if not unwritten:  # it finished after close() returned: the count came later
+        unwritten = int(sink._back.recv()) if sink._back.poll(1.0) else 0
+    raw = sum(1 for topic, _t, _d in mcap_records(rot.path) if topic == "/can/frames")
+    assert unwritten > 0 and raw + unwritten == len(frames)
+    from mcap.reader import make_reader
+    with open(rot.path, "rb") as f:
+        assert make_reader(f).get_summary() is not None
+    assert any("not written: the shutdown deadline" in m for m in log_messages([rot.path]))
