@@ -296,6 +296,8 @@ class LivePipeline:
         # None: ticks run inline; else called as (T, inputs, t_frame) and the tick runs elsewhere
         # (:class:`TickWorker`): the inputs are still sampled here, at the tick time
         self.tick_sink: Optional[Callable[[float, TickInputs, float], None]] = None
+        # with a tick_sink: False means the tick would only be skipped (do not sample its inputs)
+        self.tick_ready: Optional[Callable[[], bool]] = None
 
     def _next_tick(self) -> float:
         return self._t0 + self._k * self.dt
@@ -307,11 +309,11 @@ class LivePipeline:
             T = self._next_tick()
             if T > now or (T == now and not inclusive):
                 break
-            u = self.bus.tick_inputs(T, self.roles)
             if self.tick_sink is not None:
-                self.tick_sink(T, u, now)
+                if self.tick_ready is None or self.tick_ready():
+                    self.tick_sink(T, self.bus.tick_inputs(T, self.roles), now)
             else:
-                self.step(T, u)
+                self.step(T, self.bus.tick_inputs(T, self.roles))
             self._k += 1
 
     def step(self, T: float, u: TickInputs) -> list:
@@ -376,11 +378,26 @@ class TickWorker:
         import threading
         self.pipe = pipe
         self.max_backlog = max_backlog
-        self.skipped = 0
+        self._skipped_late = 0      # written by the worker only
+        self._skipped_early = 0     # written by the frame thread only
         self.t_frame: Optional[float] = None
         self._q: "queue.SimpleQueue" = queue.SimpleQueue()
         self._thread = threading.Thread(target=self._run, name="canest-ticks", daemon=True)
         pipe.tick_sink = self.submit
+        pipe.tick_ready = self.ready
+
+    @property
+    def skipped(self) -> int:
+        """Ticks not stepped because the chain was behind."""
+        return self._skipped_late + self._skipped_early
+
+    def ready(self) -> bool:
+        """Whether a new tick will be stepped: with more than twice ``max_backlog`` waiting it
+        would only be skipped, so the frame thread skips it (counted) without sampling its inputs."""
+        if self._q.qsize() > 2 * self.max_backlog:
+            self._skipped_early += 1   # only the frame thread writes this one
+            return False
+        return True
 
     def start(self) -> "TickWorker":
         self._thread.start()
@@ -427,7 +444,7 @@ class TickWorker:
                         log.exception("call on the tick thread failed")
                     continue
                 item = nxt
-                self.skipped += 1
+                self._skipped_late += 1
             T, u, t_frame = item
             self.t_frame = t_frame
             try:
@@ -439,6 +456,7 @@ class TickWorker:
         """Step the ticks already queued (within ``timeout``), then stop; later ticks run inline."""
         if self.pipe.tick_sink == self.submit:
             self.pipe.tick_sink = None
+            self.pipe.tick_ready = None
         self._q.put(None)
         if self._thread.is_alive():
             self._thread.join(timeout)

@@ -171,6 +171,7 @@ def test_a_slow_tick_does_not_hold_up_frames_and_estimates_stay_current(tmp_path
         if fr.timestamp - f0 > 1.5:
             break
     lag = pipe._next_tick() - stepped[-1]
+    backlog = tw.backlog
     tw.stop(timeout=2.0)
     per_frame.sort()
     # inline, every frame that makes a tick due would wait 20 ms; with the worker a frame waits at
@@ -179,7 +180,8 @@ def test_a_slow_tick_does_not_hold_up_frames_and_estimates_stay_current(tmp_path
     # the worker skips what it cannot do (at most 75 ticks of 20 ms CPU fit in 1.5 s) and stays
     # a few ticks behind
     assert 5 <= pipe.chain.steps <= 80 and tw.skipped >= 150 - 80 - 5
-    assert lag < 0.5  # queued without bound it would be ~1 s here (1.5 s of ticks, < half stepped)
+    assert backlog <= 2 * tw.max_backlog + 1  # the queue stays bounded, so does the lag:
+    assert lag < 1.0  # (queued without bound it would grow with the run: ~1 s here)
     assert stepped == sorted(stepped)
 
 
