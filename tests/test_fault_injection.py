@@ -1,7 +1,12 @@
 """Fault injection through the whole per-frame pipeline on a simulated drive: checksum errors,
 counter jumps, duplicated frames, a frozen wheel-speed sensor, a dead bus section, GPS dropout and
 the logger clock going backwards. At every tick every estimator keeps a correct valid flag and
-never publishes NaN as valid; v_x recovers when the fault clears; every frame is accounted for."""
+never publishes NaN as valid; v_x recovers when the fault clears; every frame is accounted for.
+
+The fault matrix at the end (``test_fault_matrix_every_estimator``) injects each fault of issue 7
+(stale signal, counter jumps, checksum errors, NaN values, out-of-range values, frozen wheel speed,
+GPS dropout, time backwards / jumping, duplicated frames, a silent bus) and checks every estimate
+of every estimator in the chain against the simulator's truth and the clean run."""
 import math
 
 import cantools
@@ -150,3 +155,318 @@ def test_gps_dropout_and_clock_reset(demo_config_path, frames):
     assert _vx_ok_after(ticks, t0 + 6)
     after = ticks[(ticks[:, 0] > t0 - 3600 + 32) & (ticks[:, 0] < t0 - 3600 + 38)]
     assert len(after) > 100 and after[:, 1].all()
+
+
+# ---- the fault matrix: every fault × every estimator of the chain ---------------------------------
+# Each fault is injected into the 40 s drive between FAULT[0] and FAULT[1] s (relative); every
+# estimate of every estimator is recorded at every tick and checked against the simulator's truth
+# (recordings/mixed_light.truth.csv.gz) and against the clean run:
+#   - a valid estimate is a finite number with a finite (or undefined) std, at every tick;
+#   - a valid estimate is right: for every estimate with a truth column (v_x, slip, F_x, F_z, brake
+#     gains, mass, l_f, I_z) its error never exceeds twice the clean run's worst error plus a floor;
+#   - recovery: every estimate valid throughout the clean run's window RECOVER after the fault is
+#     valid there in the faulted run too, and close to the clean run's value;
+#   - an estimator that is invalid throughout the clean run (friction: no excitation in this
+#     drive; planar l_f/I_z: not enough cornering) stays invalid: a fault never makes it valid.
+import collections
+import gzip
+
+FAULT = (10.0, 13.0)
+RECOVER = (17.0, 24.0)
+MATRIX_S = 24.5
+CHAIN = ("velocity", "tyre_forces", "brake_torque", "inertial", "seatbelt", "planar_inertia", "friction")
+TRUTH_COLUMNS = {"vx_mps": "v_x", **{f"slip_{w}": f"slip_{w}" for w in ("fl", "fr", "rl", "rr")},
+                 **{f"fx_{w}_n": f"fx_{w}" for w in ("fl", "fr", "rl", "rr")},
+                 **{f"fz_{w}_n": f"fz_{w}" for w in ("fl", "fr", "rl", "rr")},
+                 **{f"brake_gain_{w}": f"brake_gain_{w}" for w in ("fl", "fr", "rl", "rr")},
+                 "mass_kg": "mass", "cog_to_front_axle_m": "l_f", "yaw_inertia_kgm2": "yaw_inertia"}
+# error floor per estimate (truth quantisation, and a filter's transient when its inputs return)
+FLOOR = {"vx_mps": 0.15, "mass_kg": 40.0, "cog_to_front_axle_m": 0.05, "yaw_inertia_kgm2": 150.0}
+EM_FRONT = DB.get_message_by_name("EM_FRONT")
+EM_REAR = DB.get_message_by_name("EM_REAR")
+IMU = DB.get_message_by_name("IMU")
+WSM = DB.get_message_by_name("WHEEL_SPEEDS")
+GPSVM = DB.get_message_by_name("GPS_VELOCITY")
+
+
+@pytest.fixture(scope="module")
+def truth():
+    import csv
+    with gzip.open(REC.with_name("mixed_light.truth.csv.gz"), "rt") as f:
+        rows = list(csv.DictReader(f))
+    cols = {k: np.array([float(r[k]) for r in rows]) for k in ["t", *set(TRUTH_COLUMNS.values())]}
+    return cols
+
+
+def _reencode(f, msg, **changes):
+    """The frame with some signals changed, its counter kept and its CRC recomputed."""
+    sig = msg.decode(f.data, decode_choices=False, scaling=True)
+    sig.update(changes)
+    d = bytearray(msg.encode(sig, scaling=True, strict=False))
+    if any(s.name == "CHECKSUM" for s in msg.signals):
+        cks.fill(msg.frame_id, d, 7, "crc8_sae_j1850")
+    return _with_data(f, d)
+
+
+def _raw_reencode(f, msg, **raw):
+    sig = msg.decode(f.data, decode_choices=False, scaling=False)
+    sig.update(raw)
+    d = bytearray(msg.encode(sig, scaling=False, strict=False))
+    if any(s.name == "CHECKSUM" for s in msg.signals):
+        cks.fill(msg.frame_id, d, 7, "crc8_sae_j1850")
+    return _with_data(f, d)
+
+
+def _inside(rel, win=FAULT):
+    return win[0] < rel < win[1]
+
+
+def fault_stale(frames, t0):
+    """EM_FRONT (front motor torque and speed) stops: the message goes stale."""
+    return [f for f in frames if not (f.arbitration_id == EM_FRONT.frame_id and _inside(f.timestamp - t0))]
+
+
+def fault_counter_jumps(frames, t0):
+    """Every 10th WHEEL_SPEEDS frame arrives with its counter 5 ahead (well-formed CRC)."""
+    out, k = [], 0
+    for f in frames:
+        if f.arbitration_id == WS and _inside(f.timestamp - t0):
+            k += 1
+            if k % 10 == 0:
+                c = WSM.decode(f.data, decode_choices=False, scaling=False)["COUNTER"]
+                f = _raw_reencode(f, WSM, COUNTER=(c + 5) % 16)
+        out.append(f)
+    return out
+
+
+def fault_checksum(frames, t0):
+    out = []
+    for f in frames:
+        if f.arbitration_id in (WS, IMU.frame_id) and _inside(f.timestamp - t0):
+            d = bytearray(f.data)
+            d[7] ^= 0x5A
+            f = _with_data(f, d)
+        out.append(f)
+    return out
+
+
+def fault_out_of_range_gps(frames, t0):
+    """GNSS speed and heading beyond the DBC's [min|max] (655 m/s, 655°) in well-formed frames."""
+    return [_raw_reencode(f, GPSVM, GPS_SPEED=0xFFFF, GPS_HEADING=0xFFFF) if f.arbitration_id == GPSV
+            and _inside(f.timestamp - t0) else f for f in frames]
+
+
+def fault_out_of_range_torque(frames, t0):
+    """The rear motor's torque signal at its full scale (1638 N·m) for 1.5 s."""
+    return [_raw_reencode(f, EM_REAR, EM_TORQUE_REAR=32767) if f.arbitration_id == EM_REAR.frame_id
+            and _inside(f.timestamp - t0, (FAULT[0], FAULT[0] + 1.5)) else f for f in frames]
+
+
+def fault_out_of_range_wheel(frames, t0):
+    """One wheel-speed signal at its full scale (256 km/h, from about 40 km/h in one frame) for 1 s."""
+    return [_raw_reencode(f, WSM, WHEEL_SPEED_FL=0x1FFF) if f.arbitration_id == WS
+            and _inside(f.timestamp - t0, (FAULT[0], FAULT[0] + 1.0)) else f for f in frames]
+
+
+def fault_out_of_range_accel(frames, t0):
+    """The longitudinal accelerometer stuck at its full scale (+20.47 m/s², over 2 g) for 1 s."""
+    return [_raw_reencode(f, IMU, ACCEL_X=2047) if f.arbitration_id == IMU.frame_id
+            and _inside(f.timestamp - t0, (FAULT[0], FAULT[0] + 1.0)) else f for f in frames]
+
+
+def fault_frozen_wheel(frames, t0):
+    out, frozen = [], None
+    for f in frames:
+        if f.arbitration_id == WS and _inside(f.timestamp - t0):
+            v = WSM.decode(f.data, decode_choices=False)["WHEEL_SPEED_RR"]
+            frozen = v if frozen is None else frozen
+            f = _reencode(f, WSM, WHEEL_SPEED_RR=frozen)
+        out.append(f)
+    return out
+
+
+def fault_gps_dropout(frames, t0):
+    return [f for f in frames if not (f.arbitration_id in (GPSV, GPSP) and _inside(f.timestamp - t0))]
+
+
+def fault_duplicates(frames, t0):
+    out = []
+    for f in frames:
+        out.append(f)
+        if _inside(f.timestamp - t0):
+            out.append(Frame(f.timestamp + 1e-5, f.channel, f.arbitration_id, f.is_extended, f.is_fd, f.data))
+    return out
+
+
+def fault_silent_bus(frames, t0):
+    return [f for f in frames if not _inside(f.timestamp - t0, (FAULT[0], FAULT[0] + 2.0))]
+
+
+def _shifted(frames, t0, dt):
+    return [Frame(f.timestamp + dt, f.channel, f.arbitration_id, f.is_extended, f.is_fd, f.data)
+            if f.timestamp - t0 >= FAULT[0] else f for f in frames]
+
+
+def fault_clock_back(frames, t0):
+    return _shifted(frames, t0, -3600.0)
+
+
+def fault_clock_jump(frames, t0):
+    return _shifted(frames, t0, +3600.0)
+
+
+def fault_clock_back_small(frames, t0):
+    """The logger clock steps back 2 s (an NTP correction) and runs on."""
+    return _shifted(frames, t0, -2.0)
+
+
+NAN_ROLES = {IMU.name: ("accel_x",), EM_REAR.name: ("em_torque_rear",), WSM.name: ("wheel_speed_fl",)}
+
+
+def nan_injector(pipe, f, t0):
+    """NaN values that arrive as valid (an IEEE float signal reading NaN): published on the signal
+    bus right after the frame that carries the role, for the whole fault window."""
+    if not _inside(f.timestamp - t0):
+        return
+    for msg, roles in NAN_ROLES.items():
+        if f.arbitration_id == DB.get_message_by_name(msg).frame_id:
+            for r in roles:
+                pipe.bus.publish(f.timestamp, r, math.nan, True)
+
+
+FAULTS = {
+    "stale_signal": (fault_stale, None, 0.0),
+    "counter_jumps": (fault_counter_jumps, None, 0.0),
+    "checksum_errors": (fault_checksum, None, 0.0),
+    "nan_values": (None, nan_injector, 0.0),
+    "out_of_range_gps": (fault_out_of_range_gps, None, 0.0),
+    "out_of_range_torque": (fault_out_of_range_torque, None, 0.0),
+    "out_of_range_wheel": (fault_out_of_range_wheel, None, 0.0),
+    "out_of_range_accel": (fault_out_of_range_accel, None, 0.0),
+    "frozen_wheel_speed": (fault_frozen_wheel, None, 0.0),
+    "gps_dropout": (fault_gps_dropout, None, 0.0),
+    "time_backwards_1h": (fault_clock_back, None, -3600.0),
+    "time_backwards_2s": (fault_clock_back_small, None, -2.0),
+    "time_jump_forward_1h": (fault_clock_jump, None, 3600.0),
+    "duplicated_frames": (fault_duplicates, None, 0.0),
+    "silent_bus": (fault_silent_bus, None, 0.0),
+}
+
+
+def _record(loaded, frames, t0, inject=None, shift=0.0):
+    """Run the pipeline; per estimate (source, name) arrays of original-time t, value, std, valid."""
+    pipe = LivePipeline(loaded)
+    rec = collections.defaultdict(list)
+    bad = []
+
+    def on_est(t, outs):
+        # ticks after a clock step of an hour are mapped back to the drive's own time
+        tt = t - shift if shift and abs(t - t0) > 1000 else t
+        for _src, ests in outs:
+            for e in ests:
+                if e.valid and (not math.isfinite(e.value) or math.isinf(e.std)):
+                    bad.append((t, e))
+                rec[(e.source or _src, e.name)].append((tt, e.value, e.std, bool(e.valid)))
+
+    pipe.on_estimates.append(on_est)
+    for f in frames:
+        pipe.process(f)
+        if inject is not None:
+            inject(pipe, f, t0)
+    st = pipe.decoder.stats
+    assert st.frames == len(frames) == st.decoded + st.invalid + st.unknown
+    assert not bad, bad[:5]
+    return pipe, {k: np.array(v, dtype=float) for k, v in rec.items()}
+
+
+@pytest.fixture(scope="module")
+def short(frames):
+    """The first MATRIX_S seconds of the drive."""
+    t0 = frames[0].timestamp
+    return [f for f in frames if f.timestamp - t0 <= MATRIX_S]
+
+
+@pytest.fixture(scope="module")
+def clean(short):
+    t0 = short[0].timestamp
+    return _record(load_config(ROOT / "config" / "demo-ev.toml"), short, t0)[1]
+
+
+def _window(a, t0, win):
+    return (a[:, 0] - t0 > win[0]) & (a[:, 0] - t0 < win[1])
+
+
+# Known estimator bugs (reported to the lead; the estimators' owner was changing velocity.py at
+# the time, so these are not strict: an XPASS means the fix landed and the mark can go). At commit
+# 9270b13 the velocity estimator integrates an accelerometer stuck at +20 m/s² and rejects all four
+# (correct) wheel speeds as slipping: v_x is 20 m/s off for 4 s while valid with a std of 0.05 m/s
+# (and F_z's load transfer follows the bad a_x).
+# Likewise slip_fl: a wheel speed that jumps from 40 to 256 km/h in 10 ms (a wheel acceleration no
+# tyre can produce) is kept out of v_x, but its slip (5.4) and F_x (13 kN off) are published valid;
+# and F_x from a motor torque at full scale (1638 N·m) is published valid, 22 kN off.
+XFAIL = {"out_of_range_accel": "velocity: v_x follows an accelerometer stuck at full scale (20 m/s off, valid)",
+         "out_of_range_wheel": "velocity: slip of a wheel whose speed jumps implausibly is published valid",
+         "out_of_range_torque": "tyre_forces: F_x from a full-scale motor torque is published valid (22 kN off)"}
+# accel_x_slope (the accelerometer plausibility regression) refills only with acceleration
+# variance; its recovery is a matter of driving, not of time (see the lead's notes)
+RECOVERY_EXEMPT = {"accel_x_slope"}
+
+
+@pytest.mark.parametrize("fault", [pytest.param(f, marks=pytest.mark.xfail(reason=XFAIL[f], strict=False))
+                                   if f in XFAIL else f for f in FAULTS])
+def test_fault_matrix_every_estimator(fault, short, clean, truth):
+    frames = short
+    transform, inject, shift = FAULTS[fault]
+    t0 = frames[0].timestamp
+    faulted = transform(frames, t0) if transform else frames
+    if fault == "time_backwards_2s":
+        shift = 0.0  # ticks of the repeated 2 s overlap the clean run's; compared where unambiguous
+    pipe, rec = _record(load_config(ROOT / "config" / "demo-ev.toml"), faulted, t0, inject, shift)
+    checked = collections.Counter()
+    problems = []
+    for key, base in clean.items():
+        src, name = key
+        got = rec.get(key)
+        assert got is not None and len(got), f"{fault}: {src}.{name} never published"
+        if fault == "time_backwards_2s":
+            # after the step the drive's time is t - 2 s; compare from the window where the
+            # mapping is unique (the re-run 2 s happen at times the clean run already had)
+            got = got.copy()
+            after = np.zeros(len(got), bool)
+            after[np.argmax(np.diff(got[:, 0]) < 0) + 1:] = True
+            got[after, 0] += 2.0
+        # 1. a valid estimate is right (truth), at every tick of the faulted run
+        col = TRUTH_COLUMNS.get(name)
+        if col is not None:
+            tv = np.interp(got[:, 0], truth["t"], truth[col])
+            bv = np.interp(base[:, 0], truth["t"], truth[col])
+            base_err = np.abs(base[:, 1] - bv)[base[:, 3] > 0]
+            if len(base_err):
+                err = np.abs(got[:, 1] - tv)[got[:, 3] > 0]
+                lim = 2.0 * base_err.max() + FLOOR.get(name, 0.0)
+                worst = err.max() if len(err) else 0.0
+                if worst > lim:
+                    problems.append(f"{src}.{name} valid but off by {worst:.4g} (clean run worst {base_err.max():.4g})")
+                checked[src] += 1
+        # 2. recovery: valid again after the fault, and at the clean run's value (not for the
+        # excitation planner's state machine, which rightly aborts or re-arms on a fault)
+        bw, gw = _window(base, t0, RECOVER), _window(got, t0, RECOVER)
+        if src != "excitation" and name not in RECOVERY_EXEMPT and bw.sum() > 10 and base[bw, 3].all():
+            if not (gw.sum() > 10 and got[gw, 3].mean() > 0.98):
+                problems.append(f"{src}.{name} valid {got[gw, 3].mean():.0%} after the fault (clean: 100 %)")
+                continue
+            ref = np.interp(got[gw, 0], base[bw, 0], base[bw, 1])
+            sd = np.nanmax(base[bw, 2]) if np.isfinite(base[bw, 2]).any() else 0.0
+            dev = np.abs(got[gw, 1] - ref)[got[gw, 3] > 0]
+            tol = max(3.0 * sd, 0.02 * np.nanmax(np.abs(base[bw, 1])), 1e-6)
+            if not np.median(dev) <= tol:
+                problems.append(f"{src}.{name} {np.median(dev):.4g} from the clean run after the fault (tol {tol:.3g})")
+            checked[src] += 1
+        # 3. never valid in the clean run → never made valid by a fault
+        if not base[:, 3].any():
+            if got[:, 3].any():
+                problems.append(f"{src}.{name} became valid only under the fault")
+            checked[src] += 1
+    for est in CHAIN:
+        assert checked[est] > 0, f"{fault}: nothing of {est} was checked"
+    assert not problems, f"{fault}:\n  " + "\n  ".join(problems)
