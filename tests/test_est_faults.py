@@ -248,3 +248,68 @@ def test_an_accelerometer_with_the_wrong_sign_is_detected_and_not_used():
 def test_a_good_accelerometer_stays_plausible():
     _, rec, _ = run()
     assert rec.value["accel_x_plausible"][np.isfinite(rec.value["accel_x_plausible"])].min() == 1.0
+
+
+# ---- sensor faults no physics explains (values at a DBC's full scale) --------------------------
+STUCK_ACCEL = (30.0, 31.0)     # a_x at +20.47 m/s² (over 2 g)
+WHEEL_JUMP = (45.0, 46.0)      # FL wheel speed at 256 km/h, from one sample to the next
+RAIL_TORQUE = (65.0, 66.5)     # rear motor torque at 1638 N·m
+_CACHE_RAIL = {}
+
+
+def run_full_scale_faults():
+    if not _CACHE_RAIL:
+        car = loaded_car({"driver": 80.0, "passenger": 70.0})
+        d = simulate(T=75.0, seed=21, schedule=SCHEDULE, car=car)
+
+        def accel(t, v, ok):
+            return (20.47, ok) if _inside(t, STUCK_ACCEL) else (v, ok)
+
+        def wheel(t, v, ok):
+            return (256.0 / 3.6 / car.R, ok) if _inside(t, WHEEL_JUMP) else (v, ok)
+
+        def torque(t, v, ok):
+            return (1638.0, ok) if _inside(t, RAIL_TORQUE) else (v, ok)
+
+        chain = default_estimators(vehicle_config())
+        rec = Recorder(chain, len(d["t"])).run(d, faults={"accel_x": accel, "wheel_speed_fl": wheel,
+                                                          "em_torque_rear": torque})
+        _CACHE_RAIL["r"] = (d, rec)
+    return _CACHE_RAIL["r"]
+
+
+def test_accelerometer_stuck_at_full_scale_is_not_integrated():
+    d, rec = run_full_scale_faults()
+    sel = window(d, STUCK_ACCEL)
+    assert d["truth"]["vx"][sel].min() > 3.0
+    after = window(d, (STUCK_ACCEL[0], STUCK_ACCEL[1] + 3.0))
+    err = rec.value["vx_mps"][after] - d["truth"]["vx"][after]
+    assert rec.valid["vx_mps"][after].all() and np.abs(err).max() < 0.3
+    assert (rec.value["accel_x_plausible"][sel] == 0.0).all()   # downstream: do not use a_x
+    late = window(d, (STUCK_ACCEL[1] + 0.5, STUCK_ACCEL[1] + 3.0))
+    assert (rec.value["accel_x_plausible"][late] == 1.0).all()
+
+
+def test_a_wheel_speed_jump_is_no_slip_and_no_reference():
+    d, rec = run_full_scale_faults()
+    sel = window(d, WHEEL_JUMP)
+    assert d["truth"]["vx"][sel].min() > 3.0
+    assert not rec.valid["slip_fl"][sel].any()
+    err = rec.value["vx_mps"][sel] - d["truth"]["vx"][sel]
+    assert np.abs(err).max() < 0.2
+    # ω̇ of that wheel: the vehicle's acceleration stands in (wide std), so F_x stays right
+    assert rec.std["wheel_accel_fl_radps2"][sel].min() >= 5.0
+    e = (rec.value["fx_fl_n"] - d["truth"]["Fx"][:, 0])[sel & rec.valid["fx_fl_n"]]
+    assert np.abs(e).max() < 300.0
+    back = window(d, (WHEEL_JUMP[1] + 0.3, WHEEL_JUMP[1] + 3.0))
+    assert rec.valid["slip_fl"][back].all()
+
+
+def test_a_motor_torque_at_full_scale_is_no_tyre_force():
+    d, rec = run_full_scale_faults()
+    sel = window(d, RAIL_TORQUE, pad=0.05)
+    assert not rec.valid["fx_rl_n"][sel].any() and not rec.valid["fx_rr_n"][sel].any()
+    assert rec.valid["fx_fl_n"][sel].all()
+    m = rec.value["mass_kg"]
+    k0, k1 = np.flatnonzero(window(d, RAIL_TORQUE))[[0, -1]]
+    assert abs(m[k1 + 300] - m[k0 - 1]) < 0.01 * m[k0 - 1]    # the mass is not poisoned

@@ -12,7 +12,9 @@ the wheel terms of eq. 3.26/3.32, and eq. 3.30–3.31 for the friction brake)::
 :mod:`canest.estimators.velocity`. ``F_x`` is the tyre's slip force (what the brush model of
 eq. 3.36 relates to the slip ratio); eq. 3.30–3.31 also subtract the rolling resistance,
 ``F_x,3.30 = F_x - f_r F_z`` (``f_r`` from :mod:`canest.estimators.inertial`), and then
-``Σ (F_x - f_r F_z) = m a_x + ½ ρ C_dA v²`` (eq. 3.23 for small δ).
+``Σ (F_x - f_r F_z) = m a_x + ½ ρ C_dA v²`` (eq. 3.23 for small δ). An ``|F_x|`` beyond
+``max_fx_per_static_load`` times the wheel's static load is no tyre force (an implausible torque
+input) and is published invalid.
 
 Vertical, quasi-static load transfer with the measured specific forces (the accelerometer includes
 the grade and bank, Paper A)::
@@ -52,6 +54,9 @@ DEFAULTS = {
     "accel_y_std_mps2": 0.05,
     "yaw_accel_std_radps2": 0.03,
     "fz_model_rel_std": 0.05,            # quasi-static load transfer vs. a real suspension
+    "max_fx_per_static_load": 2.5,       # |F_x| above this × the wheel's static load is no tyre
+                                         # force (μ ≤ ~1.3 with load transfer ≤ ~1.5×): an
+                                         # implausible torque input, F_x invalid
 }
 
 
@@ -122,6 +127,8 @@ class TyreForceEstimator(Estimator):
             wds = wd.std if wd is not None and finite(wd.std) else o["wheel_accel_std_radps2"]
             s = math.hypot(o["torque_scale_std"] * tq[i] / R,
                            (tb_s if finite(tb_s) else 0.0) / R, vc.I_w * wds / R, 5.0)
+            static = m * g * ((lr if i < 2 else lf) / L) / 2
+            ok = ok and abs(fx) <= o["max_fx_per_static_load"] * static
             Fx.append((fx, s, ok))
             out.append(estimate(f"fx_{w}_n", fx, s, ok, t, src))
 

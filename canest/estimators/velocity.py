@@ -19,7 +19,10 @@ only while its speed agrees with the prediction (innovation gate with hysteresis
 slip from the known motor torque (``s ≈ F_x / (C_x F_z)``) is compensated and adds to its noise,
 friction braking adds noise, no wheel is used while the front and rear axles disagree (one
 driven, the other braked), and a frozen sensor (value unchanged while the others move) is
-dropped.
+dropped. Faults no physics explains are dropped at once: an ``|a_x|`` beyond ``accel_max_mps2``
+(a sensor stuck at full scale) is not used that tick and ``accel_x_plausible`` is 0 meanwhile; a
+wheel whose speed steps faster than ``wheel_jump_mps2`` at the tread is no reference (nor its
+slip and ω̇ valid) until it agrees with the estimate again.
 
 Outputs (SI): ``vx_mps`` (m/s), ``slip_fl``.. (-, SAE sign: ``s = (ω R - v_x) / v_x``, positive
 when driving; the thesis's eq. 3.36 uses the opposite sign), ``wheel_accel_fl_radps2``..
@@ -62,6 +65,11 @@ DEFAULTS = {
     "accel_check_min_var": 0.05,       # (m/s²)² of dv/dt needed to judge
     "accel_check_slope_range": (0.5, 1.5),
     "frozen_s": 0.5,                   # unchanged this long while others move: frozen sensor
+    "wheel_jump_mps2": 2000.0,         # a wheel-speed step faster than this (≈ 200 g at the
+                                       # tread; a wheel braked to lock reaches ~600 m/s²) is a
+                                       # sensor fault: the wheel is dropped until it agrees again
+    "accel_max_mps2": 15.0,            # |a_x| above this (1.5 g; no tyre force gives it) is a
+                                       # sensor fault: a_x is not used that tick
     "frozen_zero_s": 3.0,              # ... at zero: a locked wheel first, a failed sensor later
     "gate_sigma": 3.5,
     "gate_min_mps": 0.12,
@@ -104,6 +112,9 @@ class VelocityEstimator(Estimator):
         self._unchanged_since = [math.nan] * 4
         self._changed_t = [math.nan] * 4
         self._frozen = [False] * 4
+        self._jumped = [False] * 4        # implausible step seen; cleared when it agrees again
+        self._t_raw = [math.nan] * 4
+        self._accel_in_range = True
         self._dw = [LowPassDerivative(0.04) for _ in WHEELS]
         self._gps_prev_age = math.inf
         self._hist: deque = deque()
@@ -148,6 +159,10 @@ class VelocityEstimator(Estimator):
         self._t_prev = t
         omega = [u.get(f"wheel_speed_{w}") for w in WHEELS]
         a_m = u.get("accel_x")
+        # beyond what any tyre force gives (a sensor stuck at full scale): not a measurement
+        self._accel_in_range = not (finite(a_m) and abs(a_m) > o["accel_max_mps2"])
+        if not self._accel_in_range:
+            a_m = math.nan
         psi_dot = u.get("yaw_rate", 0.0)
         delta = u.get("steering_wheel_angle", 0.0) / vc.i_s
         # frozen sensors: value unchanged while at least two other wheels moved
@@ -157,7 +172,12 @@ class VelocityEstimator(Estimator):
                 self._last_raw[i] = math.nan
                 continue
             if w != self._last_raw[i]:
+                h = t - self._t_raw[i]
+                if finite(self._last_raw[i], h) and 0.0 < h <= 0.25 and \
+                        abs(w - self._last_raw[i]) * vc.R / h > o["wheel_jump_mps2"]:
+                    self._jumped[i] = True
                 self._changed_t[i] = t
+                self._t_raw[i] = t
                 self._frozen[i] = False
             self._last_raw[i] = w
         for i in range(4):
@@ -169,7 +189,14 @@ class VelocityEstimator(Estimator):
             if finite(omega[i]) and finite(self._changed_t[i]) and t - self._changed_t[i] > hold \
                     and others >= 2:
                 self._frozen[i] = True
-        usable = [finite(omega[i]) and not self._frozen[i] for i in range(4)]
+        if any(self._jumped) and self._initialized:
+            # a wheel that jumped is back when its ground speed agrees with the estimate again
+            v_now = float(kf.x[0, 0])
+            for i in range(4):
+                if self._jumped[i] and finite(omega[i]) and \
+                        abs(omega[i] * vc.R - v_now) <= max(1.0, 0.2 * abs(v_now)):
+                    self._jumped[i] = False
+        usable = [finite(omega[i]) and not self._frozen[i] and not self._jumped[i] for i in range(4)]
         # wheel angular accelerations (eq. 3.32's ω̇_i)
         wdot = [self._dw[i].update(t, omega[i]) if usable[i] else math.nan for i in range(4)]
 
@@ -443,14 +470,16 @@ class VelocityEstimator(Estimator):
         vc = self.vc
         for i, w in enumerate(WHEELS):
             s, ss, sok = math.nan, math.nan, False
-            if finite(omega[i]) and not self._frozen[i] and v_ok and abs(v) >= 1.0:
+            if finite(omega[i]) and not self._frozen[i] and not self._jumped[i] and v_ok \
+                    and abs(v) >= 1.0:
                 v_w = omega[i] * vc.R * (math.cos(delta) if i < 2 else 1.0) \
                     + (vc.S / 2 if i in (0, 2) else -vc.S / 2) * psi_dot
                 s = (v_w - v) / abs(v)
                 ss = math.hypot(sv * abs(v_w) / (v * v), self.opt["wheel_speed_std_mps"] / abs(v))
                 sok = True
             out.append(estimate(f"slip_{w}", s, ss, sok, t, src))
-        a_fallback = (u.get("accel_x") - float(self.kf.x[1, 0])) / vc.R
+        a_fallback = (u.get("accel_x") - float(self.kf.x[1, 0])) / vc.R if self._accel_in_range \
+            else math.nan
         for i, w in enumerate(WHEELS):
             wd, sd = wdot[i], 1.0
             valid = finite(wd)
@@ -466,7 +495,8 @@ class VelocityEstimator(Estimator):
         out.append(estimate("accel_bias_x_mps2", beta, math.sqrt(max(float(self.kf.P[1, 1]), 0.0)),
                             v_ok, t, src))
         out.append(estimate("standstill", 1.0 if still else 0.0, 0.0, ok, t, src))
-        out.append(estimate("accel_x_plausible", 1.0 if self.accel_plausible else 0.0, 0.0,
+        out.append(estimate("accel_x_plausible",
+                            1.0 if self.accel_plausible and self._accel_in_range else 0.0, 0.0,
                             True, t, src))
         out.append(estimate("accel_x_slope", self.accel_slope, math.nan,
                             finite(self.accel_slope), t, src))
