@@ -225,7 +225,7 @@ def bench_virtual(rate, seconds, profile=None, tx=True, signals=True):
     channels = [f"b{i}-{tag}" for i in range(4)]
     with tempfile.TemporaryDirectory() as tmp:
         loaded = config(Path(tmp), tx=tx, signals=signals)
-        d, th, inst, result = run_daemon_thread(loaded, "virtual", channels, Path(tmp) / "logs", seconds + 2.0,
+        d, th, inst, result = run_daemon_thread(loaded, "virtual", channels, Path(tmp) / "logs", seconds + 60.0,  # stopped by request_stop; the duration is only a guard (start-up can take seconds)
                                                 profile=profile)
         senders = [can.Bus(interface="virtual", channel=c) for c in channels]
         msgs = [(senders[bus_of(cid)], can.Message(arbitration_id=cid, data=data, is_extended_id=False))
