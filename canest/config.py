@@ -162,13 +162,13 @@ class Planner(_Strict):
     max_accel_pedal_change: float = Field(0.15, gt=0, le=1.0, description="abort: accelerator moved this much "
                                           "since arming")
     max_brake_pressure_pa: float = Field(1.0e5, ge=0, description="small driver input: any wheel's brake pressure")
-    max_pitch_rate_rad_s: float = Field(0.001, gt=0, description="steady grade: |mean pitch rate| since "
-                                        "arming (a grade change reads as acceleration in the ramp's "
+    max_pitch_rate_rad_s: float = Field(0.0006, gt=0, description="steady grade: |recent mean pitch rate| "
+                                        "(τ 0.5 s; a grade change reads as acceleration in the ramp's "
                                         "velocity); when pitch_rate is mapped")
     max_signal_age_s: float = Field(0.1, gt=0, description="fresh signals: every input refreshed within this")
     refresh_time_s: float = Field(60.0, ge=0, description="friction known recently here: a valid estimate "
                                   "younger than this …")
-    refresh_distance_m: float = Field(800.0, ge=0, description="… and nearer than this (travelled) blocks a new one")
+    refresh_distance_m: float = Field(500.0, ge=0, description="… and nearer than this (travelled) blocks a new one")
     cooldown_s: float = Field(5.0, ge=0, description="after DONE or ABORT, wait this long")
     # --- the plan (CRLB, sec. 3.6.2) ---
     target_std_mu: float = Field(0.012, gt=0, description="CRLB std of μ the planned ramp must reach")
@@ -183,6 +183,11 @@ class Planner(_Strict):
     max_front_torque_nm: float = Field(300.0, gt=0, description="largest front request (shaft)")
     max_rear_torque_nm: float = Field(300.0, gt=0, description="largest |rear request| (shaft, regen)")
     max_ramp_rate_nms: float = Field(150.0, gt=0, description="fastest front torque ramp, N·m/s")
+    max_front_power_w: float = Field(150e3, gt=0, description="front motor power available for the ramp")
+    max_rear_power_w: float = Field(100e3, gt=0, description="rear motor regeneration power available to "
+                                    "hold the speed")
+    understeer_gradient: float = Field(0.002, ge=0, description="K of δ = (L + K v²) κ: the yaw rate the "
+                                       "driver's steering asks for, r_ref = v δ / (L + K v²)")
     ramp_down_s: float = Field(0.5, gt=0, description="DONE: torque back to zero over this")
     # --- abort conditions (during RAMP and DONE; each aborts at once) ---
     target_slip: float = Field(0.07, gt=0, description="front slip that ends the ramp (DONE): the tyre is "
@@ -190,11 +195,12 @@ class Planner(_Strict):
     max_slip: float = Field(0.12, gt=0, description="abort: front slip beyond this")
     max_rear_slip: float = Field(0.15, gt=0, description="abort: rear (holding) slip beyond −this")
     max_speed_change_mps: float = Field(1.0, gt=0, description="abort: speed moved this much since the ramp began")
-    max_lateral_deviation_m: float = Field(0.5, gt=0, description="abort: lateral drift from the path at "
-                                           "the ramp start")
-    max_heading_change_rad: float = Field(0.05, gt=0, description="abort: heading change since the ramp start")
-    max_grade_change_rad: float = Field(0.005, gt=0, description="abort: pitch (∫ pitch rate) since the "
-                                        "ramp start; when pitch_rate is mapped")
+    max_lateral_deviation_m: float = Field(0.5, gt=0, description="abort: lateral drift from the path "
+                                           "the driver steers (∫∫ v (r − r_ref))")
+    max_heading_change_rad: float = Field(0.05, gt=0, description="abort: heading change the driver did "
+                                          "not steer (∫ (r − r_ref) dt) since the ramp start")
+    max_grade_change_rad: float = Field(0.002, gt=0, description="abort: pitch (∫ pitch rate, its mean "
+                                        "before the ramp removed) since the ramp start; when pitch_rate is mapped")
     abort_hold_s: float = Field(0.1, ge=0, description="REQ_ABORT stays set this long after an abort")
 
     @field_validator("max_speed_mps")
@@ -267,25 +273,40 @@ def _fmt_loc(loc: tuple) -> str:
 
 
 def _explain(e: ValidationError, source: str) -> ConfigError:
-    lines = []
+    """One line: ``FILE: invalid config: KEY: what was expected (got X); KEY2: ...``."""
+    errors = []
     for err in e.errors():
         loc = tuple(p for p in err["loc"] if p not in ("str", "SignalMap", "DbcFile")
                     and not (isinstance(p, str) and p.startswith(("union[", "function-"))))
+        errors.append((loc, err))
+    lines = []
+    for loc, err in errors:
+        # a ``"MESSAGE.SIGNAL" | {table}`` union reports its string branch as well; when the
+        # table branch has a finer error under the same key, that one says what is wrong
+        if err["type"] in ("string_type", "model_type", "dict_type") and any(
+                len(other) > len(loc) and other[:len(loc)] == loc for other, _ in errors):
+            continue
         msg = err["msg"]
+        if err["type"] == "string_type" and any(o == loc and x["type"] in ("model_type", "dict_type")
+                                                for o, x in errors) and loc[:1] == ("signals",):
+            msg = 'expected "MESSAGE.SIGNAL" or a table {signal = "MESSAGE.SIGNAL", unit = ...}'
+        elif err["type"] in ("model_type", "dict_type") and any(
+                o == loc and x["type"] == "string_type" for o, x in errors) and loc[:1] == ("signals",):
+            continue
         if err["type"] == "extra_forbidden":
             msg = "unknown key (not part of the config schema)"
         elif err["type"] == "missing":
             msg = "required key is missing"
         inp = err.get("input")
         got = "" if err["type"] in ("missing",) or isinstance(inp, dict) else f" (got {inp!r})"
-        lines.append(f"  {_fmt_loc(loc)}: {msg}{got}")
+        lines.append(f"{_fmt_loc(loc)}: {msg}{got}")
     # pydantic reports each union branch; keep lines unique, in order
     seen, uniq = set(), []
     for ln in lines:
         if ln not in seen:
             seen.add(ln)
             uniq.append(ln)
-    return ConfigError(f"{source}: invalid config:\n" + "\n".join(uniq))
+    return ConfigError(f"{source}: invalid config: " + "; ".join(uniq))
 
 
 def load_dbc(path: Union[str, Path], strict: bool = True):

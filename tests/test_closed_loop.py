@@ -122,3 +122,36 @@ def test_cli_closed_loop(tmp_path, capsys):
     assert main(["simulate", "--scenario", "excitation_dry", "--closed-loop", "--duration", "1",
                  "--out", str(out)]) == 2
     assert main(["simulate", "--scenario", "mixed_long", "--listen-only", "--out", str(out)]) == 2
+
+
+def test_vcu_accepts_only_intact_fresh_active_requests():
+    """The car's side: CRC, rolling counter, REQ_ACTIVE/REQ_ABORT and a 30 ms timeout."""
+    import cantools
+
+    from canest.decode import checksum
+    from canest.sim.closed_loop import Vcu
+
+    msg = cantools.database.load_file(str(ROOT / "dbc" / "canest.dbc")).get_message_by_name(
+        "CANEST_EXCITATION_REQ")
+
+    def frame(counter, active=1, abort=0, tf=100.0, tr=-100.0):
+        d = bytearray(msg.encode({"TORQUE_REQ_FRONT_NM": tf, "TORQUE_REQ_REAR_NM": tr,
+                                  "BRAKE_REQ_REAR_BAR": 0, "REQ_STATE": 2, "REQ_ACTIVE": active,
+                                  "REQ_ABORT": abort, "ABORT_REASON": 0, "COUNTER": counter, "CRC": 0}))
+        checksum.fill(msg.frame_id, d, 7, "crc8_sae_j1850")
+        return bytes(d)
+
+    vcu = Vcu(msg)
+    vcu.receive(frame(0), 0.0)
+    assert vcu.torques(0.005) == (100.0, -100.0)
+    assert vcu.torques(0.05) == (0.0, 0.0)                 # timed out
+    bad = bytearray(frame(1, tf=200.0))
+    bad[7] ^= 0x01
+    vcu.receive(bytes(bad), 0.06)                          # CRC error: ignored
+    assert vcu.rejected == 1 and vcu.torques(0.065) == (0.0, 0.0)
+    vcu.receive(frame(1, tf=150.0), 0.07)
+    assert vcu.torques(0.075) == (150.0, -100.0)
+    vcu.receive(frame(1, tf=250.0), 0.08)                  # the same counter again: frozen sender
+    assert vcu.rejected == 2 and vcu.torques(0.085) == (150.0, -100.0)
+    vcu.receive(frame(2, abort=1, active=0), 0.09)         # abort: zero at once
+    assert vcu.torques(0.091) == (0.0, 0.0)

@@ -255,12 +255,12 @@ def test_actuator_fault_aborts(cfg):
 def test_recent_estimate_gate_and_disabled(cfg):
     p = ExcitationPlanner(cfg, refresh_time_s=5.0, refresh_distance_m=1e6)
     car = Car(cfg, p)
-    car.mu = Estimate("mu", 0.8, 0.03, True, 0.0, "friction")
+    car.mu = Estimate("mu", 1.05, 0.03, True, 0.0, "friction")
     drive(car, 0.0, 4.0)
     assert p.state == IDLE and p.blocked_by == "recent_estimate"
     drive(car, 4.0, 7.5)                  # 5 s after the estimate: allowed again
     assert p.state in (ARMED, RAMP)
-    assert p.plan is None or p.plan.mu == pytest.approx(0.8)
+    assert p.plan is None or p.plan.mu == pytest.approx(1.05)   # a grippier estimate raises the plan
     q = ExcitationPlanner(cfg, enabled=False)
     car = Car(cfg, q)
     drive(car, 0.0, 4.0)
@@ -467,3 +467,27 @@ def test_grade_gates(cfg):
     assert p.abort_reason == "grade_change"
     t_abort = next(t for t, o in out if o["req_abort"] == 1.0)
     assert t_abort - 3.0 == pytest.approx(p.opt.max_grade_change_rad / 0.004, abs=0.03)
+
+
+def test_steered_yaw_is_not_a_deviation(cfg):
+    """Yaw the driver steers for (r = v δ / (L + K v²)) does not count as heading change or lateral
+    deviation; the same yaw without the steering does."""
+    p, car = ramping(cfg)
+    r = 0.02
+    sw = r * (p.vc.L + p.opt.understeer_gradient * V * V) * p.vc.i_s / V
+    assert sw < p.opt.max_steering_wheel_angle_rad
+    car.over.update({"yaw_rate": r, "steering_wheel_angle": sw})
+    drive(car, 3.0, 5.0)
+    assert p.state in (RAMP, DONE) and p.abort_reason == ""
+
+
+def test_power_caps_the_plan(cfg):
+    p = ExcitationPlanner(cfg)
+    o, vc = p.opt, p.vc
+    from canest.estimators.excitation import torque_cap
+    assert torque_cap(o, vc) == min(o.max_front_torque_nm, o.max_rear_torque_nm)
+    fast = 30.0            # rear regeneration: 100 kW at 818 rad/s ≈ 122 N·m
+    assert torque_cap(o, vc, fast) == pytest.approx(o.max_rear_power_w / (fast / vc.R * vc.i_r))
+    assert plan_ramp(o, 1.0, 15 * 9600.0, 9600.0, vc, 100.0, v=12.0) is not None
+    assert plan_ramp(o, 1.0, 15 * 9600.0, 9600.0, vc, 100.0, v=fast) is None
+    assert plan_ramp(o, 0.3, 15 * 9600.0, 9600.0, vc, 100.0, v=fast) is not None

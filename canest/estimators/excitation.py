@@ -18,25 +18,29 @@ State machine (one step per chain tick, after ``friction``)::
 Entry gates (each named, thresholds in ``[planner]``, :class:`canest.config.Planner`):
 ``signals`` (every input valid and refreshed within ``max_signal_age_s``), ``steering``,
 ``yaw_rate``, ``lateral_accel`` (straight driving), ``long_accel`` (near-constant speed),
-``grade`` (the mean pitch rate since arming: a steady road grade),
+``grade`` (the recent mean pitch rate, τ 0.5 s: a steady road grade),
 ``speed_window``, ``accel_pedal``, ``brake`` (small driver inputs), ``abs``, ``esc``, ``tcs`` (no
 stability-system activity), ``recent_estimate`` (no valid μ within ``refresh_time_s`` *and*
 ``refresh_distance_m``), ``cooldown``, ``crlb`` (a ramp within the torque and rate limits meets
 ``target_std_mu``) and ``enabled``.
 
 The plan (sec. 3.6.2, eq. 3.33–3.36, :func:`.crlb.crlb`): the CRLB of μ from N samples of a ramp
-up to the peak utilization u. With μ̂ (the latest estimate, else ``mu_prior``), Ĉ (the latest
+up to the peak utilization u. With μ̂ (the larger of the latest estimate and ``mu_prior``: a new
+road may grip better than the last one measured; a slippery one ends the ramp at the target
+slip), Ĉ (the latest
 estimate, else ``slip_stiffness_per_load`` · F_z) and the front axle load F_z, the planner takes
 the *smallest* u in [``min_utilization``, ``max_utilization``] for which some N ≤
 ``max_ramp_s`` · tick rate reaches ``target_std_mu``, and the smallest such N; the peak front
 shaft torque is ``T = u μ̂ F_z R / i_f`` and the ramp rate ``T / (N Δt)``, both inside
-``max_front_torque_nm``, ``max_rear_torque_nm`` · i_r/i_f and ``max_ramp_rate_nms``. The rear
+``max_front_torque_nm``, ``max_rear_torque_nm`` · i_r/i_f, the motors' power at the present
+speed (``max_front_power_w``, ``max_rear_power_w``) and ``max_ramp_rate_nms``. The rear
 request is ``−T_f i_f / i_r`` (equal wheel radii: the axle forces cancel).
 
 Abort conditions (RAMP and DONE; each drops the request at once, the reason is published):
 the entry gates that are instantaneous (signals, steering, yaw rate, a_y, speed window, pedal,
 brake, ABS/ESC/TCS), and, relative to the ramp start, ``accel_pedal`` change, ``speed_change``
-(v̂ₜ₀ + ∫(a_x − β̂) dt), ``heading_change`` (∫ r dt), ``lateral_deviation`` (∫ v sin ψ dt), ``grade_change``
+(v̂ₜ₀ + ∫(a_x − β̂) dt), ``heading_change`` (∫ (r − r_ref) dt: the yaw the driver did not steer, r_ref = v δ/(L + K v²),
+the gyro offset seen while armed removed), ``lateral_deviation`` (∫ v sin ψ dt), ``grade_change``
 (∫ pitch rate dt: a grade change would read as acceleration in the ramp's velocity),
 ``front_slip``/``rear_slip`` against that velocity, and ``fault`` (the measured front motor
 torque does not follow the request, a gap in the ticks, an internal error).
@@ -114,13 +118,24 @@ class Plan:
     fz: float
 
 
+def torque_cap(opt, vc: VehicleConstants, v: Optional[float] = None) -> float:
+    """The largest front shaft torque the ramp may reach: the front limits, and the rear's
+    (regeneration of ``T i_f / i_r``), by torque and, at speed ``v``, by power."""
+    front, rear = opt.max_front_torque_nm, opt.max_rear_torque_nm
+    if v is not None and finite(v) and v > 0:
+        front = min(front, opt.max_front_power_w / (v / vc.R * vc.i_f))
+        rear = min(rear, opt.max_rear_power_w / (v / vc.R * vc.i_r))
+    return min(front, rear * vc.i_r / vc.i_f)
+
+
 def plan_ramp(opt, mu: float, slip_stiffness: float, fz: float, vc: VehicleConstants,
-              tick_hz: float) -> Optional[Plan]:
+              tick_hz: float, v: Optional[float] = None) -> Optional[Plan]:
     """The smallest peak utilization, then the fewest samples, whose CRLB std of μ meets
-    ``opt.target_std_mu`` inside the torque and rate limits; None when none does."""
+    ``opt.target_std_mu`` inside the torque, power (at speed ``v``) and rate limits; None when
+    none does."""
     if not (finite(mu, slip_stiffness, fz) and mu > 0 and slip_stiffness > 0 and fz > 0):
         return None
-    t_cap = min(opt.max_front_torque_nm, opt.max_rear_torque_nm * vc.i_r / vc.i_f)
+    t_cap = torque_cap(opt, vc, v)
     n_max = int(opt.max_ramp_s * tick_hz)
     n_min = max(int(math.ceil(opt.min_ramp_s * tick_hz)), 3)
     if n_max < n_min:
@@ -188,7 +203,11 @@ class ExcitationPlanner(Estimator):
         self._out: list[Estimate] = []
         # ramp reference (set when the ramp starts)
         self._t_ramp0 = self._v0 = self._v_int = self._psi = self._y = self._theta = 0.0
-        self._pitch_sum = self._pitch_n = 0.0
+        # recent means (first-order, τ 0.5 s and 2 s) of the pitch rate and of the yaw rate the
+        # driver did not steer: the grade gate, and the gyro offsets the ramp's integrals remove
+        self._pitch_ema = self._yaw_ema = math.nan
+        self._pitch_n = 0
+        self._pitch_bias = self._yaw_bias = 0.0
         self._pedal0 = math.nan
         self._tq_front0 = math.nan
         self._t_done = 0.0
@@ -237,11 +256,12 @@ class ExcitationPlanner(Estimator):
             beta = beta if finite(beta) else 0.0
             if finite(a_x):
                 self._v_int += (a_x - beta) * dt
-            if finite(r):
-                self._psi += r * dt
+            r_ref = self._yaw_ref(u, self._v_int)
+            if finite(r, r_ref):
+                self._psi += (r - r_ref - self._yaw_bias) * dt
             q = u.get("pitch_rate")
             if finite(q):
-                self._theta += q * dt
+                self._theta += (q - self._pitch_bias) * dt
             self._y += self._v_int * math.sin(self._psi) * dt
             vr = max(self._v_int, 1.0)
             self.front_slip = (0.5 * (om[0] + om[1]) * R - self._v_int) / vr if finite(om[0], om[1]) else math.nan
@@ -299,17 +319,24 @@ class ExcitationPlanner(Estimator):
         g["speed_window"] = g["speed_window"] and finite(v_hat) and o.min_speed_mps <= v_hat <= o.max_speed_mps
         g["cooldown"] = t >= self._t_cool_end
         q = u.get("pitch_rate")
-        if self.state == ARMED and finite(q):
-            self._pitch_sum += q
+        if finite(q):
+            self._pitch_ema = q if not finite(self._pitch_ema) else \
+                self._pitch_ema + dt / (0.5 + dt) * (q - self._pitch_ema)
             self._pitch_n += 1
-        # the mean over ≥ 0.5 s of arming (one sample's gyro noise is larger than the limit)
-        # (only while ARMED: the mean starts afresh with every arming)
-        g["grade"] = (self.state != ARMED or not u.has("pitch_rate") or self._pitch_n < 0.5 * self.tick_hz
-                      or abs(self._pitch_sum / self._pitch_n) <= o.max_pitch_rate_rad_s)
+        else:
+            self._pitch_ema, self._pitch_n = math.nan, 0
+        er = u.get("yaw_rate") - self._yaw_ref(u, v_hat)
+        if finite(er):
+            self._yaw_ema = er if not finite(self._yaw_ema) else \
+                self._yaw_ema + dt / (2.0 + dt) * (er - self._yaw_ema)
+        # the recent mean pitch rate (one sample's gyro noise is larger than the limit; before
+        # 0.5 s of samples it cannot tell, and arming lasts longer than that)
+        g["grade"] = (not u.has("pitch_rate") or self._pitch_n < 0.5 * self.tick_hz
+                      or abs(self._pitch_ema) <= o.max_pitch_rate_rad_s)
         g["recent_estimate"] = self._friction_stale(t, u)
         plan = None
         if all(g[k] for k in ENTRY_GATES if k != "crlb"):
-            plan = self._plan_for(upstream)
+            plan = self._plan_for(upstream, v_hat)
         g["crlb"] = plan is not None
         self.gates = g
         failing = [k for k in ENTRY_GATES if not g.get(k, False)]
@@ -330,7 +357,6 @@ class ExcitationPlanner(Estimator):
                          "end": None, "plan": None, "peak_request_nm": 0.0}
             p = u.get("accel_pedal") if u.has("accel_pedal") else math.nan
             self._pedal0 = p
-            self._pitch_sum = self._pitch_n = 0.0
             return
         if self.state == ARMED and t - self.t_state >= o.arm_s:
             self.plan = plan
@@ -341,6 +367,9 @@ class ExcitationPlanner(Estimator):
             self._cur["t_ramp"] = t
             self._t_ramp0, self._v0, self._v_int = t, v_hat, v_hat
             self._psi = self._y = self._theta = 0.0
+            # the gyros' offsets as the recent means see them (the grade gate bounds the pitch's)
+            self._pitch_bias = self._pitch_ema if finite(self._pitch_ema) else 0.0
+            self._yaw_bias = self._yaw_ema if finite(self._yaw_ema) else 0.0
             p = u.get("accel_pedal") if u.has("accel_pedal") else math.nan
             self._pedal0 = p if finite(p) else self._pedal0
             self._tq_front0 = u.get("em_torque_front") if u.has("em_torque_front") else math.nan
@@ -374,6 +403,13 @@ class ExcitationPlanner(Estimator):
                 "lateral_accel": small("accel_y", o.max_lateral_accel_mps2),
                 "accel_pedal": pedal, "brake": brake,
                 "abs": flag_off("abs_active"), "esc": flag_off("esc_active"), "tcs": flag_off("tcs_active")}
+
+    def _yaw_ref(self, u: TickInputs, v: float) -> float:
+        """The yaw rate the driver's steering asks for, r_ref = v δ / (L + K v²)."""
+        sw = u.get("steering_wheel_angle")
+        if not finite(sw, v):
+            return math.nan
+        return v * (sw / self.vc.i_s) / (self.vc.L + self.opt.understeer_gradient * v * v)
 
     def _actuator_fault(self, t: float, u: TickInputs) -> bool:
         """The front motor's measured torque does not follow the request (0.5 s into the ramp:
@@ -417,7 +453,7 @@ class ExcitationPlanner(Estimator):
             d = min(d, math.hypot(dn, de))
         return d >= o.refresh_distance_m
 
-    def _plan_for(self, upstream: Mapping[str, Estimate]) -> Optional[Plan]:
+    def _plan_for(self, upstream: Mapping[str, Estimate], v: float) -> Optional[Plan]:
         o = self.opt
         fz = math.nan
         a, b = upstream.get("fz_fl_n"), upstream.get("fz_fr_n")
@@ -426,13 +462,16 @@ class ExcitationPlanner(Estimator):
         if not finite(fz) or fz <= 0:
             fz = self.vc.m * self.vc.g * (self.vc.L - self.vc.l_f) / self.vc.L
         mu, cs = self._mu_hat
-        mu = mu if finite(mu) and mu > 0.05 else o.mu_prior
+        # the last estimate only raises the plan: the road here may grip better than the one it
+        # measured (that is why it is measured again); a slippery one ends the ramp at the target slip
+        mu = max(mu, o.mu_prior) if finite(mu) and mu > 0.05 else o.mu_prior
         cs = cs if finite(cs) and cs > 0 else o.slip_stiffness_per_load * fz
-        key = (round(mu, 2), round(cs / fz, 1), round(fz, -2))
+        key = (round(mu, 2), round(cs / fz, 1), round(fz, -2), math.ceil(v))   # v: 1 m/s up
         if key not in self._plan_cache:
             if len(self._plan_cache) > 256:
                 self._plan_cache.clear()
-            self._plan_cache[key] = plan_ramp(o, key[0], key[1] * key[2], key[2], self.vc, self.tick_hz)
+            self._plan_cache[key] = plan_ramp(o, key[0], key[1] * key[2], key[2], self.vc, self.tick_hz,
+                                              v=float(key[3]))
         return self._plan_cache[key]
 
     # ---- transitions -------------------------------------------------------------------------------
