@@ -11,7 +11,9 @@ Physical values are clipped to the signal's [minimum, maximum] (the strict check
 turned into raw integers with cantools' rule ``round((value − offset) / scale)`` (round half to
 even, as Python's ``round``), clipped to what the bit length can hold, and masked to two's
 complement for signed signals. IEEE float signals are written through their bit pattern.
-Multiplexed messages are not supported (the simulator's DBC has none).
+Multiplexed messages: the multiplexer's value is given per frame like any signal, and a
+multiplexed signal is written only into the frames whose multiplexer value selects it (as
+cantools' ``encode`` with that multiplexer value does).
 """
 from __future__ import annotations
 
@@ -44,6 +46,8 @@ class _Sig:
     minimum: float | None
     maximum: float | None
     initial_raw: int
+    mux_signal: str | None = None          # multiplexer this signal depends on
+    mux_ids: tuple[int, ...] = ()          # multiplexer values that select it
 
 
 class BulkEncoder:
@@ -53,8 +57,6 @@ class BulkEncoder:
     """
 
     def __init__(self, message):
-        if any(s.multiplexer_ids for s in message.signals) or message.is_multiplexed():
-            raise NotImplementedError(f"{message.name}: multiplexed messages are not supported")
         self.message = message
         self.length = message.length
         sigs = []
@@ -66,8 +68,17 @@ class BulkEncoder:
             if s.raw_initial is not None:
                 init = int(s.raw_initial)
             sigs.append(_Sig(s.name, tuple(pos), s.length, bool(s.is_signed), bool(s.is_float),
-                             float(s.scale), float(s.offset), s.minimum, s.maximum, init))
+                             float(s.scale), float(s.offset), s.minimum, s.maximum, init,
+                             s.multiplexer_signal, tuple(s.multiplexer_ids or ())))
         self.signals = {s.name: s for s in sigs}
+
+    def multiplexer_values(self) -> dict[str, list[int]]:
+        """Each multiplexer signal with the values that select at least one signal."""
+        out: dict[str, set[int]] = {}
+        for s in self.signals.values():
+            if s.mux_signal is not None:
+                out.setdefault(s.mux_signal, set()).update(s.mux_ids)
+        return {k: sorted(v) for k, v in out.items()}
 
     def byte_of(self, signal: str) -> int:
         """The single byte an 8-bit byte-aligned signal (a CHECKSUM) occupies."""
@@ -107,6 +118,9 @@ class BulkEncoder:
                 raw = np.full(n, s.initial_raw & ((1 << s.length) - 1), dtype=np.uint64)
             else:
                 continue
+            if s.mux_signal is not None:
+                sel = np.broadcast_to(np.asarray(values.get(s.mux_signal, self.signals[s.mux_signal].initial_raw)), (n,))
+                raw = np.where(np.isin(np.rint(sel).astype(np.int64), s.mux_ids), raw, np.uint64(0))
             for j, pos in enumerate(s.positions):
                 bit = ((raw >> np.uint64(j)) & np.uint64(1)).astype(np.uint8)
                 data[:, pos // 8] |= bit << np.uint8(pos % 8)

@@ -2,7 +2,12 @@
 
 For every message of the vehicle DBC with a ``GenMsgCycleTime`` (the ICE message is left out:
 the demo car is an EV), an ECU samples its sensors every cycle T at its own phase, and the frame
-appears on the bus ``tx_latency`` later plus a half-normal jitter. Each signal that the config
+appears on the bus ``tx_latency`` later plus a half-normal jitter. A message without a cycle time
+is sent only when it carries a mapped role, every ``DEFAULT_CYCLE_MS``. Rolling counters and
+checksums are the signals canest's decoder treats as such (:mod:`canest.decode.compiled`: names
+like ``COUNTER``/``*_Cntr``/``*_AliveCounter`` and ``CHECKSUM``/``*_CRC``, the algorithm from the
+``CanestChecksum`` attribute). A multiplexed message cycles through its multiplexer values, one
+per frame, each frame carrying the signals that value selects. Each signal that the config
 maps to a role is produced in SI by a sensor model, then turned into the DBC unit through the
 role's binding (the inverse of :meth:`canest.config.RoleBinding.to_si`), so the simulator writes
 exactly what canest's own config says the car sends. Quantization and range saturation happen in
@@ -37,11 +42,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..decode import checksum as _checksum
+from ..decode.compiled import compile_message
 from .encode import BulkEncoder
 from .params import G
 from .vehicle import SRC
 
 EARTH_RADIUS_M = 6_378_137.0
+DEFAULT_CYCLE_MS = 100   # messages without GenMsgCycleTime that carry a mapped role
 
 
 @dataclass
@@ -182,6 +189,11 @@ class SensorModels:
             return (1 + m.torque_gain_error) * true + m.torque_offset_nm + self.noise(role, n, m.torque_noise_nm)
         if role in ("em_speed_front", "em_speed_rear"):
             return self.col("motor_speed_" + role.rsplit("_", 1)[1], rows) + self.noise(role, n, 0.05)
+        if role == "brake_pressure":   # one (master cylinder) pressure: the highest line pressure
+            pr = np.max([self.col(f"brake_pressure_{w}", rows) for w in ("fl", "fr", "rl", "rr")], axis=0)
+            pr = pr + S.pressure_offset_pa[0] + self.noise(role, n, S.pressure_noise_pa)
+            pr[pr < 0.1e5] = 0.0
+            return pr
         if role.startswith("brake_pressure_"):
             w = role[-2:]
             k = ("fl", "fr", "rl", "rr").index(w)
@@ -249,8 +261,13 @@ def build_frames(run, seed: int) -> list[MessageFrames]:
     for db in cfg.databases:
         for msg in db.messages:
             cyc = _cycle_ms(db, msg)
+            if cyc <= 0 and any((msg.name, sig.name) in by_signal for sig in msg.signals):
+                cyc = DEFAULT_CYCLE_MS
             if cyc <= 0 or msg.name == "ICE":
                 continue
+            cm = compile_message(msg)
+            counter = cm.counter.name if cm.counter is not None else None
+            checksum = cm.checksum.name if cm.checksum is not None else None
             rng = _rng(seed, "timing_" + msg.name)
             step = max(1, int(round(cyc * 1e-3 / dt)))
             phase = int(rng.integers(0, step))
@@ -261,14 +278,19 @@ def build_frames(run, seed: int) -> list[MessageFrames]:
             t = rows * dt + S.tx_latency_s + jitter
             values = {}
             enc = BulkEncoder(msg)
+            for k, (mux, ids) in enumerate(enc.multiplexer_values().items()):
+                # one multiplexer value per frame, in turn (a nested multiplexer starts shifted)
+                values[mux] = np.asarray(ids, dtype=float)[(np.arange(len(rows)) + k) % len(ids)]
             for sig in msg.signals:
                 b = by_signal.get((msg.name, sig.name))
                 if b is not None:
                     values[sig.name] = _si_to_dbc(b, models.role(b.role, rows), radius)
-                elif sig.name == "COUNTER":
+                elif sig.name in values:
+                    continue
+                elif sig.name == counter:
                     start = int(rng.integers(0, 2 ** sig.length))
                     values[sig.name] = (start + np.arange(len(rows))) % (2 ** sig.length)
-                elif sig.name == "CHECKSUM":
+                elif sig.name == checksum:
                     continue
                 elif sig.name == "DRIVE_MODE":
                     values[sig.name] = models.col("drive_mode", rows)
@@ -279,8 +301,8 @@ def build_frames(run, seed: int) -> list[MessageFrames]:
                     values[sig.name] = np.clip(sats, 9, 14).astype(float)
             data = enc.encode(values, n=len(rows))
             algo = _checksum_name(db, msg)
-            if algo and "CHECKSUM" in enc.signals:
-                byte = enc.byte_of("CHECKSUM")
+            if algo and checksum is not None:
+                byte = enc.byte_of(checksum)
                 data[:, byte] = _checksum.get(algo).compute_batch(msg.frame_id, data, byte)
             out.append(MessageFrames(msg.name, msg.frame_id, bool(msg.is_extended_frame), t, rows,
                                      values, data))
