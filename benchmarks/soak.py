@@ -24,7 +24,8 @@ JSON-lines file. ``--tick-hz`` overrides ``[daemon] tick_hz``; below the drive's
 Every ``--sample`` s the harness records the daemon's RSS (VmRSS) and CPU (utime+stime from
 /proc), frames sent / received by the daemon's bus link / processed (from ``status.json``), the
 daemon's own drop counters and the latency percentiles. After ``--duration`` s the sender stops,
-the daemon gets up to ``--drain-timeout`` s to process its backlog, then SIGTERM; the frames in its
+the daemon gets up to ``--drain-timeout`` s to process its backlog and hand its log queue to the
+writer (``log_pending`` 0), then SIGTERM; the frames in its
 MCAP logs are counted (drops = sent - logged).
 
 Checks (exit status 1 when one fails): the daemon ran throughout and exited 0 after SIGTERM; no
@@ -455,6 +456,7 @@ def main() -> int:
                    "processed": st.get("frames"), "status_age_s": round(time.time() - st["updated_at"], 1)
                    if "updated_at" in st else None,
                    "dropped_rx": st.get("dropped"), "log_dropped": st.get("log_dropped"),
+                   "log_pending": st.get("log_pending"),
                    "invalid": st.get("invalid_frames"), "state": st.get("state"),
                    "lat_p50_ms": pr.get("p50_ms"), "lat_p99_ms": pr.get("p99_ms"), "lat_max_ms": pr.get("max_ms"),
                    "lat_n": pr.get("n")}
@@ -482,7 +484,7 @@ def main() -> int:
             st = read_status(status_path)
             rx = sum(b.get("frames", 0) for b in st.get("buses", {}).values())
             if st.get("frames") is not None and st["frames"] >= rx and st.get("updated_at", 0) > time.time() - 3 \
-                    and rx + (st.get("dropped") or 0) >= sent:
+                    and rx + (st.get("dropped") or 0) >= sent and not st.get("log_pending"):
                 break
             time.sleep(0.5)
             alive = daemon.poll() is None
@@ -522,6 +524,9 @@ def main() -> int:
                "received": received, "processed": st_final.get("frames"), "logged": logged,
                "dropped": sent - logged, "lost_before_reader": sent - received - (st_final.get("dropped") or 0),
                "dropped_rx_queue": st_final.get("dropped"), "unprocessed": received - (st_final.get("frames") or 0),
+               "unprocessed_at_exit": st_final.get("unprocessed_at_exit"),
+               "unwritten_at_exit": st_final.get("unwritten_at_exit"),
+               "lost_in_log": (st_final.get("frames") or 0) - logged,
                "log_dropped": st_final.get("log_dropped"), "invalid_frames": st_final.get("invalid_frames"),
                "drain_s": round(drain_s, 1), "stop_after_sigterm_s": round(stop_s, 2), "exit_code": rc,
                "writer_finished_after_exit_s": round(finish_s, 1), "writer_processes": len(writers),
@@ -625,7 +630,8 @@ def markdown(args, res: dict, samples: list[dict]) -> str:
           f"| frames sent / received / processed / logged | {res['sent']} / {res['received']} / {res['processed']} / {res['logged']} |",
           f"| frames lost (sent − logged) | {res['dropped']}: {res['lost_before_reader']} before the daemon's reader "
           f"(kernel socket buffer), {res['dropped_rx_queue']} at its input queue, {res['unprocessed']} received but "
-          f"not processed at SIGTERM, {res['log_dropped']} dropped by the log writer |",
+          f"not processed at SIGTERM, {res['lost_in_log']} processed but not in the MCAP (log writer: "
+          f"{res['log_dropped']} dropped, {res['unwritten_at_exit']} skipped at the shutdown deadline) |",
           f"| RSS start / first quarter / last quarter / end / max MiB | {res['rss_start_mib']} / "
           f"{res['rss_first_quarter_mib']} / {res['rss_last_quarter_mib']} / {res['rss_end_mib']} / {res['rss_max_mib']} |",
           f"| RSS slope over the second half | {res['rss_slope_second_half_mib_per_h']} MiB/h |",
