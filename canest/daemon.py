@@ -55,7 +55,8 @@ CAN_ERR_BUSOFF = 0x40          # linux/can/error.h: error class "bus off"
 # out of order by a scheduling quantum; below this the later frame takes the earlier's time.
 REORDER_S = 0.05
 SHUTDOWN_S = 1.7               # SIGTERM → the MCAP finished and exit, within issue 6's 2 s
-WRITER_NICE = 5                # the MCAP writer process runs at a lower CPU priority
+WRITER_NICE = 0                # os.nice of the MCAP writer process (> 0: it yields to the frame
+                               # path, but falls behind on a single busy CPU: the VM soak lost logs)
 STATES = {"INIT": 0, "RUNNING": 1, "DEGRADED": 2, "FAULT": 3}
 
 
@@ -329,13 +330,15 @@ class ProcessSink:
         path = rotator.new_path()
         rx, tx = Pipe(duplex=False)
         back_rx, back_tx = Pipe(duplex=False)
+        from multiprocessing.sharedctypes import RawValue
+        self._written = RawValue("q", 0)   # records the writer has handled (shared memory)
         pid = os.fork()
         if pid == 0:  # the writer process: never returns into the daemon's code
             code = 0
             try:
                 tx.close()
                 back_rx.close()
-                _writer_process(rx, path, rotator.flush_interval_s, decoder, back_tx)
+                _writer_process(rx, path, rotator.flush_interval_s, decoder, back_tx, self._written)
             except BaseException:
                 code = 1
                 try:
@@ -384,7 +387,13 @@ class ProcessSink:
 
     @property
     def pending(self) -> int:
+        """Records queued here, not yet shipped to the writer."""
         return len(self._q)
+
+    @property
+    def behind(self) -> int:
+        """Records shipped to the writer that it has not handled yet (its lag)."""
+        return max(0, self.shipped - self._written.value)
 
     # ---- rotation and shutdown (the main thread) ------------------------------------------------
     def rotate(self, reason: str) -> Path:
@@ -478,7 +487,7 @@ class ProcessSink:
             pass
 
 
-def _writer_process(rx, path: Path, flush_interval_s: float, decoder, back=None) -> None:
+def _writer_process(rx, path: Path, flush_interval_s: float, decoder, back=None, written=None) -> None:
     """The writer process's loop (see :class:`ProcessSink`)."""
     from .decode.decoder import REASONS
     from .frame import FrameBatch
@@ -491,10 +500,11 @@ def _writer_process(rx, path: Path, flush_interval_s: float, decoder, back=None)
     hurry = []  # SIGUSR1 (the daemon's shutdown deadline): skip frames and estimates, finish the file
     signal.signal(signal.SIGUSR1, lambda *_: hurry.append(1))
     unwritten = 0
-    try:  # logging is throughput, not latency: the frame path gets the CPU first
-        os.nice(WRITER_NICE)
-    except OSError:
-        pass
+    if WRITER_NICE:
+        try:
+            os.nice(WRITER_NICE)
+        except OSError:
+            pass
     logging.getLogger("canest.decode").setLevel(logging.ERROR)  # the daemon's decoder says it once
     sink = McapSink(path, flush_interval_s=flush_interval_s)
     frames: list = []
@@ -557,6 +567,8 @@ def _writer_process(rx, path: Path, flush_interval_s: float, decoder, back=None)
         except Exception:
             frames.clear()
             log.exception("MCAP write failed")
+        if written is not None:
+            written.value += len(ops)
         sink.maybe_flush()
     if unwritten:
         sink.log(time.time(), "warning", f"{unwritten} frames/estimates not written: the shutdown "
@@ -862,6 +874,7 @@ class Daemon:
                 "invalid_frames": st.invalid, "unknown_id_frames": st.unknown, "gaps": self.gaps,
                 "reordered_frames": self.reordered, "log_dropped": self.out.dropped if self.out else 0,
                 "log_pending": self.out.pending if self.out else 0,
+                "log_behind": self.out.behind if self.out else 0,
                 "writer_pid": self.out.pid if self.out else None,
                 "ticks_skipped": self.ticker.skipped if self.ticker else 0,
                 "buses": buses, "stale_signals": stale, "estimators": self._estimator_states(),

@@ -103,6 +103,7 @@ def test_rotation_through_the_writer_process(tmp_path):
     for fr in frames[400:]:
         sink.write_frame(fr)
     sink.close(timeout=10.0)
+    assert sink.behind == 0 and sink.shipped > 900  # the writer handled everything shipped
     assert first != second and rot.files() == [first, second] and rot.files_opened == 2
     n = [sum(1 for topic, _t, _d in mcap_records(p) if topic == "/can/frames") for p in (first, second)]
     assert n == [400, 500]
