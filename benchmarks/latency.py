@@ -3,15 +3,18 @@
 Two modes (figures in the README and docs/gateway.md say which machine each comes from):
 
 ``--mode virtual`` (the host): the real daemon (:class:`canest.daemon.Daemon`: one reader thread
-per bus, the per-frame pipeline with the estimator chain, MCAP logging, the gateway sending on
-the first bus) fed through python-can's ``virtual`` interface from a sender thread, over four
-buses, at each ``--rates`` total frames/s for ``--seconds``. Reported per rate:
+per bus, the frame path, the estimator chain on its tick thread, the MCAP writer process, the
+gateway sending on the first bus) fed through python-can's ``virtual`` interface from a sender
+thread (each message ID on a fixed bus of the four; the message put into the receivers' queues as
+``VirtualBus.send`` does, without its deepcopy: ``--slow-send`` keeps it), at each ``--rates``
+total frames/s for ``--seconds``. Reported per rate:
 
-- sustained frames/s that the daemon processed, frames dropped (sent − processed);
-- per-frame latency: from the frame's receive timestamp (set by the bus) to the end of its
-  processing (decode, signal bus, estimator ticks it triggers, MCAP, CAN output), p50/p99/max;
-- frame → CAN output latency: for every output frame, from the receive timestamp of the input
-  frame whose tick produced it to the return of ``bus.send``, p50/p99/max.
+- frames sent, processed, the backlog 3 s after the sender stopped, the sustained frames/s;
+- per-frame latency: from the frame's receive timestamp (set by the bus) to its decoded sample
+  being visible on the signal bus (the end of ``LivePipeline.process``), p50/p99/max;
+- frame → CAN output latency: for every output frame sent right after a tick, from the receive
+  timestamp of the frame that made the tick due to the return of ``bus.send``, p50/p99/max;
+- CPU per frame of the daemon's own threads (not the sender's) and of the writer process.
 
 ``--mode vcan`` (the VM; needs SocketCAN): a sender *process* paces frames on vcan0..vcan3 at
 ``--rates``; first a bare python-can receive loop (``bus.recv()`` on four buses, one thread each,
