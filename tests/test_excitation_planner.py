@@ -54,8 +54,10 @@ class Car:
             vals[f"wheel_speed_{w}"] = self.v / R
         vals["accel_z"] = 9.81
         vals["gear"] = 3.0
-        vals["em_torque_front"] = 20.0 + self.p.torque_front
-        vals["em_torque_rear"] = 30.0 + self.p.torque_rear
+        for role, base, req in (("em_torque_front", 20.0, self.p.torque_front),
+                                ("em_torque_rear", 30.0, self.p.torque_rear)):
+            if role in vals:
+                vals[role] = base + req
         vals.update(self.over)
         valid = {r: r not in self.invalid for r in self.roles}
         age = {r: (0.5 if r in self.aged else 0.01) for r in self.roles}
@@ -491,3 +493,12 @@ def test_power_caps_the_plan(cfg):
     assert plan_ramp(o, 1.0, 15 * 9600.0, 9600.0, vc, 100.0, v=12.0) is not None
     assert plan_ramp(o, 1.0, 15 * 9600.0, 9600.0, vc, 100.0, v=fast) is None
     assert plan_ramp(o, 0.3, 15 * 9600.0, 9600.0, vc, 100.0, v=fast) is not None
+
+
+def test_a_car_without_both_motors_never_arms(cfg):
+    p = ExcitationPlanner(cfg)
+    car = Car(cfg, p)
+    car.roles = [r for r in car.roles if r != "em_torque_rear"]
+    assert not car.inputs(0.0).has("em_torque_rear")
+    drive(car, 0.0, 4.0)
+    assert p.state == IDLE and p.blocked_by == "signals"

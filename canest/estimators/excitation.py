@@ -16,7 +16,8 @@ State machine (one step per chain tick, after ``friction``)::
       └──── cooldown_s ───── COOLDOWN ◀── abort_hold_s ── ABORT ◀── abort condition ─────── (DONE)
 
 Entry gates (each named, thresholds in ``[planner]``, :class:`canest.config.Planner`):
-``signals`` (every input valid and refreshed within ``max_signal_age_s``), ``steering``,
+``signals`` (every input valid and refreshed within ``max_signal_age_s``, both motors' torque
+mapped), ``steering``,
 ``yaw_rate``, ``lateral_accel`` (straight driving), ``long_accel`` (near-constant speed),
 ``grade`` (the recent mean pitch rate, τ 0.5 s: a steady road grade),
 ``speed_window``, ``accel_pedal``, ``brake`` (small driver inputs), ``abs``, ``esc``, ``tcs`` (no
@@ -384,7 +385,9 @@ class ExcitationPlanner(Estimator):
         def fresh(role):
             return u.valid(role) and u.age(role) <= o.max_signal_age_s
 
-        sig = all(fresh(r) for r in REQUIRED) and all(fresh(r) for r in CHECKED_IF_MAPPED if u.has(r))
+        # both motors must be there to act with (a combustion car, e.g., never arms)
+        sig = (all(fresh(r) for r in REQUIRED) and all(fresh(r) for r in CHECKED_IF_MAPPED if u.has(r))
+               and u.has("em_torque_front") and u.has("em_torque_rear"))
         v = 0.25 * sum(u.get(f"wheel_speed_{w}") for w in WHEELS) * self.vc.R
 
         def small(role, lim):
