@@ -581,6 +581,8 @@ def test_file_and_argument_errors_exit_2(tmp_path):
         (["crlb", "--mu", "1", "--slip-stiffness", "1e5", "--fz", "7400", "--noise-var", "8500",
           "--util", "1.5", "--samples", "10", "--json"], ["--util"]),
         (["simulate", "--scenario", "no_such_scenario", "--config", FCFG, "--out", tmp_path / "x.log"], ["no_such_scenario"]),
+        (["simulate", "--scenario", "city", "--config", FCFG, "--out", tmp_path / "x.log"],
+         ["no seat named 'driver'", "pilot", "scenario .toml"]),        # library scenarios: demo seats
         (["monitor", "-i", "no_such_interface", "-C", "x", "-c", FCFG, "--duration", "1"], ["no_such_interface"]),
         (["run", "-i", "virtual", "-C", "x", "-c", tmp_path / "nothere.toml", "-o", tmp_path / "o"], ["nothere.toml"]),
     ]
@@ -596,3 +598,40 @@ def test_file_and_argument_errors_exit_2(tmp_path):
     assert rc == 2 and err.strip().splitlines()[-1].startswith("canest decode: error:") and "xml" in err
     rc, _, err = run_cli(["replay"])
     assert rc == 2 and "Traceback" not in err
+
+
+def test_dbc_tables_apply_to_their_channels(tmp_path):
+    """``[dbc] files = [{path, channels}]``: each DBC decodes only its buses; the same ID elsewhere
+    is an unknown ID, counted per channel; a bad CRC on the 29-bit ID is an invalid frame."""
+    log = tmp_path / "ch.log"
+    log.write_text("(1700000000.000000) can0 7DF#0201000000000000\n"
+                   "(1700000000.001000) diag 7DF#0201000000000000\n"
+                   "(1700000000.002000) diag 2A1#000000000000\n"
+                   "(1700000000.003000) veh 18FF4521#0000000000000000\n"
+                   "(1700000000.004000) other 1F0#0000000000000000\n")
+    rc, out, err = run_cli(["decode", log, "--config", FCFG, "--format", "jsonl"])
+    assert rc == 0, err
+    recs = [json.loads(x) for x in out.splitlines()]
+    assert [(r["channel"], r["message"]) for r in recs] == [("diag", "DiagRequest")]
+    assert recs[0]["signals"] == {"DiagLen": 2, "DiagService": 1}
+    rc, _, err = run_cli(["replay", log, "--config", FCFG, "--summary", tmp_path / "s.json", "--no-progress"])
+    assert rc == 0, err
+    s = json.loads((tmp_path / "s.json").read_text())
+    assert s["frames"] == 5 and s["decoded_frames"] == 1 and s["invalid_frames"] == 1
+    assert s["unknown_ids"] == {"can0:7DF": 1, "diag:2A1": 1, "other:1F0": 1}
+    assert s["invalid_by_reason"] == {"checksum": 1}
+
+
+@pytest.mark.parametrize("dim,unit,factor,per_radius", [
+    ("acceleration", "mg", 9.80665e-3, False), ("acceleration", "m/s/s", 1.0, False),
+    ("angular_velocity", "U/min", math.pi / 30, False), ("angular_velocity", "deg/sec", math.pi / 180, False),
+    ("angular_velocity", "MPH", 0.44704, True), ("angular_velocity", "km/hr", 1 / 3.6, True),
+    ("torque", "N*m", 1.0, False), ("pressure", "hPa", 100.0, False), ("pressure", "kPa", 1000.0, False),
+    ("angle", "degrees", math.pi / 180, False),
+])
+def test_unit_spellings_found_in_dbcs(dim, unit, factor, per_radius):
+    from canest import units as U
+
+    f, pr = U.si_factor(dim, unit)
+    assert f == pytest.approx(factor) and pr == per_radius
+    assert U.si_factor(dim, "furlong") is None

@@ -65,17 +65,21 @@ def check_scenario(sc: Scenario, config) -> None:
     from .params import inertia_of
 
     p = apply_overrides(params_from_config(config), sc.vehicle)
+    from .scenarios import LIBRARY
+    hint = ("; the library scenarios seat people by the demo car's seat names (driver, passenger, "
+            "rear_left, rear_center, rear_right): give a scenario .toml whose [load] occupants use "
+            "this config's seats") if sc.name in LIBRARY else ""
     try:
         inertia_of(p, sc.load)
     except KeyError as e:
-        raise ValueError(f"load: {e.args[0]}") from None
+        raise ValueError(f"load: {e.args[0]}{hint}") from None
     for i, m in enumerate(sc.drive):
         occ = getattr(m, "occupants", None)
         if occ:
             try:
                 inertia_of(p, replace(sc.load, occupants=occ))
             except KeyError as e:
-                raise ValueError(f"drive[{i}] ({m.kind}): {e.args[0]}") from None
+                raise ValueError(f"drive[{i}] ({m.kind}): {e.args[0]}{hint}") from None
 
 
 def _streams(seed: int):
