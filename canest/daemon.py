@@ -54,6 +54,7 @@ CAN_ERR_BUSOFF = 0x40          # linux/can/error.h: error class "bus off"
 # Frames of several buses reach the inbox from one thread each, so their receive timestamps can be
 # out of order by a scheduling quantum; below this the later frame takes the earlier's time.
 REORDER_S = 0.05
+SMALL_BATCH = 200              # the writer decodes smaller shipments frame by frame
 SHUTDOWN_S = 1.7               # SIGTERM → the MCAP finished and exit, within issue 6's 2 s
 WRITER_NICE = 0                # os.nice of the MCAP writer process (> 0: it yields to the frame
                                # path, but falls behind on a single busy CPU: the VM soak lost logs)
@@ -511,6 +512,21 @@ def _writer_process(rx, path: Path, flush_interval_s: float, decoder, back=None,
 
     def write_frames() -> None:
         nonlocal unwritten
+        if len(frames) < SMALL_BATCH and not hurry:
+            # a small shipment (a quiet bus): the per-frame decoder path is cheaper than numpy's
+            # per-message overhead; same description, same state, same values and validity
+            for f in frames:
+                fr = Frame(*f)
+                sink.write_frame(fr)
+                if decoder is not None:
+                    df = decoder.decode_frame(fr)
+                    if df is not None:
+                        sink.write_decoded_frame(df)
+                        if not df.valid:
+                            sink.log(df.timestamp, "warning", f"invalid frame {df.channel}:"
+                                     f"{df.message.name} ({REASONS[df.reason]})", name="decode")
+            frames.clear()
+            return
         for a in range(0, len(frames), 1024):
             if hurry:
                 unwritten += len(frames) - a

@@ -21,7 +21,10 @@ def _loaded(tmp_path):
     return load_config(write_demo_config(tmp_path))
 
 
-def test_writer_process_logs_the_live_decode_in_order(tmp_path):
+@pytest.mark.parametrize("shipment", [None, 20], ids=["batched", "small-shipments-per-frame"])
+def test_writer_process_logs_the_live_decode_in_order(tmp_path, shipment):
+    """Large shipments are decoded with decode_batch, small ones frame by frame: both log exactly
+    what the live per-frame path decoded."""
     loaded = _loaded(tmp_path)
     frames = recorded_frames(3000)
     # a damaged frame (bad checksum byte) among them: invalid in both paths
@@ -36,6 +39,8 @@ def test_writer_process_logs_the_live_decode_in_order(tmp_path):
         df = live.decode_frame(fr)
         if df is not None:
             expect.append((df.message.name, df.timestamp, df.valid, df.values))
+        if shipment and k % shipment == shipment - 1:
+            sink.ship()
         if k == 1500:
             sink.log(fr.timestamp, "info", "halfway", name="test")
             sink.write_estimates(fr.timestamp, "e", [Estimate("x_m", 1.5, 0.1, True, fr.timestamp, "e")])

@@ -88,7 +88,8 @@ def test_vcan_round_trip_equals_the_estimates(tmp_path):
     db = output_db()
     expect = [{e.name: e for e in s} for s in sets]
     last, n_checked = {}, 0
-    for t, m in got:
+    for _t_rx, m in got:
+        t = m.timestamp  # the kernel's receive time (≈ sent): the collector thread may run late
         assert e2e_ok(m.arbitration_id, m.data), m
         c = counter_of(db, m.arbitration_id, m.data)
         if m.arbitration_id in last:
