@@ -635,3 +635,25 @@ def test_unit_spellings_found_in_dbcs(dim, unit, factor, per_radius):
     f, pr = U.si_factor(dim, unit)
     assert f == pytest.approx(factor) and pr == per_radius
     assert U.si_factor(dim, "furlong") is None
+
+
+@pytest.mark.slow   # ~10 s: the live pipeline in the loop
+def test_closed_loop_simulation_on_the_foreign_vehicle(tmp_path):
+    """``canest simulate --closed-loop`` streams the car through the live pipeline; on the foreign
+    DBC its counters, CRCs, multiplexed pages and cycle-less messages must decode as valid."""
+    scen = tmp_path / "cl.toml"
+    scen.write_text('name = "cl"\nduration_s = 10\n[load]\noccupants = { pilot = 80.0 }\n'
+                    '[[drive]]\nkind = "accelerate"\nto_kmh = 50\n')
+    log = tmp_path / "cl.log"
+    rc, _, err = run_cli(["simulate", "--scenario", scen, "--config", FCFG, "--closed-loop",
+                          "--duration", "4", "--out", log, "--no-progress"])
+    assert rc == 0, err
+    rc, _, err = run_cli(["replay", log, "--config", FCFG, "--summary", tmp_path / "s.json", "--no-progress"])
+    assert rc == 0, err
+    s = json.loads((tmp_path / "s.json").read_text())
+    assert s["invalid_frames"] == 0, s["invalid_by_message"]
+    # the only unknown ID is canest's own request frame (its DBC is not in the foreign config)
+    assert set(s["unknown_ids"]) == {"can0:6AB"}
+    assert all(c["samples"] > 0 for c in s["roles"].values()), s["roles"]
+    assert s["roles"]["accel_z"]["samples"] == pytest.approx(s["roles"]["accel_x"]["samples"], abs=1)
+    assert s["roles"]["seatbelt_pilot"]["samples"] == pytest.approx(40, abs=2)     # 100 ms, no cycle time

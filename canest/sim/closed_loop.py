@@ -37,7 +37,8 @@ from ..decode import checksum as _checksum
 from ..frame import Frame
 from .encode import BulkEncoder
 from .recording import CHANNEL, T0
-from .sensors import SensorModels, _checksum_name, _cycle_ms, _rng, _si_to_dbc
+from ..decode.compiled import compile_message
+from .sensors import DEFAULT_CYCLE_MS, SensorModels, _checksum_name, _cycle_ms, _rng, _si_to_dbc
 from .vehicle import SRC_COLUMNS, Command, Observation
 
 NCOL = len(SRC_COLUMNS)
@@ -85,6 +86,9 @@ class _Msg:
     counter: Optional[tuple[str, int, int]] = None      # (signal, next value, modulo)
     sats: float = 11.0
     algo: str = ""
+    checksum: Optional[str] = None                      # the CHECKSUM/CRC signal the decoder checks
+    mux: Optional[dict] = None                          # multiplexer -> the values it cycles through
+    sent: int = 0                                       # frames so far (multiplexer page of the next)
 
 
 class FrameStream:
@@ -98,15 +102,21 @@ class FrameStream:
         for db in cfg.databases:
             for msg in db.messages:
                 cyc = _cycle_ms(db, msg)
+                if cyc <= 0 and any((msg.name, sig.name) in self.by_signal for sig in msg.signals):
+                    cyc = DEFAULT_CYCLE_MS      # as the open-loop path: no cycle time, but a role
                 if cyc <= 0 or msg.name == "ICE":
                     continue
                 rng = _rng(seed, "stream_timing_" + msg.name)
                 step = max(1, int(round(cyc * 1e-3 / dt)))
                 m = _Msg(msg.name, msg.frame_id, bool(msg.is_extended_frame), step,
                          int(rng.integers(0, step)), rng, BulkEncoder(msg), msg)
+                cm = compile_message(msg)       # counter and checksum as the decoder finds them
                 for sig in msg.signals:
-                    if sig.name == "COUNTER" and (msg.name, sig.name) not in self.by_signal:
+                    if (cm.counter is not None and sig.name == cm.counter.name
+                            and (msg.name, sig.name) not in self.by_signal):
                         m.counter = (sig.name, int(rng.integers(0, 2 ** sig.length)), 2 ** sig.length)
+                m.checksum = cm.checksum.name if cm.checksum is not None else None
+                m.mux = m.enc.multiplexer_values() or None
                 m.algo = _checksum_name(db, msg)
                 self.msgs.append(m)
 
@@ -120,10 +130,15 @@ class FrameStream:
             rows = np.arange(first, k1, m.step)
             n = len(rows)
             values = {}
+            for k, (mux, ids) in enumerate((m.mux or {}).items()):
+                values[mux] = np.asarray(ids, dtype=float)[(m.sent + np.arange(n) + k) % len(ids)]
+            m.sent += n
             for sig in m.db_msg.signals:
                 b = self.by_signal.get((m.name, sig.name))
                 if b is not None:
                     values[sig.name] = _si_to_dbc(b, self.models.role(b.role, rows), self.radius)
+                elif sig.name in values:
+                    continue
                 elif m.counter is not None and sig.name == m.counter[0]:
                     name, nxt, mod = m.counter
                     values[name] = (nxt + np.arange(n)) % mod
@@ -164,8 +179,8 @@ class FrameStream:
                 r = s.initial_raw & ((1 << s.length) - 1)
                 raw[name] = r - (1 << s.length) if s.signed and r >= 1 << (s.length - 1) else r
         data = bytearray(m.db_msg.encode(raw, scaling=False, padding=False, strict=False))
-        if m.algo and "CHECKSUM" in m.enc.signals:
-            byte = m.enc.byte_of("CHECKSUM")
+        if m.algo and m.checksum is not None:
+            byte = m.enc.byte_of(m.checksum)
             data[byte] = _checksum.get(m.algo).compute(m.frame_id, bytes(data), byte)
         return bytes(data)
 
