@@ -396,24 +396,16 @@ def _window(a, t0, win):
     return (a[:, 0] - t0 > win[0]) & (a[:, 0] - t0 < win[1])
 
 
-# Known estimator bugs (reported to the lead; the estimators' owner was changing velocity.py at
-# the time, so these are not strict: an XPASS means the fix landed and the mark can go). At commit
-# 9270b13 the velocity estimator integrates an accelerometer stuck at +20 m/s² and rejects all four
-# (correct) wheel speeds as slipping: v_x is 20 m/s off for 4 s while valid with a std of 0.05 m/s
-# (and F_z's load transfer follows the bad a_x).
-# Likewise slip_fl: a wheel speed that jumps from 40 to 256 km/h in 10 ms (a wheel acceleration no
-# tyre can produce) is kept out of v_x, but its slip (5.4) and F_x (13 kN off) are published valid;
-# and F_x from a motor torque at full scale (1638 N·m) is published valid, 22 kN off.
-XFAIL = {"out_of_range_accel": "velocity: v_x follows an accelerometer stuck at full scale (20 m/s off, valid)",
-         "out_of_range_wheel": "velocity: slip of a wheel whose speed jumps implausibly is published valid",
-         "out_of_range_torque": "tyre_forces: F_x from a full-scale motor torque is published valid (22 kN off)"}
+# The out-of-range torque, wheel and accelerometer cases failed at commit 9270b13 (v_x followed an
+# accelerometer stuck at +20 m/s² 20 m/s off while valid; a wheel-speed jump to 256 km/h gave a
+# valid slip of 5.4 and F_x 13 kN off; a full-scale motor torque a valid F_x 22 kN off); 7b5b0ed
+# fixed them (physically impossible inputs are dropped at once).
 # accel_x_slope (the accelerometer plausibility regression) refills only with acceleration
 # variance; its recovery is a matter of driving, not of time (see the lead's notes)
 RECOVERY_EXEMPT = {"accel_x_slope"}
 
 
-@pytest.mark.parametrize("fault", [pytest.param(f, marks=pytest.mark.xfail(reason=XFAIL[f], strict=False))
-                                   if f in XFAIL else f for f in FAULTS])
+@pytest.mark.parametrize("fault", list(FAULTS))
 def test_fault_matrix_every_estimator(fault, short, clean, truth):
     frames = short
     transform, inject, shift = FAULTS[fault]
