@@ -12,6 +12,7 @@ wrong types.
 """
 from __future__ import annotations
 
+import logging
 import math
 import sys
 from dataclasses import dataclass, field
@@ -402,6 +403,12 @@ def _bind_role(role: str, spec, loaded: LoadedConfig, seat_names: set[str], sour
                 raise ConfigError(
                     f"{source}: {key}: DBC unit {dbc_unit!r} of {m.name}.{s.name} does not fit role "
                     f"{role} ({dim}); expected one of {', '.join(U.allowed_units(dim))}")
+            if dbc_unit:
+                logging.getLogger("canest.config").warning(
+                    "%s: %s: DBC unit %r of %s.%s is not one canest knows; taking the value as SI "
+                    "for role %s (%s) — set %s.unit to one of %s to convert it",
+                    source, key, dbc_unit, m.name, s.name, role, dim, key,
+                    ", ".join(U.allowed_units(dim)))
             conv = (1.0, False)
         elif dim in ("bool", "enum"):
             conv = (1.0, False)

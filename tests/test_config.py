@@ -117,3 +117,28 @@ def test_cli_exit_2_on_bad_config(tmp_path, capsys, rav4_log):
     rc = main(["replay", str(rav4_log), "--config", str(p)])
     err = capsys.readouterr().err
     assert rc == 2 and "unknown role 'foo'" in err and "Traceback" not in err
+
+
+def test_unknown_dbc_unit_is_taken_as_si_with_a_warning(tmp_path, caplog):
+    """A DBC unit canest does not know (and no ``unit =`` in the config): the value is used as SI,
+    and the config loader says so, naming the key, the signal and the units it would convert."""
+    p = write_config(tmp_path, VEHICLE + '[dbc]\nfiles = ["dbc/vehicle.dbc"]\n[signals]\n'
+                     'accel_x = "IMU.ACCEL_X"\n')
+    dbc = tmp_path / "dbc" / "vehicle.dbc"
+    text = dbc.read_text()
+    i = text.index(" SG_ ACCEL_X ")
+    j = text.index("\n", i)
+    line = text[i:j]
+    unit = line.split('"')[1]
+    dbc.write_text(text[:i] + line.replace(f'"{unit}"', '"furlong/fortnight"', 1) + text[j:])
+    with caplog.at_level("WARNING", logger="canest.config"):
+        loaded = load_config(p)
+    assert loaded.roles["accel_x"].factor == 1.0
+    msgs = [r.getMessage() for r in caplog.records if r.name == "canest.config"]
+    assert len(msgs) == 1
+    assert "furlong/fortnight" in msgs[0] and "IMU.ACCEL_X" in msgs[0] and "m/s^2" in msgs[0]
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="canest.config"):
+        load_config(write_config(tmp_path, VEHICLE + '[dbc]\nfiles = ["dbc/vehicle.dbc"]\n[signals]\n'
+                                 'accel_x = { signal = "IMU.ACCEL_X", unit = "g" }\n', name="d.toml"))
+    assert not [r for r in caplog.records if r.name == "canest.config"]
