@@ -313,17 +313,15 @@ def run_closed_loop(scenario, seed: int = 0, duration_s: Optional[float] = None,
     """Simulate ``scenario`` with canest in the loop (see the module docstring)."""
     import time
 
-    from ..config import load_config
     from ..estimators.chain import default_estimators
     from ..estimators.excitation import ExcitationPlanner
     from ..estimators.friction import FrictionEstimator
     from ..gateway import Gateway
     from ..pipeline import LivePipeline
-    from .driver import Controllers, NominalVehicle
-    from .params import inertia_of, params_from_config
+    from .params import inertia_of
     from .recording import _excitation_truth
-    from .run import SimRun, _streams, apply_overrides, default_config
-    from .scenarios import DriverModel, Excitation, get_scenario
+    from .run import SimRun, prepare
+    from .scenarios import Excitation, get_scenario
     from .vehicle import InitialState, simulate
 
     wall0 = time.monotonic()
@@ -331,17 +329,7 @@ def run_closed_loop(scenario, seed: int = 0, duration_s: Optional[float] = None,
     if any(isinstance(m, Excitation) for m in sc.drive):
         raise ValueError(f"scenario {sc.name}: scripts excitations; the closed loop leaves them "
                          "to the planner")
-    cfg = config if config is not None and not isinstance(config, (str, Path)) else load_config(
-        config or default_config())
-    p = apply_overrides(params_from_config(cfg), sc.vehicle)
-    v = cfg.vehicle
-    nominal = NominalVehicle(mass_kg=v.mass_kg, wheelbase_m=v.wheelbase_m, wheel_radius_m=v.wheel_radius_m,
-                             gear_front=v.gear_ratio_front, gear_rear=v.gear_ratio_rear,
-                             steering_ratio=v.steering_ratio, drag_area_m2=0.3 * v.frontal_area_m2)
-    ss, rng_drv, _ = _streams(seed)
-    dur = float(duration_s if duration_s is not None else sc.duration_s)
-    ctl = Controllers(p, nominal, rng_drv, dt=dt * 10)
-    drv = DriverModel(sc, ctl, rng_drv, t_end=dur)
+    sc, cfg, p, ss, dur, drv = prepare(sc, seed, duration_s, config, dt)
 
     n_rows = int(round(dur / dt)) + 1
     run_like = SimpleNamespace(params=p, config=cfg,

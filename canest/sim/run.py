@@ -89,9 +89,11 @@ def _streams(seed: int):
     return ss, np.random.default_rng(drv), sens
 
 
-def run_scenario(scenario: Scenario | str, seed: int = 0, duration_s: Optional[float] = None,
-                 config=None, dt: float = 0.001,
-                 progress: Optional[Callable[[float], None]] = None) -> SimRun:
+def prepare(scenario: Scenario | str, seed: int, duration_s: Optional[float], config, dt: float):
+    """What every simulation of ``scenario`` starts from: the scenario, the loaded config, the
+    truth parameters (config + scenario overrides), the seed's random streams, the duration and the
+    driver model (with its controllers, on the config's nominal vehicle).
+    Returns ``(scenario, config, params, seed_sequence, duration_s, driver)``."""
     sc = get_scenario(scenario) if isinstance(scenario, str) else scenario
     cfg = config if config is not None and not isinstance(config, (str, Path)) else load_config(
         config or default_config())
@@ -103,7 +105,13 @@ def run_scenario(scenario: Scenario | str, seed: int = 0, duration_s: Optional[f
     ss, rng_drv, _ = _streams(seed)
     dur = float(duration_s if duration_s is not None else sc.duration_s)
     ctl = Controllers(p, nominal, rng_drv, dt=dt * 10)
-    drv = DriverModel(sc, ctl, rng_drv, t_end=dur)
+    return sc, cfg, p, ss, dur, DriverModel(sc, ctl, rng_drv, t_end=dur)
+
+
+def run_scenario(scenario: Scenario | str, seed: int = 0, duration_s: Optional[float] = None,
+                 config=None, dt: float = 0.001,
+                 progress: Optional[Callable[[float], None]] = None) -> SimRun:
+    sc, cfg, p, ss, dur, drv = prepare(scenario, seed, duration_s, config, dt)
     init = InitialState(v_x=sc.init_speed_kmh / 3.6)
     out = simulate(p, sc.road, drv, dur, sc.load, dt=dt, init=init,
                    wind_east_north=tuple(sc.wind_east_north_mps), progress=progress)
