@@ -398,11 +398,12 @@ class ProcessSink:
 
     # ---- rotation and shutdown (the main thread) ------------------------------------------------
     def rotate(self, reason: str) -> Path:
-        """Continue in a new file: everything queued so far goes to the current one."""
+        """Continue in a new file: everything queued so far goes to the current one. The switch
+        is queued like any record and shipped by the shipper thread: shipping here would block the
+        frame path on the pipe for as long as a writer that is behind needs to catch up."""
         old = self.rotator.path
         new = self.rotator.new_path()
         self._q.append(("s", str(new), reason, old.name if old else ""))
-        self.ship()
         return new
 
     def ship(self) -> None:

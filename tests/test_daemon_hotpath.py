@@ -116,6 +116,44 @@ def test_rotation_through_the_writer_process(tmp_path):
     assert any(m.startswith(f"continues {first.name}") for m in log_messages([second]))
 
 
+def test_rotation_does_not_wait_for_a_writer_that_is_behind(tmp_path):
+    """The frame path only queues the file switch: with the writer stopped (as a writer far behind
+    in a slow VM), rotate() returns at once, and once it runs again both files are complete."""
+    import signal
+
+    rot = LogRotator(tmp_path, min_free_mb=0)
+    sink = ProcessSink(rot)
+    frames = recorded_frames(30000)
+    first = rot.path
+    os.kill(sink.pid, signal.SIGSTOP)
+    try:
+        for fr in frames[:20000]:
+            sink.write_frame(fr)
+        time.sleep(0.3)           # the shipper fills the pipe and then waits on it
+        out = {}
+
+        def frame_path():
+            t0 = time.monotonic()
+            out["second"] = sink.rotate("test")
+            for fr in frames[20000:]:
+                sink.write_frame(fr)
+            out["took"] = time.monotonic() - t0
+
+        th = threading.Thread(target=frame_path, daemon=True)
+        th.start()
+        th.join(2.0)
+        blocked = th.is_alive()
+    finally:
+        os.kill(sink.pid, signal.SIGCONT)
+    th.join(30.0)
+    assert not blocked, "rotate() waited for a stopped writer"
+    assert out["took"] < 0.1, f"rotate() and writes took {out['took']:.2f} s"
+    second = out["second"]
+    sink.close(timeout=20.0)
+    n = [sum(1 for topic, _t, _d in mcap_records(p) if topic == "/can/frames") for p in (first, second)]
+    assert n == [20000, len(frames) - 20000]
+
+
 def _run(loaded, frames, worker: bool):
     pipe = LivePipeline(loaded)
     outs = []
