@@ -70,3 +70,33 @@ def test_accelerometer_offset_learnt_at_standstill():
     tr = d["truth"]
     sel = rec.valid["road_grade_rad"] & (tr["vx"] > 5) & ~tr["exc"]
     assert rms(rec.value["road_grade_rad"][sel] - tr["theta"][sel]) < 0.004
+
+
+def test_covariance_resets_keep_it_positive_semidefinite():
+    """Resetting a variance (start-up, standstill floor) must not leave the 2×2 covariance
+    indefinite: with only the diagonal written, the next Kalman update can give a negative
+    variance (seen as ``math.sqrt`` of a negative number in the innovation gate)."""
+    from hypothesis import given, settings, strategies as st
+
+    from canest.estimators.velocity import keep_psd, set_variance
+
+    pos = st.floats(1e-6, 1e4)
+
+    @settings(max_examples=300, deadline=None)
+    @given(pos, pos, st.floats(-0.999, 0.999), st.floats(1e-9, 1e4), st.integers(0, 1))
+    def check(v0, v1, rho, new, i):
+        P = np.array([[v0, rho * np.sqrt(v0 * v1)], [rho * np.sqrt(v0 * v1), v1]])
+        set_variance(P, i, new)
+        assert P[i, i] == pytest.approx(max(new, 1e-12))
+        assert np.all(np.linalg.eigvalsh(P) >= -1e-9 * max(1.0, np.abs(P).max()))
+        # an indefinite matrix (what the diagonal-only write produced) is repaired
+        Q = np.array([[new, rho * np.sqrt(v0 * v1)], [rho * np.sqrt(v0 * v1), -v1]])
+        keep_psd(Q)
+        assert np.all(np.linalg.eigvalsh(Q) >= 0.0)
+        assert Q[0, 1] == Q[1, 0]
+        # a valid covariance is left as it is
+        R = P.copy()
+        keep_psd(R)
+        np.testing.assert_allclose(R, P, rtol=1e-2, atol=1e-9)
+
+    check()

@@ -86,6 +86,37 @@ DEFAULTS = {
 }
 
 
+def set_variance(P: np.ndarray, i: int, var: float) -> None:
+    """Set the variance of state ``i`` in the 2×2 covariance ``P`` in place, scaling its
+    covariances with it (the correlation stays), so that ``P`` stays positive semi-definite —
+    writing only the diagonal element can make it indefinite, and then a later update yields a
+    negative variance."""
+    var = max(float(var), 1e-12)
+    old = float(P[i, i])
+    if old > 0.0 and math.isfinite(old):
+        s = math.sqrt(var / old)
+        P[i, :] *= s
+        P[:, i] *= s
+        P[i, i] = var
+    else:
+        P[i, :] = 0.0
+        P[:, i] = 0.0
+        P[i, i] = var
+
+
+def keep_psd(P: np.ndarray, floor: float = 1e-12) -> None:
+    """Symmetrize the 2×2 covariance ``P`` in place, floor its variances and bound its covariance
+    by the Cauchy–Schwarz limit, so that it is positive semi-definite after any sequence of
+    updates and ad-hoc resets."""
+    p01 = 0.5 * (float(P[0, 1]) + float(P[1, 0]))
+    p00 = float(P[0, 0]) if math.isfinite(P[0, 0]) and P[0, 0] > floor else floor
+    p11 = float(P[1, 1]) if math.isfinite(P[1, 1]) and P[1, 1] > floor else floor
+    lim = 0.999 * math.sqrt(p00 * p11)
+    p01 = min(max(p01, -lim), lim) if math.isfinite(p01) else 0.0
+    P[0, 0], P[1, 1] = p00, p11
+    P[0, 1] = P[1, 0] = p01
+
+
 class VelocityEstimator(Estimator):
     name = "velocity"
     inputs = tuple(f"wheel_speed_{w}" for w in WHEELS) + ("accel_x",)
@@ -261,7 +292,7 @@ class VelocityEstimator(Estimator):
             vals = [z[i] for i in range(4) if finite(z[i])]
             if len(vals) >= 2:
                 kf.x[0, 0] = float(np.median(vals))
-                kf.P[0, 0] = 0.5 ** 2
+                set_variance(kf.P, 0, 0.5 ** 2)
                 self._initialized = True
             else:
                 return self._outputs(t, u, z, omega, wdot, delta, psi_dot, still, False)
@@ -287,7 +318,7 @@ class VelocityEstimator(Estimator):
             if v_hat > vf or v_hat < 0.0:
                 kf.update(np.array([[min(max(v_hat, 0.0), vf)]]), R=np.array([[0.02 ** 2]]),
                           H=np.array([[1.0, 0.0]]))
-            kf.P[0, 0] = min(float(kf.P[0, 0]), (0.5 * vf) ** 2)
+            set_variance(kf.P, 0, min(float(kf.P[0, 0]), (0.5 * vf) ** 2))
             self._last_accept_t = t
             self._bad = [False] * 4
         if still:
@@ -314,7 +345,7 @@ class VelocityEstimator(Estimator):
                     continue
                 nu = z[i] - v_hat
                 S = P00 + r_var[i]
-                gate = max(o["gate_sigma"] * math.sqrt(S), o["gate_min_mps"] + o["gate_rel"] * abs(v_hat))
+                gate = max(o["gate_sigma"] * math.sqrt(max(S, 0.0)), o["gate_min_mps"] + o["gate_rel"] * abs(v_hat))
                 if abs(nu) <= gate:
                     if self._bad[i]:
                         if abs(nu) <= 0.5 * gate and t - self._good_since[i] >= 0.3:
@@ -368,6 +399,7 @@ class VelocityEstimator(Estimator):
             else:
                 self._gps_rejects += 1
         self._gps_prev_age = g_age if finite(v_gps) else math.inf
+        keep_psd(kf.P)
         return self._outputs(t, u, z, omega, wdot, delta, psi_dot, still, True)
 
     def _check_accel(self, t: float, a_m: float, z: list[float], zero: bool) -> None:
