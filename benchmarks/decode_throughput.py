@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import sys
 import tempfile
 import time
@@ -22,6 +21,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+
+import _machine  # noqa: E402  (benchmarks/_machine.py, beside this script)
 
 import can  # noqa: E402
 import cantools  # noqa: E402
@@ -105,15 +106,7 @@ def bench_batched(path: Path, cfg) -> tuple[int, float]:
 
 
 def machine() -> str:
-    cpu = platform.processor() or ""
-    try:
-        for ln in open("/proc/cpuinfo"):
-            if ln.startswith("model name"):
-                cpu = ln.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, {platform.system()} {platform.release()}"
+    return _machine.machine()
 
 
 def main() -> int:

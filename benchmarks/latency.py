@@ -33,7 +33,6 @@ import argparse
 import json
 import multiprocessing as mp
 import os
-import platform
 import sys
 import threading
 import time
@@ -45,18 +44,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+import _machine  # noqa: E402  (benchmarks/_machine.py, beside this script)
+
 
 def machine() -> str:
-    cpu = platform.processor() or ""
-    try:
-        for ln in Path("/proc/cpuinfo").read_text().splitlines():
-            if ln.startswith("model name"):
-                cpu = ln.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return (f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, "
-            f"Linux {platform.release()}")
+    return _machine.machine()
 
 
 def frames_pool(n=20000):

@@ -45,7 +45,6 @@ import gzip
 import json
 import math
 import os
-import platform
 import shutil
 import signal
 import subprocess
@@ -57,6 +56,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+
+import _machine  # noqa: E402  (benchmarks/_machine.py, beside this script)
 
 RECORDING = ROOT / "recordings" / "mixed_light.log.gz"
 # cumulative latency histogram: log bins from 10 µs to 1000 s, 20 per decade
@@ -338,16 +339,7 @@ def git_commit() -> str:
 
 
 def machine() -> str:
-    cpu = "?"
-    try:
-        for ln in open("/proc/cpuinfo"):
-            if ln.startswith("model name"):
-                cpu = ln.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    where = "QEMU VM (TCG, scripts/vcan-vm.sh)" if os.environ.get("CANEST_IN_VCAN_VM") else "host"
-    return f"{where}: {cpu}, {os.cpu_count()} CPU, Python {platform.python_version()}, Linux {platform.release()}"
+    return _machine.machine(where=True)
 
 
 # ---- the run ---------------------------------------------------------------------------------
