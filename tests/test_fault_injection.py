@@ -198,23 +198,19 @@ def truth():
     return cols
 
 
-def _reencode(f, msg, **changes):
-    """The frame with some signals changed, its counter kept and its CRC recomputed."""
-    sig = msg.decode(f.data, decode_choices=False, scaling=True)
+def _reencode(f, msg, _scaling=True, **changes):
+    """The frame with some signals changed (physical values, or raw ones with ``_scaling=False``),
+    its counter kept and its CRC recomputed."""
+    sig = msg.decode(f.data, decode_choices=False, scaling=_scaling)
     sig.update(changes)
-    d = bytearray(msg.encode(sig, scaling=True, strict=False))
+    d = bytearray(msg.encode(sig, scaling=_scaling, strict=False))
     if any(s.name == "CHECKSUM" for s in msg.signals):
         cks.fill(msg.frame_id, d, 7, "crc8_sae_j1850")
     return _with_data(f, d)
 
 
 def _raw_reencode(f, msg, **raw):
-    sig = msg.decode(f.data, decode_choices=False, scaling=False)
-    sig.update(raw)
-    d = bytearray(msg.encode(sig, scaling=False, strict=False))
-    if any(s.name == "CHECKSUM" for s in msg.signals):
-        cks.fill(msg.frame_id, d, 7, "crc8_sae_j1850")
-    return _with_data(f, d)
+    return _reencode(f, msg, _scaling=False, **raw)
 
 
 def _inside(rel, win=FAULT):
