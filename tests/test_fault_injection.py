@@ -7,9 +7,10 @@ The fault matrix at the end (``test_fault_matrix_every_estimator``) injects each
 (stale signal, counter jumps, checksum errors, NaN values, out-of-range values, frozen wheel speed,
 GPS dropout, time backwards / jumping, duplicated frames, a silent bus) and checks every estimate
 of every estimator in the chain against the simulator's truth and the clean run."""
+import collections
+import gzip
 import math
 
-import cantools
 import numpy as np
 import pytest
 
@@ -20,12 +21,9 @@ from canest.io.sources import iter_recording
 from canest.pipeline import LivePipeline
 
 from conftest import ROOT
+from fault_helpers import DB, FAULTS, GPSP, GPSV, WS, make_fault, run_frames, with_data as _with_data
 
 REC = ROOT / "recordings" / "mixed_light.log.gz"
-DB = cantools.database.load_file(str(ROOT / "dbc" / "vehicle.dbc"))
-WS = DB.get_message_by_name("WHEEL_SPEEDS").frame_id
-GPSV = DB.get_message_by_name("GPS_VELOCITY").frame_id
-GPSP = DB.get_message_by_name("GPS_POSITION").frame_id
 
 
 @pytest.fixture(scope="module")
@@ -58,10 +56,6 @@ def _run(loaded, frames):
     st = pipe.decoder.stats
     assert st.frames == len(frames) == st.decoded + st.invalid + st.unknown
     return pipe, np.array(ticks)
-
-
-def _with_data(f, data):
-    return Frame(f.timestamp, f.channel, f.arbitration_id, f.is_extended, f.is_fd, bytes(data))
 
 
 def _vx_ok_after(ticks, t, within=1.0):
@@ -158,7 +152,7 @@ def test_gps_dropout_and_clock_reset(demo_config_path, frames):
 
 
 # ---- the fault matrix: every fault × every estimator of the chain ---------------------------------
-# Each fault is injected into the 40 s drive between FAULT[0] and FAULT[1] s (relative); every
+# The faults are tests/fault_helpers.py's (shared with tests/test_fault_recovery.py). Each is injected into the 40 s drive between FAULT[0] and FAULT[1] s (relative); every
 # estimate of every estimator is recorded at every tick and checked against the simulator's truth
 # (recordings/mixed_light.truth.csv.gz) and against the clean run:
 #   - a valid estimate is a finite number with a finite (or undefined) std, at every tick;
@@ -168,9 +162,6 @@ def test_gps_dropout_and_clock_reset(demo_config_path, frames):
 #     valid there in the faulted run too, and close to the clean run's value;
 #   - an estimator that is invalid throughout the clean run (friction: no excitation in this
 #     drive; planar l_f/I_z: not enough cornering) stays invalid: a fault never makes it valid.
-import collections
-import gzip
-
 FAULT = (10.0, 13.0)
 RECOVER = (17.0, 24.0)
 MATRIX_S = 24.5
@@ -182,11 +173,6 @@ TRUTH_COLUMNS = {"vx_mps": "v_x", **{f"slip_{w}": f"slip_{w}" for w in ("fl", "f
                  "mass_kg": "mass", "cog_to_front_axle_m": "l_f", "yaw_inertia_kgm2": "yaw_inertia"}
 # error floor per estimate (truth quantisation, and a filter's transient when its inputs return)
 FLOOR = {"vx_mps": 0.15, "mass_kg": 40.0, "cog_to_front_axle_m": 0.05, "yaw_inertia_kgm2": 150.0}
-EM_FRONT = DB.get_message_by_name("EM_FRONT")
-EM_REAR = DB.get_message_by_name("EM_REAR")
-IMU = DB.get_message_by_name("IMU")
-WSM = DB.get_message_by_name("WHEEL_SPEEDS")
-GPSVM = DB.get_message_by_name("GPS_VELOCITY")
 
 
 @pytest.fixture(scope="module")
@@ -198,183 +184,6 @@ def truth():
     return cols
 
 
-def _reencode(f, msg, _scaling=True, **changes):
-    """The frame with some signals changed (physical values, or raw ones with ``_scaling=False``),
-    its counter kept and its CRC recomputed."""
-    sig = msg.decode(f.data, decode_choices=False, scaling=_scaling)
-    sig.update(changes)
-    d = bytearray(msg.encode(sig, scaling=_scaling, strict=False))
-    if any(s.name == "CHECKSUM" for s in msg.signals):
-        cks.fill(msg.frame_id, d, 7, "crc8_sae_j1850")
-    return _with_data(f, d)
-
-
-def _raw_reencode(f, msg, **raw):
-    return _reencode(f, msg, _scaling=False, **raw)
-
-
-def _inside(rel, win=FAULT):
-    return win[0] < rel < win[1]
-
-
-def fault_stale(frames, t0):
-    """EM_FRONT (front motor torque and speed) stops: the message goes stale."""
-    return [f for f in frames if not (f.arbitration_id == EM_FRONT.frame_id and _inside(f.timestamp - t0))]
-
-
-def fault_counter_jumps(frames, t0):
-    """Every 10th WHEEL_SPEEDS frame arrives with its counter 5 ahead (well-formed CRC)."""
-    out, k = [], 0
-    for f in frames:
-        if f.arbitration_id == WS and _inside(f.timestamp - t0):
-            k += 1
-            if k % 10 == 0:
-                c = WSM.decode(f.data, decode_choices=False, scaling=False)["COUNTER"]
-                f = _raw_reencode(f, WSM, COUNTER=(c + 5) % 16)
-        out.append(f)
-    return out
-
-
-def fault_checksum(frames, t0):
-    out = []
-    for f in frames:
-        if f.arbitration_id in (WS, IMU.frame_id) and _inside(f.timestamp - t0):
-            d = bytearray(f.data)
-            d[7] ^= 0x5A
-            f = _with_data(f, d)
-        out.append(f)
-    return out
-
-
-def fault_out_of_range_gps(frames, t0):
-    """GNSS speed and heading beyond the DBC's [min|max] (655 m/s, 655°) in well-formed frames."""
-    return [_raw_reencode(f, GPSVM, GPS_SPEED=0xFFFF, GPS_HEADING=0xFFFF) if f.arbitration_id == GPSV
-            and _inside(f.timestamp - t0) else f for f in frames]
-
-
-def fault_out_of_range_torque(frames, t0):
-    """The rear motor's torque signal at its full scale (1638 N·m) for 1.5 s."""
-    return [_raw_reencode(f, EM_REAR, EM_TORQUE_REAR=32767) if f.arbitration_id == EM_REAR.frame_id
-            and _inside(f.timestamp - t0, (FAULT[0], FAULT[0] + 1.5)) else f for f in frames]
-
-
-def fault_out_of_range_wheel(frames, t0):
-    """One wheel-speed signal at its full scale (256 km/h, from about 40 km/h in one frame) for 1 s."""
-    return [_raw_reencode(f, WSM, WHEEL_SPEED_FL=0x1FFF) if f.arbitration_id == WS
-            and _inside(f.timestamp - t0, (FAULT[0], FAULT[0] + 1.0)) else f for f in frames]
-
-
-def fault_out_of_range_accel(frames, t0):
-    """The longitudinal accelerometer stuck at its full scale (+20.47 m/s², over 2 g) for 1 s."""
-    return [_raw_reencode(f, IMU, ACCEL_X=2047) if f.arbitration_id == IMU.frame_id
-            and _inside(f.timestamp - t0, (FAULT[0], FAULT[0] + 1.0)) else f for f in frames]
-
-
-def fault_frozen_wheel(frames, t0):
-    out, frozen = [], None
-    for f in frames:
-        if f.arbitration_id == WS and _inside(f.timestamp - t0):
-            v = WSM.decode(f.data, decode_choices=False)["WHEEL_SPEED_RR"]
-            frozen = v if frozen is None else frozen
-            f = _reencode(f, WSM, WHEEL_SPEED_RR=frozen)
-        out.append(f)
-    return out
-
-
-def fault_gps_dropout(frames, t0):
-    return [f for f in frames if not (f.arbitration_id in (GPSV, GPSP) and _inside(f.timestamp - t0))]
-
-
-def fault_duplicates(frames, t0):
-    out = []
-    for f in frames:
-        out.append(f)
-        if _inside(f.timestamp - t0):
-            out.append(Frame(f.timestamp + 1e-5, f.channel, f.arbitration_id, f.is_extended, f.is_fd, f.data))
-    return out
-
-
-def fault_silent_bus(frames, t0):
-    return [f for f in frames if not _inside(f.timestamp - t0, (FAULT[0], FAULT[0] + 2.0))]
-
-
-def _shifted(frames, t0, dt):
-    return [Frame(f.timestamp + dt, f.channel, f.arbitration_id, f.is_extended, f.is_fd, f.data)
-            if f.timestamp - t0 >= FAULT[0] else f for f in frames]
-
-
-def fault_clock_back(frames, t0):
-    return _shifted(frames, t0, -3600.0)
-
-
-def fault_clock_jump(frames, t0):
-    return _shifted(frames, t0, +3600.0)
-
-
-def fault_clock_back_small(frames, t0):
-    """The logger clock steps back 2 s (an NTP correction) and runs on."""
-    return _shifted(frames, t0, -2.0)
-
-
-NAN_ROLES = {IMU.name: ("accel_x",), EM_REAR.name: ("em_torque_rear",), WSM.name: ("wheel_speed_fl",)}
-
-
-def nan_injector(pipe, f, t0):
-    """NaN values that arrive as valid (an IEEE float signal reading NaN): published on the signal
-    bus right after the frame that carries the role, for the whole fault window."""
-    if not _inside(f.timestamp - t0):
-        return
-    for msg, roles in NAN_ROLES.items():
-        if f.arbitration_id == DB.get_message_by_name(msg).frame_id:
-            for r in roles:
-                pipe.bus.publish(f.timestamp, r, math.nan, True)
-
-
-FAULTS = {
-    "stale_signal": (fault_stale, None, 0.0),
-    "counter_jumps": (fault_counter_jumps, None, 0.0),
-    "checksum_errors": (fault_checksum, None, 0.0),
-    "nan_values": (None, nan_injector, 0.0),
-    "out_of_range_gps": (fault_out_of_range_gps, None, 0.0),
-    "out_of_range_torque": (fault_out_of_range_torque, None, 0.0),
-    "out_of_range_wheel": (fault_out_of_range_wheel, None, 0.0),
-    "out_of_range_accel": (fault_out_of_range_accel, None, 0.0),
-    "frozen_wheel_speed": (fault_frozen_wheel, None, 0.0),
-    "gps_dropout": (fault_gps_dropout, None, 0.0),
-    "time_backwards_1h": (fault_clock_back, None, -3600.0),
-    "time_backwards_2s": (fault_clock_back_small, None, -2.0),
-    "time_jump_forward_1h": (fault_clock_jump, None, 3600.0),
-    "duplicated_frames": (fault_duplicates, None, 0.0),
-    "silent_bus": (fault_silent_bus, None, 0.0),
-}
-
-
-def _record(loaded, frames, t0, inject=None, shift=0.0):
-    """Run the pipeline; per estimate (source, name) arrays of original-time t, value, std, valid."""
-    pipe = LivePipeline(loaded)
-    rec = collections.defaultdict(list)
-    bad = []
-
-    def on_est(t, outs):
-        # ticks after a clock step of an hour are mapped back to the drive's own time
-        tt = t - shift if shift and abs(t - t0) > 1000 else t
-        for _src, ests in outs:
-            for e in ests:
-                if e.valid and (not math.isfinite(e.value) or math.isinf(e.std)):
-                    bad.append((t, e))
-                rec[(e.source or _src, e.name)].append((tt, e.value, e.std, bool(e.valid)))
-
-    pipe.on_estimates.append(on_est)
-    for f in frames:
-        pipe.process(f)
-        if inject is not None:
-            inject(pipe, f, t0)
-    st = pipe.decoder.stats
-    assert st.frames == len(frames) == st.decoded + st.invalid + st.unknown
-    assert not bad, bad[:5]
-    return pipe, {k: np.array(v, dtype=float) for k, v in rec.items()}
-
-
 @pytest.fixture(scope="module")
 def short(frames):
     """The first MATRIX_S seconds of the drive."""
@@ -384,8 +193,7 @@ def short(frames):
 
 @pytest.fixture(scope="module")
 def clean(short):
-    t0 = short[0].timestamp
-    return _record(load_config(ROOT / "config" / "demo-ev.toml"), short, t0)[1]
+    return run_frames(load_config(ROOT / "config" / "demo-ev.toml"), short)[1].arrays()
 
 
 def _window(a, t0, win):
@@ -404,25 +212,16 @@ RECOVERY_EXEMPT = {"accel_x_slope"}
 @pytest.mark.parametrize("fault", list(FAULTS))
 def test_fault_matrix_every_estimator(fault, short, clean, truth):
     frames = short
-    transform, inject, shift = FAULTS[fault]
     t0 = frames[0].timestamp
-    faulted = transform(frames, t0) if transform else frames
-    if fault == "time_backwards_2s":
-        shift = 0.0  # ticks of the repeated 2 s overlap the clean run's; compared where unambiguous
-    pipe, rec = _record(load_config(ROOT / "config" / "demo-ev.toml"), faulted, t0, inject, shift)
+    # ticks are recorded on the drive's own clock (after a clock step too: fault_helpers.Recorder)
+    rec = run_frames(load_config(ROOT / "config" / "demo-ev.toml"), frames,
+                     make_fault(fault, t0, FAULT[0]))[1].arrays()
     checked = collections.Counter()
     problems = []
     for key, base in clean.items():
         src, name = key
         got = rec.get(key)
         assert got is not None and len(got), f"{fault}: {src}.{name} never published"
-        if fault == "time_backwards_2s":
-            # after the step the drive's time is t - 2 s; compare from the window where the
-            # mapping is unique (the re-run 2 s happen at times the clean run already had)
-            got = got.copy()
-            after = np.zeros(len(got), bool)
-            after[np.argmax(np.diff(got[:, 0]) < 0) + 1:] = True
-            got[after, 0] += 2.0
         # 1. a valid estimate is right (truth), at every tick of the faulted run
         col = TRUTH_COLUMNS.get(name)
         if col is not None:
