@@ -75,36 +75,232 @@ _SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)
 _U32 = struct.Struct("=I")
 
 
-# ---- one bus ------------------------------------------------------------------------------------
-class BusLink:
-    """Reads one bus into ``inbox`` on a thread; reconnects with backoff when the bus fails.
+# ---- the frame path's input ---------------------------------------------------------------------
+class Hub:
+    """Where the frame path gets its input from, with as few threads between the bus and it as the
+    interface allows (each hand-off between two threads costs up to a GIL switch interval, and
+    with one reader thread per bus they were most of the per-frame p99):
 
-    Events go into the inbox in order with the frames: ``("down", channel, reason, wall_t)`` and
-    ``("up", channel, "", wall_t)``.
+    - python-can ``virtual`` buses: the bus's receive queue is replaced by a :class:`_Tee`, which
+      puts every frame straight into :attr:`inbox` on the sending thread: no reader thread;
+    - SocketCAN: the frame path itself polls the sockets of the buses that are up (with a wake-up
+      pipe for the inbox) and reads them in batches (:func:`read_socketcan`): no reader thread;
+    - any other interface: a reader thread per bus (python-can ``recv``) puts batches into the inbox.
+
+    A :class:`BusLink` thread per bus still opens it, reconnects with backoff, and watches the
+    interface (``IFF_UP``), but it sleeps while its bus is up.
     """
 
-    def __init__(self, interface: str, channel: str, inbox, initial_s: float = 0.25, max_s: float = 5.0,
+    def __init__(self, max_queue: int = 200_000):
+        self.inbox: "queue.SimpleQueue" = queue.SimpleQueue()
+        self.max_queue = max_queue
+        self.closed = False                  # the frame path no longer reads (shutdown)
+        self.socks: dict = {}                # fd -> _Sock, registered and read by the frame path only
+        self._wake_r, self._wake_w = os.pipe()
+        os.set_blocking(self._wake_r, False)
+        os.set_blocking(self._wake_w, False)
+        self.poller = select.poll()
+        self.poller.register(self._wake_r, select.POLLIN)
+
+    def put(self, item) -> None:
+        self.inbox.put(item)
+        if self.socks:  # the frame path waits in poll(): wake it
+            try:
+                os.write(self._wake_w, b"\0")
+            except (BlockingIOError, OSError):
+                pass
+
+    def drain_wake(self) -> None:
+        try:
+            while os.read(self._wake_r, 4096):
+                pass
+        except (BlockingIOError, OSError):
+            pass
+
+    def register(self, s: "_Sock") -> None:
+        self.socks[s.fd] = s
+        self.poller.register(s.fd, select.POLLIN | select.POLLERR)
+
+    def unregister(self, link: "BusLink") -> None:
+        for fd, s in list(self.socks.items()):
+            if s.link is link:
+                del self.socks[fd]
+                try:
+                    self.poller.unregister(fd)
+                except (KeyError, ValueError, OSError):
+                    pass
+
+    def close(self) -> None:
+        self.closed = True
+        self.socks.clear()  # no more wake-ups: the pipe's fds may be reused once closed
+        for fd in (self._wake_r, self._wake_w):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+
+class _Sock:
+    """A SocketCAN socket the frame path reads (see :func:`read_socketcan`)."""
+    __slots__ = ("link", "sock", "fd", "anc", "kbase")
+
+    def __init__(self, link: "BusLink", sock: socket.socket):
+        self.link = link
+        self.sock = sock
+        # the kernel's count of frames it dropped on this socket (receive buffer full) comes
+        # with every frame once SO_RXQ_OVFL is set
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, _SO_RXQ_OVFL, 1)
+            self.anc = socket.CMSG_SPACE(_TIMESPEC.size) + socket.CMSG_SPACE(4)
+        except OSError:
+            self.anc = socket.CMSG_SPACE(_TIMESPEC.size)
+        self.kbase = link.kernel_dropped
+        # non-blocking socket + poll: a recv with MSG_DONTWAIT on a socket in timeout mode would
+        # still wait out the timeout in CPython
+        sock.setblocking(False)
+        self.fd = sock.fileno()
+
+
+def read_socketcan(s: _Sock, handle: Callable[[Frame], None], limit: int = 256) -> int:
+    """Read what is queued in a SocketCAN socket (up to ``limit`` frames) and hand every data
+    frame to ``handle`` at once; returns the number of frames handled.
+
+    Same parsing as python-can's ``capture_message`` (struct can_frame / canfd_frame and the
+    SO_TIMESTAMPNS receive time python-can enables), without building a ``can.Message`` per frame.
+    Raises :class:`BusDown` on a bus-off error frame and ``OSError`` when the socket fails.
+    """
+    link = s.link
+    channel = link.channel
+    recvmsg = s.sock.recvmsg
+    anc = s.anc
+    unpack_hdr = _CAN_HDR.unpack_from
+    n = 0
+    t = 0.0
+    try:
+        while n < limit:
+            try:
+                cf, ancdata, _flags, _addr = recvmsg(72, anc)
+            except (BlockingIOError, InterruptedError):
+                break
+            can_id, length = unpack_hdr(cf)
+            if can_id & _CAN_ERR_FLAG:
+                link.error_frames += 1
+                if can_id & CAN_ERR_BUSOFF:
+                    raise BusDown(f"bus-off on {channel}")
+                continue
+            if can_id & _CAN_RTR_FLAG:
+                continue
+            tsok = False
+            for _lvl, typ, cdata in ancdata:
+                if typ == _SO_TIMESTAMPNS:
+                    sec, nsec = _TIMESPEC.unpack_from(cdata)
+                    t = sec + nsec * 1e-9
+                    tsok = True
+                elif typ == _SO_RXQ_OVFL:
+                    link.kernel_dropped = s.kbase + _U32.unpack_from(cdata)[0]
+            if not tsok:
+                t = time.time()
+            ext = bool(can_id & _CAN_EFF_FLAG)
+            handle(Frame(t, channel, can_id & (0x1FFFFFFF if ext else 0x7FF), ext, len(cf) == 72,
+                         cf[8:8 + length]))
+            n += 1
+    finally:
+        link.frames += n
+        link.queued_in += n
+        link.queued_out += n
+    return n
+
+
+class _Tee:
+    """Stands in for a python-can ``VirtualBus``'s receive queue: ``VirtualBus.send`` of another
+    bus on the channel calls :meth:`put`, which puts the frame straight into the hub's inbox (on
+    the sending thread), so no reader thread stands between the sender and the frame path."""
+
+    def __init__(self, link: "BusLink", hub: Hub, orig: "queue.Queue"):
+        self.link = link
+        self.hub = hub
+        self.orig = orig
+        self.active = True
+
+    def put(self, msg, block=True, timeout=None) -> None:
+        if not self.active:
+            return
+        link = self.link
+        if msg.is_error_frame:
+            link.error_frames += 1
+            if msg.arbitration_id & CAN_ERR_BUSOFF:
+                self.active = False
+                link.fail(BusDown(f"bus-off on {link.channel}"))
+            return
+        if msg.is_remote_frame:
+            return
+        hub = self.hub
+        if hub.inbox.qsize() >= hub.max_queue:
+            link.dropped += 1
+            return
+        link.queued_in += 1
+        hub.put(Frame(msg.timestamp, link.channel, msg.arbitration_id, msg.is_extended_id, msg.is_fd,
+                      bytes(msg.data)))
+
+    # what VirtualBus itself would call (we never call its recv)
+    def put_nowait(self, msg) -> None:
+        self.put(msg)
+
+    def get(self, block=True, timeout=None):
+        return self.orig.get(block, timeout)
+
+    def qsize(self) -> int:
+        return 0
+
+    def empty(self) -> bool:
+        return True
+
+
+def _virtual_bus_type():
+    try:
+        from can.interfaces.virtual import VirtualBus
+        return VirtualBus
+    except ImportError:  # pragma: no cover
+        return None
+
+
+# ---- one bus ------------------------------------------------------------------------------------
+class BusLink:
+    """One bus: opens it, hands it to the frame path (see :class:`Hub`), and reconnects with
+    backoff when it fails (bus-off, interface down, interface missing at start).
+
+    Events go into the inbox in order with the frames: ``("down", channel, reason, wall_t)`` and
+    ``("up", channel, "", wall_t)``; a SocketCAN socket for the frame path to read goes in as
+    ``("attach", channel, _Sock, wall_t)``, and a failure this thread sees (the interface went
+    down) as ``("fail", channel, reason, wall_t)``.
+    """
+
+    def __init__(self, interface: str, channel: str, hub: Hub, initial_s: float = 0.25, max_s: float = 5.0,
                  max_queue: int = 200_000, open_fn: Callable[..., can.BusABC] = open_bus,
-                 on_bus: Optional[Callable[[Optional[can.BusABC]], None]] = None):
+                 on_bus: Optional[Callable[[Optional[can.BusABC]], None]] = None, direct: bool = True):
         self.interface = interface
         self.channel = channel
-        self.inbox = inbox
+        self.hub = hub
         self.initial_s = initial_s
         self.max_s = max_s
         self.max_queue = max_queue
         self.open_fn = open_fn
         self.on_bus = on_bus
+        self.direct = direct          # False: always a reader thread (python-can recv)
         self.bus: Optional[can.BusABC] = None
+        self.mode = ""                # "socket", "tee" or "thread" while up
         self.state = "connecting"
         self.frames = 0
         self.dropped = 0
         self.kernel_dropped = 0       # dropped by the kernel (socket buffer full), SO_RXQ_OVFL
-        self.queued_in = 0            # frames put into the inbox (this thread)
-        self.queued_out = 0           # frames the main loop took out of it (the main thread)
+        self.queued_in = 0            # frames put into the inbox
+        self.queued_out = 0           # frames the frame path took out of it
         self.error_frames = 0
         self.reconnects = 0
         self.last_error = ""
         self._stop = threading.Event()
+        self._failed = threading.Event()
+        self._failure: Optional[BaseException] = None
         self._thread = threading.Thread(target=self._run, name=f"canest-rx-{channel}", daemon=True)
 
     def start(self) -> None:
@@ -114,9 +310,15 @@ class BusLink:
         self._stop.set()
         self._thread.join(timeout=timeout)
 
+    def fail(self, exc: BaseException) -> None:
+        """The bus failed (seen by the frame path or a tee): the link thread reconnects."""
+        if self._failure is None:
+            self._failure = exc
+        self._failed.set()
+
     def _event(self, kind: str, reason: str = "") -> None:
         self.state = kind
-        self.inbox.put((kind, self.channel, reason, time.time()))
+        self.hub.put((kind, self.channel, reason, time.time()))
 
     def _check_up(self) -> None:
         if self.interface == "socketcan":
@@ -146,14 +348,25 @@ class BusLink:
                 self.reconnects += 1
             else:
                 self.reconnects = 0
+            self._failed.clear()
+            self._failure = None
             self._event("up")
             announced_down = False
             delay = self.initial_s
+            tee = None
             try:
                 sock = getattr(bus, "socket", None) if self.interface == "socketcan" else None
-                if isinstance(sock, socket.socket):
-                    self._read_socketcan(bus, sock)
+                vbus = _virtual_bus_type()
+                if self.direct and isinstance(sock, socket.socket):
+                    self.mode = "socket"
+                    self.hub.put(("attach", self.channel, _Sock(self, sock), time.time()))
+                    self._watch(socketcan=True)
+                elif self.direct and vbus is not None and type(bus) is vbus:
+                    self.mode = "tee"
+                    tee = self._attach_tee(bus)
+                    self._watch(socketcan=False)
                 else:
+                    self.mode = "thread"
                     self._read(bus)
             except Exception as e:  # any bus failure: report, close, retry
                 self.last_error = f"{type(e).__name__}: {e}"
@@ -161,7 +374,10 @@ class BusLink:
                     self._event("down", self.last_error)
                     announced_down = True
             finally:
+                if tee is not None:
+                    self._detach_tee(bus, tee)
                 self.bus = None
+                self.mode = ""
                 if self.on_bus:
                     self.on_bus(None)
                 try:
@@ -171,74 +387,56 @@ class BusLink:
             if announced_down:
                 self._stop.wait(delay)
 
-    def _read_socketcan(self, bus: can.BusABC, sock: socket.socket) -> None:
-        """Batched reads straight from python-can's SocketCAN socket: wait for the first frame, then
-        take everything already queued in the socket (up to 256) and hand it over as one list.
-
-        Same parsing as python-can's ``capture_message`` (struct can_frame / canfd_frame and the
-        SO_TIMESTAMPNS receive time python-can enables), without building a ``can.Message`` per frame.
-        """
-        put = self.inbox.put
-        channel = self.channel
-        recvmsg = sock.recvmsg
-        unpack_hdr = _CAN_HDR.unpack_from
-        unpack_ts = _TIMESPEC.unpack_from
-        # the kernel's count of frames it dropped on this socket (receive buffer full) comes
-        # with every frame once SO_RXQ_OVFL is set
-        try:
-            sock.setsockopt(socket.SOL_SOCKET, _SO_RXQ_OVFL, 1)
-            anc = socket.CMSG_SPACE(_TIMESPEC.size) + socket.CMSG_SPACE(4)
-        except OSError:
-            anc = socket.CMSG_SPACE(_TIMESPEC.size)
-        kbase = self.kernel_dropped
-        t = 0.0
-        # non-blocking socket + poll: a recv with MSG_DONTWAIT on a socket in timeout mode would
-        # still wait out the timeout in CPython
-        sock.setblocking(False)
-        poller = select.poll()
-        poller.register(sock, select.POLLIN | select.POLLERR)
+    def _watch(self, socketcan: bool) -> None:
+        """While the frame path reads the bus: wait for a failure (raised here), check that a
+        SocketCAN interface is still up (a vcan that goes down raises nothing on the socket)."""
         while not self._stop.is_set():
-            if not poller.poll(100):
-                self._check_up()
-                continue
-            batch = []
-            while len(batch) < 256:
+            if self._failed.wait(0.1 if socketcan else 0.5):
+                raise self._failure if self._failure is not None else BusDown("bus failed")
+            if socketcan:
                 try:
-                    cf, ancdata, _flags, _addr = recvmsg(72, anc)
-                except (BlockingIOError, InterruptedError):
-                    break
-                can_id, length = unpack_hdr(cf)
-                if can_id & _CAN_ERR_FLAG:
-                    self.error_frames += 1
-                    if can_id & CAN_ERR_BUSOFF:
-                        raise BusDown(f"bus-off on {channel}")
-                elif not can_id & _CAN_RTR_FLAG:
-                    tsok = False
-                    for _lvl, typ, cdata in ancdata:
-                        if typ == _SO_TIMESTAMPNS:
-                            sec, nsec = unpack_ts(cdata)
-                            t = sec + nsec * 1e-9
-                            tsok = True
-                        elif typ == _SO_RXQ_OVFL:
-                            self.kernel_dropped = kbase + _U32.unpack_from(cdata)[0]
-                    if not tsok:
-                        t = time.time()
-                    ext = bool(can_id & _CAN_EFF_FLAG)
-                    batch.append(Frame(t, channel, can_id & (0x1FFFFFFF if ext else 0x7FF), ext,
-                                       len(cf) == 72, cf[8:8 + length]))
-            if not batch:
-                continue
-            if self.queued_in - self.queued_out >= self.max_queue:
-                self.dropped += len(batch)
-                continue
-            put(batch)
-            self.queued_in += len(batch)
-            self.frames += len(batch)
+                    self._check_up()
+                except BusDown as e:
+                    # the frame path stops reading the socket first, then this thread closes it
+                    self._failure = e
+                    self.hub.put(("fail", self.channel, str(e), time.time()))
+                    deadline = time.monotonic() + 1.0
+                    while not self._failed.wait(0.05):
+                        if self._stop.is_set() or self.hub.closed or time.monotonic() > deadline:
+                            break
+                    raise
+
+    def _attach_tee(self, bus) -> _Tee:
+        from can.interfaces import virtual
+        with virtual.channels_lock:
+            tee = _Tee(self, self.hub, bus.queue)
+            for i, q in enumerate(bus.channel):  # replaced in place: a send may be iterating the list
+                if q is bus.queue:
+                    bus.channel[i] = tee
+            bus.queue = tee
+        # frames the bus received before the swap
+        while True:
+            try:
+                m = tee.orig.get_nowait()
+            except queue.Empty:
+                break
+            tee.put(m)
+        return tee
+
+    def _detach_tee(self, bus, tee: _Tee) -> None:
+        tee.active = False
+        from can.interfaces import virtual
+        with virtual.channels_lock:
+            for i, q in enumerate(bus.channel):
+                if q is tee:
+                    bus.channel[i] = tee.orig
+            bus.queue = tee.orig
 
     def _read(self, bus: can.BusABC) -> None:
-        """Other interfaces, through python-can's ``recv``: wait for a frame, then take every frame
-        already queued (``recv(timeout=0)`` until none, up to 256) and hand them over as one list."""
-        put = self.inbox.put
+        """Other interfaces, through python-can's ``recv`` on this thread: wait for a frame, then
+        take every frame already queued (``recv(timeout=0)`` until none, up to 256) and hand them
+        over as one list."""
+        put = self.hub.put
         channel = self.channel
         recv = bus.recv
         # python-can's virtual bus keeps a queue.Queue: ask it whether more is waiting (an empty
@@ -272,13 +470,12 @@ class BusLink:
             if self.queued_in - self.queued_out >= self.max_queue:
                 self.dropped += len(batch)
                 continue
-            put(batch if len(batch) > 1 else batch[0])
+            put(batch)
             self.queued_in += len(batch)
             self.frames += len(batch)
             if self.frames & 0x3FF < len(batch) and time.monotonic() - last_check > 1.0:
                 self._check_up()
                 last_check = time.monotonic()
-
 
 # ---- the log files ------------------------------------------------------------------------------
 
@@ -305,7 +502,8 @@ class Daemon:
         self.state_path = state_path
         self._estimators = estimators
         self.stop_event = threading.Event()
-        self.inbox: "queue.SimpleQueue" = queue.SimpleQueue()
+        self.hub = Hub()
+        self.inbox = self.hub.inbox
         self.frames = 0
         self.links: dict[str, BusLink] = {}
         self.messages_on: dict[str, set[str]] = {ch: set() for ch in self.channels}
@@ -530,7 +728,7 @@ class Daemon:
                  f"tx={'on ' + self.tx_channel if self.gateway.tx.safety.transmitting else 'off (listen-only)'} "
                  f"restored={','.join(restored) or '-'}", name="daemon")
         for ch in self.channels:
-            self.links[ch] = BusLink(self.interface, ch, self.inbox, c.reconnect_initial_s, c.reconnect_max_s,
+            self.links[ch] = BusLink(self.interface, ch, self.hub, c.reconnect_initial_s, c.reconnect_max_s,
                                      open_fn=self.open_fn, on_bus=self._on_bus(ch))
             self.links[ch].start()
         self.gateway.start()
@@ -564,30 +762,76 @@ class Daemon:
                 if seen is not None and df.message.name not in seen:
                     seen.add(df.message.name)
 
+        hub = self.hub
+        socks = hub.socks
+        poll = hub.poller.poll
+        wake_fd = hub._wake_r
+
+        def attach(ev) -> None:
+            s = ev[2]
+            if s.link.mode == "socket" and not s.link._failed.is_set():
+                hub.register(s)
+
+        def fail(ev) -> None:  # the link thread saw its interface go down: stop reading it first
+            link = links.get(ev[1])
+            if link is not None:
+                hub.unregister(link)
+                link.fail(BusDown(ev[2]))
+
         try:
             while not self.stop_event.is_set():
-                try:
-                    item = get(timeout=0.05)
-                except queue.Empty:
-                    item = None
                 n = 0
+                if socks:  # SocketCAN buses: the frame path reads their sockets itself
+                    try:
+                        ready = poll(50)
+                    except InterruptedError:
+                        ready = []
+                    for fd, _ev in ready:
+                        if fd == wake_fd:
+                            hub.drain_wake()
+                            continue
+                        s = socks.get(fd)
+                        if s is None:
+                            continue
+                        try:
+                            n += read_socketcan(s, handle)
+                        except Exception as e:  # bus-off or a socket error: the link reconnects
+                            hub.unregister(s.link)
+                            s.link.fail(e)
+                    try:
+                        item = get_nowait()
+                    except queue.Empty:
+                        item = None
+                else:
+                    try:
+                        item = get(timeout=0.05)
+                    except queue.Empty:
+                        item = None
+                k = 0
                 while item is not None:
-                    if type(item) is Frame:
+                    tp = type(item)
+                    if tp is Frame:  # from a virtual bus's tee
                         handle(item)
                         n += 1
                         lk = links.get(item.channel)
                         if lk is not None:
                             lk.queued_out += 1
-                    elif type(item) is list:  # a batch from a reader
+                            lk.frames += 1
+                    elif tp is list:  # a batch from a reader thread
                         for fr in item:
                             handle(fr)
                         n += len(item)
                         lk = links.get(item[0].channel) if item else None
                         if lk is not None:
                             lk.queued_out += len(item)
+                    elif item[0] == "attach":
+                        attach(item)
+                    elif item[0] == "fail":
+                        fail(item)
                     else:
                         self._handle_event(item)
-                    if n >= 512:
+                    k += 1
+                    if k >= 512:
                         break
                     try:
                         item = get_nowait()
@@ -621,6 +865,7 @@ class Daemon:
         t0 = time.monotonic()
         if self.gateway is not None:
             self.gateway.stop()
+        self.hub.closed = True  # the links no longer wait for the frame path
         for link in self.links.values():
             link._stop.set()
         for link in self.links.values():
@@ -640,6 +885,7 @@ class Daemon:
                             unprocessed += 1
         except queue.Empty:
             pass
+        self.hub.close()
         if self.ticker is not None:
             self.ticker.stop(timeout=max(0.05, 0.7 - (time.monotonic() - t0)))
             if self.ticker._thread.is_alive():  # a tick still running: let it end, then save here

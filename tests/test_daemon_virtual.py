@@ -219,3 +219,96 @@ def test_bus_off_error_frame_reconnects(tmp_path):
     msgs = log_messages(sorted((tmp_path / "logs").glob("*.mcap")))
     assert any(m.startswith(f"gap: bus {ch} down") and f"bus-off on {ch}" in m for m in msgs), msgs
     assert any(m.startswith(f"bus {ch} back after a gap") for m in msgs)
+
+
+class SocketBus(can.BusABC):
+    """Stands in for python-can's SocketCAN bus on the host: ``.socket`` is one end of a UNIX
+    datagram socket pair, the test writes ``struct can_frame`` records into the other end (no
+    kernel receive timestamp: the daemon takes the time of reading)."""
+
+    def __init__(self, channel):
+        import socket
+        self.socket, self.peer = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self.channel_info = channel
+        super().__init__(channel=channel)
+
+    def _recv_internal(self, timeout):  # the daemon reads .socket itself
+        raise AssertionError("the frame path reads the socket, not recv()")
+
+    def send(self, msg, timeout=None):
+        pass
+
+    def write(self, can_id, data=b""):
+        import struct
+        self.peer.send(struct.pack("=IB3x8s", can_id, len(data), bytes(data)))
+
+    def shutdown(self):
+        self.socket.close()
+        self.peer.close()
+        super().shutdown()
+
+
+def test_socketcan_buses_are_read_by_the_frame_path_with_bus_off_and_interface_down(tmp_path, monkeypatch):
+    """The SocketCAN path without a reader thread: the frame path polls the socket; a bus-off
+    error frame and the interface going down (IFF_UP) take the link down with a gap event and the
+    link reconnects; frames after the recovery are processed."""
+    import canest.daemon as dm
+    up = {"fake0": True, "fake1": True}
+    monkeypatch.setattr(dm, "interface_up", lambda ch: up.get(ch))
+    buses = {}
+
+    def open_fn(interface, channel, **kw):
+        assert interface == "socketcan"
+        if not up.get(channel):
+            raise InputError(f"cannot open {channel}: down")
+        buses[channel] = SocketBus(channel)
+        return buses[channel]
+
+    cfg = write_demo_config(tmp_path, daemon="status_interval_s = 0.3\nreconnect_initial_s = 0.1\n"
+                                             "reconnect_max_s = 0.2")
+    d = Daemon(load_config(cfg), "socketcan", ["fake0", "fake1"], tmp_path / "logs", open_fn=open_fn,
+               estimators=[])
+    th = threading.Thread(target=d.run, kwargs={"duration": 6.0})
+    th.start()
+
+    def wait(cond, what, s=10.0):
+        deadline = time.monotonic() + s
+        while not cond():
+            assert th.is_alive() and time.monotonic() < deadline, what
+            time.sleep(0.02)
+
+    wait(lambda: len(d.links) == 2 and all(lk.mode == "socket" for lk in d.links.values())
+         and len(d.hub.socks) == 2, "links did not come up on the socket path")
+    frames = recorded_frames(400)
+    for fr in frames[:200]:
+        buses["fake0"].write(fr.arbitration_id, fr.data)
+    for fr in frames[200:300]:
+        buses["fake1"].write(fr.arbitration_id, fr.data)
+    wait(lambda: d.frames == 300, "frames not processed")
+    assert d.links["fake0"].frames == 200 and d.links["fake1"].frames == 100
+    # bus-off error frame on fake0
+    first = buses["fake0"]
+    first.write(0x20000000 | 0x40, bytes(8))
+    wait(lambda: buses["fake0"] is not first and d.links["fake0"].mode == "socket"
+         and len(d.hub.socks) == 2, "no reconnect after bus-off")
+    assert d.links["fake0"].error_frames == 1 and d.links["fake0"].reconnects == 1
+    # fake1's interface goes down (nothing on the socket), then comes back
+    old1 = buses["fake1"]
+    up["fake1"] = False
+    wait(lambda: d.links["fake1"].state == "down", "interface down not seen")
+    assert len(d.hub.socks) == 1
+    up["fake1"] = True
+    wait(lambda: buses["fake1"] is not old1 and d.links["fake1"].mode == "socket" and len(d.hub.socks) == 2,
+         "no reconnect after the interface came back")
+    for fr in frames[300:400]:
+        buses["fake1"].write(fr.arbitration_id, fr.data)
+    wait(lambda: d.frames == 400, "frames after the recovery not processed")
+    th.join(timeout=10)
+    assert not th.is_alive()
+    msgs = log_messages(sorted((tmp_path / "logs").glob("*.mcap")))
+    assert any(m.startswith("gap: bus fake0 down") and "bus-off on fake0" in m for m in msgs), msgs
+    assert any(m.startswith("gap: bus fake1 down") and "interface fake1 is down" in m for m in msgs), msgs
+    assert sum(m.startswith("bus fake0 back after a gap") for m in msgs) == 1
+    assert sum(m.startswith("bus fake1 back after a gap") for m in msgs) == 1
+    assert d.status["buses"]["fake0"]["frames"] == 200 and d.status["buses"]["fake1"]["frames"] == 200
+    assert not any("AssertionError" in m for m in msgs)  # nothing called recv() on the socket bus
