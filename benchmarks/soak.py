@@ -26,7 +26,9 @@ Every ``--sample`` s the harness records the daemon's RSS (VmRSS) and CPU (utime
 daemon's own drop counters and the latency percentiles. After ``--duration`` s the sender stops,
 the daemon gets up to ``--drain-timeout`` s to process its backlog and hand its log queue to the
 writer (``log_pending`` 0), then SIGTERM; the frames in its
-MCAP logs are counted (drops = sent - logged).
+MCAP logs are counted (drops = sent - logged). The daemon's files (MCAP, status, probe) are in the
+temporary directory (``--log-dir`` for the MCAP): inside scripts/vcan-vm.sh that is the VM's tmpfs,
+a local file system like a logger's disk, not the host's disk over 9p.
 
 Checks (exit status 1 when one fails): the daemon ran throughout and exited 0 after SIGTERM; no
 frame lost (``--max-drops``, default 0); memory flat: the least-squares slope of RSS over the
@@ -370,7 +372,8 @@ def main() -> int:
     ap.add_argument("--max-p99-ms", type=float, default=1000.0,
                     help="latency p99 over the second half (default 1000 ms)")
     ap.add_argument("--log-dir", type=Path, default=None,
-                    help="daemon's MCAP directory (default: a temporary one under /var/tmp, removed)")
+                    help="daemon's MCAP directory (default: a temporary one in the temporary directory, "
+                         "removed; in the VM /tmp is a tmpfs, see the module docstring)")
     ap.add_argument("--report", type=Path, help="write soak.csv, soak.json and soak.md here")
     args = ap.parse_args()
 
@@ -380,7 +383,10 @@ def main() -> int:
         print("soak: canplayer not found (apt-get install can-utils), or use --sender python", file=sys.stderr)
         return 2
     frames = load_frames()
-    work = Path(tempfile.mkdtemp(prefix="canest-soak-", dir="/var/tmp" if os.path.isdir("/var/tmp") else None))
+    # the daemon's files (MCAP, status, probe) in the temporary directory: in the VM that is a
+    # tmpfs, a local file system like a logger's disk; /var/tmp there is the host's disk over 9p,
+    # where every write, flush and stat is a round trip out of the emulated machine
+    work = Path(tempfile.mkdtemp(prefix="canest-soak-"))
     logs = args.log_dir or (work / "logs")
     logs.mkdir(parents=True, exist_ok=True)
     probe_file = work / "probe.jsonl"

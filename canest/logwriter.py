@@ -3,13 +3,14 @@
 - :class:`LogRotator` names the files (UTC timestamps, so they sort by time), says when a rotation is
   due (size, time) and deletes the oldest finished files at the free-disk floor or total budget.
 - :class:`ProcessSink` is the daemon's sink: the frame path only appends records to a queue; a
-  shipper thread sends them every 50 ms to a writer process (:func:`_writer_process`, forked at
+  shipper thread sends them every 200 ms to a writer process (:func:`_writer_process`, forked at
   start) that encodes, decodes the logged frames in batches and writes the MCAP file.
 """
 from __future__ import annotations
 
 import gc
 import logging
+import math
 import os
 import pickle
 import shutil
@@ -28,6 +29,12 @@ from .io.mcap import McapSink
 log = logging.getLogger("canest.daemon")
 
 SMALL_BATCH = 200              # the writer decodes smaller shipments frame by frame
+SHIP_INTERVAL_S = 0.2          # records go to the writer process this often: each shipment wakes
+                               # the shipper thread and the writer (≈ 0.1 ms of CPU per wakeup on
+                               # the host, 10-20× that in the VM): at 100 frames/s, 50 ms cost
+                               # 0.6 % of a host core more than 200 ms (benchmarks/daemon_cpu.py).
+                               # A kill -9 of the daemon loses at most the last interval's records.
+SIZE_CHECK_S = 0.5             # how often the rotator stats the file another process writes
 WRITER_NICE = 0                # os.nice of the MCAP writer process (> 0: it yields to the frame
                                # path, but falls behind on a single busy CPU: the VM soak lost logs)
 
@@ -45,8 +52,9 @@ class ProcessSink:
 
     - the pipeline's writes are appended, in order, to a deque: a frame as it is (the ``Frame``
       named tuple, nothing copied), estimates and log events as tagged tuples;
-    - a shipper thread sends what is queued every ``ship_interval_s`` (50 ms) to the writer as one
-      pickled list (frames as plain tuples: ≈ 0.5 µs per frame);
+    - a shipper thread sends what is queued every ``ship_interval_s`` (:data:`SHIP_INTERVAL_S`,
+      200 ms) to the writer as one pickled list (frames and estimates as plain tuples: ≈ 0.5 µs
+      per frame);
     - the writer (forked at start, before any reader thread) writes ``/can/frames`` and, with
       ``decoder``, decodes the frames of each shipment with :meth:`~canest.decode.Decoder.decode_batch` —
       the batched path over the same compiled description as the live per-frame path, its own
@@ -55,13 +63,13 @@ class ProcessSink:
       It flushes the file at least every ``flush_interval_s``.
 
     A ``kill -9`` of the daemon closes the pipe: the writer writes what it got, finishes the file
-    and exits, so only the last ≤ 50 ms of records are lost. The writer ignores SIGINT/SIGTERM
+    and exits, so only the records of the last ``ship_interval_s`` are lost. The writer ignores SIGINT/SIGTERM
     (the daemon closes it). Beyond ``max_pending`` queued records (a writer that cannot keep up)
     further records are dropped and counted (``dropped``), so memory stays bounded.
     """
 
     def __init__(self, rotator: "LogRotator", decoder=None, max_pending: int = 200_000,
-                 ship_interval_s: float = 0.05):
+                 ship_interval_s: float = SHIP_INTERVAL_S):
         import collections
         from multiprocessing import Pipe
 
@@ -118,7 +126,8 @@ class ProcessSink:
         if len(self._q) >= self.max_pending:
             self.dropped += 1
             return
-        self._q.append(("e", t, estimator, list(estimates)))
+        # plain tuples: pickled and unpickled 10× cheaper than the Estimate objects
+        self._q.append(("e", t, estimator, [(e.name, e.value, e.std, e.valid, e.t_updated) for e in estimates]))
 
     def log(self, t: float, level: str, message: str, name: str = "canest", file: str = "", line: int = 0) -> None:
         self._q.append(("l", t, level, message, name, file, line))  # events are never dropped
@@ -288,7 +297,8 @@ def _writer_process(rx, path: Path, flush_interval_s: float, decoder, back=None,
 
     done = False
     while not done:
-        if not rx.poll(min(flush_interval_s, 0.1)):
+        # wakes for a shipment or, on a quiet bus, once a flush interval (each wakeup costs CPU)
+        if not rx.poll(flush_interval_s):
             sink.maybe_flush()
             continue
         try:
@@ -361,6 +371,7 @@ class LogRotator:
         self.opened_at = 0.0
         self.deleted: list[str] = []
         self.files_opened = 0
+        self._size_checked = -math.inf
 
     @property
     def path(self) -> Optional[Path]:
@@ -388,12 +399,22 @@ class LogRotator:
             return "no file"
         if self.clock() - self.opened_at >= self.rotate_interval_s:
             return "time"
-        try:
-            size = self.sink._fh.tell() if self.sink is not None else self.path.stat().st_size
-        except FileNotFoundError:   # the writer process has not created it yet
-            return None
-        except (OSError, ValueError):
-            return "file error"
+        if self.sink is not None:
+            try:
+                size = self.sink._fh.tell()
+            except (OSError, ValueError):
+                return "file error"
+        else:  # another process writes it: a stat, at most every SIZE_CHECK_S
+            now = time.monotonic()
+            if now - self._size_checked < SIZE_CHECK_S:
+                return None
+            self._size_checked = now
+            try:
+                size = self.path.stat().st_size
+            except FileNotFoundError:   # the writer process has not created it yet
+                return None
+            except OSError:
+                return "file error"
         return "size" if size >= self.rotate_bytes else None
 
     def rotate(self, reason: str) -> McapSink:

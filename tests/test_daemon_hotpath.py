@@ -80,7 +80,7 @@ def test_writer_finishes_the_file_when_the_daemon_dies(tmp_path):
             sink = ProcessSink(rot)
             for fr in frames:
                 sink.write_frame(fr)
-            time.sleep(0.3)  # shipped after 50 ms
+            time.sleep(3 * sink.ship_interval_s)  # shipped after one interval
         finally:
             os._exit(0)  # no close, no flush: like kill -9
     os.waitpid(pid, 0)

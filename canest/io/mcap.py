@@ -46,6 +46,26 @@ def _num(x) -> Optional[float]:
 json_number = _num
 json_time = _time
 
+# the per-record JSON of the frequent channels, formatted directly (byte for byte what
+# json.dumps(..., separators=(",", ":")) gives for the same dict: floats as float.__repr__,
+# non-finite numbers as null, strings through json.dumps)
+_frepr = float.__repr__
+_JBOOL = ("false", "true")
+_INF = math.inf
+
+
+def _jnum(x) -> str:
+    x = float(x)
+    return "null" if x != x or x == _INF or x == -_INF else _frepr(x)
+
+
+_FRAME_JSON = ('{"timestamp":{"sec":%d,"nsec":%d},"t":%s,"channel":%s,"id":%d,"extended":%s,'
+               '"fd":%s,"dlc":%d,"data":"%s"}')
+_DECODED_JSON = ('{"timestamp":{"sec":%d,"nsec":%d},"t":%s,"channel":%s,"valid":%s,"reason":%s,'
+                 '"signals":{%s}}')
+_ESTIMATES_JSON = '{"timestamp":{"sec":%d,"nsec":%d},"t":%s,"estimates":{%s}}'
+_EST_JSON = '%s:{"value":%s,"std":%s,"valid":%s,"t_updated":%s}'
+
 
 class McapSink:
     """Writes frames, decoded signals, role samples, estimates and log events to one MCAP file."""
@@ -63,6 +83,7 @@ class McapSink:
         self._last_flush = time.monotonic()
         self.messages = 0
         self._seqs: dict[int, int] = {}
+        self._jstrs: dict[str, str] = {}
         self.closed = False
 
     # ---- plumbing ----------------------------------------------------------------------------
@@ -79,13 +100,21 @@ class McapSink:
         return cid
 
     def _add(self, cid: int, t: float, payload: dict) -> None:
-        ns = _ns(t)
+        self._add_bytes(cid, _ns(t), json.dumps(payload, separators=(",", ":"), allow_nan=False).encode())
+
+    def _add_bytes(self, cid: int, ns: int, data: bytes) -> None:
         # sequence numbers count per channel, so a reader can tell when records went missing
         seq = self._seqs.get(cid, 0)
-        self._w.add_message(channel_id=cid, log_time=ns, publish_time=ns, sequence=seq,
-                            data=json.dumps(payload, separators=(",", ":"), allow_nan=False).encode())
+        self._w.add_message(channel_id=cid, log_time=ns, publish_time=ns, sequence=seq, data=data)
         self._seqs[cid] = seq + 1
         self.messages += 1
+
+    def _jstr(self, s: str) -> str:
+        """``json.dumps(s)``, cached (channel, message, signal and estimate names repeat)."""
+        j = self._jstrs.get(s)
+        if j is None:
+            j = self._jstrs[s] = json.dumps(s)
+        return j
 
     def maybe_flush(self) -> None:
         now = time.monotonic()
@@ -120,12 +149,17 @@ class McapSink:
         self.maybe_flush()
 
     def write_frame(self, frame) -> None:
-        """One raw frame (the per-frame path)."""
-        cid = self._channel(FRAMES_TOPIC, "canest.CanFrame")
-        t = frame.timestamp
-        self._add(cid, t, {"timestamp": _time(t), "t": t, "channel": frame.channel, "id": frame.arbitration_id,
-                           "extended": frame.is_extended, "fd": frame.is_fd, "dlc": len(frame.data),
-                           "data": frame.data.hex()})
+        """One raw frame (the per-frame path). The JSON is formatted directly (what ``json.dumps``
+        of the ``canest.CanFrame`` dict gives, 4× cheaper: the daemon's writer process writes
+        one per frame on a slow CPU)."""
+        cid = self._channels.get(FRAMES_TOPIC) or self._channel(FRAMES_TOPIC, "canest.CanFrame")
+        t = float(frame.timestamp)
+        ns = _ns(t)
+        data = frame.data
+        self._add_bytes(cid, ns, (_FRAME_JSON % (ns // 1_000_000_000, ns % 1_000_000_000, _frepr(t),
+                                                self._jstr(frame.channel), frame.arbitration_id,
+                                                _JBOOL[bool(frame.is_extended)], _JBOOL[bool(frame.is_fd)],
+                                                len(data), data.hex())).encode())
         self.maybe_flush()
 
     def write_decoded(self, cols) -> None:
@@ -143,12 +177,18 @@ class McapSink:
         self.maybe_flush()
 
     def write_decoded_frame(self, df) -> None:
+        """One decoded frame on ``/signals/<MESSAGE>`` (the per-frame path), formatted directly
+        like :meth:`write_frame` (the same JSON as ``json.dumps`` of the dict)."""
         from ..decode.decoder import REASONS
-        cid = self._channel(f"/signals/{df.message.name}", "canest.DecodedMessage")
-        self._add(cid, df.timestamp, {"timestamp": _time(df.timestamp), "t": df.timestamp,
-                                      "channel": df.channel, "valid": bool(df.valid),
-                                      "reason": REASONS[df.reason],
-                                      "signals": {k: _num(v) for k, v in df.values.items()}})
+        topic = "/signals/" + df.message.name
+        cid = self._channels.get(topic) or self._channel(topic, "canest.DecodedMessage")
+        t = float(df.timestamp)
+        ns = _ns(t)
+        js = self._jstr
+        sig = ",".join([js(k) + ":" + _jnum(v) for k, v in df.values.items()])
+        self._add_bytes(cid, ns, (_DECODED_JSON % (ns // 1_000_000_000, ns % 1_000_000_000, _frepr(t),
+                                                  js(df.channel), _JBOOL[bool(df.valid)],
+                                                  js(REASONS[df.reason]), sig)).encode())
         self.maybe_flush()
 
     def write_roles(self, t: float, values: dict, valid: dict) -> None:
@@ -157,11 +197,21 @@ class McapSink:
                            "valid": {k: bool(v) for k, v in valid.items()}})
 
     def write_estimates(self, t: float, estimator: str, estimates) -> None:
-        cid = self._channel(f"/estimates/{estimator}", "canest.Estimates")
-        self._add(cid, t, {"timestamp": _time(t), "t": t,
-                           "estimates": {e.name: {"value": _num(e.value), "std": _num(e.std),
-                                                  "valid": bool(e.valid), "t_updated": _num(e.t_updated)}
-                                         for e in estimates}})
+        """One message on ``/estimates/<estimator>``: ``estimates`` are
+        :class:`~canest.estimators.base.Estimate` or ``(name, value, std, valid, t_updated)``
+        tuples (what the daemon's writer process gets: 10× cheaper to pickle)."""
+        topic = "/estimates/" + estimator
+        cid = self._channels.get(topic) or self._channel(topic, "canest.Estimates")
+        t = float(t)
+        ns = _ns(t)
+        js = self._jstr
+        parts = []
+        for e in estimates:
+            if type(e) is not tuple:
+                e = (e.name, e.value, e.std, e.valid, e.t_updated)
+            parts.append(_EST_JSON % (js(e[0]), _jnum(e[1]), _jnum(e[2]), _JBOOL[bool(e[3])], _jnum(e[4])))
+        self._add_bytes(cid, ns, (_ESTIMATES_JSON % (ns // 1_000_000_000, ns % 1_000_000_000, _frepr(t),
+                                                    ",".join(parts))).encode())
         self.maybe_flush()
 
     def log(self, t: float, level: str, message: str, name: str = "canest", file: str = "", line: int = 0) -> None:

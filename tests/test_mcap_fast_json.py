@@ -1,0 +1,80 @@
+"""The MCAP sink formats its frequent records (raw frames, decoded frames, estimates) directly
+instead of through ``json.dumps`` of a dict (the VM soak's writer process fell behind): the bytes
+must be exactly what ``json.dumps(..., separators=(",", ":"))`` of the documented dict gives, for
+any channel/message/signal/estimate name, non-finite numbers (``null``) and numpy floats."""
+from __future__ import annotations
+
+import json
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from canest.decode.decoder import REASONS
+from canest.estimators.base import Estimate
+from canest.frame import Frame
+from canest.io.mcap import McapSink, iter_mcap_frames, iter_mcap_records
+
+
+def _num(x):
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def _time(t):
+    ns = max(0, int(round(t * 1e9)))
+    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+
+
+def dumps(d) -> bytes:
+    return json.dumps(d, separators=(",", ":"), allow_nan=False).encode()
+
+
+names = st.text(min_size=1, max_size=12)
+floats = st.one_of(st.floats(allow_nan=True, allow_infinity=True, width=64),
+                   st.sampled_from([0.0, -0.0, 1e-300, 1e300, 0.1, 3.0]))
+stamps = st.floats(min_value=0.0, max_value=4e9, allow_nan=False)
+
+
+@settings(max_examples=60, deadline=None)
+@given(t=stamps, channel=names, cid=st.integers(0, 0x1FFFFFFF), ext=st.booleans(), fd=st.booleans(),
+       data=st.binary(max_size=64), msg=names, sigs=st.dictionaries(names, floats, max_size=6),
+       valid=st.booleans(), reason=st.integers(0, len(REASONS) - 1),
+       ests=st.lists(st.tuples(names, floats, floats, st.booleans(), floats), max_size=5, unique_by=lambda e: e[0]),
+       numpy_t=st.booleans())
+def test_records_are_json_dumps_of_the_documented_dicts(tmp_path_factory, t, channel, cid, ext, fd, data, msg,
+                                                         sigs, valid, reason, ests, numpy_t):
+    path = tmp_path_factory.mktemp("m") / "a.mcap"
+    tt = np.float64(t) if numpy_t else t
+    fr = Frame(tt, channel, cid, ext, fd, data)
+    df = SimpleNamespace(timestamp=tt, channel=channel, message=SimpleNamespace(name=msg), valid=valid,
+                         reason=reason, values={k: (np.float64(v) if numpy_t else v) for k, v in sigs.items()})
+    objs = [Estimate(n, v, s, ok, tu, "src") for n, v, s, ok, tu in ests]
+    with McapSink(path) as sink:
+        sink.write_frame(fr)
+        sink.write_decoded_frame(df)
+        sink.write_estimates(tt, "est", objs)
+        sink.write_estimates(tt, "est", ests)        # the writer process's tuples
+    recs = list(iter_mcap_records(path))
+    assert [r[0] for r in recs] == ["/can/frames", f"/signals/{msg}", "/estimates/est", "/estimates/est"]
+    t = float(t)
+    assert recs[0][3] == dumps({"timestamp": _time(t), "t": t, "channel": channel, "id": cid, "extended": ext,
+                                "fd": fd, "dlc": len(data), "data": data.hex()})
+    assert recs[1][3] == dumps({"timestamp": _time(t), "t": t, "channel": channel, "valid": valid,
+                                "reason": REASONS[reason], "signals": {k: _num(v) for k, v in sigs.items()}})
+    want = dumps({"timestamp": _time(t), "t": t, "estimates": {
+        n: {"value": _num(v), "std": _num(s), "valid": ok, "t_updated": _num(tu)} for n, v, s, ok, tu in ests}})
+    assert recs[2][3] == want and recs[3][3] == want
+    assert all(r[2] == int(round(t * 1e9)) for r in recs)
+    back = [f for res in iter_mcap_frames(path) for f in res.batch.frames()]
+    assert len(back) == 1 and back[0].timestamp == t and bytes(back[0].data) == data
+    assert (back[0].arbitration_id, back[0].channel, back[0].is_extended, back[0].is_fd) == (cid, channel, ext, fd)
+
+
+def test_nan_timestamp_is_refused(tmp_path):
+    """json.dumps(allow_nan=False) refused a NaN timestamp; the direct path must not write one."""
+    with McapSink(tmp_path / "a.mcap") as sink, pytest.raises(ValueError):
+        sink.write_frame(Frame(math.nan, "c", 1, False, False, b""))
