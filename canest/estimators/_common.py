@@ -8,14 +8,25 @@ from typing import Any, Mapping, Optional
 import numpy as np
 
 from ..units import G0
-from .base import Estimate
+from .base import Estimate, make_estimate
 
 WHEELS = ("fl", "fr", "rl", "rr")
 RHO_AIR = 1.2  # kg/m³, air density used in eq. 3.32 (configurable per estimator)
 
 
+_isfinite = math.isfinite
+_NAN = math.nan
+_INF = math.inf
+
+
 def finite(*xs: float) -> bool:
-    return all(x is not None and math.isfinite(x) for x in xs)
+    """True when every argument is a finite number (``None`` is not).
+
+    Called a few hundred times per tick: a plain loop (a generator in ``all()`` cost 3×)."""
+    for x in xs:
+        if x is None or not _isfinite(x):
+            return False
+    return True
 
 
 def estimate(name: str, value: float, std: float, valid: bool, t_updated: float,
@@ -25,10 +36,17 @@ def estimate(name: str, value: float, std: float, valid: bool, t_updated: float,
     ``std`` may be NaN (no standard deviation defined); an infinite or negative std makes the
     estimate invalid (nothing is known).
     """
-    std_ok = std is None or math.isnan(std) or (math.isfinite(std) and std >= 0.0)
-    ok = bool(valid) and finite(value) and std_ok
-    return Estimate(name, float(value) if value is not None else math.nan,
-                    float(std) if std is not None else math.nan, ok, float(t_updated), source)
+    if std is None:
+        s, std_ok = _NAN, True
+    else:
+        s = float(std)
+        std_ok = s != s or (s >= 0.0 and s != _INF)     # NaN, or finite and >= 0
+    if value is None:
+        v, ok = _NAN, False
+    else:
+        v = float(value)
+        ok = bool(valid) and -_INF < v < _INF and std_ok
+    return make_estimate(name, v, s, ok, float(t_updated), source)
 
 
 def options(loaded_config: Any, section: str, defaults: Mapping[str, Any]) -> dict[str, Any]:
@@ -95,7 +113,7 @@ class LowPassDerivative:
         self.value = math.nan
 
     def update(self, t: float, y: float) -> float:
-        if not finite(y):
+        if y is None or not _isfinite(y):
             self._y = None
             self.value = math.nan
             return self.value
@@ -106,7 +124,7 @@ class LowPassDerivative:
         dt = t - self._t
         d = (y - self._y) / dt
         a = dt / (self.tau + dt)
-        self.value = d if not finite(self.value) else self.value + a * (d - self.value)
+        self.value = d if not _isfinite(self.value) else self.value + a * (d - self.value)
         self._y, self._t = y, t
         return self.value
 
@@ -134,9 +152,9 @@ class BlockAverage:
     def add(self, t: float, sample: Optional[tuple[float, Any]]) -> Optional[tuple[float, Any]]:
         """Add this tick's sample (``None`` or a non-finite ``y``: the tick failed the gate);
         returns the block's mean ``(y, h)`` when a complete, usable block ends here, else None."""
-        if not finite(self._t0):
+        if not _isfinite(self._t0):
             self._t0, self._y, self._h, self._ok = t, [], [], True
-        if sample is not None and finite(sample[0]):
+        if sample is not None and sample[0] is not None and _isfinite(sample[0]):
             self._y.append(sample[0])
             self._h.append(sample[1])
         else:
@@ -154,8 +172,9 @@ def upstream_value(upstream: Mapping[str, Estimate], name: str, default: float,
                    default_std: float) -> tuple[float, float, bool]:
     """(value, std, from_upstream) of an upstream estimate, or the default when it is not valid."""
     e = upstream.get(name)
-    if e is not None and e.valid and finite(e.value):
-        return e.value, (e.std if finite(e.std) else default_std), True
+    if e is not None and e.valid and e.value is not None and _isfinite(e.value):
+        std = e.std
+        return e.value, (std if std is not None and _isfinite(std) else default_std), True
     return default, default_std, False
 
 
@@ -167,6 +186,7 @@ def motor_torque(u: Any, role: str) -> float:
     (a combustion car), or an engine torque is mapped besides (its gear and clutch are unknown).
     The torque-as-sensor estimators then hold their priors instead of fitting to a zero force.
     """
-    if u.has("ice_torque") or not (u.has("em_torque_front") or u.has("em_torque_rear")):
+    has = u.has
+    if has("ice_torque") or not (has("em_torque_front") or has("em_torque_rear")):
         return math.nan
-    return u.get(role) if u.has(role) else 0.0
+    return u.get(role) if has(role) else 0.0

@@ -39,6 +39,22 @@ class Estimate:
                 "t_updated": num(self.t_updated), "source": self.source}
 
 
+_new = object.__new__
+_set = object.__setattr__
+
+
+def make_estimate(name: str, value: float, std: float, valid: bool, t_updated: float,
+                  source: str = "") -> Estimate:
+    """``Estimate(name, value, std, valid, t_updated, source)`` without the frozen dataclass's
+    ``__init__`` (six ``object.__setattr__`` calls, ~1 µs; the chain makes ~56 estimates a tick):
+    the same object, its ``__dict__`` set at once. No conversion or check: see
+    :func:`canest.estimators._common.estimate` for that."""
+    e = _new(Estimate)
+    _set(e, "__dict__", {"name": name, "value": value, "std": std, "valid": valid,
+                         "t_updated": t_updated, "source": source})
+    return e
+
+
 class TickInputs:
     """Sample-and-hold inputs at one tick: role -> (value SI, valid, age s).
 
