@@ -1,15 +1,23 @@
-"""``canest monitor``: a live terminal table of every role's value, unit, rate and staleness."""
+"""``canest monitor``: a live terminal table of every role's value, unit, rate and staleness.
+
+The frame path is the daemon's: frames are taken off the queue in batches, decoded and published
+per frame, and the estimator ticks run on a :class:`~canest.pipeline.TickWorker` thread (the newest
+tick stepped, older ones skipped and counted when the chain is behind), so a slow tick or a slow
+redraw never holds up the frames: the table stays current under load. The title shows the lag
+(wall time minus the receive time of the newest processed frame) and the skipped ticks.
+"""
 from __future__ import annotations
 
 import math
 import sys
 import time
 from collections import deque
+from typing import Callable, Optional
 
 from .. import units as U
 from ..errors import InputError
 from ..io.live import open_live
-from ..pipeline import LivePipeline
+from ..pipeline import LivePipeline, TickWorker
 from ._common import add_config_args, load, split_list
 
 
@@ -34,8 +42,13 @@ class RateMeter:
         self.times: dict[str, deque] = {}
 
     def hit(self, name: str, t: float) -> None:
-        d = self.times.setdefault(name, deque())
+        d = self.times.get(name)
+        if d is None:
+            d = self.times[name] = deque()
         d.append(t)
+        if len(d) > 4096 and d[0] < t - self.window:  # bounded between redraws
+            while d and d[0] < t - self.window:
+                d.popleft()
 
     def rate(self, name: str, now: float) -> float:
         d = self.times.get(name)
@@ -46,11 +59,87 @@ class RateMeter:
         return len(d) / self.window
 
 
+class Monitor:
+    """The monitor's frame path (without the screen): frames in batches → the per-frame pipeline,
+    estimator ticks on a :class:`TickWorker` (``inline_ticks=True``: on the frame thread, as the
+    monitor did before — kept for the comparison test)."""
+
+    def __init__(self, loaded, estimators=None, inline_ticks: bool = False):
+        self.pipe = LivePipeline(loaded, estimators=estimators)
+        self.meter = RateMeter()
+        hit = self.meter.hit
+
+        def on_samples(t, samples):
+            for r, _v, _ok in samples:
+                hit(r, t)
+        self.pipe.bus.on_samples(on_samples)
+        self.ticker: Optional[TickWorker] = None if inline_ticks else TickWorker(self.pipe)
+        self.frames = 0
+        self.fps = 0.0
+        self.lag_s = 0.0          # wall time − receive time of the newest processed frame
+        self.max_lag_s = 0.0
+        self.now = time.time()
+
+    @property
+    def ticks_skipped(self) -> int:
+        return self.ticker.skipped if self.ticker is not None else 0
+
+    def stats(self) -> dict:
+        return {"frames": self.frames, "fps": self.fps, "lag_s": self.lag_s, "max_lag_s": self.max_lag_s,
+                "ticks": self.pipe.chain.steps, "ticks_skipped": self.ticks_skipped}
+
+    def loop(self, src, duration: Optional[float] = None, draw: Optional[Callable[[], None]] = None,
+             refresh_s: float = 0.25) -> dict:
+        """Process ``src`` (a :class:`~canest.io.live.LiveSource`) until ``duration`` or the source
+        stops; ``draw()`` every ``refresh_s`` on this thread. Returns :meth:`stats`."""
+        pipe = self.pipe
+        process = pipe.process
+        if self.ticker is not None:
+            self.ticker.start()
+        t_start = time.time()
+        last_draw = 0.0
+        fps_n, fps_t = 0, time.monotonic()
+        try:
+            for batch in src.batches(timeout=0.05):
+                if batch:
+                    for fr in batch:
+                        process(fr)
+                    self.frames += len(batch)
+                    fps_n += len(batch)
+                    self.now = batch[-1].timestamp
+                    wall = time.time()
+                    self.lag_s = wall - self.now
+                    if self.lag_s > self.max_lag_s:
+                        self.max_lag_s = self.lag_s
+                else:
+                    wall = self.now = time.time()
+                    self.lag_s = 0.0
+                    pipe._run_ticks(self.now, inclusive=True)
+                m = time.monotonic()
+                if m - fps_t >= 1.0:
+                    self.fps = fps_n / (m - fps_t)
+                    fps_n, fps_t = 0, m
+                if draw is not None and wall - last_draw >= refresh_s:
+                    draw()
+                    last_draw = wall
+                if duration is not None and wall - t_start >= duration:
+                    break
+        finally:
+            if self.ticker is not None:
+                self.ticker.stop(timeout=0.5)
+        return self.stats()
+
+
 def build_table(pipe: LivePipeline, meter: RateMeter, now: float, show_signals: bool, stats: dict):
     from rich.table import Table
 
+    extra = ""
+    if stats.get("lag_s", 0.0) > 0.05:
+        extra += f", lag {stats['lag_s'] * 1e3:.0f} ms"
+    if stats.get("ticks_skipped"):
+        extra += f", {stats['ticks_skipped']} ticks skipped"
     t = Table(title=f"canest monitor — {stats['frames']} frames, {stats['fps']:.0f} frames/s, "
-                    f"{pipe.decoder.stats.invalid} invalid, {pipe.decoder.stats.unknown} unknown ID",
+                    f"{pipe.decoder.stats.invalid} invalid, {pipe.decoder.stats.unknown} unknown ID{extra}",
               expand=False)
     for col in ("role", "value", "unit", "rate Hz", "age s", "state"):
         t.add_column(col, justify="right" if col in ("value", "rate Hz", "age s") else "left")
@@ -66,7 +155,8 @@ def build_table(pipe: LivePipeline, meter: RateMeter, now: float, show_signals: 
             s = pipe.bus.latest(name, now)
             t.add_row(name, f"{s.value:.6g}", "", f"{meter.rate(name, now):.1f}",
                       "" if not math.isfinite(s.age) else f"{s.age:.2f}", "ok" if s.valid else "invalid")
-    for name, e in sorted(pipe.chain.latest.items()):
+    # one C-level copy: the tick thread updates the dict
+    for name, e in sorted(list(pipe.chain.latest.items())):
         t.add_row(f"[estimate] {name}", f"{e.value:.5g}", "", "", f"{now - e.t_updated:.2f}" if math.isfinite(e.t_updated) else "",
                   "ok" if e.valid else "invalid", style=None if e.valid else "yellow")
     return t
@@ -80,39 +170,21 @@ def run(args) -> int:
     channels = split_list(args.channel)
     if not channels:
         raise InputError("--channel: give at least one channel")
+    # the frame, tick and bus threads share the GIL: the default 5 ms switch interval would let a
+    # tick hold up the frames for whole milliseconds (the daemon's daemon.gil_switch_interval_s)
+    sys.setswitchinterval(loaded.model.daemon.gil_switch_interval_s)
     src = open_live(args.interface, channels)
-    pipe = LivePipeline(loaded)
-    meter = RateMeter()
-    pipe.bus.on_samples(lambda t, samples: [meter.hit(r, t) for r, _v, _ok in samples])
+    mon = Monitor(loaded)
     con = Console(file=sys.stdout)
-    t_start = time.time()
-    stats = {"frames": 0, "fps": 0.0}
-    last_draw = 0.0
-    fps_n, fps_t = 0, time.monotonic()
-    now = time.time()
     try:
-        with Live(build_table(pipe, meter, now, False, stats), console=con, auto_refresh=False,
-                  transient=False) as live:
-            for fr in src.frames(timeout=0.05):
-                wall = time.time()
-                if fr is not None:
-                    pipe.process(fr)
-                    stats["frames"] += 1
-                    fps_n += 1
-                    now = fr.timestamp
-                else:
-                    now = wall
-                    pipe._run_ticks(now, inclusive=True)
-                m = time.monotonic()
-                if m - fps_t >= 1.0:
-                    stats["fps"] = fps_n / (m - fps_t)
-                    fps_n, fps_t = 0, m
-                if wall - last_draw >= 1.0 / max(args.refresh, 0.1):
-                    live.update(build_table(pipe, meter, now, args.signals, stats), refresh=True)
-                    last_draw = wall
-                if args.duration is not None and wall - t_start >= args.duration:
-                    break
-            live.update(build_table(pipe, meter, now, args.signals, stats), refresh=True)
+        with Live(build_table(mon.pipe, mon.meter, mon.now, False, mon.stats()), console=con,
+                  auto_refresh=False, transient=False) as live:
+            def draw():
+                live.update(build_table(mon.pipe, mon.meter, mon.now, args.signals, mon.stats()), refresh=True)
+            try:
+                mon.loop(src, duration=args.duration, draw=draw, refresh_s=1.0 / max(args.refresh, 0.1))
+            finally:
+                draw()
     except KeyboardInterrupt:
         pass
     finally:

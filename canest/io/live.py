@@ -67,6 +67,24 @@ class LiveSource:
                 raise InputError(f"CAN bus error: {type(item).__name__}: {item}")
             yield item
 
+    def batches(self, timeout: float = 0.1, max_items: int = 4096) -> Iterator[list[Frame]]:
+        """Yield lists of frames: wait up to ``timeout`` for the first, then take every frame
+        already queued (up to ``max_items``); an empty list when nothing arrived (so callers can
+        tick). A consumer that is behind gets its backlog in big lists instead of one frame per
+        queue wake-up."""
+        q = self.q
+        while not self._stopped.is_set():
+            try:
+                item = q.get(timeout=timeout)
+            except queue.Empty:
+                yield []
+                continue
+            if isinstance(item, Exception):
+                raise InputError(f"CAN bus error: {type(item).__name__}: {item}")
+            out = [item]
+            out += self.drain(max_items - 1)
+            yield out
+
     def drain(self, max_items: int = 10000) -> list[Frame]:
         out = []
         try:
