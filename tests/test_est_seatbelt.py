@@ -71,3 +71,22 @@ def test_planar_method_is_not_robust():
         if not ok_p or not iz_ok or abs(lf_p - car.l_f) > abs(lf_s - car.l_f):
             worse_or_invalid += 1
     assert worse_or_invalid >= 2
+
+
+def test_a_clock_step_back_does_not_freeze_the_seatbelt_estimate():
+    """The logger clock stepping back (an hour) must not hold the l_f/I_z computed before it until
+    the clock catches up: a new mass estimate after the step is used at once (issue 7; it waited
+    ``update_period_s`` of clock time, i.e. an hour)."""
+    from canest.estimators.base import Estimate, TickInputs
+
+    est = SeatbeltInertiaEstimator(vehicle_config())
+    belts = {"seatbelt_" + s: 1.0 if s == "driver" else 0.0 for s in SEATS}
+    u = TickInputs(0.0, belts, {k: True for k in belts}, {k: 0.0 for k in belts})
+
+    def lf_at(t, m):
+        return est.step(t, u, {"mass_kg": Estimate("mass_kg", m, 20.0, True, t, "inertial")})[0].value
+
+    lf_before = lf_at(1000.0, 1875.0)
+    lf_more = lf_at(1000.0 + 1.0, 2100.0)          # 100+ kg more: l_f moves back
+    assert lf_more > lf_before + 0.03
+    assert lf_at(1000.0 - 3600.0, 1875.0) == pytest.approx(lf_before)   # right after the step

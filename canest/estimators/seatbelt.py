@@ -191,7 +191,9 @@ class SeatbeltInertiaEstimator(Estimator):
         m_hat, sm, from_est = upstream_value(upstream, "mass_kg", self.m0 + n_occ_mass,
                                              0.1 * self.m0)
         key = (tuple(buckled), from_est)
-        if key != self._key or t - self._t_calc >= o["update_period_s"]:
+        # recomputed every update period, on a change of occupancy or mass source, and after the
+        # clock stepped back (a logger clock reset must not hold the old result until it catches up)
+        if key != self._key or not 0.0 <= t - self._t_calc < o["update_period_s"]:
             lf, slf, Iz, sIz = self._compute(m_hat, sm, buckled)
             self._cached = (lf, slf, Iz, sIz, belts_ok or bool(self.seats) is False)
             self._key, self._t_calc = key, t
