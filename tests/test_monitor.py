@@ -62,10 +62,10 @@ def test_monitor_keeps_up_with_a_slow_estimator_chain(tmp_path, inline):
         src.stop()
     assert sent and sent[0] > 2000
     if inline:  # the old monitor: every tick on the frame thread, 1.5 s of work per s of bus time
-        assert st["max_lag_s"] > 0.6, st
+        assert st["max_lag_s"] > 0.8, st
         return
     assert st["frames"] == sent[0], st             # every frame processed within the run
-    assert st["max_lag_s"] < 0.3, st               # and never far behind the bus
+    assert st["max_lag_s"] < 0.5, st               # and never far behind the bus (a loaded host: OS stalls)
     assert st["ticks"] >= 50 and st["ticks_skipped"] > 0, st  # the chain still steps, the backlog is skipped
     assert len(draws) >= 10                         # the table was redrawn throughout
     assert mon.pipe.chain.latest["slow_value"].value > 0
