@@ -141,6 +141,188 @@ class Instrumented:
                 self.to_output.append(time.time() - t_in)
 
 
+class Stages:
+    """``--stages``: where a frame's latency goes, per stage, and what the slow frames coincide with.
+
+    Per frame (keyed by its receive timestamp): receive time → in the inbox (the virtual bus's tee
+    on the sending thread, or a reader thread's batch) → taken by the frame path → processing
+    starts → processed; a histogram (p50/p90/p99/max) of each stage. Also: how many items the
+    frame path takes per wake-up, the gc pauses by generation, the estimator ticks, the MCAP
+    shipments and the status work timed, the share of slow frames (> ``slow_ms``) whose wait
+    overlaps each of them, and each thread's CPU and run-queue wait (``/proc/self/task/*/schedstat``:
+    time runnable but not on a CPU). The bookkeeping itself costs a few µs per frame.
+    """
+
+    def __init__(self, slow_ms: float = 1.0):
+        self.slow_ms = slow_ms
+        self.put, self.get, self.start, self.end = {}, {}, {}, {}
+        self.wakes = []
+        self.acts = {"tick": [], "mcap_ship": [], "gc": [], "status": []}
+        self._gc_t = None
+        self._undo = []
+        self.sched0, self.sched1, self.names = {}, {}, {}
+
+    def _timed(self, obj, name, key):
+        f = getattr(obj, name)
+        acts = self.acts[key]
+
+        def timed(*a, **k):
+            t0 = time.time()
+            try:
+                return f(*a, **k)
+            finally:
+                acts.append((t0, time.time()))
+        setattr(obj, name, timed)
+        self._undo.append((obj, name, f))
+
+    def _gc(self, phase, info):
+        if phase == "start":
+            self._gc_t = (time.time(), info["generation"])
+        elif self._gc_t is not None:
+            self.acts["gc"].append((self._gc_t[0], time.time(), self._gc_t[1]))
+
+    def install_classes(self):
+        import gc
+
+        from canest import daemon as D
+        from canest import logwriter, pipeline
+        put_t = self.put
+
+        orig_put = D.Hub.put
+
+        def hub_put(hub, item):
+            t = time.time()
+            if type(item) is list:
+                for f in item:
+                    put_t[f.timestamp] = t
+            elif type(item) is D.Frame:
+                put_t[item.timestamp] = t
+            orig_put(hub, item)
+        D.Hub.put = hub_put
+        self._undo.append((D.Hub, "put", orig_put))
+        self._timed(pipeline.LivePipeline, "step", "tick")
+        self._timed(logwriter.ProcessSink, "ship", "mcap_ship")
+        self._timed(D.Daemon, "_publish_status", "status")
+        gc.callbacks.append(self._gc)
+
+    def install_daemon(self, d):
+        """Before ``d.run``: time what the frame path takes off the inbox, per wake-up."""
+        from canest.frame import Frame
+        get_t, wakes = self.get, self.wakes
+        q = d.inbox
+
+        class Inbox:
+            def _mark(self, item, first):
+                t = time.time()
+                if type(item) is list:
+                    for f in item:
+                        get_t[f.timestamp] = t
+                elif type(item) is Frame:
+                    get_t[item.timestamp] = t
+                if first:
+                    wakes.append(0)
+                if wakes:
+                    wakes[-1] += len(item) if type(item) is list else 1
+                return item
+
+            def get(self, block=True, timeout=None):
+                return self._mark(q.get(block, timeout), True)
+
+            def get_nowait(self):
+                return self._mark(q.get_nowait(), False)
+
+            def put(self, item):
+                q.put(item)
+
+            def qsize(self):
+                return q.qsize()
+        d.inbox = Inbox()
+
+    def install_pipe(self, pipe):
+        start, end = self.start, self.end
+        orig = pipe.process
+
+        def process(fr):
+            start[fr.timestamp] = time.time()
+            df = orig(fr)
+            end[fr.timestamp] = time.time()
+            return df
+        pipe.process = process
+
+    def sample_threads(self, first: bool):
+        for t in threading.enumerate():
+            if t.native_id:
+                self.names[t.native_id] = t.name
+        for tid in os.listdir("/proc/self/task"):
+            try:
+                ex, wait, n = map(int, Path(f"/proc/self/task/{tid}/schedstat").read_text().split())
+            except (OSError, ValueError):
+                continue
+            (self.sched0 if first else self.sched1)[int(tid)] = (ex, wait, n)
+            if first:
+                self.sched1[int(tid)] = (ex, wait, n)
+
+    def uninstall(self):
+        import gc
+        for obj, name, f in self._undo:
+            setattr(obj, name, f)
+        if self._gc in gc.callbacks:
+            gc.callbacks.remove(self._gc)
+
+    def report(self, skip_s: float = 0.5) -> dict:
+        ts = sorted(self.end)
+        if not ts:
+            return {}
+        t_lo = ts[0] + skip_s
+        ts = np.array([t for t in ts if t >= t_lo])
+        out = {"stages_ms": {}}
+        rec = {"receive": None, "inbox": self.put, "taken": self.get, "start": self.start, "processed": self.end}
+        names = list(rec)
+        for a, b in zip(names, names[1:]):
+            ra, rb = rec[a], rec[b]
+            x = np.array([rb[t] - (t if ra is None else ra[t]) for t in ts
+                          if t in rb and (ra is None or t in ra)]) * 1e3
+            if len(x):
+                out["stages_ms"][f"{a}→{b}"] = {k: round(float(v), 3) for k, v in (
+                    ("p50", np.percentile(x, 50)), ("p90", np.percentile(x, 90)),
+                    ("p99", np.percentile(x, 99)), ("max", x.max()))}
+        done = np.array([self.end[t] for t in ts])
+        lat = (done - ts) * 1e3
+        slow = lat > self.slow_ms
+        out["slow_ms"] = self.slow_ms
+        out["slow_share"] = round(float(slow.mean()), 4)
+        w = np.array(self.wakes[len(self.wakes) // 16:] or [0])
+        out["items_per_wakeup"] = {"mean": round(float(w.mean()), 2), "p99": float(np.percentile(w, 99))}
+        span = float(done[-1] - ts[0]) if len(ts) else 1.0
+        s0, s1 = ts[slow], done[slow]
+        out["activities"] = {}
+        for k, iv in self.acts.items():
+            iv = [x for x in iv if x[1] >= ts[0]]
+            if not iv:
+                continue
+            a = np.array([x[:2] for x in iv])
+            dur = (a[:, 1] - a[:, 0]) * 1e3
+            ov = np.zeros(len(s0), bool)
+            for i in range(0, len(s0), 1000):
+                ov[i:i + 1000] = ((a[None, :, 0] < s1[i:i + 1000, None]) & (a[None, :, 1] > s0[i:i + 1000, None])).any(1)
+            rec_k = {"n": len(a), "p50_ms": round(float(np.percentile(dur, 50)), 3),
+                     "p99_ms": round(float(np.percentile(dur, 99)), 3), "max_ms": round(float(dur.max()), 2),
+                     "busy_share": round(float(dur.sum() / 1e3 / span), 4),
+                     "slow_frames_overlapping": round(float(ov.mean()) if len(ov) else 0.0, 3)}
+            if k == "gc":
+                rec_k["by_generation"] = {g: sum(1 for x in iv if x[2] == g) for g in (0, 1, 2)}
+            out["activities"][k] = rec_k
+        thr = {}
+        for tid, (ex1, w1, n1) in self.sched1.items():
+            ex0, w0, n0 = self.sched0.get(tid, (ex1, w1, n1))
+            if ex1 - ex0 > 2e7:
+                thr[self.names.get(tid, str(tid))] = {"cpu_s": round((ex1 - ex0) / 1e9, 3),
+                                                      "runqueue_wait_s": round((w1 - w0) / 1e9, 3),
+                                                      "switch_ins": n1 - n0}
+        out["threads"] = thr
+        return out
+
+
 def thread_cpu(tids) -> dict:
     """CPU seconds (user + system) of these OS threads of this process, from /proc, per thread."""
     tick = os.sysconf("SC_CLK_TCK")
@@ -178,9 +360,11 @@ def daemon_tids(d, main_tid):
 ESTIMATORS = None  # None: the default chain; []: no estimators (--no-estimators)
 
 
-def run_daemon_thread(loaded, interface, channels, out_dir, seconds, profile=None):
+def run_daemon_thread(loaded, interface, channels, out_dir, seconds, profile=None, stages=None):
     from canest.daemon import Daemon
     d = Daemon(loaded, interface, channels, out_dir, estimators=ESTIMATORS)
+    if stages is not None:
+        stages.install_daemon(d)
     inst = {}
     orig_setup = d._setup_gateway
 
@@ -188,6 +372,8 @@ def run_daemon_thread(loaded, interface, channels, out_dir, seconds, profile=Non
         orig_setup()
         inst["i"] = Instrumented(d)
         inst["i"].install()
+        if stages is not None:
+            stages.install_pipe(d.pipe)
     d._setup_gateway = setup
     result = {}
 
@@ -211,23 +397,33 @@ def run_daemon_thread(loaded, interface, channels, out_dir, seconds, profile=Non
 
 
 # ---- host: python-can virtual ------------------------------------------------------------------
-def bench_virtual(rate, seconds, profile=None, tx=True, signals=True):
+def bench_virtual(rate, seconds, profile=None, tx=True, signals=True, stages=False):
     import tempfile
 
     import can
     pool = frames_pool()
+    load0 = os.getloadavg()[0]
     tag = uuid.uuid4().hex[:6]
     channels = [f"b{i}-{tag}" for i in range(4)]
     with tempfile.TemporaryDirectory() as tmp:
         loaded = config(Path(tmp), tx=tx, signals=signals)
+        st = Stages() if stages else None
+        if st is not None:
+            st.install_classes()
         d, th, inst, result = run_daemon_thread(loaded, "virtual", channels, Path(tmp) / "logs", seconds + 60.0,  # stopped by request_stop; the duration is only a guard (start-up can take seconds)
-                                                profile=profile)
+                                                profile=profile, stages=st)
         senders = [can.Bus(interface="virtual", channel=c) for c in channels]
         msgs = [(senders[bus_of(cid)], can.Message(arbitration_id=cid, data=data, is_extended_id=False))
                 for cid, data in pool]
         send = virtual_send if FAST_SEND else (lambda b, m: b.send(m))
+        # the sender's messages are the benchmark's, not the daemon's: out of the cyclic collector
+        # (as the daemon does with what it loads at start), or its full passes would walk them
+        import gc
+        gc.freeze()
         sent = 0
         tids = daemon_tids(d, result["main_tid"])
+        if st is not None:
+            st.sample_threads(first=True)
         t0 = time.monotonic()
         cpu0 = time.process_time()
         dcpu0, wcpu0 = thread_cpu(tids), process_cpu(d.out.pid)
@@ -244,6 +440,8 @@ def bench_virtual(rate, seconds, profile=None, tx=True, signals=True):
                 sent += 1
             time.sleep(0.0005)
         t_send = time.monotonic() - t0
+        if st is not None:
+            st.sample_threads(first=False)
         deadline = time.monotonic() + 3.0
         while d.frames < sent and time.monotonic() < deadline:
             time.sleep(0.01)
@@ -259,7 +457,11 @@ def bench_virtual(rate, seconds, profile=None, tx=True, signals=True):
         cpu = time.process_time() - cpu0
     i = inst["i"]
     skip = int(0.5 * rate)  # leave out the first half second (start-up)
-    return {"rate_target": rate, "sent": sent, "send_rate": round(sent / t_send), "processed": processed,
+    extra = {}
+    if st is not None:
+        st.uninstall()
+        extra["stages"] = st.report()
+    return extra | {"load_avg_1min": [round(load0, 2), round(os.getloadavg()[0], 2)], "rate_target": rate, "sent": sent, "send_rate": round(sent / t_send), "processed": processed,
             "dropped": sent - processed, "sustained_fps": round(processed / max(t_done, 1e-9)),
             "catch_up_s": round(t_done - t_send, 3), "per_frame": pct(i.per_frame[skip:]),
             "frame_to_can_out": pct(i.to_output[int(0.5 * 100):]), "log_queue_at_end": log_queue,
@@ -384,7 +586,7 @@ def markdown(out) -> str:
                         f"| {r['sent'] - r['processed']:,} | {r['sustained_fps']:,} | {r['catch_up_s']:.2f} "
                         f"| {_lat(r['per_frame'])} | {_lat(r['frame_to_can_out'])} | {r['daemon_cpu_per_frame_us']:.0f} "
                         f"| {r['writer_process_cpu_per_frame_us']:.0f} | {r['log_queue_at_end']:,} / {r['log_dropped']:,} "
-                        f"| {r['ticks_skipped']} |")
+                        f"| {r['ticks_skipped']} | {r['load_avg_1min'][0]:.1f}–{r['load_avg_1min'][1]:.1f} |")
         else:
             b, c = r["bare_python_can"], r["canest"]
             rows.append(f"| {r['rate_target']:,} | {b['received']:,} of {b['sent']:,} ({b['send_rate']}/s), "
@@ -408,6 +610,8 @@ def main():
                     "the same without the copy")
     ap.add_argument("--switch-interval", type=float, default=None,
                     help="daemon.gil_switch_interval_s (default: the config default)")
+    ap.add_argument("--stages", action="store_true", help="virtual mode: time every stage of every frame, "
+                    "the gc pauses, ticks and MCAP shipments, and each thread's run-queue wait (see Stages)")
     ap.add_argument("--json", default=None, help="also write the results here")
     args = ap.parse_args()
     import logging
@@ -423,7 +627,7 @@ def main():
            "write_signals": not args.no_signals, "estimators": not args.no_estimators, "results": []}
     for k, r in enumerate(rates):
         res = bench_virtual(r, args.seconds, profile=args.profile if k == 0 else None,
-                            signals=not args.no_signals) if args.mode == "virtual" \
+                            signals=not args.no_signals, stages=args.stages) if args.mode == "virtual" \
             else bench_vcan(r, args.seconds, signals=not args.no_signals)
         out["results"].append(res)
         print(json.dumps(res), flush=True)
