@@ -47,6 +47,14 @@ from .base import Estimate, Estimator, TickInputs
 from ._common import (WHEELS, LowPassDerivative, VehicleConstants, estimate, finite, motor_torque,
                       options, upstream_value)
 
+_isfinite = math.isfinite
+_FZ_NAMES = tuple(f"fz_{w}_n" for w in WHEELS)
+_FX_NAMES = tuple(f"fx_{w}_n" for w in WHEELS)
+_FY_NAMES = tuple(f"fy_{w}_n" for w in WHEELS)
+_WHEEL_ACCEL_NAMES = tuple(f"wheel_accel_{w}_radps2" for w in WHEELS)
+_BRAKE_TORQUE_NAMES = tuple(f"brake_torque_{w}_nm" for w in WHEELS)
+_BRAKE_PRESSURE_ROLES = tuple(f"brake_pressure_{w}" for w in WHEELS)
+
 DEFAULTS = {
     "roll_stiffness_front_share": 0.0,   # 0: the static front load share
     "torque_scale_std": 0.015,
@@ -78,6 +86,8 @@ class TyreForceEstimator(Estimator):
     def step(self, t: float, u: TickInputs, upstream: Mapping[str, Estimate]) -> list[Estimate]:
         vc, o = self.vc, self.opt
         src = self.name
+        isf = _isfinite
+        get = u.get
         m, sm, _ = upstream_value(upstream, "mass_kg", vc.m, 0.1 * vc.m)
         lf, slf, _ = upstream_value(upstream, "cog_to_front_axle_m", vc.l_f, 0.1 * vc.l_f)
         Iz, sIz, _ = upstream_value(upstream, "yaw_inertia_kgm2", vc.I_z, 0.15 * vc.I_z)
@@ -85,59 +95,65 @@ class TyreForceEstimator(Estimator):
         b = b.value if b is not None and b.valid else 0.0
         L, h, S, R, g = vc.L, vc.h, vc.S, vc.R, vc.g
         lr = L - lf
-        a_x = u.get("accel_x") - b
+        a_x = get("accel_x") - b
         ap = upstream.get("accel_x_plausible")
         ax_bad = ap is not None and (not ap.valid or ap.value < 0.5)
         if ax_bad:   # a_x does not follow the wheels: no longitudinal load transfer from it
             a_x = 0.0
-        a_y = u.get("accel_y")
-        delta = u.get("steering_wheel_angle") / vc.i_s
-        r = u.get("yaw_rate")
+        a_y = get("accel_y")
+        delta = get("steering_wheel_angle") / vc.i_s
+        r = get("yaw_rate")
         r_dot = self._yaw_acc.update(t, r)
         chi = o["roll_stiffness_front_share"] or lr / L
 
         # ---- vertical loads --------------------------------------------------------------
-        fz_ok = finite(a_x, a_y)
+        fz_ok = isf(a_x) and a_y is not None and isf(a_y)
         Fzf = (m * g * lr - m * a_x * h) / L
         Fzr = m * g - Fzf
         dyf = chi * m * a_y * h / S
         dyr = (1.0 - chi) * m * a_y * h / S
         Fz = [Fzf / 2 - dyf, Fzf / 2 + dyf, Fzr / 2 - dyr, Fzr / 2 + dyr]
+        static_f, static_r = m * g * (lr / L) / 2, m * g * (lf / L) / 2
+        rel_inertial = math.hypot(sm / m, slf / L)
+        fz_rel = o["fz_model_rel_std"]
         out = []
-        for i, w in enumerate(WHEELS):
-            static = m * g * ((lr if i < 2 else lf) / L) / 2
-            sfz = math.hypot(o["fz_model_rel_std"] * abs(Fz[i] - static) + 0.01 * static,
-                             static * math.hypot(sm / m, slf / L),
+        for i in range(4):
+            static = static_f if i < 2 else static_r
+            sfz = math.hypot(fz_rel * abs(Fz[i] - static) + 0.01 * static,
+                             static * rel_inertial,
                              0.15 * static if ax_bad else 0.0)
-            out.append(estimate(f"fz_{w}_n", Fz[i], sfz, fz_ok and Fz[i] >= 0.0, t, src))
+            out.append(estimate(_FZ_NAMES[i], Fz[i], sfz, fz_ok and Fz[i] >= 0.0, t, src))
 
         # ---- longitudinal per wheel ----------------------------------------------------
         tq = [motor_torque(u, "em_torque_front") * vc.i_f / 2] * 2 \
             + [motor_torque(u, "em_torque_rear") * vc.i_r / 2] * 2
         Fx = []
-        for i, w in enumerate(WHEELS):
-            wd = upstream.get(f"wheel_accel_{w}_radps2")
-            tb = upstream.get(f"brake_torque_{w}_nm")
+        I_w, ts_std, wa_std = vc.I_w, o["torque_scale_std"], o["wheel_accel_std_radps2"]
+        fx_max = o["max_fx_per_static_load"]
+        for i in range(4):
+            wd = upstream.get(_WHEEL_ACCEL_NAMES[i])
+            tb = upstream.get(_BRAKE_TORQUE_NAMES[i])
             tb_v, tb_s, tb_ok = (0.0, 0.0, True) if tb is None else (tb.value, tb.std, tb.valid)
-            if tb is None and (u.get(f"brake_pressure_{w}", 0.0) > 0.1e5):
+            if tb is None and (get(_BRAKE_PRESSURE_ROLES[i], 0.0) > 0.1e5):
                 tb_ok = False
-            ok = (wd is not None and wd.valid and tb_ok and finite(tq[i]) and fz_ok)
+            tq_i = tq[i]
+            ok = (wd is not None and wd.valid and tb_ok and isf(tq_i) and fz_ok)
             wdv = wd.value if wd is not None else math.nan
-            fx = (tq[i] - tb_v - vc.I_w * wdv) / R
-            wds = wd.std if wd is not None and finite(wd.std) else o["wheel_accel_std_radps2"]
-            s = math.hypot(o["torque_scale_std"] * tq[i] / R,
-                           (tb_s if finite(tb_s) else 0.0) / R, vc.I_w * wds / R, 5.0)
-            static = m * g * ((lr if i < 2 else lf) / L) / 2
-            ok = ok and abs(fx) <= o["max_fx_per_static_load"] * static
+            fx = (tq_i - tb_v - I_w * wdv) / R
+            wds = wd.std if wd is not None and wd.std is not None and isf(wd.std) else wa_std
+            s = math.hypot(ts_std * tq_i / R,
+                           (tb_s if tb_s is not None and isf(tb_s) else 0.0) / R, I_w * wds / R, 5.0)
+            static = static_f if i < 2 else static_r
+            ok = ok and abs(fx) <= fx_max * static
             Fx.append((fx, s, ok))
-            out.append(estimate(f"fx_{w}_n", fx, s, ok, t, src))
+            out.append(estimate(_FX_NAMES[i], fx, s, ok, t, src))
 
         # ---- lateral per axle (single track) and per wheel by load ---------------------
         Fxf = Fx[0][0] + Fx[1][0]
         # the rear axle needs no F_x: it is known without a drive torque (a combustion car)
-        ok_yr = finite(a_y, r_dot)
-        ok_yf = ok_yr and finite(delta) and Fx[0][2] and Fx[1][2] and abs(delta) < 0.6
-        cd = math.cos(delta) if finite(delta) else math.nan
+        ok_yr = a_y is not None and isf(a_y) and isf(r_dot)
+        ok_yf = ok_yr and isf(delta) and Fx[0][2] and Fx[1][2] and abs(delta) < 0.6
+        cd = math.cos(delta) if isf(delta) else math.nan
         Fyf = ((m * a_y * lr + Iz * r_dot) / L - Fxf * math.sin(delta)) / cd if ok_yf else math.nan
         Fyr = (m * a_y * lf - Iz * r_dot) / L if ok_yr else math.nan
         sFyf = sFyr = math.nan
@@ -153,14 +169,15 @@ class TyreForceEstimator(Estimator):
                              + (Iz / L * rd_s) ** 2)
         out.append(estimate("fy_front_n", Fyf, sFyf, ok_yf, t, src))
         out.append(estimate("fy_rear_n", Fyr, sFyr, ok_yr, t, src))
-        for i, w in enumerate(WHEELS):
+        for i in range(4):
             axle, pair = (Fyf, (Fz[0], Fz[1])) if i < 2 else (Fyr, (Fz[2], Fz[3]))
             share = Fz[i] / (pair[0] + pair[1]) if (pair[0] + pair[1]) > 0 else math.nan
+            share_ok = isf(share)
             sd = (sFyf if i < 2 else sFyr)
-            out.append(estimate(f"fy_{w}_n", axle * share, sd * share if finite(share) else math.nan,
-                                (ok_yf if i < 2 else ok_yr) and finite(share) and 0.0 <= share <= 1.0,
+            out.append(estimate(_FY_NAMES[i], axle * share, sd * share if share_ok else math.nan,
+                                (ok_yf if i < 2 else ok_yr) and share_ok and 0.0 <= share <= 1.0,
                                 t, src))
-        out.append(estimate("yaw_accel_radps2", r_dot, o["yaw_accel_std_radps2"], finite(r_dot), t, src))
+        out.append(estimate("yaw_accel_radps2", r_dot, o["yaw_accel_std_radps2"], isf(r_dot), t, src))
         self._last = out
         return out
 

@@ -86,6 +86,36 @@ DEFAULTS = {
 }
 
 
+_isfinite = math.isfinite
+_WHEEL_SPEED_ROLES = tuple(f"wheel_speed_{w}" for w in WHEELS)
+_BRAKE_PRESSURE_ROLES = tuple(f"brake_pressure_{w}" for w in WHEELS)
+_SLIP_NAMES = tuple(f"slip_{w}" for w in WHEELS)
+_WHEEL_ACCEL_NAMES = tuple(f"wheel_accel_{w}_radps2" for w in WHEELS)
+
+
+def _const(a) -> np.ndarray:
+    a = np.array(a, dtype=float)
+    a.setflags(write=False)
+    return a
+
+
+# measurement matrices of the updates (read-only: filterpy only reads them)
+_H = {n: _const([[1.0, 0.0]] * n) for n in range(1, 5)}     # n wheel speeds (or one speed) of v_x
+_R_FLOOR = _const([[0.02 ** 2]])
+_R_STILL = _const([[0.01 ** 2]])
+_GAP_Q = _const(np.diag([1.0, 0.01]))
+
+
+def _inv(S: np.ndarray) -> np.ndarray:
+    """filterpy's ``KalmanFilter.inv`` hook: the 1×1 innovation covariance of a single speed
+    update inverts by one division (what LAPACK's solve computes for it, bit for bit — checked
+    on 1.2 M values from 1e-12 to 1e6 — without ``numpy.linalg.inv``'s per-call setup); larger
+    ones by ``numpy.linalg.inv`` as before."""
+    if S.shape == (1, 1):
+        return 1.0 / S
+    return np.linalg.inv(S)
+
+
 def set_variance(P: np.ndarray, i: int, var: float) -> None:
     """Set the variance of state ``i`` in the 2×2 covariance ``P`` in place, scaling its
     covariances with it (the correlation stays), so that ``P`` stays positive semi-definite —
@@ -108,9 +138,10 @@ def keep_psd(P: np.ndarray, floor: float = 1e-12) -> None:
     """Symmetrize the 2×2 covariance ``P`` in place, floor its variances and bound its covariance
     by the Cauchy–Schwarz limit, so that it is positive semi-definite after any sequence of
     updates and ad-hoc resets."""
-    p01 = 0.5 * (float(P[0, 1]) + float(P[1, 0]))
-    p00 = float(P[0, 0]) if math.isfinite(P[0, 0]) and P[0, 0] > floor else floor
-    p11 = float(P[1, 1]) if math.isfinite(P[1, 1]) and P[1, 1] > floor else floor
+    (a, b), (c, d) = P.tolist()
+    p01 = 0.5 * (b + c)
+    p00 = a if math.isfinite(a) and a > floor else floor
+    p11 = d if math.isfinite(d) and d > floor else floor
     lim = 0.999 * math.sqrt(p00 * p11)
     p01 = min(max(p01, -lim), lim) if math.isfinite(p01) else 0.0
     P[0, 0], P[1, 1] = p00, p11
@@ -133,7 +164,13 @@ class VelocityEstimator(Estimator):
         kf = KalmanFilter(dim_x=2, dim_z=1)
         kf.x = np.zeros((2, 1))
         kf.P = np.diag([100.0, self.opt["offset_prior_std_mps2"] ** 2 + 0.05 ** 2])
+        kf.inv = _inv
         self.kf = kf
+        # the prediction's F, Q, B and u, filled in each tick (see step)
+        self._F = np.eye(2)
+        self._Q = np.zeros((2, 2))
+        self._B = np.zeros((2, 1))
+        self._u = np.zeros((1, 1))
         self._initialized = False
         self._t_prev = math.nan
         self._bad = [False] * 4          # wheel rejected (hysteresis)
@@ -180,135 +217,167 @@ class VelocityEstimator(Estimator):
         return [tf, tf, tr, tr]
 
     def _pressures(self, u: TickInputs) -> list[float]:
-        common = u.get("brake_pressure", 0.0)
-        return [u.get(f"brake_pressure_{w}", common) for w in WHEELS]
+        get = u.get
+        common = get("brake_pressure", 0.0)
+        return [get(r, common) for r in _BRAKE_PRESSURE_ROLES]
 
     def step(self, t: float, u: TickInputs, upstream: Mapping[str, Estimate]) -> list[Estimate]:
         o, vc, kf = self.opt, self.vc, self.kf
-        dt = t - self._t_prev if finite(self._t_prev) else 0.0
+        isf, nan = _isfinite, math.nan
+        dt = t - self._t_prev if isf(self._t_prev) else 0.0
         gap = not (0.0 < dt <= 0.25)
         self._t_prev = t
-        omega = [u.get(f"wheel_speed_{w}") for w in WHEELS]
-        a_m = u.get("accel_x")
+        get = u.get
+        omega = [get(r) for r in _WHEEL_SPEED_ROLES]
+        w_ok = [w is not None and isf(w) for w in omega]
+        a_m = get("accel_x")
+        a_ok = a_m is not None and isf(a_m)
         # beyond what any tyre force gives (a sensor stuck at full scale): not a measurement
-        self._accel_in_range = not (finite(a_m) and abs(a_m) > o["accel_max_mps2"])
+        self._accel_in_range = not (a_ok and abs(a_m) > o["accel_max_mps2"])
         if not self._accel_in_range:
-            a_m = math.nan
-        psi_dot = u.get("yaw_rate", 0.0)
-        delta = u.get("steering_wheel_angle", 0.0) / vc.i_s
+            a_m, a_ok = nan, False
+        psi_dot = get("yaw_rate", 0.0)
+        delta = get("steering_wheel_angle", 0.0) / vc.i_s
+        R = vc.R
         # frozen sensors: value unchanged while at least two other wheels moved
+        last_raw, t_raw, changed_t = self._last_raw, self._t_raw, self._changed_t
+        frozen, jumped = self._frozen, self._jumped
+        jump_max = o["wheel_jump_mps2"]
         for i in range(4):
             w = omega[i]
-            if not finite(w):
-                self._last_raw[i] = math.nan
+            if not w_ok[i]:
+                last_raw[i] = nan
                 continue
-            if w != self._last_raw[i]:
-                h = t - self._t_raw[i]
-                if finite(self._last_raw[i], h) and 0.0 < h <= 0.25 and \
-                        abs(w - self._last_raw[i]) * vc.R / h > o["wheel_jump_mps2"]:
-                    self._jumped[i] = True
-                self._changed_t[i] = t
-                self._t_raw[i] = t
-                self._frozen[i] = False
-            self._last_raw[i] = w
+            prev = last_raw[i]
+            if w != prev:
+                h = t - t_raw[i]
+                if isf(prev) and isf(h) and 0.0 < h <= 0.25 and \
+                        abs(w - prev) * R / h > jump_max:
+                    jumped[i] = True
+                changed_t[i] = t
+                t_raw[i] = t
+                frozen[i] = False
+            last_raw[i] = w
+        moved = [isf(c) and t - c < 0.1 for c in changed_t]
+        n_moved = moved[0] + moved[1] + moved[2] + moved[3]
+        hold_zero, hold_any = o["frozen_zero_s"], o["frozen_s"]
         for i in range(4):
-            others = sum(1 for j in range(4) if j != i and finite(self._changed_t[j])
-                         and t - self._changed_t[j] < 0.1)
+            if not w_ok[i]:
+                continue
+            others = n_moved - moved[i]
             # a wheel at exactly 0 while the others turn is a locked wheel (plausible for a
             # moment); held at 0 for long, or held at any other value, it is a failed sensor
-            hold = o["frozen_zero_s"] if finite(omega[i]) and abs(omega[i]) < 1e-9 else o["frozen_s"]
-            if finite(omega[i]) and finite(self._changed_t[i]) and t - self._changed_t[i] > hold \
-                    and others >= 2:
-                self._frozen[i] = True
-        if any(self._jumped) and self._initialized:
+            hold = hold_zero if abs(omega[i]) < 1e-9 else hold_any
+            c = changed_t[i]
+            if isf(c) and t - c > hold and others >= 2:
+                frozen[i] = True
+        if self._initialized and (jumped[0] or jumped[1] or jumped[2] or jumped[3]):
             # a wheel that jumped is back when its ground speed agrees with the estimate again
             v_now = float(kf.x[0, 0])
             for i in range(4):
-                if self._jumped[i] and finite(omega[i]) and \
-                        abs(omega[i] * vc.R - v_now) <= max(1.0, 0.2 * abs(v_now)):
-                    self._jumped[i] = False
-        usable = [finite(omega[i]) and not self._frozen[i] and not self._jumped[i] for i in range(4)]
+                if jumped[i] and w_ok[i] and \
+                        abs(omega[i] * R - v_now) <= max(1.0, 0.2 * abs(v_now)):
+                    jumped[i] = False
+        usable = [w_ok[i] and not frozen[i] and not jumped[i] for i in range(4)]
         # wheel angular accelerations (eq. 3.32's ω̇_i)
-        wdot = [self._dw[i].update(t, omega[i]) if usable[i] else math.nan for i in range(4)]
+        dw = self._dw
+        wdot = [dw[i].update(t, omega[i]) if usable[i] else nan for i in range(4)]
 
         # ground speed seen by each wheel, compensated for yaw, steer and expected slip
         torques = self._wheel_torques(u)
         press = self._pressures(u)
         half_s = vc.S / 2.0
-        z, r_var = [math.nan] * 4, [math.inf] * 4
+        z, r_var = [nan] * 4, [math.inf] * 4
+        cos_delta = math.cos(delta)
+        c_slip = o["slip_stiffness_per_load"]
+        max_unc = o["max_wheel_slip_uncertainty"]
+        ws_var = o["wheel_speed_std_mps"] ** 2
         for i in range(4):
             if not usable[i]:
                 continue
-            v_w = omega[i] * vc.R
+            v_w = omega[i] * R
             if i < 2:
-                v_w *= math.cos(delta)
+                v_w *= cos_delta
             v_w += (half_s if i in (0, 2) else -half_s) * psi_dot   # left wheels run slower
-            p_bar = max(0.0, press[i]) / 1e5 if finite(press[i]) else 0.0
-            if p_bar > 0.5 and finite(a_m):
+            p = press[i]
+            p_bar = max(0.0, p) / 1e5 if p is not None and isf(p) else 0.0
+            if p_bar > 0.5 and a_ok:
                 # friction braking: unknown split, assume force by load: F_x/F_z ≈ a_x/g
-                s_exp = (a_m - self.offset) / (vc.g * o["slip_stiffness_per_load"])
+                s_exp = (a_m - self.offset) / (vc.g * c_slip)
                 s_unc = o["brake_slip_uncertainty"] * abs(s_exp)
-            elif finite(torques[i]):
-                s_exp = (torques[i] / vc.R) / (o["slip_stiffness_per_load"] * self._fz_nom[i])
+            elif isf(torques[i]):
+                s_exp = (torques[i] / R) / (c_slip * self._fz_nom[i])
                 s_unc = o["slip_compensation_uncertainty"] * abs(s_exp)
             else:    # the motor's torque is unknown just now: no correction, a moderate doubt
-                s_exp, s_unc = 0.0, 0.5 * o["max_wheel_slip_uncertainty"]
+                s_exp, s_unc = 0.0, 0.5 * max_unc
             s_exp = max(-0.2, min(0.2, s_exp))
             v_corr = v_w / (1.0 + s_exp)
             # relative uncertainty of the wheel as a speed reference: the slip we cannot predict
             sd_rel = math.hypot(s_unc, o["brake_slip_per_bar"] * p_bar)
-            if sd_rel > o["max_wheel_slip_uncertainty"]:
+            if sd_rel > max_unc:
                 continue   # too much unknown slip: not a reference now (excitation, hard braking)
             # the slip-model error is common to the wheels: it must not average out over them
-            sd = math.sqrt(o["wheel_speed_std_mps"] ** 2 + 4.0 * (sd_rel * v_corr) ** 2)
+            sd = math.sqrt(ws_var + 4.0 * (sd_rel * v_corr) ** 2)
             z[i], r_var[i] = v_corr, sd * sd
 
         # the axles disagree (one drives, the other brakes: the Paper C excitation, or a
         # split-μ surface): neither is a reference until they agree again
-        zf = [z[i] for i in (0, 1) if finite(z[i])]
-        zr = [z[i] for i in (2, 3) if finite(z[i])]
-        if zf and zr and self._initialized:
-            split = abs(sum(zf) / len(zf) - sum(zr) / len(zr))
-            if split > o["axle_split_mps"] + o["axle_split_rel"] * abs(float(kf.x[0, 0])):
-                z, r_var = [math.nan] * 4, [math.inf] * 4
-                self._axle_split_t = t
-            elif t - self._axle_split_t < o["axle_split_hold_s"]:
-                z, r_var = [math.nan] * 4, [math.inf] * 4
+        if self._initialized:
+            zf = [z[i] for i in (0, 1) if isf(z[i])]
+            zr = [z[i] for i in (2, 3) if isf(z[i])]
+            if zf and zr:
+                split = abs(sum(zf) / len(zf) - sum(zr) / len(zr))
+                if split > o["axle_split_mps"] + o["axle_split_rel"] * abs(float(kf.x[0, 0])):
+                    z, r_var = [nan] * 4, [math.inf] * 4
+                    self._axle_split_t = t
+                elif t - self._axle_split_t < o["axle_split_hold_s"]:
+                    z, r_var = [nan] * 4, [math.inf] * 4
         # all usable wheels (at least two) read zero: the car is slower than the sensors' floor
-        n_use = sum(usable)
-        zero = n_use >= 2 and all(abs(omega[i]) < o["standstill_speed_radps"]
-                                  for i in range(4) if usable[i])
+        n_use = usable[0] + usable[1] + usable[2] + usable[3]
+        zero = False
+        if n_use >= 2:
+            zero_speed = o["standstill_speed_radps"]
+            zero = True
+            for i in range(4):
+                if usable[i] and not abs(omega[i]) < zero_speed:
+                    zero = False
+                    break
         # standstill: zero wheels and no acceleration for a while (a launch starts before the
         # wheel-speed sensors see anything)
-        quiet = finite(a_m) and abs(a_m - self.offset) < o["standstill_max_accel_mps2"]
+        quiet = a_ok and abs(a_m - self.offset) < o["standstill_max_accel_mps2"]
         if zero and quiet:
-            if not finite(self._zero_since):
+            if not isf(self._zero_since):
                 self._zero_since = t
         else:
-            self._zero_since = math.nan
-        still = zero and finite(self._zero_since) and t - self._zero_since >= o["standstill_confirm_s"]
+            self._zero_since = nan
+        still = zero and isf(self._zero_since) and t - self._zero_since >= o["standstill_confirm_s"]
 
         if not self._initialized:
-            vals = [z[i] for i in range(4) if finite(z[i])]
+            vals = [z[i] for i in range(4) if isf(z[i])]
             if len(vals) >= 2:
                 kf.x[0, 0] = float(np.median(vals))
                 set_variance(kf.P, 0, 0.5 ** 2)
                 self._initialized = True
             else:
-                return self._outputs(t, u, z, omega, wdot, delta, psi_dot, still, False)
+                return self._outputs(t, u, z, omega, wdot, delta, psi_dot, still, False, w_ok)
 
         # ---- predict -------------------------------------------------------------------------
         if gap:
-            kf.P = kf.P + np.diag([1.0, 0.01])
+            kf.P = kf.P + _GAP_Q
             dt = 0.0
         if dt > 0.0:
-            acc_ok = finite(a_m) and self.accel_plausible
+            acc_ok = a_ok and self.accel_plausible
             a_in = a_m if acc_ok else float(kf.x[1, 0])
             sa = o["accel_noise_std_mps2"] if acc_ok else 3.0
             qb = o["bias_random_walk_mps2_per_sqrt_s"] ** 2 * dt
-            F = np.array([[1.0, -dt], [0.0, 1.0]])
-            Q = np.array([[(sa * dt) ** 2, 0.0], [0.0, qb]])
-            kf.predict(u=np.array([[a_in]]), B=np.array([[dt], [0.0]]), F=F, Q=Q)
+            # the arrays are reused: filterpy reads F, Q, B and u, it keeps none of them
+            F, Q, B, u_in = self._F, self._Q, self._B, self._u
+            F[0, 1] = -dt
+            Q[0, 0] = (sa * dt) ** 2
+            Q[1, 1] = qb
+            B[0, 0] = dt
+            u_in[0, 0] = a_in
+            kf.predict(u=u_in, B=B, F=F, Q=Q)
 
         # ---- standstill: zero-velocity update, and learn the accelerometer offset ----------
         v_hat = float(kf.x[0, 0])
@@ -316,18 +385,17 @@ class VelocityEstimator(Estimator):
             # below the sensors' floor but perhaps moving: the constraint 0 <= v <= v_floor
             vf = o["wheel_speed_floor_mps"]
             if v_hat > vf or v_hat < 0.0:
-                kf.update(np.array([[min(max(v_hat, 0.0), vf)]]), R=np.array([[0.02 ** 2]]),
-                          H=np.array([[1.0, 0.0]]))
+                kf.update(np.array([[min(max(v_hat, 0.0), vf)]]), R=_R_FLOOR, H=_H[1])
             set_variance(kf.P, 0, min(float(kf.P[0, 0]), (0.5 * vf) ** 2))
             self._last_accept_t = t
             self._bad = [False] * 4
         if still:
-            kf.update(np.array([[0.0]]), R=np.array([[0.01 ** 2]]), H=np.array([[1.0, 0.0]]))
+            kf.update(np.array([[0.0]]), R=_R_STILL, H=_H[1])
             self._last_accept_t = t
-            if not finite(self._still_since):
+            if not isf(self._still_since):
                 self._still_since, self._still_sum, self._still_n = t, 0.0, 0
                 self._still_buf.clear()
-            elif t - self._still_since > 1.0 and finite(a_m):
+            elif t - self._still_since > 1.0 and a_ok:
                 # a sample counts only 0.5 s later: the launch starts before the wheels turn
                 self._still_buf.append((t, a_m))
                 while self._still_buf and t - self._still_buf[0][0] > 0.5:
@@ -335,52 +403,56 @@ class VelocityEstimator(Estimator):
                     self._still_n += 1
         if not still:
             self._close_stop()
-        zs_used: list = []
+        n_used = 0
         if not zero:
             # ---- wheel updates with an innovation gate and hysteresis -----------------------
-            Hs, zs, Rs = [], [], []
+            zs, Rs = [], []
             P00 = float(kf.P[0, 0])
+            bad, good_since = self._bad, self._good_since
+            gate_sigma = o["gate_sigma"]
+            gate_floor = o["gate_min_mps"] + o["gate_rel"] * abs(v_hat)
             for i in range(4):
-                if not finite(z[i]):
+                zi = z[i]
+                if not isf(zi):
                     continue
-                nu = z[i] - v_hat
+                nu = zi - v_hat
                 S = P00 + r_var[i]
-                gate = max(o["gate_sigma"] * math.sqrt(max(S, 0.0)), o["gate_min_mps"] + o["gate_rel"] * abs(v_hat))
+                gate = max(gate_sigma * math.sqrt(max(S, 0.0)), gate_floor)
                 if abs(nu) <= gate:
-                    if self._bad[i]:
-                        if abs(nu) <= 0.5 * gate and t - self._good_since[i] >= 0.3:
-                            self._bad[i] = False
+                    if bad[i]:
+                        if abs(nu) <= 0.5 * gate and t - good_since[i] >= 0.3:
+                            bad[i] = False
                         elif abs(nu) > 0.5 * gate:
-                            self._good_since[i] = t
+                            good_since[i] = t
                 else:
-                    self._bad[i] = True
-                    self._good_since[i] = t
-                if not self._bad[i]:
-                    Hs.append([1.0, 0.0])
-                    zs.append([z[i]])
+                    bad[i] = True
+                    good_since[i] = t
+                if not bad[i]:
+                    zs.append([zi])
                     Rs.append(r_var[i])
-            zs_used = zs
+            n_used = len(zs)
             if zs:
-                kf.update(np.array(zs), R=np.diag(Rs), H=np.array(Hs))
+                kf.update(np.array(zs), R=np.diag(Rs), H=_H[n_used])
                 self._last_accept_t = t
-                self._consensus_since = math.nan
+                self._consensus_since = nan
             else:
                 self._recover_from_wheels(t, z, r_var)
 
         # ---- is a_x the derivative of the wheel speeds? (only while all wheels are clean
         # references: a spinning or braked wheel's dv/dt is not the car's)
-        clean = (not zero and n_use >= 2 and len(zs_used) == n_use)
+        clean = (not zero and n_use >= 2 and n_used == n_use)
         if not clean:
             self._dirty_t = t
-        self._check_accel(t, a_m, z if t - self._dirty_t >= 1.0 else [math.nan] * 4, zero)
+        self._check_accel(t, a_m, z if t - self._dirty_t >= 1.0 else [nan] * 4, zero)
 
         # ---- GPS speed (new samples only) ---------------------------------------------------
         g_age = u.age("gps_speed")
-        v_gps = u.get("gps_speed")
+        v_gps = get("gps_speed")
+        gps_ok = v_gps is not None and isf(v_gps)
         self._hist.append((t, float(kf.x[0, 0])))
         while self._hist and t - self._hist[0][0] > 2.0:
             self._hist.popleft()
-        if finite(v_gps) and g_age < self._gps_prev_age and g_age < 0.5:
+        if gps_ok and g_age < self._gps_prev_age and g_age < 0.5:
             # the fix is age + latency old: compare it with the estimate of then, applied now
             t_meas = t - g_age - o["gps_latency_s"]
             v_then = next((v for (tt, v) in reversed(self._hist) if tt <= t_meas + 1e-9), None)
@@ -393,38 +465,42 @@ class VelocityEstimator(Estimator):
             if nu * nu <= 25.0 * S or self._gps_rejects >= 2:
                 if self._gps_rejects >= 2 and nu * nu > 25.0 * S:
                     kf.P[0, 0] += nu * nu   # the filter had lost track: re-anchor on GPS
-                kf.update(np.array([[v_gps]]), R=np.array([[Rg]]), H=np.array([[1.0, 0.0]]))
+                kf.update(np.array([[v_gps]]), R=np.array([[Rg]]), H=_H[1])
                 self._gps_rejects = 0
                 self._last_gps_t = t
             else:
                 self._gps_rejects += 1
-        self._gps_prev_age = g_age if finite(v_gps) else math.inf
+        self._gps_prev_age = g_age if v_gps is not None and isf(v_gps) else math.inf
         keep_psd(kf.P)
-        return self._outputs(t, u, z, omega, wdot, delta, psi_dot, still, True)
+        return self._outputs(t, u, z, omega, wdot, delta, psi_dot, still, True, w_ok)
 
     def _check_accel(self, t: float, a_m: float, z: list[float], zero: bool) -> None:
         """Is a_x the derivative of the wheel speeds? (a wrong sign or scale in the config, a
         dead sensor): an exponentially weighted regression of a_x on the wheels' dv/dt."""
-        vals = [v for v in z if finite(v)]
+        isf = _isfinite
+        vals = [v for v in z if isf(v)]
         dv = self._wheel_dv.update(t, sum(vals) / len(vals)) if len(vals) >= 2 and not zero else \
             self._wheel_dv.update(t, math.nan)
-        if not finite(a_m):
+        if a_m is None or not isf(a_m):
             self._a_lp = math.nan
             return
-        h = t - self._t_a if finite(self._t_a) else math.nan
-        if not finite(self._a_lp) or not (finite(h) and 0 < h <= 0.25):
+        h = t - self._t_a if isf(self._t_a) else math.nan
+        if not isf(self._a_lp) or not (isf(h) and 0 < h <= 0.25):
             self._a_lp = a_m
             h = 0.01
         else:
             self._a_lp += h / (self._wheel_dv.tau + h) * (a_m - self._a_lp)
         self._t_a = t
-        if not finite(dv):
+        if not isf(dv):
             return
         w = min(1.0, h / self.opt["accel_check_time_constant_s"])
         st = self._acc_stats
-        for k, val in (("x", dv), ("y", self._a_lp), ("xx", dv * dv), ("xy", dv * self._a_lp)):
-            st[k] = (1 - w) * st[k] + w * val
-        st["n"] = (1 - w) * st["n"] + w
+        a_lp, w1 = self._a_lp, 1 - w
+        st["x"] = w1 * st["x"] + w * dv
+        st["y"] = w1 * st["y"] + w * a_lp
+        st["xx"] = w1 * st["xx"] + w * (dv * dv)
+        st["xy"] = w1 * st["xy"] + w * (dv * a_lp)
+        st["n"] = w1 * st["n"] + w
         if st["n"] < 0.3:
             return
         mx, my = st["x"] / st["n"], st["y"] / st["n"]
@@ -468,7 +544,7 @@ class VelocityEstimator(Estimator):
 
     def _close_stop(self) -> None:
         """End of a standstill: fuse its mean a_x as one sample of the offset b."""
-        if finite(self._still_since) and self._still_n >= 50:
+        if self._still_n >= 50 and _isfinite(self._still_since):
             mean = self._still_sum / self._still_n
             r = (self.vc.g * self.opt["standstill_grade_std_rad"]) ** 2 + 0.02 ** 2 / self._still_n
             if (mean - self.offset) ** 2 <= self.opt["offset_gate_sigma"] ** 2 * (self.offset_var + r):
@@ -482,7 +558,7 @@ class VelocityEstimator(Estimator):
 
     def _offset_now(self) -> tuple[float, float]:
         """Offset including the current stop (not yet closed)."""
-        if finite(self._still_since) and self._still_n >= 50:
+        if self._still_n >= 50 and _isfinite(self._still_since):
             mean = self._still_sum / self._still_n
             r = (self.vc.g * self.opt["standstill_grade_std_rad"]) ** 2 + 0.02 ** 2 / self._still_n
             if (mean - self.offset) ** 2 > self.opt["offset_gate_sigma"] ** 2 * (self.offset_var + r):
@@ -492,46 +568,48 @@ class VelocityEstimator(Estimator):
         return self.offset, self.offset_var
 
     # ---------------------------------------------------------------------------------------
-    def _outputs(self, t, u, z, omega, wdot, delta, psi_dot, still, ok) -> list[Estimate]:
-        src = self.name
-        v = float(self.kf.x[0, 0])
+    def _outputs(self, t, u, z, omega, wdot, delta, psi_dot, still, ok, w_ok) -> list[Estimate]:
+        src, o, vc = self.name, self.opt, self.vc
+        isf, nan = _isfinite, math.nan
+        (v,), (beta,) = self.kf.x.tolist()
+        (p00, _), (_, p11) = self.kf.P.tolist()
         # the filter's variance plus the common-mode wheel-radius uncertainty
-        sv = math.sqrt(max(float(self.kf.P[0, 0]), 0.0) + (self.opt["wheel_radius_rel_std"] * v) ** 2)
-        v_ok = ok and sv <= self.opt["valid_std_mps"]
+        sv = math.sqrt(max(p00, 0.0) + (o["wheel_radius_rel_std"] * v) ** 2)
+        v_ok = ok and sv <= o["valid_std_mps"]
         out = [estimate("vx_mps", v, sv, v_ok, t, src)]
-        vc = self.vc
-        for i, w in enumerate(WHEELS):
-            s, ss, sok = math.nan, math.nan, False
-            if finite(omega[i]) and not self._frozen[i] and not self._jumped[i] and v_ok \
-                    and abs(v) >= 1.0:
-                v_w = omega[i] * vc.R * (math.cos(delta) if i < 2 else 1.0) \
-                    + (vc.S / 2 if i in (0, 2) else -vc.S / 2) * psi_dot
+        frozen, jumped = self._frozen, self._jumped
+        slips = v_ok and abs(v) >= 1.0
+        if slips:
+            R, half_s, cos_delta, ws_std = vc.R, vc.S / 2, math.cos(delta), o["wheel_speed_std_mps"]
+        for i in range(4):
+            s, ss, sok = nan, nan, False
+            if slips and w_ok[i] and not frozen[i] and not jumped[i]:
+                v_w = omega[i] * R * (cos_delta if i < 2 else 1.0) \
+                    + (half_s if i in (0, 2) else -half_s) * psi_dot
                 s = (v_w - v) / abs(v)
-                ss = math.hypot(sv * abs(v_w) / (v * v), self.opt["wheel_speed_std_mps"] / abs(v))
+                ss = math.hypot(sv * abs(v_w) / (v * v), ws_std / abs(v))
                 sok = True
-            out.append(estimate(f"slip_{w}", s, ss, sok, t, src))
-        a_fallback = (u.get("accel_x") - float(self.kf.x[1, 0])) / vc.R if self._accel_in_range \
-            else math.nan
-        for i, w in enumerate(WHEELS):
+            out.append(estimate(_SLIP_NAMES[i], s, ss, sok, t, src))
+        a_fallback = (u.get("accel_x") - beta) / vc.R if self._accel_in_range else nan
+        fallback_ok = isf(a_fallback)
+        for i in range(4):
             wd, sd = wdot[i], 1.0
-            valid = finite(wd)
-            if not valid and finite(a_fallback):   # frozen/missing wheel: use the vehicle's
+            valid = isf(wd)
+            if not valid and fallback_ok:   # frozen/missing wheel: use the vehicle's
                 wd, valid, sd = a_fallback, ok, 5.0
-            out.append(estimate(f"wheel_accel_{w}_radps2", wd, sd, valid, t, src))
+            out.append(estimate(_WHEEL_ACCEL_NAMES[i], wd, sd, valid, t, src))
         b, bvar = self._offset_now()
         out.append(estimate("accel_offset_x_mps2", b, math.sqrt(bvar), True, t, src))
-        beta = float(self.kf.x[1, 0])
-        sb = math.sqrt(max(float(self.kf.P[1, 1]) + bvar, 0.0))
+        sb = math.sqrt(max(p11 + bvar, 0.0))
         arg = max(-1.0, min(1.0, (beta - b) / vc.g))
         out.append(estimate("road_grade_rad", math.asin(arg), sb / vc.g, v_ok and not still, t, src))
-        out.append(estimate("accel_bias_x_mps2", beta, math.sqrt(max(float(self.kf.P[1, 1]), 0.0)),
-                            v_ok, t, src))
+        out.append(estimate("accel_bias_x_mps2", beta, math.sqrt(max(p11, 0.0)), v_ok, t, src))
         out.append(estimate("standstill", 1.0 if still else 0.0, 0.0, ok, t, src))
         out.append(estimate("accel_x_plausible",
                             1.0 if self.accel_plausible and self._accel_in_range else 0.0, 0.0,
                             True, t, src))
-        out.append(estimate("accel_x_slope", self.accel_slope, math.nan,
-                            finite(self.accel_slope), t, src))
+        out.append(estimate("accel_x_slope", self.accel_slope, nan,
+                            isf(self.accel_slope), t, src))
         self._last = out
         return out
 
