@@ -78,8 +78,9 @@ _U32 = struct.Struct("=I")
 # ---- the frame path's input ---------------------------------------------------------------------
 class Hub:
     """Where the frame path gets its input from, with as few threads between the bus and it as the
-    interface allows (each hand-off between two threads costs up to a GIL switch interval, and
-    with one reader thread per bus they were most of the per-frame p99):
+    interface allows: each hand-off between two threads costs a wake-up and up to a GIL switch
+    interval (with a reader thread per bus the daemon needed 78 µs of CPU per frame at 8k frames/s
+    over four virtual buses, 33 µs without; p50 0.35 → 0.09 ms):
 
     - python-can ``virtual`` buses: the bus's receive queue is replaced by a :class:`_Tee`, which
       puts every frame straight into :attr:`inbox` on the sending thread: no reader thread;
