@@ -219,7 +219,8 @@ class Recorder:
         self.n_in = 0        # frames handed to the pipeline
         self.rec = collections.defaultdict(list)
         self.bad: list = []
-        self.friction_records: list[tuple[float, dict]] = []
+        # (drive time of the tick that closed it, drive − frame clock then, the record)
+        self.friction_records: list[tuple[float, float, dict]] = []
         self.pipe = None
 
     def attach(self, pipe) -> None:
@@ -236,7 +237,8 @@ class Recorder:
         fr = self._friction
         if fr is not None:
             while len(self.friction_records) < len(fr.records):
-                self.friction_records.append((t + self.offset, fr.records[len(self.friction_records)]))
+                self.friction_records.append((t + self.offset, self.offset,
+                                              fr.records[len(self.friction_records)]))
 
     def arrays(self) -> dict:
         return {k: np.array(v, dtype=float) for k, v in self.rec.items()}
