@@ -33,6 +33,7 @@ use it for the axle forces in :mod:`canest.estimators.tyre_forces`).
 from __future__ import annotations
 
 import math
+import struct
 from typing import Any, Mapping
 
 import numpy as np
@@ -41,6 +42,14 @@ from .base import Estimate, Estimator, TickInputs
 from ._common import (WHEELS, RHO_AIR, BlockAverage, VehicleConstants, estimate, finite, motor_torque,
                       options, upstream_value)
 from .rls import RecursiveLeastSquares
+
+_isfinite = math.isfinite
+_pack = struct.Struct("<d").pack
+_PRESSURE_ROLES = tuple(f"brake_pressure_{w}" for w in WHEELS)
+_SLIP_NAMES = tuple(f"slip_{w}" for w in WHEELS)
+_WHEEL_ACCEL_NAMES = tuple(f"wheel_accel_{w}_radps2" for w in WHEELS)
+_GAIN_NAMES = tuple(f"brake_gain_{w}" for w in WHEELS)
+_TORQUE_NAMES = tuple(f"brake_torque_{w}_nm" for w in WHEELS)
 
 DEFAULTS = {
     "gain_front_prior": 2.5e-4,      # N·m/Pa (25 N·m/bar)
@@ -90,18 +99,21 @@ class BrakeTorqueEstimator(Estimator):
         self._blocks = BlockAverage(o["block_s"], min_samples=2)
         self.t_learned = math.nan      # last RLS update: the gains' t_updated
         self._last: list[Estimate] = []
+        self._gain_key = None          # (θ, P, t_learned) bits the cached gain estimates are of
+        self._gain_cache = None
 
     def pressures(self, u: TickInputs) -> list[float]:
-        common = u.get("brake_pressure")
+        get, has = u.get, u.has
+        common = get("brake_pressure")
         out = []
-        for w in WHEELS:
-            p = u.get(f"brake_pressure_{w}") if u.has(f"brake_pressure_{w}") else common
-            out.append(max(0.0, p) if finite(p) else math.nan)
+        for r in _PRESSURE_ROLES:
+            p = get(r) if has(r) else common
+            out.append(max(0.0, p) if p is not None and _isfinite(p) else math.nan)
         return out
 
     def _sample(self, u: TickInputs, upstream: Mapping[str, Estimate], press: list[float]):
         vc, o = self.vc, self.opt
-        if not all(finite(p) for p in press) or sum(press) < o["p_min_pa"]:
+        if not finite(*press) or sum(press) < o["p_min_pa"]:
             return None
         ve = upstream.get("vx_mps")
         if ve is None or not ve.valid or ve.value < o["v_min_mps"]:
@@ -113,13 +125,13 @@ class BrakeTorqueEstimator(Estimator):
             return None
         if abs(u.get("steering_wheel_angle", 0.0) / vc.i_s) > o["max_steer_rad"]:
             return None
-        for w in WHEELS:
-            s = upstream.get(f"slip_{w}")
+        for name in _SLIP_NAMES:
+            s = upstream.get(name)
             if s is None or not s.valid or s.value < -o["max_lock_slip"]:
                 return None
         a_m = u.get("accel_x")
         tf, tr = motor_torque(u, "em_torque_front"), motor_torque(u, "em_torque_rear")
-        wdot = [upstream.get(f"wheel_accel_{w}_radps2") for w in WHEELS]
+        wdot = [upstream.get(name) for name in _WHEEL_ACCEL_NAMES]
         if not finite(a_m, tf, tr) or any(e is None or not e.valid for e in wdot):
             return None
         m, _, _ = upstream_value(upstream, "mass_kg", vc.m, 0.1 * vc.m)
@@ -151,22 +163,35 @@ class BrakeTorqueEstimator(Estimator):
         th = self.rls.theta.copy()
         return th, np.hypot(self.rls.std(), fl * th)
 
+    def _gain_estimates(self):
+        """(θ per axle, std per axle, valid per axle, the four gain estimates). They change only
+        when the RLS state or ``t_learned`` does: cached on their exact bits (an estimate is
+        immutable, so the same objects are published again)."""
+        rls = self.rls
+        key = rls.theta.tobytes() + rls.P.tobytes() + _pack(self.t_learned)
+        if key != self._gain_key:
+            th, sd = self.gains()
+            src = self.name
+            gain_ok = [bool(0.0 < th[a] and sd[a] < self.opt["valid_rel_std"] * th[a]) for a in (0, 1)]
+            ests = [estimate(_GAIN_NAMES[i], th[a], sd[a], gain_ok[a], self.t_learned, src)
+                    for i, a in enumerate((0, 0, 1, 1))]
+            self._gain_cache = (th, sd, gain_ok, ests)
+            self._gain_key = key
+        return self._gain_cache
+
     def _outputs(self, t: float, press: list[float]) -> list[Estimate]:
-        th, sd = self.gains()
+        th, sd, gain_ok, gain_ests = self._gain_estimates()
         src = self.name
-        out = []
-        gain_ok = [bool(0.0 < th[a] and sd[a] < self.opt["valid_rel_std"] * th[a]) for a in (0, 1)]
-        for i, w in enumerate(WHEELS):
-            a = 0 if i < 2 else 1
-            out.append(estimate(f"brake_gain_{w}", th[a], sd[a], gain_ok[a], self.t_learned, src))
-        for i, w in enumerate(WHEELS):
+        out = list(gain_ests)
+        for i in range(4):
             a = 0 if i < 2 else 1
             p = press[i]
-            if finite(p) and p < 0.1e5:      # no pressure: no friction torque, known exactly
-                out.append(estimate(f"brake_torque_{w}_nm", 0.0, 0.0, True, t, src))
+            p_ok = p is not None and _isfinite(p)
+            if p_ok and p < 0.1e5:      # no pressure: no friction torque, known exactly
+                out.append(estimate(_TORQUE_NAMES[i], 0.0, 0.0, True, t, src))
             else:
-                out.append(estimate(f"brake_torque_{w}_nm", th[a] * p, sd[a] * p,
-                                    finite(p) and gain_ok[a], t, src))
+                out.append(estimate(_TORQUE_NAMES[i], th[a] * p, sd[a] * p,
+                                    p_ok and gain_ok[a], t, src))
         self._last = out
         return out
 

@@ -42,6 +42,7 @@ learned). Units: kg, - , m²; SI inside.
 from __future__ import annotations
 
 import math
+import struct
 from typing import Any, Mapping
 
 import numpy as np
@@ -51,6 +52,12 @@ from .base import Estimate, Estimator, TickInputs
 from ._common import (WHEELS, RHO_AIR, BlockAverage, VehicleConstants, estimate, finite, motor_torque,
                       options)
 from .rls import RecursiveLeastSquares
+
+_isfinite = math.isfinite
+_pack = struct.Struct("<3d").pack
+_PRESSURE_ROLES = tuple(f"brake_pressure_{w}" for w in WHEELS)
+_SLIP_NAMES = tuple(f"slip_{w}" for w in WHEELS)
+_WHEEL_ACCEL_NAMES = tuple(f"wheel_accel_{w}_radps2" for w in WHEELS)
 
 DEFAULTS = {
     "rho_air": RHO_AIR,
@@ -122,6 +129,8 @@ class InertialEstimator(Estimator):
         self.n_blocks = 0
         self.t_learned = math.nan      # time of the last RLS update (the estimates' t_updated)
         self._last: list[Estimate] = []
+        self._out_key = None           # (θ, P, offset, t_learned) bits the cached outputs are of
+        self._seat_roles = [(s, SEATBELT_PREFIX + s) for s in self.seats]
 
     # ---------------------------------------------------------------------------------------
     def _widen_mass(self, sigma_kg: float) -> None:
@@ -130,9 +139,10 @@ class InertialEstimator(Estimator):
 
     def _events(self, t: float, u: TickInputs, upstream: Mapping[str, Estimate]) -> None:
         # seatbelt changes
-        for s in self.seats:
-            b = u.get(SEATBELT_PREFIX + s)
-            if not finite(b):
+        get = u.get
+        for s, role in self._seat_roles:
+            b = get(role)
+            if b is None or not _isfinite(b):
                 continue
             prev = self._belts.get(s)
             if prev is not None and (b > 0.5) != (prev > 0.5):
@@ -149,8 +159,8 @@ class InertialEstimator(Estimator):
                 self._stop_widened = True
         else:
             self._still_since = math.nan
-        g = u.get("gear")
-        if finite(g):
+        g = get("gear")
+        if g is not None and _isfinite(g):
             if finite(self._gear) and g != self._gear:
                 self._gear_changed_t = t
             self._gear = g
@@ -169,9 +179,9 @@ class InertialEstimator(Estimator):
             if u.has(r) and u.age(r) > o["max_age_s"]:
                 return False
         p_common = u.get("brake_pressure", 0.0)
-        for w in WHEELS:
-            p = u.get(f"brake_pressure_{w}", p_common)
-            if (u.has(f"brake_pressure_{w}") and not u.valid(f"brake_pressure_{w}")) or \
+        for r in _PRESSURE_ROLES:
+            p = u.get(r, p_common)
+            if (u.has(r) and not u.valid(r)) or \
                     (finite(p) and p > o["max_brake_pressure_pa"]):
                 return False
         if u.get("brake_pedal", 0.0) > 0.5:
@@ -185,8 +195,8 @@ class InertialEstimator(Estimator):
         ay = u.get("accel_y", 0.0)
         if not finite(sw, ay) or abs(sw / self.vc.i_s) > o["max_steer_rad"] or abs(ay) > o["max_ay_mps2"]:
             return False
-        for w in WHEELS:
-            s = upstream.get(f"slip_{w}")
+        for name in _SLIP_NAMES:
+            s = upstream.get(name)
             if s is None or not s.valid or abs(s.value) > o["max_slip"]:
                 return False
         return True
@@ -207,8 +217,8 @@ class InertialEstimator(Estimator):
         if ve is None or not ve.valid or not finite(tf, tr, a_m, ve.value):
             return None
         wdot = []
-        for w in WHEELS:
-            e = upstream.get(f"wheel_accel_{w}_radps2")
+        for name in _WHEEL_ACCEL_NAMES:
+            e = upstream.get(name)
             if e is None or not e.valid or not finite(e.value):
                 return None
             wdot.append(e.value)
@@ -247,6 +257,13 @@ class InertialEstimator(Estimator):
         return m, fr, th[2], sm, math.sqrt(max(var_fr, 0.0)), sc
 
     def _outputs(self, t: float, upstream: Mapping[str, Estimate]) -> list[Estimate]:
+        # the outputs change only with the RLS state, the offset estimate and t_learned: cached
+        # on their exact bits (an estimate is immutable: the same objects are published again)
+        rls = self.rls
+        key = rls.theta.tobytes() + rls.P.tobytes() + _pack(*self._offset(upstream), self.t_learned)
+        if key == self._out_key:
+            return list(self._last)
+        self._out_key = key
         o = self.opt
         m, fr, cda, sm, sfr, sc = self.parameters(upstream)
         src = self.name
