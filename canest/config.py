@@ -172,12 +172,14 @@ class Planner(_Strict):
     refresh_distance_m: float = Field(500.0, ge=0, description="… and nearer than this (travelled) blocks a new one")
     cooldown_s: float = Field(5.0, ge=0, description="after DONE or ABORT, wait this long")
     # --- the plan (CRLB, sec. 3.6.2) ---
-    target_std_mu: float = Field(0.012, gt=0, description="CRLB std of μ the planned ramp must reach")
+    target_std_mu: float = Field(0.006, gt=0, description="CRLB std of μ the planned ramp must reach (at "
+                                 "μ̂ = mu_prior: on a slippery road the slip limit ends it at ≈ μ/μ̂ of its samples)")
     mu_prior: float = Field(1.0, gt=0, le=2.0, description="μ assumed before any estimate (the high end: "
                             "the slip limit ends the ramp early on a slippery road)")
     slip_stiffness_per_load: float = Field(15.0, gt=0, description="prior C / F_z of an axle before any estimate")
     force_noise_var_n2: float = Field(8500.0, gt=0, description="σ² of the axle force (CRLB)")
-    min_utilization: float = Field(0.5, gt=0, lt=1.0, description="smallest planned peak |F_x|/(μ F_z)")
+    min_utilization: float = Field(0.8, gt=0, lt=1.0, description="smallest planned peak |F_x|/(μ F_z) "
+                                   "(below ≈ 0.7 the fitted μ is outside ±0.05 too often, docs/friction.md)")
     max_utilization: float = Field(0.9, gt=0, lt=1.0, description="largest planned peak |F_x|/(μ F_z)")
     min_ramp_s: float = Field(1.5, gt=0, description="shortest ramp")
     max_ramp_s: float = Field(6.0, gt=0, description="longest ramp")
@@ -187,12 +189,26 @@ class Planner(_Strict):
     max_front_power_w: float = Field(150e3, gt=0, description="front motor power available for the ramp")
     max_rear_power_w: float = Field(100e3, gt=0, description="rear motor regeneration power available to "
                                     "hold the speed")
+    rear_brake_hold: StrictBool = Field(True, description="hold with the rear friction brakes "
+                                        "(BRAKE_REQ_REAR_BAR) when the rear motor's regeneration limits "
+                                        "cap the plan")
+    max_rear_brake_pa: float = Field(120e5, gt=0, description="largest rear brake line pressure requested")
+    rear_brake_gain_nm_per_pa: float = Field(1.2e-4, gt=0, description="a rear wheel's brake torque per line "
+                                             "pressure before brake_torque learned it (brake_gain_rl/rr)")
     understeer_gradient: float = Field(0.002, ge=0, description="K of δ = (L + K v²) κ: the yaw rate the "
                                        "driver's steering asks for, r_ref = v δ / (L + K v²)")
     ramp_down_s: float = Field(0.5, gt=0, description="DONE: torque back to zero over this")
     # --- abort conditions (during RAMP and DONE; each aborts at once) ---
-    target_slip: float = Field(0.07, gt=0, description="front slip that ends the ramp (DONE): the tyre is "
+    target_slip: float = Field(0.075, gt=0, description="front slip that ends the ramp (DONE): the tyre is "
                                "well into its nonlinear range")
+    tcs_slip_threshold: float = Field(0.08, gt=0, description="the car's traction control intervenes when "
+                                      "a driven wheel's slip exceeds this (ratio) …")
+    tcs_min_slip_speed_mps: float = Field(0.8, ge=0, description="… and its slip speed ωR − v this (m/s): the "
+                                          "ramp ends before either")
+    tcs_slip_margin: float = Field(0.005, ge=0, description="the ramp ends when the highest front wheel slip, "
+                                   "extrapolated slip_lead_s ahead, reaches the TCS threshold less this")
+    slip_lead_s: float = Field(0.06, ge=0, description="look-ahead of that wheel slip (its rate over the "
+                                "last 0.1 s): the signals' delay and the ramp-down's reaction")
     max_slip: float = Field(0.12, gt=0, description="abort: front slip beyond this")
     max_rear_slip: float = Field(0.15, gt=0, description="abort: rear (holding) slip beyond −this")
     max_speed_change_mps: float = Field(1.0, gt=0, description="abort: speed moved this much since the ramp began")

@@ -58,6 +58,9 @@ class Car:
                                 ("em_torque_rear", 30.0, self.p.torque_rear)):
             if role in vals:
                 vals[role] = base + req
+        for w in ("rl", "rr"):      # the rear brake lines follow a brake hold's request
+            if f"brake_pressure_{w}" in vals:
+                vals[f"brake_pressure_{w}"] = self.p.brake_rear_pa
         vals.update(self.over)
         valid = {r: r not in self.invalid for r in self.roles}
         age = {r: (0.5 if r in self.aged else 0.01) for r in self.roles}
@@ -96,16 +99,18 @@ def test_plan_is_the_smallest_utilization_then_the_fewest_samples(cfg):
     plan = plan_ramp(o, mu, c, fz, vc, 100.0)
     assert plan is not None and plan.std_mu <= o.target_std_mu
     assert crlb(mu, c, fz, o.force_noise_var_n2, plan.util, plan.samples).std_mu <= o.target_std_mu
-    # one step lower in utilization: even the longest ramp misses the target
+    # the lowest utilization allowed, or one step lower misses the target even with the longest ramp
     n_max = int(o.max_ramp_s * 100)
-    assert crlb(mu, c, fz, o.force_noise_var_n2, plan.util - 0.05, n_max).std_mu > o.target_std_mu
+    assert plan.util >= o.min_utilization
+    if plan.util > o.min_utilization + 1e-9:
+        assert crlb(mu, c, fz, o.force_noise_var_n2, plan.util - 0.05, n_max).std_mu > o.target_std_mu
     # one sample fewer misses it
     assert crlb(mu, c, fz, o.force_noise_var_n2, plan.util, plan.samples - 1).std_mu > o.target_std_mu
     assert plan.peak_torque_nm == pytest.approx(plan.util * mu * fz * vc.R / vc.i_f)
     assert plan.rate_nms <= o.max_ramp_rate_nms
     assert plan.rate_nms * plan.duration_s == pytest.approx(plan.peak_torque_nm)
     # a tighter target needs more utilization or more samples
-    tight = plan_ramp(Planner(**{**o.model_dump(), "target_std_mu": 0.006}), mu, c, fz, vc, 100.0)
+    tight = plan_ramp(Planner(**{**o.model_dump(), "target_std_mu": 0.004}), mu, c, fz, vc, 100.0)
     assert (tight.util, tight.samples) > (plan.util, plan.samples)
 
 
@@ -114,7 +119,8 @@ def test_plan_limited_by_torque_and_rate(cfg):
     vc = p.vc
     o = Planner(max_front_torque_nm=50.0)
     assert plan_ramp(o, 1.0, 15 * 9600.0, 9600.0, vc, 100.0) is None          # needs ~200 N·m
-    assert plan_ramp(o, 0.2, 15 * 9600.0, 9600.0, vc, 100.0) is not None      # low μ: little torque
+    low = Planner(max_front_torque_nm=50.0, min_utilization=0.5, target_std_mu=0.012)
+    assert plan_ramp(low, 0.2, 15 * 9600.0, 9600.0, vc, 100.0) is not None    # low μ: little torque
     free = plan_ramp(Planner(), 1.0, 15 * 9600.0, 9600.0, vc, 100.0)
     slow = plan_ramp(Planner(max_ramp_rate_nms=0.95 * free.rate_nms), 1.0, 15 * 9600.0, 9600.0, vc, 100.0)
     assert slow.util == free.util and slow.rate_nms <= 0.95 * free.rate_nms + 1e-9
@@ -143,8 +149,11 @@ def test_ramp_is_vehicle_force_neutral_and_runs_the_state_machine(cfg):
     assert t_ramp == pytest.approx(p.opt.arm_s, abs=0.02)
     for t, o in trace:
         tf, tr = o["torque_req_front_nm"], o["torque_req_rear_nm"]
-        # the axle forces cancel: T_f i_f / R + T_r i_r / R = 0
-        assert abs(tf * vc.i_f + tr * vc.i_r) / vc.R < 1e-6
+        # the axle forces cancel: T_f i_f / R + T_r i_r / R − 2 k_b p_rear / R = 0 (regeneration
+        # or, when that is capped at this speed, the rear friction brakes hold)
+        brake = 2 * plan.brake_gain * o["brake_req_rear_bar"] if plan.hold == "brake" else 0.0
+        assert abs(tf * vc.i_f + tr * vc.i_r - brake) / vc.R < 1e-6
+        assert (tr == 0.0) if plan.hold == "brake" else (o["brake_req_rear_bar"] == 0.0)
         assert (o["req_active"] == 1.0) == (o["req_state"] in (RAMP, DONE))
         if o["req_state"] == RAMP and t < t_done:
             assert tf == pytest.approx(plan.rate_nms * (t - t_ramp), abs=1e-6)
@@ -161,6 +170,95 @@ def test_target_slip_ends_the_ramp_done_not_abort(cfg):
     car.over.update({"wheel_speed_fl": V * (1 + sl) / R, "wheel_speed_fr": V * (1 + sl) / R})
     car.step(3.0)
     assert p.state == DONE and p.attempts == [] and p._cur["end"] == "target_slip"
+
+
+def test_ramp_ends_below_the_cars_traction_control(cfg):
+    """A front wheel's slip rising towards the car's TCS threshold ends the ramp as DONE
+    (``tcs_margin``) before traction control intervenes: the highest wheel, not the mean, and
+    extrapolated ``slip_lead_s`` ahead by its recent rate."""
+    p = ExcitationPlanner(cfg)
+    car = Car(cfg, p)
+    o = p.opt
+    thr = max(o.tcs_slip_threshold, o.tcs_min_slip_speed_mps / V) - o.tcs_slip_margin
+    # one wheel steadily just below the threshold, the axle mean well below the target slip:
+    # the ramp goes on
+    car.over.update({"wheel_speed_fl": V * (1 + thr - 0.004) / R, "wheel_speed_fr": V / R})
+    drive(car, 0.0, 3.2)
+    assert p.state == RAMP
+    # the same wheel at the threshold less the margin ends it
+    car.over["wheel_speed_fl"] = V * (1 + thr + 1e-4) / R
+    car.step(3.2)
+    assert p.state == DONE and p._cur["end"] == "tcs_margin"
+    # a fast-rising slip ends it earlier: at 0.2 /s and 0.06 s look-ahead, 0.012 below the threshold
+    # (snow near its peak: the slip runs away faster than the torque rises)
+    p, car = ramping(cfg)
+    rate = 0.2
+    for k in range(60):
+        t = 3.0 + k * DT
+        sl = rate * k * DT
+        car.over["wheel_speed_fl"] = V * (1 + sl) / R
+        car.step(t)
+        if p.state != RAMP:
+            break
+    assert p.state == DONE and p._cur["end"] == "tcs_margin"
+    assert thr - sl == pytest.approx(rate * o.slip_lead_s, abs=0.004)
+    assert all(a["reason"] != "tcs" for a in p.attempts)
+
+
+def test_brake_hold_when_regeneration_caps_the_plan(cfg):
+    """At speed the rear motor's regeneration power cannot hold 0.8 of μ = 1: the rear friction
+    brakes hold instead (BRAKE_REQ_REAR_BAR), force neutral, inside the brake limit."""
+    p = ExcitationPlanner(cfg)
+    o, vc = p.opt, p.vc
+    fz, c = 9600.0, 15 * 9600.0
+    slow = plan_ramp(o, 1.0, c, fz, vc, 100.0, v=8.0)
+    fast = plan_ramp(o, 1.0, c, fz, vc, 100.0, v=V)
+    assert slow.hold == "regen" and fast.hold == "brake" and fast.util >= 0.8
+    regen_cap = o.max_rear_power_w / (V / vc.R * vc.i_r) * vc.i_r / vc.i_f
+    assert fast.peak_torque_nm > regen_cap
+    assert plan_ramp(Planner(rear_brake_hold=False), 1.0, c, fz, vc, 100.0, v=V) is None
+    assert plan_ramp(Planner(max_rear_brake_pa=50e5), 1.0, c, fz, vc, 100.0, v=V) is None
+    # the learned brake gain sizes the pressure
+    up = {f"brake_gain_{w}": Estimate(f"brake_gain_{w}", 1.3e-4, 1e-6, True, 0.0) for w in ("rl", "rr")}
+    from canest.estimators.excitation import rear_brake_gain
+    assert rear_brake_gain(o, up) == pytest.approx(1.3e-4)
+    assert rear_brake_gain(o, {}) == o.rear_brake_gain_nm_per_pa
+    # through the state machine: the request holds with the brakes, the rear motor adds nothing
+    car = Car(cfg, p)
+    trace = drive(car, 0.0, 6.0)
+    act = [out for _, out in trace if out["req_active"] == 1.0 and out["torque_req_front_nm"] > 0]
+    assert act and p.plan.hold == "brake"
+    for out in act:
+        assert out["torque_req_rear_nm"] == 0.0
+        assert 2 * p.plan.brake_gain * out["brake_req_rear_bar"] == pytest.approx(
+            out["torque_req_front_nm"] * vc.i_f, rel=1e-9)
+        assert out["brake_req_rear_bar"] <= o.max_rear_brake_pa
+    assert all(out["brake_req_rear_bar"] == 0.0 for _, out in trace if out["req_active"] == 0.0)
+
+
+def test_brake_hold_gates(cfg):
+    """During a brake hold: the driver braking on top of the request, a front brake, or rear
+    pressures that do not follow the request abort at once."""
+    def holding():
+        p, car = ramping(cfg)
+        assert p.plan.hold == "brake"
+        drive(car, 3.0, 3.5)
+        assert p.state == RAMP and p.brake_rear_pa > 1e5
+        return p, car
+    p, car = holding()
+    car.over["brake_pressure_rl"] = p.brake_rear_pa + 3e5      # the driver's foot on top
+    car.step(3.5)
+    assert p.state == ABORT and p.abort_reason == "brake"
+    p, car = holding()
+    car.over["brake_pressure_fr"] = 3e5
+    car.step(3.5)
+    assert p.abort_reason == "brake"
+    p, car = holding()
+    car.over.update({"brake_pressure_rl": 0.0, "brake_pressure_rr": 0.0})   # the brakes do not act
+    car.step(3.5)
+    assert p.abort_reason == "fault"
+    o = car.step(3.51)
+    assert o["brake_req_rear_bar"] == 0.0 and o["req_active"] == 0.0
 
 
 # ---- each gate: blocks arming, and aborts a running ramp at once ---------------------------------
@@ -333,20 +431,26 @@ def run_with_gateway(cfg, car_fn, ticks, req_msg, **over):
     cap = Capture()
     g = make_gateway(closed_loop_config(cfg, actuation=True), cap)
     rows = []
+    brake_req = []      # (t, the rear brake pressure the planner requested)
     for k in range(ticks):
         t = k * DT
         cap.now = t
         car_fn(k, car)
         u = car.inputs(t)
+        # a brake hold's rear pressures may read up to the requests of the last 0.15 s
+        allow = max((pb for tb, pb in brake_req if t - tb <= 0.15 + 1e-9), default=0.0)
         outs = p.step(t, u, car.upstream(t))
         g.on_estimates(t, [("excitation", outs)])
-        rows.append((t, {e.name: e.value for e in outs}, gates_fail(p.opt, u), p.state))
+        o = {e.name: e.value for e in outs}
+        brake_req.append((t, o["brake_req_rear_bar"]))
+        rows.append((t, o, gates_fail(p.opt, u, allow), p.state))
     frames = [(t, req_msg.decode(d, decode_choices=False)) for t, d in cap.sent]
     return rows, frames
 
 
-def gates_fail(o, u):
-    """The instantaneous gates, evaluated here from the thresholds (not by the planner)."""
+def gates_fail(o, u, rear_brake_allow=0.0):
+    """The instantaneous gates, evaluated here from the thresholds (not by the planner); the rear
+    brake pressures may exceed the limit by ``rear_brake_allow`` (a brake hold's request)."""
     fails = []
     roles = ["wheel_speed_fl", "wheel_speed_fr", "wheel_speed_rl", "wheel_speed_rr", "yaw_rate",
              "steering_wheel_angle", "accel_x", "accel_y", "accel_pedal", "brake_pedal",
@@ -366,7 +470,8 @@ def gates_fail(o, u):
         fails.append("lateral_accel")
     if x["accel_pedal"] > o.max_accel_pedal:
         fails.append("accel_pedal")
-    if x["brake_pedal"] >= 0.5 or max(x[f"brake_pressure_{w}"] for w in ("fl", "fr", "rl", "rr")) > o.max_brake_pressure_pa:
+    if (x["brake_pedal"] >= 0.5 or max(x[f"brake_pressure_{w}"] for w in ("fl", "fr")) > o.max_brake_pressure_pa
+            or max(x[f"brake_pressure_{w}"] for w in ("rl", "rr")) > o.max_brake_pressure_pa + rear_brake_allow):
         fails.append("brake")
     for f in ("abs_active", "esc_active", "tcs_active"):
         if x[f] >= 0.5:

@@ -35,20 +35,32 @@ the *smallest* u in [``min_utilization``, ``max_utilization``] for which some N 
 shaft torque is ``T = u μ̂ F_z R / i_f`` and the ramp rate ``T / (N Δt)``, both inside
 ``max_front_torque_nm``, ``max_rear_torque_nm`` · i_r/i_f, the motors' power at the present
 speed (``max_front_power_w``, ``max_rear_power_w``) and ``max_ramp_rate_nms``. The rear
-request is ``−T_f i_f / i_r`` (equal wheel radii: the axle forces cancel).
+request is ``−T_f i_f / i_r`` (equal wheel radii: the axle forces cancel). When regeneration
+(the rear torque or power at this speed) caps the plan and ``rear_brake_hold`` is set, the rear
+friction brakes hold instead: ``BRAKE_REQ_REAR_BAR = T_f i_f / (2 k_b)`` on both rear lines
+(k_b: brake_torque's learned ``brake_gain_rl/rr``, else ``rear_brake_gain_nm_per_pa``; at most
+``max_rear_brake_pa``), the rear motor request 0 (eq. 3.26: T_B = k_b p per wheel).
+
+The ramp ends (DONE) at the peak torque, at ``target_slip`` (the axle's mean slip), or before the
+car's traction control would cut it: when the highest front wheel's slip, extrapolated
+``slip_lead_s`` ahead by its rate over the last 0.1 s, reaches ``max(tcs_slip_threshold,
+tcs_min_slip_speed_mps / v) − tcs_slip_margin``.
 
 Abort conditions (RAMP and DONE; each drops the request at once, the reason is published):
-the entry gates that are instantaneous (signals, steering, yaw rate, a_y, speed window, pedal,
-brake, ABS/ESC/TCS), and, relative to the ramp start, ``accel_pedal`` change, ``speed_change``
+the entry gates that are instantaneous (signals — also a motor torque beyond what a tyre can
+transmit, or a wheel the velocity estimator distrusts —, steering, yaw rate, a_y, speed window,
+pedal, brake — during a brake hold the rear pressures up to the recent requests —, ABS/ESC/TCS),
+and, relative to the ramp start, ``accel_pedal`` change, ``speed_change``
 (v̂ₜ₀ + ∫(a_x − β̂) dt), ``heading_change`` (∫ (r − r_ref) dt: the yaw the driver did not steer, r_ref = v δ/(L + K v²),
 the gyro offset seen while armed removed), ``lateral_deviation`` (∫ v sin ψ dt), ``grade_change``
 (∫ pitch rate dt: a grade change would read as acceleration in the ramp's velocity),
 ``front_slip``/``rear_slip`` against that velocity, and ``fault`` (the measured front motor
-torque does not follow the request, a gap in the ticks, an internal error).
+torque does not follow the request, the rear brake lines do not follow a brake hold's, a gap in
+the ticks, an internal error).
 
 Outputs (estimates named as ``dbc/canest.dbc`` CANEST_EXCITATION_REQ's signals, lower case):
 ``torque_req_front_nm``, ``torque_req_rear_nm`` (N·m at the motor shafts, added to the driver's
-demand), ``brake_req_rear_bar`` (Pa; 0, the rear motor holds), ``req_state``, ``req_active``,
+demand), ``brake_req_rear_bar`` (Pa per rear line; 0 when the rear motor holds), ``req_state``, ``req_active``,
 ``req_abort``, ``abort_reason`` (codes :data:`ABORT_CODES`). They are always valid: the message is
 a command, and "inactive, zero torque" is a valid one. The gateway sends them only when
 ``[gateway]`` enables actuation (listen-only by default).
@@ -91,6 +103,9 @@ ENTRY_GATES = ("enabled", "signals", "speed_window", "steering", "yaw_rate", "la
 KEEP_ATTEMPTS = 500
 INSTANT_GATES = ("signals", "speed_window", "steering", "yaw_rate", "lateral_accel", "accel_pedal",
                  "brake", "abs", "esc", "tcs")
+#: a motor torque whose wheel force would exceed this × the wheel's static load is no measurement
+#: (a sensor at full scale): the ``signals`` gate fails (as tyre_forces' max_fx_per_static_load)
+MAX_FX_PER_STATIC_LOAD = 2.5
 
 
 def planner_options(loaded_config: Any = None, **overrides):
@@ -117,26 +132,51 @@ class Plan:
     mu: float                  # μ̂ the plan assumed
     slip_stiffness: float
     fz: float
+    hold: str = "regen"        # the rear axle holds by "regen" (motor) or "brake" (friction brakes)
+    brake_gain: float = math.nan   # N·m/Pa per rear wheel the brake hold assumes
 
 
-def torque_cap(opt, vc: VehicleConstants, v: Optional[float] = None) -> float:
-    """The largest front shaft torque the ramp may reach: the front limits, and the rear's
-    (regeneration of ``T i_f / i_r``), by torque and, at speed ``v``, by power."""
+def rear_brake_gain(opt, upstream: Optional[Mapping[str, Estimate]] = None) -> float:
+    """A rear wheel's brake gain (N·m/Pa): the mean of brake_torque's learned ``brake_gain_rl``/
+    ``_rr`` when both are valid, else ``opt.rear_brake_gain_nm_per_pa``."""
+    g = []
+    for w in ("rl", "rr"):
+        e = (upstream or {}).get(f"brake_gain_{w}")
+        if e is not None and e.valid and finite(e.value) and e.value > 0:
+            g.append(e.value)
+    return 0.5 * (g[0] + g[1]) if len(g) == 2 else opt.rear_brake_gain_nm_per_pa
+
+
+def torque_cap(opt, vc: VehicleConstants, v: Optional[float] = None, hold: str = "regen",
+               brake_gain: Optional[float] = None) -> float:
+    """The largest front shaft torque the ramp may reach: the front limits, and the holding
+    rear axle's — regeneration of ``T i_f / i_r`` by torque and, at speed ``v``, by power; or
+    (``hold="brake"``) two rear brakes of ``brake_gain`` N·m/Pa at ``max_rear_brake_pa``."""
     front, rear = opt.max_front_torque_nm, opt.max_rear_torque_nm
     if v is not None and finite(v) and v > 0:
         front = min(front, opt.max_front_power_w / (v / vc.R * vc.i_f))
         rear = min(rear, opt.max_rear_power_w / (v / vc.R * vc.i_r))
+    if hold == "brake":
+        k = brake_gain if brake_gain is not None and finite(brake_gain) and brake_gain > 0 \
+            else opt.rear_brake_gain_nm_per_pa
+        return min(front, 2.0 * k * opt.max_rear_brake_pa / vc.i_f)
     return min(front, rear * vc.i_r / vc.i_f)
 
 
 def plan_ramp(opt, mu: float, slip_stiffness: float, fz: float, vc: VehicleConstants,
-              tick_hz: float, v: Optional[float] = None) -> Optional[Plan]:
+              tick_hz: float, v: Optional[float] = None,
+              brake_gain: Optional[float] = None) -> Optional[Plan]:
     """The smallest peak utilization, then the fewest samples, whose CRLB std of μ meets
     ``opt.target_std_mu`` inside the torque, power (at speed ``v``) and rate limits; None when
-    none does."""
+    none does. The rear axle holds by regeneration; when that caps the peak torque and
+    ``opt.rear_brake_hold``, by the rear friction brakes (``hold="brake"``) instead."""
     if not (finite(mu, slip_stiffness, fz) and mu > 0 and slip_stiffness > 0 and fz > 0):
         return None
-    t_cap = torque_cap(opt, vc, v)
+    t_regen = torque_cap(opt, vc, v)
+    t_brake = torque_cap(opt, vc, v, "brake", brake_gain) if opt.rear_brake_hold else 0.0
+    k_b = brake_gain if brake_gain is not None and finite(brake_gain) and brake_gain > 0 \
+        else opt.rear_brake_gain_nm_per_pa
+    t_cap = max(t_regen, t_brake)
     n_max = int(opt.max_ramp_s * tick_hz)
     n_min = max(int(math.ceil(opt.min_ramp_s * tick_hz)), 3)
     if n_max < n_min:
@@ -162,7 +202,9 @@ def plan_ramp(opt, mu: float, slip_stiffness: float, fz: float, vc: VehicleConst
                     else:
                         lo = mid
                 dur = hi / tick_hz
-                return Plan(round(u, 4), hi, dur, peak, peak / dur, std, mu, slip_stiffness, fz)
+                hold = "regen" if peak <= t_regen else "brake"
+                return Plan(round(u, 4), hi, dur, peak, peak / dur, std, mu, slip_stiffness, fz,
+                            hold, k_b if hold == "brake" else math.nan)
         u += 0.05
     return None
 
@@ -200,6 +242,9 @@ class ExcitationPlanner(Estimator):
         self._cur: Optional[dict] = None
         self.torque_front = 0.0
         self.torque_rear = 0.0
+        self.brake_rear_pa = 0.0                # requested rear line pressure (brake hold)
+        self._brake_hist: list[tuple[float, float]] = []   # recent requests (the gate's allowance)
+        self._slip_hist: list[tuple[float, float]] = []    # recent highest front wheel slip
         self._t_cool_end = -math.inf
         self._out: list[Estimate] = []
         # ramp reference (set when the ramp starts)
@@ -227,6 +272,7 @@ class ExcitationPlanner(Estimator):
 
     def _idle_zero(self) -> None:
         self.torque_front = self.torque_rear = 0.0
+        self.brake_rear_pa = 0.0
 
     def _step(self, t: float, u: TickInputs, upstream: Mapping[str, Estimate]) -> None:
         o = self.opt
@@ -249,6 +295,7 @@ class ExcitationPlanner(Estimator):
         self._track_friction(t, u, upstream)
 
         g = self._instant_gates(u)
+        g["signals"] = g["signals"] and self._trusted(u, upstream)
         ramping = self.state in (RAMP, DONE)
         # ---- running excitation: abort conditions -------------------------------------------
         if ramping:
@@ -267,6 +314,14 @@ class ExcitationPlanner(Estimator):
             vr = max(self._v_int, 1.0)
             self.front_slip = (0.5 * (om[0] + om[1]) * R - self._v_int) / vr if finite(om[0], om[1]) else math.nan
             self.rear_slip = (0.5 * (om[2] + om[3]) * R - self._v_int) / vr if finite(om[2], om[3]) else math.nan
+            wheel_slip = (max(om[0], om[1]) * R - self._v_int) / vr if finite(om[0], om[1]) else math.nan
+            self._slip_hist.append((t, wheel_slip))
+            del self._slip_hist[:-10]
+            # the brake hold: the rear pressures may read up to the recent requests (line lag)
+            self._brake_hist = [(tb, pb) for tb, pb in self._brake_hist if t - tb <= 0.15]
+            allow = max((pb for _, pb in self._brake_hist), default=0.0)
+            if allow > 0.0:
+                g["brake"] = self._brake_gate(u, allow)
             g["speed_window"] = g["speed_window"] and o.min_speed_mps <= self._v_int <= o.max_speed_mps
             rel = {
                 "accel_pedal": not (finite(self._pedal0) and u.has("accel_pedal")
@@ -289,8 +344,10 @@ class ExcitationPlanner(Estimator):
                     return
             if self.state == RAMP:
                 tq = self.plan.rate_nms * (t - self._t_ramp0)
-                if tq >= self.plan.peak_torque_nm or self.front_slip >= o.target_slip:
-                    self._cur["end"] = "peak_torque" if tq >= self.plan.peak_torque_nm else "target_slip"
+                tcs = self._tcs_near(self._v_int)
+                if tq >= self.plan.peak_torque_nm or self.front_slip >= o.target_slip or tcs:
+                    self._cur["end"] = ("peak_torque" if tq >= self.plan.peak_torque_nm else
+                                        "target_slip" if self.front_slip >= o.target_slip else "tcs_margin")
                     self._set(DONE, t)
                     self._t_done, self._tq_done = t, min(tq, self.plan.peak_torque_nm)
                     tq = self._tq_done
@@ -364,10 +421,12 @@ class ExcitationPlanner(Estimator):
             self._cur["plan"] = {"util": plan.util, "samples": plan.samples,
                                  "duration_s": plan.duration_s, "peak_torque_nm": plan.peak_torque_nm,
                                  "rate_nms": plan.rate_nms, "crlb_std_mu": plan.std_mu,
-                                 "mu_assumed": plan.mu, "fz_n": plan.fz}
+                                 "mu_assumed": plan.mu, "fz_n": plan.fz, "hold": plan.hold,
+                                 "brake_gain": plan.brake_gain}
             self._cur["t_ramp"] = t
             self._t_ramp0, self._v0, self._v_int = t, v_hat, v_hat
             self._psi = self._y = self._theta = 0.0
+            self._slip_hist, self._brake_hist = [], []
             # the gyros' offsets as the recent means see them (the grade gate bounds the pitch's)
             self._pitch_bias = self._pitch_ema if finite(self._pitch_ema) else 0.0
             self._yaw_bias = self._yaw_ema if finite(self._yaw_ema) else 0.0
@@ -407,6 +466,58 @@ class ExcitationPlanner(Estimator):
                 "accel_pedal": pedal, "brake": brake,
                 "abs": flag_off("abs_active"), "esc": flag_off("esc_active"), "tcs": flag_off("tcs_active")}
 
+    def _trusted(self, u: TickInputs, upstream: Mapping[str, Estimate]) -> bool:
+        """Inputs that are valid and fresh but not measurements: a motor torque beyond what a
+        tyre can transmit (a sensor at full scale), or a wheel the velocity estimator no longer
+        trusts (``slip_<w>`` invalid while ``vx_mps`` is valid: frozen or jumping)."""
+        vc = self.vc
+        share = ((vc.L - vc.l_f) / vc.L, vc.l_f / vc.L)
+        for k, (role, i) in enumerate((("em_torque_front", vc.i_f), ("em_torque_rear", vc.i_r))):
+            if u.has(role):
+                tq = u.get(role)
+                static = 0.5 * vc.m * vc.g * share[k]       # one wheel's static load
+                if finite(tq) and abs(tq) * i / 2.0 / vc.R > MAX_FX_PER_STATIC_LOAD * static:
+                    return False
+        ve = upstream.get("vx_mps")
+        if ve is not None and ve.valid:
+            for w in WHEELS:
+                e = upstream.get(f"slip_{w}")
+                if e is not None and not e.valid:
+                    return False
+        return True
+
+    def _brake_gate(self, u: TickInputs, allow_pa: float) -> bool:
+        """``brake`` during a brake hold: the front pressures and the brake pedal as before, the
+        rear pressures (and a single line pressure) up to the recent requests plus the limit."""
+        o = self.opt
+
+        def below(role, lim):
+            x = u.get(role)
+            return finite(x) and abs(x) <= lim
+        rear = ("brake_pressure", "brake_pressure_rl", "brake_pressure_rr")
+        ok = all(below(r, o.max_brake_pressure_pa + (allow_pa if r in rear else 0.0))
+                 for r in BRAKE_ROLES if u.has(r))
+        return ok and ((not u.has("brake_pedal")) or (finite(u.get("brake_pedal")) and u.get("brake_pedal") < 0.5))
+
+    def _tcs_near(self, v: float) -> bool:
+        """The highest front wheel slip, extrapolated ``slip_lead_s`` ahead by its rate over the
+        last 0.1 s, reaches the car's TCS threshold less ``tcs_slip_margin`` (the ramp ends
+        before the car's traction control would cut it)."""
+        o = self.opt
+        h = [(tt, x) for tt, x in self._slip_hist if finite(x)]
+        if not h:
+            return False
+        s_now = h[-1][1]
+        rate = 0.0
+        if len(h) >= 5:
+            tm = sum(tt for tt, _ in h) / len(h)
+            xm = sum(x for _, x in h) / len(h)
+            den = sum((tt - tm) ** 2 for tt, _ in h)
+            if den > 0:
+                rate = max(0.0, sum((tt - tm) * (x - xm) for tt, x in h) / den)
+        thr = max(o.tcs_slip_threshold, o.tcs_min_slip_speed_mps / max(v, 1.0)) - o.tcs_slip_margin
+        return s_now + rate * o.slip_lead_s >= thr
+
     def _yaw_ref(self, u: TickInputs, v: float) -> float:
         """The yaw rate the driver's steering asks for, r_ref = v δ / (L + K v²)."""
         sw = u.get("steering_wheel_angle")
@@ -422,7 +533,13 @@ class ExcitationPlanner(Estimator):
         if t - self._t_ramp0 < 0.5:
             return False
         meas = u.get("em_torque_front")
-        return not finite(meas) or (meas - self._tq_front0) < 0.5 * self.torque_front - 20.0
+        if not finite(meas) or (meas - self._tq_front0) < 0.5 * self.torque_front - 20.0:
+            return True
+        # the brake hold: the rear line pressures follow the request (half of it, 2 bar of slack)
+        rear = [u.get(r) for r in ("brake_pressure_rl", "brake_pressure_rr") if u.has(r)]
+        if self.brake_rear_pa > 0.0 and rear:
+            return not finite(*rear) or min(rear) < 0.5 * self.brake_rear_pa - 2e5
+        return False
 
     def _track_friction(self, t: float, u: TickInputs, upstream: Mapping[str, Estimate]) -> None:
         e = upstream.get("mu")
@@ -469,12 +586,13 @@ class ExcitationPlanner(Estimator):
         # measured (that is why it is measured again); a slippery one ends the ramp at the target slip
         mu = max(mu, o.mu_prior) if finite(mu) and mu > 0.05 else o.mu_prior
         cs = cs if finite(cs) and cs > 0 else o.slip_stiffness_per_load * fz
-        key = (round(mu, 2), round(cs / fz, 1), round(fz, -2), math.ceil(v))   # v: 1 m/s up
+        kb = rear_brake_gain(o, upstream)
+        key = (round(mu, 2), round(cs / fz, 1), round(fz, -2), math.ceil(v), round(kb, 6))   # v: 1 m/s up
         if key not in self._plan_cache:
             if len(self._plan_cache) > 256:
                 self._plan_cache.clear()
             self._plan_cache[key] = plan_ramp(o, key[0], key[1] * key[2], key[2], self.vc, self.tick_hz,
-                                              v=float(key[3]))
+                                              v=float(key[3]), brake_gain=key[4])
         return self._plan_cache[key]
 
     # ---- transitions -------------------------------------------------------------------------------
@@ -485,7 +603,15 @@ class ExcitationPlanner(Estimator):
         o = self.opt
         tq = min(max(tq_front, 0.0), o.max_front_torque_nm)
         self.torque_front = tq
-        self.torque_rear = -min(tq * self.vc.i_f / self.vc.i_r, o.max_rear_torque_nm)
+        if self.plan is not None and self.plan.hold == "brake":
+            # the two rear brakes hold the front's force: 2 k_b p = T_f i_f (equal wheel radii)
+            self.torque_rear = 0.0
+            self.brake_rear_pa = min(tq * self.vc.i_f / (2.0 * self.plan.brake_gain), o.max_rear_brake_pa)
+            if self.t_prev is not None:
+                self._brake_hist.append((self.t_prev, self.brake_rear_pa))
+        else:
+            self.torque_rear = -min(tq * self.vc.i_f / self.vc.i_r, o.max_rear_torque_nm)
+            self.brake_rear_pa = 0.0
         if self._cur is not None:
             self._cur["peak_request_nm"] = max(self._cur["peak_request_nm"], tq)
 
@@ -510,6 +636,10 @@ class ExcitationPlanner(Estimator):
             self._cur = None
 
     # ---- outputs -------------------------------------------------------------------------------------
+    def published(self) -> dict[str, float]:
+        """The last tick's outputs by name (what the gateway sends as CANEST_EXCITATION_REQ)."""
+        return {e.name: e.value for e in self._out}
+
     def _outputs(self, t: float) -> list[Estimate]:
         src = self.name
         active = self.state in (RAMP, DONE)
@@ -517,7 +647,7 @@ class ExcitationPlanner(Estimator):
         code = float(ABORT_CODES.get(self.abort_reason, 0)) if self.abort_reason else 0.0
         return [estimate("torque_req_front_nm", self.torque_front if active else 0.0, nan, True, t, src),
                 estimate("torque_req_rear_nm", self.torque_rear if active else 0.0, nan, True, t, src),
-                estimate("brake_req_rear_bar", 0.0, nan, True, t, src),
+                estimate("brake_req_rear_bar", self.brake_rear_pa if active else 0.0, nan, True, t, src),
                 estimate("req_state", float(self.state), nan, True, t, src),
                 estimate("req_active", 1.0 if active else 0.0, nan, True, t, src),
                 estimate("req_abort", 1.0 if self.state == ABORT else 0.0, nan, True, t, src),
