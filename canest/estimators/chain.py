@@ -31,10 +31,12 @@ from .velocity import VelocityEstimator
 
 def default_estimators(loaded_config: Any) -> list[Estimator]:
     """The estimator chain for a loaded config, in run order (see the module docstring)."""
+    friction, planner = FrictionEstimator(loaded_config), ExcitationPlanner(loaded_config)
+    friction.follow(planner)     # windows the planner aborted as unusable are not fitted
     return [VelocityEstimator(loaded_config), InertialEstimator(loaded_config),
             BrakeTorqueEstimator(loaded_config), SeatbeltInertiaEstimator(loaded_config),
             TyreForceEstimator(loaded_config), PlanarInertiaEstimator(loaded_config),
-            FrictionEstimator(loaded_config), ExcitationPlanner(loaded_config)]
+            friction, planner]
 
 
 def load_learned(estimators: Iterable[Estimator], loaded_config: Any,

@@ -79,6 +79,15 @@ DEFAULTS = {
     "torque_scale_std": 0.02,     # relative, as tyre_forces
     "force_balance": True,        # the excited axle's scale from the vehicle's force balance
     "fz_scale_std": 0.03,         # relative: nominal mass and l_f (the load estimate's error)
+    # the excitation planner's aborts after which the window's data cannot be trusted (a grade
+    # change reads as acceleration in the window's velocity; implausible or stale signals; not
+    # "fault": a motor that did not follow leaves measured data, as a listen-only planner does):
+    # such a window is not fitted (kept as aborted)
+    "unusable_aborts": ("grade_change", "signals"),
+    # valid windows at or above this fitted peak utilization are ``high_utilization``: the ones
+    # the ±0.05 accuracy figure is for (below it the published std is honest but about 0.05 on
+    # dry, docs/friction.md)
+    "claim_min_utilization": 0.7,
 }
 
 
@@ -128,6 +137,8 @@ class FrictionEstimator(Estimator):
         self.window_data: list[tuple[np.ndarray, str, float]] = []   # (rows t,ωR,v,F_x,F_z; kind; v0 std)
         self._win: Optional[_Window] = None
         self._latest: Optional[dict] = None
+        self.planner = None                 # the excitation planner whose published state we follow
+        self._t_last = -math.inf
         # the learned tyre shape factor c: inverse-variance pooled over well-excited windows
         self.shape_info = 0.0               # Σ 1/σ_c²
         self.shape_sum = 0.0                # Σ c/σ_c²
@@ -185,6 +196,26 @@ class FrictionEstimator(Estimator):
         t = state.get("t_updated", math.nan)
         self.shape_t_updated = float(t) if isinstance(t, (int, float)) else math.nan
 
+    def follow(self, planner) -> None:
+        """Follow an excitation planner's published state (``req_state``, ``abort_reason`` of
+        :class:`.excitation.ExcitationPlanner`, the previous tick's: it runs after this): an
+        excitation window it aborted for a reason in ``unusable_aborts`` is not fitted."""
+        self.planner = planner
+
+    def _planner_abort(self) -> str:
+        """The reason the followed planner published an abort with, if it makes the window
+        unusable ("" otherwise)."""
+        pl = self.planner
+        if pl is None:
+            return ""
+        from .excitation import ABORT, ABORT_CODES
+        pub = pl.published()
+        if pub.get("req_state") != ABORT:
+            return ""
+        code = pub.get("abort_reason", 0.0)
+        name = next((k for k, c in ABORT_CODES.items() if c == code), "")
+        return name if name in self.opt["unusable_aborts"] else ""
+
     # ---- per tick -----------------------------------------------------------------------------
     def step(self, t: float, u: TickInputs, upstream: Mapping[str, Estimate]) -> list[Estimate]:
         o = self.opt
@@ -194,6 +225,14 @@ class FrictionEstimator(Estimator):
             e = upstream.get(name)
             return e.value if e is not None and e.valid else math.nan
 
+        if t < self._t_last:
+            # the clock stepped back: the buffered rows are of another time base
+            self._pre.clear()
+            if self._win is not None:
+                self._win.aborted = "clock step"
+                self._close(self._win, u)
+                self._win = None
+        self._t_last = t
         fx = [up(f"fx_{w}_n") for w in WHEELS]
         sfx = [upstream[f"fx_{w}_n"].std if f"fx_{w}_n" in upstream else math.nan for w in WHEELS]
         m_est = up("mass_kg")
@@ -272,6 +311,9 @@ class FrictionEstimator(Estimator):
                 w.aborted = "inputs invalid"
             if t - w.t0 > (o["max_window_s"] if w.kind == "excitation" else o["max_passive_s"]):
                 w.aborted = "too long"
+            why = self._planner_abort() if w.kind == "excitation" else ""
+            if why:
+                w.aborted = f"planner aborted: {why}"
             if cond:
                 w.t_fail = None
             elif w.t_fail is None:
@@ -468,6 +510,7 @@ class FrictionEstimator(Estimator):
                         and ramp >= o["min_ramp_fraction"])
 
         valid = ok(imp, i_mu_std)
+        rec.update(high_utilization=bool(valid and imp.max_utilization >= o["claim_min_utilization"]))
         rec.update(mu=imp.mu, mu_std=i_mu_std, slip_stiffness=imp.slip_stiffness,
                    slip_stiffness_std=i_c_std, max_utilization=imp.max_utilization,
                    valid=valid, velocity_offset_mps=imp.dv, velocity_offset_std_mps=imp.std_dv,
