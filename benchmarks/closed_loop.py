@@ -39,36 +39,55 @@ def run_seed(args) -> dict:
             "aborts_by_reason": pl["aborts_by_reason"],
             "attempts": [{k: a[k] for k in ("t_ramp", "t_end", "outcome", "reason", "end", "peak_request_nm")}
                          | {"util_planned": (a["plan"] or {}).get("util"),
+                            "hold": (a["plan"] or {}).get("hold"),
                             "mu_assumed": (a["plan"] or {}).get("mu_assumed")} for a in pl["attempts"]],
             "windows": rows, "vcu": {"received": res.vcu.received, "rejected": res.vcu.rejected,
                                      "active_frames": res.vcu.active_frames}}
 
 
 def table(results: list[dict]) -> str:
-    lines = ["| seed | excitations | aborts (reason) | windows | valid | μ true → estimate (±std) per window | max abs μ err (valid) | wall s |",
+    lines = ["| seed | excitations (ends; holds) | aborts (reason) | windows | valid | μ true → estimate (±std) per window | max abs μ err (valid) | wall s |",
              "| ---: | ---: | --- | ---: | ---: | --- | ---: | ---: |"]
     for r in results:
         ab = ", ".join(f"{k} {v}" for k, v in sorted(r["aborts_by_reason"].items())) or "–"
+        ends, holds = {}, {}
+        for a in r["attempts"]:
+            if a["outcome"] == "done":
+                ends[a["end"]] = ends.get(a["end"], 0) + 1
+            if a["t_ramp"] is not None and a.get("hold"):
+                holds[a["hold"]] = holds.get(a["hold"], 0) + 1
+        exc = (f"{r['excitations']} ({', '.join(f'{k} {v}' for k, v in sorted(ends.items()))}; "
+               f"{', '.join(f'{k} {v}' for k, v in sorted(holds.items()))})")
         w = r["windows"]
         val = [x for x in w if x["valid"]]
-        cells = "; ".join(f"{x['mu_true']:.2f} → {x['mu']:.3f} ± {x['mu_std']:.3f}{'' if x['valid'] else ' (invalid)'}"
-                          for x in w if x["mu"] is not None)
+        cells = "; ".join(f"{x['mu_true']:.2f} → {x['mu']:.3f} ± {x['mu_std']:.3f} @ {x['max_utilization']:.2f}"
+                          f"{'' if x['valid'] else ' (invalid)'}" for x in w if x["mu"] is not None)
         err = max((abs(x["mu_error"]) for x in val), default=float("nan"))
-        lines.append(f"| {r['seed']} | {r['excitations']} | {r['aborts']} ({ab}) | {len(w)} | {len(val)} | "
+        lines.append(f"| {r['seed']} | {exc} | {r['aborts']} ({ab}) | {len(w)} | {len(val)} | "
                      f"{cells} | {err:.3f} | {r['wall_s']:.0f} |")
     allv = [x for r in results for x in r["windows"] if x["valid"]]
-    if allv:
+    high = [x for x in allv if x.get("high_utilization")]
+    for name, sel in (("Valid windows", allv),
+                      ("Of them flagged high_utilization (fitted utilization ≥ 0.7, the ±0.05 claim)", high)):
+        if not sel:
+            continue
         import numpy as np
-        e = np.array([x["mu_error"] for x in allv])
+        e = np.array([x["mu_error"] for x in sel])
         by = {}
-        for x in allv:
-            by.setdefault(round(x["mu_true"], 1), []).append(x["mu_error"])
+        for x in sel:
+            by.setdefault(round(x["mu_true"], 1), []).append(x)
         lines.append("")
-        lines.append(f"Valid windows: {len(allv)}; μ error mean {e.mean():+.3f}, RMSE "
+        lines.append(f"{name}: {len(sel)}; μ error mean {e.mean():+.3f}, RMSE "
                      f"{np.sqrt(np.mean(e ** 2)):.3f}, max abs {np.abs(e).max():.3f}; "
                      f"abs error ≤ 0.05 in {np.mean(np.abs(e) <= 0.05):.0%}; truth within ±2σ in "
-                     f"{np.mean([abs(x['mu_error']) <= 2 * x['mu_std'] for x in allv]):.0%}. By surface (true μ): "
-                     + ", ".join(f"{k:.1f}: n {len(v)}, RMSE {np.sqrt(np.mean(np.square(v))):.3f}"
+                     f"{np.mean([abs(x['mu_error']) <= 2 * x['mu_std'] for x in sel]):.0%}; utilization "
+                     f"{min(x['max_utilization'] for x in sel):.2f}–{max(x['max_utilization'] for x in sel):.2f}. "
+                     "By surface (true μ): "
+                     + ", ".join(f"{k:.1f}: n {len(v)}, RMSE "
+                                 f"{np.sqrt(np.mean([x['mu_error'] ** 2 for x in v])):.3f}, max abs "
+                                 f"{max(abs(x['mu_error']) for x in v):.3f}, C within 10 % "
+                                 f"{np.mean([abs(x['slip_stiffness'] / x['slip_stiffness_true'] - 1) <= 0.1 for x in v]):.0%}, "
+                                 f"utilization {min(x['max_utilization'] for x in v):.2f}–{max(x['max_utilization'] for x in v):.2f}"
                                  for k, v in sorted(by.items(), reverse=True)) + ".")
     return "\n".join(lines)
 

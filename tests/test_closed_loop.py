@@ -53,12 +53,25 @@ def test_closed_loop_excites_and_estimates_mu(dry):
     trr = tr[:, TRUTH["motor_torque_rear"]]
     peak = att["plan"]["peak_torque_nm"]
     assert tf[win].max() - tf[before].mean() == pytest.approx(peak, rel=0.1)
-    assert trr[before].mean() - trr[win].min() == pytest.approx(peak, rel=0.15)
+    if att["plan"]["hold"] == "regen":
+        assert trr[before].mean() - trr[win].min() == pytest.approx(peak, rel=0.15)
+    else:
+        # at 50 km/h the rear motor's 100 kW of regeneration cannot hold 0.8 of μ = 1: the rear
+        # friction brakes hold (BRAKE_REQ_REAR_BAR), their torque rises by the front's at the wheels
+        tb = tr[:, TRUTH["brake_torque_rl"]] + tr[:, TRUTH["brake_torque_rr"]]
+        assert abs(tb[win]).max() - abs(tb[before]).mean() == pytest.approx(peak * 9.0, rel=0.15)
+        assert abs(np.ptp(trr[win])) < 0.3 * peak       # the rear motor is not the one holding
+        after = t > att["t_end"] - 1_700_000_000.0 + 0.3      # released after the ramp down
+        assert tr[after, TRUTH["brake_pressure_rl"]].max() < 0.5e5
+    # the excitation reached the nonlinear range (docs/friction.md: ≥ 0.8 on dry) and ended as
+    # DONE below the car's traction-control threshold, not in its intervention
+    assert att["end"] in ("peak_torque", "target_slip", "tcs_margin")
     v = tr[:, TRUTH["v_x"]]
     assert np.ptp(v[win]) < 0.6
     # the friction estimate of that window, against the road's truth
     rows = friction_vs_truth(res)
     assert len(rows) == 1 and rows[0]["valid"]
+    assert rows[0]["max_utilization"] >= 0.78
     assert abs(rows[0]["mu_error"]) <= 0.06
     assert abs(rows[0]["slip_stiffness"] / rows[0]["slip_stiffness_true"] - 1) <= 0.15
 
@@ -134,9 +147,9 @@ def test_vcu_accepts_only_intact_fresh_active_requests():
     msg = cantools.database.load_file(str(ROOT / "dbc" / "canest.dbc")).get_message_by_name(
         "CANEST_EXCITATION_REQ")
 
-    def frame(counter, active=1, abort=0, tf=100.0, tr=-100.0):
+    def frame(counter, active=1, abort=0, tf=100.0, tr=-100.0, brake=0.0):
         d = bytearray(msg.encode({"TORQUE_REQ_FRONT_NM": tf, "TORQUE_REQ_REAR_NM": tr,
-                                  "BRAKE_REQ_REAR_BAR": 0, "REQ_STATE": 2, "REQ_ACTIVE": active,
+                                  "BRAKE_REQ_REAR_BAR": brake, "REQ_STATE": 2, "REQ_ACTIVE": active,
                                   "REQ_ABORT": abort, "ABORT_REASON": 0, "COUNTER": counter, "CRC": 0}))
         checksum.fill(msg.frame_id, d, 7, "crc8_sae_j1850")
         return bytes(d)
@@ -155,3 +168,26 @@ def test_vcu_accepts_only_intact_fresh_active_requests():
     assert vcu.rejected == 2 and vcu.torques(0.085) == (150.0, -100.0)
     vcu.receive(frame(2, abort=1, active=0), 0.09)         # abort: zero at once
     assert vcu.torques(0.091) == (0.0, 0.0)
+    # a brake hold: BRAKE_REQ_REAR_BAR (0.5 bar steps) on the rear lines, released on abort/timeout
+    vcu.receive(frame(3, tf=150.0, tr=0.0, brake=62.5), 0.10)
+    assert vcu.torques(0.105) == (150.0, 0.0) and vcu.brake(0.105) == pytest.approx(62.5e5)
+    assert vcu.brake(0.2) == 0.0
+    vcu.receive(frame(4, abort=1, active=0, brake=62.5), 0.21)
+    assert vcu.brake(0.215) == 0.0
+
+
+def test_grade_change_abort_is_not_fitted(cfg):
+    """A road-grade change during the ramp: the planner aborts (grade_change) and the friction
+    estimator, following the planner's published state, does not fit the window (its velocity,
+    integrated from the accelerometer, would read the grade as acceleration)."""
+    sc = Scenario("grade", "a grade change while the planner ramps", duration_s=9.0,
+                  init_speed_kmh=50.0, drive=[Cruise(50.0, 600.0)],
+                  road=Road((Segment(0.0, "dry"),),
+                            grade_points=((0.0, 0.0), (50.0, 0.0), (70.0, 0.04), (200.0, 0.04))))
+    res = run_closed_loop(sc, seed=1, config=cfg)
+    att = res.planner.attempts
+    assert att and att[0]["outcome"] == "aborted" and att[0]["reason"] == "grade_change"
+    recs = [r for r in res.friction.records if not r["passive"]]
+    assert recs and all(not r["valid"] and r["mu"] is None for r in recs)
+    assert recs[0]["reason"] == "aborted: planner aborted: grade_change"
+    assert all(kind != "excitation" for _, kind, _, _ in res.friction.window_data)   # not fitted

@@ -188,12 +188,14 @@ class FrameStream:
 class Vcu:
     """The car's side of CANEST_EXCITATION_REQ: decodes it (cantools), checks the CRC and the
     rolling counter, and holds the last good request for ``timeout_s``; anything else (bad CRC,
-    a repeated counter, REQ_ABORT, REQ_ACTIVE = 0, a timeout) is zero torque."""
+    a repeated counter, REQ_ABORT, REQ_ACTIVE = 0, a timeout) is zero torque and no brake.
+    ``BRAKE_REQ_REAR_BAR`` is applied to both rear brake lines (on top of the driver's)."""
 
     def __init__(self, db_message, timeout_s: float = 0.03):
         self.msg = db_message
         self.timeout_s = timeout_s
         self.front = self.rear = 0.0
+        self.brake_rear_pa = 0.0
         self.t_rx = -math.inf
         self._counter: Optional[int] = None
         self.received = self.rejected = 0
@@ -217,15 +219,20 @@ class Vcu:
         self.last = d
         if d["REQ_ACTIVE"] >= 0.5 and d["REQ_ABORT"] < 0.5:
             self.front, self.rear = float(d["TORQUE_REQ_FRONT_NM"]), float(d["TORQUE_REQ_REAR_NM"])
+            self.brake_rear_pa = float(d.get("BRAKE_REQ_REAR_BAR", 0.0)) * 1e5
             self.active_frames += 1
         else:
-            self.front = self.rear = 0.0
+            self.front = self.rear = self.brake_rear_pa = 0.0
         self.t_rx = t
 
     def torques(self, t: float) -> tuple[float, float]:
         if t - self.t_rx > self.timeout_s:
             return 0.0, 0.0
         return self.front, self.rear
+
+    def brake(self, t: float) -> float:
+        """The requested rear line pressure (Pa), 0 after a timeout."""
+        return 0.0 if t - self.t_rx > self.timeout_s else self.brake_rear_pa
 
 
 class _CaptureBus:
@@ -292,6 +299,12 @@ class ClosedLoopDriver:
         if tf or tr:
             cmd.motor_torque_front += tf
             cmd.motor_torque_rear += tr
+        pb = self.vcu.brake(self.now)
+        if pb > 0.0:
+            bp = list(cmd.brake_pressure)
+            bp[2] += pb
+            bp[3] += pb
+            cmd.brake_pressure = bp
         return cmd
 
 
@@ -344,6 +357,7 @@ def run_closed_loop(scenario, seed: int = 0, duration_s: Optional[float] = None,
                  for e in chain]
     planner = next(e for e in chain if isinstance(e, ExcitationPlanner))
     friction = next(e for e in chain if isinstance(e, FrictionEstimator))
+    friction.follow(planner)
     pipe = LivePipeline(live_cfg, estimators=chain, write_signals=False)
     holder: dict = {}
     bus = _CaptureBus(lambda fid, data, ext: holder["drv"].on_tx(fid, data, ext))
@@ -359,7 +373,8 @@ def run_closed_loop(scenario, seed: int = 0, duration_s: Optional[float] = None,
     drv.finish(dur)
     friction.finish()
     # the planner's ramps as the run's excitations (their truth goes into NAME.truth.json)
-    exc = [dict(t_start=a["t_ramp"] - T0, t_end=a["t_end"] - T0, axle="front", hold="regen",
+    exc = [dict(t_start=a["t_ramp"] - T0, t_end=a["t_end"] - T0, axle="front",
+                hold=(a["plan"] or {}).get("hold", "regen"),
                 speed_mps=None, torque_rate_nms=(a["plan"] or {}).get("rate_nms"),
                 end_reason=a["end"] or a["reason"], planner_outcome=a["outcome"])
            for a in planner.attempts if a["t_ramp"] is not None]
@@ -370,7 +385,11 @@ def run_closed_loop(scenario, seed: int = 0, duration_s: Optional[float] = None,
             truth.append(None)
             continue
         t_a, t_b = r["t_data_start"] - T0, r["t_end"] - T0
-        truth.append(_excitation_truth(run, dict(t_start=t_a, t_end=t_b), 0.0) if t_b > t_a else None)
+        try:       # a window whose times are not on the sim clock (a stepped logger clock): no truth
+            truth.append(_excitation_truth(run, dict(t_start=t_a, t_end=t_b), 0.0)
+                         if 0.0 <= t_a < t_b <= dur else None)
+        except ValueError:
+            truth.append(None)
     return ClosedLoopResult(run=run, summary=pipe.chain.summary(), frames=cl.frames or [],
                             tx_frames=cl.tx_frames, vcu=vcu, planner=planner, friction=friction,
                             wall_s=time.monotonic() - wall0, truth=truth)
@@ -388,6 +407,7 @@ def friction_vs_truth(res: ClosedLoopResult) -> list[dict]:
                          mu_true=tr["peak_friction_coeff"], slip_stiffness=r["slip_stiffness"],
                          slip_stiffness_true=tr["slip_stiffness_n"],
                          max_utilization=r["max_utilization"],
+                         high_utilization=bool(r.get("high_utilization")),
                          mu_error=(r["mu"] - tr["peak_friction_coeff"]) if r["mu"] is not None else None))
     return rows
 
