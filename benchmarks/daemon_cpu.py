@@ -218,7 +218,6 @@ def run(rate: float, tick_hz: float, seconds: float, warmup: float, profile_writ
     st.join(5)
     d.request_stop()
     th.join(20)
-    shutil.rmtree(tmp, ignore_errors=True)
     g1 = json.loads(json.dumps(daemon_gc))
     n = max(f1 - f0, 1)
     try:
@@ -229,6 +228,7 @@ def run(rate: float, tick_hz: float, seconds: float, warmup: float, profile_writ
     per = {k: v for k, v in sorted(per.items(), key=lambda kv: -kv[1])}
     dcpu = sum(per.values())
     wcpu = w1 - w0
+    shutil.rmtree(tmp, ignore_errors=True)
     return {
         "machine": _machine.machine(), "rate": rate, "tick_hz": tick_hz, "seconds": round(el, 1),
         "frames": f1 - f0, "fps": round((f1 - f0) / el, 1),

@@ -454,7 +454,8 @@ def main() -> int:
                    "processed": st.get("frames"), "status_age_s": round(time.time() - st["updated_at"], 1)
                    if "updated_at" in st else None,
                    "dropped_rx": st.get("dropped"), "log_dropped": st.get("log_dropped"),
-                   "log_pending": st.get("log_pending"),
+                   "log_pending": st.get("log_pending"), "log_behind": st.get("log_behind"),
+                   "kernel_dropped": sum(b.get("kernel_dropped", 0) or 0 for b in st.get("buses", {}).values()),
                    "invalid": st.get("invalid_frames"), "state": st.get("state"),
                    "lat_p50_ms": pr.get("p50_ms"), "lat_p99_ms": pr.get("p99_ms"), "lat_max_ms": pr.get("max_ms"),
                    "lat_n": pr.get("n")}
@@ -482,7 +483,8 @@ def main() -> int:
             st = read_status(status_path)
             rx = sum(b.get("frames", 0) for b in st.get("buses", {}).values())
             if st.get("frames") is not None and st["frames"] >= rx and st.get("updated_at", 0) > time.time() - 3 \
-                    and rx + (st.get("dropped") or 0) >= sent and not st.get("log_pending"):
+                    and rx + (st.get("dropped") or 0) >= sent and not st.get("log_pending") \
+                    and not st.get("log_behind"):  # queued in the daemon, shipped but not written
                 break
             time.sleep(0.5)
             alive = daemon.poll() is None
@@ -514,6 +516,7 @@ def main() -> int:
         prows = probe_rows(probe_file)
         hist = prows[-1]["hist"] if prows else []
         received = sum(b.get("frames", 0) for b in st_final.get("buses", {}).values())
+        kernel_dropped = sum(b.get("kernel_dropped", 0) or 0 for b in st_final.get("buses", {}).values())
         res = {"commit": git_commit(), "machine": machine(), "started_utc":
                time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime(time.time() - load_s - drain_s - stop_s)),
                "duration_s": round(load_s, 1), "rate_offered": args.rate, "speed_vs_recording": round(speed, 3),
@@ -521,7 +524,8 @@ def main() -> int:
                "sent": sent, "sent_per_s": round(sent / load_s, 1) if load_s else None,
                "received": received, "processed": st_final.get("frames"), "logged": logged,
                "dropped": sent - logged, "lost_before_reader": sent - received - (st_final.get("dropped") or 0),
-               "dropped_rx_queue": st_final.get("dropped"), "unprocessed": received - (st_final.get("frames") or 0),
+               "dropped_rx_queue": (st_final.get("dropped") or 0) - kernel_dropped,
+               "kernel_dropped": kernel_dropped, "unprocessed": received - (st_final.get("frames") or 0),
                "unprocessed_at_exit": st_final.get("unprocessed_at_exit"),
                "unwritten_at_exit": st_final.get("unwritten_at_exit"),
                "lost_in_log": (st_final.get("frames") or 0) - logged,
@@ -627,7 +631,8 @@ def markdown(args, res: dict, samples: list[dict]) -> str:
           f"| daemon start-up (launch → first status) | {res['startup_s']} s |",
           f"| frames sent / received / processed / logged | {res['sent']} / {res['received']} / {res['processed']} / {res['logged']} |",
           f"| frames lost (sent − logged) | {res['dropped']}: {res['lost_before_reader']} before the daemon's reader "
-          f"(kernel socket buffer), {res['dropped_rx_queue']} at its input queue, {res['unprocessed']} received but "
+          f"(uncounted), {res['kernel_dropped']} dropped by the kernel (socket buffer full: the daemon's "
+          f"SO_RXQ_OVFL count), {res['dropped_rx_queue']} at its input queue, {res['unprocessed']} received but "
           f"not processed at SIGTERM, {res['lost_in_log']} processed but not in the MCAP (log writer: "
           f"{res['log_dropped']} dropped, {res['unwritten_at_exit']} skipped at the shutdown deadline) |",
           f"| RSS start / first quarter / last quarter / end / max MiB | {res['rss_start_mib']} / "

@@ -8,6 +8,7 @@
 """
 from __future__ import annotations
 
+import collections
 import gc
 import logging
 import math
@@ -35,6 +36,14 @@ SHIP_INTERVAL_S = 0.2          # records go to the writer process this often: ea
                                # 0.6 % of a host core more than 200 ms (benchmarks/daemon_cpu.py).
                                # A kill -9 of the daemon loses at most the last interval's records.
 SIZE_CHECK_S = 0.5             # how often the rotator stats the file another process writes
+MAX_PENDING_MB = 8.0           # the queue for a writer that is behind, bounded by memory (then
+                               # records are dropped and counted): ≈ 80 s at the VM soak's rate,
+                               # ≈ 6 s at a full 500 kbit/s bus
+FRAME_BYTES = 220              # memory of one queued frame (tracemalloc: Frame tuple, payload,
+                               # timestamp), of an estimates record and of each estimate in it
+EST_BYTES, EST_ITEM_BYTES = 120, 170
+PIECE = 2_000                  # records per pickled piece of a shipment (a writer that is behind
+                               # gets pieces of bounded size, and can act on a hurry between them)
 WRITER_NICE = 0                # os.nice of the MCAP writer process (> 0: it yields to the frame
                                # path, but falls behind on a single busy CPU: the VM soak lost logs)
 
@@ -60,21 +69,32 @@ class ProcessSink:
       the batched path over the same compiled description as the live per-frame path, its own
       per-message state fed the same frames in the same order, so the logged signals and validity
       flags equal the live ones — and writes ``/signals/<MESSAGE>`` and the invalid-frame warnings.
-      It flushes the file at least every ``flush_interval_s``.
+      It flushes the file at least every ``flush_interval_s``, and writes no message indexes
+      (a chunk index per flush is kept until the file is finished; see :class:`McapSink`).
 
     A ``kill -9`` of the daemon closes the pipe: the writer writes what it got, finishes the file
     and exits, so only the records of the last ``ship_interval_s`` are lost. The writer ignores SIGINT/SIGTERM
-    (the daemon closes it). Beyond ``max_pending`` queued records (a writer that cannot keep up)
-    further records are dropped and counted (``dropped``), so memory stays bounded.
+    (the daemon closes it). Beyond ``max_pending`` queued records or ``max_pending_mb`` MiB of
+    them (a writer that cannot keep up: :data:`FRAME_BYTES` per frame, the estimates by their
+    count) further frames and estimates are dropped and counted (``dropped``), so memory stays
+    bounded; the log says when dropping starts and, with the count, when it stops (events are
+    never dropped).
     """
 
     def __init__(self, rotator: "LogRotator", decoder=None, max_pending: int = 200_000,
-                 ship_interval_s: float = SHIP_INTERVAL_S):
-        import collections
+                 ship_interval_s: float = SHIP_INTERVAL_S, max_pending_mb: float = MAX_PENDING_MB):
         from multiprocessing import Pipe
 
         self.rotator = rotator
         self.max_pending = max_pending
+        self.max_pending_bytes = int(max_pending_mb * 2**20)
+        # estimated memory of the queued records: frames queued (the frame thread), estimate
+        # bytes queued (the tick thread), bytes shipped (the shipper): one writer each, so no
+        # update is lost between threads
+        self._frames_in = 0
+        self._est_in = 0
+        self._out = 0
+        self._dropping = 0          # records dropped in the current episode
         self.ship_interval_s = ship_interval_s
         self.dropped = 0
         self.shipped = 0
@@ -112,22 +132,38 @@ class ProcessSink:
         self._thread.start()
 
     # ---- the pipeline's sink interface (called on the frame and tick threads) ------------------
+    def _drop(self) -> None:
+        self.dropped += 1
+        if not self._dropping:
+            self._q.append(("l", time.time(), "error", f"MCAP writer behind: {len(self._q)} records "
+                            f"({self.pending_bytes / 2**20:.1f} MiB) queued; dropping frames and "
+                            f"estimates until it catches up", "daemon", "", 0))
+        self._dropping += 1
+
+    @property
+    def pending_bytes(self) -> int:
+        """Estimated memory of the queued frames and estimates."""
+        return self._frames_in * FRAME_BYTES + self._est_in - self._out
+
     def write_frame(self, frame: Frame) -> None:
         q = self._q
-        if len(q) >= self.max_pending:
-            self.dropped += 1
+        if len(q) >= self.max_pending or self.pending_bytes >= self.max_pending_bytes:
+            self._drop()
             return
         q.append(frame)
+        self._frames_in += 1
 
     def write_decoded_frame(self, df) -> None:  # the writer decodes the frames itself (batched)
         pass
 
     def write_estimates(self, t: float, estimator: str, estimates) -> None:
-        if len(self._q) >= self.max_pending:
-            self.dropped += 1
+        if len(self._q) >= self.max_pending or self.pending_bytes >= self.max_pending_bytes:
+            self._drop()
             return
         # plain tuples: pickled and unpickled 10× cheaper than the Estimate objects
-        self._q.append(("e", t, estimator, [(e.name, e.value, e.std, e.valid, e.t_updated) for e in estimates]))
+        ests = [(e.name, e.value, e.std, e.valid, e.t_updated) for e in estimates]
+        self._est_in += EST_BYTES + EST_ITEM_BYTES * len(ests)
+        self._q.append(("e", t, estimator, ests))
 
     def log(self, t: float, level: str, message: str, name: str = "canest", file: str = "", line: int = 0) -> None:
         self._q.append(("l", t, level, message, name, file, line))  # events are never dropped
@@ -168,16 +204,30 @@ class ProcessSink:
             pop = q.popleft
             F = Frame
             while n > 0:  # in pieces, so that the writer can act on a hurry request between them
-                k = min(n, 20_000)
+                k = min(n, PIECE)
                 ops = [op[:6] if type(op) is F else op for op in [pop() for _ in range(k)]]
+                nf = 0
+                eb = 0
+                for op in ops:
+                    if type(op[0]) is not str:
+                        nf += 1
+                    elif op[0] == "e":
+                        eb += EST_BYTES + EST_ITEM_BYTES * len(op[3])
+                self._out += nf * FRAME_BYTES + eb
                 n -= k
+                if self._dropping and self.pending_bytes < self.max_pending_bytes // 2 \
+                        and len(q) < self.max_pending // 2:
+                    ops.append(("l", time.time(), "warning", f"MCAP writer queue below half its bound "
+                                f"again: {self._dropping} frames/estimates were dropped", "daemon", "", 0))
+                    self._dropping = 0
                 try:
                     self._tx.send_bytes(pickle.dumps(ops, protocol=pickle.HIGHEST_PROTOCOL))
-                    self.shipped += k
+                    self.shipped += len(ops)
                 except (OSError, ValueError) as e:
                     self._writer_gone = True
                     self.dropped += k + n
                     q.clear()
+                    self._out = self._frames_in * FRAME_BYTES + self._est_in
                     log.error("MCAP writer process gone (%s); records are no longer logged", e)
                     return
 
@@ -261,7 +311,7 @@ def _writer_process(rx, path: Path, flush_interval_s: float, decoder, back=None,
         except OSError:
             pass
     logging.getLogger("canest.decode").setLevel(logging.ERROR)  # the daemon's decoder says it once
-    sink = McapSink(path, flush_interval_s=flush_interval_s)
+    sink = McapSink(path, flush_interval_s=flush_interval_s, message_index=False)
     frames: list = []
 
     def write_frames() -> None:
@@ -325,7 +375,8 @@ def _writer_process(rx, path: Path, flush_interval_s: float, decoder, back=None,
                 elif tag == "s":
                     sink.log(time.time(), "info", f"log rotated ({op[2]})", name="daemon")
                     sink.close()
-                    sink = McapSink(Path(op[1]), flush_interval_s=flush_interval_s)
+                    sink = McapSink(Path(op[1]), flush_interval_s=flush_interval_s,
+                                   message_index=False)
                     sink.log(time.time(), "info", f"continues {op[3]} (rotated: {op[2]})", name="daemon")
                 elif tag == "c":
                     done = True

@@ -112,6 +112,18 @@ def test_rotation_through_the_writer_process(tmp_path):
     assert first != second and rot.files() == [first, second] and rot.files_opened == 2
     n = [sum(1 for topic, _t, _d in mcap_records(p) if topic == "/can/frames") for p in (first, second)]
     assert n == [400, 500]
+    # no message indexes (kept per flush in memory until the file ends): the indexed reader
+    # still finds every frame through the chunk indexes of the summary
+    from mcap.reader import make_reader
+    from mcap.records import MessageIndex
+    from mcap.stream_reader import StreamReader
+    for p, k in ((first, 400), (second, 500)):
+        with open(p, "rb") as f:
+            rd = make_reader(f)
+            assert rd.get_summary().chunk_indexes
+            assert sum(1 for _ in rd.iter_messages(topics=["/can/frames"])) == k
+        with open(p, "rb") as f:
+            assert not any(isinstance(r, MessageIndex) for r in StreamReader(f).records)
     assert any("rotated (test)" in m for m in log_messages([first]))
     assert any(m.startswith(f"continues {first.name}") for m in log_messages([second]))
 
@@ -152,6 +164,52 @@ def test_rotation_does_not_wait_for_a_writer_that_is_behind(tmp_path):
     sink.close(timeout=20.0)
     n = [sum(1 for topic, _t, _d in mcap_records(p) if topic == "/can/frames") for p in (first, second)]
     assert n == [20000, len(frames) - 20000]
+
+
+def test_queue_for_a_writer_that_is_behind_is_bounded_by_memory(tmp_path):
+    """A stopped writer (as one far behind in a slow VM): the queue stops at its memory bound
+    (measured with tracemalloc, not only by its own estimate), the rest is dropped and counted and
+    the log says when dropping started and stopped; once the writer runs again, every frame is
+    either in the file or counted as dropped."""
+    import signal
+    import tracemalloc
+
+    rot = LogRotator(tmp_path, min_free_mb=0)
+    sink = ProcessSink(rot, max_pending_mb=2.0)
+    base = recorded_frames(20000)
+    span = base[-1].timestamp - base[0].timestamp + 0.01
+    frames = [fr._replace(timestamp=fr.timestamp + k * span, data=bytes(fr.data)) for k in range(2) for fr in base]
+    ests = [Estimate(f"x{i}", 1.0 + i, 0.1, True, 0.0, "e") for i in range(7)]
+    os.kill(sink.pid, signal.SIGSTOP)
+    try:
+        time.sleep(0.1)
+        tracemalloc.start()
+        m0 = tracemalloc.get_traced_memory()[0]
+        for i, fr in enumerate(frames):
+            sink.write_frame(fr)
+            if i % 10 == 0:
+                sink.write_estimates(fr.timestamp, "e", [Estimate(e.name, e.value * i, e.std, e.valid, fr.timestamp, "e")
+                                                         for e in ests])
+        time.sleep(3 * sink.ship_interval_s)   # the shipper fills the pipe and then waits on it
+        grown = tracemalloc.get_traced_memory()[0] - m0
+        tracemalloc.stop()
+        assert sink.dropped > 0
+        assert sink.pending_bytes <= 2 * 2**20 + 2000
+        assert grown < 1.3 * 2 * 2**20, f"the queue holds {grown / 2**20:.1f} MiB"
+    finally:
+        os.kill(sink.pid, signal.SIGCONT)
+    sink.close(timeout=30.0)
+    raw = [d for topic, _t, d in mcap_records(rot.path) if topic == "/can/frames"]
+    n_est = sum(1 for topic, _t, _d in mcap_records(rot.path) if topic == "/estimates/e")
+    assert len(raw) + n_est + sink.dropped == len(frames) + len(frames) // 10
+    assert len(raw) < len(frames)
+    # what was kept is in order, each frame once: a subsequence of what was written (a piece the
+    # blocked shipper holds makes room for later frames)
+    it = iter((fr.timestamp, fr.arbitration_id, bytes(fr.data).hex()) for fr in frames)
+    assert all(any(k == x for x in it) for k in ((d["t"], d["id"], d["data"]) for d in raw))
+    msgs = log_messages([rot.path])
+    assert any(m.startswith("MCAP writer behind") for m in msgs)
+    assert any(m.startswith("MCAP writer queue below half its bound again") for m in msgs)
 
 
 def _run(loaded, frames, worker: bool):
@@ -237,7 +295,7 @@ def test_close_meets_its_deadline_and_counts_what_was_not_written(tmp_path):
     span = base[-1].timestamp - base[0].timestamp + 0.01
     frames = [fr._replace(timestamp=fr.timestamp + k * span) for k in range(5) for fr in base]
     rot = LogRotator(tmp_path / "logs", min_free_mb=0)
-    sink = ProcessSink(rot, Decoder.from_config(loaded), max_pending=10**6)
+    sink = ProcessSink(rot, Decoder.from_config(loaded), max_pending=10**6, max_pending_mb=1000)
     for fr in frames:  # ~3 s of writer work (JSON, decoded signals) queued at once
         sink.write_frame(fr)
     t0 = time.monotonic()

@@ -78,3 +78,41 @@ def test_nan_timestamp_is_refused(tmp_path):
     """json.dumps(allow_nan=False) refused a NaN timestamp; the direct path must not write one."""
     with McapSink(tmp_path / "a.mcap") as sink, pytest.raises(ValueError):
         sink.write_frame(Frame(math.nan, "c", 1, False, False, b""))
+
+
+def test_batch_paths_write_the_same_records(tmp_path):
+    """The writer process's batched path (write_frames, write_decoded of a decode_batch) formats
+    like the per-frame path / json.dumps of the documented dict, on the demo drive's frames."""
+    from canest.config import load_config
+    from canest.decode import Decoder
+    from canest.frame import FrameBatch
+    from canest.io.sources import iter_recording
+
+    root = __import__("pathlib").Path(__file__).resolve().parents[1]
+    frames = []
+    for res in iter_recording(root / "recordings" / "mixed_light.log.gz"):
+        frames += list(res.batch.frames())
+        if len(frames) >= 3000:
+            break
+    frames = frames[:3000]
+    batch = FrameBatch.from_frames(frames)
+    with McapSink(tmp_path / "a.mcap") as a, McapSink(tmp_path / "b.mcap") as b:
+        a.write_frames(batch)
+        for fr in frames:
+            b.write_frame(fr)
+        cols_all = list(Decoder.from_config(load_config(root / "config" / "demo-ev.toml")).decode_batch(batch))
+        for cols in cols_all:
+            a.write_decoded(cols)
+    ra = [r for r in iter_mcap_records(tmp_path / "a.mcap")]
+    rb = [r for r in iter_mcap_records(tmp_path / "b.mcap")]
+    assert [r[3] for r in ra if r[0] == "/can/frames"] == [r[3] for r in rb]
+    want = []
+    for cols in cols_all:
+        names = list(cols.values)
+        for i in range(len(cols)):
+            t = float(cols.timestamp[i])
+            want.append(dumps({"timestamp": _time(t), "t": t, "channel": cols.channel, "valid": bool(cols.valid[i]),
+                               "reason": REASONS[int(cols.reason[i])],
+                               "signals": {n: _num(cols.values[n][i]) for n in names}}))
+    got = [r[3] for r in ra if r[0].startswith("/signals/")]
+    assert len(got) > 1000 and got == want

@@ -7,7 +7,6 @@ linearly up to the last complete chunk.
 """
 from __future__ import annotations
 
-import base64
 import json
 import logging
 import math
@@ -16,7 +15,7 @@ from pathlib import Path
 from typing import IO, Iterator, Optional
 
 import numpy as np
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType, IndexType, Writer
 
 from ..frame import FrameBatch
 from .candump import LineIssue, ParseResult
@@ -71,11 +70,17 @@ class McapSink:
     """Writes frames, decoded signals, role samples, estimates and log events to one MCAP file."""
 
     def __init__(self, path, flush_interval_s: float = 0.5, chunk_size: int = 512 * 1024,
-                 compression: str = "zstd", profile: str = "canest"):
+                 compression: str = "zstd", profile: str = "canest", message_index: bool = True):
+        """``message_index=False`` writes no MessageIndex records (optional in MCAP; readers scan
+        the chunk instead): the daemon's writer, flushing every 0.5 s, would otherwise keep one
+        chunk index with an offset per channel for every flush until the file is finished
+        (≈ 2.3 kB per chunk with 24 channels: 16 MiB per hour-long file; without: 0.4 kB) and
+        the indexes were 3/4 of such a file's bytes."""
         self.path = Path(path)
         self._fh: IO[bytes] = open(self.path, "wb")
         comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}[compression]
-        self._w = Writer(self._fh, chunk_size=chunk_size, compression=comp)
+        index = IndexType.ALL if message_index else IndexType.ALL & ~IndexType.MESSAGE
+        self._w = Writer(self._fh, chunk_size=chunk_size, compression=comp, index_types=index)
         self._w.start(profile=profile, library="canest")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
@@ -138,14 +143,17 @@ class McapSink:
         self.maybe_flush()
 
     def write_frames(self, batch: FrameBatch) -> None:
-        cid = self._channel(FRAMES_TOPIC, "canest.CanFrame")
-        ts, ids, dlc = batch.timestamp, batch.arbitration_id, batch.dlc
-        for i in range(len(batch)):
-            n = int(dlc[i])
-            t = float(ts[i])
-            self._add(cid, t, {"timestamp": _time(t), "t": t, "channel": batch.channels[int(batch.channel[i])],
-                               "id": int(ids[i]), "extended": bool(batch.is_extended[i]),
-                               "fd": bool(batch.is_fd[i]), "dlc": n, "data": batch.data[i, :n].tobytes().hex()})
+        """One ``/can/frames`` message per frame of a batch (formatted like :meth:`write_frame`)."""
+        cid = self._channels.get(FRAMES_TOPIC) or self._channel(FRAMES_TOPIC, "canest.CanFrame")
+        chans = [self._jstr(c) for c in batch.channels]
+        data = batch.data
+        add = self._add_bytes
+        for i, (t, ch, a, ext, fd, n) in enumerate(zip(batch.timestamp.tolist(), batch.channel.tolist(),
+                                                      batch.arbitration_id.tolist(), batch.is_extended.tolist(),
+                                                      batch.is_fd.tolist(), batch.dlc.tolist())):
+            ns = _ns(t)
+            add(cid, ns, (_FRAME_JSON % (ns // 1_000_000_000, ns % 1_000_000_000, _frepr(t), chans[ch], a,
+                                         _JBOOL[ext], _JBOOL[fd], n, data[i, :n].tobytes().hex())).encode())
         self.maybe_flush()
 
     def write_frame(self, frame) -> None:
@@ -163,17 +171,22 @@ class McapSink:
         self.maybe_flush()
 
     def write_decoded(self, cols) -> None:
-        """One message on ``/signals/<MESSAGE>`` per decoded frame (a MessageColumns)."""
-        cid = self._channel(f"/signals/{cols.message.name}", "canest.DecodedMessage")
+        """One message on ``/signals/<MESSAGE>`` per decoded frame (a MessageColumns), formatted
+        like :meth:`write_decoded_frame`."""
         from ..decode.decoder import REASONS
+        topic = "/signals/" + cols.message.name
+        cid = self._channel(topic, "canest.DecodedMessage")
         names = list(cols.values)
-        vals = np.column_stack([cols.values[n] for n in names]) if names else np.zeros((len(cols), 0))
-        for i in range(len(cols)):
-            t = float(cols.timestamp[i])
-            sig = {n: _num(vals[i, j]) for j, n in enumerate(names)}
-            self._add(cid, t, {"timestamp": _time(t), "t": t, "channel": cols.channel,
-                               "valid": bool(cols.valid[i]), "reason": REASONS[int(cols.reason[i])],
-                               "signals": sig})
+        keys = [self._jstr(n) + ":" for n in names]
+        vals = (np.column_stack([cols.values[n] for n in names]) if names else np.zeros((len(cols), 0))).tolist()
+        chan = self._jstr(cols.channel)
+        js = self._jstr
+        add = self._add_bytes
+        for t, ok, r, row in zip(cols.timestamp.tolist(), cols.valid.tolist(), cols.reason.tolist(), vals):
+            ns = _ns(t)
+            sig = ",".join([k + _jnum(v) for k, v in zip(keys, row)])
+            add(cid, ns, (_DECODED_JSON % (ns // 1_000_000_000, ns % 1_000_000_000, _frepr(float(t)), chan,
+                                           _JBOOL[bool(ok)], js(REASONS[int(r)]), sig)).encode())
         self.maybe_flush()
 
     def write_decoded_frame(self, df) -> None:
