@@ -116,3 +116,32 @@ def test_batch_paths_write_the_same_records(tmp_path):
                                "signals": {n: _num(cols.values[n][i]) for n in names}}))
     got = [r[3] for r in ra if r[0].startswith("/signals/")]
     assert len(got) > 1000 and got == want
+
+
+@settings(max_examples=40, deadline=None)
+@given(rows=st.lists(st.tuples(st.sampled_from([0.0, -0.0, 1.5, math.nan, math.inf, 2.0]),
+                               st.sampled_from([0.0, -0.0, 0.25, math.nan]),
+                               st.sampled_from(["tick", 0.0, -0.0, 7.5, math.nan])), min_size=1, max_size=8),
+       t0=st.sampled_from([0.0, 5.0]))
+def test_repeated_numbers_reuse_their_text_exactly(tmp_path_factory, rows, t0):
+    """The writer reuses the text of a number equal to the last one of the same field (and of
+    t_updated equal to the tick time): repeated values, +0.0/-0.0 and NaN still give the bytes
+    json.dumps gives."""
+    path = tmp_path_factory.mktemp("m") / "a.mcap"
+    want_e, want_s = [], []
+    with McapSink(path) as sink:
+        for i, (v, s, tu) in enumerate(rows):
+            t = t0 + 0.1 * (i // 2)          # tick times repeat too
+            tu = t if tu == "tick" else tu
+            sink.write_estimates(t, "e", [("a", v, s, True, tu), ("b", s, v, False, tu)])
+            want_e.append(dumps({"timestamp": _time(t), "t": t, "estimates": {
+                "a": {"value": _num(v), "std": _num(s), "valid": True, "t_updated": _num(tu)},
+                "b": {"value": _num(s), "std": _num(v), "valid": False, "t_updated": _num(tu)}}}))
+            df = SimpleNamespace(timestamp=t, channel="c", message=SimpleNamespace(name="M"), valid=True,
+                                 reason=0, values={"x": v, "y": s})
+            sink.write_decoded_frame(df)
+            want_s.append(dumps({"timestamp": _time(t), "t": t, "channel": "c", "valid": True,
+                                 "reason": REASONS[0], "signals": {"x": _num(v), "y": _num(s)}}))
+    recs = list(iter_mcap_records(path))
+    assert [r[3] for r in recs if r[0] == "/estimates/e"] == want_e
+    assert [r[3] for r in recs if r[0] == "/signals/M"] == want_s

@@ -89,6 +89,7 @@ class McapSink:
         self.messages = 0
         self._seqs: dict[int, int] = {}
         self._jstrs: dict[str, str] = {}
+        self._num_cache: dict[str, dict] = {}   # topic -> field -> last numbers and their text
         self.closed = False
 
     # ---- plumbing ----------------------------------------------------------------------------
@@ -113,6 +114,24 @@ class McapSink:
         self._w.add_message(channel_id=cid, log_time=ns, publish_time=ns, sequence=seq, data=data)
         self._seqs[cid] = seq + 1
         self.messages += 1
+
+    def _signal_texts(self, topic: str, names, values) -> list:
+        """``"name":number`` of each signal; a value equal to the one written last for the same
+        signal reuses its text (formatting floats is slow in the emulated VM; the bytes are the
+        same)."""
+        cache = self._num_cache.get(topic)
+        if cache is None:
+            cache = self._num_cache[topic] = {}
+        out = []
+        for k, v in zip(names, values):
+            c = cache.get(k)
+            if c is not None and v == c[0] and v != 0.0:
+                out.append(c[1])
+            else:
+                txt = self._jstr(k) + ":" + _jnum(v)
+                cache[k] = (v, txt)
+                out.append(txt)
+        return out
 
     def _jstr(self, s: str) -> str:
         """``json.dumps(s)``, cached (channel, message, signal and estimate names repeat)."""
@@ -177,14 +196,13 @@ class McapSink:
         topic = "/signals/" + cols.message.name
         cid = self._channel(topic, "canest.DecodedMessage")
         names = list(cols.values)
-        keys = [self._jstr(n) + ":" for n in names]
         vals = (np.column_stack([cols.values[n] for n in names]) if names else np.zeros((len(cols), 0))).tolist()
         chan = self._jstr(cols.channel)
         js = self._jstr
         add = self._add_bytes
         for t, ok, r, row in zip(cols.timestamp.tolist(), cols.valid.tolist(), cols.reason.tolist(), vals):
             ns = _ns(t)
-            sig = ",".join([k + _jnum(v) for k, v in zip(keys, row)])
+            sig = ",".join(self._signal_texts(topic, names, row))
             add(cid, ns, (_DECODED_JSON % (ns // 1_000_000_000, ns % 1_000_000_000, _frepr(float(t)), chan,
                                            _JBOOL[bool(ok)], js(REASONS[int(r)]), sig)).encode())
         self.maybe_flush()
@@ -198,7 +216,7 @@ class McapSink:
         t = float(df.timestamp)
         ns = _ns(t)
         js = self._jstr
-        sig = ",".join([js(k) + ":" + _jnum(v) for k, v in df.values.items()])
+        sig = ",".join(self._signal_texts(topic, df.values.keys(), df.values.values()))
         self._add_bytes(cid, ns, (_DECODED_JSON % (ns // 1_000_000_000, ns % 1_000_000_000, _frepr(t),
                                                   js(df.channel), _JBOOL[bool(df.valid)],
                                                   js(REASONS[df.reason]), sig)).encode())
@@ -212,18 +230,51 @@ class McapSink:
     def write_estimates(self, t: float, estimator: str, estimates) -> None:
         """One message on ``/estimates/<estimator>``: ``estimates`` are
         :class:`~canest.estimators.base.Estimate` or ``(name, value, std, valid, t_updated)``
-        tuples (what the daemon's writer process gets: 10× cheaper to pickle)."""
+        tuples (what the daemon's writer process gets: 10× cheaper to pickle).
+
+        Formatting a float is the writer's largest cost in the emulated VM (software floating
+        point): a number equal to the one written last for the same estimate field (28 % of them
+        on the demo drive at 10 Hz) or a ``t_updated`` equal to the tick time (28 %) reuses its
+        text; the bytes are the same."""
         topic = "/estimates/" + estimator
         cid = self._channels.get(topic) or self._channel(topic, "canest.Estimates")
         t = float(t)
         ns = _ns(t)
+        ts = _frepr(t)
         js = self._jstr
+        cache = self._num_cache.get(topic)
+        if cache is None:
+            cache = self._num_cache[topic] = {}
         parts = []
         for e in estimates:
             if type(e) is not tuple:
                 e = (e.name, e.value, e.std, e.valid, e.t_updated)
-            parts.append(_EST_JSON % (js(e[0]), _jnum(e[1]), _jnum(e[2]), _JBOOL[bool(e[3])], _jnum(e[4])))
-        self._add_bytes(cid, ns, (_ESTIMATES_JSON % (ns // 1_000_000_000, ns % 1_000_000_000, _frepr(t),
+            name = e[0]
+            c = cache.get(name)
+            if c is None:
+                c = cache[name] = [math.nan, "", math.nan, "", math.nan, ""]
+            v = e[1]
+            if v == c[0] and v != 0.0:    # (0.0 == -0.0, their text differs)
+                vs = c[1]
+            else:
+                vs = _jnum(v)
+                c[0], c[1] = v, vs
+            v = e[2]
+            if v == c[2] and v != 0.0:
+                ss = c[3]
+            else:
+                ss = _jnum(v)
+                c[2], c[3] = v, ss
+            v = e[4]
+            if v == t and t != 0.0:
+                us = ts
+            elif v == c[4] and v != 0.0:
+                us = c[5]
+            else:
+                us = _jnum(v)
+                c[4], c[5] = v, us
+            parts.append(_EST_JSON % (js(name), vs, ss, _JBOOL[bool(e[3])], us))
+        self._add_bytes(cid, ns, (_ESTIMATES_JSON % (ns // 1_000_000_000, ns % 1_000_000_000, ts,
                                                     ",".join(parts))).encode())
         self.maybe_flush()
 
