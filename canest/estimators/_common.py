@@ -8,13 +8,15 @@ from typing import Any, Mapping, Optional
 import numpy as np
 
 from ..units import G0
-from .base import Estimate, make_estimate
+from .base import Estimate
 
 WHEELS = ("fl", "fr", "rl", "rr")
 RHO_AIR = 1.2  # kg/m³, air density used in eq. 3.32 (configurable per estimator)
 
 
 _isfinite = math.isfinite
+_new = object.__new__
+_set = object.__setattr__
 _NAN = math.nan
 _INF = math.inf
 
@@ -46,7 +48,11 @@ def estimate(name: str, value: float, std: float, valid: bool, t_updated: float,
     else:
         v = float(value)
         ok = bool(valid) and -_INF < v < _INF and std_ok
-    return make_estimate(name, v, s, ok, float(t_updated), source)
+    # make_estimate(name, v, s, ok, float(t_updated), source), inlined: ~50 calls a tick
+    e = _new(Estimate)
+    _set(e, "__dict__", {"name": name, "value": v, "std": s, "valid": ok,
+                         "t_updated": float(t_updated), "source": source})
+    return e
 
 
 def options(loaded_config: Any, section: str, defaults: Mapping[str, Any]) -> dict[str, Any]:

@@ -79,7 +79,8 @@ class RecursiveLeastSquares:
         return self.theta.size
 
     def std(self) -> np.ndarray:
-        return np.sqrt(np.clip(np.diag(self.P), 0.0, None))
+        # np.maximum: the same bits as np.clip(.., 0.0, None) (NaN and -0.0 included), half the cost
+        return np.sqrt(np.maximum(self.P.diagonal(), 0.0))
 
     def predict(self, h: Sequence[float]) -> float:
         return float(np.dot(np.asarray(h, dtype=float), self.theta))
