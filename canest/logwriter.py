@@ -44,8 +44,12 @@ FRAME_BYTES = 220              # memory of one queued frame (tracemalloc: Frame 
 EST_BYTES, EST_ITEM_BYTES = 120, 170
 PIECE = 2_000                  # records per pickled piece of a shipment (a writer that is behind
                                # gets pieces of bounded size, and can act on a hurry between them)
-WRITER_NICE = 0                # os.nice of the MCAP writer process (> 0: it yields to the frame
-                               # path, but falls behind on a single busy CPU: the VM soak lost logs)
+WRITER_NICE = 5                # os.nice of the MCAP writer process: on a CPU too busy for both
+                               # (the VM: writer 33 %, daemon 47 % of its vCPU at 100 frames/s, both
+                               # behind) the frame path and the estimators come first, the log
+                               # falls behind into its bounded queue and drops there, counted
+                               # (with 0, the kernel dropped 22 % of the frames before the daemon
+                               # read them: 10-min VM soak at a194005)
 
 def mcap_name(now: Optional[float] = None) -> str:
     t = datetime.fromtimestamp(now if now is not None else time.time(), tz=timezone.utc)
