@@ -1,16 +1,19 @@
 """The ``canest run`` daemon: live buses → per-frame pipeline → MCAP log and CAN output, unattended.
 
-- Several buses at once, each read by its own :class:`BusLink` thread into one inbox. A link that
-  fails (bus-off, interface down, interface missing at start) keeps retrying with exponential
-  backoff; the main loop logs a gap event into the MCAP, marks every signal last seen on that bus
-  stale, and logs the recovery when the interface returns.
+- Several buses at once, read with as few threads as the interface allows (:class:`Hub`): the
+  frame path polls and reads SocketCAN sockets itself, a python-can ``virtual`` bus puts its
+  frames into the inbox on the sending thread, other interfaces have a reader thread. A
+  :class:`BusLink` thread per bus opens it; a link that fails (bus-off, interface down, interface
+  missing at start) keeps retrying with exponential backoff; the main loop logs a gap event into
+  the MCAP, marks every signal last seen on that bus stale, and logs the recovery when the
+  interface returns.
 - The frame path (main thread) only decodes each frame (per-frame path), publishes it on the
   signal bus and samples the inputs of the ticks it makes due; the estimator chain and the CAN
   output run on a :class:`~canest.pipeline.TickWorker` thread, and the MCAP log is written by a
   forked writer process (:class:`~canest.logwriter.ProcessSink`) that decodes the logged frames in batches.
 - The MCAP log rotates by size and by time (:class:`~canest.logwriter.LogRotator`); file names are UTC timestamps,
   so they sort by time; while free disk space is below the floor (or the logs exceed their total
-  budget) the oldest files are deleted first. Records reach the writer within 50 ms and the file
+  budget) the oldest files are deleted first. Records reach the writer within 200 ms and the file
   is flushed at least every 0.5 s; after a ``kill -9`` the writer finishes the file.
 - Learned parameters are restored at start, saved periodically and on exit.
 - SIGTERM/SIGINT: stop reading, flush and close the MCAP, persist, exit 0 (well within 2 s).
