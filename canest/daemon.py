@@ -76,6 +76,9 @@ _CAN_EFF_FLAG, _CAN_RTR_FLAG, _CAN_ERR_FLAG = 0x80000000, 0x40000000, 0x20000000
 _SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
 _SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)
 _U32 = struct.Struct("=I")
+_SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)
+RCVBUF_BYTES = 4 << 20   # a SocketCAN socket's receive buffer: a stall of the daemon becomes latency,
+                         # not kernel drops (the default ≈ 208 KiB holds a few hundred frames)
 
 
 # ---- the frame path's input ---------------------------------------------------------------------
@@ -159,10 +162,27 @@ class _Sock:
         except OSError:
             self.anc = socket.CMSG_SPACE(_TIMESPEC.size)
         self.kbase = link.kernel_dropped
+        link.rcvbuf = set_rcvbuf(sock, RCVBUF_BYTES)
         # non-blocking socket + poll: a recv with MSG_DONTWAIT on a socket in timeout mode would
         # still wait out the timeout in CPython
         sock.setblocking(False)
         self.fd = sock.fileno()
+
+
+def set_rcvbuf(sock: socket.socket, size: int) -> int:
+    """Enlarge a socket's receive buffer: ``SO_RCVBUFFORCE`` (not capped by
+    ``net.core.rmem_max``; needs CAP_NET_ADMIN), else ``SO_RCVBUF`` (capped). Returns the size the
+    kernel reports (it doubles the request for its bookkeeping), 0 when unknown."""
+    for opt in (_SO_RCVBUFFORCE, socket.SO_RCVBUF):
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, opt, size)
+            break
+        except OSError:
+            continue
+    try:
+        return int(sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF))
+    except OSError:
+        return 0
 
 
 def read_socketcan(s: _Sock, handle: Callable[[Frame], None], limit: int = 256) -> int:
@@ -297,6 +317,7 @@ class BusLink:
         self.frames = 0
         self.dropped = 0
         self.kernel_dropped = 0       # dropped by the kernel (socket buffer full), SO_RXQ_OVFL
+        self.rcvbuf = 0               # the SocketCAN socket's receive buffer (bytes, as the kernel says)
         self.queued_in = 0            # frames put into the inbox
         self.queued_out = 0           # frames the frame path took out of it
         self.error_frames = 0
@@ -655,7 +676,8 @@ class Daemon:
                          "frames_per_s": round((link.frames - last_counts.get(ch, 0)) / dt, 1) if dt > 0 else 0.0,
                          "dropped": link.dropped + link.kernel_dropped, "kernel_dropped": link.kernel_dropped,
                          "queued": link.queued_in - link.queued_out, "error_frames": link.error_frames,
-                         "reconnects": link.reconnects, "last_error": link.last_error}
+                         "reconnects": link.reconnects, "last_error": link.last_error,
+                         "rcvbuf_bytes": link.rcvbuf}
             last_counts[ch] = link.frames
         stale = self._stale_roles()
         st = self.pipe.decoder.stats

@@ -312,3 +312,10 @@ def test_socketcan_buses_are_read_by_the_frame_path_with_bus_off_and_interface_d
     assert sum(m.startswith("bus fake1 back after a gap") for m in msgs) == 1
     assert d.status["buses"]["fake0"]["frames"] == 200 and d.status["buses"]["fake1"]["frames"] == 200
     assert not any("AssertionError" in m for m in msgs)  # nothing called recv() on the socket bus
+    # the receive buffer was enlarged (SO_RCVBUFFORCE as root, else SO_RCVBUF up to rmem_max)
+    import socket
+    default = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    try:
+        assert d.status["buses"]["fake0"]["rcvbuf_bytes"] > default.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+    finally:
+        default.close()
