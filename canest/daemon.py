@@ -149,11 +149,12 @@ class Hub:
 
 class _Sock:
     """A SocketCAN socket the frame path reads (see :func:`read_socketcan`)."""
-    __slots__ = ("link", "sock", "fd", "anc", "kbase")
+    __slots__ = ("link", "sock", "fd", "anc", "kbase", "conn")
 
     def __init__(self, link: "BusLink", sock: socket.socket):
         self.link = link
         self.sock = sock
+        self.conn = link.connection   # a failure of an older connection must not fail a newer one
         # the kernel's count of frames it dropped on this socket (receive buffer full) comes
         # with every frame once SO_RXQ_OVFL is set
         try:
@@ -296,7 +297,7 @@ class BusLink:
     Events go into the inbox in order with the frames: ``("down", channel, reason, wall_t)`` and
     ``("up", channel, "", wall_t)``; a SocketCAN socket for the frame path to read goes in as
     ``("attach", channel, _Sock, wall_t)``, and a failure this thread sees (the interface went
-    down) as ``("fail", channel, reason, wall_t)``.
+    down) as ``("fail", channel, reason, connection)``.
     """
 
     def __init__(self, interface: str, channel: str, hub: Hub, initial_s: float = 0.25, max_s: float = 5.0,
@@ -318,6 +319,7 @@ class BusLink:
         self.dropped = 0
         self.kernel_dropped = 0       # dropped by the kernel (socket buffer full), SO_RXQ_OVFL
         self.rcvbuf = 0               # the SocketCAN socket's receive buffer (bytes, as the kernel says)
+        self.connection = 0           # counts the times the bus was opened
         self.queued_in = 0            # frames put into the inbox
         self.queued_out = 0           # frames the frame path took out of it
         self.error_frames = 0
@@ -375,6 +377,7 @@ class BusLink:
                 self.reconnects = 0
             self._failed.clear()
             self._failure = None
+            self.connection += 1
             self._event("up")
             announced_down = False
             delay = self.initial_s
@@ -424,7 +427,7 @@ class BusLink:
                 except BusDown as e:
                     # the frame path stops reading the socket first, then this thread closes it
                     self._failure = e
-                    self.hub.put(("fail", self.channel, str(e), time.time()))
+                    self.hub.put(("fail", self.channel, str(e), self.connection))
                     deadline = time.monotonic() + 1.0
                     while not self._failed.wait(0.05):
                         if self._stop.is_set() or self.hub.closed or time.monotonic() > deadline:
@@ -795,12 +798,12 @@ class Daemon:
 
         def attach(ev) -> None:
             s = ev[2]
-            if s.link.mode == "socket" and not s.link._failed.is_set():
+            if s.link.mode == "socket" and s.conn == s.link.connection and not s.link._failed.is_set():
                 hub.register(s)
 
         def fail(ev) -> None:  # the link thread saw its interface go down: stop reading it first
             link = links.get(ev[1])
-            if link is not None:
+            if link is not None and ev[3] == link.connection:
                 hub.unregister(link)
                 link.fail(BusDown(ev[2]))
 
@@ -822,8 +825,13 @@ class Daemon:
                         try:
                             n += read_socketcan(s, handle)
                         except Exception as e:  # bus-off or a socket error: the link reconnects
-                            hub.unregister(s.link)
-                            s.link.fail(e)
+                            socks.pop(fd, None)
+                            try:
+                                hub.poller.unregister(fd)
+                            except (KeyError, ValueError, OSError):
+                                pass
+                            if s.conn == s.link.connection:
+                                s.link.fail(e)
                     try:
                         item = get_nowait()
                     except queue.Empty:
