@@ -824,7 +824,7 @@ class Daemon:
                             continue
                         try:
                             n += read_socketcan(s, handle)
-                        except Exception as e:  # bus-off or a socket error: the link reconnects
+                        except (BusDown, OSError) as e:  # bus-off or a socket error: the link reconnects
                             socks.pop(fd, None)
                             try:
                                 hub.poller.unregister(fd)
