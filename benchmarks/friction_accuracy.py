@@ -22,7 +22,7 @@ the road μ times the Magic Formula's load sensitivity), the truth C the axle's 
 
 Usage::
 
-    python benchmarks/friction_accuracy.py [--seeds 15] [--jobs 2] [--out docs/friction.md]
+    python benchmarks/friction_accuracy.py [--seeds 15] [--first-seed 0] [--jobs 2] [--out docs/friction.md]
 """
 from __future__ import annotations
 
@@ -116,7 +116,8 @@ def run_one(args) -> list[dict]:
                        imp_c_std=r["slip_stiffness_std"], imp_valid=r["valid"],
                        base_mu=b["mu"], base_std=b["mu_std"], base_c=b["slip_stiffness"],
                        base_c_std=b["slip_stiffness_std"], base_valid=b["valid"],
-                       crlb_std=r["crlb_mu_std"], fit_std=r["mu_fit_std"])
+                       crlb_std=r["crlb_mu_std"], fit_std=r["mu_fit_std"],
+                       high_util=bool(r.get("high_utilization")))
             # the window's buffered rows, for the learned-shape refit (matched by end time)
             for rows, kind, v0s, scale in data:
                 if kind == "excitation" and abs(rows[-1, 0] - r["t_end"]) < 0.02:
@@ -213,10 +214,13 @@ def table(rows: list[dict], seeds: int, wall: float, load=None) -> str:
                ("truth-fed brush", "tf_base_mu", None, "tf_base_c", None),
                ("truth-fed MF, prior shape", "tf_imp_mu", None, "tf_imp_c", None),
                ("truth-fed MF, learned shape", "tf_lrn_mu", None, "tf_lrn_c", None))
-    bins = (("all", 0.0, 9.0), ("< 0.7", 0.0, 0.7), ("≥ 0.7", 0.7, 9.0))
+    # truth's peak utilization bins, and the estimator's own flag: valid windows whose fitted
+    # utilization reached claim_min_utilization (0.7), the ones the ±0.05 figure is for
+    bins = (("all", 0.0, 9.0, "util_true"), ("< 0.7", 0.0, 0.7, "util_true"),
+            ("≥ 0.7", 0.7, 9.0, "util_true"), ("flagged high_utilization", 0.5, 9.0, "high_util"))
     for s in SURF:
-        for bname, lo, hi in bins:
-            sel = [r for r in rows if r["surface"] == s and lo <= r["util_true"] < hi]
+        for bname, lo, hi, key in bins:
+            sel = [r for r in rows if r["surface"] == s and lo <= float(r.get(key) or 0.0) < hi]
             if not sel:
                 continue
             for mname, k, sk, ck, vk in methods:
@@ -238,7 +242,8 @@ def table(rows: list[dict], seeds: int, wall: float, load=None) -> str:
     utils = np.array([r["util_true"] for r in rows])
     shapes = [r["lrn_shape"] for r in rows if "lrn_shape" in r]
     L.append("")
-    L.append(f"{len(rows)} excitations ({seeds} seeds × 3 surfaces × 2 holds, brake and regeneration), "
+    ks = sorted({r["seed"] for r in rows})
+    L.append(f"{len(rows)} excitations ({seeds} seeds{f' ({ks[0]}–{ks[-1]})' if ks and ks[0] else ''} × 3 surfaces × 2 holds, brake and regeneration), "
              f"truth peak utilization {utils.min():.2f}–{utils.max():.2f}; {found} found by the "
              f"estimator, {valid} of them valid. Median std of μ (improved): CRLB "
              f"{np.median(crlb):.4f}, the fit's own σ̂²(JᵀJ)⁻¹ {np.median(fit):.4f}, published "
@@ -299,13 +304,15 @@ def write_doc(path: Path, text: str) -> None:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=15)
+    ap.add_argument("--first-seed", type=int, default=0,
+                    help="seeds first-seed … first-seed + seeds − 1 (e.g. 15: held-out seeds)")
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "friction.md")
     ap.add_argument("--json", type=Path, default=None)
     a = ap.parse_args(argv)
     t0 = time.monotonic()
     load0 = os.getloadavg()[0]
-    jobs = [(s, k) for k in range(a.seeds) for s in SURF]
+    jobs = [(s, k) for k in range(a.first_seed, a.first_seed + a.seeds) for s in SURF]
     with mp.get_context("spawn").Pool(a.jobs) as pool:
         rows = [r for part in pool.imap(run_one, jobs) for r in part]
     learned_refits(rows)
