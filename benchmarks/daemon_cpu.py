@@ -174,7 +174,6 @@ def run(rate: float, tick_hz: float, seconds: float, warmup: float, profile_writ
     th.start()
     while not d.links or any(lk.state != "up" for lk in d.links.values()):
         time.sleep(0.01)
-    main_tid = th.native_id
     stop = threading.Event()
     sent = [0]
 

@@ -124,6 +124,14 @@ def test_rotation_through_the_writer_process(tmp_path):
             assert sum(1 for _ in rd.iter_messages(topics=["/can/frames"])) == k
         with open(p, "rb") as f:
             assert not any(isinstance(r, MessageIndex) for r in StreamReader(f).records)
+    # what canest replay reads (iter_recording of the .mcap): every frame, in order, no issue
+    from canest.io.sources import iter_recording
+    got = []
+    for p in (first, second):
+        for res in iter_recording(p):
+            assert not res.issues
+            got += [(f.timestamp, f.arbitration_id, bytes(f.data)) for f in res.batch.frames()]
+    assert got == [(f.timestamp, f.arbitration_id, bytes(f.data)) for f in frames]
     assert any("rotated (test)" in m for m in log_messages([first]))
     assert any(m.startswith(f"continues {first.name}") for m in log_messages([second]))
 
