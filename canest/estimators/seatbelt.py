@@ -241,6 +241,7 @@ class PlanarInertiaEstimator(Estimator):
         self._blocks = BlockAverage(o["block_s"], min_samples=3)
         self.t_learned = math.nan
         self._last: list[Estimate] = []
+        self._out_key = b""
 
     def _sample(self, u: TickInputs, upstream: Mapping[str, Estimate]):
         vc, o = self.vc, self.opt
@@ -276,14 +277,20 @@ class PlanarInertiaEstimator(Estimator):
         block = self._blocks.add(t, self._sample(u, upstream))
         if block is not None and self.rls.update(block[1], block[0]):
             self.t_learned = t
-        (lf, Iz), (slf, sIz) = self.rls.theta, self.rls.std()
+        rls = self.rls
+        # the estimates change only with the RLS state (an update, a reset, a restore): the same
+        # (immutable) objects are published again in between
+        key = rls.theta.tobytes() + rls.P.tobytes() + repr((rls.n_updates, self.t_learned)).encode()
+        if key == self._out_key:
+            return self._last
+        (lf, Iz), (slf, sIz) = rls.theta, rls.std()
         src = self.name
         tl = self.t_learned
         out = [estimate("cog_to_front_axle_m_planar", lf, slf,
-                        self.rls.n_updates > 20 and 0 < lf < self.vc.L and slf < 0.1 * self.vc.L, tl, src),
+                        rls.n_updates > 20 and 0 < lf < self.vc.L and slf < 0.1 * self.vc.L, tl, src),
                estimate("yaw_inertia_kgm2_planar", Iz, sIz,
-                        self.rls.n_updates > 20 and Iz > 0 and sIz < 0.3 * abs(Iz), tl, src)]
-        self._last = out
+                        rls.n_updates > 20 and Iz > 0 and sIz < 0.3 * abs(Iz), tl, src)]
+        self._last, self._out_key = out, key
         return out
 
     def summary(self) -> dict[str, Any]:
