@@ -358,11 +358,12 @@ def daemon_tids(d, main_tid):
 
 
 ESTIMATORS = None  # None: the default chain; []: no estimators (--no-estimators)
+RT_PRIORITY = 0    # --rt-priority: the daemon's frame path at SCHED_FIFO (0: normal scheduling)
 
 
 def run_daemon_thread(loaded, interface, channels, out_dir, seconds, profile=None, stages=None):
     from canest.daemon import Daemon
-    d = Daemon(loaded, interface, channels, out_dir, estimators=ESTIMATORS)
+    d = Daemon(loaded, interface, channels, out_dir, estimators=ESTIMATORS, rt_priority=RT_PRIORITY)
     if stages is not None:
         stages.install_daemon(d)
     inst = {}
@@ -612,18 +613,21 @@ def main():
                     help="daemon.gil_switch_interval_s (default: the config default)")
     ap.add_argument("--stages", action="store_true", help="virtual mode: time every stage of every frame, "
                     "the gc pauses, ticks and MCAP shipments, and each thread's run-queue wait (see Stages)")
+    ap.add_argument("--rt-priority", type=int, default=0, help="the daemon's frame path thread at "
+                    "SCHED_FIFO with this priority (canest run --rt-priority; needs CAP_SYS_NICE)")
     ap.add_argument("--json", default=None, help="also write the results here")
     args = ap.parse_args()
     import logging
     logging.basicConfig(level=logging.WARNING)
     logging.getLogger("canest.daemon").setLevel(logging.WARNING)
     rates = [int(float(r)) for r in args.rates.split(",")]
-    global ESTIMATORS, SWITCH_INTERVAL, FAST_SEND
+    global ESTIMATORS, SWITCH_INTERVAL, FAST_SEND, RT_PRIORITY
+    RT_PRIORITY = args.rt_priority
     FAST_SEND = not args.slow_send
     SWITCH_INTERVAL = args.switch_interval
     if args.no_estimators:
         ESTIMATORS = []
-    out = {"machine": machine(), "mode": args.mode, "seconds": args.seconds,
+    out = {"machine": machine(), "mode": args.mode, "seconds": args.seconds, "rt_priority": args.rt_priority,
            "write_signals": not args.no_signals, "estimators": not args.no_estimators, "results": []}
     for k, r in enumerate(rates):
         res = bench_virtual(r, args.seconds, profile=args.profile if k == 0 else None,

@@ -508,6 +508,23 @@ class BusLink:
 # ---- the log files ------------------------------------------------------------------------------
 
 # ---- the daemon ---------------------------------------------------------------------------------
+def resolve_rt_priority(explicit: Optional[int], cfg) -> int:
+    """The frame path's SCHED_FIFO priority: the argument, else ``daemon.rt_priority`` in the config
+    (when the config schema has it), else ``$CANEST_RT_PRIORITY``, else 0 (normal scheduling)."""
+    if explicit is not None:
+        return int(explicit)
+    v = getattr(cfg, "rt_priority", None)
+    if v is not None:
+        return int(v)
+    env = os.environ.get("CANEST_RT_PRIORITY", "").strip()
+    if env:
+        try:
+            return int(env)
+        except ValueError:
+            log.warning("CANEST_RT_PRIORITY=%r is not an integer; ignored", env)
+    return 0
+
+
 def write_status(path: Path, status: dict) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(status, indent=1, default=str) + "\n")
@@ -518,9 +535,11 @@ class Daemon:
     def __init__(self, loaded: LoadedConfig, interface: str, channels: list[str], out_dir,
                  status_interval_s: Optional[float] = None, tick_hz: Optional[float] = None,
                  open_fn: Callable[..., can.BusABC] = open_bus, state_path=None,
-                 estimators=None):
+                 estimators=None, rt_priority: Optional[int] = None):
         self.loaded = loaded
         self.cfg = loaded.model.daemon
+        self.rt_priority = resolve_rt_priority(rt_priority, self.cfg)
+        self.frame_thread_policy = "SCHED_OTHER"
         self.interface = interface
         self.channels = list(dict.fromkeys(channels))
         self.out_dir = Path(out_dir)
@@ -711,6 +730,7 @@ class Daemon:
                 "log_behind": self.out.behind if self.out else 0,
                 "writer_pid": self.out.pid if self.out else None,
                 "ticks_skipped": self.ticker.skipped if self.ticker else 0,
+                "frame_thread_policy": self.frame_thread_policy,
                 "buses": buses, "stale_signals": stale, "estimators": self._estimator_states(),
                 "ticks": self.pipe.chain.steps, "gateway": gw}
 
@@ -765,6 +785,8 @@ class Daemon:
         # the cyclic collector, whose full passes over it would stall the loop for tens of ms
         gc.collect()
         gc.freeze()
+        # last, so that no thread of ours inherits it (the writer process was forked before)
+        self._restore_sched = self._raise_priority()
         last_status = last_persist = last_house = time.monotonic()
         counts: dict = {}
         get = self.inbox.get
@@ -895,8 +917,38 @@ class Daemon:
             self._shutdown()
         return 0
 
+    def _raise_priority(self):
+        """The frame path thread at SCHED_FIFO ``rt_priority`` (when > 0): it then gets a core as
+        soon as a frame wakes it, instead of waiting behind other processes' time slices (the
+        per-frame p99 on a loaded machine is that wait; see docs/gateway.md). Needs CAP_SYS_NICE or
+        ``LimitRTPRIO`` (systemd); without them a warning, and the daemon runs as before. Returns
+        a function that restores the old policy (threads created at shutdown must not inherit it)."""
+        prio = self.rt_priority
+        if not prio or not hasattr(os, "sched_setscheduler"):
+            return lambda: None
+        try:
+            old_policy, old_param = os.sched_getscheduler(0), os.sched_getparam(0)
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))  # 0: this thread (Linux)
+        except (OSError, ValueError) as e:
+            log.warning("cannot run the frame path at SCHED_FIFO priority %d (%s); running at normal "
+                        "priority (give CAP_SYS_NICE or LimitRTPRIO=%d)", prio, e, prio)
+            return lambda: None
+        self.frame_thread_policy = f"SCHED_FIFO:{prio}"
+        self.out.log(time.time(), "info", f"frame path at SCHED_FIFO priority {prio}", name="daemon")
+
+        def restore():
+            try:
+                os.sched_setscheduler(0, old_policy, old_param)
+            except OSError:
+                pass
+        return restore
+
     def _shutdown(self) -> None:
         t0 = time.monotonic()
+        restore = getattr(self, "_restore_sched", None)
+        if restore is not None:
+            restore()
+            self._restore_sched = None
         if self.gateway is not None:
             self.gateway.stop()
         self.hub.closed = True  # the links no longer wait for the frame path
@@ -950,8 +1002,8 @@ class Daemon:
 
 
 def run_daemon(loaded: LoadedConfig, interface: str, channels: list[str], out_dir, duration=None,
-               state_path=None) -> int:
-    d = Daemon(loaded, interface, channels, out_dir, state_path=state_path)
+               state_path=None, rt_priority: Optional[int] = None) -> int:
+    d = Daemon(loaded, interface, channels, out_dir, state_path=state_path, rt_priority=rt_priority)
     old = {s: signal.signal(s, d.request_stop) for s in (signal.SIGTERM, signal.SIGINT)}
     try:
         return d.run(duration=duration)

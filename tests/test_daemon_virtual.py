@@ -319,3 +319,39 @@ def test_socketcan_buses_are_read_by_the_frame_path_with_bus_off_and_interface_d
         assert d.status["buses"]["fake0"]["rcvbuf_bytes"] > default.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
     finally:
         default.close()
+
+
+def test_frame_path_at_realtime_priority_only_that_thread(tmp_path):
+    """rt_priority > 0: the frame path thread runs at SCHED_FIFO (needs CAP_SYS_NICE or an
+    RLIMIT_RTPRIO: skipped without), no other thread of the daemon inherits it, and it is restored
+    when the daemon stops."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (OSError, AttributeError) as e:
+        pytest.skip(f"no real-time scheduling here: {e}")
+    ch = f"rt-{uuid.uuid4().hex[:6]}"
+    cfg = write_demo_config(tmp_path, daemon="status_interval_s = 0.2")
+    d = Daemon(load_config(cfg), "virtual", [ch], tmp_path / "logs", estimators=None, rt_priority=5)
+    seen = {}
+
+    def target():
+        seen["tid"] = threading.get_native_id()
+        d.run(duration=4.0)
+        seen["after"] = os.sched_getscheduler(0)
+
+    th = threading.Thread(target=target)
+    th.start()
+    deadline = time.monotonic() + 30
+    while d.frame_thread_policy == "SCHED_OTHER":
+        assert th.is_alive() and time.monotonic() < deadline, "frame path not raised"
+        time.sleep(0.02)
+    assert os.sched_getscheduler(seen["tid"]) == os.SCHED_FIFO
+    assert os.sched_getparam(seen["tid"]).sched_priority == 5
+    others = [t for t in (d.ticker._thread, d.links[ch]._thread, d.out._thread, d.gateway._thread)
+              if t is not None and t.native_id]
+    assert others and all(os.sched_getscheduler(t.native_id) == os.SCHED_OTHER for t in others)
+    feed(ch, recorded_frames(2000), 0.5)
+    th.join(timeout=10)
+    assert not th.is_alive() and seen["after"] == os.SCHED_OTHER
+    assert d.status["frame_thread_policy"] == "SCHED_FIFO:5" and d.frames > 0

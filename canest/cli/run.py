@@ -18,6 +18,10 @@ def register(sub) -> None:
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: run until signalled)")
     p.add_argument("--state", default=None, metavar="FILE", help="learned-parameter file (default: [state] path, "
                    "$CANEST_STATE or ~/.local/state/canest/params.json)")
+    p.add_argument("--rt-priority", type=int, default=None, metavar="N",
+                   help="run the frame path thread at SCHED_FIFO priority N (1-99; needs CAP_SYS_NICE or "
+                   "LimitRTPRIO): on a busy machine it then gets a core as soon as a frame arrives "
+                   "(default: $CANEST_RT_PRIORITY, else normal scheduling)")
     p.set_defaults(func=run)
 
 
@@ -28,5 +32,7 @@ def run(args) -> int:
     channels = split_list(args.channel)
     if not channels:
         raise InputError("--channel: give at least one channel")
+    if args.rt_priority is not None and not 0 <= args.rt_priority <= 99:
+        raise InputError(f"--rt-priority {args.rt_priority}: give 0 (normal) to 99")
     return run_daemon(loaded, args.interface, channels, args.out_dir, duration=args.duration,
-                      state_path=args.state)
+                      state_path=args.state, rt_priority=args.rt_priority)
