@@ -920,9 +920,15 @@ class Daemon:
     def _raise_priority(self):
         """The frame path thread at SCHED_FIFO ``rt_priority`` (when > 0): it then gets a core as
         soon as a frame wakes it, instead of waiting behind other processes' time slices (the
-        per-frame p99 on a loaded machine is that wait; see docs/gateway.md). Needs CAP_SYS_NICE or
-        ``LimitRTPRIO`` (systemd); without them a warning, and the daemon runs as before. Returns
-        a function that restores the old policy (threads created at shutdown must not inherit it)."""
+        per-frame p99 on a loaded machine is that wait; see docs/gateway.md). The threads that hold
+        the GIL the frame path needs — the tick worker, the gateway timer, the MCAP shipper — run at
+        ``rt_priority - 1``: a holder preempted by another process would stall the frame path as
+        well. The bus link threads and the writer process stay at normal priority. Needs
+        CAP_SYS_NICE or ``LimitRTPRIO`` (systemd); without them a warning, and the daemon runs as
+        before. Not for a single core that the estimator chain alone saturates: a tick worker that
+        is always behind would then keep the core (up to the kernel's real-time throttling).
+        Returns a function that restores the frame thread's old policy (threads created at
+        shutdown must not inherit it)."""
         prio = self.rt_priority
         if not prio or not hasattr(os, "sched_setscheduler"):
             return lambda: None
@@ -934,7 +940,17 @@ class Daemon:
                         "priority (give CAP_SYS_NICE or LimitRTPRIO=%d)", prio, e, prio)
             return lambda: None
         self.frame_thread_policy = f"SCHED_FIFO:{prio}"
-        self.out.log(time.time(), "info", f"frame path at SCHED_FIFO priority {prio}", name="daemon")
+        helpers = [t for t in (self.ticker._thread if self.ticker else None,
+                               getattr(self.gateway, "_thread", None), getattr(self.out, "_thread", None))
+                   if t is not None and t.is_alive() and t.native_id]
+        for t in helpers:
+            try:
+                os.sched_setscheduler(t.native_id, os.SCHED_FIFO, os.sched_param(max(1, prio - 1)))
+            except OSError as e:
+                log.warning("cannot raise thread %s to SCHED_FIFO: %s", t.name, e)
+        self.out.log(time.time(), "info", f"frame path at SCHED_FIFO priority {prio}; "
+                     f"{', '.join(t.name for t in helpers) or 'no helper threads'} at {max(1, prio - 1)}",
+                     name="daemon")
 
         def restore():
             try:

@@ -323,8 +323,8 @@ def test_socketcan_buses_are_read_by_the_frame_path_with_bus_off_and_interface_d
 
 def test_frame_path_at_realtime_priority_only_that_thread(tmp_path):
     """rt_priority > 0: the frame path thread runs at SCHED_FIFO (needs CAP_SYS_NICE or an
-    RLIMIT_RTPRIO: skipped without), no other thread of the daemon inherits it, and it is restored
-    when the daemon stops."""
+    RLIMIT_RTPRIO: skipped without), the tick worker, shipper and gateway timer one below, the
+    link threads not at all, and the frame thread's policy is restored when the daemon stops."""
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
@@ -348,9 +348,11 @@ def test_frame_path_at_realtime_priority_only_that_thread(tmp_path):
         time.sleep(0.02)
     assert os.sched_getscheduler(seen["tid"]) == os.SCHED_FIFO
     assert os.sched_getparam(seen["tid"]).sched_priority == 5
-    others = [t for t in (d.ticker._thread, d.links[ch]._thread, d.out._thread, d.gateway._thread)
-              if t is not None and t.native_id]
-    assert others and all(os.sched_getscheduler(t.native_id) == os.SCHED_OTHER for t in others)
+    # the GIL holders the frame path waits for one below it; the link thread stays normal
+    helpers = [t for t in (d.ticker._thread, d.out._thread, d.gateway._thread) if t is not None]
+    assert helpers and all(os.sched_getscheduler(t.native_id) == os.SCHED_FIFO
+                           and os.sched_getparam(t.native_id).sched_priority == 4 for t in helpers)
+    assert os.sched_getscheduler(d.links[ch]._thread.native_id) == os.SCHED_OTHER
     feed(ch, recorded_frames(2000), 0.5)
     th.join(timeout=10)
     assert not th.is_alive() and seen["after"] == os.SCHED_OTHER
