@@ -359,6 +359,7 @@ def daemon_tids(d, main_tid):
 
 ESTIMATORS = None  # None: the default chain; []: no estimators (--no-estimators)
 RT_PRIORITY = 0    # --rt-priority: the daemon's frame path at SCHED_FIFO (0: normal scheduling)
+SENDER_RT = False  # --sender-rt: the sender thread at SCHED_FIFO too (rt_priority - 1)
 
 
 def run_daemon_thread(loaded, interface, channels, out_dir, seconds, profile=None, stages=None):
@@ -417,6 +418,8 @@ def bench_virtual(rate, seconds, profile=None, tx=True, signals=True, stages=Fal
         msgs = [(senders[bus_of(cid)], can.Message(arbitration_id=cid, data=data, is_extended_id=False))
                 for cid, data in pool]
         send = virtual_send if FAST_SEND else (lambda b, m: b.send(m))
+        if SENDER_RT:  # the sender stands for the bus: a preempted sender holding the GIL stalls the daemon too
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(max(1, RT_PRIORITY - 1)))
         # the sender's messages are the benchmark's, not the daemon's: out of the cyclic collector
         # (as the daemon does with what it loads at start), or its full passes would walk them
         import gc
@@ -441,6 +444,8 @@ def bench_virtual(rate, seconds, profile=None, tx=True, signals=True, stages=Fal
                 sent += 1
             time.sleep(0.0005)
         t_send = time.monotonic() - t0
+        if SENDER_RT:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
         if st is not None:
             st.sample_threads(first=False)
         deadline = time.monotonic() + 3.0
@@ -615,19 +620,22 @@ def main():
                     "the gc pauses, ticks and MCAP shipments, and each thread's run-queue wait (see Stages)")
     ap.add_argument("--rt-priority", type=int, default=0, help="the daemon's frame path thread at "
                     "SCHED_FIFO with this priority (canest run --rt-priority; needs CAP_SYS_NICE)")
+    ap.add_argument("--sender-rt", action="store_true", help="virtual mode with --rt-priority: the sender "
+                    "thread at SCHED_FIFO too (it stands for the bus; in-process it shares the daemon's GIL)")
     ap.add_argument("--json", default=None, help="also write the results here")
     args = ap.parse_args()
     import logging
     logging.basicConfig(level=logging.WARNING)
     logging.getLogger("canest.daemon").setLevel(logging.WARNING)
     rates = [int(float(r)) for r in args.rates.split(",")]
-    global ESTIMATORS, SWITCH_INTERVAL, FAST_SEND, RT_PRIORITY
+    global ESTIMATORS, SWITCH_INTERVAL, FAST_SEND, RT_PRIORITY, SENDER_RT
     RT_PRIORITY = args.rt_priority
+    SENDER_RT = bool(args.sender_rt and args.rt_priority)
     FAST_SEND = not args.slow_send
     SWITCH_INTERVAL = args.switch_interval
     if args.no_estimators:
         ESTIMATORS = []
-    out = {"machine": machine(), "mode": args.mode, "seconds": args.seconds, "rt_priority": args.rt_priority,
+    out = {"machine": machine(), "mode": args.mode, "seconds": args.seconds, "rt_priority": args.rt_priority, "sender_rt": bool(args.sender_rt and args.rt_priority),
            "write_signals": not args.no_signals, "estimators": not args.no_estimators, "results": []}
     for k, r in enumerate(rates):
         res = bench_virtual(r, args.seconds, profile=args.profile if k == 0 else None,
