@@ -42,3 +42,14 @@ def test_too_few_samples_are_not_a_block():
     avg = BlockAverage(0.1, min_samples=4)
     # ticks 0.06 s apart: three samples in the first block, two in the next ones
     assert _feed(avg, [(1.0, np.array([1.0]))] * 10, dt=0.06) == []
+
+
+def test_clock_step_back_restarts_the_block():
+    """A logger clock reset (time 1 h back): blocks close again at once, the partial block of
+    the old time base is dropped (before the fix none closed until the clock caught up)."""
+    avg = BlockAverage(0.1, min_samples=3)
+    before = _feed(avg, [(1.0, np.array([1.0]))] * 25, t0=3600.0)     # 2 blocks, 4 ticks pending
+    assert len(before) == 2
+    after = _feed(avg, [(2.0, np.array([2.0]))] * 31, t0=0.0)
+    assert len(after) == 3                           # as from a fresh start: 0..10, 11..20, 21..30
+    assert all(y == pytest.approx(2.0) for y, _ in after)   # nothing of the old blocks mixed in

@@ -133,11 +133,7 @@ def test_friction_under_faults(fault, cfg, excitation_drive, friction_clean):
 # ---- planar l_f / I_z: a steady circle from the simulator -----------------------------------------
 PLANAR_S = 18.0
 PLANAR_FAULT_AT = 7.0
-PLANAR_KNOWN = {
-    "time_backwards_1h": "BlockAverage (_common.py, /work/notes/requests-estimators.md): after "
-    "the clock steps back no block closes until the clock catches up, so planar l_f stops "
-    "learning (std stays 0.116 m); expected: learning resumes (the std falls after the step)",
-}
+PLANAR_KNOWN: dict[str, str] = {}   # time_backwards_1h: BlockAverage restarts its block (fixed)
 
 
 def circle_drive(cfg):

@@ -158,7 +158,9 @@ class BlockAverage:
     def add(self, t: float, sample: Optional[tuple[float, Any]]) -> Optional[tuple[float, Any]]:
         """Add this tick's sample (``None`` or a non-finite ``y``: the tick failed the gate);
         returns the block's mean ``(y, h)`` when a complete, usable block ends here, else None."""
-        if not _isfinite(self._t0):
+        if not _isfinite(self._t0) or t < self._t0:
+            # (a clock that stepped back, a logger reset: the partial block is of another time
+            # base; without the restart no block would close until the clock caught up)
             self._t0, self._y, self._h, self._ok = t, [], [], True
         if sample is not None and sample[0] is not None and _isfinite(sample[0]):
             self._y.append(sample[0])
