@@ -141,6 +141,11 @@ class Daemon(_Strict):
                                        "default: status.json in the log directory")
     gil_switch_interval_s: float = Field(0.0005, gt=0, le=0.1, description="sys.setswitchinterval "
                                          "of the daemon (latency between reader and main threads)")
+    rt_priority: Optional[int] = Field(None, ge=0, le=99, description="SCHED_FIFO priority of the "
+                                       "frame path (unset: $CANEST_RT_PRIORITY or 0; 0: normal "
+                                       "scheduling; N: the frame thread at N, tick/gateway/shipper "
+                                       "at N-1; needs CAP_SYS_NICE or LimitRTPRIO; not on a single "
+                                       "slow core)")
 
 
 class Planner(_Strict):

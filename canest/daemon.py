@@ -505,8 +505,6 @@ class BusLink:
                 self._check_up()
                 last_check = time.monotonic()
 
-# ---- the log files ------------------------------------------------------------------------------
-
 # ---- the daemon ---------------------------------------------------------------------------------
 def resolve_rt_priority(explicit: Optional[int], cfg) -> int:
     """The frame path's SCHED_FIFO priority: the argument, else ``daemon.rt_priority`` in the config
