@@ -253,7 +253,7 @@ def test_shape_learned_from_a_peak_window_removes_the_prior_shape_bias():
         return np.column_stack([np.arange(n) * 0.01, 13.9 * (1 + kap), np.full(n, 13.9), fx,
                                 np.full(n, fz)])
 
-    est = FrictionEstimator(vehicle=VC)
+    est = FrictionEstimator(vehicle=VC, shape_gap_std=False)
     before = est.refit(rows(0.6), "excitation", 0.01)
     got = est.shape_from_window(rows(0.97), 0.01)
     assert got is not None
@@ -261,6 +261,13 @@ def test_shape_learned_from_a_peak_window_removes_the_prior_shape_bias():
     after = est.refit(rows(0.6), "excitation", 0.01)
     assert abs(after["mu"] - mu) < 0.02 < abs(before["mu"] - mu)
     assert after["mu_std"] < before["mu_std"]
+    # by default a shape learned far from the prior is trusted only to that distance: the same μ,
+    # a std at least the one the pooled c std gives, and the truth inside it
+    cautious = FrictionEstimator(vehicle=VC)
+    cautious.learn_shape(*got)
+    again = cautious.refit(rows(0.6), "excitation", 0.01)
+    assert again["mu"] == pytest.approx(after["mu"], abs=1e-9)
+    assert again["mu_std"] >= after["mu_std"] and abs(again["mu"] - mu) <= 2 * again["mu_std"]
 
 
 # ---- the simulator's recordings through the replay ------------------------------------------

@@ -75,6 +75,8 @@ DEFAULTS = {
     "shape_max_std": 0.3,         # … when their c is this well determined
     "shape_prior_std": 0.2,       # std of the prior c (passenger-car tyres: about 1.3–1.7)
     "shape_floor_rel": 0.02,      # relative model error left with the shape known (E held)
+    "shape_gap_std": True,        # the learned c's std is at least its distance to the prior
+                                  # c (a shape learned far from it is trusted less; docs/friction.md)
     "keep_windows": 20,           # buffered rows of the last windows (``window_data``)
     "torque_scale_std": 0.02,     # relative, as tyre_forces
     "force_balance": True,        # the excited axle's scale from the vehicle's force balance
@@ -480,10 +482,17 @@ class FrictionEstimator(Estimator):
         b_c_std = math.sqrt(base.std_slip_stiffness ** 2 + gap_c ** 2
                             + (o["torque_scale_std"] * base.slip_stiffness) ** 2)
         # improved: the model error is the shape's: μ refitted with c one std away (the learned
-        # c's std, else the prior's), plus a floor for the curvature E held at its prior
+        # c's std, else the prior's), plus a floor for the curvature E held at its prior. The
+        # learned c's pooled std assumes the single windows' c unbiased, but they come from the
+        # same sensors whose scale and slip errors the shape absorbs (and E is held): with
+        # ``shape_gap_std`` the learned c moves by at least its distance to the generic prior —
+        # near the peak μ hardly depends on c and this costs little, below it the extrapolation's
+        # risk shows (held-out seeds: docs/friction.md)
         u_max = min(max(imp.max_utilization, 0.0), 1.0)
         learned = self.shape_count >= 1
         c_std = self.shape_std if learned else o["shape_prior_std"]
+        if learned and o["shape_gap_std"]:
+            c_std = max(c_std, abs(shape[0] - DEFAULT_SHAPE[0]))
         alt = fit_window(wr, v, f, fz, model="mf", shape=(shape[0] + c_std, shape[1]), **kw)
         ext_mu = math.hypot(alt.mu - imp.mu, o["shape_floor_rel"] * imp.mu)
         ext_c = math.hypot(alt.slip_stiffness - imp.slip_stiffness,
