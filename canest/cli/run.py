@@ -21,7 +21,7 @@ def register(sub) -> None:
     p.add_argument("--rt-priority", type=int, default=None, metavar="N",
                    help="run the frame path thread at SCHED_FIFO priority N (1-99; needs CAP_SYS_NICE or "
                    "LimitRTPRIO): on a busy machine it then gets a core as soon as a frame arrives "
-                   "(default: $CANEST_RT_PRIORITY, else normal scheduling)")
+                   "(default: [daemon] rt_priority, else $CANEST_RT_PRIORITY, else normal scheduling)")
     p.set_defaults(func=run)
 
 
