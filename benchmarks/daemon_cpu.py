@@ -42,20 +42,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import _machine  # noqa: E402
-
-
-def load_frames(max_s: float = 120.0):
-    from canest.io.sources import iter_recording
-
-    out, t0 = [], None
-    for r in iter_recording(ROOT / "recordings" / "mixed_light.log.gz"):
-        for f in r.batch.frames():
-            if t0 is None:
-                t0 = f.timestamp
-            if f.timestamp - t0 > max_s:
-                return out
-            out.append((f.timestamp - t0, f.arbitration_id, bytes(f.data)))
-    return out
+from _traffic import load_frames  # noqa: E402  (benchmarks/_traffic.py)
 
 
 def config(speed: float, tick_hz: float, tmp: Path):

@@ -43,7 +43,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import gzip
 import json
 import math
 import os
@@ -60,8 +59,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import _machine  # noqa: E402  (benchmarks/_machine.py, beside this script)
+from _traffic import load_frames  # noqa: E402  (benchmarks/_traffic.py)
 
-RECORDING = ROOT / "recordings" / "mixed_light.log.gz"
 # cumulative latency histogram: log bins from 10 µs to 1000 s, 20 per decade
 HIST_LO, HIST_DECADES, HIST_PER_DECADE = 1e-5, 8, 20
 
@@ -184,22 +183,6 @@ def tx_packets(channel: str):
         return int(Path(f"/sys/class/net/{channel}/statistics/tx_packets").read_text())
     except (OSError, ValueError):
         return None
-
-
-def load_frames(max_s: float = 120.0):
-    """(relative time s, id, data) of the first ``max_s`` seconds of the simulated drive."""
-    from canest.io.sources import iter_recording
-
-    out = []
-    t0 = None
-    for r in iter_recording(RECORDING):
-        for f in r.batch.frames():
-            if t0 is None:
-                t0 = f.timestamp
-            if f.timestamp - t0 > max_s:
-                return out
-            out.append((f.timestamp - t0, f.arbitration_id, bytes(f.data)))
-    return out
 
 
 def write_candump(frames, rate: float, channel: str, path: Path) -> float:
