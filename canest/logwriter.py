@@ -149,19 +149,21 @@ class ProcessSink:
         """Estimated memory of the queued frames and estimates."""
         return self._frames_in * FRAME_BYTES + self._est_in - self._out
 
+    def _full(self) -> bool:
+        return len(self._q) >= self.max_pending or self.pending_bytes >= self.max_pending_bytes
+
     def write_frame(self, frame: Frame) -> None:
-        q = self._q
-        if len(q) >= self.max_pending or self.pending_bytes >= self.max_pending_bytes:
+        if self._full():
             self._drop()
             return
-        q.append(frame)
+        self._q.append(frame)
         self._frames_in += 1
 
     def write_decoded_frame(self, df) -> None:  # the writer decodes the frames itself (batched)
         pass
 
     def write_estimates(self, t: float, estimator: str, estimates) -> None:
-        if len(self._q) >= self.max_pending or self.pending_bytes >= self.max_pending_bytes:
+        if self._full():
             self._drop()
             return
         # plain tuples: pickled and unpickled 10× cheaper than the Estimate objects

@@ -44,8 +44,8 @@ import math
 from typing import Any, Mapping
 
 from .base import Estimate, Estimator, TickInputs
-from ._common import (WHEELS, LowPassDerivative, VehicleConstants, estimate, finite, motor_torque,
-                      options, upstream_value)
+from ._common import (WHEELS, LowPassDerivative, VehicleConstants, estimate, motor_torque, options,
+                      upstream_value)
 
 _isfinite = math.isfinite
 _FZ_NAMES = tuple(f"fz_{w}_n" for w in WHEELS)
