@@ -53,7 +53,7 @@ CAN_ERR_BUSOFF = 0x40          # linux/can/error.h: error class "bus off"
 # Frames of several buses reach the inbox from one thread each, so their receive timestamps can be
 # out of order by a scheduling quantum; below this the later frame takes the earlier's time.
 REORDER_S = 0.05
-SHUTDOWN_S = 1.7               # SIGTERM → the MCAP finished and exit, within issue 6's 2 s
+SHUTDOWN_S = 1.7               # SIGTERM → the MCAP finished and exit, within 2 s of the signal
 STATES = {"INIT": 0, "RUNNING": 1, "DEGRADED": 2, "FAULT": 3}
 
 

@@ -49,7 +49,7 @@ WRITER_NICE = 5                # os.nice of the MCAP writer process: on a CPU to
                                # behind) the frame path and the estimators come first, the log
                                # falls behind into its bounded queue and drops there, counted
                                # (with 0, the kernel dropped 22 % of the frames before the daemon
-                               # read them: 10-min VM soak at a194005)
+                               # read them in a 10-minute soak in the vcan VM)
 
 def mcap_name(now: Optional[float] = None) -> str:
     t = datetime.fromtimestamp(now if now is not None else time.time(), tz=timezone.utc)

@@ -30,7 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
             mod = importlib.import_module(f".{name}", __name__)
         except ModuleNotFoundError as e:
             if e.name == f"{__name__}.{name}":
-                continue  # command not built yet
+                continue  # a name in COMMANDS without its module is left out of the CLI
             raise
         mod.register(sub)
     return p

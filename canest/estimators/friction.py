@@ -407,7 +407,7 @@ class FrictionEstimator(Estimator):
         residual ``r = m (a_x − β) − F̃_e − F̃_h = r₀ − (δ_e − δ_h) F_e`` is linear in the
         excited axle's force: its slope (a least-squares line, std with the residuals' AR(1)
         factor) measures the *relative* scale ``d = δ_e − δ_h``. The absolute scale is not
-        observable (the mass estimate absorbs it, issue 4), so ``d`` is split by the Gaussian
+        observable (the mass estimate absorbs it, eq. 3.32), so ``d`` is split by the Gaussian
         posterior of independent priors ``δ_e ~ N(0, σ_e²)``, ``δ_h ~ N(0, σ_h²)`` with
         ``σ`` each axle's published relative force std (``fx_<w>_n``: torque scale, brake-gain
         std)::

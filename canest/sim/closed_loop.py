@@ -1,5 +1,5 @@
 """The closed loop: the simulated car drives while canest listens to its CAN bus and requests
-excitations, and the car's VCU applies them (issue 5, thesis sec. 3.6.3 and ch. 6).
+excitations, and the car's VCU applies them (thesis sec. 3.6.3 and ch. 6).
 
 Every control period (10 ms) of the kernel (:func:`canest.sim.vehicle.simulate`)::
 
