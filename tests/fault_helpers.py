@@ -1,4 +1,4 @@
-"""The faults of issue 7 on a CAN frame stream, shared by the fault-injection tests.
+"""The faults a logger's CAN stream can carry, shared by the fault-injection tests.
 
 Each fault is a small streaming transform (:class:`Fault`): ``frames(f)`` turns one frame into
 the frames the pipeline gets instead (none, itself, a changed copy, two copies), ``after(pipe,

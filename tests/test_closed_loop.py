@@ -1,4 +1,4 @@
-"""The closed loop in the simulator (issue 5): simulated car → CAN → canest (decoder, chain,
+"""The closed loop in the simulator: simulated car → CAN → canest (decoder, chain,
 planner) → gateway → CANEST_EXCITATION_REQ → the car's VCU → motor torques. Checked against the
 simulator's truth (motor torques, μ of the road)."""
 from __future__ import annotations

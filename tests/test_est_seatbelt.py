@@ -75,8 +75,8 @@ def test_planar_method_is_not_robust():
 
 def test_a_clock_step_back_does_not_freeze_the_seatbelt_estimate():
     """The logger clock stepping back (an hour) must not hold the l_f/I_z computed before it until
-    the clock catches up: a new mass estimate after the step is used at once (issue 7; it waited
-    ``update_period_s`` of clock time, i.e. an hour)."""
+    the clock catches up: a new mass estimate after the step is used at once (not after
+    ``update_period_s`` of clock time, i.e. an hour later)."""
     from canest.estimators.base import Estimate, TickInputs
 
     est = SeatbeltInertiaEstimator(vehicle_config())

@@ -1,4 +1,4 @@
-"""The excitation planner (issue 5): each gate, the CRLB-sized neutral-force ramp, the state
+"""The excitation planner (sec. 3.6.3): each gate, the CRLB-sized neutral-force ramp, the state
 machine, and (hypothesis) that no active request ever leaves the gateway while a gate fails and
 that an abort reaches the bus in the next EXCITATION_REQ cycle."""
 from __future__ import annotations

@@ -3,7 +3,7 @@ counter jumps, duplicated frames, a frozen wheel-speed sensor, a dead bus sectio
 the logger clock going backwards. At every tick every estimator keeps a correct valid flag and
 never publishes NaN as valid; v_x recovers when the fault clears; every frame is accounted for.
 
-The fault matrix at the end (``test_fault_matrix_every_estimator``) injects each fault of issue 7
+The fault matrix at the end (``test_fault_matrix_every_estimator``) injects each fault
 (stale signal, counter jumps, checksum errors, NaN values, out-of-range values, frozen wheel speed,
 GPS dropout, time backwards / jumping, duplicated frames, a silent bus) and checks every estimate
 of every estimator in the chain against the simulator's truth and the clean run."""
@@ -200,12 +200,12 @@ def _window(a, t0, win):
     return (a[:, 0] - t0 > win[0]) & (a[:, 0] - t0 < win[1])
 
 
-# The out-of-range torque, wheel and accelerometer cases failed at commit 9270b13 (v_x followed an
-# accelerometer stuck at +20 m/s² 20 m/s off while valid; a wheel-speed jump to 256 km/h gave a
-# valid slip of 5.4 and F_x 13 kN off; a full-scale motor torque a valid F_x 22 kN off); 7b5b0ed
-# fixed them (physically impossible inputs are dropped at once).
+# The out-of-range torque, wheel and accelerometer cases: inputs no physics explains must be
+# dropped at once, else v_x follows an accelerometer stuck at +20 m/s² 20 m/s off while valid,
+# a wheel-speed jump to 256 km/h gives a valid slip of 5.4 and F_x 13 kN off, and a full-scale
+# motor torque a valid F_x 22 kN off.
 # accel_x_slope (the accelerometer plausibility regression) refills only with acceleration
-# variance; its recovery is a matter of driving, not of time (see the lead's notes)
+# variance; its recovery is a matter of driving, not of time
 RECOVERY_EXEMPT = {"accel_x_slope"}
 
 

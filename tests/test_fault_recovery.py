@@ -1,7 +1,7 @@
 """Faults against the estimators the fault matrix (tests/test_fault_injection.py) cannot make valid:
-the friction estimator, the planar l_f/I_z method and the excitation planner (issue 7).
+the friction estimator, the planar l_f/I_z method and the excitation planner.
 
-Each fault of issue 7 (tests/fault_helpers.py: stale signal, counter jumps, checksum errors, NaN
+Each fault (tests/fault_helpers.py: stale signal, counter jumps, checksum errors, NaN
 values, out-of-range GNSS/torque/wheel/accelerometer, a frozen wheel-speed sensor, GPS dropout,
 the clock stepping back 1 h / back 2 s / forward 1 h, duplicated frames, a silent bus) is injected
 into a drive where the estimator becomes valid, run through the per-frame pipeline, and checked
@@ -62,7 +62,7 @@ def _cases(known: dict, ci: tuple):
 # ---- friction: recordings/excitation_dry ---------------------------------------------------------
 FRICTION_S = 27.0            # both excitations (ramps 6.0–11.3 s and 20.3–25.6 s) and their windows
 FRICTION_FAULT_AT = 8.0
-# F1 (a clock step back left the next excitation invalid) was fixed in 88cce5b
+# a clock step back must not leave the next excitation invalid (time_backwards_* below)
 FRICTION_KNOWN: dict = {}
 
 
@@ -213,7 +213,7 @@ NOT_PLANNER_INPUTS = {"gps_dropout", "out_of_range_gps"}
 LATENCY = {"frozen_wheel_speed": 0.7}
 PLANNER_CI = ("stale_signal", "nan_values", "out_of_range_torque", "frozen_wheel_speed",
               "gps_dropout", "time_backwards_1h", "silent_bus")
-# F2 (ramp on with the rear torque at full scale) and F3 (with a frozen wheel) were fixed in dd1839a
+# no ramp may start with the rear torque at full scale or with a frozen wheel (cases below)
 PLANNER_KNOWN: dict = {}
 
 

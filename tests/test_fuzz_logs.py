@@ -1,4 +1,4 @@
-"""Fuzzing the *content* of recordings (issue 7): garbled, cut and inserted lines in ASC, CSV and
+"""Fuzzing the *content* of recordings: garbled, cut and inserted lines in ASC, CSV and
 TRC logs (python-can's formats), corrupted and truncated BLF and MCAP files, read through
 ``canest.io.sources.iter_recording`` and ``canest replay``.
 
