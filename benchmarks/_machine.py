@@ -1,5 +1,5 @@
 """Where a benchmark ran: one line with the CPU model, cores, Python and kernel (figures in the
-README and docs/ name the machine they come from). Imported by the scripts in this folder."""
+docs/ name the machine they come from). Imported by the scripts in this folder."""
 from __future__ import annotations
 
 import os

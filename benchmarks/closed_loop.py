@@ -1,4 +1,4 @@
-"""Closed-loop friction estimation in the simulator (issue 5): canest's planner excites the car.
+"""Closed-loop friction estimation in the simulator: canest's planner excites the car.
 
 For each seed the ``mixed_long`` scenario (five minutes over dry, wet and snow, no scripted
 excitation) runs through :func:`canest.sim.closed_loop.run_closed_loop`: the simulated car's CAN

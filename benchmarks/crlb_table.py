@@ -1,8 +1,8 @@
 """The CRLB tables of thesis sec. 3.6.2 for the thesis setting, with a Monte-Carlo check of the
 least-squares brush fit against the bound; writes ``docs/crlb.md``.
 
-    /work/venv/bin/python benchmarks/crlb_table.py            # print and write docs/crlb.md
-    /work/venv/bin/python benchmarks/crlb_table.py --runs 200 --out -   # print only
+    python benchmarks/crlb_table.py            # print and write docs/crlb.md
+    python benchmarks/crlb_table.py --runs 200 --out -   # print only
 
 The bound is :func:`canest.estimators.crlb.crlb_table` (the same numbers as
 ``canest crlb --json``); the Monte Carlo draws brush-model data (eq. 3.36) on the same slip ramp

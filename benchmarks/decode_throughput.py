@@ -8,7 +8,7 @@ Measures, in one run on the same file:
   3. canest's batched path: the vectorized candump reader, ``Decoder.decode_batch`` and the
      columnar signal bus.
 
-Usage: python benchmarks/decode_throughput.py [--frames 1000000] [--out docs/benchmarks.md]
+Usage: python benchmarks/decode_throughput.py [--frames 1000000] [--out FILE.md]
 """
 from __future__ import annotations
 
@@ -136,7 +136,7 @@ def main() -> int:
         md.append(f"| {name} | {frames:,} | {secs:.2f} | {fps:,.0f} | {fps / base:.1f}× |")
     per_x, bat_x = rows[1][3] / base, rows[2][3] / base
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    notes = (f"\n\nTargets (issue 2): per-frame ≥ 1× — {'met' if per_x >= 1 else 'missed'} ({per_x:.1f}×); "
+    notes = (f"\n\nTargets: per-frame ≥ 1× — {'met' if per_x >= 1 else 'missed'} ({per_x:.1f}×); "
              f"batched ≥ 20× — {'met' if bat_x >= 20 else 'missed'} ({bat_x:.1f}×). "
              "The batched path's time is mostly the candump text parsing (compiled scanner or numpy, on "
              "two threads); decoding 1M frames takes about 0.15 s of it. "

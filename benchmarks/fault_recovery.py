@@ -1,4 +1,4 @@
-"""The outcome of every issue-7 fault for friction, planar l_f and the excitation planner: the
+"""The outcome of every injected fault for friction, planar l_f and the excitation planner: the
 drives and faults of tests/test_fault_recovery.py, one markdown table row per fault (what the
 test asserts, shown as numbers). ``python benchmarks/fault_recovery.py [FAULT ...]``."""
 from __future__ import annotations

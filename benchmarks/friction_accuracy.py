@@ -1,4 +1,4 @@
-"""Accuracy of the friction estimator (issue 5) on simulated excitation drives, many seeds.
+"""Accuracy of the friction estimator on simulated excitation drives, many seeds.
 
 For each surface (dry, wet, snow) and seed the simulator's ``excitation_<surface>`` scenario is
 run with the excitations ending at a front slip drawn per seed, so that the peak friction

@@ -1,6 +1,6 @@
 """Latency and load of ``canest run``: frame in → estimate out on the bus, and frames dropped.
 
-Two modes (figures in the README and docs/gateway.md say which machine each comes from):
+Two modes (figures in docs/performance.md say which machine each comes from):
 
 ``--mode virtual`` (the host): the real daemon (:class:`canest.daemon.Daemon`: one reader thread
 per bus, the frame path, the estimator chain on its tick thread, the MCAP writer process, the

@@ -1,8 +1,8 @@
 """How long the simulator takes for 10 minutes of driving (kernel, sensors + encoding, writing).
 
-    /work/venv/bin/python benchmarks/sim_speed.py [--duration 600] [--scenario city]
+    python benchmarks/sim_speed.py [--duration 600] [--scenario city]
 
-Prints one line per stage and the real-time factor. The figure goes in docs/simulator.md.
+Prints one line per stage and the real-time factor. The figure goes in docs/performance.md.
 """
 from __future__ import annotations
 

@@ -15,8 +15,8 @@ may differ by that much relative (for a change that only moves the last bits; sa
 it). Exit status 0: identical (or within the tolerance), 1: they differ (the first differences
 are printed).
 
-Usage: cd TREE && PYTHONPATH=TREE python benchmarks/tick_outputs.py record /tmp/out
-       python benchmarks/tick_outputs.py compare /tmp/ref /tmp/out [--rel-tol 1e-12]
+Usage: cd TREE && PYTHONPATH=TREE python benchmarks/tick_outputs.py record OUT
+       python benchmarks/tick_outputs.py compare REF OUT [--rel-tol 1e-12]
 """
 from __future__ import annotations
 
