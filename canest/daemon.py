@@ -918,7 +918,7 @@ class Daemon:
     def _raise_priority(self):
         """The frame path thread at SCHED_FIFO ``rt_priority`` (when > 0): it then gets a core as
         soon as a frame wakes it, instead of waiting behind other processes' time slices (the
-        per-frame p99 on a loaded machine is that wait; see docs/gateway.md). The threads that hold
+        per-frame p99 on a loaded machine is that wait; see docs/performance.md). The threads that hold
         the GIL the frame path needs — the tick worker, the gateway timer, the MCAP shipper — run at
         ``rt_priority - 1``: a holder preempted by another process would stall the frame path as
         well. The bus link threads and the writer process stay at normal priority. Needs
