@@ -285,8 +285,7 @@ def test_cli_help_explains_options_with_units(capsys):
 
 def test_console_script_subprocess():
     exe = Path(sys.executable).parent / "canest"
-    if not exe.exists():
-        exe = Path("/work/venv/bin/canest")
+    assert exe.exists(), f"the console script {exe} is not installed"
     p = subprocess.run([str(exe)] + EXAMPLE + ["--json"], capture_output=True, text=True,
                        timeout=60)
     assert p.returncode == 0, p.stderr
