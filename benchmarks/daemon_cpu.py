@@ -4,7 +4,7 @@
     python benchmarks/daemon_cpu.py --rate 100 --tick-hz 10 --seconds 60 --profile-writer out/writer.prof
     python benchmarks/daemon_cpu.py --rate 100 --tick-hz 10 --seconds 60 --py-spy out/daemon.txt
 
-The real daemon (:class:`canest.daemon.Daemon` on ``config/demo-ev.toml``, its reader thread, the
+The real daemon (:class:`canest.daemon.loop.Daemon` on ``config/demo-ev.toml``, its reader thread, the
 frame path, the tick thread, the MCAP shipper thread, the gateway, the forked MCAP writer process)
 reads one python-can ``virtual`` bus; a sender thread in the same process puts the simulated drive
 ``recordings/mixed_light`` on it at ``--rate`` frames/s (as ``benchmarks/soak.py`` does on vcan:
@@ -106,8 +106,8 @@ def run(rate: float, tick_hz: float, seconds: float, warmup: float, profile_writ
         profile_main=None, ship_interval=None) -> dict:
     import can
 
-    import canest.logwriter as lw
-    from canest.daemon import Daemon
+    import canest.daemon.writer as lw
+    from canest.daemon.loop import Daemon
 
     frames = load_frames()
     natural = len(frames) / (frames[-1][0] - frames[0][0])

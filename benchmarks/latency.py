@@ -2,7 +2,7 @@
 
 Two modes (figures in the README and docs/gateway.md say which machine each comes from):
 
-``--mode virtual`` (the host): the real daemon (:class:`canest.daemon.Daemon`: one reader thread
+``--mode virtual`` (the host): the real daemon (:class:`canest.daemon.loop.Daemon`: one reader thread
 per bus, the frame path, the estimator chain on its tick thread, the MCAP writer process, the
 gateway sending on the first bus) fed through python-can's ``virtual`` interface from a sender
 thread (each message ID on a fixed bus of the four; the message put into the receivers' queues as
@@ -184,8 +184,9 @@ class Stages:
     def install_classes(self):
         import gc
 
-        from canest import daemon as D
-        from canest import logwriter, pipeline
+        from canest import pipeline
+        from canest.daemon import loop as D
+        from canest.daemon import writer as logwriter
         put_t = self.put
 
         orig_put = D.Hub.put
@@ -363,7 +364,7 @@ SENDER_RT = False  # --sender-rt: the sender thread at SCHED_FIFO too (rt_priori
 
 
 def run_daemon_thread(loaded, interface, channels, out_dir, seconds, profile=None, stages=None):
-    from canest.daemon import Daemon
+    from canest.daemon.loop import Daemon
     d = Daemon(loaded, interface, channels, out_dir, estimators=ESTIMATORS, rt_priority=RT_PRIORITY)
     if stages is not None:
         stages.install_daemon(d)

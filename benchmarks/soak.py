@@ -13,7 +13,7 @@ with its timestamps scaled to ``--rate`` and replayed in an endless loop by ``ca
 (can-utils, C: the sender is not the bottleneck in a slow VM). ``--sender python`` paces the same
 frames from a python-can thread instead. Frames sent are the interface's ``tx_packets`` counter.
 
-The daemon is ``canest run``'s own code (:func:`canest.daemon.run_daemon` on the loaded config) in
+The daemon is ``canest run``'s own code (:func:`canest.daemon.loop.run_daemon` on the loaded config) in
 a child process with one probe added: each frame's latency, from its kernel receive timestamp
 (SO_TIMESTAMPNS) to the end of its processing in the main loop (decode, signal bus, the estimator
 ticks it triggers, MCAP queueing, CAN output), is collected; every ``--sample`` s the probe thread
@@ -75,7 +75,7 @@ def daemon_child(argv: list[str]) -> int:
     import numpy as np
 
     from canest.config import load_config
-    from canest.daemon import run_daemon
+    from canest.daemon.loop import run_daemon
     from canest.pipeline import LivePipeline
 
     loaded = load_config(config)

@@ -9,7 +9,7 @@ import time
 import pytest
 
 from canest.config import load_config
-from canest.daemon import LogRotator, ProcessSink
+from canest.daemon.writer import LogRotator, ProcessSink
 from canest.decode import Decoder
 from canest.estimators.base import Estimate
 from canest.pipeline import LivePipeline, TickWorker

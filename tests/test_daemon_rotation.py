@@ -2,7 +2,7 @@
 floor (the oldest files go first, never the one being written)."""
 import time
 
-from canest.daemon import LogRotator
+from canest.daemon.writer import LogRotator
 from canest.frame import Frame, FrameBatch
 
 from daemon_helpers import mcap_records

@@ -26,7 +26,7 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from ..daemon import run_daemon
+    from ..daemon.loop import run_daemon
 
     loaded = load(args)
     channels = split_list(args.channel)

@@ -24,8 +24,8 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from .frame import Frame
-from .io.mcap import McapSink
+from ..frame import Frame
+from ..io.mcap import McapSink
 
 log = logging.getLogger("canest.daemon")
 
@@ -300,8 +300,8 @@ class ProcessSink:
 
 def _writer_process(rx, path: Path, flush_interval_s: float, decoder, back=None, written=None) -> None:
     """The writer process's loop (see :class:`ProcessSink`)."""
-    from .decode.decoder import REASONS
-    from .frame import FrameBatch
+    from ..decode.decoder import REASONS
+    from ..frame import FrameBatch
 
     # the daemon's heap came with the fork: keep it out of this process's cyclic collector too
     # (a full pass over it costs seconds in the emulated VM and copies every page it touches)

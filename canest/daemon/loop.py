@@ -10,8 +10,8 @@
 - The frame path (main thread) only decodes each frame (per-frame path), publishes it on the
   signal bus and samples the inputs of the ticks it makes due; the estimator chain and the CAN
   output run on a :class:`~canest.pipeline.TickWorker` thread, and the MCAP log is written by a
-  forked writer process (:class:`~canest.logwriter.ProcessSink`) that decodes the logged frames in batches.
-- The MCAP log rotates by size and by time (:class:`~canest.logwriter.LogRotator`); file names are UTC timestamps,
+  forked writer process (:class:`~canest.daemon.writer.ProcessSink`) that decodes the logged frames in batches.
+- The MCAP log rotates by size and by time (:class:`~canest.daemon.writer.LogRotator`); file names are UTC timestamps,
   so they sort by time; while free disk space is below the floor (or the logs exceed their total
   budget) the oldest files are deleted first. Records reach the writer within 200 ms and the file
   is flushed at least every 0.5 s; after a ``kill -9`` the writer finishes the file.
@@ -40,12 +40,12 @@ from typing import Callable, Optional
 
 import can
 
-from .config import LoadedConfig
-from .errors import InputError
-from .frame import Frame
-from .io.live import open_bus
-from .logwriter import LogRotator, ProcessSink, mcap_name  # noqa: F401 (re-exported)
-from .pipeline import LivePipeline, TickWorker
+from ..config import LoadedConfig
+from ..errors import InputError
+from ..frame import Frame
+from ..io.live import open_bus
+from ..pipeline import LivePipeline, TickWorker
+from .writer import LogRotator, ProcessSink
 
 log = logging.getLogger("canest.daemon")
 
@@ -575,19 +575,19 @@ class Daemon:
 
     # ---- parts -----------------------------------------------------------------------------
     def _setup_gateway(self) -> None:
-        from .gateway import Gateway
+        from ..gateway import Gateway
 
         g = self.loaded.model.gateway
         self.tx_channel = g.channel or self.channels[0]
         if self.tx_channel not in self.channels:
-            from .config import ConfigError
+            from ..config import ConfigError
             raise ConfigError(f"gateway.channel {self.tx_channel!r} is not one of the buses "
                               f"({', '.join(self.channels)})")
         self.gateway = Gateway.from_config(self.loaded)
         self.pipe.on_estimates.append(self.gateway.on_estimates)
 
     def _setup_persistence(self) -> list[str]:
-        from .estimators import persistence
+        from ..estimators import persistence
 
         ests = self.pipe.chain.estimators
         if not ests:
@@ -610,7 +610,7 @@ class Daemon:
         return self._persist_now()
 
     def _persist_now(self) -> bool:
-        from .estimators import persistence
+        from ..estimators import persistence
         try:
             persistence.save(self.pipe.chain.estimators, self.store, self.loaded.vehicle.id)
             return True
@@ -763,7 +763,7 @@ class Daemon:
         self.rotator.enforce_disk()
         # the writer process is forked first, before any thread of ours exists; it decodes the
         # logged frames itself (batched), so the pipeline only hands it the raw frames
-        from .decode import Decoder
+        from ..decode import Decoder
         sink = self.out = ProcessSink(self.rotator, Decoder.from_config(self.loaded) if c.write_signals else None)
         pipe = self.pipe = LivePipeline(self.loaded, sink=sink, tick_hz=self.tick_hz,
                                         write_signals=False, estimators=self._estimators)
