@@ -185,25 +185,26 @@ class Stages:
         import gc
 
         from canest import pipeline
-        from canest.daemon import loop as D
+        from canest.daemon import link, loop
         from canest.daemon import writer as logwriter
+        from canest.frame import Frame
         put_t = self.put
 
-        orig_put = D.Hub.put
+        orig_put = link.Hub.put
 
         def hub_put(hub, item):
             t = time.time()
             if type(item) is list:
                 for f in item:
                     put_t[f.timestamp] = t
-            elif type(item) is D.Frame:
+            elif type(item) is Frame:
                 put_t[item.timestamp] = t
             orig_put(hub, item)
-        D.Hub.put = hub_put
-        self._undo.append((D.Hub, "put", orig_put))
+        link.Hub.put = hub_put
+        self._undo.append((link.Hub, "put", orig_put))
         self._timed(pipeline.LivePipeline, "step", "tick")
         self._timed(logwriter.ProcessSink, "ship", "mcap_ship")
-        self._timed(D.Daemon, "_publish_status", "status")
+        self._timed(loop.Daemon, "_publish_status", "status")
         gc.callbacks.append(self._gc)
 
     def install_daemon(self, d):

@@ -252,7 +252,7 @@ def test_socketcan_buses_are_read_by_the_frame_path_with_bus_off_and_interface_d
     """The SocketCAN path without a reader thread: the frame path polls the socket; a bus-off
     error frame and the interface going down (IFF_UP) take the link down with a gap event and the
     link reconnects; frames after the recovery are processed."""
-    import canest.daemon.loop as dm
+    import canest.daemon.link as dm
     up = {"fake0": True, "fake1": True}
     monkeypatch.setattr(dm, "interface_up", lambda ch: up.get(ch))
     buses = {}
