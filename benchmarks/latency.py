@@ -185,7 +185,7 @@ class Stages:
         import gc
 
         from canest import pipeline
-        from canest.daemon import link, loop
+        from canest.daemon import link, status
         from canest.daemon import writer as logwriter
         from canest.frame import Frame
         put_t = self.put
@@ -204,7 +204,7 @@ class Stages:
         self._undo.append((link.Hub, "put", orig_put))
         self._timed(pipeline.LivePipeline, "step", "tick")
         self._timed(logwriter.ProcessSink, "ship", "mcap_ship")
-        self._timed(loop.Daemon, "_publish_status", "status")
+        self._timed(status, "publish_status", "status")
         gc.callbacks.append(self._gc)
 
     def install_daemon(self, d):

@@ -4,7 +4,7 @@ from pathlib import Path
 import pytest
 
 from canest.config import ConfigError, load_config
-from canest.daemon.loop import resolve_rt_priority
+from canest.daemon.rt import resolve_rt_priority
 
 ROOT = Path(__file__).resolve().parents[1]
 

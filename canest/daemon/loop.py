@@ -23,10 +23,8 @@
 from __future__ import annotations
 
 import gc
-import json
 import logging
 import math
-import os
 import queue
 import signal
 import sys
@@ -41,6 +39,7 @@ from ..config import LoadedConfig
 from ..frame import Frame
 from ..io.live import open_bus
 from ..pipeline import LivePipeline, TickWorker
+from . import rt, status
 from .link import BusDown, BusLink, Hub, read_socketcan
 from .writer import LogRotator, ProcessSink
 
@@ -50,31 +49,6 @@ log = logging.getLogger("canest.daemon")
 # out of order by a scheduling quantum; below this the later frame takes the earlier's time.
 REORDER_S = 0.05
 SHUTDOWN_S = 1.7               # SIGTERM → the MCAP finished and exit, within issue 6's 2 s
-STATES = {"INIT": 0, "RUNNING": 1, "DEGRADED": 2, "FAULT": 3}
-
-
-# ---- the daemon ---------------------------------------------------------------------------------
-def resolve_rt_priority(explicit: Optional[int], cfg) -> int:
-    """The frame path's SCHED_FIFO priority: the argument, else ``daemon.rt_priority`` in the config
-    (when the config schema has it), else ``$CANEST_RT_PRIORITY``, else 0 (normal scheduling)."""
-    if explicit is not None:
-        return int(explicit)
-    v = getattr(cfg, "rt_priority", None)
-    if v is not None:
-        return int(v)
-    env = os.environ.get("CANEST_RT_PRIORITY", "").strip()
-    if env:
-        try:
-            return int(env)
-        except ValueError:
-            log.warning("CANEST_RT_PRIORITY=%r is not an integer; ignored", env)
-    return 0
-
-
-def write_status(path: Path, status: dict) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(status, indent=1, default=str) + "\n")
-    os.replace(tmp, path)
 
 
 class Daemon:
@@ -84,7 +58,7 @@ class Daemon:
                  estimators=None, rt_priority: Optional[int] = None):
         self.loaded = loaded
         self.cfg = loaded.model.daemon
-        self.rt_priority = resolve_rt_priority(rt_priority, self.cfg)
+        self.rt_priority = rt.resolve_rt_priority(rt_priority, self.cfg)
         self.frame_thread_policy = "SCHED_OTHER"
         self.interface = interface
         self.channels = list(dict.fromkeys(channels))
@@ -217,87 +191,6 @@ class Daemon:
                 sink.log(wall, "warning", msg, name="daemon")
             else:
                 sink.log(wall, "info", f"bus {channel} up", name="daemon")
-
-    # ---- status ----------------------------------------------------------------------------
-    def _stale_roles(self) -> list[str]:
-        pipe = self.pipe
-        if pipe._last_t is None:
-            return sorted(pipe.loaded.roles)
-        now = pipe._last_t
-        return sorted(r for r in pipe.loaded.roles if not pipe.bus.latest(r, now).valid)
-
-    def _estimator_states(self) -> dict:
-        # one C-level copy under the GIL (the tick thread updates the dict; no lock: a lock the
-        # busy tick thread re-takes at once would starve this thread)
-        latest = list(self.pipe.chain.latest.values())
-        out = {}
-        for e in self.pipe.chain.estimators:
-            mine = [v for v in latest if v.source == e.name]
-            out[e.name] = {"estimates": len(mine), "valid": sum(bool(v.valid) for v in mine),
-                           "failures": self.pipe.chain.failures.get(e.name, 0)}
-        return out
-
-    def _status(self, dt: float, last_counts: dict) -> dict:
-        buses = {}
-        for ch, link in self.links.items():
-            buses[ch] = {"state": link.state, "frames": link.frames,
-                         "frames_per_s": round((link.frames - last_counts.get(ch, 0)) / dt, 1) if dt > 0 else 0.0,
-                         "dropped": link.dropped + link.kernel_dropped, "kernel_dropped": link.kernel_dropped,
-                         "queued": link.queued_in - link.queued_out, "error_frames": link.error_frames,
-                         "reconnects": link.reconnects, "last_error": link.last_error,
-                         "rcvbuf_bytes": link.rcvbuf}
-            last_counts[ch] = link.frames
-        stale = self._stale_roles()
-        st = self.pipe.decoder.stats
-        down = [ch for ch, l in self.links.items() if l.state != "up"]
-        if self.frames == 0:
-            state = "INIT" if not down else "FAULT" if len(down) == len(self.links) else "INIT"
-        elif len(down) == len(self.links):
-            state = "FAULT"
-        elif down or stale or self.pipe.chain.failures:
-            state = "DEGRADED"
-        else:
-            state = "RUNNING"
-        gw = {}
-        if self.gateway is not None:
-            s = self.gateway.tx.safety
-            gw = {"transmitting": s.transmitting, "channel": self.tx_channel, "sent": dict(self.gateway.sent),
-                  "sent_invalid": dict(self.gateway.sent_invalid), "blocked": dict(s.blocked),
-                  "tx_errors": self.gateway.tx.errors}
-        return {"pid": os.getpid(), "updated_at": time.time(), "state": state,
-                "uptime_s": round(time.monotonic() - self._t0, 1), "interval_s": self.status_interval_s,
-                "file": str(self.path) if self.path else None, "files_opened": self.rotator.files_opened,
-                "deleted_files": len(self.rotator.deleted), "frames": self.frames,
-                "frames_per_s": round(sum(b["frames_per_s"] for b in buses.values()), 1),
-                "dropped": sum(b["dropped"] for b in buses.values()),
-                "invalid_frames": st.invalid, "unknown_id_frames": st.unknown, "gaps": self.gaps,
-                "reordered_frames": self.reordered, "log_dropped": self.out.dropped if self.out else 0,
-                "log_pending": self.out.pending if self.out else 0,
-                "log_behind": self.out.behind if self.out else 0,
-                "writer_pid": self.out.pid if self.out else None,
-                "ticks_skipped": self.ticker.skipped if self.ticker else 0,
-                "frame_thread_policy": self.frame_thread_policy,
-                "buses": buses, "stale_signals": stale, "estimators": self._estimator_states(),
-                "ticks": self.pipe.chain.steps, "gateway": gw}
-
-    def _publish_status(self, status: dict) -> None:
-        busline = " ".join(f"{ch}={b['state']}:{b['frames_per_s']:.0f}/s" for ch, b in status["buses"].items())
-        est = " ".join(f"{n}={v['valid']}/{v['estimates']}" for n, v in status["estimators"].items())
-        msg = (f"status {status['state']}: {busline} dropped={status['dropped']} "
-               f"stale={len(status['stale_signals'])} invalid={status['invalid_frames']} "
-               f"estimators[{est}]")
-        log.info(msg)
-        self.out.log(time.time(), "info", msg, name="status")
-        try:
-            write_status(self.status_path, status)
-        except OSError as e:
-            log.warning("cannot write %s: %s", self.status_path, e)
-        if self.gateway is not None:
-            self.gateway.set_status(state=STATES[status["state"]],
-                                    actuation_enabled=float(self.loaded.model.gateway.actuation),
-                                    frames_per_s=min(status["frames_per_s"], 65535),
-                                    dropped_frames=min(status["dropped"], 65535),
-                                    stale_signals=min(len(status["stale_signals"]), 255))
 
     # ---- the loop --------------------------------------------------------------------------
     def run(self, duration: Optional[float] = None) -> int:
@@ -449,8 +342,8 @@ class Daemon:
                         for name in self.rotator.enforce_disk():
                             self.out.log(time.time(), "warning", f"deleted old log {name} (disk floor)", name="daemon")
                     if m - last_status >= self.status_interval_s:
-                        self.status = self._status(m - last_status, counts)
-                        self._publish_status(self.status)
+                        self.status = status.build_status(self, m - last_status, counts)
+                        status.publish_status(self, self.status)
                         last_status = m
                         for name in self.rotator.enforce_disk():
                             self.out.log(time.time(), "warning", f"deleted old log {name} (disk floor)", name="daemon")
@@ -464,45 +357,17 @@ class Daemon:
         return 0
 
     def _raise_priority(self):
-        """The frame path thread at SCHED_FIFO ``rt_priority`` (when > 0): it then gets a core as
-        soon as a frame wakes it, instead of waiting behind other processes' time slices (the
-        per-frame p99 on a loaded machine is that wait; see docs/gateway.md). The threads that hold
-        the GIL the frame path needs — the tick worker, the gateway timer, the MCAP shipper — run at
-        ``rt_priority - 1``: a holder preempted by another process would stall the frame path as
-        well. The bus link threads and the writer process stay at normal priority. Needs
-        CAP_SYS_NICE or ``LimitRTPRIO`` (systemd); without them a warning, and the daemon runs as
-        before. Not for a single core that the estimator chain alone saturates: a tick worker that
-        is always behind would then keep the core (up to the kernel's real-time throttling).
-        Returns a function that restores the frame thread's old policy (threads created at
-        shutdown must not inherit it)."""
-        prio = self.rt_priority
-        if not prio or not hasattr(os, "sched_setscheduler"):
+        """The frame path thread at SCHED_FIFO ``rt_priority`` (when > 0), the threads that hold the
+        GIL it needs (tick worker, gateway timer, MCAP shipper) one below (see :mod:`.rt`). Returns
+        a function that restores the frame thread's old policy (threads created at shutdown must
+        not inherit it)."""
+        restore = rt.raise_frame_thread(self.rt_priority)
+        if restore is None:
             return lambda: None
-        try:
-            old_policy, old_param = os.sched_getscheduler(0), os.sched_getparam(0)
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))  # 0: this thread (Linux)
-        except (OSError, ValueError) as e:
-            log.warning("cannot run the frame path at SCHED_FIFO priority %d (%s); running at normal "
-                        "priority (give CAP_SYS_NICE or LimitRTPRIO=%d)", prio, e, prio)
-            return lambda: None
-        self.frame_thread_policy = f"SCHED_FIFO:{prio}"
-        helpers = [t for t in (self.ticker._thread if self.ticker else None,
-                               getattr(self.gateway, "_thread", None), getattr(self.out, "_thread", None))
-                   if t is not None and t.is_alive() and t.native_id]
-        for t in helpers:
-            try:
-                os.sched_setscheduler(t.native_id, os.SCHED_FIFO, os.sched_param(max(1, prio - 1)))
-            except OSError as e:
-                log.warning("cannot raise thread %s to SCHED_FIFO: %s", t.name, e)
-        self.out.log(time.time(), "info", f"frame path at SCHED_FIFO priority {prio}; "
-                     f"{', '.join(t.name for t in helpers) or 'no helper threads'} at {max(1, prio - 1)}",
-                     name="daemon")
-
-        def restore():
-            try:
-                os.sched_setscheduler(0, old_policy, old_param)
-            except OSError:
-                pass
+        self.frame_thread_policy = f"SCHED_FIFO:{self.rt_priority}"
+        rt.raise_helpers(self.rt_priority, (self.ticker._thread if self.ticker else None,
+                                            getattr(self.gateway, "_thread", None),
+                                            getattr(self.out, "_thread", None)), self.out)
         return restore
 
     def _shutdown(self) -> None:
@@ -551,16 +416,8 @@ class Daemon:
             log.warning("at exit: %d received frames not processed, %d frames/estimates not written "
                         "to the MCAP", unprocessed, unwritten)
         if self.status:
-            self.status["state"] = "STOPPED"
-            self.status["log_dropped"] = self.out.dropped if self.out else 0
-            self.status["unprocessed_at_exit"] = unprocessed
-            self.status["unwritten_at_exit"] = unwritten
-            self.status["log_pending"] = 0
-            self.status["updated_at"] = time.time()
-            try:
-                write_status(self.status_path, self.status)
-            except OSError:
-                pass
+            status.write_stopped(self.status_path, self.status, self.out.dropped if self.out else 0,
+                                 unprocessed, unwritten)
 
 
 def run_daemon(loaded: LoadedConfig, interface: str, channels: list[str], out_dir, duration=None,

@@ -1,0 +1,134 @@
+"""The daemon's status: the dict built every ``status_interval_s`` from the links, the pipeline, the
+log writer and the gateway; published as a status line (Python log + MCAP ``/log``), as the JSON
+status file that ``canest status`` reads, and as the ``CANEST_STATUS`` frame through the gateway.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import os
+import time
+from pathlib import Path
+
+log = logging.getLogger("canest.daemon")
+
+STATES = {"INIT": 0, "RUNNING": 1, "DEGRADED": 2, "FAULT": 3}
+
+
+def write_status(path: Path, status: dict) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(status, indent=1, default=str) + "\n")
+    os.replace(tmp, path)
+
+
+def stale_roles(pipe) -> list[str]:
+    if pipe._last_t is None:
+        return sorted(pipe.loaded.roles)
+    now = pipe._last_t
+    return sorted(r for r in pipe.loaded.roles if not pipe.bus.latest(r, now).valid)
+
+
+def estimator_states(chain) -> dict:
+    # one C-level copy under the GIL (the tick thread updates the dict; no lock: a lock the
+    # busy tick thread re-takes at once would starve this thread)
+    latest = list(chain.latest.values())
+    out = {}
+    for e in chain.estimators:
+        mine = [v for v in latest if v.source == e.name]
+        out[e.name] = {"estimates": len(mine), "valid": sum(bool(v.valid) for v in mine),
+                       "failures": chain.failures.get(e.name, 0)}
+    return out
+
+
+def bus_status(links: dict, dt: float, last_counts: dict) -> dict:
+    """Per bus: state and counters, and its frame rate since ``last_counts`` (updated)."""
+    buses = {}
+    for ch, link in links.items():
+        buses[ch] = {"state": link.state, "frames": link.frames,
+                     "frames_per_s": round((link.frames - last_counts.get(ch, 0)) / dt, 1) if dt > 0 else 0.0,
+                     "dropped": link.dropped + link.kernel_dropped, "kernel_dropped": link.kernel_dropped,
+                     "queued": link.queued_in - link.queued_out, "error_frames": link.error_frames,
+                     "reconnects": link.reconnects, "last_error": link.last_error,
+                     "rcvbuf_bytes": link.rcvbuf}
+        last_counts[ch] = link.frames
+    return buses
+
+
+def daemon_state(frames: int, links: dict, stale: list, failures: dict) -> str:
+    down = [ch for ch, l in links.items() if l.state != "up"]
+    if frames == 0:
+        return "INIT" if not down else "FAULT" if len(down) == len(links) else "INIT"
+    if len(down) == len(links):
+        return "FAULT"
+    if down or stale or failures:
+        return "DEGRADED"
+    return "RUNNING"
+
+
+def gateway_status(gateway, tx_channel: str) -> dict:
+    if gateway is None:
+        return {}
+    s = gateway.tx.safety
+    return {"transmitting": s.transmitting, "channel": tx_channel, "sent": dict(gateway.sent),
+            "sent_invalid": dict(gateway.sent_invalid), "blocked": dict(s.blocked),
+            "tx_errors": gateway.tx.errors}
+
+
+def build_status(d, dt: float, last_counts: dict) -> dict:
+    """The status of the :class:`~canest.daemon.loop.Daemon` ``d``; rates over the last ``dt`` s."""
+    buses = bus_status(d.links, dt, last_counts)
+    stale = stale_roles(d.pipe)
+    st = d.pipe.decoder.stats
+    out, rotator = d.out, d.rotator
+    return {"pid": os.getpid(), "updated_at": time.time(),
+            "state": daemon_state(d.frames, d.links, stale, d.pipe.chain.failures),
+            "uptime_s": round(time.monotonic() - d._t0, 1), "interval_s": d.status_interval_s,
+            "file": str(d.path) if d.path else None, "files_opened": rotator.files_opened,
+            "deleted_files": len(rotator.deleted), "frames": d.frames,
+            "frames_per_s": round(sum(b["frames_per_s"] for b in buses.values()), 1),
+            "dropped": sum(b["dropped"] for b in buses.values()),
+            "invalid_frames": st.invalid, "unknown_id_frames": st.unknown, "gaps": d.gaps,
+            "reordered_frames": d.reordered, "log_dropped": out.dropped if out else 0,
+            "log_pending": out.pending if out else 0,
+            "log_behind": out.behind if out else 0,
+            "writer_pid": out.pid if out else None,
+            "ticks_skipped": d.ticker.skipped if d.ticker else 0,
+            "frame_thread_policy": d.frame_thread_policy,
+            "buses": buses, "stale_signals": stale, "estimators": estimator_states(d.pipe.chain),
+            "ticks": d.pipe.chain.steps, "gateway": gateway_status(d.gateway, getattr(d, "tx_channel", None))}
+
+
+def publish_status(d, status: dict) -> None:
+    """The status line (Python log and the MCAP ``/log``), the status file and the gateway's
+    ``CANEST_STATUS`` values."""
+    busline = " ".join(f"{ch}={b['state']}:{b['frames_per_s']:.0f}/s" for ch, b in status["buses"].items())
+    est = " ".join(f"{n}={v['valid']}/{v['estimates']}" for n, v in status["estimators"].items())
+    msg = (f"status {status['state']}: {busline} dropped={status['dropped']} "
+           f"stale={len(status['stale_signals'])} invalid={status['invalid_frames']} "
+           f"estimators[{est}]")
+    log.info(msg)
+    d.out.log(time.time(), "info", msg, name="status")
+    try:
+        write_status(d.status_path, status)
+    except OSError as e:
+        log.warning("cannot write %s: %s", d.status_path, e)
+    if d.gateway is not None:
+        d.gateway.set_status(state=STATES[status["state"]],
+                             actuation_enabled=float(d.loaded.model.gateway.actuation),
+                             frames_per_s=min(status["frames_per_s"], 65535),
+                             dropped_frames=min(status["dropped"], 65535),
+                             stale_signals=min(len(status["stale_signals"]), 255))
+
+
+def write_stopped(path: Path, status: dict, log_dropped: int, unprocessed: int, unwritten: int) -> None:
+    """The last status file, at exit: ``STOPPED`` with what was lost at shutdown."""
+    status["state"] = "STOPPED"
+    status["log_dropped"] = log_dropped
+    status["unprocessed_at_exit"] = unprocessed
+    status["unwritten_at_exit"] = unwritten
+    status["log_pending"] = 0
+    status["updated_at"] = time.time()
+    try:
+        write_status(path, status)
+    except OSError:
+        pass
