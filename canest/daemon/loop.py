@@ -52,6 +52,10 @@ SHUTDOWN_S = 1.7               # SIGTERM → the MCAP finished and exit, within 
 
 
 class Daemon:
+    """``canest run`` on the calling thread: the frame path reads the buses (:mod:`.link`) and
+    runs the per-frame pipeline; :meth:`run` starts everything, loops until a stop is requested
+    (:meth:`request_stop`) or its duration is over, and shuts down within the SIGTERM budget."""
+
     def __init__(self, loaded: LoadedConfig, interface: str, channels: list[str], out_dir,
                  status_interval_s: Optional[float] = None, tick_hz: Optional[float] = None,
                  open_fn: Callable[..., can.BusABC] = open_bus, state_path=None,
@@ -194,6 +198,17 @@ class Daemon:
 
     # ---- the loop --------------------------------------------------------------------------
     def run(self, duration: Optional[float] = None) -> int:
+        self._start()
+        try:
+            self._frame_loop(duration)
+        finally:
+            self._shutdown()
+        return 0
+
+    def _start(self) -> None:
+        """Everything the frame path needs, in order: the log and its writer process, the pipeline,
+        the tick worker, the gateway, the learned parameters, the bus links; then the frame
+        thread's priority."""
         c = self.cfg
         self._t0 = time.monotonic()
         # the reader, TX and main threads share the GIL; the default 5 ms switch interval would put
@@ -226,13 +241,14 @@ class Daemon:
         gc.freeze()
         # last, so that no thread of ours inherits it (the writer process was forked before)
         self._restore_sched = self._raise_priority()
-        last_status = last_persist = last_house = time.monotonic()
-        counts: dict = {}
-        get = self.inbox.get
-        get_nowait = self.inbox.get_nowait
-        process = pipe.process
+        self._last_status = self._last_persist = time.monotonic()
+        self._counts = {}
+
+    def _frame_handler(self) -> Callable[[Frame], None]:
+        """The function the frame path calls with every frame: keeps the receive times monotonic
+        across buses, runs the pipeline's per-frame path, notes which messages each bus carries."""
+        process = self.pipe.process
         messages_on = self.messages_on
-        links = self.links
         last_t = -math.inf
 
         def handle(fr: Frame) -> None:
@@ -251,110 +267,128 @@ class Daemon:
                 seen = messages_on.get(fr.channel)
                 if seen is not None and df.message.name not in seen:
                     seen.add(df.message.name)
+        return handle
 
+    def _attach(self, ev) -> None:
+        s = ev[2]
+        if s.link.mode == "socket" and s.conn == s.link.connection and not s.link._failed.is_set():
+            self.hub.register(s)
+
+    def _fail(self, ev) -> None:  # the link thread saw its interface go down: stop reading it first
+        link = self.links.get(ev[1])
+        if link is not None and ev[3] == link.connection:
+            self.hub.unregister(link)
+            link.fail(BusDown(ev[2]))
+
+    def _drop_sock(self, fd: int, s, e: BaseException) -> None:
+        """The frame path stops reading a socket that failed; its link reconnects (unless the
+        socket is of an older connection)."""
+        self.hub.socks.pop(fd, None)
+        try:
+            self.hub.poller.unregister(fd)
+        except (KeyError, ValueError, OSError):
+            pass
+        if s.conn == s.link.connection:
+            s.link.fail(e)
+
+    def _frame_loop(self, duration: Optional[float]) -> None:
+        """The frame path, until a stop is requested or ``duration`` is over: read the SocketCAN
+        sockets that are ready, then the inbox (frames of the other buses, link events), and do
+        the housekeeping every 0.1 s."""
+        get = self.inbox.get
+        get_nowait = self.inbox.get_nowait
+        links = self.links
+        handle = self._frame_handler()
+        attach, fail = self._attach, self._fail
         hub = self.hub
         socks = hub.socks
         poll = hub.poller.poll
         wake_fd = hub._wake_r
-
-        def attach(ev) -> None:
-            s = ev[2]
-            if s.link.mode == "socket" and s.conn == s.link.connection and not s.link._failed.is_set():
-                hub.register(s)
-
-        def fail(ev) -> None:  # the link thread saw its interface go down: stop reading it first
-            link = links.get(ev[1])
-            if link is not None and ev[3] == link.connection:
-                hub.unregister(link)
-                link.fail(BusDown(ev[2]))
-
-        try:
-            while not self.stop_event.is_set():
-                n = 0
-                if socks:  # SocketCAN buses: the frame path reads their sockets itself
+        last_house = time.monotonic()
+        while not self.stop_event.is_set():
+            n = 0
+            if socks:  # SocketCAN buses: the frame path reads their sockets itself
+                try:
+                    ready = poll(50)
+                except InterruptedError:
+                    ready = []
+                for fd, _ev in ready:
+                    if fd == wake_fd:
+                        hub.drain_wake()
+                        continue
+                    s = socks.get(fd)
+                    if s is None:
+                        continue
                     try:
-                        ready = poll(50)
-                    except InterruptedError:
-                        ready = []
-                    for fd, _ev in ready:
-                        if fd == wake_fd:
-                            hub.drain_wake()
-                            continue
-                        s = socks.get(fd)
-                        if s is None:
-                            continue
-                        try:
-                            n += read_socketcan(s, handle)
-                        except (BusDown, OSError) as e:  # bus-off or a socket error: the link reconnects
-                            socks.pop(fd, None)
-                            try:
-                                hub.poller.unregister(fd)
-                            except (KeyError, ValueError, OSError):
-                                pass
-                            if s.conn == s.link.connection:
-                                s.link.fail(e)
-                    try:
-                        item = get_nowait()
-                    except queue.Empty:
-                        item = None
+                        n += read_socketcan(s, handle)
+                    except (BusDown, OSError) as e:  # bus-off or a socket error: the link reconnects
+                        self._drop_sock(fd, s, e)
+                try:
+                    item = get_nowait()
+                except queue.Empty:
+                    item = None
+            else:
+                try:
+                    item = get(timeout=0.05)
+                except queue.Empty:
+                    item = None
+            k = 0
+            while item is not None:
+                tp = type(item)
+                if tp is Frame:  # from a virtual bus's tee
+                    handle(item)
+                    n += 1
+                    lk = links.get(item.channel)
+                    if lk is not None:
+                        lk.queued_out += 1
+                        lk.frames += 1
+                elif tp is list:  # a batch from a reader thread
+                    for fr in item:
+                        handle(fr)
+                    n += len(item)
+                    lk = links.get(item[0].channel) if item else None
+                    if lk is not None:
+                        lk.queued_out += len(item)
+                elif item[0] == "attach":
+                    attach(item)
+                elif item[0] == "fail":
+                    fail(item)
                 else:
-                    try:
-                        item = get(timeout=0.05)
-                    except queue.Empty:
-                        item = None
-                k = 0
-                while item is not None:
-                    tp = type(item)
-                    if tp is Frame:  # from a virtual bus's tee
-                        handle(item)
-                        n += 1
-                        lk = links.get(item.channel)
-                        if lk is not None:
-                            lk.queued_out += 1
-                            lk.frames += 1
-                    elif tp is list:  # a batch from a reader thread
-                        for fr in item:
-                            handle(fr)
-                        n += len(item)
-                        lk = links.get(item[0].channel) if item else None
-                        if lk is not None:
-                            lk.queued_out += len(item)
-                    elif item[0] == "attach":
-                        attach(item)
-                    elif item[0] == "fail":
-                        fail(item)
-                    else:
-                        self._handle_event(item)
-                    k += 1
-                    if k >= 512:
-                        break
-                    try:
-                        item = get_nowait()
-                    except queue.Empty:
-                        item = None
-                self.frames += n
-                m = time.monotonic()
-                if m - last_house >= 0.1:
-                    last_house = m
-                    reason = self.rotator.due()
-                    if reason:
-                        self.out.rotate(reason)
-                        for name in self.rotator.enforce_disk():
-                            self.out.log(time.time(), "warning", f"deleted old log {name} (disk floor)", name="daemon")
-                    if m - last_status >= self.status_interval_s:
-                        self.status = status.build_status(self, m - last_status, counts)
-                        status.publish_status(self, self.status)
-                        last_status = m
-                        for name in self.rotator.enforce_disk():
-                            self.out.log(time.time(), "warning", f"deleted old log {name} (disk floor)", name="daemon")
-                    if m - last_persist >= c.persist_interval_s:
-                        self.persist()
-                        last_persist = m
-                    if duration is not None and m - self._t0 >= duration:
-                        break
-        finally:
-            self._shutdown()
-        return 0
+                    self._handle_event(item)
+                k += 1
+                if k >= 512:
+                    break
+                try:
+                    item = get_nowait()
+                except queue.Empty:
+                    item = None
+            self.frames += n
+            m = time.monotonic()
+            if m - last_house >= 0.1:
+                last_house = m
+                if self._housekeeping(m, duration):
+                    break
+
+    def _housekeeping(self, m: float, duration: Optional[float]) -> bool:
+        """Rotation and the disk floor, the status, the periodic save of the learned parameters;
+        True when the run's ``duration`` is over."""
+        reason = self.rotator.due()
+        if reason:
+            self.out.rotate(reason)
+            self._enforce_disk()
+        if m - self._last_status >= self.status_interval_s:
+            self.status = status.build_status(self, m - self._last_status, self._counts)
+            status.publish_status(self, self.status)
+            self._last_status = m
+            self._enforce_disk()
+        if m - self._last_persist >= self.cfg.persist_interval_s:
+            self.persist()
+            self._last_persist = m
+        return duration is not None and m - self._t0 >= duration
+
+    def _enforce_disk(self) -> None:
+        for name in self.rotator.enforce_disk():
+            self.out.log(time.time(), "warning", f"deleted old log {name} (disk floor)", name="daemon")
 
     def _raise_priority(self):
         """The frame path thread at SCHED_FIFO ``rt_priority`` (when > 0), the threads that hold the
@@ -370,6 +404,7 @@ class Daemon:
                                             getattr(self.out, "_thread", None)), self.out)
         return restore
 
+    # ---- shutdown --------------------------------------------------------------------------
     def _shutdown(self) -> None:
         t0 = time.monotonic()
         restore = getattr(self, "_restore_sched", None)
@@ -383,21 +418,7 @@ class Daemon:
             link._stop.set()
         for link in self.links.values():
             link.stop(timeout=0.3)
-        # frames already received are still processed and logged (for at most 0.5 s; the rest
-        # are counted)
-        unprocessed = 0
-        try:
-            while True:
-                item = self.inbox.get_nowait()
-                for fr in (item if type(item) is list else [item]):
-                    if type(fr) is Frame:
-                        if time.monotonic() - t0 < 0.5:
-                            self.pipe.process(fr)
-                            self.frames += 1
-                        else:
-                            unprocessed += 1
-        except queue.Empty:
-            pass
+        unprocessed = self._drain_inbox(t0)
         self.hub.close()
         if self.ticker is not None:
             self.ticker.stop(timeout=max(0.05, 0.7 - (time.monotonic() - t0)))
@@ -418,6 +439,24 @@ class Daemon:
         if self.status:
             status.write_stopped(self.status_path, self.status, self.out.dropped if self.out else 0,
                                  unprocessed, unwritten)
+
+    def _drain_inbox(self, t0: float) -> int:
+        """Frames already received are still processed and logged (until 0.5 s after ``t0``; the
+        rest are counted): returns the number not processed."""
+        unprocessed = 0
+        try:
+            while True:
+                item = self.inbox.get_nowait()
+                for fr in (item if type(item) is list else [item]):
+                    if type(fr) is Frame:
+                        if time.monotonic() - t0 < 0.5:
+                            self.pipe.process(fr)
+                            self.frames += 1
+                        else:
+                            unprocessed += 1
+        except queue.Empty:
+            pass
+        return unprocessed
 
 
 def run_daemon(loaded: LoadedConfig, interface: str, channels: list[str], out_dir, duration=None,
