@@ -2,7 +2,7 @@
 
 Two modes (figures in docs/performance.md say which machine each comes from):
 
-``--mode virtual`` (the host): the real daemon (:class:`canest.daemon.Daemon`: one reader thread
+``--mode virtual`` (the host): the real daemon (:class:`canest.daemon.loop.Daemon`: one reader thread
 per bus, the frame path, the estimator chain on its tick thread, the MCAP writer process, the
 gateway sending on the first bus) fed through python-can's ``virtual`` interface from a sender
 thread (each message ID on a fixed bus of the four; the message put into the receivers' queues as
@@ -184,25 +184,27 @@ class Stages:
     def install_classes(self):
         import gc
 
-        from canest import daemon as D
-        from canest import logwriter, pipeline
+        from canest import pipeline
+        from canest.daemon import link, status
+        from canest.daemon import writer as logwriter
+        from canest.frame import Frame
         put_t = self.put
 
-        orig_put = D.Hub.put
+        orig_put = link.Hub.put
 
         def hub_put(hub, item):
             t = time.time()
             if type(item) is list:
                 for f in item:
                     put_t[f.timestamp] = t
-            elif type(item) is D.Frame:
+            elif type(item) is Frame:
                 put_t[item.timestamp] = t
             orig_put(hub, item)
-        D.Hub.put = hub_put
-        self._undo.append((D.Hub, "put", orig_put))
+        link.Hub.put = hub_put
+        self._undo.append((link.Hub, "put", orig_put))
         self._timed(pipeline.LivePipeline, "step", "tick")
         self._timed(logwriter.ProcessSink, "ship", "mcap_ship")
-        self._timed(D.Daemon, "_publish_status", "status")
+        self._timed(status, "publish_status", "status")
         gc.callbacks.append(self._gc)
 
     def install_daemon(self, d):
@@ -363,7 +365,7 @@ SENDER_RT = False  # --sender-rt: the sender thread at SCHED_FIFO too (rt_priori
 
 
 def run_daemon_thread(loaded, interface, channels, out_dir, seconds, profile=None, stages=None):
-    from canest.daemon import Daemon
+    from canest.daemon.loop import Daemon
     d = Daemon(loaded, interface, channels, out_dir, estimators=ESTIMATORS, rt_priority=RT_PRIORITY)
     if stages is not None:
         stages.install_daemon(d)

@@ -1,0 +1,470 @@
+"""The ``canest run`` daemon: live buses → per-frame pipeline → MCAP log and CAN output, unattended.
+
+- Several buses at once, read with as few threads as the interface allows (:class:`~canest.daemon.link.Hub`): the
+  frame path polls and reads SocketCAN sockets itself, a python-can ``virtual`` bus puts its
+  frames into the inbox on the sending thread, other interfaces have a reader thread. A
+  :class:`~canest.daemon.link.BusLink` thread per bus opens it; a link that fails (bus-off, interface down, interface
+  missing at start) keeps retrying with exponential backoff; the main loop logs a gap event into
+  the MCAP, marks every signal last seen on that bus stale, and logs the recovery when the
+  interface returns.
+- The frame path (main thread) only decodes each frame (per-frame path), publishes it on the
+  signal bus and samples the inputs of the ticks it makes due; the estimator chain and the CAN
+  output run on a :class:`~canest.pipeline.TickWorker` thread, and the MCAP log is written by a
+  forked writer process (:class:`~canest.daemon.writer.ProcessSink`) that decodes the logged frames in batches.
+- The MCAP log rotates by size and by time (:class:`~canest.daemon.writer.LogRotator`); file names are UTC timestamps,
+  so they sort by time; while free disk space is below the floor (or the logs exceed their total
+  budget) the oldest files are deleted first. Records reach the writer within 200 ms and the file
+  is flushed at least every 0.5 s; after a ``kill -9`` the writer finishes the file.
+- Learned parameters are restored at start, saved periodically and on exit.
+- SIGTERM/SIGINT: stop reading, flush and close the MCAP, persist, exit 0 (well within 2 s).
+- A status line every ``status_interval_s`` (Python log + MCAP ``/log``), a JSON status file that
+  ``canest status`` reads, and the ``CANEST_STATUS`` frame on CAN through the gateway.
+"""
+from __future__ import annotations
+
+import gc
+import logging
+import math
+import queue
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Callable, Optional
+
+import can
+
+from ..config import LoadedConfig
+from ..frame import Frame
+from ..io.live import open_bus
+from ..pipeline import LivePipeline, TickWorker
+from . import rt, status
+from .link import BusDown, BusLink, Hub, read_socketcan
+from .writer import LogRotator, ProcessSink
+
+log = logging.getLogger("canest.daemon")
+
+# Frames of several buses reach the inbox from one thread each, so their receive timestamps can be
+# out of order by a scheduling quantum; below this the later frame takes the earlier's time.
+REORDER_S = 0.05
+SHUTDOWN_S = 1.7               # SIGTERM → the MCAP finished and exit, within 2 s of the signal
+
+
+class Daemon:
+    """``canest run`` on the calling thread: the frame path reads the buses (:mod:`.link`) and
+    runs the per-frame pipeline; :meth:`run` starts everything, loops until a stop is requested
+    (:meth:`request_stop`) or its duration is over, and shuts down within the SIGTERM budget."""
+
+    def __init__(self, loaded: LoadedConfig, interface: str, channels: list[str], out_dir,
+                 status_interval_s: Optional[float] = None, tick_hz: Optional[float] = None,
+                 open_fn: Callable[..., can.BusABC] = open_bus, state_path=None,
+                 estimators=None, rt_priority: Optional[int] = None):
+        self.loaded = loaded
+        self.cfg = loaded.model.daemon
+        self.rt_priority = rt.resolve_rt_priority(rt_priority, self.cfg)
+        self.frame_thread_policy = "SCHED_OTHER"
+        self.interface = interface
+        self.channels = list(dict.fromkeys(channels))
+        self.out_dir = Path(out_dir)
+        self.status_interval_s = status_interval_s or self.cfg.status_interval_s
+        self.tick_hz = tick_hz or self.cfg.tick_hz
+        self.open_fn = open_fn
+        self.state_path = state_path
+        self._estimators = estimators
+        self.stop_event = threading.Event()
+        self.hub = Hub()
+        self.inbox = self.hub.inbox
+        self.frames = 0
+        self.links: dict[str, BusLink] = {}
+        self.messages_on: dict[str, set[str]] = {ch: set() for ch in self.channels}
+        self.down_since: dict[str, float] = {}
+        self.gaps = 0
+        self.reordered = 0
+        self.status: dict = {}
+        self.rotator: Optional[LogRotator] = None
+        self.out: Optional[ProcessSink] = None
+        self.gateway = None
+        self.pipe: Optional[LivePipeline] = None
+        self.ticker: Optional[TickWorker] = None
+        self.store = None
+        self.status_path = Path(self.cfg.status_file) if self.cfg.status_file else self.out_dir / "status.json"
+        if not self.status_path.is_absolute() and self.cfg.status_file and loaded.path is not None:
+            self.status_path = Path(loaded.path).parent / self.status_path
+
+    @property
+    def path(self) -> Optional[Path]:
+        return self.rotator.path if self.rotator else None
+
+    def request_stop(self, *_):
+        self.stop_event.set()
+
+    # ---- parts -----------------------------------------------------------------------------
+    def _setup_gateway(self) -> None:
+        from ..gateway import Gateway
+
+        g = self.loaded.model.gateway
+        self.tx_channel = g.channel or self.channels[0]
+        if self.tx_channel not in self.channels:
+            from ..config import ConfigError
+            raise ConfigError(f"gateway.channel {self.tx_channel!r} is not one of the buses "
+                              f"({', '.join(self.channels)})")
+        self.gateway = Gateway.from_config(self.loaded)
+        self.pipe.on_estimates.append(self.gateway.on_estimates)
+
+    def _setup_persistence(self) -> list[str]:
+        from ..estimators import persistence
+
+        ests = self.pipe.chain.estimators
+        if not ests:
+            return []
+        self.store = persistence.open_store(self.loaded, self.state_path)
+        try:
+            return persistence.restore(ests, self.store, self.loaded.vehicle.id)
+        except Exception:
+            log.exception("restoring learned parameters failed; starting from priors")
+            return []
+
+    def persist(self) -> bool:
+        """Save the learned parameters now (the tick thread must not be running), or, while it
+        runs, on the tick thread between two ticks (returns False then: saved later)."""
+        if self.store is None:
+            return False
+        if self.ticker is not None and self.ticker._thread.is_alive():
+            self.ticker.call(self._persist_now)
+            return False
+        return self._persist_now()
+
+    def _persist_now(self) -> bool:
+        from ..estimators import persistence
+        try:
+            persistence.save(self.pipe.chain.estimators, self.store, self.loaded.vehicle.id)
+            return True
+        except Exception as e:
+            log.error("saving learned parameters to %s failed: %s", self.store.path, e)
+            return False
+
+    def _on_bus(self, channel: str):
+        def cb(bus):
+            if self.gateway is not None and channel == self.tx_channel:
+                self.gateway.tx.set_bus(bus)
+        return cb
+
+    # ---- events ----------------------------------------------------------------------------
+    def _mark_stale(self, channel: str, t: float) -> int:
+        """Publish an invalid sample for every role and signal last seen on ``channel``."""
+        bus = self.pipe.bus
+        names = self.messages_on.get(channel, set())
+        n = 0
+        for role, b in self.loaded.roles.items():
+            if b.message in names and (b.channel is None or b.channel == channel):
+                bus.publish(t, role, math.nan, False)
+                n += 1
+        msgs = getattr(bus, "_msgs", None)  # MESSAGE.SIGNAL samples: one record per message
+        if msgs is not None:
+            for name in names:
+                e = msgs.get(name)
+                if e is not None:  # the next valid frame of the message sets it valid again
+                    e.last_ok = False
+                    e.t_last = t
+        else:
+            for cm in self.pipe.decoder.all_messages():
+                if cm.name in names:
+                    for s in cm.signals:
+                        bus.publish(t, f"{cm.name}.{s.name}", math.nan, False)
+        return n
+
+    def _handle_event(self, ev) -> None:
+        kind, channel, reason, wall = ev
+        sink = self.out
+        if kind == "down":
+            if channel in self.down_since:
+                return
+            self.down_since[channel] = wall
+            self.gaps += 1
+            t = self.pipe._last_t if self.pipe._last_t is not None else wall
+            n = self._mark_stale(channel, t)
+            msg = f"gap: bus {channel} down ({reason}); {n} signals marked stale; retrying"
+            log.warning(msg)
+            sink.log(wall, "error", msg, name="daemon")
+        elif kind == "up":
+            since = self.down_since.pop(channel, None)
+            if since is not None:
+                msg = f"bus {channel} back after a gap of {wall - since:.1f} s"
+                log.warning(msg)
+                sink.log(wall, "warning", msg, name="daemon")
+            else:
+                sink.log(wall, "info", f"bus {channel} up", name="daemon")
+
+    # ---- the loop --------------------------------------------------------------------------
+    def run(self, duration: Optional[float] = None) -> int:
+        self._start()
+        try:
+            self._frame_loop(duration)
+        finally:
+            self._shutdown()
+        return 0
+
+    def _start(self) -> None:
+        """Everything the frame path needs, in order: the log and its writer process, the pipeline,
+        the tick worker, the gateway, the learned parameters, the bus links; then the frame
+        thread's priority."""
+        c = self.cfg
+        self._t0 = time.monotonic()
+        # the reader, TX and main threads share the GIL; the default 5 ms switch interval would put
+        # whole milliseconds between a frame's arrival and its processing
+        sys.setswitchinterval(c.gil_switch_interval_s)
+        self.rotator = LogRotator(self.out_dir, c.rotate_size_mb, c.rotate_interval_s, c.min_free_mb,
+                                  c.max_total_mb, c.flush_interval_s)
+        self.rotator.enforce_disk()
+        # the writer process is forked first, before any thread of ours exists; it decodes the
+        # logged frames itself (batched), so the pipeline only hands it the raw frames
+        from ..decode import Decoder
+        sink = self.out = ProcessSink(self.rotator, Decoder.from_config(self.loaded) if c.write_signals else None)
+        pipe = self.pipe = LivePipeline(self.loaded, sink=sink, tick_hz=self.tick_hz,
+                                        write_signals=False, estimators=self._estimators)
+        # estimator ticks on their own thread: a slow tick does not hold up the frames behind it
+        self.ticker = TickWorker(pipe).start()
+        self._setup_gateway()
+        restored = self._setup_persistence()
+        sink.log(time.time(), "info", f"canest run: interface={self.interface} channels={','.join(self.channels)} "
+                 f"tx={'on ' + self.tx_channel if self.gateway.tx.safety.transmitting else 'off (listen-only)'} "
+                 f"restored={','.join(restored) or '-'}", name="daemon")
+        for ch in self.channels:
+            self.links[ch] = BusLink(self.interface, ch, self.hub, c.reconnect_initial_s, c.reconnect_max_s,
+                                     open_fn=self.open_fn, on_bus=self._on_bus(ch))
+            self.links[ch].start()
+        self.gateway.start()
+        # everything loaded so far (DBCs, estimators, libraries) lives until exit: keep it out of
+        # the cyclic collector, whose full passes over it would stall the loop for tens of ms
+        gc.collect()
+        gc.freeze()
+        # last, so that no thread of ours inherits it (the writer process was forked before)
+        self._restore_sched = self._raise_priority()
+        self._last_status = self._last_persist = time.monotonic()
+        self._counts = {}
+
+    def _frame_handler(self) -> Callable[[Frame], None]:
+        """The function the frame path calls with every frame: keeps the receive times monotonic
+        across buses, runs the pipeline's per-frame path, notes which messages each bus carries."""
+        process = self.pipe.process
+        messages_on = self.messages_on
+        last_t = -math.inf
+
+        def handle(fr: Frame) -> None:
+            nonlocal last_t
+            t = fr.timestamp
+            if t < last_t:
+                if last_t - t < REORDER_S:  # another bus's thread got in first: keep time monotonic
+                    fr = Frame(last_t, fr.channel, fr.arbitration_id, fr.is_extended, fr.is_fd, fr.data)
+                    self.reordered += 1
+                else:
+                    last_t = t  # a real clock step: the pipeline restarts its tick grid
+            else:
+                last_t = t
+            df = process(fr)
+            if df is not None:
+                seen = messages_on.get(fr.channel)
+                if seen is not None and df.message.name not in seen:
+                    seen.add(df.message.name)
+        return handle
+
+    def _attach(self, ev) -> None:
+        s = ev[2]
+        if s.link.mode == "socket" and s.conn == s.link.connection and not s.link._failed.is_set():
+            self.hub.register(s)
+
+    def _fail(self, ev) -> None:  # the link thread saw its interface go down: stop reading it first
+        link = self.links.get(ev[1])
+        if link is not None and ev[3] == link.connection:
+            self.hub.unregister(link)
+            link.fail(BusDown(ev[2]))
+
+    def _drop_sock(self, fd: int, s, e: BaseException) -> None:
+        """The frame path stops reading a socket that failed; its link reconnects (unless the
+        socket is of an older connection)."""
+        self.hub.socks.pop(fd, None)
+        try:
+            self.hub.poller.unregister(fd)
+        except (KeyError, ValueError, OSError):
+            pass
+        if s.conn == s.link.connection:
+            s.link.fail(e)
+
+    def _frame_loop(self, duration: Optional[float]) -> None:
+        """The frame path, until a stop is requested or ``duration`` is over: read the SocketCAN
+        sockets that are ready, then the inbox (frames of the other buses, link events), and do
+        the housekeeping every 0.1 s."""
+        get = self.inbox.get
+        get_nowait = self.inbox.get_nowait
+        links = self.links
+        handle = self._frame_handler()
+        attach, fail = self._attach, self._fail
+        hub = self.hub
+        socks = hub.socks
+        poll = hub.poller.poll
+        wake_fd = hub._wake_r
+        last_house = time.monotonic()
+        while not self.stop_event.is_set():
+            n = 0
+            if socks:  # SocketCAN buses: the frame path reads their sockets itself
+                try:
+                    ready = poll(50)
+                except InterruptedError:
+                    ready = []
+                for fd, _ev in ready:
+                    if fd == wake_fd:
+                        hub.drain_wake()
+                        continue
+                    s = socks.get(fd)
+                    if s is None:
+                        continue
+                    try:
+                        n += read_socketcan(s, handle)
+                    except (BusDown, OSError) as e:  # bus-off or a socket error: the link reconnects
+                        self._drop_sock(fd, s, e)
+                try:
+                    item = get_nowait()
+                except queue.Empty:
+                    item = None
+            else:
+                try:
+                    item = get(timeout=0.05)
+                except queue.Empty:
+                    item = None
+            k = 0
+            while item is not None:
+                tp = type(item)
+                if tp is Frame:  # from a virtual bus's tee
+                    handle(item)
+                    n += 1
+                    lk = links.get(item.channel)
+                    if lk is not None:
+                        lk.queued_out += 1
+                        lk.frames += 1
+                elif tp is list:  # a batch from a reader thread
+                    for fr in item:
+                        handle(fr)
+                    n += len(item)
+                    lk = links.get(item[0].channel) if item else None
+                    if lk is not None:
+                        lk.queued_out += len(item)
+                elif item[0] == "attach":
+                    attach(item)
+                elif item[0] == "fail":
+                    fail(item)
+                else:
+                    self._handle_event(item)
+                k += 1
+                if k >= 512:
+                    break
+                try:
+                    item = get_nowait()
+                except queue.Empty:
+                    item = None
+            self.frames += n
+            m = time.monotonic()
+            if m - last_house >= 0.1:
+                last_house = m
+                if self._housekeeping(m, duration):
+                    break
+
+    def _housekeeping(self, m: float, duration: Optional[float]) -> bool:
+        """Rotation and the disk floor, the status, the periodic save of the learned parameters;
+        True when the run's ``duration`` is over."""
+        reason = self.rotator.due()
+        if reason:
+            self.out.rotate(reason)
+            self._enforce_disk()
+        if m - self._last_status >= self.status_interval_s:
+            self.status = status.build_status(self, m - self._last_status, self._counts)
+            status.publish_status(self, self.status)
+            self._last_status = m
+            self._enforce_disk()
+        if m - self._last_persist >= self.cfg.persist_interval_s:
+            self.persist()
+            self._last_persist = m
+        return duration is not None and m - self._t0 >= duration
+
+    def _enforce_disk(self) -> None:
+        for name in self.rotator.enforce_disk():
+            self.out.log(time.time(), "warning", f"deleted old log {name} (disk floor)", name="daemon")
+
+    def _raise_priority(self):
+        """The frame path thread at SCHED_FIFO ``rt_priority`` (when > 0), the threads that hold the
+        GIL it needs (tick worker, gateway timer, MCAP shipper) one below (see :mod:`.rt`). Returns
+        a function that restores the frame thread's old policy (threads created at shutdown must
+        not inherit it)."""
+        restore = rt.raise_frame_thread(self.rt_priority)
+        if restore is None:
+            return lambda: None
+        self.frame_thread_policy = f"SCHED_FIFO:{self.rt_priority}"
+        rt.raise_helpers(self.rt_priority, (self.ticker._thread if self.ticker else None,
+                                            getattr(self.gateway, "_thread", None),
+                                            getattr(self.out, "_thread", None)), self.out)
+        return restore
+
+    # ---- shutdown --------------------------------------------------------------------------
+    def _shutdown(self) -> None:
+        t0 = time.monotonic()
+        restore = getattr(self, "_restore_sched", None)
+        if restore is not None:
+            restore()
+            self._restore_sched = None
+        if self.gateway is not None:
+            self.gateway.stop()
+        self.hub.closed = True  # the links no longer wait for the frame path
+        for link in self.links.values():
+            link._stop.set()
+        for link in self.links.values():
+            link.stop(timeout=0.3)
+        unprocessed = self._drain_inbox(t0)
+        self.hub.close()
+        if self.ticker is not None:
+            self.ticker.stop(timeout=max(0.05, 0.7 - (time.monotonic() - t0)))
+            if self.ticker._thread.is_alive():  # a tick still running: let it end, then save here
+                self.ticker._thread.join(0.3)
+        saved = self._persist_now() if self.store is not None else False
+        unwritten = 0
+        if self.out is not None:
+            self.out.log(time.time(), "info", f"canest run: stopping after {self.frames} frames"
+                         f"{f' ({unprocessed} received frames not processed)' if unprocessed else ''}"
+                         f"{'; learned parameters saved' if saved else ''}", name="daemon")
+            # the file is finished before we return, inside the 2 s SIGTERM budget
+            unwritten = self.out.close(timeout=max(0.3, SHUTDOWN_S - (time.monotonic() - t0)))
+            self.rotator.close()
+        if unprocessed or unwritten:
+            log.warning("at exit: %d received frames not processed, %d frames/estimates not written "
+                        "to the MCAP", unprocessed, unwritten)
+        if self.status:
+            status.write_stopped(self.status_path, self.status, self.out.dropped if self.out else 0,
+                                 unprocessed, unwritten)
+
+    def _drain_inbox(self, t0: float) -> int:
+        """Frames already received are still processed and logged (until 0.5 s after ``t0``; the
+        rest are counted): returns the number not processed."""
+        unprocessed = 0
+        try:
+            while True:
+                item = self.inbox.get_nowait()
+                for fr in (item if type(item) is list else [item]):
+                    if type(fr) is Frame:
+                        if time.monotonic() - t0 < 0.5:
+                            self.pipe.process(fr)
+                            self.frames += 1
+                        else:
+                            unprocessed += 1
+        except queue.Empty:
+            pass
+        return unprocessed
+
+
+def run_daemon(loaded: LoadedConfig, interface: str, channels: list[str], out_dir, duration=None,
+               state_path=None, rt_priority: Optional[int] = None) -> int:
+    d = Daemon(loaded, interface, channels, out_dir, state_path=state_path, rt_priority=rt_priority)
+    old = {s: signal.signal(s, d.request_stop) for s in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        return d.run(duration=duration)
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
