@@ -46,6 +46,7 @@ class LineIssue:
     message: str
     text: str = ""
     unit: str = "line"          # what ``line`` counts: "line", or "byte" in a binary file
+    t: Optional[float] = None   # time of the offending frame (else of the frame before it), if known
 
     def __str__(self) -> str:
         t = self.text if len(self.text) < 80 else self.text[:77] + "..."
@@ -59,6 +60,9 @@ class ParseResult:
     remote_frames: int = 0
     error_frames: int = 0
     lines: int = 0
+    skipped: dict = field(default_factory=dict)        # lines that carry no frame, by kind
+    other_frames: list = field(default_factory=list)   # remote and error frames (Frame, flags set)
+    unassigned: int = 0         # frames of a format with no channel column (named can0)
 
 
 def _slow_line(line: bytes, lineno: int):

@@ -31,20 +31,14 @@ import can
 
 from ..frame import Frame, FrameBatch
 from .candump import LineIssue, ParseResult
+from .channels import NO_CHANNEL_COLUMN, channel_name
+from .linekinds import ERROR_FRAME, FRAME, line_kind
 
 log = logging.getLogger(__name__)
 
 PYTHON_CAN_SUFFIXES = (".asc", ".blf", ".csv", ".db", ".log", ".mf4", ".trc")
 TEXT_SUFFIXES = (".asc", ".csv", ".trc", ".log")
 MAX_ISSUES = 10_000          # a file of nothing but garbage still ends (each issue costs a restart)
-
-
-def _channel_name(ch) -> str:
-    if ch is None or ch == "":
-        return "can0"
-    if isinstance(ch, int):
-        return f"can{ch}"
-    return str(ch)
 
 
 def _base_suffix(path: Path) -> str:
@@ -54,57 +48,103 @@ def _base_suffix(path: Path) -> str:
     return s[-1] if s else ""
 
 
+_FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
+
+
 def _bad_frame(msg: can.Message) -> Optional[str]:
-    """Why a message python-can built is not a frame canest should use (None: it is fine)."""
+    """Why a message python-can built is not a frame canest should use (None: it is fine).
+
+    A classic frame's DLC 9..15 is legal with 8 data bytes (python-can's ASC reader hands it
+    over as the CAN FD length of that code: 12..64); a CAN FD frame's data must be as long as
+    its DLC says (python-can keeps the code or the length, depending on the format)."""
     if not math.isfinite(msg.timestamp):
         return f"timestamp {msg.timestamp} is not finite"
     n = len(msg.data)
-    if not msg.is_fd and msg.dlc != n:
-        return f"DLC {msg.dlc} but {n} data bytes (line cut off?)"
-    if not msg.is_fd and n > 8:
-        return f"{n} data bytes in a classic CAN frame"
+    if not msg.is_fd:
+        if n > 8:
+            return f"{n} data bytes in a classic CAN frame"
+        if msg.dlc != n and not (n == 8 and (9 <= msg.dlc <= 15 or msg.dlc in _FD_LENGTHS[9:])):
+            return f"DLC {msg.dlc} but {n} data bytes (line cut off?)"
+    elif n != msg.dlc and not (msg.dlc <= 15 and n == _FD_LENGTHS[msg.dlc]):
+        return f"CAN FD DLC {msg.dlc} but {n} data bytes (line cut off?)"
     if msg.arbitration_id < 0 or msg.arbitration_id >= (1 << (29 if msg.is_extended_id else 11)):
         return f"arbitration ID 0x{msg.arbitration_id:X} out of range"
     return None
 
 
 class _Collector:
-    """Frames, counts and issues into ParseResult chunks of ``batch_size`` frames."""
+    """Frames, counts and issues into ParseResult chunks of ``batch_size`` frames.
 
-    def __init__(self, batch_size: int, progress):
-        self.batch_size, self.progress = batch_size, progress
+    Remote and error frames are counted and kept in ``other_frames`` (flags set); lines that
+    carry no frame are counted by kind; each issue gets the time of the frame before it (or of
+    its own frame when python-can built one)."""
+
+    def __init__(self, batch_size: int, progress, base: str = ""):
+        self.batch_size, self.progress, self.base = batch_size, progress, base
         self.frames: list[Frame] = []
+        self.others: list[Frame] = []
         self.issues: list[LineIssue] = []
+        self.skipped: dict[str, int] = {}
         self.remote = self.errors = 0
         self.n = 0
         self.n_issues = 0
+        self.unassigned = 0
+        self.no_channel = base in NO_CHANNEL_COLUMN
+        self.last_t: Optional[float] = None
+        self.pending_t: list[LineIssue] = []     # issues before the first frame: its time
+
+    def _frame(self, msg: can.Message) -> Frame:
+        return Frame.from_can_message(msg, channel_name(msg.channel, self.base))
 
     def add(self, msg: can.Message, where: int, unit: str = "line") -> Optional[ParseResult]:
-        if msg.is_remote_frame:
-            self.remote += 1
-        elif msg.is_error_frame:
-            self.errors += 1
+        if msg.is_remote_frame or msg.is_error_frame:
+            if msg.is_remote_frame:
+                self.remote += 1
+            else:
+                self.errors += 1
+            if math.isfinite(msg.timestamp):
+                self.others.append(self._frame(msg))
         else:
             why = _bad_frame(msg)
             if why is not None:
-                self.issue(where, f"not a valid frame: {why}", unit=unit)
+                self.issue(where, f"not a valid frame: {why}", unit=unit,
+                           t=msg.timestamp if math.isfinite(msg.timestamp) else None)
             else:
-                self.frames.append(Frame.from_can_message(msg, _channel_name(msg.channel)))
+                if msg.dlc != len(msg.data) and not msg.is_fd:
+                    msg.dlc = len(msg.data)            # classic DLC 9..15: 8 data bytes
+                self.frames.append(self._frame(msg))
                 self.n += 1
+                self.unassigned += self.no_channel or msg.channel is None
+                self.last_t = msg.timestamp
+                for iss in self.pending_t:
+                    iss.t = msg.timestamp
+                self.pending_t = []
         if len(self.frames) >= self.batch_size:
             if self.progress is not None:
                 self.progress(None)
             return self.take()
         return None
 
-    def issue(self, where: int, message: str, text: str = "", unit: str = "line") -> None:
+    def skip(self, kind: str) -> None:
+        if kind == ERROR_FRAME:
+            self.errors += 1
+        else:
+            self.skipped[kind] = self.skipped.get(kind, 0) + 1
+
+    def issue(self, where: int, message: str, text: str = "", unit: str = "line",
+              t: Optional[float] = None) -> None:
         self.n_issues += 1
-        self.issues.append(LineIssue(where, message, text, unit))
+        iss = LineIssue(where, message, text, unit, t if t is not None else self.last_t)
+        if iss.t is None:
+            self.pending_t.append(iss)
+        self.issues.append(iss)
 
     def take(self) -> ParseResult:
         res = ParseResult(FrameBatch.from_frames(self.frames) if self.frames else FrameBatch.empty())
         res.issues, res.remote_frames, res.error_frames = self.issues, self.remote, self.errors
+        res.skipped, res.other_frames, res.unassigned = self.skipped, self.others, self.unassigned
         self.frames, self.issues, self.remote, self.errors = [], [], 0, 0
+        self.skipped, self.others, self.unassigned = {}, [], 0
         return res
 
 
@@ -137,7 +177,7 @@ def _iter_generic(path: Path, batch_size: int, progress) -> Iterator[ParseResult
     except Exception as e:  # python-can raises various types on a broken header
         yield _open_error(path, e)
         return
-    col = _Collector(batch_size, progress)
+    col = _Collector(batch_size, progress, _base_suffix(path))
     it = iter(reader)
     try:
         while True:
@@ -194,40 +234,14 @@ def _line_check(base: str, header_text: str) -> Callable[[str, can.Message], Opt
     return lambda line, msg: None
 
 
-def _frame_like(base: str) -> Callable[[str, int], bool]:
-    """Lines that should give a frame (a line that does not is reported, not dropped silently)."""
-    if base == ".asc":
-        events = ("errorframe", "statistic", "status", "j1939", "start of")
-        direction = re.compile(r"\s(Rx|Tx)\s", re.I)
-
-        def asc(line: str, lineno: int) -> bool:
-            parts = line.strip().split(None, 2)
-            if not parts:
-                return False
-            if direction.search(line):
-                return True
-            if not parts[0][:1].isdigit():
-                return False
-            if len(parts) >= 2 and parts[1].isalpha() and parts[1].upper() != "CANFD":
-                return False                     # "12.3 CAN 1 Status:...", "0.0 Start of ..."
-            rest = parts[-1].lower() if len(parts) == 3 else ""
-            return not rest.startswith(events)
-        return asc
-    if base == ".trc":
-        return lambda line, lineno: bool(line.strip()) and not line.lstrip().startswith(";")
-    if base == ".csv":         # every line after the column line
-        return lambda line, lineno: lineno > 1 and bool(line.strip())
-    return lambda line, lineno: bool(line.strip())
-
-
 class _Lines:
     """A text file for python-can's readers, one line at a time: counts lines, decodes each
     on its own (a bad byte spoils one line, not a buffer), replays header lines on a restart."""
 
     def __init__(self, fh, replay: list[tuple[int, str]], lineno: int, col: _Collector,
-                 frame_like: Callable[[str], bool]):
+                 kind_of: Callable[[str, int], Optional[str]]):
         self.fh, self.replay, self.lineno, self.col = fh, list(replay), lineno, col
-        self.frame_like = frame_like          # (text, line number) -> should give a frame
+        self.kind_of = kind_of                # (text, line number) -> what the line is (linekinds)
         self.cur = 0                        # line number of the line handed out last
         self.cur_text = ""
         self.cur_gave_frame = True
@@ -237,11 +251,14 @@ class _Lines:
         self.closed = False
 
     def _done_with_current(self) -> None:
-        if not self.cur_gave_frame and not self.cur_replayed and self.cur_text.strip() and (
-                self.frame_like(self.cur_text, self.cur) or not self.cur_complete):
-            why = ("the file ends inside this line (cut off?)" if not self.cur_complete
-                   else "line looks like a frame but the reader skipped it")
-            self.col.issue(self.cur, why, self.cur_text.strip())
+        if not self.cur_gave_frame and not self.cur_replayed and self.cur_text.strip():
+            kind = self.kind_of(self.cur_text, self.cur)
+            if kind == FRAME or (kind is None and not self.cur_complete):
+                why = ("the file ends inside this line (cut off?)" if not self.cur_complete
+                       else "line looks like a frame but the reader skipped it")
+                self.col.issue(self.cur, why, self.cur_text.strip())
+            elif kind is not None:
+                self.col.skip(kind)
         self.cur_gave_frame = True
 
     def __iter__(self):
@@ -324,8 +341,8 @@ def _iter_text(path: Path, base: str, batch_size: int, progress) -> Iterator[Par
     except OSError as e:
         yield _open_error(path, e)
         return
-    col = _Collector(batch_size, progress)
-    frame_like = _frame_like(base)
+    col = _Collector(batch_size, progress, base)
+    kind_of = line_kind(base)
     header: list[tuple[int, str]] = []    # the lines before the first frame, replayed on a restart
     header_done = False
     lineno = 0
@@ -336,7 +353,7 @@ def _iter_text(path: Path, base: str, batch_size: int, progress) -> Iterator[Par
     try:
         warnings.__enter__()
         while True:
-            lines = _Lines(fh, header, lineno, col, frame_like)
+            lines = _Lines(fh, header, lineno, col, kind_of)
             ref[0] = lines
             try:
                 for msg in make(lines):
@@ -349,11 +366,8 @@ def _iter_text(path: Path, base: str, batch_size: int, progress) -> Iterator[Par
                     if why is not None:
                         col.issue(lines.cur, f"not a valid frame: {why}", lines.cur_text.strip())
                         continue
-                    if not lines.cur_complete:
-                        # the file ends inside this line: its last field may be cut short
-                        col.issue(lines.cur, "the file ends inside this line (cut off?): frame left out",
-                                  lines.cur_text.strip())
-                        continue
+                    # a last line without its newline is a frame when it parses completely:
+                    # every field, and as many data bytes as the DLC says (checked in add)
                     out = col.add(msg, lines.cur)
                     if out is not None:
                         yield out
@@ -539,7 +553,7 @@ def _iter_blf(path: Path, batch_size: int, progress) -> Iterator[ParseResult]:
     import struct
 
     size = os.path.getsize(path)
-    col = _Collector(batch_size, progress)
+    col = _Collector(batch_size, progress, ".blf")
     try:
         fh = open(path, "rb")
         head = fh.read(144)

@@ -61,6 +61,10 @@ def _merge(parts: list[ParseResult]) -> ParseResult:
         out.remote_frames += p.remote_frames
         out.error_frames += p.error_frames
         out.lines += p.lines
+        out.unassigned += p.unassigned
+        out.other_frames += p.other_frames
+        for k, v in p.skipped.items():
+            out.skipped[k] = out.skipped.get(k, 0) + v
     return out
 
 
