@@ -151,9 +151,11 @@ def replay(input_path, loaded: LoadedConfig, out_mcap=None, summary_path=None,
            write_signals: bool = True, max_issues: int = 200) -> ReplayResult:
     """Replay a recording through decode → bus → estimators → sinks (the batched path)."""
     from .errors import InputError
+    from .io.channels import ChannelCounts
     from .io.sources import iter_recording
 
     path = Path(input_path)
+    counts = ChannelCounts()
     decoder = Decoder.from_config(loaded)
     store = SeriesStore(loaded, decoder)
     chain = EstimatorChain(default_estimators(loaded) if estimators is None else estimators)
@@ -172,11 +174,13 @@ def replay(input_path, loaded: LoadedConfig, out_mcap=None, summary_path=None,
             b = res.batch
             remote += res.remote_frames
             errors += res.error_frames
+            counts.add_result(res)
             if len(b):
                 cols = decoder.decode_batch(b)
                 all_times.append(b.timestamp)
                 for c in cols:
                     store.add(c)
+                    counts.add_decoded(c.channel, int(c.valid.sum()))
                 if sink is not None:
                     sink.write_frames(b)
                     if write_signals:
@@ -194,7 +198,8 @@ def replay(input_path, loaded: LoadedConfig, out_mcap=None, summary_path=None,
                 if len(issues) < max_issues:
                     issues.append(f"{path}: {iss}")
                 if sink is not None:
-                    sink.log(float(b.timestamp[-1]) if len(b) else 0.0, "error", f"{path}: {iss}",
+                    t_iss = iss.t if iss.t is not None else (float(b.timestamp[-1]) if len(b) else 0.0)
+                    sink.log(float(t_iss), "error", f"{path}: {iss}",
                              name="source", file=str(path), line=iss.line)
                 if strict:
                     raise InputError(f"{path}: {iss}")
@@ -251,6 +256,7 @@ def replay(input_path, loaded: LoadedConfig, out_mcap=None, summary_path=None,
         "ticks": chain.steps,
         "wall_time_s": time.monotonic() - t_wall,
     }
+    summary.update(counts.summary_fields(st, loaded, path))
     if summary_path is not None:
         write_json(summary_path, summary)
     return ReplayResult(summary, issues)
@@ -466,8 +472,10 @@ def replay_realtime(input_path, loaded: LoadedConfig, out_mcap=None, summary_pat
                     estimators: Optional[list[Estimator]] = None, tick_hz: float = DEFAULT_TICK_HZ,
                     speed: float = 1.0, write_signals: bool = True) -> ReplayResult:
     """Replay through the per-frame (live) path, paced at the recording's speed (``speed`` × real time)."""
+    from .io.channels import ChannelCounts
     from .io.sources import iter_recording
 
+    chan_counts = ChannelCounts()
     path = Path(input_path)
     sink = None
     if out_mcap is not None:
@@ -483,18 +491,22 @@ def replay_realtime(input_path, loaded: LoadedConfig, out_mcap=None, summary_pat
         for res in iter_recording(path):
             remote += res.remote_frames
             errors += res.error_frames
+            chan_counts.add_result(res)
             for fr in res.batch.frames():
                 if t_first is None:
                     t_first = fr.timestamp
                 delay = (fr.timestamp - t_first) / speed - (time.monotonic() - wall0)
                 if delay > 0:
                     time.sleep(min(delay, 1.0))
-                pipe.process(fr)
+                df = pipe.process(fr)
+                if df is not None and df.valid:
+                    chan_counts.add_decoded(df.channel)
                 t_min, t_max = min(t_min, fr.timestamp), max(t_max, fr.timestamp)
             for iss in res.issues:
                 issues.append(f"{path}: {iss}")
                 if sink is not None:
-                    sink.log(t_max if math.isfinite(t_max) else 0.0, "error", f"{path}: {iss}", name="source")
+                    t_iss = iss.t if iss.t is not None else (t_max if math.isfinite(t_max) else 0.0)
+                    sink.log(t_iss, "error", f"{path}: {iss}", name="source")
     finally:
         if sink is not None:
             sink.close()
@@ -511,6 +523,7 @@ def replay_realtime(input_path, loaded: LoadedConfig, out_mcap=None, summary_pat
         "roles": counts, "issues": issues, "estimates": pipe.chain.summary(), "ticks": pipe.chain.steps,
         "wall_time_s": time.monotonic() - wall0, "realtime": True,
     }
+    summary.update(chan_counts.summary_fields(st, loaded, path))
     if summary_path is not None:
         write_json(summary_path, summary)
     return ReplayResult(summary, issues)

@@ -7,6 +7,7 @@ import sys
 
 from ..decode import REASONS, Decoder
 from ..errors import InputError
+from ..io.channels import ChannelCounts
 from ..io.sources import iter_recording
 from ._common import add_config_args, check_input, load, split_list
 
@@ -14,7 +15,9 @@ from ._common import add_config_args, check_input, load, split_list
 def register(sub) -> None:
     p = sub.add_parser("decode", help="decode a recording with a DBC and print its signals",
                        description="Decode every frame of a recording (any format canest reads) with "
-                       "the DBCs of a config or given directly, and print one row per decoded signal.")
+                       "the DBCs of a config or given directly, and print one row per decoded signal. "
+                       "The first channel of a recording is can0 in every format (docs/formats.md). "
+                       "Exit status: 0 ok, 1 input errors or not one frame decoded, 2 bad arguments.")
     p.add_argument("input", metavar="INPUT", help="recording: .log (candump) .asc .blf .csv .db .mf4 .trc .mcap, or .gz")
     add_config_args(p, dbc=True)
     p.add_argument("--signals", "-s", action="append", metavar="MSG.SIG,...",
@@ -73,7 +76,9 @@ def run(args) -> int:
         w(f"{'timestamp':>18}  {'channel':<8} {'message':<24} {'signal':<28} {'value':>16}  unit\n")
     left_out = 0
     issues = 0
+    counts = ChannelCounts()
     for res in iter_recording(path):
+        counts.add_result(res)
         for iss in res.issues:
             issues += 1
             print(f"canest decode: {path}: {iss}", file=sys.stderr)
@@ -81,6 +86,8 @@ def run(args) -> int:
             df = dec.decode_frame(fr)
             if df is None:
                 continue
+            if df.valid:
+                counts.add_decoded(df.channel)
             if not df.valid and not args.include_invalid:
                 left_out += 1
                 continue
@@ -108,8 +115,12 @@ def run(args) -> int:
                     flag = "" if df.valid else f"  [invalid: {REASONS[df.reason]}]"
                     w(f"{ts:>18}  {df.channel:<8} {name:<24} {k:<28} {_fmt(v):>16}  {units.get(k, '')}{flag}\n")
     st = dec.stats
+    out.flush()
+    fields = counts.summary_fields(st, loaded, path)
+    for wrn in fields["channel_warnings"]:
+        print(f"canest decode: WARNING: {wrn}", file=sys.stderr)
     if left_out:
         print(f"canest decode: {left_out} invalid frame(s) left out "
               f"({', '.join(f'{k}: {v}' for k, v in st.by_reason.items())}); --include-invalid prints them",
               file=sys.stderr)
-    return 1 if issues else 0
+    return 1 if issues or (st.frames and not st.decoded) else 0

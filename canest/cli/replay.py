@@ -15,8 +15,10 @@ def register(sub) -> None:
                        description="Decode a recording (batched, columnar), run the estimators on "
                        "fixed-rate ticks and write an MCAP file (raw frames, decoded signals, "
                        "estimates, log events) and a JSON summary. Exit status: 0 ok, 1 the input "
-                       "had errors (reported on stderr; every good frame was still used), 2 bad "
-                       "arguments/config.")
+                       "had errors (reported on stderr; every good frame was still used) or not one "
+                       "of its frames decoded, 2 bad arguments/config. Channels: the first channel "
+                       "of a recording is can0 in every format (docs/formats.md); a channel no "
+                       "[[dbc.files]] channels entry names is warned about on stderr.")
     p.add_argument("input", metavar="INPUT", help="recording: .log (candump) .asc .blf .csv .db .mf4 .trc .mcap, or .gz")
     add_config_args(p)
     p.add_argument("--out", "-o", metavar="OUT.mcap", help="write an MCAP file (opens in Foxglove)")
@@ -61,11 +63,13 @@ def run(args) -> int:
     if len(res.issues) > 20:
         print(f"canest replay: ... {s['decode_errors'] - 20} more input errors (all counted in the summary)",
               file=sys.stderr)
+    for wrn in s.get("channel_warnings", []):
+        print(f"canest replay: WARNING: {wrn}", file=sys.stderr)
     print(f"canest replay: {s['frames']} frames, {s['duration_s']:.1f} s, {s['decoded_frames']} decoded, "
           f"{s['invalid_frames']} invalid, {s['unknown_id_frames']} unknown ID, {s['decode_errors']} input errors"
           + (f"; MCAP {args.out}" if args.out else "") + (f"; summary {args.summary}" if args.summary else ""),
           file=sys.stderr)
-    return 1 if s["decode_errors"] else 0
+    return 1 if s["decode_errors"] or (s["frames"] and not s["decoded_frames"]) else 0
 
 
 def _with_progress(show: bool, path: Path, fn):

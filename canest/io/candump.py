@@ -510,6 +510,17 @@ def _renumber(r: ParseResult, offset: int) -> ParseResult:
     return r
 
 
+def _issue_times(r: ParseResult) -> None:
+    """Each issue gets the time of the frame before its line (else of the first frame after it)."""
+    rows = r.batch.source_rows
+    if not r.issues or rows is None or not len(rows):
+        return
+    for iss in r.issues:
+        if iss.t is None:
+            k = int(np.searchsorted(rows, iss.line)) - 1
+            iss.t = float(r.batch.timestamp[max(k, 0)])
+
+
 def iter_candump(path: Path, chunk_bytes: int = 1 << 20, progress=None, workers: int = 2) -> Iterator[ParseResult]:
     """Yield parse results chunk by chunk, in file order. ``progress(bytes_read)`` after each chunk.
 
@@ -526,6 +537,7 @@ def iter_candump(path: Path, chunk_bytes: int = 1 << 20, progress=None, workers:
         r = _renumber(fut.result(), line - 1)
         if kind == "tail" and r.issues and r.issues[-1].line == line:
             r.issues[-1].message = "last line is truncated or garbled (" + r.issues[-1].message + ")"
+        _issue_times(r)
         line += r.lines
         if progress is not None and nread:
             progress(nread)

@@ -18,6 +18,7 @@ would bind it, and when a non-empty recording decoded nothing.
 """
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Optional
 
 import numpy as np
@@ -40,12 +41,24 @@ def channel_name(ch, base: str = "") -> str:
 
 
 class ChannelCounts:
-    """Frames, decoded (valid) frames and unknown-ID frames per channel, for the summary."""
+    """Frames, decoded (valid) frames and unknown-ID frames per channel, the lines that carry no
+    frame by kind, and the frames of a format with no channel column: what a recording's summary
+    says about its channels (replay, ``--realtime`` and ``decode`` alike)."""
 
     def __init__(self):
         self.frames: dict[str, int] = {}
         self.decoded: dict[str, int] = {}
         self.unassigned = 0          # frames of a format with no channel column (given can0)
+        self.skipped: dict[str, int] = {}
+
+    def add_result(self, res, frames: bool = True) -> None:
+        """A :class:`~canest.io.candump.ParseResult`: its frames (unless counted one by one with
+        :meth:`add_frame`), skipped lines and unassigned frames."""
+        if frames:
+            self.add_batch(res.batch)
+        self.unassigned += res.unassigned
+        for k, v in res.skipped.items():
+            self.skipped[k] = self.skipped.get(k, 0) + v
 
     def add_batch(self, batch) -> None:
         if not len(batch):
@@ -70,6 +83,17 @@ class ChannelCounts:
             unknown[ch] = unknown.get(ch, 0) + n
         return {ch: {"frames": n, "decoded": self.decoded.get(ch, 0), "unknown_id": unknown.get(ch, 0)}
                 for ch, n in sorted(self.frames.items())}
+
+
+    def summary_fields(self, stats, loaded, path=None) -> dict:
+        """The summary's ``channels``, ``skipped_lines`` and ``channel_warnings``."""
+        chans = self.summary(stats.unknown_ids)
+        suffix = ""
+        if path is not None:
+            s = [x.lower() for x in Path(path).suffixes]
+            suffix = s[-2] if len(s) >= 2 and s[-1] == ".gz" else (s[-1] if s else "")
+        return {"channels": chans, "skipped_lines": dict(sorted(self.skipped.items())),
+                "channel_warnings": channel_warnings(chans, loaded, path, self.unassigned, suffix)}
 
 
 def configured_channels(loaded) -> Optional[set]:

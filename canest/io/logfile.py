@@ -105,6 +105,8 @@ class _Collector:
             if math.isfinite(msg.timestamp):
                 self.others.append(self._frame(msg))
         else:
+            if self.no_channel and not msg.is_fd and len(msg.data) > 8:
+                msg.is_fd = True          # CSV/SQLite keep no FD flag: the length says it
             why = _bad_frame(msg)
             if why is not None:
                 self.issue(where, f"not a valid frame: {why}", unit=unit,
