@@ -442,3 +442,16 @@ def test_log_input_errors_carry_the_time_of_their_frame(rav4_head, suffix, tmp_p
     assert len(logs) == 1
     ts = logs[0]["timestamp"]
     assert ts["sec"] + ts["nsec"] * 1e-9 == pytest.approx(t_before, abs=1e-6)
+
+
+def test_live_buses_get_the_same_channel_warnings():
+    from canest.config import load_config
+    from canest.io.channels import live_channel_warnings
+
+    loaded = load_config(RAV4_CONFIG)
+    assert live_channel_warnings(["can0"], loaded) == []
+    w = live_channel_warnings(["can0", "vcan1"], loaded)
+    assert len(w) == 1 and "bus vcan1 matches no configured channel" in w[0]
+    assert 'channels = ["can0", "vcan1"]' in w[0]
+    w = live_channel_warnings(["vcan0"], loaded)
+    assert any("nothing will decode" in x for x in w)

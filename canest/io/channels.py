@@ -142,3 +142,22 @@ def channel_warnings(summary_channels: dict, loaded, path=None, unassigned: int 
         out.append(f"{where}0 of {total} frames decoded (channels: {names}): check the DBC and the "
                    f"[[dbc.files]] channels of the config")
     return out
+
+
+def live_channel_warnings(opened: list[str], loaded) -> list[str]:
+    """The same rule for a live bus (``canest run``, ``canest monitor``): the channel names are
+    the interfaces' own (``can0``, ``vcan0``); warn about each opened bus no ``[[dbc.files]]
+    channels`` entry names (its frames would all be unknown IDs) and about each configured
+    channel that is not opened (nothing will decode with its DBC)."""
+    out: list[str] = []
+    conf = configured_channels(loaded)
+    if conf is None:
+        return out
+    for ch in opened:
+        if ch not in conf:
+            out.append(f"bus {ch} matches no configured channel (configured: "
+                       f"{', '.join(sorted(conf)) or 'none'}); {_map_hint(loaded, ch)}")
+    missing = sorted(conf - set(opened))
+    if missing and not any(ch in conf for ch in opened):
+        out.append(f"no opened bus is a configured channel ({', '.join(missing)}): nothing will decode")
+    return out
