@@ -33,6 +33,10 @@ runs on the wheels alone; the mass and brake estimators stop using a_x),
 ``accel_offset_x_mps2`` (the accelerometer offset learnt at standstill: each stop's mean a_x is a
 sample of ``b + g sin θ_stop``, fused assuming stops are level within ``standstill_grade_std_rad``;
 a stop beyond 3σ of the estimate is taken to be on a slope and not used; persisted), ``road_grade_rad`` (``asin((β - b)/g)``), ``standstill`` (0/1).
+
+The measurements are screened in :mod:`.velocity_inputs` (wheel-sensor faults, the wheels'
+ground speeds, the innovation gate, zero speed and standstill, the a_x check); this module is the
+filter: its start, prediction, updates and outputs.
 """
 from __future__ import annotations
 
@@ -44,8 +48,8 @@ import numpy as np
 from filterpy.kalman import KalmanFilter
 
 from .base import Estimate, Estimator, TickInputs
-from ._common import (WHEELS, LowPassDerivative, VehicleConstants, estimate, finite, motor_torque,
-                      options)
+from ._common import WHEELS, VehicleConstants, estimate, finite, options
+from .velocity_inputs import AccelCheck, Standstill, WheelGate, WheelSensors, ground_speeds
 
 DEFAULTS = {
     "wheel_speed_std_mps": 0.05,       # wheel-speed noise incl. quantization, m/s
@@ -88,7 +92,6 @@ DEFAULTS = {
 
 _isfinite = math.isfinite
 _WHEEL_SPEED_ROLES = tuple(f"wheel_speed_{w}" for w in WHEELS)
-_BRAKE_PRESSURE_ROLES = tuple(f"brake_pressure_{w}" for w in WHEELS)
 _SLIP_NAMES = tuple(f"slip_{w}" for w in WHEELS)
 _WHEEL_ACCEL_NAMES = tuple(f"wheel_accel_{w}_radps2" for w in WHEELS)
 
@@ -148,6 +151,19 @@ def keep_psd(P: np.ndarray, floor: float = 1e-12) -> None:
     P[0, 1] = P[1, 0] = p01
 
 
+class _Gps:
+    """GPS speed: the last fix's age, the estimate's recent history (for the fix's latency),
+    rejections in a row."""
+
+    __slots__ = ("prev_age", "hist", "rejects", "last_t")
+
+    def __init__(self):
+        self.prev_age = math.inf
+        self.hist: deque = deque()       # (t, v̂_x) of the last 2 s
+        self.rejects = 0
+        self.last_t = -math.inf          # last fix taken
+
+
 class VelocityEstimator(Estimator):
     name = "velocity"
     inputs = tuple(f"wheel_speed_{w}" for w in WHEELS) + ("accel_x",)
@@ -166,43 +182,20 @@ class VelocityEstimator(Estimator):
         kf.P = np.diag([100.0, self.opt["offset_prior_std_mps2"] ** 2 + 0.05 ** 2])
         kf.inv = _inv
         self.kf = kf
-        # the prediction's F, Q, B and u, filled in each tick (see step)
-        self._F = np.eye(2)
-        self._Q = np.zeros((2, 2))
-        self._B = np.zeros((2, 1))
-        self._u = np.zeros((1, 1))
+        # the prediction's F, Q, B and u, filled in each tick (see _predict)
+        self._pred = (np.eye(2), np.zeros((2, 2)), np.zeros((2, 1)), np.zeros((1, 1)))
         self._initialized = False
         self._t_prev = math.nan
-        self._bad = [False] * 4          # wheel rejected (hysteresis)
-        self._good_since = [0.0] * 4
-        self._last_accept_t = -math.inf
-        self._last_raw = [math.nan] * 4
-        self._unchanged_since = [math.nan] * 4
-        self._changed_t = [math.nan] * 4
-        self._frozen = [False] * 4
-        self._jumped = [False] * 4        # implausible step seen; cleared when it agrees again
-        self._t_raw = [math.nan] * 4
+        self._last_accept_t = -math.inf      # last tick a measurement was taken
         self._accel_in_range = True
-        self._dw = [LowPassDerivative(0.04) for _ in WHEELS]
-        self._gps_prev_age = math.inf
-        self._hist: deque = deque()
         self._axle_split_t = -math.inf
-        self.accel_plausible = True
-        self.accel_slope = math.nan
-        self._dirty_t = -math.inf
-        self._acc_stats = {"x": 0.0, "y": 0.0, "xx": 0.0, "xy": 0.0, "n": 0.0}
-        self._wheel_dv = LowPassDerivative(0.3)
-        self._a_lp = math.nan
-        self._t_a = math.nan
-        self._zero_since = math.nan
-        self._gps_rejects = 0
-        self._last_gps_t = -math.inf
         self._consensus_since = math.nan
-        # standstill and the accelerometer offset b (persisted)
-        self._still_since = math.nan
-        self._still_sum = 0.0
-        self._still_n = 0
-        self._still_buf: deque = deque()
+        self._wheels = WheelSensors()
+        self._gate = WheelGate()
+        self._accel = AccelCheck()
+        self._still = Standstill()
+        self._gps = _Gps()
+        # the accelerometer offset b (persisted)
         self.offset = 0.0
         self.offset_var = self.opt["offset_prior_std_mps2"] ** 2
         self.offset_stops = 0
@@ -211,167 +204,96 @@ class VelocityEstimator(Estimator):
         self._fz_nom = [static_front / 2] * 2 + [(self.vc.m * self.vc.g - static_front) / 2] * 2
 
     # ---------------------------------------------------------------------------------------
-    def _wheel_torques(self, u: TickInputs) -> list[float]:
-        tf = motor_torque(u, "em_torque_front") * self.vc.i_f / 2.0
-        tr = motor_torque(u, "em_torque_rear") * self.vc.i_r / 2.0
-        return [tf, tf, tr, tr]
-
-    def _pressures(self, u: TickInputs) -> list[float]:
-        get = u.get
-        common = get("brake_pressure", 0.0)
-        return [get(r, common) for r in _BRAKE_PRESSURE_ROLES]
-
     def step(self, t: float, u: TickInputs, upstream: Mapping[str, Estimate]) -> list[Estimate]:
-        o, vc, kf = self.opt, self.vc, self.kf
-        isf, nan = _isfinite, math.nan
-        dt = t - self._t_prev if isf(self._t_prev) else 0.0
+        """One tick, the method's stages in order: the inputs, the wheels screened (frozen,
+        jumped), their ground speeds (the wheel measurement equation), the axle split, zero
+        speed and standstill, the filter's start, the prediction (process equation), the
+        zero-velocity and wheel updates, the a_x check, the GPS update."""
+        kf, o = self.kf, self.opt
+        dt = t - self._t_prev if _isfinite(self._t_prev) else 0.0
         gap = not (0.0 < dt <= 0.25)
         self._t_prev = t
-        get = u.get
+        omega, w_ok, a_m, a_ok, psi_dot, delta = self._read_inputs(u)
+        usable = self._wheels.screen(t, omega, w_ok, self.vc.R, o,
+                                     float(kf.x[0, 0]) if self._initialized else None)
+        wdot = self._wheels.wheel_accels(t, omega, usable)
+        z, r_var = ground_speeds(self.vc, o, u, omega, usable, delta, psi_dot, a_m, a_ok,
+                                 self.offset, self._fz_nom)
+        if self._initialized and self._axles_disagree(t, z):
+            z, r_var = [math.nan] * 4, [math.inf] * 4
+        n_use = usable[0] + usable[1] + usable[2] + usable[3]
+        zero, still = self._still.detect(t, omega, usable, n_use, a_m, a_ok, self.offset, o)
+        if not self._initialized and not self._start(z):
+            return self._outputs(t, u, z, omega, wdot, delta, psi_dot, still, False, w_ok)
+        self._predict(dt, gap, a_m, a_ok)
+        v_hat = float(kf.x[0, 0])
+        self._zero_velocity_updates(t, zero, still, v_hat, a_m, a_ok)
+        n_used = 0 if zero else self._wheel_updates(t, z, r_var, v_hat)
+        # is a_x the derivative of the wheel speeds? (only while all wheels are clean
+        # references: a spinning or braked wheel's dv/dt is not the car's)
+        clean = (not zero and n_use >= 2 and n_used == n_use)
+        acc = self._accel
+        if not clean:
+            acc.dirty_t = t
+        acc.update(t, a_m, z if t - acc.dirty_t >= 1.0 else [math.nan] * 4, zero, o)
+        self._gps_update(t, u)
+        keep_psd(kf.P)
+        return self._outputs(t, u, z, omega, wdot, delta, psi_dot, still, True, w_ok)
+
+    def _read_inputs(self, u: TickInputs) -> tuple:
+        """(ω of each wheel, which are finite, a_x, a_x finite, ψ̇, road-wheel angle δ); an
+        ``|a_x|`` beyond ``accel_max_mps2`` (a sensor stuck at full scale) is not a measurement."""
+        isf, get = _isfinite, u.get
         omega = [get(r) for r in _WHEEL_SPEED_ROLES]
         w_ok = [w is not None and isf(w) for w in omega]
         a_m = get("accel_x")
         a_ok = a_m is not None and isf(a_m)
-        # beyond what any tyre force gives (a sensor stuck at full scale): not a measurement
-        self._accel_in_range = not (a_ok and abs(a_m) > o["accel_max_mps2"])
+        self._accel_in_range = not (a_ok and abs(a_m) > self.opt["accel_max_mps2"])
         if not self._accel_in_range:
-            a_m, a_ok = nan, False
+            a_m, a_ok = math.nan, False
         psi_dot = get("yaw_rate", 0.0)
-        delta = get("steering_wheel_angle", 0.0) / vc.i_s
-        R = vc.R
-        # frozen sensors: value unchanged while at least two other wheels moved
-        last_raw, t_raw, changed_t = self._last_raw, self._t_raw, self._changed_t
-        frozen, jumped = self._frozen, self._jumped
-        jump_max = o["wheel_jump_mps2"]
-        for i in range(4):
-            w = omega[i]
-            if not w_ok[i]:
-                last_raw[i] = nan
-                continue
-            prev = last_raw[i]
-            if w != prev:
-                h = t - t_raw[i]
-                if isf(prev) and isf(h) and 0.0 < h <= 0.25 and \
-                        abs(w - prev) * R / h > jump_max:
-                    jumped[i] = True
-                changed_t[i] = t
-                t_raw[i] = t
-                frozen[i] = False
-            last_raw[i] = w
-        moved = [isf(c) and t - c < 0.1 for c in changed_t]
-        n_moved = moved[0] + moved[1] + moved[2] + moved[3]
-        hold_zero, hold_any = o["frozen_zero_s"], o["frozen_s"]
-        for i in range(4):
-            if not w_ok[i]:
-                continue
-            others = n_moved - moved[i]
-            # a wheel at exactly 0 while the others turn is a locked wheel (plausible for a
-            # moment); held at 0 for long, or held at any other value, it is a failed sensor
-            hold = hold_zero if abs(omega[i]) < 1e-9 else hold_any
-            c = changed_t[i]
-            if isf(c) and t - c > hold and others >= 2:
-                frozen[i] = True
-        if self._initialized and (jumped[0] or jumped[1] or jumped[2] or jumped[3]):
-            # a wheel that jumped is back when its ground speed agrees with the estimate again
-            v_now = float(kf.x[0, 0])
-            for i in range(4):
-                if jumped[i] and w_ok[i] and \
-                        abs(omega[i] * R - v_now) <= max(1.0, 0.2 * abs(v_now)):
-                    jumped[i] = False
-        usable = [w_ok[i] and not frozen[i] and not jumped[i] for i in range(4)]
-        # wheel angular accelerations (eq. 3.32's ω̇_i)
-        dw = self._dw
-        wdot = [dw[i].update(t, omega[i]) if usable[i] else nan for i in range(4)]
+        delta = get("steering_wheel_angle", 0.0) / self.vc.i_s
+        return omega, w_ok, a_m, a_ok, psi_dot, delta
 
-        # ground speed seen by each wheel, compensated for yaw, steer and expected slip
-        torques = self._wheel_torques(u)
-        press = self._pressures(u)
-        half_s = vc.S / 2.0
-        z, r_var = [nan] * 4, [math.inf] * 4
-        cos_delta = math.cos(delta)
-        c_slip = o["slip_stiffness_per_load"]
-        max_unc = o["max_wheel_slip_uncertainty"]
-        ws_var = o["wheel_speed_std_mps"] ** 2
-        for i in range(4):
-            if not usable[i]:
-                continue
-            v_w = omega[i] * R
-            if i < 2:
-                v_w *= cos_delta
-            v_w += (half_s if i in (0, 2) else -half_s) * psi_dot   # left wheels run slower
-            p = press[i]
-            p_bar = max(0.0, p) / 1e5 if p is not None and isf(p) else 0.0
-            if p_bar > 0.5 and a_ok:
-                # friction braking: unknown split, assume force by load: F_x/F_z ≈ a_x/g
-                s_exp = (a_m - self.offset) / (vc.g * c_slip)
-                s_unc = o["brake_slip_uncertainty"] * abs(s_exp)
-            elif isf(torques[i]):
-                s_exp = (torques[i] / R) / (c_slip * self._fz_nom[i])
-                s_unc = o["slip_compensation_uncertainty"] * abs(s_exp)
-            else:    # the motor's torque is unknown just now: no correction, a moderate doubt
-                s_exp, s_unc = 0.0, 0.5 * max_unc
-            s_exp = max(-0.2, min(0.2, s_exp))
-            v_corr = v_w / (1.0 + s_exp)
-            # relative uncertainty of the wheel as a speed reference: the slip we cannot predict
-            sd_rel = math.hypot(s_unc, o["brake_slip_per_bar"] * p_bar)
-            if sd_rel > max_unc:
-                continue   # too much unknown slip: not a reference now (excitation, hard braking)
-            # the slip-model error is common to the wheels: it must not average out over them
-            sd = math.sqrt(ws_var + 4.0 * (sd_rel * v_corr) ** 2)
-            z[i], r_var[i] = v_corr, sd * sd
+    def _axles_disagree(self, t: float, z: list[float]) -> bool:
+        """The axles disagree (one drives, the other brakes: the Paper C excitation, or a
+        split-μ surface): neither is a reference until they agree again."""
+        o = self.opt
+        zf = [z[i] for i in (0, 1) if _isfinite(z[i])]
+        zr = [z[i] for i in (2, 3) if _isfinite(z[i])]
+        if not (zf and zr):
+            return False
+        split = abs(sum(zf) / len(zf) - sum(zr) / len(zr))
+        if split > o["axle_split_mps"] + o["axle_split_rel"] * abs(float(self.kf.x[0, 0])):
+            self._axle_split_t = t
+            return True
+        return t - self._axle_split_t < o["axle_split_hold_s"]
 
-        # the axles disagree (one drives, the other brakes: the Paper C excitation, or a
-        # split-μ surface): neither is a reference until they agree again
-        if self._initialized:
-            zf = [z[i] for i in (0, 1) if isf(z[i])]
-            zr = [z[i] for i in (2, 3) if isf(z[i])]
-            if zf and zr:
-                split = abs(sum(zf) / len(zf) - sum(zr) / len(zr))
-                if split > o["axle_split_mps"] + o["axle_split_rel"] * abs(float(kf.x[0, 0])):
-                    z, r_var = [nan] * 4, [math.inf] * 4
-                    self._axle_split_t = t
-                elif t - self._axle_split_t < o["axle_split_hold_s"]:
-                    z, r_var = [nan] * 4, [math.inf] * 4
-        # all usable wheels (at least two) read zero: the car is slower than the sensors' floor
-        n_use = usable[0] + usable[1] + usable[2] + usable[3]
-        zero = False
-        if n_use >= 2:
-            zero_speed = o["standstill_speed_radps"]
-            zero = True
-            for i in range(4):
-                if usable[i] and not abs(omega[i]) < zero_speed:
-                    zero = False
-                    break
-        # standstill: zero wheels and no acceleration for a while (a launch starts before the
-        # wheel-speed sensors see anything)
-        quiet = a_ok and abs(a_m - self.offset) < o["standstill_max_accel_mps2"]
-        if zero and quiet:
-            if not isf(self._zero_since):
-                self._zero_since = t
-        else:
-            self._zero_since = nan
-        still = zero and isf(self._zero_since) and t - self._zero_since >= o["standstill_confirm_s"]
+    def _start(self, z: list[float]) -> bool:
+        """Start the filter at the median of the wheels' ground speeds (at least two)."""
+        vals = [z[i] for i in range(4) if _isfinite(z[i])]
+        if len(vals) < 2:
+            return False
+        self.kf.x[0, 0] = float(np.median(vals))
+        set_variance(self.kf.P, 0, 0.5 ** 2)
+        self._initialized = True
+        return True
 
-        if not self._initialized:
-            vals = [z[i] for i in range(4) if isf(z[i])]
-            if len(vals) >= 2:
-                kf.x[0, 0] = float(np.median(vals))
-                set_variance(kf.P, 0, 0.5 ** 2)
-                self._initialized = True
-            else:
-                return self._outputs(t, u, z, omega, wdot, delta, psi_dot, still, False, w_ok)
-
-        # ---- predict -------------------------------------------------------------------------
+    def _predict(self, dt: float, gap: bool, a_m: float, a_ok: bool) -> None:
+        """The process equation ``v_x[k+1] = v_x[k] + (a_x[k] − β[k]) Δt``, β a random walk;
+        without a plausible a_x the filter coasts (a_x taken as β, with a large noise); across a
+        gap in the clock the covariance grows instead."""
+        kf, o = self.kf, self.opt
         if gap:
             kf.P = kf.P + _GAP_Q
             dt = 0.0
         if dt > 0.0:
-            acc_ok = a_ok and self.accel_plausible
+            acc_ok = a_ok and self._accel.plausible
             a_in = a_m if acc_ok else float(kf.x[1, 0])
             sa = o["accel_noise_std_mps2"] if acc_ok else 3.0
             qb = o["bias_random_walk_mps2_per_sqrt_s"] ** 2 * dt
             # the arrays are reused: filterpy reads F, Q, B and u, it keeps none of them
-            F, Q, B, u_in = self._F, self._Q, self._B, self._u
+            F, Q, B, u_in = self._pred
             F[0, 1] = -dt
             Q[0, 0] = (sa * dt) ** 2
             Q[1, 1] = qb
@@ -379,145 +301,75 @@ class VelocityEstimator(Estimator):
             u_in[0, 0] = a_in
             kf.predict(u=u_in, B=B, F=F, Q=Q)
 
-        # ---- standstill: zero-velocity update, and learn the accelerometer offset ----------
-        v_hat = float(kf.x[0, 0])
+    def _zero_velocity_updates(self, t: float, zero: bool, still: bool, v_hat: float,
+                               a_m: float, a_ok: bool) -> None:
+        """Zero wheels: the constraint ``0 ≤ v_x ≤ v_floor``; a standstill: ``v_x = 0``, and its
+        a_x samples for the accelerometer offset b (fused when it ends)."""
+        kf, st = self.kf, self._still
         if zero and not still:
             # below the sensors' floor but perhaps moving: the constraint 0 <= v <= v_floor
-            vf = o["wheel_speed_floor_mps"]
+            vf = self.opt["wheel_speed_floor_mps"]
             if v_hat > vf or v_hat < 0.0:
                 kf.update(np.array([[min(max(v_hat, 0.0), vf)]]), R=_R_FLOOR, H=_H[1])
             set_variance(kf.P, 0, min(float(kf.P[0, 0]), (0.5 * vf) ** 2))
             self._last_accept_t = t
-            self._bad = [False] * 4
+            self._gate.reset()
         if still:
             kf.update(np.array([[0.0]]), R=_R_STILL, H=_H[1])
             self._last_accept_t = t
-            if not isf(self._still_since):
-                self._still_since, self._still_sum, self._still_n = t, 0.0, 0
-                self._still_buf.clear()
-            elif t - self._still_since > 1.0 and a_ok:
-                # a sample counts only 0.5 s later: the launch starts before the wheels turn
-                self._still_buf.append((t, a_m))
-                while self._still_buf and t - self._still_buf[0][0] > 0.5:
-                    self._still_sum += self._still_buf.popleft()[1]
-                    self._still_n += 1
+            st.sample(t, a_m, a_ok)
         if not still:
             self._close_stop()
-        n_used = 0
-        if not zero:
-            # ---- wheel updates with an innovation gate and hysteresis -----------------------
-            zs, Rs = [], []
-            P00 = float(kf.P[0, 0])
-            bad, good_since = self._bad, self._good_since
-            gate_sigma = o["gate_sigma"]
-            gate_floor = o["gate_min_mps"] + o["gate_rel"] * abs(v_hat)
-            for i in range(4):
-                zi = z[i]
-                if not isf(zi):
-                    continue
-                nu = zi - v_hat
-                S = P00 + r_var[i]
-                gate = max(gate_sigma * math.sqrt(max(S, 0.0)), gate_floor)
-                if abs(nu) <= gate:
-                    if bad[i]:
-                        if abs(nu) <= 0.5 * gate and t - good_since[i] >= 0.3:
-                            bad[i] = False
-                        elif abs(nu) > 0.5 * gate:
-                            good_since[i] = t
-                else:
-                    bad[i] = True
-                    good_since[i] = t
-                if not bad[i]:
-                    zs.append([zi])
-                    Rs.append(r_var[i])
-            n_used = len(zs)
-            if zs:
-                kf.update(np.array(zs), R=np.diag(Rs), H=_H[n_used])
-                self._last_accept_t = t
-                self._consensus_since = nan
-            else:
-                self._recover_from_wheels(t, z, r_var)
 
-        # ---- is a_x the derivative of the wheel speeds? (only while all wheels are clean
-        # references: a spinning or braked wheel's dv/dt is not the car's)
-        clean = (not zero and n_use >= 2 and n_used == n_use)
-        if not clean:
-            self._dirty_t = t
-        self._check_accel(t, a_m, z if t - self._dirty_t >= 1.0 else [nan] * 4, zero)
+    def _wheel_updates(self, t: float, z: list[float], r_var: list[float], v_hat: float) -> int:
+        """The wheel measurement equation, one update with every wheel that passes the
+        innovation gate (with hysteresis); none passing, re-anchor on wheels that agree.
+        Returns the number of wheels used."""
+        kf, o = self.kf, self.opt
+        zs, Rs = self._gate.passing(t, z, r_var, v_hat, float(kf.P[0, 0]), o)
+        n_used = len(zs)
+        if zs:
+            kf.update(np.array(zs), R=np.diag(Rs), H=_H[n_used])
+            self._last_accept_t = t
+            self._consensus_since = math.nan
+        else:
+            self._recover_from_wheels(t, z, r_var)
+        return n_used
 
-        # ---- GPS speed (new samples only) ---------------------------------------------------
+    def _gps_update(self, t: float, u: TickInputs) -> None:
+        """GPS speed (new fixes only): ``v_gps(t − τ) = v_x(t − τ) + noise``, the fix compared
+        with the estimate of its time and applied now; a fix beyond 5σ is rejected, the third
+        in a row re-anchors the filter."""
+        kf, o, gps = self.kf, self.opt, self._gps
         g_age = u.age("gps_speed")
-        v_gps = get("gps_speed")
-        gps_ok = v_gps is not None and isf(v_gps)
-        self._hist.append((t, float(kf.x[0, 0])))
-        while self._hist and t - self._hist[0][0] > 2.0:
-            self._hist.popleft()
-        if gps_ok and g_age < self._gps_prev_age and g_age < 0.5:
+        v_gps = u.get("gps_speed")
+        gps_ok = v_gps is not None and _isfinite(v_gps)
+        gps.hist.append((t, float(kf.x[0, 0])))
+        while gps.hist and t - gps.hist[0][0] > 2.0:
+            gps.hist.popleft()
+        if gps_ok and g_age < gps.prev_age and g_age < 0.5:
             # the fix is age + latency old: compare it with the estimate of then, applied now
             t_meas = t - g_age - o["gps_latency_s"]
-            v_then = next((v for (tt, v) in reversed(self._hist) if tt <= t_meas + 1e-9), None)
+            v_then = next((v for (tt, v) in reversed(gps.hist) if tt <= t_meas + 1e-9), None)
             if v_then is not None:
                 v_gps = v_gps + (float(kf.x[0, 0]) - v_then)
             v_hat = float(kf.x[0, 0])
             Rg = o["gps_speed_std_mps"] ** 2
             S = float(kf.P[0, 0]) + Rg
             nu = v_gps - v_hat
-            if nu * nu <= 25.0 * S or self._gps_rejects >= 2:
-                if self._gps_rejects >= 2 and nu * nu > 25.0 * S:
+            if nu * nu <= 25.0 * S or gps.rejects >= 2:
+                if gps.rejects >= 2 and nu * nu > 25.0 * S:
                     kf.P[0, 0] += nu * nu   # the filter had lost track: re-anchor on GPS
                 kf.update(np.array([[v_gps]]), R=np.array([[Rg]]), H=_H[1])
-                self._gps_rejects = 0
-                self._last_gps_t = t
+                gps.rejects = 0
+                gps.last_t = t
             else:
-                self._gps_rejects += 1
-        self._gps_prev_age = g_age if v_gps is not None and isf(v_gps) else math.inf
-        keep_psd(kf.P)
-        return self._outputs(t, u, z, omega, wdot, delta, psi_dot, still, True, w_ok)
-
-    def _check_accel(self, t: float, a_m: float, z: list[float], zero: bool) -> None:
-        """Is a_x the derivative of the wheel speeds? (a wrong sign or scale in the config, a
-        dead sensor): an exponentially weighted regression of a_x on the wheels' dv/dt."""
-        isf = _isfinite
-        vals = [v for v in z if isf(v)]
-        dv = self._wheel_dv.update(t, sum(vals) / len(vals)) if len(vals) >= 2 and not zero else \
-            self._wheel_dv.update(t, math.nan)
-        if a_m is None or not isf(a_m):
-            self._a_lp = math.nan
-            return
-        h = t - self._t_a if isf(self._t_a) else math.nan
-        if not isf(self._a_lp) or not (isf(h) and 0 < h <= 0.25):
-            self._a_lp = a_m
-            h = 0.01
-        else:
-            self._a_lp += h / (self._wheel_dv.tau + h) * (a_m - self._a_lp)
-        self._t_a = t
-        if not isf(dv):
-            return
-        w = min(1.0, h / self.opt["accel_check_time_constant_s"])
-        st = self._acc_stats
-        a_lp, w1 = self._a_lp, 1 - w
-        st["x"] = w1 * st["x"] + w * dv
-        st["y"] = w1 * st["y"] + w * a_lp
-        st["xx"] = w1 * st["xx"] + w * (dv * dv)
-        st["xy"] = w1 * st["xy"] + w * (dv * a_lp)
-        st["n"] = w1 * st["n"] + w
-        if st["n"] < 0.3:
-            return
-        mx, my = st["x"] / st["n"], st["y"] / st["n"]
-        var = st["xx"] / st["n"] - mx * mx
-        if var < self.opt["accel_check_min_var"]:
-            return
-        slope = (st["xy"] / st["n"] - mx * my) / var
-        self.accel_slope = slope
-        lo, hi = self.opt["accel_check_slope_range"]
-        if self.accel_plausible and not (lo <= slope <= hi):
-            self.accel_plausible = False
-        elif not self.accel_plausible and (lo + 0.1 <= slope <= hi - 0.1):
-            self.accel_plausible = True
+                gps.rejects += 1
+        gps.prev_age = g_age if v_gps is not None and _isfinite(v_gps) else math.inf
 
     def _recover_from_wheels(self, t: float, z: list[float], r_var: list[float]) -> None:
         """No wheel accepted: re-anchor on wheels that agree across both axles for 0.3 s."""
-        if t - self._last_accept_t < 0.5 or t - self._last_gps_t < 3.0:
+        if t - self._last_accept_t < 0.5 or t - self._gps.last_t < 3.0:
             return
         front = [z[i] for i in (0, 1) if finite(z[i])]
         rear = [z[i] for i in (2, 3) if finite(z[i])]
@@ -536,36 +388,30 @@ class VelocityEstimator(Estimator):
                 self.kf.P[0, 0] = max(float(self.kf.P[0, 0]), 0.3 ** 2)
                 self.kf.P[1, 1] = max(float(self.kf.P[1, 1]), min(1.0, (nu / 1.0) ** 2))
                 self.kf.P[0, 1] = self.kf.P[1, 0] = 0.0
-                self._bad = [False] * 4
+                self._gate.reset()
                 self._last_accept_t = t
                 self._consensus_since = math.nan
         else:
             self._consensus_since = math.nan
 
+    # ---- the accelerometer offset b, learnt at stops --------------------------------------
     def _close_stop(self) -> None:
         """End of a standstill: fuse its mean a_x as one sample of the offset b."""
-        if self._still_n >= 50 and _isfinite(self._still_since):
-            mean = self._still_sum / self._still_n
-            r = (self.vc.g * self.opt["standstill_grade_std_rad"]) ** 2 + 0.02 ** 2 / self._still_n
-            if (mean - self.offset) ** 2 <= self.opt["offset_gate_sigma"] ** 2 * (self.offset_var + r):
-                k = self.offset_var / (self.offset_var + r)
-                self.offset += k * (mean - self.offset)
-                self.offset_var *= (1.0 - k)
+        fused = self._still.fused(self.offset, self.offset_var, self.vc.g, self.opt)
+        if fused is not None:
+            if fused[0]:
+                self.offset, self.offset_var = fused[1], fused[2]
                 self.offset_stops += 1
             else:
                 self.offset_rejected_stops += 1
-        self._still_since, self._still_sum, self._still_n = math.nan, 0.0, 0
+        self._still.end()
 
     def _offset_now(self) -> tuple[float, float]:
         """Offset including the current stop (not yet closed)."""
-        if self._still_n >= 50 and _isfinite(self._still_since):
-            mean = self._still_sum / self._still_n
-            r = (self.vc.g * self.opt["standstill_grade_std_rad"]) ** 2 + 0.02 ** 2 / self._still_n
-            if (mean - self.offset) ** 2 > self.opt["offset_gate_sigma"] ** 2 * (self.offset_var + r):
-                return self.offset, self.offset_var
-            k = self.offset_var / (self.offset_var + r)
-            return self.offset + k * (mean - self.offset), self.offset_var * (1.0 - k)
-        return self.offset, self.offset_var
+        fused = self._still.fused(self.offset, self.offset_var, self.vc.g, self.opt)
+        if fused is None:
+            return self.offset, self.offset_var
+        return fused[1], fused[2]
 
     # ---------------------------------------------------------------------------------------
     def _outputs(self, t, u, z, omega, wdot, delta, psi_dot, still, ok, w_ok) -> list[Estimate]:
@@ -577,7 +423,7 @@ class VelocityEstimator(Estimator):
         sv = math.sqrt(max(p00, 0.0) + (o["wheel_radius_rel_std"] * v) ** 2)
         v_ok = ok and sv <= o["valid_std_mps"]
         out = [estimate("vx_mps", v, sv, v_ok, t, src)]
-        frozen, jumped = self._frozen, self._jumped
+        frozen, jumped = self._wheels.frozen, self._wheels.jumped
         slips = v_ok and abs(v) >= 1.0
         if slips:
             R, half_s, cos_delta, ws_std = vc.R, vc.S / 2, math.cos(delta), o["wheel_speed_std_mps"]
@@ -605,11 +451,11 @@ class VelocityEstimator(Estimator):
         out.append(estimate("road_grade_rad", math.asin(arg), sb / vc.g, v_ok and not still, t, src))
         out.append(estimate("accel_bias_x_mps2", beta, math.sqrt(max(p11, 0.0)), v_ok, t, src))
         out.append(estimate("standstill", 1.0 if still else 0.0, 0.0, ok, t, src))
+        acc = self._accel
         out.append(estimate("accel_x_plausible",
-                            1.0 if self.accel_plausible and self._accel_in_range else 0.0, 0.0,
+                            1.0 if acc.plausible and self._accel_in_range else 0.0, 0.0,
                             True, t, src))
-        out.append(estimate("accel_x_slope", self.accel_slope, nan,
-                            isf(self.accel_slope), t, src))
+        out.append(estimate("accel_x_slope", acc.slope, nan, isf(acc.slope), t, src))
         self._last = out
         return out
 
