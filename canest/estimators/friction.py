@@ -2,7 +2,7 @@
 
 During an active excitation (Paper C) one axle is driven and the other holds the speed: the two
 axles' forces have opposite signs at a near-constant speed, and no wheel rolls freely. The
-estimator detects such windows from the signals, buffers per tick the excited axle's mean wheel
+estimator detects such windows from the signals (:mod:`.friction_windows`), buffers per tick the excited axle's mean wheel
 ground speed ω R, its tyre force ``F_x`` (``fx_<w>_n`` of :mod:`.tyre_forces`: EM torque and
 wheel dynamics, eq. 3.30–3.31) and load ``F_z``, and at the window's end fits the tyre curve to
 force versus slip (:mod:`.friction_fit`):
@@ -46,10 +46,12 @@ from typing import Any, Mapping, Optional
 import numpy as np
 from scipy.stats import linregress
 
-from ._common import WHEELS, VehicleConstants, estimate, finite, options
+from ._common import VehicleConstants, estimate, finite, options
 from .base import Estimate, Estimator, TickInputs
 from .crlb import crlb
 from .friction_fit import DEFAULT_SHAPE, fit_shape, fit_window
+from .friction_windows import (AxleSignals, Window, axle_signals, opposite, passive_ref,
+                               window_rows)
 
 log = logging.getLogger(__name__)
 
@@ -102,26 +104,6 @@ def _lag1(res: np.ndarray) -> float:
     return float(np.clip((r[1:] @ r[:-1]) / d, 0.0, 0.95))
 
 
-class _Window:
-    __slots__ = ("kind", "axle", "t0", "t_trigger", "t_last_ok", "t_fail", "rows", "bal", "v0", "v0_std",
-                 "beta", "v_int", "t_prev", "a_prev", "aborted")
-
-    def __init__(self, kind: str, axle: int, t0: float, v0: float, v0_std: float, beta: float):
-        self.kind, self.axle, self.t0 = kind, axle, t0
-        self.t_trigger = t0
-        self.t_last_ok = t0
-        self.t_fail: Optional[float] = None
-        self.rows: list[tuple[float, float, float, float, float]] = []   # t, ωR, v, F_x, F_z
-        # per row, for the force balance: F_x and its std of the excited and the holding axle,
-        # the accelerometer a_x − β̂, the mass
-        self.bal: list[tuple[float, float, float, float, float, float]] = []
-        self.v0, self.v0_std, self.beta = v0, v0_std, beta
-        self.v_int = v0
-        self.t_prev: Optional[float] = None
-        self.a_prev = math.nan
-        self.aborted = ""
-
-
 class FrictionEstimator(Estimator):
     """μ and slip stiffness per excitation window, baseline (brush) and improved (shape model)."""
 
@@ -137,7 +119,7 @@ class FrictionEstimator(Estimator):
         self.opt.update(overrides)
         self.records: list[dict] = []
         self.window_data: list[tuple[np.ndarray, str, float]] = []   # (rows t,ωR,v,F_x,F_z; kind; v0 std)
-        self._win: Optional[_Window] = None
+        self._win: Optional[Window] = None
         self._latest: Optional[dict] = None
         self.planner = None                 # the excitation planner whose published state we follow
         self._t_last = -math.inf
@@ -220,120 +202,87 @@ class FrictionEstimator(Estimator):
 
     # ---- per tick -----------------------------------------------------------------------------
     def step(self, t: float, u: TickInputs, upstream: Mapping[str, Estimate]) -> list[Estimate]:
-        o = self.opt
-        R = self.vc.R
-
-        def up(name):
-            e = upstream.get(name)
-            return e.value if e is not None and e.valid else math.nan
-
+        """One tick: the axles' signals, the excitation test, a window opened, the pre-trigger
+        buffer, the open window advanced (its rows, aborts and end)."""
         if t < self._t_last:
-            # the clock stepped back: the buffered rows are of another time base
-            self._pre.clear()
-            if self._win is not None:
-                self._win.aborted = "clock step"
-                self._close(self._win, u)
-                self._win = None
+            self._clock_stepped_back(u)
         self._t_last = t
-        fx = [up(f"fx_{w}_n") for w in WHEELS]
-        sfx = [upstream[f"fx_{w}_n"].std if f"fx_{w}_n" in upstream else math.nan for w in WHEELS]
-        m_est = up("mass_kg")
-        m_est = m_est if finite(m_est) and m_est > 0 else self.vc.m
-        fz = [up(f"fz_{w}_n") for w in WHEELS]
-        om = [u.get(f"wheel_speed_{w}") for w in WHEELS]
-        a_x = u.get("accel_x")
-        v = up("vx_mps")
-        ve = upstream.get("vx_mps")
-        v_std = ve.std if ve is not None and finite(ve.std) else 0.05
-        beta = up("accel_bias_x_mps2")
-        beta = beta if finite(beta) else 0.0
-        F = (fx[0] + fx[1], fx[2] + fx[3])
-        # an axle's two wheels share its motor's (and brake gain's) scale error: the stds add
-        sF = (sfx[0] + sfx[1], sfx[2] + sfx[3])
-        Fz = (fz[0] + fz[1], fz[2] + fz[3])
-        wr = (0.5 * (om[0] + om[1]) * R, 0.5 * (om[2] + om[3]) * R)
-        ax_ok = [finite(F[i], Fz[i], wr[i]) and Fz[i] > 0 for i in (0, 1)]
-        util = [abs(F[i]) / Fz[i] if ax_ok[i] else 0.0 for i in (0, 1)]
-        # an axle's force is unknown while its friction brake's gain is not yet learned: a clear
-        # brake pressure there still says "braking" (the other axle of a brake-held excitation)
-        brake = [max(u.get(f"brake_pressure_{w}", 0.0) for w in pair) > 0.5e5
-                 for pair in (("fl", "fr"), ("rl", "rr"))]
-        ok = finite(a_x) and (ax_ok[0] or ax_ok[1])
-
-        def opposite(i):   # axle i driven/braked against the other, clearly
-            j = 1 - i
-            if not ax_ok[i] or util[i] <= o["min_axle_util"]:
-                return False
-            if ax_ok[j]:
-                return F[i] * F[j] < 0.0 and util[j] > o["min_axle_util"]
-            return F[i] > 0.0 and brake[j]
-
-        def passive_ref(i):   # the other axle rolls freely: the velocity estimate holds
-            j = 1 - i
-            return ax_ok[j] and util[j] <= o["passive_other_max_util"] and not brake[j]
-
-        excite = (ok and finite(v) and abs(v) >= o["min_speed_mps"]
-                  and abs(a_x - beta) < o["max_accel_mps2"] and (opposite(0) or opposite(1)))
+        s = axle_signals(self.vc, u, upstream)
+        excite = (s.ok and finite(s.v) and abs(s.v) >= self.opt["min_speed_mps"]
+                  and abs(s.a_x - s.beta) < self.opt["max_accel_mps2"]
+                  and (opposite(s, 0, self.opt) or opposite(s, 1, self.opt)))
         w = self._win
         if w is None:
-            kind = None
-            if excite:
-                kind = "excitation"
-            elif (ok and finite(v) and abs(v) >= o["min_speed_mps"]
-                  and max(util) >= o["passive_util_on"] and passive_ref(0 if util[0] >= util[1] else 1)):
-                kind = "passive"
-            if kind is not None:
-                axle = 0 if (util[0] >= util[1] if kind == "passive" else opposite(0)) else 1
-                self._win = w = self._open(kind, axle, t, v, v_std, beta)
-        if ok and finite(v):
-            self._pre.append((t, wr[0], wr[1], a_x, F[0], F[1], Fz[0], Fz[1], v, v_std, beta,
-                              sF[0], sF[1], m_est))
-        else:
-            self._pre.clear()
-        while self._pre and t - self._pre[0][0] > o["pre_trigger_s"]:
-            self._pre.pop(0)
+            w = self._maybe_open(t, s, excite)
+        self._buffer_pre(t, s)
         if w is not None:
             cond = excite if w.kind == "excitation" else (
-                ok and finite(v) and util[w.axle] >= o["passive_util_off"] and not excite
-                and passive_ref(w.axle))
-            if ok:
-                # the velocity through the window: v̂(t₀) and the integrated accelerometer
-                if w.t_prev is not None and finite(w.a_prev):
-                    w.v_int += 0.5 * (w.a_prev + a_x - 2.0 * w.beta) * (t - w.t_prev)
-                w.t_prev, w.a_prev = t, a_x
-                w.t_last_ok = t
-                # passive: one axle at least rolls freely, the velocity estimate holds (and a long
-                # drive changes grade, which a frozen β would integrate as a drift)
-                v_row = w.v_int if w.kind == "excitation" else v
-                if cond and ax_ok[w.axle] and finite(v_row):
-                    w.rows.append((t, wr[w.axle], v_row, F[w.axle], Fz[w.axle]))
-                    j = 1 - w.axle
-                    w.bal.append((F[w.axle], sF[w.axle], F[j], sF[j], a_x - w.beta, m_est))
-            elif t - w.t_last_ok > o["max_invalid_s"]:
-                w.aborted = "inputs invalid"
-            if t - w.t0 > (o["max_window_s"] if w.kind == "excitation" else o["max_passive_s"]):
-                w.aborted = "too long"
-            why = self._planner_abort() if w.kind == "excitation" else ""
-            if why:
-                w.aborted = f"planner aborted: {why}"
-            if cond:
-                w.t_fail = None
-            elif w.t_fail is None:
-                w.t_fail = t
-            if w.aborted or (w.t_fail is not None and t - w.t_fail >= o["end_hold_s"]):
-                self._close(w, u)
-                self._win = None
+                s.ok and finite(s.v) and s.util[w.axle] >= self.opt["passive_util_off"]
+                and not excite and passive_ref(s, w.axle, self.opt))
+            window_rows(w, t, s, cond, self.opt["max_invalid_s"])
+            self._window_end(w, t, u, cond)
         self._out = self._outputs(t)
         return self._out
 
-    def _open(self, kind: str, axle: int, t: float, v: float, v_std: float, beta: float) -> _Window:
+    def _clock_stepped_back(self, u: TickInputs) -> None:
+        """The clock stepped back: the buffered rows are of another time base."""
+        self._pre.clear()
+        if self._win is not None:
+            self._win.aborted = "clock step"
+            self._close(self._win, u)
+            self._win = None
+
+    def _maybe_open(self, t: float, s: AxleSignals, excite: bool) -> Optional[Window]:
+        """Open an excitation window, or a passive one (one axle well used while the other
+        rolls freely)."""
+        o, util = self.opt, s.util
+        kind = None
+        if excite:
+            kind = "excitation"
+        elif (s.ok and finite(s.v) and abs(s.v) >= o["min_speed_mps"]
+              and max(util) >= o["passive_util_on"]
+              and passive_ref(s, 0 if util[0] >= util[1] else 1, o)):
+            kind = "passive"
+        if kind is not None:
+            axle = 0 if (util[0] >= util[1] if kind == "passive" else opposite(s, 0, self.opt)) else 1
+            self._win = self._open(kind, axle, t, s.v, s.v_std, s.beta)
+        return self._win
+
+    def _buffer_pre(self, t: float, s: AxleSignals) -> None:
+        """The pre-trigger buffer: the last ``pre_trigger_s`` of valid rows."""
+        if s.ok and finite(s.v):
+            self._pre.append((t, s.wr[0], s.wr[1], s.a_x, s.F[0], s.F[1], s.Fz[0], s.Fz[1], s.v,
+                              s.v_std, s.beta, s.sF[0], s.sF[1], s.m_est))
+        else:
+            self._pre.clear()
+        while self._pre and t - self._pre[0][0] > self.opt["pre_trigger_s"]:
+            self._pre.pop(0)
+
+    def _window_end(self, w: Window, t: float, u: TickInputs, cond: bool) -> None:
+        """Abort a window too long or aborted by the planner; close it when aborted or its
+        condition has failed for ``end_hold_s``."""
+        o = self.opt
+        if t - w.t0 > (o["max_window_s"] if w.kind == "excitation" else o["max_passive_s"]):
+            w.aborted = "too long"
+        why = self._planner_abort() if w.kind == "excitation" else ""
+        if why:
+            w.aborted = f"planner aborted: {why}"
+        if cond:
+            w.t_fail = None
+        elif w.t_fail is None:
+            w.t_fail = t
+        if w.aborted or (w.t_fail is not None and t - w.t_fail >= o["end_hold_s"]):
+            self._close(w, u)
+            self._win = None
+
+    def _open(self, kind: str, axle: int, t: float, v: float, v_std: float, beta: float) -> Window:
         """A new window, started from the pre-trigger buffer: the ramp's first, low-slip part
         (before both axles' forces were clear of zero) is where C and the velocity show best."""
         pre = self._pre
         if not pre:
-            return _Window(kind, axle, t, v, v_std, beta)
+            return Window(kind, axle, t, v, v_std, beta)
         t0, v0, v0_std, beta0 = pre[0][0], pre[0][8], pre[0][9], pre[0][10]
-        w = _Window(kind, axle, t0, v0, v0_std, beta0)
+        w = Window(kind, axle, t0, v0, v0_std, beta0)
         w.t_trigger = t
         for (tk, wf, wrr, ak, Ff, Fr, Zf, Zr, vk, _s, _b, sf, sr, mk) in pre:
             if w.t_prev is not None:
@@ -348,7 +297,7 @@ class FrictionEstimator(Estimator):
         return w
 
     # ---- window end ---------------------------------------------------------------------------
-    def _close(self, w: _Window, u: TickInputs) -> None:
+    def _close(self, w: Window, u: TickInputs) -> None:
         o = self.opt
         rows = np.array(w.rows, dtype=float).reshape(-1, 5)
         bal = np.array(w.bal, dtype=float).reshape(-1, 6)

@@ -1,0 +1,130 @@
+"""The friction estimator's windows: per-tick axle signals, the tests that hold a window, its rows.
+
+:class:`.friction.FrictionEstimator` detects excitation windows (one axle driven against the
+other, Paper C) and passive ones (one axle well used while the other rolls freely) from the
+signals read here each tick (:func:`axle_signals`: each axle's tyre force ``F_x`` of
+:mod:`.tyre_forces`, eq. 3.30–3.31, its load and mean wheel ground speed), and buffers the open
+window's rows (:func:`window_rows`) for the fit at its end.
+"""
+from __future__ import annotations
+
+import math
+from typing import Mapping, NamedTuple, Optional
+
+from ._common import WHEELS, VehicleConstants, finite
+from .base import Estimate, TickInputs
+
+
+class Window:
+    """An open excitation or passive window: its rows, force-balance rows and the velocity
+    carried through it."""
+
+    __slots__ = ("kind", "axle", "t0", "t_trigger", "t_last_ok", "t_fail", "rows", "bal", "v0", "v0_std",
+                 "beta", "v_int", "t_prev", "a_prev", "aborted")
+
+    def __init__(self, kind: str, axle: int, t0: float, v0: float, v0_std: float, beta: float):
+        self.kind, self.axle, self.t0 = kind, axle, t0
+        self.t_trigger = t0
+        self.t_last_ok = t0
+        self.t_fail: Optional[float] = None
+        self.rows: list[tuple[float, float, float, float, float]] = []   # t, ωR, v, F_x, F_z
+        # per row, for the force balance: F_x and its std of the excited and the holding axle,
+        # the accelerometer a_x − β̂, the mass
+        self.bal: list[tuple[float, float, float, float, float, float]] = []
+        self.v0, self.v0_std, self.beta = v0, v0_std, beta
+        self.v_int = v0
+        self.t_prev: Optional[float] = None
+        self.a_prev = math.nan
+        self.aborted = ""
+
+
+class AxleSignals(NamedTuple):
+    """One tick's signals per axle (front, rear) and the upstream estimates the windows use."""
+
+    F: tuple            # tyre force F_x, N
+    sF: tuple           # its std
+    Fz: tuple           # load F_z, N
+    wr: tuple           # mean wheel ground speed ω R, m/s
+    ax_ok: list         # force, load and ω R finite, load > 0
+    util: list          # |F_x| / F_z
+    brake: list         # a clear friction-brake pressure
+    ok: bool            # a_x finite and one axle at least ax_ok
+    a_x: float
+    v: float            # v̂_x, its std, β̂, the mass
+    v_std: float
+    beta: float
+    m_est: float
+
+
+def axle_signals(vc: VehicleConstants, u: TickInputs, upstream: Mapping[str, Estimate]) -> AxleSignals:
+    """Per axle: the tyre force (eq. 3.30–3.31 of :mod:`.tyre_forces`) and its std, the
+    load, the mean wheel ground speed ω R, the force utilization and the friction brake;
+    the velocity estimate, β̂ and the mass."""
+    R = vc.R
+
+    def up(name):
+        e = upstream.get(name)
+        return e.value if e is not None and e.valid else math.nan
+
+    fx = [up(f"fx_{w}_n") for w in WHEELS]
+    sfx = [upstream[f"fx_{w}_n"].std if f"fx_{w}_n" in upstream else math.nan for w in WHEELS]
+    m_est = up("mass_kg")
+    m_est = m_est if finite(m_est) and m_est > 0 else vc.m
+    fz = [up(f"fz_{w}_n") for w in WHEELS]
+    om = [u.get(f"wheel_speed_{w}") for w in WHEELS]
+    a_x = u.get("accel_x")
+    v = up("vx_mps")
+    ve = upstream.get("vx_mps")
+    v_std = ve.std if ve is not None and finite(ve.std) else 0.05
+    beta = up("accel_bias_x_mps2")
+    beta = beta if finite(beta) else 0.0
+    F = (fx[0] + fx[1], fx[2] + fx[3])
+    # an axle's two wheels share its motor's (and brake gain's) scale error: the stds add
+    sF = (sfx[0] + sfx[1], sfx[2] + sfx[3])
+    Fz = (fz[0] + fz[1], fz[2] + fz[3])
+    wr = (0.5 * (om[0] + om[1]) * R, 0.5 * (om[2] + om[3]) * R)
+    ax_ok = [finite(F[i], Fz[i], wr[i]) and Fz[i] > 0 for i in (0, 1)]
+    util = [abs(F[i]) / Fz[i] if ax_ok[i] else 0.0 for i in (0, 1)]
+    # an axle's force is unknown while its friction brake's gain is not yet learned: a clear
+    # brake pressure there still says "braking" (the other axle of a brake-held excitation)
+    brake = [max(u.get(f"brake_pressure_{w}", 0.0) for w in pair) > 0.5e5
+             for pair in (("fl", "fr"), ("rl", "rr"))]
+    ok = finite(a_x) and (ax_ok[0] or ax_ok[1])
+    return AxleSignals(F, sF, Fz, wr, ax_ok, util, brake, ok, a_x, v, v_std, beta, m_est)
+
+
+def opposite(s: AxleSignals, i: int, o: dict) -> bool:
+    """Axle i driven/braked against the other, clearly."""
+    j = 1 - i
+    if not s.ax_ok[i] or s.util[i] <= o["min_axle_util"]:
+        return False
+    if s.ax_ok[j]:
+        return s.F[i] * s.F[j] < 0.0 and s.util[j] > o["min_axle_util"]
+    return s.F[i] > 0.0 and s.brake[j]
+
+
+def passive_ref(s: AxleSignals, i: int, o: dict) -> bool:
+    """The other axle rolls freely: the velocity estimate holds."""
+    j = 1 - i
+    return s.ax_ok[j] and s.util[j] <= o["passive_other_max_util"] and not s.brake[j]
+
+
+def window_rows(w: Window, t: float, s: AxleSignals, cond: bool, max_invalid_s: float) -> None:
+    """A row of the open window (while its condition holds) and of the force balance; the
+    velocity through the window: v̂(t₀) and the integrated accelerometer."""
+    if s.ok:
+        a_x = s.a_x
+        if w.t_prev is not None and finite(w.a_prev):
+            w.v_int += 0.5 * (w.a_prev + a_x - 2.0 * w.beta) * (t - w.t_prev)
+        w.t_prev, w.a_prev = t, a_x
+        w.t_last_ok = t
+        # passive: one axle at least rolls freely, the velocity estimate holds (and a long
+        # drive changes grade, which a frozen β would integrate as a drift)
+        v_row = w.v_int if w.kind == "excitation" else s.v
+        if cond and s.ax_ok[w.axle] and finite(v_row):
+            F, sF = s.F, s.sF
+            w.rows.append((t, s.wr[w.axle], v_row, F[w.axle], s.Fz[w.axle]))
+            j = 1 - w.axle
+            w.bal.append((F[w.axle], sF[w.axle], F[j], sF[j], a_x - w.beta, s.m_est))
+    elif t - w.t_last_ok > max_invalid_s:
+        w.aborted = "inputs invalid"
