@@ -293,35 +293,12 @@ def _excitation_truth(run, ex: dict, t0: float) -> dict:
 
 def truth_json(run, t0: float = T0, files: Optional[dict] = None,
                rate_hz: Optional[float] = None) -> dict:
+    """The ``.truth.json`` document: the run, the conventions, the vehicle and its load cases,
+    brakes, motors, sensors, tyre, road, excitation windows and manoeuvres."""
     p, tr, sc = run.params, run.out.truth, run.scenario
     t = tr[:, TRUTH["t"]]
-    dist = tr[:, TRUTH["distance"]]
     first = run.out.load_changes[0][2]
-    seats = [s for s, _x, _y in p.seats]
-    load_cases = []
-    for t_change, load, inr in run.out.load_changes:
-        load_cases.append(dict(
-            t=t_change + t0, t_sim=t_change, occupants={k: v for k, v in load.occupants.items() if v > 0},
-            cargo_kg=load.cargo_kg, seatbelts={s: bool(load.occupied(s)) for s in seats},
-            mass_kg=inr.mass_kg, cog_to_front_axle_m=inr.cog_x_m, cog_lateral_m=inr.cog_y_m,
-            cog_height_m=inr.cog_height_m, yaw_inertia_kgm2=inr.yaw_inertia_kgm2))
-    segs = []
-    starts = [s.start_m for s in sc.road.segments]
-    for i, s in enumerate(sc.road.segments):
-        end = starts[i + 1] if i + 1 < len(starts) else None
-        inside = (dist >= s.start_m) & ((dist < end) if end is not None else True)
-        if i == 0:
-            inside |= dist < s.start_m
-        tt = t[inside]
-        segs.append(dict(start_m=s.start_m, end_m=end, surface=s.surface, mu=s.mu_left_value,
-                         mu_right=s.mu_right_value, slip_stiffness_scale=s.kscale,
-                         t_start=float(tt[0] + t0) if len(tt) else None,
-                         t_end=float(tt[-1] + t0) if len(tt) else None))
-    bg = {w: tr[:, TRUTH["brake_gain_" + w]] for w in WHEELS}
     fz_static = first.static_wheel_loads(p)
-    m_f, m_r = p.front, p.rear
-    S = p.sensors
-    T = p.tyre
     return {
         "format": "canest-sim-truth/1",
         "generator": f"canest {__version__} canest.sim",
@@ -335,102 +312,169 @@ def truth_json(run, t0: float = T0, files: Optional[dict] = None,
         "truth_rate_hz": (round(1.0 / (t[1] - t[0]) / truth_stride(run, rate_hz))
                           if len(t) > 1 else None),
         "files": files or {},
-        "conventions": {
-            "axes": "ISO 8855 vehicle axes at the CoG: x forward, y left, z up; yaw rate CCW positive",
-            "slip": "kinematic slip ratio (omega r − v_cx)/|v_cx| (v floor 0.1 m/s), positive when "
-                    "driving; the thesis' sigma_x in eq. 3.36 has the opposite sign",
-            "slip_angle": "−atan(v_cy/|v_cx|) in the wheel frame, rad; F_y positive to the left",
-            "fx": "tyre slip force in the wheel frame; rolling resistance f_r F_z is a separate "
-                  "contact force (so eq. 3.30/3.31's F_x = fx − f_r F_z)",
-            "a_x": "acceleration of the CoG along body x (v_x' − r v_y), without gravity",
-            "grade": "road pitch angle theta = atan(rise/run), uphill positive",
-            "road_segments": "distance ranges along the path; t_start/t_end are when the CoG is on "
-                             "the segment (each wheel meets it at its own position: mu_<wheel>)",
-            "slip_stiffness": "dF_x/dslip at slip = 0 of the truth tyre at its load and slip angle "
-                              "(N per unit slip): the C_Fsigma_x of the brush model (eq. 3.36)",
-            "brake_torque": "friction brake torque on the wheel, positive against forward rotation",
-            "drive_torque": "motor torque at the wheel (gear ratio, open differential: half each)",
-            "heading": "rad counter-clockwise from east; gps_heading on CAN is the compass course",
-            "pitch_rate_can": "ISO 8855: positive nose-down (climbing onto a steeper grade is negative)",
-            "body_roll_pitch": "body_roll (right side down > 0) and body_pitch (nose down > 0) of the "
-                               "body on its suspension, rad; they tilt only the IMU (see sensors)",
-        },
-        "vehicle": {
-            "mass_kg": first.mass_kg,
-            "curb_mass_kg": p.curb_mass_kg,
-            "rolling_resistance_coeff": p.rolling_resistance,
-            "drag_area_m2": p.drag_area_m2,
-            "air_density_kg_m3": p.air_density,
-            "cog_to_front_axle_m": first.cog_x_m,
-            "cog_lateral_m": first.cog_y_m,
-            "cog_height_m": first.cog_height_m,
-            "yaw_inertia_kgm2": first.yaw_inertia_kgm2,
-            "wheel_inertia_kgm2": p.wheel_inertia_kgm2,
-            "wheelbase_m": p.wheelbase_m,
-            "track_width_m": p.track_width_m,
-            "wheel_radius_m": p.wheel_radius_m,
-            "rolling_radii_m": dict(zip(WHEELS, p.radii)),
-            "steering_ratio": p.steering_ratio,
-            "roll_stiffness_share_front": p.roll_stiffness_front,
-            "static_wheel_loads_n": dict(zip(WHEELS, fz_static)),
-            "note": "mass, cog and yaw inertia change with the load cases below; the time series "
-                    "has mass, l_f, cog_y, cog_height, yaw_inertia per row",
-        },
-        "load_cases": load_cases,
-        "brakes": {
-            "gain_nm_per_pa": dict(zip(WHEELS, p.brakes.gain_nm_per_pa)),
-            "gain_reference_temp_c": p.brakes.reference_temp_c,
-            "fade_per_kelvin": p.brakes.fade_per_kelvin,
-            "gain_range_nm_per_pa": {w: [float(bg[w].min()), float(bg[w].max())] for w in WHEELS},
-            "pressure_time_constant_s": p.brakes.pressure_time_constant_s,
-            "torque_time_constant_s": p.brakes.torque_time_constant_s,
-            "pressure_sensor_offset_pa": dict(zip(WHEELS, S.pressure_offset_pa)),
-            "pressure_sensor_noise_pa": S.pressure_noise_pa,
-            "note": "brake_torque = gain(T_disc) * pressure (lagged); the gain drifts with disc "
-                    "temperature, its value at every row is brake_gain_<wheel>",
-        },
-        "motors": {ax: {"gear_ratio": m.gear_ratio, "torque_gain_error": m.torque_gain_error,
-                        "torque_offset_nm": m.torque_offset_nm, "torque_noise_nm": m.torque_noise_nm,
-                        "time_constant_s": m.time_constant_s, "torque_max_nm": m.torque_max_nm,
-                        "power_max_w": m.power_max_w,
-                        "reported": "(1 + torque_gain_error) * true + torque_offset_nm + noise"}
-                   for ax, m in (("front", m_f), ("rear", m_r))},
-        "sensors": {
-            "imu_position_m": {"x_behind_front_axle": S.imu_x_m, "y_left": S.imu_y_m},
-            "imu_mount_pitch_rad": S.imu_mount_pitch_rad,
-            "body_roll_gradient_rad_per_g": S.body_roll_gradient_rad_per_g,
-            "body_pitch_gradient_rad_per_g": S.body_pitch_gradient_rad_per_g,
-            "body_frequency_hz": S.body_frequency_hz,
-            "body_damping_ratio": S.body_damping_ratio,
-            "accel_bias_mps2": dict(zip("xyz", S.accel_bias)),
-            "accel_noise_mps2": S.accel_noise,
-            "gyro_bias_rad_s": dict(zip(("roll", "pitch", "yaw"), S.gyro_bias_rad_s)),
-            "gyro_noise_rad_s": S.gyro_noise_rad_s,
-            "wheel_speed_noise_mps": S.wheel_speed_noise_mps,
-            "wheel_speed_zero_below_mps": 0.3,
-            "steering_noise_rad": S.steering_noise_rad,
-            "gps_latency_s": S.gps_latency_s,
-            "gps_position_noise_m": S.gps_pos_noise_m,
-            "gps_speed_noise_mps": S.gps_speed_noise_mps,
-            "gps_origin_deg": list(S.gps_origin_deg),
-            "frame_tx_latency_s": S.tx_latency_s,
-            "frame_jitter_s": S.jitter_s,
-        },
-        "tyre": {
-            "model": "Magic Formula, combined slip (Pacejka 2012 §4.3.2, no shifts), mu scales the "
-                     "peak, the surface scales the stiffness; first-order relaxation",
-            "coefficients": {k: getattr(T, k) for k in T.__dataclass_fields__},
-            "ky_scale_front": p.ky_scale_front, "ky_scale_rear": p.ky_scale_rear,
-            "cornering_stiffness_static_n_per_rad": {
-                w: float(cornering_stiffness(T, fz_static[i], p.ky_scale_front if i < 2 else p.ky_scale_rear))
-                for i, w in enumerate(WHEELS)},
-        },
-        "road": {"segments": segs, "grade_points": [list(g) for g in sc.road.grade_points],
+        "conventions": dict(CONVENTIONS),
+        "vehicle": _vehicle_truth(p, first, fz_static),
+        "load_cases": _load_cases_truth(run, t0),
+        "brakes": _brakes_truth(p, tr),
+        "motors": _motors_truth(p),
+        "sensors": _sensors_truth(p.sensors),
+        "tyre": _tyre_truth(p, fz_static),
+        "road": {"segments": _road_segments_truth(run, t0),
+                 "grade_points": [list(g) for g in sc.road.grade_points],
                  "wind_east_north_mps": list(sc.wind_east_north_mps)},
         "excitations": [_excitation_truth(run, ex, t0) for ex in run.excitations],
         "manoeuvres": [dict(kind=m["kind"], t_start=m["t_start"] + t0,
                             t_end=(m["t_end"] if m["t_end"] is not None else run.duration_s) + t0,
                             params=_jsonable(m["params"])) for m in run.manoeuvres],
+    }
+
+
+# how to read the truth (the document's "conventions")
+CONVENTIONS = {
+    "axes": "ISO 8855 vehicle axes at the CoG: x forward, y left, z up; yaw rate CCW positive",
+    "slip": "kinematic slip ratio (omega r − v_cx)/|v_cx| (v floor 0.1 m/s), positive when "
+            "driving; the thesis' sigma_x in eq. 3.36 has the opposite sign",
+    "slip_angle": "−atan(v_cy/|v_cx|) in the wheel frame, rad; F_y positive to the left",
+    "fx": "tyre slip force in the wheel frame; rolling resistance f_r F_z is a separate "
+          "contact force (so eq. 3.30/3.31's F_x = fx − f_r F_z)",
+    "a_x": "acceleration of the CoG along body x (v_x' − r v_y), without gravity",
+    "grade": "road pitch angle theta = atan(rise/run), uphill positive",
+    "road_segments": "distance ranges along the path; t_start/t_end are when the CoG is on "
+                     "the segment (each wheel meets it at its own position: mu_<wheel>)",
+    "slip_stiffness": "dF_x/dslip at slip = 0 of the truth tyre at its load and slip angle "
+                      "(N per unit slip): the C_Fsigma_x of the brush model (eq. 3.36)",
+    "brake_torque": "friction brake torque on the wheel, positive against forward rotation",
+    "drive_torque": "motor torque at the wheel (gear ratio, open differential: half each)",
+    "heading": "rad counter-clockwise from east; gps_heading on CAN is the compass course",
+    "pitch_rate_can": "ISO 8855: positive nose-down (climbing onto a steeper grade is negative)",
+    "body_roll_pitch": "body_roll (right side down > 0) and body_pitch (nose down > 0) of the "
+                       "body on its suspension, rad; they tilt only the IMU (see sensors)",
+}
+
+
+def _load_cases_truth(run, t0: float) -> list[dict]:
+    """Each load case (the start's and each change at a stop): occupants, seatbelts, inertia."""
+    seats = [s for s, _x, _y in run.params.seats]
+    load_cases = []
+    for t_change, load, inr in run.out.load_changes:
+        load_cases.append(dict(
+            t=t_change + t0, t_sim=t_change, occupants={k: v for k, v in load.occupants.items() if v > 0},
+            cargo_kg=load.cargo_kg, seatbelts={s: bool(load.occupied(s)) for s in seats},
+            mass_kg=inr.mass_kg, cog_to_front_axle_m=inr.cog_x_m, cog_lateral_m=inr.cog_y_m,
+            cog_height_m=inr.cog_height_m, yaw_inertia_kgm2=inr.yaw_inertia_kgm2))
+    return load_cases
+
+
+def _road_segments_truth(run, t0: float) -> list[dict]:
+    """Each road segment: its distance range and surface, and when the CoG was on it."""
+    tr, sc = run.out.truth, run.scenario
+    t = tr[:, TRUTH["t"]]
+    dist = tr[:, TRUTH["distance"]]
+    segs = []
+    starts = [s.start_m for s in sc.road.segments]
+    for i, s in enumerate(sc.road.segments):
+        end = starts[i + 1] if i + 1 < len(starts) else None
+        inside = (dist >= s.start_m) & ((dist < end) if end is not None else True)
+        if i == 0:
+            inside |= dist < s.start_m
+        tt = t[inside]
+        segs.append(dict(start_m=s.start_m, end_m=end, surface=s.surface, mu=s.mu_left_value,
+                         mu_right=s.mu_right_value, slip_stiffness_scale=s.kscale,
+                         t_start=float(tt[0] + t0) if len(tt) else None,
+                         t_end=float(tt[-1] + t0) if len(tt) else None))
+    return segs
+
+
+def _vehicle_truth(p, first, fz_static) -> dict:
+    """The vehicle's parameters (mass, CoG and yaw inertia of the first load case)."""
+    return {
+        "mass_kg": first.mass_kg,
+        "curb_mass_kg": p.curb_mass_kg,
+        "rolling_resistance_coeff": p.rolling_resistance,
+        "drag_area_m2": p.drag_area_m2,
+        "air_density_kg_m3": p.air_density,
+        "cog_to_front_axle_m": first.cog_x_m,
+        "cog_lateral_m": first.cog_y_m,
+        "cog_height_m": first.cog_height_m,
+        "yaw_inertia_kgm2": first.yaw_inertia_kgm2,
+        "wheel_inertia_kgm2": p.wheel_inertia_kgm2,
+        "wheelbase_m": p.wheelbase_m,
+        "track_width_m": p.track_width_m,
+        "wheel_radius_m": p.wheel_radius_m,
+        "rolling_radii_m": dict(zip(WHEELS, p.radii)),
+        "steering_ratio": p.steering_ratio,
+        "roll_stiffness_share_front": p.roll_stiffness_front,
+        "static_wheel_loads_n": dict(zip(WHEELS, fz_static)),
+        "note": "mass, cog and yaw inertia change with the load cases below; the time series "
+                "has mass, l_f, cog_y, cog_height, yaw_inertia per row",
+    }
+
+
+def _brakes_truth(p, tr) -> dict:
+    """The brakes: gains, their fade and the range they spanned, lags, pressure sensors."""
+    bg = {w: tr[:, TRUTH["brake_gain_" + w]] for w in WHEELS}
+    S = p.sensors
+    return {
+        "gain_nm_per_pa": dict(zip(WHEELS, p.brakes.gain_nm_per_pa)),
+        "gain_reference_temp_c": p.brakes.reference_temp_c,
+        "fade_per_kelvin": p.brakes.fade_per_kelvin,
+        "gain_range_nm_per_pa": {w: [float(bg[w].min()), float(bg[w].max())] for w in WHEELS},
+        "pressure_time_constant_s": p.brakes.pressure_time_constant_s,
+        "torque_time_constant_s": p.brakes.torque_time_constant_s,
+        "pressure_sensor_offset_pa": dict(zip(WHEELS, S.pressure_offset_pa)),
+        "pressure_sensor_noise_pa": S.pressure_noise_pa,
+        "note": "brake_torque = gain(T_disc) * pressure (lagged); the gain drifts with disc "
+                "temperature, its value at every row is brake_gain_<wheel>",
+    }
+
+
+def _motors_truth(p) -> dict:
+    """Each axle's motor: gear, torque reporting errors, lag and limits."""
+    m_f, m_r = p.front, p.rear
+    return {ax: {"gear_ratio": m.gear_ratio, "torque_gain_error": m.torque_gain_error,
+                 "torque_offset_nm": m.torque_offset_nm, "torque_noise_nm": m.torque_noise_nm,
+                 "time_constant_s": m.time_constant_s, "torque_max_nm": m.torque_max_nm,
+                 "power_max_w": m.power_max_w,
+                 "reported": "(1 + torque_gain_error) * true + torque_offset_nm + noise"}
+            for ax, m in (("front", m_f), ("rear", m_r))}
+
+
+def _sensors_truth(S) -> dict:
+    """The sensors' errors: IMU mounting, body motion, biases and noise, GPS, frame timing."""
+    return {
+        "imu_position_m": {"x_behind_front_axle": S.imu_x_m, "y_left": S.imu_y_m},
+        "imu_mount_pitch_rad": S.imu_mount_pitch_rad,
+        "body_roll_gradient_rad_per_g": S.body_roll_gradient_rad_per_g,
+        "body_pitch_gradient_rad_per_g": S.body_pitch_gradient_rad_per_g,
+        "body_frequency_hz": S.body_frequency_hz,
+        "body_damping_ratio": S.body_damping_ratio,
+        "accel_bias_mps2": dict(zip("xyz", S.accel_bias)),
+        "accel_noise_mps2": S.accel_noise,
+        "gyro_bias_rad_s": dict(zip(("roll", "pitch", "yaw"), S.gyro_bias_rad_s)),
+        "gyro_noise_rad_s": S.gyro_noise_rad_s,
+        "wheel_speed_noise_mps": S.wheel_speed_noise_mps,
+        "wheel_speed_zero_below_mps": 0.3,
+        "steering_noise_rad": S.steering_noise_rad,
+        "gps_latency_s": S.gps_latency_s,
+        "gps_position_noise_m": S.gps_pos_noise_m,
+        "gps_speed_noise_mps": S.gps_speed_noise_mps,
+        "gps_origin_deg": list(S.gps_origin_deg),
+        "frame_tx_latency_s": S.tx_latency_s,
+        "frame_jitter_s": S.jitter_s,
+    }
+
+
+def _tyre_truth(p, fz_static) -> dict:
+    """The tyre model, its coefficients and static cornering stiffnesses."""
+    T = p.tyre
+    return {
+        "model": "Magic Formula, combined slip (Pacejka 2012 §4.3.2, no shifts), mu scales the "
+                 "peak, the surface scales the stiffness; first-order relaxation",
+        "coefficients": {k: getattr(T, k) for k in T.__dataclass_fields__},
+        "ky_scale_front": p.ky_scale_front, "ky_scale_rear": p.ky_scale_rear,
+        "cornering_stiffness_static_n_per_rad": {
+            w: float(cornering_stiffness(T, fz_static[i], p.ky_scale_front if i < 2 else p.ky_scale_rear))
+            for i, w in enumerate(WHEELS)},
     }
 
 
