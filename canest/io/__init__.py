@@ -1,0 +1,9 @@
+"""Frames in and out: recordings, live buses and the MCAP sink.
+
+- :mod:`.sources`      ``open_source(path)``: a recording chosen by suffix, yielding frames
+- :mod:`.candump`      vectorized candump reader (``(ts) can0 123#DEADBEEF``); :mod:`.candump_jit`
+  its optional numba scanner
+- :mod:`.logfile`      every other format python-can reads (ASC, BLF, CSV, SQLite, MF4, TRC)
+- :mod:`.live`         live python-can buses by interface name
+- :mod:`.mcap`         MCAP sink and reader; :mod:`.mcap_schemas` the JSON schemas of its channels
+"""
