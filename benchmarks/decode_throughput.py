@@ -27,7 +27,7 @@ import _machine  # noqa: E402  (benchmarks/_machine.py, beside this script)
 import can  # noqa: E402
 import cantools  # noqa: E402
 
-from canest.bus import SeriesStore, SignalBus  # noqa: E402
+from canest.signals import SeriesStore, SignalBus  # noqa: E402
 from canest.config import load_config  # noqa: E402
 from canest.decode import Decoder  # noqa: E402
 from canest.io.candump import iter_candump  # noqa: E402

@@ -3,7 +3,7 @@
 For each ``recordings/NAME.truth.json`` (layout ``canest-sim-truth/1``, see
 ``canest/sim/recording.py``) the log it names is decoded with the config (default
 ``config/demo-ev.toml``), the ticks are built by sample-and-hold exactly as ``canest replay`` builds
-them (:mod:`canest.pipeline`: decoder, :class:`~canest.bus.SeriesStore`, ``tick_grid``), the
+them (:mod:`canest.pipeline`: decoder, :class:`~canest.signals.SeriesStore`, ``tick_grid``), the
 default estimator chain is stepped over them, and every estimate is compared with the truth CSV
 (interpolated to the tick times; both clocks are UNIX seconds).
 
@@ -49,7 +49,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from canest.bus import SeriesStore  # noqa: E402
+from canest.signals import SeriesStore  # noqa: E402
 from canest.config import load_config  # noqa: E402
 from canest.decode import Decoder  # noqa: E402
 from canest.estimators.base import TickInputs  # noqa: E402

@@ -48,7 +48,7 @@ def recordings(root: Path = ROOT) -> list[tuple[str, Path, Path]]:
 
 def build_ticks(recording: Path, config: Path, tick_hz: float = 100.0):
     """(loaded config, [(t, TickInputs)]) as ``canest.pipeline.replay`` builds them."""
-    from canest.bus import SeriesStore
+    from canest.signals import SeriesStore
     from canest.config import load_config
     from canest.decode import Decoder
     from canest.estimators.base import TickInputs

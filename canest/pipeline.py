@@ -1,7 +1,7 @@
 """The pipeline: source → decode → signal bus → estimators (on ticks) → sinks.
 
 - :func:`replay` runs a recording through the batched path: columnar decode of large chunks, the
-  columnar signal bus (:class:`~canest.bus.SeriesStore`), tick inputs built at once by
+  columnar signal bus (:class:`~canest.signals.SeriesStore`), tick inputs built at once by
   sample-and-hold, and the estimators stepped tick by tick.
 - :class:`LivePipeline` is the per-frame path used by ``canest monitor``, ``canest run`` and
   ``canest replay --realtime``: each frame is decoded and published as it comes, and ticks fire as
@@ -23,7 +23,7 @@ from typing import Callable, Iterable, Optional
 
 import numpy as np
 
-from .bus import SeriesStore, SignalBus
+from .signals import SeriesStore, SignalBus
 from .config import LoadedConfig
 from .decode import Decoder
 from .estimators.base import Estimate, Estimator, TickInputs

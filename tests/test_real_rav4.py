@@ -60,7 +60,7 @@ def test_steering_angle_reproduces_reference_csv(capsys):
 
 def test_roles_in_si_match_reference(rav4_config_path):
     loaded = load_config(rav4_config_path)
-    from canest.bus import SeriesStore
+    from canest.signals import SeriesStore
     from canest.decode import Decoder
     from canest.io.sources import iter_recording
 

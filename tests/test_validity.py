@@ -7,7 +7,7 @@ import crcmod.predefined
 import numpy as np
 import pytest
 
-from canest.bus import SeriesStore, SignalBus
+from canest.signals import SeriesStore, SignalBus
 from canest.config import load_config
 from canest.decode import Decoder
 from canest.decode import checksum as cks
