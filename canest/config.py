@@ -149,7 +149,7 @@ class Daemon(_Strict):
 
 
 class Planner(_Strict):
-    """``[planner]``: the excitation planner (:mod:`canest.estimators.excitation`, docs/friction.md).
+    """``[planner]``: the excitation planner (:mod:`canest.control.planner`, docs/friction.md).
 
     It always computes and logs its plan; the request reaches the bus only when ``[gateway]``
     enables actuation. Angles rad, rates rad/s, speeds m/s, pressures Pa, torques N·m at the

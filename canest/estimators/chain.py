@@ -18,9 +18,9 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Iterable, Optional, Union
 
+from ..control.planner import ExcitationPlanner
 from .base import Estimator
 from .brake_torque import BrakeTorqueEstimator
-from .excitation import ExcitationPlanner
 from .friction import FrictionEstimator
 from .inertial import InertialEstimator
 from .persistence import open_store, restore, save

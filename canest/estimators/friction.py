@@ -210,7 +210,7 @@ class FrictionEstimator(Estimator):
         pl = self.planner
         if pl is None:
             return ""
-        from .excitation import ABORT, ABORT_CODES
+        from ..control.planner import ABORT, ABORT_CODES
         pub = pl.published()
         if pub.get("req_state") != ABORT:
             return ""

@@ -327,7 +327,7 @@ def run_closed_loop(scenario, seed: int = 0, duration_s: Optional[float] = None,
     import time
 
     from ..estimators.chain import default_estimators
-    from ..estimators.excitation import ExcitationPlanner
+    from ..control.planner import ExcitationPlanner
     from ..estimators.friction import FrictionEstimator
     from ..gateway import Gateway
     from ..pipeline import LivePipeline

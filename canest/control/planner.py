@@ -5,7 +5,7 @@ start one, how to abort it) and Paper C (the manoeuvre): at a near-constant spee
 road the front axle's torque is ramped while the rear axle regenerates the same force, so the
 sum of the axle forces stays ≈ 0 (vehicle-force neutral) and the front tyres are driven into
 their nonlinear range, where μ is identifiable. The friction estimator
-(:mod:`.friction`) detects the window from the signals and fits it; the planner only decides
+(:mod:`canest.estimators.friction`) detects the window from the signals and fits it; the planner only decides
 and requests.
 
 State machine (one step per chain tick, after ``friction``)::
@@ -25,7 +25,7 @@ stability-system activity), ``recent_estimate`` (no valid μ within ``refresh_ti
 ``refresh_distance_m``), ``cooldown``, ``crlb`` (a ramp within the torque and rate limits meets
 ``target_std_mu``) and ``enabled``.
 
-The plan (sec. 3.6.2, eq. 3.33–3.36, :func:`.crlb.crlb`): the CRLB of μ from N samples of a ramp
+The plan (sec. 3.6.2, eq. 3.33–3.36, :func:`canest.estimators.crlb.crlb`): the CRLB of μ from N samples of a ramp
 up to the peak utilization u. With μ̂ (the larger of the latest estimate and ``mu_prior``: a new
 road may grip better than the last one measured; a slippery one ends the ramp at the target
 slip), Ĉ (the latest
@@ -72,9 +72,9 @@ import math
 from dataclasses import dataclass
 from typing import Any, Mapping, Optional
 
-from ._common import WHEELS, VehicleConstants, estimate, finite
-from .base import Estimate, Estimator, TickInputs
-from .crlb import crlb
+from ..estimators._common import WHEELS, VehicleConstants, estimate, finite
+from ..estimators.base import Estimate, Estimator, TickInputs
+from ..estimators.crlb import crlb
 
 log = logging.getLogger(__name__)
 

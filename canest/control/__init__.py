@@ -1,0 +1,9 @@
+"""Control: what canest asks of the car, not what it estimates.
+
+- :mod:`.planner`  :class:`~.planner.ExcitationPlanner`, the active-excitation state machine, its
+  safety gates and its torque requests (CANEST_EXCITATION_REQ)
+
+The planner runs last in the estimator chain (:mod:`canest.estimators.chain`), reading the
+estimates of the same tick; the gateway (:mod:`canest.gateway`) sends its requests only when
+``[gateway]`` enables actuation.
+"""
