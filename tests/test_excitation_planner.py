@@ -12,8 +12,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from canest.config import Planner, load_config
-from canest.control.planner import (ABORT, ABORT_CODES, ARMED, COOLDOWN, DONE, IDLE, RAMP,
-                                    ExcitationPlanner, plan_ramp)
+from canest.control.plan import plan_ramp
+from canest.control.planner import ABORT, ABORT_CODES, ARMED, COOLDOWN, DONE, IDLE, RAMP, ExcitationPlanner
 from canest.estimators.base import Estimate, TickInputs
 from canest.estimators.crlb import crlb
 from canest.gateway import Gateway, GatewayError
@@ -220,7 +220,7 @@ def test_brake_hold_when_regeneration_caps_the_plan(cfg):
     assert plan_ramp(Planner(max_rear_brake_pa=50e5), 1.0, c, fz, vc, 100.0, v=V) is None
     # the learned brake gain sizes the pressure
     up = {f"brake_gain_{w}": Estimate(f"brake_gain_{w}", 1.3e-4, 1e-6, True, 0.0) for w in ("rl", "rr")}
-    from canest.control.planner import rear_brake_gain
+    from canest.control.plan import rear_brake_gain
     assert rear_brake_gain(o, up) == pytest.approx(1.3e-4)
     assert rear_brake_gain(o, {}) == o.rear_brake_gain_nm_per_pa
     # through the state machine: the request holds with the brakes, the rear motor adds nothing
@@ -369,7 +369,7 @@ def test_recent_estimate_gate_and_disabled(cfg):
 
 def test_internal_error_drops_the_request(cfg, monkeypatch):
     p, car = ramping(cfg)
-    monkeypatch.setattr(p, "_instant_gates", lambda u: 1 / 0)
+    monkeypatch.setattr("canest.control.planner.instant_gates", lambda *a: 1 / 0)
     o = car.step(3.0)
     assert p.abort_reason == "fault" and o["req_active"] == 0.0 and o["torque_req_front_nm"] == 0.0
 
@@ -591,7 +591,7 @@ def test_steered_yaw_is_not_a_deviation(cfg):
 def test_power_caps_the_plan(cfg):
     p = ExcitationPlanner(cfg)
     o, vc = p.opt, p.vc
-    from canest.control.planner import torque_cap
+    from canest.control.plan import torque_cap
     assert torque_cap(o, vc) == min(o.max_front_torque_nm, o.max_rear_torque_nm)
     fast = 30.0            # rear regeneration: 100 kW at 818 rad/s ≈ 122 N·m
     assert torque_cap(o, vc, fast) == pytest.approx(o.max_rear_power_w / (fast / vc.R * vc.i_r))
