@@ -27,12 +27,12 @@ import _machine  # noqa: E402  (benchmarks/_machine.py, beside this script)
 import can  # noqa: E402
 import cantools  # noqa: E402
 
-from canest.signals import SeriesStore, SignalBus  # noqa: E402
 from canest.config import load_config  # noqa: E402
 from canest.decode import Decoder  # noqa: E402
 from canest.io.candump import iter_candump  # noqa: E402
 from canest.io.sources import coalesce  # noqa: E402
 from canest.pipeline import REPLAY_BATCH  # noqa: E402
+from canest.signals import SeriesStore, SignalBus  # noqa: E402
 
 RAV4 = ROOT / "recordings" / "rav4"
 

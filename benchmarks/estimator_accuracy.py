@@ -49,13 +49,13 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from canest.signals import SeriesStore  # noqa: E402
 from canest.config import load_config  # noqa: E402
 from canest.decode import Decoder  # noqa: E402
 from canest.estimators.base import TickInputs  # noqa: E402
-from canest.estimators.chain import default_estimators  # noqa: E402
+from canest.estimators.chain import EstimatorChain, default_estimators  # noqa: E402
 from canest.io.sources import iter_recording  # noqa: E402
-from canest.pipeline import EstimatorChain, tick_grid  # noqa: E402
+from canest.pipeline import tick_grid  # noqa: E402
+from canest.signals import SeriesStore  # noqa: E402
 
 WHEELS = ("fl", "fr", "rl", "rr")
 BEGIN, END = "<!-- accuracy:begin -->", "<!-- accuracy:end -->"

@@ -48,12 +48,13 @@ def recordings(root: Path = ROOT) -> list[tuple[str, Path, Path]]:
 
 def build_ticks(recording: Path, config: Path, tick_hz: float = 100.0):
     """(loaded config, [(t, TickInputs)]) as ``canest.pipeline.replay`` builds them."""
-    from canest.signals import SeriesStore
     from canest.config import load_config
     from canest.decode import Decoder
     from canest.estimators.base import TickInputs
+    from canest.estimators.chain import EstimatorChain, default_estimators
     from canest.io.sources import iter_recording
-    from canest.pipeline import REPLAY_BATCH, EstimatorChain, default_estimators, tick_grid
+    from canest.pipeline import REPLAY_BATCH, tick_grid
+    from canest.signals import SeriesStore
 
     loaded = load_config(config)
     decoder = Decoder.from_config(loaded)
@@ -110,7 +111,7 @@ def _timed(step: Callable, acc: list) -> Callable:
 
 def measure(loaded, ticks, repeat: int) -> dict:
     """Best-of-``repeat`` seconds for the chain and per estimator over ``ticks``."""
-    from canest.pipeline import EstimatorChain, default_estimators
+    from canest.estimators.chain import EstimatorChain, default_estimators
 
     ow, oc = _timer_overhead()
     total_w = total_c = float("inf")

@@ -35,8 +35,8 @@ from tick_cost import build_ticks, recordings  # noqa: E402
 
 def record(out: Path, only=None) -> None:
     from canest.cli import main as canest_main
+    from canest.estimators.chain import EstimatorChain, default_estimators
     from canest.io.mcap import iter_mcap_records
-    from canest.pipeline import EstimatorChain, default_estimators
 
     out.mkdir(parents=True, exist_ok=True)
     for name, rec, cfg in recordings(Path.cwd()):

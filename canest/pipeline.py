@@ -23,103 +23,18 @@ from typing import Callable, Iterable, Optional
 
 import numpy as np
 
-from .signals import SeriesStore, SignalBus
 from .config import LoadedConfig
 from .decode import Decoder
-from .estimators.base import Estimate, Estimator, TickInputs
+from .estimators.base import Estimator, TickInputs
+from .estimators.chain import EstimatorChain, default_estimators
 from .frame import Frame
+from .signals import SeriesStore, SignalBus
 
 log = logging.getLogger(__name__)
 
 DEFAULT_TICK_HZ = 100.0
 DEFAULT_GAP_S = 1.0
 REPLAY_BATCH = 262_144   # frames per batched decode in replay
-
-
-def default_estimators(loaded: LoadedConfig) -> list[Estimator]:
-    """The estimator chain for a config (empty until the estimator modules provide one)."""
-    try:
-        from .estimators.chain import default_estimators as chain
-    except ImportError:
-        return []
-    return list(chain(loaded))
-
-
-class EstimatorChain:
-    """Runs estimators in order on each tick; later ones see earlier ones' estimates."""
-
-    def __init__(self, estimators: Iterable[Estimator]):
-        self.estimators = list(estimators)
-        self.latest: dict[str, Estimate] = {}
-        self.steps = 0
-        self.failures: dict[str, int] = {}
-
-    @property
-    def roles(self) -> list[str]:
-        out: list[str] = []
-        for e in self.estimators:
-            for r in tuple(e.inputs) + tuple(getattr(e, "optional_inputs", ())):
-                if r not in out:
-                    out.append(r)
-        return out
-
-    def step(self, t: float, u: TickInputs) -> list[tuple[str, list[Estimate]]]:
-        upstream: dict[str, Estimate] = {}
-        out = []
-        for e in self.estimators:
-            try:
-                ests = e.step(t, u, upstream)
-            except Exception:  # one estimator's bug must not stop the gateway; it is logged and counted
-                self.failures[e.name] = self.failures.get(e.name, 0) + 1
-                if self.failures[e.name] <= 3:
-                    log.exception("estimator %s failed at t=%.3f", e.name, t)
-                continue
-            for est in ests:
-                if est.valid and not math.isfinite(est.value):  # never publish NaN as valid
-                    est = Estimate(est.name, est.value, est.std, False, est.t_updated, est.source)
-                upstream[est.name] = est
-                self.latest[est.name] = est
-            out.append((e.name, ests))
-        self.steps += 1
-        return out
-
-    def summary(self) -> dict:
-        """The summary's ``estimates``: flat numbers per estimate plus the full records.
-
-        For an estimate ``mass_kg`` it holds ``mass_kg`` (value), ``mass_kg_std`` and the unit-last
-        spelling ``mass_std_kg``, ``mass_kg_valid`` and ``mass_kg_t_updated``; ``details`` keeps
-        each estimator's records (value, std, valid, t_updated, source). Lists an estimator
-        publishes (e.g. ``friction``) are kept as they are.
-        """
-        detail: dict = {}
-        for e in self.estimators:
-            try:
-                detail.update(e.summary())
-            except Exception:
-                log.exception("estimator %s summary failed", e.name)
-        return flatten_estimates(detail)
-
-
-_UNIT_SUFFIXES = ("_kgm2", "_kg", "_m2", "_mps2", "_mps", "_m", "_n", "_nm", "_rad", "_s")
-
-
-def flatten_estimates(detail: dict) -> dict:
-    out: dict = {}
-    for name, rec in detail.items():
-        if not isinstance(rec, dict) or "value" not in rec:
-            out[name] = rec
-            continue
-        out[name] = rec.get("value")
-        out[f"{name}_std"] = rec.get("std")
-        for suf in _UNIT_SUFFIXES:
-            if name.endswith(suf) and len(name) > len(suf):
-                out[f"{name[:-len(suf)]}_std{suf}"] = rec.get("std")
-                break
-        out[f"{name}_valid"] = bool(rec.get("valid", False))
-        out[f"{name}_t_updated"] = rec.get("t_updated")
-    if detail:
-        out["details"] = detail
-    return out
 
 
 def tick_grid(frame_times: np.ndarray, tick_hz: float, gap_s: float = DEFAULT_GAP_S) -> np.ndarray:

@@ -7,12 +7,12 @@ import crcmod.predefined
 import numpy as np
 import pytest
 
-from canest.signals import SeriesStore, SignalBus
 from canest.config import load_config
 from canest.decode import Decoder
 from canest.decode import checksum as cks
 from canest.frame import Frame, FrameBatch
 from canest.io.candump import iter_candump
+from canest.signals import SeriesStore, SignalBus
 
 from conftest import ROOT, RAV4
 

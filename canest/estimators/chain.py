@@ -10,16 +10,20 @@ Each later estimator reads the earlier ones' estimates of the same tick through 
     planar_inertia  l_f, I_z from the planar equations (for comparison)       (Paper B)
     friction        μ, slip stiffness per excitation window (brush + shape)   (Paper C, sec. 3.6)
     excitation      the excitation planner: gates, CRLB-sized ramp, requests (sec. 3.6.3, ch. 6)
+                    (:mod:`canest.control.planner`)
 
-Learned parameters persist per ``vehicle.id`` (:mod:`canest.estimators.persistence`).
+:class:`EstimatorChain` steps them on each tick (an estimator that raises is logged and counted,
+the others run on) and builds the summary's ``estimates``. Learned parameters persist per ``vehicle.id`` (:mod:`canest.estimators.persistence`).
 """
 from __future__ import annotations
 
+import logging
+import math
 from pathlib import Path
 from typing import Any, Iterable, Optional, Union
 
 from ..control.planner import ExcitationPlanner
-from .base import Estimator
+from .base import Estimate, Estimator, TickInputs
 from .brake_torque import BrakeTorqueEstimator
 from .friction import FrictionEstimator
 from .inertial import InertialEstimator
@@ -27,6 +31,8 @@ from .persistence import open_store, restore, save
 from .seatbelt import PlanarInertiaEstimator, SeatbeltInertiaEstimator
 from .tyre_forces import TyreForceEstimator
 from .velocity import VelocityEstimator
+
+log = logging.getLogger(__name__)
 
 
 def default_estimators(loaded_config: Any) -> list[Estimator]:
@@ -50,3 +56,80 @@ def save_learned(estimators: Iterable[Estimator], loaded_config: Any,
                  path: Optional[Union[str, Path]] = None) -> None:
     """Store the learned parameters of ``vehicle.id`` atomically (non-finite states are skipped)."""
     save(estimators, open_store(loaded_config, path), loaded_config.vehicle.id)
+
+
+class EstimatorChain:
+    """Runs estimators in order on each tick; later ones see earlier ones' estimates."""
+
+    def __init__(self, estimators: Iterable[Estimator]):
+        self.estimators = list(estimators)
+        self.latest: dict[str, Estimate] = {}
+        self.steps = 0
+        self.failures: dict[str, int] = {}
+
+    @property
+    def roles(self) -> list[str]:
+        out: list[str] = []
+        for e in self.estimators:
+            for r in tuple(e.inputs) + tuple(getattr(e, "optional_inputs", ())):
+                if r not in out:
+                    out.append(r)
+        return out
+
+    def step(self, t: float, u: TickInputs) -> list[tuple[str, list[Estimate]]]:
+        upstream: dict[str, Estimate] = {}
+        out = []
+        for e in self.estimators:
+            try:
+                ests = e.step(t, u, upstream)
+            except Exception:  # one estimator's bug must not stop the gateway; it is logged and counted
+                self.failures[e.name] = self.failures.get(e.name, 0) + 1
+                if self.failures[e.name] <= 3:
+                    log.exception("estimator %s failed at t=%.3f", e.name, t)
+                continue
+            for est in ests:
+                if est.valid and not math.isfinite(est.value):  # never publish NaN as valid
+                    est = Estimate(est.name, est.value, est.std, False, est.t_updated, est.source)
+                upstream[est.name] = est
+                self.latest[est.name] = est
+            out.append((e.name, ests))
+        self.steps += 1
+        return out
+
+    def summary(self) -> dict:
+        """The summary's ``estimates``: flat numbers per estimate plus the full records.
+
+        For an estimate ``mass_kg`` it holds ``mass_kg`` (value), ``mass_kg_std`` and the unit-last
+        spelling ``mass_std_kg``, ``mass_kg_valid`` and ``mass_kg_t_updated``; ``details`` keeps
+        each estimator's records (value, std, valid, t_updated, source). Lists an estimator
+        publishes (e.g. ``friction``) are kept as they are.
+        """
+        detail: dict = {}
+        for e in self.estimators:
+            try:
+                detail.update(e.summary())
+            except Exception:
+                log.exception("estimator %s summary failed", e.name)
+        return flatten_estimates(detail)
+
+
+_UNIT_SUFFIXES = ("_kgm2", "_kg", "_m2", "_mps2", "_mps", "_m", "_n", "_nm", "_rad", "_s")
+
+
+def flatten_estimates(detail: dict) -> dict:
+    out: dict = {}
+    for name, rec in detail.items():
+        if not isinstance(rec, dict) or "value" not in rec:
+            out[name] = rec
+            continue
+        out[name] = rec.get("value")
+        out[f"{name}_std"] = rec.get("std")
+        for suf in _UNIT_SUFFIXES:
+            if name.endswith(suf) and len(name) > len(suf):
+                out[f"{name[:-len(suf)]}_std{suf}"] = rec.get("std")
+                break
+        out[f"{name}_valid"] = bool(rec.get("valid", False))
+        out[f"{name}_t_updated"] = rec.get("t_updated")
+    if detail:
+        out["details"] = detail
+    return out
