@@ -60,14 +60,22 @@ class ReplayResult:
     issues: list = field(default_factory=list)
 
 
+@dataclass
+class _Tally:
+    """What the decode pass counted beyond the decoder's own stats."""
+
+    issues: list = field(default_factory=list)
+    decode_errors: int = 0
+    remote: int = 0
+    errors: int = 0
+    times: list = field(default_factory=list)    # frame timestamps per batch
+
+
 def replay(input_path, loaded: LoadedConfig, out_mcap=None, summary_path=None,
            estimators: Optional[list[Estimator]] = None, tick_hz: float = DEFAULT_TICK_HZ,
            progress: Optional[Callable[[int, Optional[int]], None]] = None, strict: bool = False,
            write_signals: bool = True, max_issues: int = 200) -> ReplayResult:
     """Replay a recording through decode → bus → estimators → sinks (the batched path)."""
-    from .errors import InputError
-    from .io.sources import iter_recording
-
     path = Path(input_path)
     decoder = Decoder.from_config(loaded)
     store = SeriesStore(loaded, decoder)
@@ -76,83 +84,114 @@ def replay(input_path, loaded: LoadedConfig, out_mcap=None, summary_path=None,
     if out_mcap is not None:
         from .io.mcap import McapSink
         sink = McapSink(out_mcap)
-    issues: list[str] = []
-    decode_errors = 0
-    remote = errors = 0
-    all_times = []
+    tally = _Tally()
     t_wall = time.monotonic()
     try:
-        for res in iter_recording(path, progress=(lambda b: progress(b, None)) if progress else None,
-                                  min_batch=REPLAY_BATCH):
-            b = res.batch
-            remote += res.remote_frames
-            errors += res.error_frames
-            if len(b):
-                cols = decoder.decode_batch(b)
-                all_times.append(b.timestamp)
-                for c in cols:
-                    store.add(c)
-                if sink is not None:
-                    sink.write_frames(b)
-                    if write_signals:
-                        for c in cols:
-                            sink.write_decoded(c)
-                    for c in cols:
-                        bad = np.flatnonzero(~c.valid)
-                        from .decode.decoder import REASONS
-                        for i in bad[:20]:
-                            sink.log(float(c.timestamp[i]), "warning",
-                                     f"invalid frame {c.channel}:{c.message.name} ({REASONS[int(c.reason[i])]})",
-                                     name="decode")
-            for iss in res.issues:
-                decode_errors += 1
-                if len(issues) < max_issues:
-                    issues.append(f"{path}: {iss}")
-                if sink is not None:
-                    sink.log(float(b.timestamp[-1]) if len(b) else 0.0, "error", f"{path}: {iss}",
-                             name="source", file=str(path), line=iss.line)
-                if strict:
-                    raise InputError(f"{path}: {iss}")
-            if progress:
-                progress(-1, decoder.stats.frames)
-        # ---- estimators on ticks ----------------------------------------------------------
-        est_summary = {}
-        if chain.estimators:
-            ft = np.sort(np.concatenate(all_times)) if all_times else np.zeros(0)
-            T = tick_grid(ft, tick_hz)
-            roles = [r for r in chain.roles if r in loaded.roles]
-            cols = {r: store.sample(r, T) for r in roles}
-            for i, t in enumerate(T):
-                vals = {r: float(c[0][i]) for r, c in cols.items()}
-                valid = {r: bool(c[1][i]) for r, c in cols.items()}
-                age = {r: float(c[2][i]) for r, c in cols.items()}
-                outs = chain.step(float(t), TickInputs(float(t), vals, valid, age))
-                if sink is not None:
-                    for name, ests in outs:
-                        if ests:
-                            sink.write_estimates(float(t), name, ests)
-            est_summary = chain.summary()
-            if chain.failures:
-                est_summary["_failures"] = dict(chain.failures)
+        _decode_recording(path, decoder, store, sink, tally, progress=progress, strict=strict,
+                          write_signals=write_signals, max_issues=max_issues)
+        est_summary = _run_estimators(chain, store, loaded, tally.times, tick_hz, sink)
     finally:
         if sink is not None:
             sink.close()
+    summary = _replay_summary(path, loaded, decoder, store, chain, tally, est_summary,
+                              time.monotonic() - t_wall)
+    if summary_path is not None:
+        write_json(summary_path, summary)
+    return ReplayResult(summary, tally.issues)
+
+
+def _decode_recording(path: Path, decoder: Decoder, store: SeriesStore, sink, tally: _Tally, *,
+                      progress, strict: bool, write_signals: bool, max_issues: int) -> None:
+    """Decode the recording in large batches into the series store (and the sink), counting
+    remote/error frames and the source's issues."""
+    from .errors import InputError
+    from .io.sources import iter_recording
+
+    for res in iter_recording(path, progress=(lambda b: progress(b, None)) if progress else None,
+                              min_batch=REPLAY_BATCH):
+        b = res.batch
+        tally.remote += res.remote_frames
+        tally.errors += res.error_frames
+        if len(b):
+            cols = decoder.decode_batch(b)
+            tally.times.append(b.timestamp)
+            for c in cols:
+                store.add(c)
+            if sink is not None:
+                _write_batch(sink, b, cols, write_signals)
+        for iss in res.issues:
+            tally.decode_errors += 1
+            if len(tally.issues) < max_issues:
+                tally.issues.append(f"{path}: {iss}")
+            if sink is not None:
+                sink.log(float(b.timestamp[-1]) if len(b) else 0.0, "error", f"{path}: {iss}",
+                         name="source", file=str(path), line=iss.line)
+            if strict:
+                raise InputError(f"{path}: {iss}")
+        if progress:
+            progress(-1, decoder.stats.frames)
+
+
+def _write_batch(sink, b, cols, write_signals: bool) -> None:
+    """Raw frames, decoded signals and a warning per invalid frame (20 per message and batch)."""
+    from .decode.decoder import REASONS
+
+    sink.write_frames(b)
+    if write_signals:
+        for c in cols:
+            sink.write_decoded(c)
+    for c in cols:
+        bad = np.flatnonzero(~c.valid)
+        for i in bad[:20]:
+            sink.log(float(c.timestamp[i]), "warning",
+                     f"invalid frame {c.channel}:{c.message.name} ({REASONS[int(c.reason[i])]})",
+                     name="decode")
+
+
+def _run_estimators(chain: EstimatorChain, store: SeriesStore, loaded: LoadedConfig, times: list,
+                    tick_hz: float, sink) -> dict:
+    """Step the chain on the tick grid of the frame times, inputs by sample-and-hold from the
+    store; the estimates to the sink; returns the summary's ``estimates``."""
+    if not chain.estimators:
+        return {}
+    ft = np.sort(np.concatenate(times)) if times else np.zeros(0)
+    T = tick_grid(ft, tick_hz)
+    roles = [r for r in chain.roles if r in loaded.roles]
+    cols = {r: store.sample(r, T) for r in roles}
+    for i, t in enumerate(T):
+        vals = {r: float(c[0][i]) for r, c in cols.items()}
+        valid = {r: bool(c[1][i]) for r, c in cols.items()}
+        age = {r: float(c[2][i]) for r, c in cols.items()}
+        outs = chain.step(float(t), TickInputs(float(t), vals, valid, age))
+        if sink is not None:
+            for name, ests in outs:
+                if ests:
+                    sink.write_estimates(float(t), name, ests)
+    est_summary = chain.summary()
+    if chain.failures:
+        est_summary["_failures"] = dict(chain.failures)
+    return est_summary
+
+
+def _replay_summary(path: Path, loaded: LoadedConfig, decoder: Decoder, store: SeriesStore,
+                    chain: EstimatorChain, tally: _Tally, est_summary: dict, wall_s: float) -> dict:
+    """The replay summary (the contract other tools read)."""
     st = decoder.stats
     t0, t1 = store.t_min, store.t_max
-    if all_times and not math.isfinite(t0):  # frames but none decoded: time range from raw frames
-        ft = np.concatenate(all_times)
+    if tally.times and not math.isfinite(t0):  # frames but none decoded: time range from raw frames
+        ft = np.concatenate(tally.times)
         t0, t1 = float(ft.min()), float(ft.max())
     duration = (t1 - t0) if math.isfinite(t0) else 0.0
-    summary = {
+    return {
         "input": str(path),
         "config": str(loaded.path) if loaded.path else None,
         "frames": st.frames,
         "decoded_frames": st.decoded,
         "invalid_frames": st.invalid,
         "unknown_id_frames": st.unknown,
-        "remote_frames": remote,
-        "error_frames": errors,
-        "decode_errors": decode_errors,
+        "remote_frames": tally.remote,
+        "error_frames": tally.errors,
+        "decode_errors": tally.decode_errors,
         "duration_s": duration,
         "t_start": t0 if math.isfinite(t0) else None,
         "t_end": t1 if math.isfinite(t1) else None,
@@ -161,14 +200,11 @@ def replay(input_path, loaded: LoadedConfig, out_mcap=None, summary_path=None,
         "unknown_ids": dict(sorted(st.unknown_ids.items())),
         "checksum_unchecked": sorted(st.checksum_unchecked),
         "roles": store.counts(),
-        "issues": issues,
+        "issues": tally.issues,
         "estimates": est_summary,
         "ticks": chain.steps,
-        "wall_time_s": time.monotonic() - t_wall,
+        "wall_time_s": wall_s,
     }
-    if summary_path is not None:
-        write_json(summary_path, summary)
-    return ReplayResult(summary, issues)
 
 
 def write_json(path, obj) -> None:
