@@ -6,7 +6,7 @@ least-squares brush fit against the bound; writes ``docs/crlb.md``.
 
 The bound is :func:`canest.estimators.crlb.crlb_table` (the same numbers as
 ``canest crlb --json``); the Monte Carlo draws brush-model data (eq. 3.36) on the same slip ramp
-with white Gaussian force noise and fits it with :func:`canest.estimators.brush_fit.fit_brush`.
+with white Gaussian force noise and fits it with :func:`canest.estimators.tyres.brush_fit.fit_brush`.
 """
 from __future__ import annotations
 
@@ -18,9 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from canest.estimators.brush import brush_fx, sliding_slip
-from canest.estimators.brush_fit import MU_BOUNDS, fit_brush
 from canest.estimators.crlb import Z95, crlb, crlb_table, slip_ramp, table_grid
+from canest.estimators.tyres.brush import brush_fx, sliding_slip
+from canest.estimators.tyres.brush_fit import MU_BOUNDS, fit_brush
 
 MU, C, FZ, VAR = 1.0, 110000.0, 7400.0, 8500.0
 UTILS = [0.3, 0.4, 0.5, 0.6, 0.7, 0.8]
@@ -80,7 +80,7 @@ maximum friction utilization? The signal model is the brush model, eq. 3.36,
 
     F_x = -C σ_x + C² σ_x|σ_x| / (3 μ F_z) - C³ σ_x³ / (27 μ² F_z²)
 
-(`canest.estimators.brush`; it reaches |F_x| = μF_z at the sliding limit σ_sl = 3μF_z/C and stays
+(`canest.estimators.tyres.brush`; it reaches |F_x| = μF_z at the sliding limit σ_sl = 3μF_z/C and stays
 there beyond), the measurement is F_x plus white Gaussian noise of variance σ², F_z is constant and
 known. The Fisher information is I = (1/σ²) Σ_k ∇F_x(σ_x[k]) ∇F_x(σ_x[k])ᵀ with θ = (μ, C)
 (eqs. A.6–A.8) and the bound is var(θ̂_i) ≥ [I⁻¹]_ii (eq. 3.33).
@@ -135,7 +135,7 @@ the linear region F_x ≈ -Cσ_x carries no information on μ, only the bending 
 ## Monte Carlo: the least-squares fit against the bound
 
 For each cell, {runs} noisy copies of the brush-model ramp (seed {seed}) were fitted with
-`canest.estimators.brush_fit.fit_brush`: nonlinear least squares with
+`canest.estimators.tyres.brush_fit.fit_brush`: nonlinear least squares with
 μ ∈ ({MU_BOUNDS[0]:g}, {MU_BOUNDS[1]:g}], C > 0 and the noise variance estimated from the residuals —
 the (bounded) maximum-likelihood estimator for this noise. "var ratio" is the empirical variance of μ̂ over the
 CRLB; its Monte-Carlo standard error is about {se:.2f}·ratio for Gaussian estimates, larger at low

@@ -3,9 +3,10 @@ import numpy as np
 import pytest
 
 from canest.errors import InputError
-from canest.estimators.brush import (brush_dfx_dslip, brush_fx, brush_jacobian, brush_partials,
-                                     sliding_slip, slip_at_utilization, utilization)
-from canest.estimators.brush_fit import fit_brush, initial_guess
+from canest.estimators.tyres.brush import (brush_dfx_dslip, brush_fx, brush_jacobian,
+                                           brush_partials, sliding_slip, slip_at_utilization,
+                                           utilization)
+from canest.estimators.tyres.brush_fit import fit_brush, initial_guess
 
 MU, C, FZ = 1.0, 110000.0, 7400.0          # thesis sec. 3.6.2, one axle
 SIGMA_SL = 3 * MU * FZ / C                  # ≈ 0.2018

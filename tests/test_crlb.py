@@ -11,9 +11,9 @@ import pytest
 
 from canest.cli import main
 from canest.errors import InputError
-from canest.estimators.brush import brush_fx, slip_at_utilization
-from canest.estimators.brush_fit import fit_brush
 from canest.estimators.crlb import Z95, crlb, crlb_table, fisher_information, slip_ramp
+from canest.estimators.tyres.brush import brush_fx, slip_at_utilization
+from canest.estimators.tyres.brush_fit import fit_brush
 
 MU, C, FZ, VAR = 1.0, 110000.0, 7400.0, 8500.0     # thesis sec. 3.6.2
 UTILS = [0.3, 0.4, 0.5, 0.6, 0.7, 0.8]

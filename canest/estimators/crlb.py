@@ -2,7 +2,7 @@
 
 Albinsson (2015), sec. 3.6.2 and Appendix A. The measurement is the longitudinal force with white
 Gaussian noise of variance ``σ²`` (N²), eq. 3.35, around the brush model of eq. 3.36
-(:mod:`canest.estimators.brush`); ``F_z`` is constant and known; ``θ = (μ, C)``.
+(:mod:`canest.estimators.tyres.brush`); ``F_z`` is constant and known; ``θ = (μ, C)``.
 
 Fisher information (eq. 3.34 with eq. 3.35; Appendix A, eqs. A.6–A.8)::
 
@@ -41,7 +41,7 @@ from typing import Iterable, Sequence
 import numpy as np
 
 from ..errors import InputError
-from .brush import brush_jacobian, slip_at_utilization
+from .tyres.brush import brush_jacobian, slip_at_utilization
 
 __all__ = ["Z95", "CrlbResult", "slip_ramp", "fisher_information", "crlb", "crlb_table"]
 

@@ -11,7 +11,7 @@ estimator's error is slowly varying on a 5 s window)::
 
 Two tyre curves ``f``:
 
-- ``"brush"`` — the thesis method, eq. 3.36 (:mod:`canest.estimators.brush`, thesis sign, so
+- ``"brush"`` — the thesis method, eq. 3.36 (:mod:`canest.estimators.tyres.brush`, thesis sign, so
   ``f = brush_fx(−κ, …)`` here).
 - ``"mf"`` — a Magic Formula curve with a shape (Pacejka, *Tire and Vehicle Dynamics*, eq. 4.49):
   ``f = D sin(c atan(Bκ − E(Bκ − atan Bκ)))`` with ``D = μ F_z`` and ``B = C/(c D)`` so that the
@@ -36,7 +36,7 @@ from typing import Optional
 import numpy as np
 from scipy.optimize import least_squares
 
-from .brush import brush_fx
+from .tyres.brush import brush_fx
 
 __all__ = ["WindowFit", "fit_window", "fit_shape", "mf_fx", "DEFAULT_SHAPE", "MU_BOUNDS"]
 

@@ -2,7 +2,7 @@
 
 The estimator of Albinsson (2015), sec. 3.6.2 / Paper C: "an offline nonlinear least squares
 method with the force as the measurement" on the brush model of eq. 3.36
-(:mod:`canest.estimators.brush`). With white Gaussian force noise (eq. 3.35) this is the maximum
+(:mod:`canest.estimators.tyres.brush`). With white Gaussian force noise (eq. 3.35) this is the maximum
 likelihood estimator, the one whose variance :mod:`canest.estimators.crlb` bounds.
 
 :func:`fit_brush` is meant to be called per excitation window by the friction estimator: it takes
@@ -18,7 +18,7 @@ from typing import Optional
 import numpy as np
 from scipy.optimize import least_squares
 
-from ..errors import InputError
+from ...errors import InputError
 from .brush import brush_fx, brush_jacobian
 
 __all__ = ["BrushFit", "fit_brush", "initial_guess"]
@@ -118,7 +118,7 @@ def fit_brush(slip, fx, fz: float, noise_var: Optional[float] = None,
 
     Minimizes ``Σ_k (F_x[k] - F_x(σ_x[k]; μ, C))²`` with ``scipy.optimize.least_squares``
     (trust-region reflective, analytic Jacobian from
-    :func:`~canest.estimators.brush.brush_partials`), bounds ``μ ∈ mu_bounds`` (default
+    :func:`~canest.estimators.tyres.brush.brush_partials`), bounds ``μ ∈ mu_bounds`` (default
     (0.05, 2]) and ``C > 0``.
 
     Parameters
