@@ -13,7 +13,8 @@ Two tyre curves ``f``:
 
 - ``"brush"`` — the thesis method, eq. 3.36 (:mod:`canest.estimators.tyres.brush`, thesis sign, so
   ``f = brush_fx(−κ, …)`` here).
-- ``"mf"`` — a Magic Formula curve with a shape (Pacejka, *Tire and Vehicle Dynamics*, eq. 4.49):
+- ``"mf"`` — a Magic Formula curve with a shape (:mod:`canest.estimators.tyres.mf`; Pacejka, *Tire
+  and Vehicle Dynamics*, eq. 4.49):
   ``f = D sin(c atan(Bκ − E(Bκ − atan Bκ)))`` with ``D = μ F_z`` and ``B = C/(c D)`` so that the
   slope at zero slip is ``C`` and the peak ``μ F_z``. The shape is the vehicle's tyre, not the
   road's (μ scales the peak and the surface the stiffness, the shape stays): its factor ``c`` is
@@ -37,22 +38,15 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from .tyres.brush import brush_fx
+from .tyres.mf import mf_fx
 
-__all__ = ["WindowFit", "fit_window", "fit_shape", "mf_fx", "DEFAULT_SHAPE", "MU_BOUNDS"]
+__all__ = ["WindowFit", "fit_window", "fit_shape", "DEFAULT_SHAPE", "MU_BOUNDS"]
 
 MU_BOUNDS = (0.05, 2.0)
 #: prior tyre shape (c, E) of the "mf" curve before any excitation taught the vehicle's own:
 #: a generic passenger-car tyre (Pacejka's examples have c ≈ 1.4–1.7, E between −1 and 0.5)
 DEFAULT_SHAPE = (1.5, 0.0)
 SHAPE_BOUNDS = ((1.05, 1.95), (-2.0, 0.9))
-
-
-def mf_fx(kappa, mu, C, fz, c, E):
-    """Magic-Formula longitudinal force (N) at driving slip κ: slope C at κ = 0, peak μ F_z."""
-    D = mu * np.asarray(fz, dtype=float)
-    B = C / (c * D)
-    x = B * np.asarray(kappa, dtype=float)
-    return D * np.sin(c * np.arctan(x - E * (x - np.arctan(x))))
 
 
 def _curve(model: str, kappa, mu, C, fz, shape):
