@@ -119,7 +119,7 @@ def test_the_foreign_vehicle_is_foreign(fcfg):
 def test_bulk_encoder_multiplexed_equals_cantools():
     """The simulator's bulk encoder on the multiplexed IMU: bit-identical to cantools' ``encode``
     with the page's signals, for random values on both pages."""
-    from canest.sim.encode import BulkEncoder
+    from canest.decode.encode import BulkEncoder
 
     msg = cantools.database.load_file(str(FOREIGN / "foreign.dbc")).get_message_by_name("ImuMux")
     enc = BulkEncoder(msg)

@@ -6,8 +6,8 @@
 - ``vehicle``    the kernel: two-track body, wheels, brakes, motors, load transfer (eqs. 3.23–3.25)
 - ``driver``     driver and vehicle controllers, ABS/TCS, Paper C active excitation
 - ``scenarios``  manoeuvres as dataclasses, the scenario library, TOML scenarios
-- ``sensors``    production-car sensors and ECU timing → per-message frames
-- ``encode``     bulk numpy encoder for any cantools message
+- ``sensors``    production-car sensors and ECU timing → per-message frames (DBC encoding:
+                 :mod:`canest.decode.encode`)
 - ``recording``  candump/python-can/MCAP log writer, truth JSON and CSV
 - ``run``        ``run_scenario(name, seed, duration_s)``: all of the above in order
 """

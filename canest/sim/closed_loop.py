@@ -34,10 +34,10 @@ from typing import Callable, Optional
 import numpy as np
 
 from ..decode import checksum as _checksum
-from ..frame import Frame
-from .encode import BulkEncoder
-from .recording import CHANNEL, T0
 from ..decode.compiled import compile_message
+from ..decode.encode import BulkEncoder
+from ..frame import Frame
+from .recording import CHANNEL, T0
 from .sensors import DEFAULT_CYCLE_MS, SensorModels, _checksum_name, _cycle_ms, _rng, _si_to_dbc
 from .vehicle import SRC_COLUMNS, Command, Observation
 

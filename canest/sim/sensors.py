@@ -43,7 +43,7 @@ import numpy as np
 
 from ..decode import checksum as _checksum
 from ..decode.compiled import compile_message
-from .encode import BulkEncoder
+from ..decode.encode import BulkEncoder
 from .params import G
 from .vehicle import SRC
 

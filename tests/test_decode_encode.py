@@ -7,7 +7,7 @@ import cantools
 import numpy as np
 import pytest
 
-from canest.sim.encode import BulkEncoder, bit_positions
+from canest.decode.encode import BulkEncoder, bit_positions
 
 ROOT = Path(__file__).resolve().parents[1]
 
