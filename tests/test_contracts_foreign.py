@@ -119,10 +119,10 @@ def test_the_foreign_vehicle_is_foreign(fcfg):
 def test_bulk_encoder_multiplexed_equals_cantools():
     """The simulator's bulk encoder on the multiplexed IMU: bit-identical to cantools' ``encode``
     with the page's signals, for random values on both pages."""
-    from canest.decode.encode import BulkEncoder
+    from canest.decode.encode import MessageEncoder
 
     msg = cantools.database.load_file(str(FOREIGN / "foreign.dbc")).get_message_by_name("ImuMux")
-    enc = BulkEncoder(msg)
+    enc = MessageEncoder(msg)
     assert enc.multiplexer_values() == {"ImuPage": [0, 1]}
     rng = np.random.default_rng(7)
     n = 64

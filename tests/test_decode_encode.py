@@ -7,7 +7,7 @@ import cantools
 import numpy as np
 import pytest
 
-from canest.decode.encode import BulkEncoder, bit_positions
+from canest.decode.encode import MessageEncoder, bit_positions
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -49,7 +49,7 @@ def _random_values(msg, rng, n):
 
 
 @pytest.mark.parametrize("source", ["vehicle", "odd"])
-def test_bulk_encoding_matches_cantools(source):
+def test_bulk_and_one_frame_encoding_match_cantools(source):
     if source == "vehicle":
         db = cantools.database.load_file(str(ROOT / "dbc" / "vehicle.dbc"))
     else:
@@ -57,7 +57,7 @@ def test_bulk_encoding_matches_cantools(source):
     rng = np.random.default_rng(1)
     n = 200
     for msg in db.messages:
-        enc = BulkEncoder(msg)
+        enc = MessageEncoder(msg)
         vals = _random_values(msg, rng, n)
         data = enc.encode(vals)
         assert data.shape == (n, msg.length)
@@ -65,12 +65,13 @@ def test_bulk_encoding_matches_cantools(source):
             one = {name: float(v[k]) for name, v in vals.items()}
             ref = msg.encode(one, scaling=True, strict=True)
             assert bytes(data[k]) == ref, (msg.name, k, one)
+            assert enc.encode_one(one) == ref, (msg.name, k, one)     # the per-frame path
 
 
 def test_values_outside_the_range_are_clipped_like_a_saturated_sensor():
     db = cantools.database.load_file(str(ROOT / "dbc" / "vehicle.dbc"))
     msg = db.get_message_by_name("IMU")
-    enc = BulkEncoder(msg)
+    enc = MessageEncoder(msg)
     data = enc.encode({"ACCEL_X": np.array([99.0, -99.0]), "ACCEL_Y": np.zeros(2),
                        "ACCEL_Z": np.zeros(2), "YAW_RATE": np.zeros(2)})
     dec = [msg.decode(bytes(d)) for d in data]
@@ -82,5 +83,5 @@ def test_big_endian_bit_walk_and_checksum_byte():
     # MSB at bit 7 of byte 0, then down to bit 0, then byte 1 from bit 7
     assert bit_positions(7, 16, "big_endian")[::-1] == list(range(7, -1, -1)) + list(range(15, 7, -1))
     db = cantools.database.load_file(str(ROOT / "dbc" / "vehicle.dbc"))
-    assert BulkEncoder(db.get_message_by_name("STEERING")).byte_of("CHECKSUM") == 7
-    assert BulkEncoder(db.get_message_by_name("WHEEL_SPEEDS")).byte_of("CHECKSUM") == 7
+    assert MessageEncoder(db.get_message_by_name("STEERING")).byte_of("CHECKSUM") == 7
+    assert MessageEncoder(db.get_message_by_name("WHEEL_SPEEDS")).byte_of("CHECKSUM") == 7

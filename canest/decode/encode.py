@@ -1,5 +1,7 @@
-"""Encode many frames of one cantools message at once (numpy), bit-identical to
-``Message.encode(values, scaling=True, strict=True)`` after clipping to the DBC ranges.
+"""DBC encoding: physical values → payloads of one cantools message, many frames at once (numpy)
+or one frame at a time, bit-identical to ``Message.encode(values, scaling=True, strict=True)``
+after clipping to the DBC ranges. The simulator encodes its recordings with it, the gateway its
+output frames.
 
 A message is compiled once into, per signal, the (byte, bit) destination of each raw bit:
 
@@ -11,12 +13,19 @@ Physical values are clipped to the signal's [minimum, maximum] (the strict check
 turned into raw integers with cantools' rule ``round((value − offset) / scale)`` (round half to
 even, as Python's ``round``), clipped to what the bit length can hold, and masked to two's
 complement for signed signals. IEEE float signals are written through their bit pattern.
-Multiplexed messages: the multiplexer's value is given per frame like any signal, and a
-multiplexed signal is written only into the frames whose multiplexer value selects it (as
-cantools' ``encode`` with that multiplexer value does).
+A NaN becomes raw 0. Multiplexed messages: the multiplexer's value is given per frame like any
+signal, and a multiplexed signal is written only into the frames whose multiplexer value selects it
+(as cantools' ``encode`` with that multiplexer value does).
+
+Both paths use the same description: :meth:`MessageEncoder.encode` moves raw bits into a
+``(N, length)`` array, :meth:`MessageEncoder.encode_one` ORs each raw value, shifted once, into the
+frame read as one little-endian (Intel signals) and one big-endian (Motorola signals) integer —
+a Motorola signal's bits are consecutive in the big-endian reading, as an Intel signal's are in
+the little-endian one.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Mapping
 
@@ -48,10 +57,18 @@ class _Sig:
     initial_raw: int
     mux_signal: str | None = None          # multiplexer this signal depends on
     mux_ids: tuple[int, ...] = ()          # multiplexer values that select it
+    big_endian: bool = False
+    shift: int = 0                         # raw bit 0's index in the frame read as one integer
 
 
-class BulkEncoder:
-    """``BulkEncoder(message).encode({signal: array, ...}) -> (N, length) uint8``.
+def _frame_shift(pos0: int, big_endian: bool, length: int) -> int:
+    """Raw bit 0's index in the frame read as a little- (Intel) or big-endian (Motorola) integer."""
+    return (length - 1 - pos0 // 8) * 8 + pos0 % 8 if big_endian else pos0
+
+
+class MessageEncoder:
+    """``MessageEncoder(message).encode({signal: array, ...}) -> (N, length) uint8``;
+    ``.encode_one({signal: value, ...}) -> bytes`` for a single frame.
 
     Signals left out are written as their raw initial value (cantools' ``initial``, else 0).
     """
@@ -67,9 +84,11 @@ class BulkEncoder:
             init = 0
             if s.raw_initial is not None:
                 init = int(s.raw_initial)
+            big = s.byte_order != "little_endian"
             sigs.append(_Sig(s.name, tuple(pos), s.length, bool(s.is_signed), bool(s.is_float),
                              float(s.scale), float(s.offset), s.minimum, s.maximum, init,
-                             s.multiplexer_signal, tuple(s.multiplexer_ids or ())))
+                             s.multiplexer_signal, tuple(s.multiplexer_ids or ()), big,
+                             _frame_shift(pos[0], big, message.length)))
         self.signals = {s.name: s for s in sigs}
 
     def multiplexer_values(self) -> dict[str, list[int]]:
@@ -98,14 +117,26 @@ class BulkEncoder:
             if s.length == 32:
                 return ((v - s.offset) / s.scale).astype("<f4").view("<u4").astype(np.uint64)
             return ((v - s.offset) / s.scale).astype("<f8").view("<u8").astype(np.uint64)
-        r = np.rint((v - s.offset) / s.scale)
-        if s.signed:
-            lo, hi = -(2 ** (s.length - 1)), 2 ** (s.length - 1) - 1
-        else:
-            lo, hi = 0, 2 ** s.length - 1
+        r = np.nan_to_num(np.rint((v - s.offset) / s.scale), nan=0.0)
+        lo, hi = _raw_range(s)
         r = np.clip(r, lo, hi).astype(np.int64)
         mask = np.uint64((1 << s.length) - 1) if s.length < 64 else np.uint64(0xFFFFFFFFFFFFFFFF)
         return r.astype(np.uint64) & mask
+
+    def raw_one(self, signal: str, value: float) -> int:
+        """Physical → raw for one value, by the rule of :meth:`raw` (Python ints)."""
+        s = self.signals[signal]
+        if s.is_float:
+            return int(self.raw(signal, value))
+        v = float(value)
+        if s.minimum is not None and v < s.minimum:
+            v = s.minimum
+        if s.maximum is not None and v > s.maximum:
+            v = s.maximum
+        lo, hi = _raw_range(s)
+        r = (v - s.offset) / s.scale
+        r = 0 if math.isnan(r) else hi if r > hi else lo if r < lo else round(r)
+        return r & ((1 << s.length) - 1)
 
     def encode(self, values: Mapping[str, object], n: int | None = None) -> np.ndarray:
         if n is None:
@@ -126,6 +157,27 @@ class BulkEncoder:
                 data[:, pos // 8] |= bit << np.uint8(pos % 8)
         return data
 
+    def encode_one(self, values: Mapping[str, float]) -> bytes:
+        """One frame, bit-identical to the row :meth:`encode` gives for the same values."""
+        le = be = 0
+        for name, s in self.signals.items():
+            if name in values:
+                raw = self.raw_one(name, values[name])
+            elif s.initial_raw:
+                raw = s.initial_raw & ((1 << s.length) - 1)
+            else:
+                continue
+            if s.mux_signal is not None:
+                sel = values.get(s.mux_signal, self.signals[s.mux_signal].initial_raw)
+                if round(float(sel)) not in s.mux_ids:
+                    continue
+            if s.big_endian:
+                be |= raw << s.shift
+            else:
+                le |= raw << s.shift
+        n = self.length
+        return (le | int.from_bytes(be.to_bytes(n, "big"), "little")).to_bytes(n, "little")
+
     def set_raw(self, data: np.ndarray, signal: str, raw) -> None:
         """Overwrite one signal's raw bits in already-encoded frames (counters)."""
         s = self.signals[signal]
@@ -134,3 +186,10 @@ class BulkEncoder:
             b, k = pos // 8, np.uint8(pos % 8)
             data[:, b] &= np.uint8(~(1 << int(k)) & 0xFF)
             data[:, b] |= ((raw >> np.uint64(j)) & np.uint64(1)).astype(np.uint8) << k
+
+
+def _raw_range(s: _Sig) -> tuple[int, int]:
+    """The raw integers a signal's bits hold."""
+    if s.signed:
+        return -(2 ** (s.length - 1)), 2 ** (s.length - 1) - 1
+    return 0, 2 ** s.length - 1

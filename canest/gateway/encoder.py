@@ -1,4 +1,5 @@
-"""Estimates → output frames: value, std, valid bits, rolling counter and end-to-end CRC.
+"""Estimates → output frames: value, std, valid bits, rolling counter and end-to-end CRC (the DBC
+encoding itself is :mod:`canest.decode.encode`, shared with the simulator).
 
 The end-to-end protection is AUTOSAR E2E profile 1/2 style: a 4-bit ``COUNTER`` that advances by
 one per frame sent of a message, and a CRC-8 SAE J1850 over the frame ID (two bytes, low first)
@@ -15,6 +16,7 @@ import math
 from typing import Mapping, Optional
 
 from ..decode import checksum
+from ..decode.encode import MessageEncoder
 from ..estimators.base import Estimate
 from .outputs import OutputMessage
 
@@ -49,6 +51,9 @@ def _clip(x: float, lo: float, hi: float) -> float:
 class Encoder:
     """Encodes one output message from the latest estimates (and their freshness)."""
 
+    def __init__(self):
+        self._dbc: dict[int, MessageEncoder] = {}      # per output message, compiled once
+
     def encode_values(self, om: OutputMessage, estimates: Mapping[str, Estimate],
                       fresh: Mapping[str, bool]) -> tuple[dict[str, float], bool]:
         """The physical signal values of ``om`` and whether the whole message is valid."""
@@ -81,15 +86,17 @@ class Encoder:
         return sig, all_ok
 
     def pack(self, om: OutputMessage, signals: Mapping[str, float], counter: int) -> bytes:
-        """Encode physical values with cantools, then set the COUNTER and fill the CRC."""
+        """Encode physical values (:mod:`canest.decode.encode`), then set the COUNTER and fill
+        the CRC."""
         sig = dict(signals)
         if om.counter:
             sig[om.counter] = counter
         if om.crc:
             sig[om.crc] = 0
-        # every value was clipped to its signal's range above, so cantools' own range checks
-        # (strict=True, 3x the cost of the encode) would only repeat them
-        data = bytearray(om.db_message.encode(sig, scaling=True, padding=False, strict=False))
+        enc = self._dbc.get(om.frame_id)
+        if enc is None or enc.message is not om.db_message:
+            enc = self._dbc[om.frame_id] = MessageEncoder(om.db_message)
+        data = bytearray(enc.encode_one(sig))
         if om.crc:
             checksum.fill(om.frame_id, data, om.crc_byte, om.checksum)
         return bytes(data)

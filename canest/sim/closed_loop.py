@@ -35,7 +35,7 @@ import numpy as np
 
 from ..decode import checksum as _checksum
 from ..decode.compiled import compile_message
-from ..decode.encode import BulkEncoder
+from ..decode.encode import MessageEncoder
 from ..frame import Frame
 from .recording import CHANNEL, T0
 from .sensors import DEFAULT_CYCLE_MS, SensorModels, _checksum_name, _cycle_ms, _rng, _si_to_dbc
@@ -81,7 +81,7 @@ class _Msg:
     step: int
     phase: int
     rng: np.random.Generator
-    enc: BulkEncoder
+    enc: MessageEncoder
     db_msg: object
     counter: Optional[tuple[str, int, int]] = None      # (signal, next value, modulo)
     sats: float = 11.0
@@ -109,7 +109,7 @@ class FrameStream:
                 rng = _rng(seed, "stream_timing_" + msg.name)
                 step = max(1, int(round(cyc * 1e-3 / dt)))
                 m = _Msg(msg.name, msg.frame_id, bool(msg.is_extended_frame), step,
-                         int(rng.integers(0, step)), rng, BulkEncoder(msg), msg)
+                         int(rng.integers(0, step)), rng, MessageEncoder(msg), msg)
                 cm = compile_message(msg)       # counter and checksum as the decoder finds them
                 for sig in msg.signals:
                     if (cm.counter is not None and sig.name == cm.counter.name
@@ -158,27 +158,8 @@ class FrameStream:
 
     @staticmethod
     def _encode_one(m: _Msg, values: dict, i: int) -> bytes:
-        """One frame: physical → raw as :meth:`BulkEncoder.raw` does (clip to the DBC range, round
-        half to even, saturate), packed by cantools (the bulk bit loop costs ~1 ms a frame)."""
-        raw = {}
-        for name, s in m.enc.signals.items():
-            if name in values:
-                v = float(values[name][i])
-                if s.is_float:
-                    raw[name] = v
-                    continue
-                if s.minimum is not None and v < s.minimum:
-                    v = s.minimum
-                if s.maximum is not None and v > s.maximum:
-                    v = s.maximum
-                lo, hi = ((-(1 << (s.length - 1)), (1 << (s.length - 1)) - 1) if s.signed
-                          else (0, (1 << s.length) - 1))
-                r = (v - s.offset) / s.scale
-                raw[name] = min(max(int(round(r)) if math.isfinite(r) else 0, lo), hi)
-            else:
-                r = s.initial_raw & ((1 << s.length) - 1)
-                raw[name] = r - (1 << s.length) if s.signed and r >= 1 << (s.length - 1) else r
-        data = bytearray(m.db_msg.encode(raw, scaling=False, padding=False, strict=False))
+        """One frame of row ``i`` of ``values`` (the encoder's per-frame path), with its CHECKSUM."""
+        data = bytearray(m.enc.encode_one({name: float(v[i]) for name, v in values.items()}))
         if m.algo and m.checksum is not None:
             byte = m.enc.byte_of(m.checksum)
             data[byte] = _checksum.get(m.algo).compute(m.frame_id, bytes(data), byte)

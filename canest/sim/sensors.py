@@ -43,7 +43,7 @@ import numpy as np
 
 from ..decode import checksum as _checksum
 from ..decode.compiled import compile_message
-from ..decode.encode import BulkEncoder
+from ..decode.encode import MessageEncoder
 from .params import G
 from .vehicle import SRC
 
@@ -277,7 +277,7 @@ def build_frames(run, seed: int) -> list[MessageFrames]:
             jitter = np.abs(rng.normal(0.0, S.jitter_s, len(rows)))
             t = rows * dt + S.tx_latency_s + jitter
             values = {}
-            enc = BulkEncoder(msg)
+            enc = MessageEncoder(msg)
             for k, (mux, ids) in enumerate(enc.multiplexer_values().items()):
                 # one multiplexer value per frame, in turn (a nested multiplexer starts shifted)
                 values[mux] = np.asarray(ids, dtype=float)[(np.arange(len(rows)) + k) % len(ids)]
