@@ -29,6 +29,7 @@ import pytest
 from canest.cli import main
 from canest.config import ConfigError, load_config
 from canest.decode import Decoder
+from canest.estimators.chain import std_key
 from canest.frame import Frame, FrameBatch
 from canest.sim.recording import T0
 from canest.sim.run import run_scenario
@@ -314,6 +315,9 @@ def test_replay_summary_contract_on_the_foreign_drive(drives):
               "cog_to_front_axle_m", "yaw_inertia_kgm2"):
         assert isinstance(e[k], float) and math.isfinite(e[k]), k
         assert f"{k}_valid" in e or k.endswith("_std_kg")
+    for k in ("mass_kg", "drag_area_m2", "cog_to_front_axle_m", "yaw_inertia_kgm2"):
+        assert std_key(k) in e and f"{k}_std" not in e, k           # one name per std: unit last
+    assert "rolling_resistance_coeff_std" in e
     fr = e["friction"]
     assert fr, "the excitation of the drive gives a friction estimate"
     for k in ("t_start", "t_end", "axle", "mu", "mu_std", "slip_stiffness", "slip_stiffness_std",
@@ -328,7 +332,7 @@ def test_foreign_estimates_equal_the_demo_drive(drives):
     ef, ed = drives["foreign"]["summary"]["estimates"], drives["demo"]["summary"]["estimates"]
     for k in CORE_ESTIMATES:
         a, b = ef[k], ed[k]
-        std = max(ef.get(f"{k}_std") or 0.0, ed.get(f"{k}_std") or 0.0)
+        std = max(ef.get(std_key(k)) or 0.0, ed.get(std_key(k)) or 0.0)
         assert ef[f"{k}_valid"] == ed[f"{k}_valid"], k
         assert abs(a - b) <= max(0.3 * std, 0.03 * abs(b)), f"{k}: foreign {a:.6g} vs demo {b:.6g} (std {std:.3g})"
     tf, td = drives["foreign"]["truth"], drives["demo"]["truth"]

@@ -99,8 +99,9 @@ class EstimatorChain:
     def summary(self) -> dict:
         """The summary's ``estimates``: flat numbers per estimate plus the full records.
 
-        For an estimate ``mass_kg`` it holds ``mass_kg`` (value), ``mass_kg_std`` and the unit-last
-        spelling ``mass_std_kg``, ``mass_kg_valid`` and ``mass_kg_t_updated``; ``details`` keeps
+        For an estimate ``mass_kg`` it holds ``mass_kg`` (value), ``mass_std_kg`` (the std, unit
+        last; a unitless ``rolling_resistance_coeff`` has ``rolling_resistance_coeff_std``),
+        ``mass_kg_valid`` and ``mass_kg_t_updated``; ``details`` keeps
         each estimator's records (value, std, valid, t_updated, source). Lists an estimator
         publishes (e.g. ``friction``) are kept as they are.
         """
@@ -116,6 +117,15 @@ class EstimatorChain:
 _UNIT_SUFFIXES = ("_kgm2", "_kg", "_m2", "_mps2", "_mps", "_m", "_n", "_nm", "_rad", "_s")
 
 
+def std_key(name: str) -> str:
+    """The summary key of an estimate's std: the unit last (``mass_kg`` → ``mass_std_kg``,
+    ``vx_mps`` → ``vx_std_mps``), ``<name>_std`` for a unitless estimate."""
+    for suf in _UNIT_SUFFIXES:
+        if name.endswith(suf) and len(name) > len(suf):
+            return f"{name[:-len(suf)]}_std{suf}"
+    return f"{name}_std"
+
+
 def flatten_estimates(detail: dict) -> dict:
     out: dict = {}
     for name, rec in detail.items():
@@ -123,11 +133,7 @@ def flatten_estimates(detail: dict) -> dict:
             out[name] = rec
             continue
         out[name] = rec.get("value")
-        out[f"{name}_std"] = rec.get("std")
-        for suf in _UNIT_SUFFIXES:
-            if name.endswith(suf) and len(name) > len(suf):
-                out[f"{name[:-len(suf)]}_std{suf}"] = rec.get("std")
-                break
+        out[std_key(name)] = rec.get("std")
         out[f"{name}_valid"] = bool(rec.get("valid", False))
         out[f"{name}_t_updated"] = rec.get("t_updated")
     if detail:
