@@ -17,9 +17,10 @@ import math
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, Optional, Union
+from typing import Any, Literal, Mapping, Optional, Union
 
-from pydantic import BaseModel, ConfigDict, Field, StrictBool, ValidationError, field_validator
+from pydantic import (BaseModel, ConfigDict, Field, StrictBool, ValidationError, create_model,
+                      field_validator)
 
 from . import units as U
 from .errors import CanestError
@@ -294,12 +295,13 @@ def _fmt_loc(loc: tuple) -> str:
     return out
 
 
-def _explain(e: ValidationError, source: str) -> ConfigError:
-    """One line: ``FILE: invalid config: KEY: what was expected (got X); KEY2: ...``."""
+def _explain(e: ValidationError, source: str, prefix: tuple[str, ...] = ()) -> ConfigError:
+    """One line: ``FILE: invalid config: KEY: what was expected (got X); KEY2: ...`` (the keys
+    under ``prefix`` when ``e`` is a table's)."""
     errors = []
     for err in e.errors():
-        loc = tuple(p for p in err["loc"] if p not in ("str", "SignalMap", "DbcFile")
-                    and not (isinstance(p, str) and p.startswith(("union[", "function-"))))
+        loc = prefix + tuple(p for p in err["loc"] if p not in ("str", "SignalMap", "DbcFile")
+                             and not (isinstance(p, str) and p.startswith(("union[", "function-"))))
         errors.append((loc, err))
     lines = []
     for loc, err in errors:
@@ -329,6 +331,47 @@ def _explain(e: ValidationError, source: str) -> ConfigError:
             seen.add(ln)
             uniq.append(ln)
     return ConfigError(f"{source}: invalid config: " + "; ".join(uniq))
+
+
+# ---- options tables: [planner], [estimators.<name>] ------------------------------------------
+_OPTION_MODELS: dict[tuple[str, int], type[BaseModel]] = {}
+
+
+def option_model(name: str, defaults: Mapping[str, Any]) -> type[BaseModel]:
+    """A strict model of one options table, each key typed by its default (a float also takes an
+    integer; a tuple default takes a TOML array of its elements' type)."""
+    key = (name, id(defaults))
+    model = _OPTION_MODELS.get(key)
+    if model is None:
+        fields: dict[str, Any] = {}
+        for k, v in defaults.items():
+            if isinstance(v, tuple):
+                elem = type(v[0]) if v else Any
+                fields[k] = (tuple[elem, ...], Field(v, strict=False))
+            else:
+                fields[k] = (type(v) if v is not None else Any, v)
+        model = _OPTION_MODELS[key] = create_model(
+            name, __config__=ConfigDict(extra="forbid", frozen=True, strict=True), **fields)
+    return model
+
+
+def section_options(loaded_config: Any, section: tuple[str, ...], model: type[BaseModel],
+                    overrides: Optional[Mapping[str, Any]] = None) -> BaseModel:
+    """The options table at ``section`` of a config (its defaults when the config or the table is
+    absent) validated by ``model``, with ``overrides`` (code, tests) applied over it; a wrong key
+    or type is one :class:`ConfigError` line naming ``section.key``."""
+    cfg = getattr(loaded_config, "model", loaded_config)
+    table: Any = cfg
+    for part in section:
+        table = table.get(part) if isinstance(table, Mapping) else getattr(table, part, None)
+        if table is None:
+            break
+    user = table.model_dump() if isinstance(table, BaseModel) else dict(table or {})
+    try:
+        return model(**{**user, **dict(overrides or {})})
+    except ValidationError as e:
+        src = getattr(loaded_config, "path", None) or "<config>"
+        raise _explain(e, str(src), prefix=section) from None
 
 
 def load_dbc(path: Union[str, Path], strict: bool = True):

@@ -142,3 +142,35 @@ def test_unknown_dbc_unit_is_taken_as_si_with_a_warning(tmp_path, caplog):
         load_config(write_config(tmp_path, VEHICLE + '[dbc]\nfiles = ["dbc/vehicle.dbc"]\n[signals]\n'
                                  'accel_x = { signal = "IMU.ACCEL_X", unit = "g" }\n', name="d.toml"))
     assert not [r for r in caplog.records if r.name == "canest.config"]
+
+
+@pytest.mark.parametrize("table, needle", [
+    ("[estimators.velocity]\nspeed_floor_typo = 1.0", "estimators.velocity.speed_floor_typo: unknown key"),
+    ("[estimators.brake_torque]\nforgetting = \"0.99\"", "estimators.brake_torque.forgetting: Input should be a valid number"),
+    ("[estimators.friction]\nunusable_aborts = [1, 2]", "estimators.friction.unusable_aborts"),
+    ("[planner]\nmax_ramp_s = \"long\"", "planner.max_ramp_s"),
+])
+def test_every_options_table_is_validated_naming_the_key(demo_config_path, tmp_path, table, needle):
+    """[planner] and [estimators.<name>] go through one mechanism: a typo or a wrong type is one
+    config error line naming section.key, when the estimator chain is built."""
+    from canest.estimators.chain import default_estimators
+
+    text = demo_config_path.read_text() + "\n" + table + "\n"
+    p = tmp_path / "c.toml"
+    p.write_text(text.replace('"../dbc/', f'"{demo_config_path.parent.parent}/dbc/'))
+    with pytest.raises(ConfigError) as e:
+        default_estimators(load_config(p))
+    msg = str(e.value)
+    assert needle in msg and "\n" not in msg, msg
+
+
+def test_options_tables_keep_their_defaults_and_take_integers_for_floats(demo_config_path):
+    from canest.config import option_model, section_options
+    from canest.estimators import velocity
+
+    loaded = load_config(demo_config_path)
+    opt = section_options(loaded, ("estimators", "velocity"), option_model("velocity", velocity.DEFAULTS))
+    assert opt.model_dump() == dict(velocity.DEFAULTS)
+    m = option_model("velocity", velocity.DEFAULTS)
+    some_float = next(k for k, v in velocity.DEFAULTS.items() if isinstance(v, float))
+    assert m(**{some_float: 2}).model_dump()[some_float] == 2.0

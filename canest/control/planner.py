@@ -55,14 +55,11 @@ __all__ = ["IDLE", "ARMED", "RAMP", "DONE", "ABORT", "COOLDOWN", "STATE_NAMES", 
 
 
 def planner_options(loaded_config: Any = None, **overrides):
-    """The ``[planner]`` section (defaults when there is no config), with overrides applied."""
-    from ..config import Planner
+    """The ``[planner]`` section (defaults when there is no config), with overrides applied and
+    validated like the config (:func:`canest.config.section_options`)."""
+    from ..config import Planner, section_options
 
-    model = getattr(loaded_config, "model", loaded_config)
-    base = getattr(model, "planner", None) or Planner()
-    if overrides:
-        base = Planner(**{**base.model_dump(), **overrides})
-    return base
+    return section_options(loaded_config, ("planner",), Planner, overrides)
 
 
 

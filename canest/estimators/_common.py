@@ -56,24 +56,13 @@ def estimate(name: str, value: float, std: float, valid: bool, t_updated: float,
 
 
 def options(loaded_config: Any, section: str, defaults: Mapping[str, Any]) -> dict[str, Any]:
-    """``[estimators.<section>]`` of the config merged over ``defaults``; unknown keys fail."""
-    out = dict(defaults)
-    if loaded_config is None:
-        return out
-    model = getattr(loaded_config, "model", loaded_config)
-    user = (getattr(model, "estimators", None) or {}).get(section, {}) or {}
-    unknown = set(user) - set(defaults)
-    if unknown:
-        from ..config import ConfigError
-        src = getattr(loaded_config, "path", None) or "<config>"
-        raise ConfigError(f"{src}: estimators.{section}: unknown key(s) {', '.join(sorted(unknown))} "
-                          f"(expected: {', '.join(sorted(defaults))})")
-    for k, v in user.items():
-        d = defaults[k]
-        if isinstance(d, float) and isinstance(v, int) and not isinstance(v, bool):
-            v = float(v)
-        out[k] = v
-    return out
+    """``[estimators.<section>]`` of the config over ``defaults``, typed by them and validated as
+    every options table is (:func:`canest.config.section_options`: an unknown key or a wrong type
+    is one config error naming the key)."""
+    from ..config import option_model, section_options
+
+    opt = section_options(loaded_config, ("estimators", section), option_model(section, defaults))
+    return opt.model_dump()
 
 
 @dataclass(frozen=True)
