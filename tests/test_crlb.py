@@ -135,14 +135,15 @@ def test_crlb_table_rows_and_order():
 
 
 @pytest.mark.parametrize("kwargs,match", [
-    (dict(util=0.0), "util"), (dict(util=1.0), "util"), (dict(util=-0.2), "util"),
-    (dict(util=1.5), "util"), (dict(samples=1), "samples"), (dict(samples=2.5), "samples"),
+    (dict(util_of_mu=0.0), "util_of_mu"), (dict(util_of_mu=1.0), "util_of_mu"),
+    (dict(util_of_mu=-0.2), "util_of_mu"), (dict(util_of_mu=1.5), "util_of_mu"),
+    (dict(samples=1), "samples"), (dict(samples=2.5), "samples"),
     (dict(noise_var=-1.0), "noise_var"), (dict(noise_var=0.0), "noise_var"),
     (dict(mu=-1.0), "mu"), (dict(slip_stiffness=0.0), "slip_stiffness"), (dict(fz=-7400), "fz"),
     (dict(mu=float("nan")), "mu"),
 ])
 def test_bad_input_raises_input_error(kwargs, match):
-    args = dict(mu=MU, slip_stiffness=C, fz=FZ, noise_var=VAR, util=0.5, samples=10)
+    args = dict(mu=MU, slip_stiffness=C, fz=FZ, noise_var=VAR, util_of_mu=0.5, samples=10)
     args.update(kwargs)
     with pytest.raises(InputError, match=match):
         crlb(**args)

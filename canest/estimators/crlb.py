@@ -10,6 +10,20 @@ Fisher information (eq. 3.34 with eq. 3.35; Appendix A, eqs. A.6–A.8)::
 
 and the bound (eq. 3.33) ``var(θ̂_i) >= [I⁻¹(θ)]_ii`` for any unbiased estimator.
 
+Two meanings of "utilization"
+-----------------------------
+The thesis (sec. 3.6.2, Tables 3.1 and 3.2) counts the friction utilization as the share of the
+normal load, ``util = |F_x| / F_z``, which lies in ``(0, μ)``: its μ = 0.3 table has columns 0.1
+and 0.2, and at μ ≈ 1.15 "a friction utilization of 0.8 corresponds to around 70 % of the maximum
+friction coefficient". The planner and the friction estimator think in the share of the friction
+limit, ``util_of_mu = |F_x| / (μ F_z) = util / μ``, in ``(0, 1)``. At μ = 1 the two are the same.
+
+* :func:`crlb` and :func:`slip_ramp` take ``util_of_mu``.
+* :func:`crlb_at_util` and :func:`crlb_table` (``canest crlb``) take the thesis's ``util`` and
+  refuse ``util >= μ``: the brush tyre cannot carry more than ``μ F_z``.
+
+Every :class:`CrlbResult` carries both.
+
 Slip ramp — how the utilization maps to the samples
 ---------------------------------------------------
 The thesis generates the data "with a linear increase of the slip ratio" and its table rows are
@@ -17,7 +31,7 @@ The thesis generates the data "with a linear increase of the slip ratio" and its
 ``k = 0 … N-1``. canest reads this as a ramp that starts at zero slip and whose last sample is at
 the maximum utilization::
 
-    σ_max   = slip_at_utilization(util) = (3 μ F_z / C) (1 - (1 - util)^(1/3))
+    σ_max   = slip_at_utilization(util_of_mu) = (3 μ F_z / C) (1 - (1 - util_of_mu)^(1/3))
     σ_x[k]  = k σ_max / (N - 1),      k = 0, 1, …, N - 1        (``include_zero=True``, default)
 
 so ``N >= 2``; the sample at ``σ_x = 0`` carries no information (∇F_x = 0 there), leaving
@@ -35,7 +49,7 @@ half-width is ``1.96 std`` (``ci95_mu``, ``ci95_slip_stiffness``). The CLI's JSO
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Iterable, Sequence
 
 import numpy as np
@@ -43,7 +57,8 @@ import numpy as np
 from ..errors import InputError
 from .brush import brush_jacobian, slip_at_utilization
 
-__all__ = ["Z95", "CrlbResult", "slip_ramp", "fisher_information", "crlb", "crlb_table"]
+__all__ = ["Z95", "CrlbResult", "slip_ramp", "fisher_information", "crlb", "crlb_at_util",
+           "crlb_table"]
 
 #: two-sided 95 % quantile of the standard normal distribution
 Z95 = 1.959963984540054
@@ -51,10 +66,15 @@ Z95 = 1.959963984540054
 
 @dataclass(frozen=True)
 class CrlbResult:
-    """The CRLB of (μ, C) for one (samples, util) cell. Units: μ (-), C (N/-)."""
+    """The CRLB of (μ, C) for one (samples, util) cell. Units: μ (-), C (N/-).
+
+    ``util`` is the ramp's peak ``|F_x|/F_z`` (the thesis's utilization, in (0, μ));
+    ``util_of_mu`` the same peak as ``|F_x|/(μF_z)``, in (0, 1).
+    """
 
     samples: int
     util: float
+    util_of_mu: float
     mu: float
     slip_stiffness: float
     fz: float
@@ -97,14 +117,29 @@ def _check_positive(name: str, value: float) -> float:
     return v
 
 
-def _check_util(util) -> float:
+def _check_util_of_mu(util_of_mu) -> float:
+    try:
+        u = float(util_of_mu)
+    except (TypeError, ValueError):
+        raise InputError(f"util_of_mu: expected a number in (0, 1), got {util_of_mu!r}") from None
+    if not (0.0 < u < 1.0):
+        raise InputError(f"util_of_mu: the maximum friction utilization |F_x|/(μ F_z) must lie in "
+                         f"the open interval (0, 1), got {util_of_mu!r}")
+    return u
+
+
+def _check_util(util, mu: float) -> float:
+    """The thesis's utilization ``|F_x|/F_z``: in (0, μ); at or above μ the tyre cannot reach it."""
     try:
         u = float(util)
     except (TypeError, ValueError):
-        raise InputError(f"util: expected a number in (0, 1), got {util!r}") from None
-    if not (0.0 < u < 1.0):
-        raise InputError(f"util: the maximum friction utilization |F_x|/(μ F_z) must lie in the "
-                         f"open interval (0, 1), got {util!r}")
+        raise InputError(f"util: expected a number in (0, mu), got {util!r}") from None
+    if not (u > 0.0 and math.isfinite(u)):
+        raise InputError(f"util: the maximum friction utilization |F_x|/F_z must lie in the open "
+                         f"interval (0, mu) = (0, {mu:g}), got {util!r}")
+    if u >= mu:
+        raise InputError(f"util: |F_x|/F_z = {util!r} is unreachable with mu = {mu:g}: the tyre "
+                         f"carries at most mu F_z, so the utilization must lie in (0, {mu:g})")
     return u
 
 
@@ -119,9 +154,9 @@ def _check_samples(samples) -> int:
     return int(samples)
 
 
-def slip_ramp(mu: float, slip_stiffness: float, fz: float, util: float, samples: int,
+def slip_ramp(mu: float, slip_stiffness: float, fz: float, util_of_mu: float, samples: int,
               include_zero: bool = True) -> np.ndarray:
-    """The linear slip ramp of sec. 3.6.2 up to the slip where ``|F_x|/(μF_z) = util``.
+    """The linear slip ramp of sec. 3.6.2 up to the slip where ``|F_x|/(μF_z) = util_of_mu``.
 
     ``include_zero=True``: ``σ_x[k] = k σ_max/(N-1)``, k = 0…N-1 (the reading of Appendix A used
     for the tables); ``False``: ``σ_x[n] = n σ_max/N``, n = 1…N. Positive slip (thesis sign).
@@ -129,9 +164,9 @@ def slip_ramp(mu: float, slip_stiffness: float, fz: float, util: float, samples:
     mu = _check_positive("mu", mu)
     slip_stiffness = _check_positive("slip_stiffness", slip_stiffness)
     fz = _check_positive("fz", fz)
-    util = _check_util(util)
+    util_of_mu = _check_util_of_mu(util_of_mu)
     n = _check_samples(samples)
-    sigma_max = float(slip_at_utilization(util, mu, slip_stiffness, fz))
+    sigma_max = float(slip_at_utilization(util_of_mu, mu, slip_stiffness, fz))
     if include_zero:
         return np.linspace(0.0, sigma_max, n)
     return sigma_max * np.arange(1, n + 1) / n
@@ -157,9 +192,11 @@ def _inverse_information(sigma_x, mu, slip_stiffness, fz, noise_var) -> np.ndarr
     return inv_rel * np.outer(scale, scale)
 
 
-def crlb(mu: float, slip_stiffness: float, fz: float, noise_var: float, util: float,
+def crlb(mu: float, slip_stiffness: float, fz: float, noise_var: float, util_of_mu: float,
          samples: int, include_zero: bool = True) -> CrlbResult:
-    """CRLB of (μ, C) for one manoeuvre: ``samples`` force samples on the slip ramp to ``util``.
+    """CRLB of (μ, C) for one manoeuvre: ``samples`` force samples on the slip ramp to
+    ``util_of_mu`` (the share of the friction limit; :func:`crlb_at_util` takes the thesis's
+    share of the normal load).
 
     Parameters
     ----------
@@ -171,21 +208,37 @@ def crlb(mu: float, slip_stiffness: float, fz: float, noise_var: float, util: fl
         Constant vertical load F_z (N).
     noise_var : float
         Variance σ² of the white Gaussian force noise (N²).
-    util : float
+    util_of_mu : float
         Maximum friction utilization |F_x|/(μF_z) of the ramp, in (0, 1).
     samples : int
         Number of samples N >= 2 on the ramp (see the module docstring for the mapping).
     """
     noise_var = _check_positive("noise_var", noise_var)
-    sigma_x = slip_ramp(mu, slip_stiffness, fz, util, samples, include_zero=include_zero)
+    sigma_x = slip_ramp(mu, slip_stiffness, fz, util_of_mu, samples, include_zero=include_zero)
     P = _inverse_information(sigma_x, float(mu), float(slip_stiffness), float(fz), noise_var)
     std_mu = math.sqrt(P[0, 0])
     std_c = math.sqrt(P[1, 1])
     corr = P[0, 1] / (std_mu * std_c) if math.isfinite(std_mu * std_c) else float("nan")
-    return CrlbResult(samples=int(samples), util=float(util), mu=float(mu),
+    return CrlbResult(samples=int(samples), util=float(util_of_mu) * float(mu),
+                      util_of_mu=float(util_of_mu), mu=float(mu),
                       slip_stiffness=float(slip_stiffness), fz=float(fz),
                       noise_var=noise_var, slip_max=float(sigma_x[-1]), std_mu=std_mu,
                       std_slip_stiffness=std_c, corr=float(corr))
+
+
+def crlb_at_util(mu: float, slip_stiffness: float, fz: float, noise_var: float, util: float,
+                 samples: int, include_zero: bool = True) -> CrlbResult:
+    """:func:`crlb` with the thesis's utilization: the ramp ends where ``|F_x|/F_z = util``.
+
+    ``util`` must lie in ``(0, μ)`` (sec. 3.6.2: at μ = 0.3 the tables stop at 0.2); at or above
+    μ the brush tyre cannot reach it and :class:`~canest.errors.InputError` is raised. The ramp
+    and the bound are those of ``crlb(..., util_of_mu=util / μ, ...)``; the result's ``util`` is
+    ``util`` as given.
+    """
+    mu = _check_positive("mu", mu)
+    u = _check_util(util, mu)
+    r = crlb(mu, slip_stiffness, fz, noise_var, u / mu, samples, include_zero=include_zero)
+    return replace(r, util=u)
 
 
 def crlb_table(mu: float, slip_stiffness: float, fz: float, noise_var: float,
@@ -193,10 +246,12 @@ def crlb_table(mu: float, slip_stiffness: float, fz: float, noise_var: float,
                include_zero: bool = True) -> list[dict]:
     """One row per (samples, util) pair, samples-major (the thesis tables' rows × columns).
 
-    Each row: ``samples, util, std_mu, std_slip_stiffness, ci95_mu, ci95_slip_stiffness,
-    slip_max, corr``.
+    ``utils`` are the thesis's utilizations ``|F_x|/F_z``, each in ``(0, μ)``
+    (:func:`crlb_at_util`). Each row: ``samples, util, util_of_mu, std_mu, std_slip_stiffness,
+    ci95_mu, ci95_slip_stiffness, slip_max, corr``.
     """
-    utils = [_check_util(u) for u in utils]
+    mu = _check_positive("mu", mu)
+    utils = [_check_util(u, mu) for u in utils]
     samples = [_check_samples(n) for n in samples]
     if not utils:
         raise InputError("util: need at least one friction utilization")
@@ -205,10 +260,10 @@ def crlb_table(mu: float, slip_stiffness: float, fz: float, noise_var: float,
     rows = []
     for n in samples:
         for u in utils:
-            r = crlb(mu, slip_stiffness, fz, noise_var, u, n, include_zero=include_zero)
-            rows.append({"samples": r.samples, "util": r.util, "std_mu": r.std_mu,
-                         "std_slip_stiffness": r.std_slip_stiffness, "ci95_mu": r.ci95_mu,
-                         "ci95_slip_stiffness": r.ci95_slip_stiffness,
+            r = crlb_at_util(mu, slip_stiffness, fz, noise_var, u, n, include_zero=include_zero)
+            rows.append({"samples": r.samples, "util": r.util, "util_of_mu": r.util_of_mu,
+                         "std_mu": r.std_mu, "std_slip_stiffness": r.std_slip_stiffness,
+                         "ci95_mu": r.ci95_mu, "ci95_slip_stiffness": r.ci95_slip_stiffness,
                          "slip_max": r.slip_max, "corr": r.corr})
     return rows
 

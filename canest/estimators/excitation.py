@@ -26,10 +26,11 @@ stability-system activity), ``recent_estimate`` (no valid μ within ``refresh_ti
 ``target_std_mu``) and ``enabled``.
 
 The plan (sec. 3.6.2, eq. 3.33–3.36, :func:`.crlb.crlb`): the CRLB of μ from N samples of a ramp
-up to the peak utilization u. With μ̂ (the larger of the latest estimate and ``mu_prior``: a new
-road may grip better than the last one measured; a slippery one ends the ramp at the target
-slip), Ĉ (the latest
-estimate, else ``slip_stiffness_per_load`` · F_z) and the front axle load F_z, the planner takes
+up to the peak utilization u = |F_x|/(μF_z), the share of the friction limit (``util_of_mu`` of
+:func:`.crlb.crlb`; the thesis's utilization |F_x|/F_z is u μ). With μ̂ (the larger of the
+latest estimate and ``mu_prior``: a new road may grip better than the last one measured; a
+slippery one ends the ramp at the target slip), Ĉ (the latest estimate, else
+``slip_stiffness_per_load`` · F_z) and the front axle load F_z, the planner takes
 the *smallest* u in [``min_utilization``, ``max_utilization``] for which some N ≤
 ``max_ramp_s`` · tick rate reaches ``target_std_mu``, and the smallest such N; the peak front
 shaft torque is ``T = u μ̂ F_z R / i_f`` and the ramp rate ``T / (N Δt)``, both inside
@@ -188,15 +189,15 @@ def plan_ramp(opt, mu: float, slip_stiffness: float, fz: float, vc: VehicleConst
             return None          # a higher utilization needs even more torque
         lo = max(n_min, int(math.ceil(peak / opt.max_ramp_rate_nms * tick_hz)))   # rate limit
         if lo <= n_max:
-            std = crlb(mu, slip_stiffness, fz, opt.force_noise_var_n2, u, n_max).std_mu
+            std = crlb(mu, slip_stiffness, fz, opt.force_noise_var_n2, util_of_mu=u, samples=n_max).std_mu
             if std <= opt.target_std_mu:
                 hi = n_max       # bisect the fewest samples (the bound falls with N)
-                s_lo = crlb(mu, slip_stiffness, fz, opt.force_noise_var_n2, u, lo).std_mu
+                s_lo = crlb(mu, slip_stiffness, fz, opt.force_noise_var_n2, util_of_mu=u, samples=lo).std_mu
                 if s_lo <= opt.target_std_mu:
                     hi, std = lo, s_lo
                 while hi - lo > 1 and hi != lo:
                     mid = (lo + hi) // 2
-                    s = crlb(mu, slip_stiffness, fz, opt.force_noise_var_n2, u, mid).std_mu
+                    s = crlb(mu, slip_stiffness, fz, opt.force_noise_var_n2, util_of_mu=u, samples=mid).std_mu
                     if s <= opt.target_std_mu:
                         hi, std = mid, s
                     else:

@@ -502,7 +502,8 @@ class FrictionEstimator(Estimator):
                             + (sc_std * imp.slip_stiffness) ** 2)
         try:
             noise = max(imp.noise_var, 1.0)
-            cb = crlb(imp.mu, imp.slip_stiffness, fzm, noise, min(max(u_max, 0.05), 0.99), len(f))
+            cb = crlb(imp.mu, imp.slip_stiffness, fzm, noise,
+                      util_of_mu=min(max(u_max, 0.05), 0.99), samples=len(f))
             crlb_mu, crlb_c = cb.std_mu, cb.std_slip_stiffness
         except Exception:   # noqa: BLE001 - the bound is a diagnostic only
             crlb_mu = crlb_c = math.nan
