@@ -1,6 +1,8 @@
 """``canest crlb``: the Cramér–Rao lower bound of the friction estimate (thesis sec. 3.6.2).
 
-A thin layer over :func:`canest.estimators.crlb.crlb_table`.
+A thin layer over :func:`canest.estimators.crlb.crlb_table`. ``--util`` is the thesis's friction
+utilization ``|F_x|/F_z`` (the share of the normal load, in (0, mu)), not the share
+``|F_x|/(mu F_z)`` of the friction limit that the planner and the friction estimator use.
 """
 from __future__ import annotations
 
@@ -11,7 +13,8 @@ import sys
 
 from ..errors import InputError
 
-DEFAULT_UTILS = "0.3,0.4,0.5,0.6,0.7,0.8"
+#: default ``--util``: these shares of mu (at mu = 1 the thesis's Table 3.1 columns)
+DEFAULT_UTIL_SHARES = (0.3, 0.4, 0.5, 0.6, 0.7, 0.8)
 DEFAULT_SAMPLES = "10,60,110,160,210,260,310,360,410,460"
 
 QUANTITIES = {
@@ -22,17 +25,24 @@ QUANTITIES = {
 }
 
 EPILOG = """\
-The slip ratio rises linearly from 0 to the slip at which |F_x|/(mu F_z) reaches UTIL:
-  sigma[k] = k * sigma_max / (N - 1), k = 0..N-1,  sigma_max = (3 mu F_z / C) (1 - (1 - UTIL)^(1/3)).
+UTIL is the thesis's friction utilization |F_x|/F_z, the share of the normal load the tyre carries
+at the end of the ramp, in (0, mu): at mu = 0.3 the thesis tabulates 0.1 and 0.2, and at mu = 1.15
+a utilization of 0.8 is about 70 % of the friction limit. A UTIL >= mu is unreachable (the tyre
+carries at most mu F_z) and an error. The share of the friction limit is UTIL / mu.
+
+The slip ratio rises linearly from 0 to the slip at which |F_x|/F_z reaches UTIL:
+  sigma[k] = k * sigma_max / (N - 1), k = 0..N-1,
+  sigma_max = (3 mu F_z / C) (1 - (1 - UTIL / mu)^(1/3)).
 The force is the brush model (eq. 3.36) plus white Gaussian noise of variance NOISE_VAR; F_z is
 constant. The sample at zero slip carries no information, so N = 2 leaves mu and C unidentifiable
 (infinite bound; null in --json). Reported: sqrt([I^-1]_ii), the lower bound on the standard deviation of any unbiased
 estimator of mu and C; the thesis tables quote the 95 % interval, i.e. 1.96 times this
 (see --show ci95_mu).
 
-example (the thesis setting):
+examples (the thesis setting, Tables 3.1 and 3.2):
   canest crlb --mu 1.0 --slip-stiffness 110000 --fz 7400 --noise-var 8500 \\
       --util 0.3,0.4,0.5,0.6,0.7,0.8 --samples 10,60,110,160,210,260,310,360,410,460 --json
+  canest crlb --mu 0.3 --util 0.1,0.2
 """
 
 
@@ -55,17 +65,19 @@ def register(subparsers) -> None:
     p.add_argument("--noise-var", default="8500", metavar="VAR",
                    help="variance sigma^2 of the white Gaussian noise on the force in N^2, > 0 "
                         "(default: 8500, thesis)")
-    p.add_argument("--util", default=DEFAULT_UTILS, metavar="U1,U2,...",
-                   help="comma-separated maximum friction utilizations |F_x|/(mu F_z) reached at "
-                        "the end of the ramp, each in the open interval (0, 1), dimensionless "
-                        f"(default: {DEFAULT_UTILS})")
+    p.add_argument("--util", default=None, metavar="U1,U2,...",
+                   help="comma-separated maximum friction utilizations |F_x|/F_z (the thesis's: "
+                        "share of the normal load) reached at the end of the ramp, each in the "
+                        "open interval (0, mu), dimensionless (default: "
+                        + ",".join(f"{u:g}" for u in DEFAULT_UTIL_SHARES)
+                        + " times mu, i.e. those values at mu = 1)")
     p.add_argument("--samples", default=DEFAULT_SAMPLES, metavar="N1,N2,...",
                    help="comma-separated numbers of force samples N on the ramp, whole numbers "
                         f">= 2 (default: {DEFAULT_SAMPLES})")
     p.add_argument("--json", action="store_true",
                    help='print one JSON object {"rows": [{"samples", "util", "std_mu", '
-                        '"std_slip_stiffness"}, ...]} (std_mu dimensionless, '
-                        "std_slip_stiffness in N/-) instead of tables")
+                        '"std_slip_stiffness"}, ...]} (util = |F_x|/F_z as given to --util, '
+                        "std_mu dimensionless, std_slip_stiffness in N/-) instead of tables")
     p.add_argument("--show", default="std_mu,ci95_mu", metavar="Q1,Q2,...",
                    help="tables to print without --json, comma-separated from: "
                         + ", ".join(f"{k} ({v[0]})" for k, v in QUANTITIES.items()).replace("%", "%%")
@@ -91,16 +103,26 @@ def _split(option: str, text: str) -> list[str]:
     return items
 
 
-def parse_utils(text: str) -> list[float]:
+def default_utils(mu: float) -> list[float]:
+    """The default ``--util`` list: ``DEFAULT_UTIL_SHARES`` of ``mu``, rounded to 6 decimals."""
+    return [round(share * mu, 6) for share in DEFAULT_UTIL_SHARES]
+
+
+def parse_utils(text: str, mu: float) -> list[float]:
+    """``--util``: the thesis's utilizations ``|F_x|/F_z``, each in (0, mu)."""
     out = []
     for s in _split("--util", text):
         try:
             u = float(s)
         except ValueError:
             raise InputError(f"--util: {s!r} is not a number (list: {text!r})") from None
-        if not (0.0 < u < 1.0):
-            raise InputError(f"--util: friction utilization must lie in the open interval (0, 1), "
-                             f"got {s}")
+        if not (u > 0.0 and math.isfinite(u)):
+            raise InputError(f"--util: friction utilization |F_x|/F_z must lie in the open "
+                             f"interval (0, mu) = (0, {mu:g}), got {s}")
+        if u >= mu:
+            raise InputError(f"--util: {s} is unreachable with --mu {mu:g}: |F_x|/F_z is the share "
+                             f"of the normal load and the tyre carries at most mu F_z, so each "
+                             f"utilization must lie in (0, {mu:g})")
         out.append(u)
     return out
 
@@ -130,7 +152,7 @@ def run(args) -> int:
     c = _parse_float("--slip-stiffness", args.slip_stiffness)
     fz = _parse_float("--fz", args.fz)
     noise_var = _parse_float("--noise-var", args.noise_var)
-    utils = parse_utils(args.util)
+    utils = default_utils(mu) if args.util is None else parse_utils(args.util, mu)
     samples = parse_samples(args.samples)
     show = _split("--show", args.show)
     unknown = [q for q in show if q not in QUANTITIES]
@@ -152,7 +174,8 @@ def run(args) -> int:
     console.print(f"CRLB, brush model eq. 3.36: mu = {mu:g}, C = {c:g} N/-, F_z = {fz:g} N, "
                   f"noise variance = {noise_var:g} N² (std {math.sqrt(noise_var):.1f} N); "
                   "N samples on a slip ramp from 0 to the slip of the max. friction utilization. "
-                  "Rows: N, columns: max. utilization |F_x|/(mu F_z).", highlight=False)
+                  "Rows: N, columns: max. utilization |F_x|/F_z (in brackets: its share "
+                  "|F_x|/(mu F_z) of the friction limit).", highlight=False)
     for q in show:
         title, fmt = QUANTITIES[q]
         s_list, u_list, grid = table_grid(rows, q)
@@ -160,7 +183,7 @@ def run(args) -> int:
         t = Table()
         t.add_column("N \\ util", justify="right")
         for u in u_list:
-            t.add_column(f"{u:g}", justify="right")
+            t.add_column(f"{u:g} ({u / mu:.3g})", justify="right")
         for n, line in zip(s_list, grid):
             t.add_row(str(n), *(fmt.format(x) for x in line))
         console.print(t)
