@@ -13,7 +13,7 @@ import sys
 from ..errors import CanestError
 
 COMMANDS = ["decode", "inspect", "monitor", "replay", "run", "status", "simulate", "crlb", "plot",
-            "friction_map"]
+            "friction_map", "recover"]
 
 
 def build_parser() -> argparse.ArgumentParser:
