@@ -1,19 +1,28 @@
 """The daemon's MCAP log: files that rotate by size and time, written by a forked writer process.
 
 - :class:`LogRotator` names the files (UTC timestamps, so they sort by time), says when a rotation is
-  due (size, time) and deletes the oldest finished files at the free-disk floor or total budget.
+  due (size, time, disk space back after a failed write) and deletes the oldest finished files at
+  the free-disk floor or total budget, never one being written.
 - :class:`ProcessSink` is the daemon's sink: the frame path only appends records to a queue; a
-  shipper thread sends them every 200 ms to a writer process (:func:`_writer_process`, forked at
-  start) that encodes, decodes the logged frames in batches and writes the MCAP file.
+  shipper thread sends them every 200 ms to a writer process
+  (:func:`~canest.writer_process.writer_process`, forked at start) that encodes, decodes the
+  logged frames in batches and writes the MCAP file; a full disk pauses it, counted, until space
+  returns (:class:`~canest.writer_process.WriterLoop`).
+- :func:`write_status` writes ``status.json`` atomically.
+
+The logs and ``status.json`` are created 0640: they hold GPS positions; an operator group may read
+them, other users may not.
 """
 from __future__ import annotations
 
 import collections
-import gc
+import errno
+import json
 import logging
 import math
 import os
 import pickle
+import re
 import shutil
 import signal
 import threading
@@ -22,14 +31,13 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Callable, Optional
 
-import numpy as np
 
 from .frame import Frame
-from .io.mcap import McapSink
+from .io.mcap import FILE_MODE, McapSink
+from .writer_process import RESUME_FREE_MB, SPACE_BACK, WRITING, WriterShared, utc_hms, writer_process
 
 log = logging.getLogger("canest.daemon")
 
-SMALL_BATCH = 200              # the writer decodes smaller shipments frame by frame
 SHIP_INTERVAL_S = 0.2          # records go to the writer process this often: each shipment wakes
                                # the shipper thread and the writer (≈ 0.1 ms of CPU per wakeup on
                                # the host, 10-20× that in the VM): at 100 frames/s, 50 ms cost
@@ -44,12 +52,7 @@ FRAME_BYTES = 220              # memory of one queued frame (tracemalloc: Frame 
 EST_BYTES, EST_ITEM_BYTES = 120, 170
 PIECE = 2_000                  # records per pickled piece of a shipment (a writer that is behind
                                # gets pieces of bounded size, and can act on a hurry between them)
-WRITER_NICE = 5                # os.nice of the MCAP writer process: on a CPU too busy for both
-                               # (the VM: writer 33 %, daemon 47 % of its vCPU at 100 frames/s, both
-                               # behind) the frame path and the estimators come first, the log
-                               # falls behind into its bounded queue and drops there, counted
-                               # (with 0, the kernel dropped 22 % of the frames before the daemon
-                               # read them: 10-min VM soak at a194005)
+
 
 def mcap_name(now: Optional[float] = None) -> str:
     t = datetime.fromtimestamp(now if now is not None else time.time(), tz=timezone.utc)
@@ -83,6 +86,10 @@ class ProcessSink:
     count) further frames and estimates are dropped and counted (``dropped``), so memory stays
     bounded; the log says when dropping starts and, with the count, when it stops (events are
     never dropped).
+
+    A write that fails in the writer (a full disk) leaves the file cut back to its last complete
+    record; the writer drops records (counted in ``dropped``) until space returns, then the rotator
+    names a new file and logging goes on there; :meth:`degraded_reasons` says so meanwhile.
     """
 
     def __init__(self, rotator: "LogRotator", decoder=None, max_pending: int = 200_000,
@@ -100,22 +107,24 @@ class ProcessSink:
         self._out = 0
         self._dropping = 0          # records dropped in the current episode
         self.ship_interval_s = ship_interval_s
-        self.dropped = 0
+        self._dropped = 0           # records dropped here (queue bound, writer gone)
         self.shipped = 0
         self._q: "collections.deque" = collections.deque()
         self.unwritten = 0          # records the writer skipped to meet the shutdown deadline
         path = rotator.new_path()
         rx, tx = Pipe(duplex=False)
         back_rx, back_tx = Pipe(duplex=False)
-        from multiprocessing.sharedctypes import RawValue
-        self._written = RawValue("q", 0)   # records the writer has handled (shared memory)
+        self._shared = WriterShared()
+        self._written = self._shared.written   # records the writer has handled (shared memory)
+        self._switches = 0                     # file switches queued for the writer
+        self._old: list = []                   # (file, switch number) the writer may still write
         pid = os.fork()
         if pid == 0:  # the writer process: never returns into the daemon's code
             code = 0
             try:
                 tx.close()
                 back_rx.close()
-                _writer_process(rx, path, rotator.flush_interval_s, decoder, back_tx, self._written)
+                writer_process(rx, path, rotator.flush_interval_s, decoder, back_tx, self._shared)
             except BaseException:
                 code = 1
                 try:
@@ -132,12 +141,15 @@ class ProcessSink:
         self._send_lock = threading.Lock()
         self._stop = threading.Event()
         self._writer_gone = False
+        rotator.writer = self
+        for w in rotator.warnings:
+            self.log(time.time(), "warning", w, name="daemon")
         self._thread = threading.Thread(target=self._run, name="canest-mcap-ship", daemon=True)
         self._thread.start()
 
     # ---- the pipeline's sink interface (called on the frame and tick threads) ------------------
     def _drop(self) -> None:
-        self.dropped += 1
+        self._dropped += 1
         if not self._dropping:
             self._q.append(("l", time.time(), "error", f"MCAP writer behind: {len(self._q)} records "
                             f"({self.pending_bytes / 2**20:.1f} MiB) queued; dropping frames and "
@@ -182,6 +194,39 @@ class ProcessSink:
         return self.rotator.path
 
     @property
+    def dropped(self) -> int:
+        """Records not logged: dropped here (queue bound, writer gone) and by the writer (a
+        failed write: the disk was full)."""
+        return self._dropped + self._shared.lost.value
+
+    def live_paths(self) -> set:
+        """The files the writer may still be writing: the current one and, until the writer has
+        made the switch, the ones before a rotation."""
+        done = self._shared.switches.value
+        self._old = [(p, k) for p, k in self._old if k > done]
+        return {p for p, _k in self._old}
+
+    def wants_file(self) -> bool:
+        """True when the writer, dropping since a failed write, sees free space again and no
+        switch to a new file is on its way to it."""
+        return (self._shared.state.value == SPACE_BACK and not self._writer_gone
+                and self._shared.switches.value >= self._switches)
+
+    def degraded_reasons(self) -> list[str]:
+        """Why the log is not complete right now (one line each), with the rotator's."""
+        out = list(self.rotator.degraded_reasons)
+        sh = self._shared
+        if self._writer_gone or not self.writer_alive():
+            out.append("writer: the MCAP writer process is gone; records are not logged")
+        elif sh.state.value != WRITING:
+            out.append(f"disk_full: a write to the log failed ({os.strerror(sh.errno.value)}) at "
+                       f"{utc_hms(sh.since.value)}; {sh.lost.value} records dropped since, {sh.cut.value} "
+                       f"messages cut from the end of the file; "
+                       + ("space is back, continuing in a new file" if sh.state.value == SPACE_BACK else
+                          f"logging resumes in a new file when {RESUME_FREE_MB:g} MB are free"))
+        return out
+
+    @property
     def pending(self) -> int:
         """Records queued here, not yet shipped to the writer."""
         return len(self._q)
@@ -198,6 +243,9 @@ class ProcessSink:
         frame path on the pipe for as long as a writer that is behind needs to catch up."""
         old = self.rotator.path
         new = self.rotator.new_path()
+        self._switches += 1
+        if old is not None:
+            self._old.append((old, self._switches))
         self._q.append(("s", str(new), reason, old.name if old else ""))
         return new
 
@@ -231,7 +279,7 @@ class ProcessSink:
                     self.shipped += len(ops)
                 except (OSError, ValueError) as e:
                     self._writer_gone = True
-                    self.dropped += k + n
+                    self._dropped += k + n
                     q.clear()
                     self._out = self._frames_in * FRAME_BYTES + self._est_in
                     log.error("MCAP writer process gone (%s); records are no longer logged", e)
@@ -298,119 +346,14 @@ class ProcessSink:
             pass
 
 
-def _writer_process(rx, path: Path, flush_interval_s: float, decoder, back=None, written=None) -> None:
-    """The writer process's loop (see :class:`ProcessSink`)."""
-    from .decode.decoder import REASONS
-    from .frame import FrameBatch
-
-    # the daemon's heap came with the fork: keep it out of this process's cyclic collector too
-    # (a full pass over it costs seconds in the emulated VM and copies every page it touches)
-    gc.freeze()
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    hurry = []  # SIGUSR1 (the daemon's shutdown deadline): skip frames and estimates, finish the file
-    signal.signal(signal.SIGUSR1, lambda *_: hurry.append(1))
-    unwritten = 0
-    if WRITER_NICE:
-        try:
-            os.nice(WRITER_NICE)
-        except OSError:
-            pass
-    logging.getLogger("canest.decode").setLevel(logging.ERROR)  # the daemon's decoder says it once
-    sink = McapSink(path, flush_interval_s=flush_interval_s, message_index=False)
-    frames: list = []
-
-    def write_frames() -> None:
-        nonlocal unwritten
-        if len(frames) < SMALL_BATCH and not hurry:
-            # a small shipment (a quiet bus): the per-frame decoder path is cheaper than numpy's
-            # per-message overhead; same description, same state, same values and validity
-            for f in frames:
-                fr = Frame(*f)
-                sink.write_frame(fr)
-                if decoder is not None:
-                    df = decoder.decode_frame(fr)
-                    if df is not None:
-                        sink.write_decoded_frame(df)
-                        if not df.valid:
-                            sink.log(df.timestamp, "warning", f"invalid frame {df.channel}:"
-                                     f"{df.message.name} ({REASONS[df.reason]})", name="decode")
-            frames.clear()
-            return
-        for a in range(0, len(frames), 1024):
-            if hurry:
-                unwritten += len(frames) - a
-                break
-            batch = FrameBatch.from_frames([Frame(*f) for f in frames[a:a + 1024]])
-            sink.write_frames(batch)
-            if decoder is not None:
-                for cols in decoder.decode_batch(batch):
-                    sink.write_decoded(cols)
-                    for i in np.flatnonzero(~cols.valid):
-                        sink.log(float(cols.timestamp[i]), "warning", f"invalid frame {cols.channel}:"
-                                 f"{cols.message.name} ({REASONS[int(cols.reason[i])]})", name="decode")
-        frames.clear()
-
-    done = False
-    while not done:
-        # wakes for a shipment or, on a quiet bus, once a flush interval (each wakeup costs CPU)
-        if not rx.poll(flush_interval_s):
-            sink.maybe_flush()
-            continue
-        try:
-            ops = pickle.loads(rx.recv_bytes())
-        except (EOFError, OSError):
-            break  # the daemon is gone (kill -9): finish the file
-        for op in ops:
-            try:
-                if type(op[0]) is not str:
-                    frames.append(op)
-                    continue
-                tag = op[0]
-                # the frames of a shipment are decoded as one batch (estimates and events between
-                # them carry their own log times); a file switch or the end writes them first
-                if frames and tag in ("s", "c"):
-                    write_frames()
-                if tag == "e":
-                    if hurry:
-                        unwritten += 1
-                    else:
-                        sink.write_estimates(op[1], op[2], op[3])
-                elif tag == "l":
-                    sink.log(*op[1:])
-                elif tag == "s":
-                    sink.log(time.time(), "info", f"log rotated ({op[2]})", name="daemon")
-                    sink.close()
-                    sink = McapSink(Path(op[1]), flush_interval_s=flush_interval_s,
-                                   message_index=False)
-                    sink.log(time.time(), "info", f"continues {op[3]} (rotated: {op[2]})", name="daemon")
-                elif tag == "c":
-                    done = True
-            except Exception:  # a bad record must not stop the log
-                frames.clear()
-                log.exception("MCAP write failed")
-        try:
-            if frames:
-                write_frames()
-        except Exception:
-            frames.clear()
-            log.exception("MCAP write failed")
-        if written is not None:
-            written.value += len(ops)
-        sink.maybe_flush()
-    if unwritten:
-        sink.log(time.time(), "warning", f"{unwritten} frames/estimates not written: the shutdown "
-                 f"deadline came first", name="daemon")
-    sink.close()
-    if back is not None:
-        try:
-            back.send(unwritten)
-        except OSError:
-            pass
-
-
 class LogRotator:
-    """The current MCAP file; rotates by size and time, deletes the oldest at the disk floor."""
+    """The current MCAP file; rotates by size and time, deletes the oldest at the disk floor.
+
+    The disk floor (``min_free_mb``) and budget (``max_total_mb``) delete finished logs only,
+    oldest first: never the current file nor one the writer process may still be finishing
+    (:meth:`live_paths`). When deleting finished logs cannot meet them, the current file is kept
+    and :attr:`degraded_reasons` says why (the daemon's status: DEGRADED); a floor larger than
+    the whole disk is a warning at start (:attr:`warnings`)."""
 
     def __init__(self, out_dir, rotate_size_mb: float = 256.0, rotate_interval_s: float = 3600.0,
                  min_free_mb: float = 512.0, max_total_mb: Optional[float] = None,
@@ -429,6 +372,18 @@ class LogRotator:
         self.deleted: list[str] = []
         self.files_opened = 0
         self._size_checked = -math.inf
+        self.writer = None                  # the ProcessSink that writes the files, if any
+        self.disk_reason = ""               # why the floor or budget cannot be met, or ""
+        self.warnings: list[str] = []
+        try:
+            size = shutil.disk_usage(self.out_dir).total
+        except OSError:
+            size = None
+        if size is not None and self.min_free > size:
+            self.warnings.append(f"min_free_mb {min_free_mb:g} is more than the whole disk of "
+                                 f"{self.out_dir} ({size / 1e6:.0f} MB): the floor cannot be met; "
+                                 f"finished logs are deleted at once, the current one is kept")
+            log.warning("%s", self.warnings[-1])
 
     @property
     def path(self) -> Optional[Path]:
@@ -451,9 +406,23 @@ class LogRotator:
         self.sink = McapSink(self.new_path(), flush_interval_s=self.flush_interval_s)
         return self.sink
 
+    @property
+    def degraded_reasons(self) -> list[str]:
+        return [self.disk_reason] if self.disk_reason else []
+
+    def live_paths(self) -> set:
+        """The files being written: the current one, and any the writer process may still be
+        finishing (a rotation it has not made yet)."""
+        live = {self.path} if self.path is not None else set()
+        if self.writer is not None:
+            live |= self.writer.live_paths()
+        return live
+
     def due(self) -> Optional[str]:
         if self.path is None:
             return "no file"
+        if self.writer is not None and self.writer.wants_file():
+            return "disk space back"
         if self.clock() - self.opened_at >= self.rotate_interval_s:
             return "time"
         if self.sink is not None:
@@ -488,28 +457,114 @@ class LogRotator:
         return sorted(self.out_dir.glob("canest-*.mcap"))
 
     def enforce_disk(self) -> list[str]:
-        """Delete the oldest finished logs while below the free-space floor or over the budget."""
+        """Delete the oldest finished logs while below the free-space floor or over the budget,
+        never a file being written (:meth:`live_paths`); sets :attr:`disk_reason` when that is
+        not enough. Returns the names deleted."""
         removed = []
-        for p in self.files():
-            if self.sink is not None and p == self.sink.path:
-                break
+        live = self.live_paths()
+        reason = ""
+        for p in self.files() + [None]:
             try:
                 free = shutil.disk_usage(self.out_dir).free
-            except OSError:
+            except OSError as e:
+                reason = f"disk_floor: cannot read the free space of {self.out_dir}: {e.strerror or e}"
                 break
-            total = sum(f.stat().st_size for f in self.files()) if self.max_total else 0
-            if free >= self.min_free and (self.max_total is None or total <= self.max_total):
+            total = self._total() if self.max_total else 0
+            if free < self.min_free:
+                short = (f"disk_floor: {free / 1e6:.0f} MB free < min_free_mb {self.min_free / 1e6:g}")
+            elif self.max_total is not None and total > self.max_total:
+                short = (f"disk_budget: logs {total / 1e6:.0f} MB > max_total_mb {self.max_total / 1e6:g}")
+            else:
                 break
+            if p is None:
+                reason = short + ", no finished log left to delete"
+                break
+            if p in live:
+                continue
             try:
                 p.unlink()
+            except FileNotFoundError:
+                continue
             except OSError as e:
                 log.warning("cannot delete old log %s: %s", p, e)
+                reason = f"{short}, cannot delete old log {p.name}: {e.strerror or e}"
                 break
             removed.append(p.name)
         self.deleted.extend(removed)
+        if _shape(reason) != _shape(self.disk_reason):  # said once, not at every change of a number
+            if reason:
+                log.warning("%s; the current log is kept", reason)
+                self._event("warning", reason + "; the current log is kept")
+            else:
+                log.info("disk floor and budget met again")
+                self._event("info", "disk floor and budget met again")
+            self.disk_reason = reason
         return removed
+
+    def _total(self) -> int:
+        n = 0
+        for f in self.files():
+            try:
+                n += f.stat().st_size
+            except OSError:
+                pass
+        return n
+
+    def _event(self, level: str, msg: str) -> None:
+        out = self.writer if self.writer is not None else self.sink
+        if out is not None:
+            out.log(time.time(), level, msg, name="daemon")
 
     def close(self) -> None:
         if self.sink is not None:
             self.sink.close()
 
+
+
+def _shape(reason: str) -> str:
+    return re.sub(r"\d+(\.\d+)? MB", "N MB", reason)
+
+
+def write_status(path: Path, status: dict) -> None:
+    """Write ``status.json`` (mode 0640) atomically: a temporary file, renamed over the old one,
+    so a reader sees the old or the new status, never a part of one. When the temporary file
+    cannot be written it is removed (no empty ``.tmp`` stays behind); on a full disk (ENOSPC,
+    EDQUOT) the old file is then overwritten in place when the new text fits in the blocks it
+    already has (no allocation needed, so a full disk still shows the daemon's state and why;
+    a reader may then, rarely, catch it half-written). Otherwise the old file is kept and the
+    ``OSError`` raised."""
+    data = (json.dumps(status, indent=1, default=str) + "\n").encode()
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, FILE_MODE)
+        try:
+            _write_all(fd, data)
+        finally:
+            os.close(fd)
+        os.replace(tmp, path)
+        return
+    except OSError as e:
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
+        if e.errno not in (errno.ENOSPC, errno.EDQUOT):
+            raise
+        full = e
+    try:
+        fd = os.open(path, os.O_WRONLY)
+    except OSError:
+        raise full from None
+    try:
+        if os.fstat(fd).st_blocks * 512 < len(data):
+            raise full
+        _write_all(fd, data)
+        os.ftruncate(fd, len(data))
+    finally:
+        os.close(fd)
+
+
+def _write_all(fd: int, data: bytes) -> None:
+    view = memoryview(data)
+    while view:
+        view = view[os.write(fd, view):]
