@@ -23,7 +23,6 @@
 from __future__ import annotations
 
 import gc
-import json
 import logging
 import math
 import os
@@ -44,7 +43,7 @@ from .config import LoadedConfig
 from .errors import InputError
 from .frame import Frame
 from .io.live import open_bus
-from .logwriter import LogRotator, ProcessSink, mcap_name  # noqa: F401 (re-exported)
+from .logwriter import LogRotator, ProcessSink, mcap_name, write_status  # noqa: F401 (re-exported)
 from .pipeline import LivePipeline, TickWorker
 
 log = logging.getLogger("canest.daemon")
@@ -523,12 +522,6 @@ def resolve_rt_priority(explicit: Optional[int], cfg) -> int:
     return 0
 
 
-def write_status(path: Path, status: dict) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(status, indent=1, default=str) + "\n")
-    os.replace(tmp, path)
-
-
 class Daemon:
     def __init__(self, loaded: LoadedConfig, interface: str, channels: list[str], out_dir,
                  status_interval_s: Optional[float] = None, tick_hz: Optional[float] = None,
@@ -710,6 +703,9 @@ class Daemon:
             state = "DEGRADED"
         else:
             state = "RUNNING"
+        degraded_reasons = self.out.degraded_reasons()  # the log: disk floor, full disk, writer gone
+        if degraded_reasons and state == "RUNNING":
+            state = "DEGRADED"
         gw = {}
         if self.gateway is not None:
             s = self.gateway.tx.safety
@@ -728,7 +724,7 @@ class Daemon:
                 "log_behind": self.out.behind if self.out else 0,
                 "writer_pid": self.out.pid if self.out else None,
                 "ticks_skipped": self.ticker.skipped if self.ticker else 0,
-                "frame_thread_policy": self.frame_thread_policy,
+                "frame_thread_policy": self.frame_thread_policy, "degraded_reasons": degraded_reasons,
                 "buses": buses, "stale_signals": stale, "estimators": self._estimator_states(),
                 "ticks": self.pipe.chain.steps, "gateway": gw}
 
