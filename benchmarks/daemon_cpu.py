@@ -4,7 +4,7 @@
     python benchmarks/daemon_cpu.py --rate 100 --tick-hz 10 --seconds 60 --profile-writer out/writer.prof
     python benchmarks/daemon_cpu.py --rate 100 --tick-hz 10 --seconds 60 --py-spy out/daemon.txt
 
-The real daemon (:class:`canest.daemon.Daemon` on ``config/demo-ev.toml``, its reader thread, the
+The real daemon (:class:`canest.daemon.loop.Daemon` on ``config/demo-ev.toml``, its reader thread, the
 frame path, the tick thread, the MCAP shipper thread, the gateway, the forked MCAP writer process)
 reads one python-can ``virtual`` bus; a sender thread in the same process puts the simulated drive
 ``recordings/mixed_light`` on it at ``--rate`` frames/s (as ``benchmarks/soak.py`` does on vcan:
@@ -106,14 +106,14 @@ def run(rate: float, tick_hz: float, seconds: float, warmup: float, profile_writ
         profile_main=None, ship_interval=None) -> dict:
     import can
 
-    import canest.logwriter as lw
-    from canest.daemon import Daemon
+    import canest.daemon.writer as lw
+    from canest.daemon.loop import Daemon
 
     frames = load_frames()
     natural = len(frames) / (frames[-1][0] - frames[0][0])
     speed = rate / natural
     if profile_writer:
-        orig = lw._writer_process
+        orig = lw.writer_process
 
         def profiled(*a, **k):
             import cProfile
@@ -124,12 +124,12 @@ def run(rate: float, tick_hz: float, seconds: float, warmup: float, profile_writ
             finally:
                 pr.disable()
                 pr.dump_stats(profile_writer)
-        lw._writer_process = profiled
+        lw.writer_process = profiled
     tmp = Path(tempfile.mkdtemp(prefix="canest-cpu-"))
     # time in the cyclic garbage collector, per generation, in the writer process (written to a
     # file when it finishes) and in the daemon process
     gc_file = tmp / "writer-gc.json"
-    orig_w = lw._writer_process
+    orig_w = lw.writer_process
 
     def gc_timed(*a, **k):
         g = gc_timer()
@@ -137,7 +137,7 @@ def run(rate: float, tick_hz: float, seconds: float, warmup: float, profile_writ
             orig_w(*a, **k)
         finally:
             gc_file.write_text(json.dumps(g))
-    lw._writer_process = gc_timed
+    lw.writer_process = gc_timed
     daemon_gc = gc_timer()
     if ship_interval:
         defaults = list(lw.ProcessSink.__init__.__defaults__)

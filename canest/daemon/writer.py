@@ -5,9 +5,9 @@
   the free-disk floor or total budget, never one being written.
 - :class:`ProcessSink` is the daemon's sink: the frame path only appends records to a queue; a
   shipper thread sends them every 200 ms to a writer process
-  (:func:`~canest.writer_process.writer_process`, forked at start) that encodes, decodes the
+  (:func:`~canest.daemon.writer_process.writer_process`, forked at start) that encodes, decodes the
   logged frames in batches and writes the MCAP file; a full disk pauses it, counted, until space
-  returns (:class:`~canest.writer_process.WriterLoop`).
+  returns (:class:`~canest.daemon.writer_process.WriterLoop`).
 - :func:`write_status` writes ``status.json`` atomically.
 
 The logs and ``status.json`` are created 0640: they hold GPS positions; an operator group may read
@@ -32,8 +32,8 @@ from pathlib import Path
 from typing import Callable, Optional
 
 
-from .frame import Frame
-from .io.mcap import FILE_MODE, McapSink
+from ..frame import Frame
+from ..io.mcap import FILE_MODE, McapSink
 from .writer_process import RESUME_FREE_MB, SPACE_BACK, WRITING, WriterShared, utc_hms, writer_process
 
 log = logging.getLogger("canest.daemon")

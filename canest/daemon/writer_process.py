@@ -21,8 +21,8 @@ from typing import Optional
 
 import numpy as np
 
-from .frame import Frame, FrameBatch
-from .io.mcap import McapSink
+from ..frame import Frame, FrameBatch
+from ..io.mcap import McapSink
 
 log = logging.getLogger("canest.daemon")
 
@@ -64,7 +64,7 @@ class WriterLoop:
     names a new file (:meth:`LogRotator.due` → ``"disk space back"``), and logging resumes there."""
 
     def __init__(self, rx, path: Path, flush_interval_s: float, decoder, back, shared: WriterShared):
-        from .decode.decoder import REASONS
+        from ..decode.decoder import REASONS
 
         self.rx, self.back, self.shared = rx, back, shared
         self.flush_interval_s = flush_interval_s
