@@ -134,7 +134,11 @@ class Daemon(_Strict):
     status_interval_s: float = Field(1.0, gt=0, description="status line (log + MCAP) period")
     reconnect_initial_s: float = Field(0.25, gt=0, description="first retry delay of a lost bus")
     reconnect_max_s: float = Field(5.0, gt=0, description="retry delay cap (exponential backoff)")
-    persist_interval_s: float = Field(300.0, gt=0, description="save learned parameters this often")
+    persist_interval_s: float = Field(30.0, gt=0, description="save learned parameters this often")
+    persist_min_interval_s: float = Field(10.0, ge=0, description="a significant change of a learned "
+                                          "parameter (moved by more than its std, or its valid flag "
+                                          "changed) saves early, but not sooner than this after the "
+                                          "last save (an SD card is not worn)")
     tick_hz: float = Field(100.0, gt=0, le=1000.0, description="estimator tick rate")
     write_signals: bool = Field(True, description="log decoded signals to the MCAP, not just frames")
     status_file: Optional[str] = Field(None, description="JSON status file read by canest status; "
@@ -234,6 +238,14 @@ class Planner(_Strict):
         return v
 
 
+class State(_Strict):
+    """``[state]``: where the learned parameters persist (:mod:`canest.estimators.persistence`)."""
+
+    path: Optional[str] = Field(None, min_length=1, description="learned-parameter file (relative to "
+                                "the config file); default: $CANEST_STATE, else "
+                                "~/.local/state/canest/params.json")
+
+
 class Config(_Strict):
     vehicle: Vehicle
     dbc: Dbc
@@ -242,7 +254,7 @@ class Config(_Strict):
     gateway: Gateway = Field(default_factory=Gateway)
     daemon: Daemon = Field(default_factory=Daemon)
     planner: Planner = Field(default_factory=Planner)
-    state: dict[str, Any] = Field(default_factory=dict)
+    state: State = Field(default_factory=State)
 
 
 # ---------------------------------------------------------------------------------------------

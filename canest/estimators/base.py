@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, ClassVar, Iterable, Mapping
+from typing import Any, ClassVar, Iterable, Mapping, Optional
 
 NAN = float("nan")
 
@@ -104,6 +104,9 @@ class Estimator:
     name: ClassVar[str] = "estimator"
     inputs: ClassVar[tuple[str, ...]] = ()
     optional_inputs: ClassVar[tuple[str, ...]] = ()
+    # the published estimates that are learned (persisted) parameters: a move beyond its std or a
+    # change of its valid flag makes the daemon save early (persistence.SavePolicy)
+    learned: ClassVar[tuple[str, ...]] = ()
 
     def step(self, t: float, u: TickInputs, upstream: Mapping[str, Estimate]) -> list[Estimate]:
         raise NotImplementedError
@@ -112,7 +115,9 @@ class Estimator:
     def state_dict(self) -> dict[str, Any]:
         return {}
 
-    def load_state(self, state: Mapping[str, Any]) -> None:  # pragma: no cover - default no-op
+    def load_state(self, state: Mapping[str, Any]) -> Optional[bool]:  # pragma: no cover - no-op
+        """Take a stored state; True when it was accepted, False when it was rejected (the
+        estimator keeps its priors)."""
         return None
 
     def summary(self) -> dict[str, Any]:

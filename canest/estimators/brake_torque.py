@@ -78,6 +78,7 @@ class BrakeTorqueEstimator(Estimator):
         "brake_pressure", "em_torque_front", "em_torque_rear", "steering_wheel_angle",
         "abs_active", "esc_active")
     optional_inputs += ("ice_torque",)  # mapped: the drive torque is unknown (motor_torque)
+    learned = _GAIN_NAMES
 
     def __init__(self, loaded_config: Any = None, vehicle: VehicleConstants | None = None,
                  **overrides: Any):
@@ -198,14 +199,15 @@ class BrakeTorqueEstimator(Estimator):
     def state_dict(self) -> dict[str, Any]:
         return {"rls": self.rls.state_dict()}
 
-    def load_state(self, state: Mapping[str, Any]) -> None:
+    def load_state(self, state: Mapping[str, Any]) -> bool:
         rls = state.get("rls") if isinstance(state, Mapping) else None
         if not isinstance(rls, Mapping):
-            return
+            return False
         probe = RecursiveLeastSquares(self._prior[0], self._prior[1])
         hi = 20.0 if self.opt["model"] == "ratio" else 0.01
         if probe.load_state(rls) and np.all(probe.theta > 0) and np.all(probe.theta < hi):
-            self.rls.load_state(rls)
+            return self.rls.load_state(rls)
+        return False
 
     def summary(self) -> dict[str, Any]:
         return {e.name: e.as_dict() for e in self._last if e.name.startswith("brake_gain")}

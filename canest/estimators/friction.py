@@ -129,6 +129,7 @@ class FrictionEstimator(Estimator):
     inputs = ("wheel_speed_fl", "wheel_speed_fr", "wheel_speed_rl", "wheel_speed_rr", "accel_x")
     optional_inputs = ("gps_latitude", "gps_longitude", "brake_pressure_fl", "brake_pressure_fr",
                        "brake_pressure_rl", "brake_pressure_rr")
+    learned = ("mu", "slip_stiffness")   # a new excitation record; the shape c learned with it
 
     def __init__(self, loaded_config: Any = None, vehicle: VehicleConstants | None = None,
                  **overrides):
@@ -185,18 +186,19 @@ class FrictionEstimator(Estimator):
         return {"shape_c": self.shape[0], "shape_c_std": self.shape_std,
                 "shape_count": int(self.shape_count), "t_updated": self.shape_t_updated}
 
-    def load_state(self, state: Mapping[str, Any]) -> None:
+    def load_state(self, state: Mapping[str, Any]) -> bool:
         try:
             c, sd, n = float(state["shape_c"]), float(state["shape_c_std"]), int(state["shape_count"])
         except (KeyError, TypeError, ValueError):
-            return
+            return False
         if not (math.isfinite(c) and math.isfinite(sd) and sd > 0 and n > 0 and 1.0 < c < 2.0):
-            return
+            return False
         self.shape_info = 1.0 / sd ** 2
         self.shape_sum = c * self.shape_info
         self.shape_count = n
         t = state.get("t_updated", math.nan)
         self.shape_t_updated = float(t) if isinstance(t, (int, float)) else math.nan
+        return True
 
     def follow(self, planner) -> None:
         """Follow an excitation planner's published state (``req_state``, ``abort_reason`` of

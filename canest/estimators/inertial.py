@@ -98,6 +98,7 @@ class InertialEstimator(Estimator):
                        "brake_pressure_rr", "brake_pressure", "brake_pedal", "steering_wheel_angle",
                        "accel_y", "gear", "abs_active", "tcs_active", "esc_active")
     optional_inputs += ("ice_torque",)  # mapped: the drive torque is unknown (motor_torque)
+    learned = ("mass_kg", "rolling_resistance_coeff", "drag_area_m2")
 
     def __init__(self, loaded_config: Any = None, vehicle: VehicleConstants | None = None,
                  **overrides: Any):
@@ -284,17 +285,17 @@ class InertialEstimator(Estimator):
             st["t_learned"] = self.t_learned
         return st
 
-    def load_state(self, state: Mapping[str, Any]) -> None:
+    def load_state(self, state: Mapping[str, Any]) -> bool:
         rls = state.get("rls") if isinstance(state, Mapping) else None
         if not isinstance(rls, Mapping):
-            return
+            return False
         probe = RecursiveLeastSquares(self._prior[0], self._prior[1])
         if not probe.load_state(rls):
-            return
+            return False
         m = probe.theta[0]
         if not (0.3 * self.vc.m < m < 3.0 * self.vc.m and -0.2 * m < probe.theta[1] < 0.2 * m
                 and 0.0 < probe.theta[2] < 5.0):
-            return
+            return False
         self.rls.load_state(rls)
         tl = state.get("t_learned")
         if isinstance(tl, (int, float)) and finite(float(tl)):
@@ -305,6 +306,7 @@ class InertialEstimator(Estimator):
         if isinstance(belts, Mapping):
             self._belts = {k: float(v) for k, v in belts.items()
                            if k in self.seats and isinstance(v, (int, float)) and finite(float(v))}
+        return True
 
     def summary(self) -> dict[str, Any]:
         return {e.name: e.as_dict() for e in self._last}

@@ -154,6 +154,7 @@ class VelocityEstimator(Estimator):
     optional_inputs = ("gps_speed", "yaw_rate", "steering_wheel_angle", "em_torque_front",
                        "em_torque_rear", "brake_pressure_fl", "brake_pressure_fr",
                        "brake_pressure_rl", "brake_pressure_rr", "brake_pressure", "abs_active")
+    learned = ("accel_offset_x_mps2",)
     optional_inputs += ("ice_torque",)  # mapped: the drive torque is unknown (motor_torque)
 
     def __init__(self, loaded_config: Any = None, vehicle: VehicleConstants | None = None,
@@ -619,17 +620,19 @@ class VelocityEstimator(Estimator):
         return {"accel_offset_x_mps2": self.offset, "accel_offset_x_var": self.offset_var,
                 "stops": self.offset_stops}
 
-    def load_state(self, state: Mapping[str, Any]) -> None:
+    def load_state(self, state: Mapping[str, Any]) -> bool:
         try:
             b = float(state["accel_offset_x_mps2"])
             var = float(state["accel_offset_x_var"])
         except (KeyError, TypeError, ValueError):
-            return
-        if finite(b, var) and abs(b) < 2.0 and 0.0 < var < 4.0:
-            self.offset, self.offset_var = b, var
-            self.offset_stops = int(state.get("stops", 0) or 0)
-            self.kf.x[1, 0] = b
-            self.kf.P[1, 1] = var + 0.05 ** 2   # the grade where we start is unknown
+            return False
+        if not (finite(b, var) and abs(b) < 2.0 and 0.0 < var < 4.0):
+            return False
+        self.offset, self.offset_var = b, var
+        self.offset_stops = int(state.get("stops", 0) or 0)
+        self.kf.x[1, 0] = b
+        self.kf.P[1, 1] = var + 0.05 ** 2   # the grade where we start is unknown
+        return True
 
     def summary(self) -> dict[str, Any]:
         return {e.name: e.as_dict() for e in getattr(self, "_last", [])
