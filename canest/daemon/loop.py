@@ -15,7 +15,11 @@
   so they sort by time; while free disk space is below the floor (or the logs exceed their total
   budget) the oldest files are deleted first. Records reach the writer within 200 ms and the file
   is flushed at least every 0.5 s; after a ``kill -9`` the writer finishes the file.
-- Learned parameters are restored at start, saved periodically and on exit.
+- Learned parameters are restored at start (a corrupt file is moved aside; an unwritable path
+  makes the status DEGRADED with the reason in ``degraded_reasons``), saved atomically every
+  ``persist_interval_s`` and early on a significant change (not sooner than
+  ``persist_min_interval_s`` after the last save, see :class:`~canest.estimators.persistence.SavePolicy`),
+  and on exit.
 - SIGTERM/SIGINT: stop reading, flush and close the MCAP, persist, exit 0 (well within 2 s).
 - A status line every ``status_interval_s`` (Python log + MCAP ``/log``), a JSON status file that
   ``canest status`` reads, and the ``CANEST_STATUS`` frame on CAN through the gateway.
@@ -25,9 +29,11 @@ from __future__ import annotations
 import gc
 import logging
 import math
+import os
 import queue
 import signal
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -88,6 +94,9 @@ class Daemon:
         self.pipe: Optional[LivePipeline] = None
         self.ticker: Optional[TickWorker] = None
         self.store = None
+        self.save_policy = None
+        # short reasons why the daemon is DEGRADED although its buses are up, by what they concern
+        self.degraded: dict[str, str] = {}
         self.status_path = Path(self.cfg.status_file) if self.cfg.status_file else self.out_dir / "status.json"
         if not self.status_path.is_absolute() and self.cfg.status_file and loaded.path is not None:
             self.status_path = Path(loaded.path).parent / self.status_path
@@ -112,18 +121,51 @@ class Daemon:
         self.gateway = Gateway.from_config(self.loaded)
         self.pipe.on_estimates.append(self.gateway.on_estimates)
 
-    def _setup_persistence(self) -> list[str]:
+    def _check_status_file(self) -> None:
+        """The status file's directory must be writable: a config error naming the key (or
+        ``--out-dir`` for the default place) before anything starts."""
+        from ..config import ConfigError
+
+        key = "daemon.status_file" if self.cfg.status_file else "--out-dir"
+        d = self.status_path.parent
+        try:
+            d.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(prefix=self.status_path.name + ".", suffix=".tmp", dir=d)
+            os.close(fd)
+            os.unlink(tmp)
+        except OSError as e:
+            raise ConfigError(f"{key}: cannot write the status file {self.status_path} "
+                              f"({e.strerror or e})") from None
+
+    def _setup_persistence(self) -> str:
+        """Restore the learned parameters; returns the ``restored=… rejected=…`` part of the
+        start line. A state path that cannot be written makes the status DEGRADED."""
         from ..estimators import persistence
 
         ests = self.pipe.chain.estimators
         if not ests:
-            return []
+            return "restored=-"
         self.store = persistence.open_store(self.loaded, self.state_path)
+        problem = self.store.check()
+        if problem:
+            log.warning("%s; learning is not saved", problem)
+            self.degraded["state"] = problem
         try:
-            return persistence.restore(ests, self.store, self.loaded.vehicle.id)
+            done, rejected = persistence.restore_checked(ests, self.store, self.loaded.vehicle.id)
         except Exception:
             log.exception("restoring learned parameters failed; starting from priors")
-            return []
+            done, rejected = [], []
+        if rejected:
+            log.warning("%s: stored state of %s rejected as implausible; %s from priors",
+                        self.store.path, ", ".join(rejected), "they start" if len(rejected) > 1 else "it starts")
+        self.save_policy = persistence.SavePolicy(self.cfg.persist_interval_s, self.cfg.persist_min_interval_s)
+        self.save_policy.start(time.monotonic(), self._learned_snapshot())
+        return f"restored={','.join(done) or '-'}" + (f" rejected={','.join(rejected)}" if rejected else "")
+
+    def _learned_snapshot(self) -> dict:
+        from ..estimators import persistence
+        # one C-level copy of the tick thread's dict under the GIL (as the status does)
+        return persistence.learned_snapshot(self.pipe.chain.estimators, dict(self.pipe.chain.latest))
 
     def persist(self) -> bool:
         """Save the learned parameters now (the tick thread must not be running), or, while it
@@ -139,10 +181,15 @@ class Daemon:
         from ..estimators import persistence
         try:
             persistence.save(self.pipe.chain.estimators, self.store, self.loaded.vehicle.id)
-            return True
         except Exception as e:
-            log.error("saving learned parameters to %s failed: %s", self.store.path, e)
+            if "state" not in self.degraded:  # said once, until a save succeeds again
+                log.error("saving learned parameters to %s failed: %s", self.store.path, e)
+            self.degraded["state"] = f"cannot save learned parameters to {self.store.path}: " \
+                                     f"{getattr(e, 'strerror', None) or e}"
             return False
+        if self.degraded.pop("state", None) is not None:
+            log.warning("learned parameters saved to %s again", self.store.path)
+        return True
 
     def _on_bus(self, channel: str):
         def cb(bus):
@@ -211,6 +258,7 @@ class Daemon:
         thread's priority."""
         c = self.cfg
         self._t0 = time.monotonic()
+        self._check_status_file()
         # the reader, TX and main threads share the GIL; the default 5 ms switch interval would put
         # whole milliseconds between a frame's arrival and its processing
         sys.setswitchinterval(c.gil_switch_interval_s)
@@ -229,7 +277,7 @@ class Daemon:
         restored = self._setup_persistence()
         sink.log(time.time(), "info", f"canest run: interface={self.interface} channels={','.join(self.channels)} "
                  f"tx={'on ' + self.tx_channel if self.gateway.tx.safety.transmitting else 'off (listen-only)'} "
-                 f"restored={','.join(restored) or '-'}", name="daemon")
+                 f"{restored}", name="daemon")
         for ch in self.channels:
             self.links[ch] = BusLink(self.interface, ch, self.hub, c.reconnect_initial_s, c.reconnect_max_s,
                                      open_fn=self.open_fn, on_bus=self._on_bus(ch))
@@ -241,7 +289,7 @@ class Daemon:
         gc.freeze()
         # last, so that no thread of ours inherits it (the writer process was forked before)
         self._restore_sched = self._raise_priority()
-        self._last_status = self._last_persist = time.monotonic()
+        self._last_status = time.monotonic()
         self._counts = {}
 
     def _frame_handler(self) -> Callable[[Frame], None]:
@@ -381,9 +429,11 @@ class Daemon:
             status.publish_status(self, self.status)
             self._last_status = m
             self._enforce_disk()
-        if m - self._last_persist >= self.cfg.persist_interval_s:
-            self.persist()
-            self._last_persist = m
+        if self.save_policy is not None:
+            snap = self._learned_snapshot()
+            if self.save_policy.due(m, snap):
+                self.persist()
+                self.save_policy.saved(m, snap)
         return duration is not None and m - self._t0 >= duration
 
     def _enforce_disk(self) -> None:

@@ -54,13 +54,14 @@ def bus_status(links: dict, dt: float, last_counts: dict) -> dict:
     return buses
 
 
-def daemon_state(frames: int, links: dict, stale: list, failures: dict) -> str:
+def daemon_state(frames: int, links: dict, stale: list, failures: dict, reasons: list = ()) -> str:
+    """INIT, RUNNING, DEGRADED or FAULT; ``reasons`` (``degraded_reasons``) make RUNNING DEGRADED."""
     down = [ch for ch, l in links.items() if l.state != "up"]
     if frames == 0:
         return "INIT" if not down else "FAULT" if len(down) == len(links) else "INIT"
     if len(down) == len(links):
         return "FAULT"
-    if down or stale or failures:
+    if down or stale or failures or reasons:
         return "DEGRADED"
     return "RUNNING"
 
@@ -80,8 +81,10 @@ def build_status(d, dt: float, last_counts: dict) -> dict:
     stale = stale_roles(d.pipe)
     st = d.pipe.decoder.stats
     out, rotator = d.out, d.rotator
+    reasons = list(d.degraded.values())  # e.g. learned parameters that cannot be saved
     return {"pid": os.getpid(), "updated_at": time.time(),
-            "state": daemon_state(d.frames, d.links, stale, d.pipe.chain.failures),
+            "state": daemon_state(d.frames, d.links, stale, d.pipe.chain.failures, reasons),
+            "degraded_reasons": reasons,
             "uptime_s": round(time.monotonic() - d._t0, 1), "interval_s": d.status_interval_s,
             "file": str(d.path) if d.path else None, "files_opened": rotator.files_opened,
             "deleted_files": len(rotator.deleted), "frames": d.frames,
