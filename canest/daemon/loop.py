@@ -128,6 +128,8 @@ class Daemon:
 
         key = "daemon.status_file" if self.cfg.status_file else "--out-dir"
         d = self.status_path.parent
+        if self.status_path.is_dir():
+            raise ConfigError(f"{key}: the status file {self.status_path} is a directory")
         try:
             d.mkdir(parents=True, exist_ok=True)
             fd, tmp = tempfile.mkstemp(prefix=self.status_path.name + ".", suffix=".tmp", dir=d)
@@ -145,19 +147,22 @@ class Daemon:
         ests = self.pipe.chain.estimators
         if not ests:
             return "restored=-"
-        self.store = persistence.open_store(self.loaded, self.state_path)
-        problem = self.store.check()
+        store = self.store = persistence.open_store(self.loaded, self.state_path)
+        problem = store.check()
         if problem:
             log.warning("%s; learning is not saved", problem)
-            self.degraded["state"] = problem
+            self.degraded["state"] = f"state: {problem}; learning is not saved"
         try:
-            done, rejected = persistence.restore_checked(ests, self.store, self.loaded.vehicle.id)
+            done, rejected = persistence.restore_checked(ests, store, self.loaded.vehicle.id)
         except Exception:
             log.exception("restoring learned parameters failed; starting from priors")
             done, rejected = [], []
+        if store.moved_to is not None:
+            self.out.log(time.time(), "warning", f"corrupt learned-parameter file {store.path} moved "
+                         f"aside to {store.moved_to.name}; starting from priors", name="daemon")
         if rejected:
             log.warning("%s: stored state of %s rejected as implausible; %s from priors",
-                        self.store.path, ", ".join(rejected), "they start" if len(rejected) > 1 else "it starts")
+                        store.path, ", ".join(rejected), "they start" if len(rejected) > 1 else "it starts")
         self.save_policy = persistence.SavePolicy(self.cfg.persist_interval_s, self.cfg.persist_min_interval_s)
         self.save_policy.start(time.monotonic(), self._learned_snapshot())
         return f"restored={','.join(done) or '-'}" + (f" rejected={','.join(rejected)}" if rejected else "")
@@ -184,12 +189,17 @@ class Daemon:
         except Exception as e:
             if "state" not in self.degraded:  # said once, until a save succeeds again
                 log.error("saving learned parameters to %s failed: %s", self.store.path, e)
-            self.degraded["state"] = f"cannot save learned parameters to {self.store.path}: " \
-                                     f"{getattr(e, 'strerror', None) or e}"
+            self.degraded["state"] = (f"state: cannot save learned parameters to {self.store.path}: "
+                                      f"{getattr(e, 'strerror', None) or e}")
             return False
         if self.degraded.pop("state", None) is not None:
             log.warning("learned parameters saved to %s again", self.store.path)
         return True
+
+    def degraded_reasons(self) -> list[str]:
+        """Why the daemon is DEGRADED although its buses are up (``degraded_reasons`` in the
+        status), one line each, ``<what>: <why>``."""
+        return list(self.degraded.values())
 
     def _on_bus(self, channel: str):
         def cb(bus):

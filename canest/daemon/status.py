@@ -81,7 +81,7 @@ def build_status(d, dt: float, last_counts: dict) -> dict:
     stale = stale_roles(d.pipe)
     st = d.pipe.decoder.stats
     out, rotator = d.out, d.rotator
-    reasons = list(d.degraded.values())  # e.g. learned parameters that cannot be saved
+    reasons = d.degraded_reasons()  # e.g. learned parameters that cannot be saved
     return {"pid": os.getpid(), "updated_at": time.time(),
             "state": daemon_state(d.frames, d.links, stale, d.pipe.chain.failures, reasons),
             "degraded_reasons": reasons,

@@ -148,16 +148,19 @@ class ParameterStore:
         log.warning("%s: corrupt learned-parameter file (%s); moved aside to %s, starting from "
                     "priors", self.path, why, dest.name)
 
-    def _read(self) -> dict:
-        """The file's content; a missing file is empty, a corrupt one is moved aside (empty)."""
+    def _read(self, for_save: bool = False) -> dict:
+        """The file's content; a missing file is empty, a corrupt one is moved aside (empty). A
+        file that exists but cannot be read is empty on load and raises on save (``for_save``):
+        what it holds (other vehicles too) is not overwritten unseen."""
         try:
             raw = self.path.read_bytes()
         except FileNotFoundError:
             return _empty()
-        except IsADirectoryError:
-            return _empty()          # check() reports it; nothing to move aside
         except OSError as e:
-            log.warning("%s: cannot read learned parameters: %s", self.path, e.strerror or e)
+            if for_save:
+                raise
+            if not isinstance(e, IsADirectoryError):   # a directory: check() reports it
+                log.warning("%s: cannot read learned parameters: %s", self.path, e.strerror or e)
             return _empty()
         try:
             data = json.loads(raw, parse_constant=lambda c: float("nan"))
@@ -195,7 +198,7 @@ class ParameterStore:
 
     def save(self, vehicle_id: str, states: Mapping[str, Mapping[str, Any]]) -> None:
         """Merge ``states`` into the file atomically; non-finite states keep the old entry."""
-        data = self._read()
+        data = self._read(for_save=True)
         self._finite(data, None)
         entry = data["vehicles"].setdefault(vehicle_id, {"estimators": {}})
         est = entry.setdefault("estimators", {})
@@ -246,9 +249,16 @@ def restore_checked(estimators: Iterable[Any], store: ParameterStore,
     done, rejected = [], []
     for e in estimators:
         st = states.get(e.name)
-        if st is not None:
-            # load_state says whether it took the state (None: an estimator that does not say)
-            (rejected if e.load_state(st) is False else done).append(e.name)
+        if st is None:
+            continue
+        try:
+            ok = e.load_state(st)
+        except Exception as exc:  # a state of the right layout but of values it cannot take
+            log.warning("%s: stored state of %s/%s cannot be loaded (%s: %s)", store.path,
+                        vehicle_id, e.name, type(exc).__name__, exc)
+            ok = False
+        # load_state says whether it took the state (None: an estimator that does not say)
+        (rejected if ok is False else done).append(e.name)
     return done, rejected
 
 

@@ -150,6 +150,7 @@ class RecursiveLeastSquares:
             theta = np.asarray(state["theta"], dtype=float)
             P = np.asarray(state["P"], dtype=float)
             r = float(state.get("r", self.r))
+            n = int(state.get("n_updates", 0) or 0)
         except (KeyError, TypeError, ValueError):
             return False
         if theta.shape != self.theta.shape or P.shape != self.P.shape:
@@ -163,5 +164,5 @@ class RecursiveLeastSquares:
         except np.linalg.LinAlgError:
             return False
         self.theta, self.P, self.r = theta, 0.5 * (P + P.T), r
-        self.n_updates = int(state.get("n_updates", 0) or 0)
+        self.n_updates = n
         return True

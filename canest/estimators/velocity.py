@@ -470,12 +470,13 @@ class VelocityEstimator(Estimator):
         try:
             b = float(state["accel_offset_x_mps2"])
             var = float(state["accel_offset_x_var"])
+            stops = int(state.get("stops", 0) or 0)
         except (KeyError, TypeError, ValueError):
             return False
         if not (finite(b, var) and abs(b) < 2.0 and 0.0 < var < 4.0):
             return False
         self.offset, self.offset_var = b, var
-        self.offset_stops = int(state.get("stops", 0) or 0)
+        self.offset_stops = stops
         self.kf.x[1, 0] = b
         self.kf.P[1, 1] = var + 0.05 ** 2   # the grade where we start is unknown
         return True
