@@ -227,6 +227,10 @@ def test_unwritable_state_path_is_degraded_in_status_while_running(tmp_path, run
     s = r.wait_for(lambda s: s["state"] == "DEGRADED" and s["degraded_reasons"], 30, "DEGRADED")
     (reason,) = s["degraded_reasons"]
     assert reason.startswith("state: ") and str(state) in reason, reason
+    shown = subprocess.run([sys.executable, "-m", "canest", "status", "--dir", str(r.out)],
+                           capture_output=True, text=True, timeout=60)
+    assert shown.returncode == 1 and "canest run: DEGRADED" in shown.stdout, shown
+    assert "  degraded: state: " in shown.stdout and str(state) in shown.stdout, shown.stdout
     time.sleep(2.5)                                     # saves fail meanwhile: still said
     assert r.status()["degraded_reasons"] == [reason] or r.status()["degraded_reasons"][0].startswith(
         f"state: cannot save learned parameters to {state}")

@@ -73,6 +73,8 @@ def format_status(st: dict, now: float) -> str:
     if "source" in st:
         head += f" from {st['source']}, CRC {'ok' if st.get('crc_ok') else 'BAD'}"
     lines.append(head)
+    for reason in st.get("degraded_reasons") or []:
+        lines.append(f"  degraded: {reason}")
     if "file" in st:
         lines.append(f"  log: {st['file']} ({st.get('files_opened', 0)} opened, {st.get('deleted_files', 0)} deleted)")
     lines.append(f"  frames/s: {st.get('frames_per_s', 0):.0f}  dropped: {st.get('dropped', 0)}  "
