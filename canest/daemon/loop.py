@@ -198,8 +198,9 @@ class Daemon:
 
     def degraded_reasons(self) -> list[str]:
         """Why the daemon is DEGRADED although its buses are up (``degraded_reasons`` in the
-        status), one line each, ``<what>: <why>``."""
-        return list(self.degraded.values())
+        status), one line each, ``<what>: <why>``: the log's (disk floor, full disk, writer gone),
+        then the daemon's own (the learned-parameter file)."""
+        return (self.out.degraded_reasons() if self.out else []) + list(self.degraded.values())
 
     def _on_bus(self, channel: str):
         def cb(bus):
