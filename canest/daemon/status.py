@@ -51,6 +51,7 @@ def bus_status(links: dict, dt: float, last_counts: dict) -> dict:
 
 def daemon_state(frames: int, links: dict, stale: list, failures: dict,
                  degraded_reasons: list = ()) -> str:
+    """INIT, RUNNING, DEGRADED or FAULT; ``degraded_reasons`` make RUNNING DEGRADED."""
     down = [ch for ch, l in links.items() if l.state != "up"]
     if frames == 0:
         return "INIT" if not down else "FAULT" if len(down) == len(links) else "INIT"
@@ -76,7 +77,7 @@ def build_status(d, dt: float, last_counts: dict) -> dict:
     stale = stale_roles(d.pipe)
     st = d.pipe.decoder.stats
     out, rotator = d.out, d.rotator
-    reasons = out.degraded_reasons() if out else []    # the log: disk floor, full disk, writer gone
+    reasons = d.degraded_reasons()   # the log (disk floor, full disk, writer gone), the state file
     return {"pid": os.getpid(), "updated_at": time.time(),
             "state": daemon_state(d.frames, d.links, stale, d.pipe.chain.failures, reasons),
             "uptime_s": round(time.monotonic() - d._t0, 1), "interval_s": d.status_interval_s,
