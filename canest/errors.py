@@ -7,3 +7,8 @@ class CanestError(Exception):
 
 class InputError(CanestError):
     """A recording, DBC or argument that canest cannot use; the message says where and why."""
+
+
+class InterfaceUnavailable(InputError):
+    """A python-can interface that cannot be used on this installation at all (unknown, or a
+    Python package it needs is missing): opening it again will not help."""

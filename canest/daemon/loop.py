@@ -36,8 +36,9 @@ from typing import Callable, Optional
 import can
 
 from ..config import LoadedConfig
+from ..errors import InterfaceUnavailable
 from ..frame import Frame
-from ..io.live import open_bus
+from ..io.live import check_interface, open_bus
 from ..pipeline import LivePipeline, TickWorker
 from . import rt, status
 from .link import BusDown, BusLink, Hub, read_socketcan
@@ -82,6 +83,7 @@ class Daemon:
         self.gaps = 0
         self.reordered = 0
         self.status: dict = {}
+        self.error: Optional[str] = None     # why the daemon stopped, when it had to
         self.rotator: Optional[LogRotator] = None
         self.out: Optional[ProcessSink] = None
         self.gateway = None
@@ -177,6 +179,10 @@ class Daemon:
     def _handle_event(self, ev) -> None:
         kind, channel, reason, wall = ev
         sink = self.out
+        if kind == "fatal":  # the interface cannot work here (a missing package): stop, exit 2
+            self.error = reason
+            sink.log(wall, "error", f"bus {channel}: {reason}", name="daemon")
+            raise InterfaceUnavailable(reason)
         if kind == "down":
             if channel in self.down_since:
                 return
@@ -461,6 +467,7 @@ class Daemon:
 
 def run_daemon(loaded: LoadedConfig, interface: str, channels: list[str], out_dir, duration=None,
                state_path=None, rt_priority: Optional[int] = None) -> int:
+    check_interface(interface)  # a missing package fails here, before anything is started
     d = Daemon(loaded, interface, channels, out_dir, state_path=state_path, rt_priority=rt_priority)
     old = {s: signal.signal(s, d.request_stop) for s in (signal.SIGTERM, signal.SIGINT)}
     try:
