@@ -200,8 +200,10 @@ def test_sigterm_exits_0_within_2_s_with_log_and_parameters(tmp_path):
     assert json.loads(state.read_text())["vehicles"]["demo-ev"]["estimators"]
 
 
-def test_bus_off_error_frame_reconnects(tmp_path):
-    """A bus-off error frame (CAN_ERR_BUSOFF, as SocketCAN reports it) takes the link down and back."""
+def test_bus_off_error_frame_of_another_node_is_counted_not_a_reconnect(tmp_path):
+    """An error frame with the bus-off class (CAN_ERR_BUSOFF) that another node sends on a
+    virtual bus says nothing about this bus's controller: counted, the link stays up and the
+    frames after it are processed."""
     ch = f"e-{uuid.uuid4().hex[:6]}"
     cfg = write_demo_config(tmp_path, daemon="reconnect_initial_s = 0.1")
     d = Daemon(load_config(cfg), "virtual", [ch], tmp_path / "logs", estimators=[])
@@ -211,14 +213,18 @@ def test_bus_off_error_frame_reconnects(tmp_path):
     while ch not in d.links or d.links[ch].state != "up":
         assert th.is_alive() and time.monotonic() < deadline
         time.sleep(0.05)
+    frames = recorded_frames(200)
     with can.Bus(interface="virtual", channel=ch) as tx:
-        tx.send(can.Message(arbitration_id=0x40, is_error_frame=True, is_extended_id=False, data=bytes(8)))
+        for _ in range(50):
+            tx.send(can.Message(arbitration_id=0x40, is_error_frame=True, is_extended_id=False, data=bytes(8)))
+        for fr in frames:
+            tx.send(can.Message(arbitration_id=fr.arbitration_id, data=fr.data, is_extended_id=fr.is_extended))
     th.join(timeout=10)
     link = d.links[ch]
-    assert link.error_frames == 1 and link.reconnects == 1 and link.state == "up"
+    assert link.error_frames == 50 and link.bus_off == 0 and link.reconnects == 0 and link.state == "up"
+    assert link.frames == d.frames == len(frames)
     msgs = log_messages(sorted((tmp_path / "logs").glob("*.mcap")))
-    assert any(m.startswith(f"gap: bus {ch} down") and f"bus-off on {ch}" in m for m in msgs), msgs
-    assert any(m.startswith(f"bus {ch} back after a gap") for m in msgs)
+    assert not any(m.startswith(f"gap: bus {ch} down") for m in msgs), msgs
 
 
 class SocketBus(can.BusABC):

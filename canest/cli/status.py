@@ -75,12 +75,14 @@ def format_status(st: dict, now: float) -> str:
     lines.append(head)
     if "file" in st:
         lines.append(f"  log: {st['file']} ({st.get('files_opened', 0)} opened, {st.get('deleted_files', 0)} deleted)")
-    lines.append(f"  frames/s: {st.get('frames_per_s', 0):.0f}  dropped: {st.get('dropped', 0)}  "
+    dropped = st.get("dropped", 0)
+    lines.append(f"  frames/s: {st.get('frames_per_s', 0):.0f}  dropped: {'unknown' if dropped is None else dropped}  "
                  f"invalid: {st.get('invalid_frames', '-')}  gaps: {st.get('gaps', '-')}")
     for ch, b in st.get("buses", {}).items():
         err = f"  ({b['last_error']})" if b.get("last_error") and b.get("state") != "up" else ""
         lines.append(f"  bus {ch}: {b['state']}, {b['frames_per_s']:.0f} frames/s, {b['frames']} frames, "
-                     f"{b['dropped']} dropped, {b['reconnects']} reconnects{err}")
+                     f"{'unknown' if b['dropped'] is None else b['dropped']} dropped, "
+                     f"{b.get('error_frames', 0)} error frames, {b['reconnects']} reconnects{err}")
     stale = st.get("stale_signals", [])
     if isinstance(stale, list):
         lines.append(f"  stale signals ({len(stale)}): {', '.join(stale[:12])}{' …' if len(stale) > 12 else ''}")

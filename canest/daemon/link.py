@@ -4,6 +4,12 @@ the interface allows (:class:`Hub`), and reconnects with backoff when it fails (
 - SocketCAN: the frame path polls and reads the sockets itself (:func:`read_socketcan`);
 - a python-can ``virtual`` bus puts its frames into the inbox on the sending thread (:class:`_Tee`);
 - other interfaces: a reader thread per bus (python-can ``recv``).
+
+Bus-off takes a link down only when it is the local controller's: on SocketCAN the error frame
+the kernel makes for this controller (an error frame another program wrote on the bus is only
+counted), on other python-can interfaces the bus's ``state`` (:class:`can.BusState` ``ERROR``,
+where the interface reports it) or ``recv`` failing; error frames other nodes send (over
+``udp_multicast`` or ``virtual``) are counted in ``error_frames``, nothing more.
 """
 from __future__ import annotations
 
@@ -19,9 +25,10 @@ from typing import Callable, Optional
 
 import can
 
-from ..errors import InputError
+from ..errors import InputError, InterfaceUnavailable
 from ..frame import Frame
 from ..io.live import open_bus
+from .drops import udp_drop_counter
 
 CAN_ERR_BUSOFF = 0x40          # linux/can/error.h: error class "bus off"
 
@@ -45,9 +52,12 @@ _CAN_EFF_FLAG, _CAN_RTR_FLAG, _CAN_ERR_FLAG = 0x80000000, 0x40000000, 0x20000000
 _SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
 _SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)
 _U32 = struct.Struct("=I")
+_MSG_DONTROUTE = socket.MSG_DONTROUTE    # SocketCAN: the frame was made on this host (by a socket),
+                                         # not received from the controller
 _SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)
 RCVBUF_BYTES = 4 << 20   # a SocketCAN socket's receive buffer: a stall of the daemon becomes latency,
                          # not kernel drops (the default ≈ 208 KiB holds a few hundred frames)
+RX_ERRORS_IN_A_ROW = 10  # python-can receive errors with no frame between: the bus failed (reconnect)
 
 
 # ---- the frame path's input ---------------------------------------------------------------------
@@ -129,8 +139,10 @@ class _Sock:
         try:
             sock.setsockopt(socket.SOL_SOCKET, _SO_RXQ_OVFL, 1)
             self.anc = socket.CMSG_SPACE(_TIMESPEC.size) + socket.CMSG_SPACE(4)
+            link.lost_known = True
         except OSError:
             self.anc = socket.CMSG_SPACE(_TIMESPEC.size)
+            link.lost_known = False
         self.kbase = link.kernel_dropped
         link.rcvbuf = set_rcvbuf(sock, RCVBUF_BYTES)
         # non-blocking socket + poll: a recv with MSG_DONTWAIT on a socket in timeout mode would
@@ -155,13 +167,29 @@ def set_rcvbuf(sock: socket.socket, size: int) -> int:
         return 0
 
 
+def enlarge_rcvbuf(bus) -> int:
+    """:func:`set_rcvbuf` on the socket behind a python-can bus's ``fileno()`` (a duplicate of
+    the descriptor, so the bus keeps its own); 0 when it has none."""
+    try:
+        dup = os.dup(bus.fileno())
+    except Exception:
+        return 0
+    try:
+        with socket.socket(fileno=dup) as s:
+            return set_rcvbuf(s, RCVBUF_BYTES)
+    except OSError:
+        os.close(dup)
+        return 0
+
+
 def read_socketcan(s: _Sock, handle: Callable[[Frame], None], limit: int = 256) -> int:
     """Read what is queued in a SocketCAN socket (up to ``limit`` frames) and hand every data
     frame to ``handle`` at once; returns the number of frames handled.
 
     Same parsing as python-can's ``capture_message`` (struct can_frame / canfd_frame and the
     SO_TIMESTAMPNS receive time python-can enables), without building a ``can.Message`` per frame.
-    Raises :class:`BusDown` on a bus-off error frame and ``OSError`` when the socket fails.
+    Raises :class:`BusDown` on the kernel's bus-off error frame for this controller (see the
+    module docstring) and ``OSError`` when the socket fails.
     """
     link = s.link
     channel = link.channel
@@ -173,14 +201,17 @@ def read_socketcan(s: _Sock, handle: Callable[[Frame], None], limit: int = 256) 
     try:
         while n < limit:
             try:
-                cf, ancdata, _flags, _addr = recvmsg(72, anc)
+                cf, ancdata, flags, _addr = recvmsg(72, anc)
             except (BlockingIOError, InterruptedError):
                 break
             can_id, length = unpack_hdr(cf)
             if can_id & _CAN_ERR_FLAG:
                 link.error_frames += 1
-                if can_id & CAN_ERR_BUSOFF:
-                    raise BusDown(f"bus-off on {channel}")
+                # the kernel's error frame about this controller comes from no socket; one that a
+                # program wrote on the bus (MSG_DONTROUTE) says nothing about this controller
+                if can_id & CAN_ERR_BUSOFF and not flags & _MSG_DONTROUTE:
+                    link.bus_off += 1
+                    raise BusDown(f"bus-off on {channel} (the controller reports it)")
                 continue
             if can_id & _CAN_RTR_FLAG:
                 continue
@@ -220,11 +251,8 @@ class _Tee:
         if not self.active:
             return
         link = self.link
-        if msg.is_error_frame:
+        if msg.is_error_frame:  # another node's (a virtual bus has no controller of its own)
             link.error_frames += 1
-            if msg.arbitration_id & CAN_ERR_BUSOFF:
-                self.active = False
-                link.fail(BusDown(f"bus-off on {link.channel}"))
             return
         if msg.is_remote_frame:
             return
@@ -261,7 +289,10 @@ def _virtual_bus_type():
 # ---- one bus ------------------------------------------------------------------------------------
 class BusLink:
     """One bus: opens it, hands it to the frame path (see :class:`Hub`), and reconnects with
-    backoff when it fails (bus-off, interface down, interface missing at start).
+    backoff when it fails (the local controller bus-off, interface down, interface missing at
+    start). An interface that cannot work on this installation at all
+    (:class:`~canest.errors.InterfaceUnavailable`: a Python package it needs is missing) is not
+    retried: the link sends ``("fatal", channel, reason, wall_t)`` and ends.
 
     Events go into the inbox in order with the frames: ``("down", channel, reason, wall_t)`` and
     ``("up", channel, "", wall_t)``; a SocketCAN socket for the frame path to read goes in as
@@ -285,13 +316,24 @@ class BusLink:
         self.mode = ""                # "socket", "tee" or "thread" while up
         self.state = "connecting"
         self.frames = 0
-        self.dropped = 0
-        self.kernel_dropped = 0       # dropped by the kernel (socket buffer full), SO_RXQ_OVFL
+        self.dropped = 0              # dropped by canest (the inbox full)
+        self.kernel_dropped = 0       # dropped by the kernel (socket buffer full): SocketCAN's
+                                      # SO_RXQ_OVFL, a UDP socket's drops in /proc/net/udp
+        # whether frames lost before canest can be counted on this interface (SocketCAN,
+        # udp_multicast: the kernel's count; virtual: nothing is lost outside canest); other
+        # interfaces do not report what their driver or hardware dropped
+        self.lost_known = interface in ("socketcan", "virtual", "udp_multicast")
+        self._drops: Optional[Callable[[], Optional[int]]] = None
+        self._drops_base = 0
+        self._drops_checked = 0.0
         self.rcvbuf = 0               # the SocketCAN socket's receive buffer (bytes, as the kernel says)
         self.connection = 0           # counts the times the bus was opened
         self.queued_in = 0            # frames put into the inbox
         self.queued_out = 0           # frames the frame path took out of it
-        self.error_frames = 0
+        self.error_frames = 0         # every error frame received (any node's)
+        self.bus_off = 0              # times the local controller was bus-off
+        self.rx_errors = 0            # receive errors the bus survived (e.g. a datagram python-can
+        self.last_rx_error = ""       # could not unpack); RX_ERRORS_IN_A_ROW of them: it failed
         self.reconnects = 0
         self.last_error = ""
         self._stop = threading.Event()
@@ -322,6 +364,29 @@ class BusLink:
             if not up:
                 raise BusDown(f"interface {self.channel} is {'missing' if up is None else 'down'}")
 
+    def _check_state(self, bus: can.BusABC) -> None:
+        """The controller's state, where the python-can interface reports it (the base class
+        says ACTIVE): ``BusState.ERROR`` is bus-off."""
+        try:
+            st = bus.state
+        except Exception:  # an interface whose state query fails: no state
+            return
+        if st is can.BusState.ERROR:
+            self.bus_off += 1
+            raise BusDown(f"bus-off on {self.channel} (controller state {st.name})")
+
+    def _update_drops(self, now: Optional[float] = None) -> None:
+        """The kernel's drop count of a python-can bus's UDP socket (at most every 0.5 s)."""
+        if self._drops is None:
+            return
+        now = time.monotonic() if now is None else now
+        if now - self._drops_checked < 0.5:
+            return
+        self._drops_checked = now
+        n = self._drops()
+        if n is not None:
+            self.kernel_dropped = self._drops_base + n
+
     def _run(self) -> None:
         delay = self.initial_s
         announced_down = False
@@ -329,6 +394,11 @@ class BusLink:
             try:
                 self._check_up()
                 bus = self.open_fn(self.interface, self.channel)
+            except InterfaceUnavailable as e:  # retrying does not help: the daemon stops
+                self.last_error = str(e)
+                self.state = "fatal"
+                self.hub.put(("fatal", self.channel, str(e), time.time()))
+                return
             except (InputError, BusDown) as e:
                 if not announced_down:
                     self.last_error = str(e)
@@ -364,6 +434,11 @@ class BusLink:
                     self._watch(socketcan=False)
                 else:
                     self.mode = "thread"
+                    self._drops, self._drops_base = udp_drop_counter(bus), self.kernel_dropped
+                    self._drops_checked = 0.0
+                    if self._drops is not None:
+                        self.rcvbuf = enlarge_rcvbuf(bus)
+                    self.lost_known = self._drops is not None or self.interface == "virtual"
                     self._read(bus)
             except Exception as e:  # any bus failure: report, close, retry
                 self.last_error = f"{type(e).__name__}: {e}"
@@ -373,6 +448,9 @@ class BusLink:
             finally:
                 if tee is not None:
                     self._detach_tee(bus, tee)
+                self._drops_checked = 0.0
+                self._update_drops()  # the final count of this socket
+                self._drops = None
                 self.bus = None
                 self.mode = ""
                 if self.on_bus:
@@ -386,10 +464,13 @@ class BusLink:
 
     def _watch(self, socketcan: bool) -> None:
         """While the frame path reads the bus: wait for a failure (raised here), check that a
-        SocketCAN interface is still up (a vcan that goes down raises nothing on the socket)."""
+        SocketCAN interface is still up (a vcan that goes down raises nothing on the socket)
+        or, on other interfaces, the controller's state."""
         while not self._stop.is_set():
             if self._failed.wait(0.1 if socketcan else 0.5):
                 raise self._failure if self._failure is not None else BusDown("bus failed")
+            if not socketcan and self.bus is not None:
+                self._check_state(self.bus)
             if socketcan:
                 try:
                     self._check_up()
@@ -429,47 +510,77 @@ class BusLink:
                     bus.channel[i] = tee.orig
             bus.queue = tee.orig
 
+    def _recv_error(self, e: can.CanOperationError, in_a_row: int) -> int:
+        """A receive error: counted; the bus failed only when it keeps failing (a datagram on a
+        ``udp_multicast`` group that python-can cannot unpack is one bad frame, not a bus down)."""
+        self.rx_errors += 1
+        cause = f" ({type(e.__cause__).__name__}: {e.__cause__})" if e.__cause__ is not None else ""
+        self.last_rx_error = f"{type(e).__name__}: {e}{cause}"
+        if in_a_row + 1 >= RX_ERRORS_IN_A_ROW:
+            raise e
+        return in_a_row + 1
+
     def _read(self, bus: can.BusABC) -> None:
         """Other interfaces, through python-can's ``recv`` on this thread: wait for a frame, then
         take every frame already queued (``recv(timeout=0)`` until none, up to 256) and hand them
-        over as one list."""
+        over as one list. Every second (or when ``recv`` times out) the interface, the controller's
+        state and the kernel's drop count are checked."""
         put = self.hub.put
         channel = self.channel
         recv = bus.recv
         # python-can's virtual bus keeps a queue.Queue: ask it whether more is waiting (an empty
         # recv(timeout=0) costs ≈ 9 µs there); other interfaces are asked with recv(timeout=0)
         waiting = getattr(getattr(bus, "queue", None), "qsize", None)
+        socketcan = self.interface == "socketcan"
         last_check = time.monotonic()
+        errors = 0  # receive errors in a row
         while not self._stop.is_set():
-            msg = recv(timeout=0.1)
+            try:
+                msg = recv(timeout=0.1)
+            except can.CanOperationError as e:
+                errors = self._recv_error(e, errors)
+                continue
             if msg is None:
                 self._check_up()  # a vcan that goes down raises nothing on the socket
+                self._check_state(bus)
+                self._update_drops()
                 last_check = time.monotonic()
                 continue
+            errors = 0
             batch = []
             while msg is not None:
                 if msg.is_error_frame:
                     self.error_frames += 1
-                    if msg.arbitration_id & CAN_ERR_BUSOFF:
+                    # SocketCAN through python-can: the kernel's error frame for this controller
+                    # (not made on this host: is_rx); on other interfaces error frames are other
+                    # nodes' (their own controller's bus-off shows in bus.state)
+                    if socketcan and msg.is_rx and msg.arbitration_id & CAN_ERR_BUSOFF:
                         if batch:
                             put(batch)
                             self.queued_in += len(batch)
                             self.frames += len(batch)
-                        raise BusDown(f"bus-off on {channel}")
+                        self.bus_off += 1
+                        raise BusDown(f"bus-off on {channel} (the controller reports it)")
                 elif not msg.is_remote_frame:
                     batch.append(Frame(msg.timestamp, channel, msg.arbitration_id, msg.is_extended_id,
                                        msg.is_fd, bytes(msg.data)))
                 if len(batch) >= 256 or (waiting is not None and not waiting()):
                     break
-                msg = recv(timeout=0)
-            if not batch:
-                continue
-            if self.queued_in - self.queued_out >= self.max_queue:
-                self.dropped += len(batch)
-                continue
-            put(batch)
-            self.queued_in += len(batch)
-            self.frames += len(batch)
-            if self.frames & 0x3FF < len(batch) and time.monotonic() - last_check > 1.0:
+                try:
+                    msg = recv(timeout=0)
+                except can.CanOperationError as e:
+                    errors = self._recv_error(e, errors)
+                    break
+            if batch:
+                if self.queued_in - self.queued_out >= self.max_queue:
+                    self.dropped += len(batch)
+                else:
+                    put(batch)
+                    self.queued_in += len(batch)
+                    self.frames += len(batch)
+            m = time.monotonic()
+            if m - last_check > 1.0:
                 self._check_up()
-                last_check = time.monotonic()
+                self._check_state(bus)
+                self._update_drops(m)
+                last_check = m

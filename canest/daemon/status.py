@@ -41,17 +41,31 @@ def estimator_states(chain) -> dict:
 
 
 def bus_status(links: dict, dt: float, last_counts: dict) -> dict:
-    """Per bus: state and counters, and its frame rate since ``last_counts`` (updated)."""
+    """Per bus: state and counters, and its frame rate since ``last_counts`` (updated).
+
+    ``dropped`` is ``queue_dropped`` (dropped by canest, its inbox full) plus ``kernel_dropped``
+    (by the kernel, a socket's receive buffer full); both ``dropped`` and ``kernel_dropped`` are
+    None (unknown, not 0) on an interface that does not report what it lost before canest."""
     buses = {}
     for ch, link in links.items():
+        kernel = link.kernel_dropped if link.lost_known else None
         buses[ch] = {"state": link.state, "frames": link.frames,
                      "frames_per_s": round((link.frames - last_counts.get(ch, 0)) / dt, 1) if dt > 0 else 0.0,
-                     "dropped": link.dropped + link.kernel_dropped, "kernel_dropped": link.kernel_dropped,
+                     "dropped": None if kernel is None else link.dropped + kernel,
+                     "kernel_dropped": kernel, "queue_dropped": link.dropped,
                      "queued": link.queued_in - link.queued_out, "error_frames": link.error_frames,
+                     "bus_off": link.bus_off, "rx_errors": link.rx_errors,
+                     "last_rx_error": link.last_rx_error,
                      "reconnects": link.reconnects, "last_error": link.last_error,
                      "rcvbuf_bytes": link.rcvbuf}
         last_counts[ch] = link.frames
     return buses
+
+
+def total_dropped(buses: dict):
+    """The frames dropped on all buses; None when a bus cannot tell."""
+    counts = [b["dropped"] for b in buses.values()]
+    return None if any(c is None for c in counts) else sum(counts)
 
 
 def daemon_state(frames: int, links: dict, stale: list, failures: dict) -> str:
@@ -86,7 +100,8 @@ def build_status(d, dt: float, last_counts: dict) -> dict:
             "file": str(d.path) if d.path else None, "files_opened": rotator.files_opened,
             "deleted_files": len(rotator.deleted), "frames": d.frames,
             "frames_per_s": round(sum(b["frames_per_s"] for b in buses.values()), 1),
-            "dropped": sum(b["dropped"] for b in buses.values()),
+            "dropped": total_dropped(buses),
+            "error_frames": sum(b["error_frames"] for b in buses.values()),
             "invalid_frames": st.invalid, "unknown_id_frames": st.unknown, "gaps": d.gaps,
             "reordered_frames": d.reordered, "log_dropped": out.dropped if out else 0,
             "log_pending": out.pending if out else 0,
@@ -103,7 +118,8 @@ def publish_status(d, status: dict) -> None:
     ``CANEST_STATUS`` values."""
     busline = " ".join(f"{ch}={b['state']}:{b['frames_per_s']:.0f}/s" for ch, b in status["buses"].items())
     est = " ".join(f"{n}={v['valid']}/{v['estimates']}" for n, v in status["estimators"].items())
-    msg = (f"status {status['state']}: {busline} dropped={status['dropped']} "
+    dropped = status["dropped"]
+    msg = (f"status {status['state']}: {busline} dropped={'unknown' if dropped is None else dropped} "
            f"stale={len(status['stale_signals'])} invalid={status['invalid_frames']} "
            f"estimators[{est}]")
     log.info(msg)
@@ -116,7 +132,9 @@ def publish_status(d, status: dict) -> None:
         d.gateway.set_status(state=STATES[status["state"]],
                              actuation_enabled=float(d.loaded.model.gateway.actuation),
                              frames_per_s=min(status["frames_per_s"], 65535),
-                             dropped_frames=min(status["dropped"], 65535),
+                             # unknown on this interface: the frames canest itself dropped
+                             dropped_frames=min(sum(b["queue_dropped"] for b in status["buses"].values())
+                                                if dropped is None else dropped, 65535),
                              stale_signals=min(len(status["stale_signals"]), 255))
 
 
