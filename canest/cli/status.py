@@ -95,7 +95,8 @@ def format_status(st: dict, now: float) -> str:
         sent = sum(gw.get("sent", {}).values())
         blocked = {k: v for k, v in gw.get("blocked", {}).items() if v}
         lines.append(f"  CAN output: {'on ' + gw['channel'] if gw.get('transmitting') else 'off (listen-only)'}, "
-                     f"{sent} frames sent, blocked {blocked or 0}, {gw.get('tx_errors', 0)} TX errors")
+                     f"{sent} frames sent, blocked {blocked or 0}, {gw.get('tx_errors', 0)} TX errors"
+                     + (f" ({gw['tx_last_error']})" if gw.get("tx_errors") and gw.get("tx_last_error") else ""))
     return "\n".join(lines)
 
 

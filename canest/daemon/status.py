@@ -83,9 +83,11 @@ def gateway_status(gateway, tx_channel: str) -> dict:
     if gateway is None:
         return {}
     s = gateway.tx.safety
+    tx = gateway.tx
     return {"transmitting": s.transmitting, "channel": tx_channel, "sent": dict(gateway.sent),
             "sent_invalid": dict(gateway.sent_invalid), "blocked": dict(s.blocked),
-            "tx_errors": gateway.tx.errors}
+            "tx_errors": tx.errors, "tx_errors_by_kind": dict(tx.error_kinds),
+            "tx_last_error": tx.last_error}
 
 
 def build_status(d, dt: float, last_counts: dict) -> dict:

@@ -12,6 +12,7 @@ asks :class:`TxSafety` about every frame. Blocked frames are counted per reason.
 from __future__ import annotations
 
 import collections
+import errno
 import threading
 import time
 from dataclasses import dataclass
@@ -88,6 +89,13 @@ class SafeTx:
         self.safety = safety
         self.errors = 0
         self.last_error: Optional[str] = None
+        self.error_kinds: collections.Counter = collections.Counter()  # "bus down", exception names
+
+    def _error(self, kind: str, message: str) -> bool:
+        self.errors += 1
+        self.error_kinds[kind] += 1
+        self.last_error = message
+        return False
 
     def set_bus(self, bus: Optional[can.BusABC]) -> None:
         """Swap the bus (after a reconnect); ``None`` while it is down."""
@@ -98,14 +106,17 @@ class SafeTx:
             return False
         bus = self._bus
         if bus is None:
-            self.errors += 1
-            self.last_error = "bus down"
-            return False
+            return self._error("bus down", "bus down")
         try:
             bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=is_extended,
                                  is_fd=False), timeout=0.005)
         except (can.CanError, OSError, ValueError) as e:
-            self.errors += 1
-            self.last_error = f"{type(e).__name__}: {e}"
-            return False
+            cause = e.__cause__  # python-can wraps the OSError (ENOBUFS: the TX queue full, …)
+            kind = type(e).__name__
+            if isinstance(cause, OSError) and cause.errno:
+                kind += f" {errno.errorcode.get(cause.errno, cause.errno)}"
+            elif isinstance(e, OSError) and e.errno:
+                kind += f" {errno.errorcode.get(e.errno, e.errno)}"
+            detail = f" ({cause})" if cause is not None else ""
+            return self._error(kind, f"0x{frame_id:X}: {type(e).__name__}: {e}{detail}")
         return True
