@@ -431,6 +431,12 @@ class Daemon:
             if self.ticker._thread.is_alive():  # a tick still running: let it end, then save here
                 self.ticker._thread.join(0.3)
         saved = self._persist_now() if self.store is not None else False
+        # the final counts (the readers stopped, the inbox drained), not the last snapshot
+        final = None
+        if getattr(self, "_counts", None) is not None:
+            final = status.build_status(self, max(time.monotonic() - self._last_status, 1e-3), self._counts)
+            if self.error:
+                final["error"] = self.error
         unwritten = 0
         if self.out is not None:
             self.out.log(time.time(), "info", f"canest run: stopping after {self.frames} frames"
@@ -442,8 +448,8 @@ class Daemon:
         if unprocessed or unwritten:
             log.warning("at exit: %d received frames not processed, %d frames/estimates not written "
                         "to the MCAP", unprocessed, unwritten)
-        if self.status:
-            status.write_stopped(self.status_path, self.status, self.out.dropped if self.out else 0,
+        if final is not None:
+            status.write_stopped(self.status_path, final, self.out.dropped if self.out else 0,
                                  unprocessed, unwritten)
 
     def _drain_inbox(self, t0: float) -> int:
