@@ -28,7 +28,8 @@ import can
 from ..errors import InputError, InterfaceUnavailable
 from ..frame import Frame
 from ..io.live import open_bus
-from .drops import udp_drop_counter
+from .drops import RCVBUF_BYTES, enlarge_rcvbuf, set_rcvbuf, udp_drop_counter
+from .echo import ECHOING_INTERFACES, OwnTx
 
 CAN_ERR_BUSOFF = 0x40          # linux/can/error.h: error class "bus off"
 
@@ -54,9 +55,6 @@ _SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)
 _U32 = struct.Struct("=I")
 _MSG_DONTROUTE = socket.MSG_DONTROUTE    # SocketCAN: the frame was made on this host (by a socket),
                                          # not received from the controller
-_SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)
-RCVBUF_BYTES = 4 << 20   # a SocketCAN socket's receive buffer: a stall of the daemon becomes latency,
-                         # not kernel drops (the default ≈ 208 KiB holds a few hundred frames)
 RX_ERRORS_IN_A_ROW = 10  # python-can receive errors with no frame between: the bus failed (reconnect)
 
 
@@ -149,37 +147,6 @@ class _Sock:
         # still wait out the timeout in CPython
         sock.setblocking(False)
         self.fd = sock.fileno()
-
-
-def set_rcvbuf(sock: socket.socket, size: int) -> int:
-    """Enlarge a socket's receive buffer: ``SO_RCVBUFFORCE`` (not capped by
-    ``net.core.rmem_max``; needs CAP_NET_ADMIN), else ``SO_RCVBUF`` (capped). Returns the size the
-    kernel reports (it doubles the request for its bookkeeping), 0 when unknown."""
-    for opt in (_SO_RCVBUFFORCE, socket.SO_RCVBUF):
-        try:
-            sock.setsockopt(socket.SOL_SOCKET, opt, size)
-            break
-        except OSError:
-            continue
-    try:
-        return int(sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF))
-    except OSError:
-        return 0
-
-
-def enlarge_rcvbuf(bus) -> int:
-    """:func:`set_rcvbuf` on the socket behind a python-can bus's ``fileno()`` (a duplicate of
-    the descriptor, so the bus keeps its own); 0 when it has none."""
-    try:
-        dup = os.dup(bus.fileno())
-    except Exception:
-        return 0
-    try:
-        with socket.socket(fileno=dup) as s:
-            return set_rcvbuf(s, RCVBUF_BYTES)
-    except OSError:
-        os.close(dup)
-        return 0
 
 
 def read_socketcan(s: _Sock, handle: Callable[[Frame], None], limit: int = 256) -> int:
@@ -331,6 +298,8 @@ class BusLink:
         self.queued_in = 0            # frames put into the inbox
         self.queued_out = 0           # frames the frame path took out of it
         self.error_frames = 0         # every error frame received (any node's)
+        self.own_tx = 0               # copies of the daemon's own frames (not input: see .echo)
+        self.echo: Optional[OwnTx] = None
         self.bus_off = 0              # times the local controller was bus-off
         self.rx_errors = 0            # receive errors the bus survived (e.g. a datagram python-can
         self.last_rx_error = ""       # could not unpack); RX_ERRORS_IN_A_ROW of them: it failed
@@ -408,8 +377,10 @@ class BusLink:
                 delay = min(delay * 2.0, self.max_s)
                 continue
             self.bus = bus
+            # where the bus hands the daemon its own frames back, the gateway sends through OwnTx
+            self.echo = OwnTx(bus) if self.interface in ECHOING_INTERFACES else None
             if self.on_bus:
-                self.on_bus(bus)
+                self.on_bus(self.echo or bus)
             if announced_down or self.reconnects:
                 self.reconnects += 1
             else:
@@ -451,7 +422,7 @@ class BusLink:
                 self._drops_checked = 0.0
                 self._update_drops()  # the final count of this socket
                 self._drops = None
-                self.bus = None
+                self.bus = self.echo = None
                 self.mode = ""
                 if self.on_bus:
                     self.on_bus(None)
@@ -532,6 +503,7 @@ class BusLink:
         # recv(timeout=0) costs ≈ 9 µs there); other interfaces are asked with recv(timeout=0)
         waiting = getattr(getattr(bus, "queue", None), "qsize", None)
         socketcan = self.interface == "socketcan"
+        echo = self.echo
         last_check = time.monotonic()
         errors = 0  # receive errors in a row
         while not self._stop.is_set():
@@ -561,6 +533,9 @@ class BusLink:
                             self.frames += len(batch)
                         self.bus_off += 1
                         raise BusDown(f"bus-off on {channel} (the controller reports it)")
+                elif echo is not None and echo.pending and echo.take(msg.arbitration_id, msg.is_extended_id,
+                                                                     msg.data):
+                    self.own_tx += 1
                 elif not msg.is_remote_frame:
                     batch.append(Frame(msg.timestamp, channel, msg.arbitration_id, msg.is_extended_id,
                                        msg.is_fd, bytes(msg.data)))

@@ -54,7 +54,7 @@ def bus_status(links: dict, dt: float, last_counts: dict) -> dict:
                      "dropped": None if kernel is None else link.dropped + kernel,
                      "kernel_dropped": kernel, "queue_dropped": link.dropped,
                      "queued": link.queued_in - link.queued_out, "error_frames": link.error_frames,
-                     "bus_off": link.bus_off, "rx_errors": link.rx_errors,
+                     "bus_off": link.bus_off, "own_tx_frames": link.own_tx, "rx_errors": link.rx_errors,
                      "last_rx_error": link.last_rx_error,
                      "reconnects": link.reconnects, "last_error": link.last_error,
                      "rcvbuf_bytes": link.rcvbuf}
