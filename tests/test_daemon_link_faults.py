@@ -226,6 +226,8 @@ def test_own_output_is_neither_input_nor_unknown_ids(tmp_path, group):
     assert b["dropped"] == 0, b
     assert st["frames"] == b["frames"] == len(data) and st["unknown_id_frames"] == 0, st
     assert sent - 20 <= b["own_tx_frames"] <= sent, (b, sent)
+    gw = st["gateway"]
+    assert gw["tx_errors"] == sum(gw["tx_errors_by_kind"].values()) and "tx_last_error" in gw
 
 
 def test_stopped_status_has_the_final_counts(tmp_path, group):
@@ -386,3 +388,22 @@ class RunningVcan(RunningDaemon):
             assert time.monotonic() < deadline, self.status()
             time.sleep(0.1)
         return self.stop()
+
+
+def test_tx_errors_carry_their_reason():
+    """A send that fails (a real virtual bus, closed) and one while the bus is down: counted by
+    kind, with the last error's text."""
+    from canest.gateway import SafeTx, TxRule, TxSafety
+
+    bus = can.Bus(interface="virtual", channel=f"t-{uuid.uuid4().hex[:6]}")
+    bus.shutdown()
+    rule = TxRule(0x6A1, False, 8, 0.0, 1.0, 100)
+    tx = SafeTx(bus, TxSafety({0x6A1: rule}, enabled=True, listen_only=False))
+    assert not tx.send(0x6A1, bytes(8))
+    tx.set_bus(None)
+    assert not tx.send(0x6A1, bytes(8))
+    assert tx.errors == 2 and tx.error_kinds == {"CanOperationError": 1, "bus down": 1}
+    assert tx.last_error == "bus down"
+    tx.set_bus(bus)
+    tx.send(0x6A1, bytes(8))
+    assert tx.last_error.startswith("0x6A1: CanOperationError:") and "closed" in tx.last_error, tx.last_error
