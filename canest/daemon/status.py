@@ -4,21 +4,16 @@ status file that ``canest status`` reads, and as the ``CANEST_STATUS`` frame thr
 """
 from __future__ import annotations
 
-import json
 import logging
 import os
 import time
 from pathlib import Path
 
+from .writer import write_status
+
 log = logging.getLogger("canest.daemon")
 
 STATES = {"INIT": 0, "RUNNING": 1, "DEGRADED": 2, "FAULT": 3}
-
-
-def write_status(path: Path, status: dict) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(status, indent=1, default=str) + "\n")
-    os.replace(tmp, path)
 
 
 def stale_roles(pipe) -> list[str]:
@@ -68,13 +63,14 @@ def total_dropped(buses: dict):
     return None if any(c is None for c in counts) else sum(counts)
 
 
-def daemon_state(frames: int, links: dict, stale: list, failures: dict) -> str:
+def daemon_state(frames: int, links: dict, stale: list, failures: dict,
+                 degraded_reasons: list = ()) -> str:
     down = [ch for ch, l in links.items() if l.state != "up"]
     if frames == 0:
         return "INIT" if not down else "FAULT" if len(down) == len(links) else "INIT"
     if len(down) == len(links):
         return "FAULT"
-    if down or stale or failures:
+    if down or stale or failures or degraded_reasons:
         return "DEGRADED"
     return "RUNNING"
 
@@ -96,8 +92,9 @@ def build_status(d, dt: float, last_counts: dict) -> dict:
     stale = stale_roles(d.pipe)
     st = d.pipe.decoder.stats
     out, rotator = d.out, d.rotator
+    reasons = out.degraded_reasons() if out else []    # the log: disk floor, full disk, writer gone
     return {"pid": os.getpid(), "updated_at": time.time(),
-            "state": daemon_state(d.frames, d.links, stale, d.pipe.chain.failures),
+            "state": daemon_state(d.frames, d.links, stale, d.pipe.chain.failures, reasons),
             "uptime_s": round(time.monotonic() - d._t0, 1), "interval_s": d.status_interval_s,
             "file": str(d.path) if d.path else None, "files_opened": rotator.files_opened,
             "deleted_files": len(rotator.deleted), "frames": d.frames,
@@ -110,7 +107,7 @@ def build_status(d, dt: float, last_counts: dict) -> dict:
             "log_behind": out.behind if out else 0,
             "writer_pid": out.pid if out else None,
             "ticks_skipped": d.ticker.skipped if d.ticker else 0,
-            "frame_thread_policy": d.frame_thread_policy,
+            "frame_thread_policy": d.frame_thread_policy, "degraded_reasons": reasons,
             "buses": buses, "stale_signals": stale, "estimators": estimator_states(d.pipe.chain),
             "ticks": d.pipe.chain.steps, "gateway": gateway_status(d.gateway, getattr(d, "tx_channel", None))}
 
