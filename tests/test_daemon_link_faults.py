@@ -224,7 +224,7 @@ def test_own_output_is_neither_input_nor_unknown_ids(tmp_path, group):
     assert sent > 100  # the gateway sent on the bus it reads, which hands the frames back
     b = st["buses"][group.addr]
     assert b["dropped"] == 0, b
-    assert st["frames"] == b["frames"] == len(data) and st["unknown_id_frames"] == 0, st
+    assert st["frames"] == b["frames"] == len(data) and st["unknown_id_frames"] == 0, (b, st["gateway"], st["unknown_id_frames"])
     assert sent - 20 <= b["own_tx_frames"] <= sent, (b, sent)
     gw = st["gateway"]
     assert gw["tx_errors"] == sum(gw["tx_errors_by_kind"].values()) and "tx_last_error" in gw

@@ -5,30 +5,29 @@ frames (no ``CAN_RAW_RECV_OWN_MSGS``, ``receive_own_messages=False``), so they n
 
 :class:`OwnTx` stands in for the bus the gateway sends on: it notes every frame it sends, and the
 reader takes the first received copy of each out of the input (:meth:`OwnTx.take`): those are
-neither input frames nor unknown IDs. A note is forgotten after ``window_s`` (its copy was lost).
+neither input frames nor unknown IDs. A note is forgotten ``keep`` frames later (its copy was lost):
+a count, not a time, so that a reader that falls seconds behind still knows its own frames.
 """
 from __future__ import annotations
 
 import collections
 import threading
-import time
 from typing import Optional
 
 import can
 
 # interfaces on which a bus receives the frames it sent itself
 ECHOING_INTERFACES = frozenset({"udp_multicast"})
-WINDOW_S = 2.0
+KEEP = 8192   # notes of the frames sent last: seconds of the gateway's output
 
 
 class OwnTx:
     """A python-can bus for sending (``send``; everything else is the bus's) that notes what it
     sent, so that the reader of the same bus can drop the copies it gets back."""
 
-    def __init__(self, bus: can.BusABC, window_s: float = WINDOW_S, clock=time.monotonic):
+    def __init__(self, bus: can.BusABC, keep: int = KEEP):
         self.bus = bus
-        self.window_s = window_s
-        self.clock = clock
+        self.keep = keep
         self.pending = 0      # frames sent whose copy has not come back (read without the lock)
         self._counts: dict = {}
         self._notes: collections.deque = collections.deque()
@@ -37,10 +36,10 @@ class OwnTx:
     def __getattr__(self, name):
         return getattr(self.bus, name)
 
-    def _forget_old(self, now: float) -> None:
+    def _forget_old(self) -> None:
         notes, counts = self._notes, self._counts
-        while notes and now - notes[0][0] > self.window_s:
-            _t, key = notes.popleft()
+        while len(notes) > self.keep:
+            key = notes.popleft()
             n = counts.get(key, 0)
             if n:  # (0: its copy was taken already)
                 self._drop(key, n)
@@ -54,10 +53,9 @@ class OwnTx:
 
     def send(self, msg: can.Message, timeout: Optional[float] = None) -> None:
         key = (msg.arbitration_id, msg.is_extended_id, bytes(msg.data))
-        now = self.clock()
         with self._lock:
-            self._forget_old(now)
-            self._notes.append((now, key))
+            self._notes.append(key)
+            self._forget_old()
             self._counts[key] = self._counts.get(key, 0) + 1
             self.pending += 1
         try:
@@ -74,7 +72,6 @@ class OwnTx:
         more)."""
         key = (arbitration_id, is_extended, bytes(data))
         with self._lock:
-            self._forget_old(self.clock())
             n = self._counts.get(key, 0)
             if not n:
                 return False
