@@ -49,8 +49,9 @@ class Group:
         return can.Bus(interface="udp_multicast", channel=self.addr, port=self.port)
 
 
-def udp_socket_of(pid: int, port: int) -> bool:
-    """Whether process ``pid`` has a UDP socket bound to ``port`` (its bus is open)."""
+def udp_socket_of(pid: int, port: int):
+    """The ``/proc/net/udp{,6}`` fields of the UDP socket of process ``pid`` bound to ``port`` (its
+    bus is open), None when there is none."""
     inodes = set()
     try:
         for fd in os.listdir(f"/proc/{pid}/fd"):
@@ -61,15 +62,15 @@ def udp_socket_of(pid: int, port: int) -> bool:
             if link.startswith("socket:["):
                 inodes.add(link[8:-1])
     except OSError:
-        return False
+        return None
     for table in ("/proc/net/udp", "/proc/net/udp6"):
         with open(table) as f:
             next(f)
             for line in f:
                 fields = line.split()
                 if int(fields[1].rsplit(":", 1)[1], 16) == port and fields[9] in inodes:
-                    return True
-    return False
+                    return fields
+    return None
 
 
 class RunningDaemon:
@@ -87,7 +88,7 @@ class RunningDaemon:
 
     def wait_bus_open(self, timeout=60.0) -> None:
         deadline = time.monotonic() + timeout
-        while not udp_socket_of(self.proc.pid, self.group.port):
+        while udp_socket_of(self.proc.pid, self.group.port) is None:
             assert self.proc.poll() is None, self.proc.stderr.read()
             assert time.monotonic() < deadline, "the daemon did not open its bus"
             time.sleep(0.05)
@@ -238,7 +239,11 @@ def test_stopped_status_has_the_final_counts(tmp_path, group):
         data = data_messages(800)
         with group.bus() as tx:
             send_paced(tx, data, 2000.0)
-        time.sleep(1.5)
+        deadline = time.monotonic() + 30
+        while int(udp_socket_of(d.proc.pid, group.port)[4].split(":")[1], 16):  # rx_queue: not all read
+            assert time.monotonic() < deadline
+            time.sleep(0.1)
+        time.sleep(0.3)
         assert not d.status_path.exists()
         st = d.stop()
     finally:
