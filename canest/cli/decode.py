@@ -7,9 +7,13 @@ import sys
 
 from ..decode import REASONS, Decoder
 from ..errors import InputError
+from ..io.candump_stream import iter_stream
 from ..io.channels import ChannelCounts
 from ..io.sources import iter_recording
 from ._common import add_config_args, check_input, load, split_list
+
+
+STDIN = "<stdin>"
 
 
 def register(sub) -> None:
@@ -18,7 +22,8 @@ def register(sub) -> None:
                        "the DBCs of a config or given directly, and print one row per decoded signal. "
                        "The first channel of a recording is can0 in every format (docs/formats.md). "
                        "Exit status: 0 ok, 1 input errors or not one frame decoded, 2 bad arguments.")
-    p.add_argument("input", metavar="INPUT", help="recording: .log (candump) .asc .blf .csv .db .mf4 .trc .mcap, or .gz")
+    p.add_argument("input", metavar="INPUT", help="recording: .log (candump) .asc .blf .csv .db .mf4 .trc .mcap, "
+                   "or .gz; - reads candump output from standard input (candump -L can0 | canest decode -c C -)")
     add_config_args(p, dbc=True)
     p.add_argument("--signals", "-s", action="append", metavar="MSG.SIG,...",
                    help="only these signals (MESSAGE.SIGNAL, or MESSAGE for all of its signals); repeatable")
@@ -28,6 +33,9 @@ def register(sub) -> None:
     p.add_argument("--include-invalid", action="store_true",
                    help="also print signals of invalid frames (bad checksum/counter, short); "
                    "by default they are left out and counted on stderr")
+    p.add_argument("--time-deltas", action="store_true",
+                   help="with -: the timestamps of candump's screen lines are candump -td times (since "
+                   "the previous frame); they are summed")
     p.set_defaults(func=run)
 
 
@@ -63,8 +71,18 @@ def _fmt(v: float) -> str:
     return repr(v)
 
 
-def run(args) -> int:
+def _source(args):
+    """(name used in messages, iterator of parse results, streaming?) of the input."""
+    if args.input == "-":
+        return STDIN, iter_stream(sys.stdin.buffer, deltas=args.time_deltas), True
+    if args.time_deltas:
+        raise InputError("--time-deltas applies to standard input (INPUT -) only")
     path = check_input(args.input)
+    return path, iter_recording(path), False
+
+
+def run(args) -> int:
+    path, source, streaming = _source(args)
     loaded = load(args)
     sel = _selection(loaded, split_list(args.signals))
     dec = Decoder.from_config(loaded)
@@ -74,10 +92,12 @@ def run(args) -> int:
         w("timestamp,channel,message,signal,value\n")
     elif args.format == "table":
         w(f"{'timestamp':>18}  {'channel':<8} {'message':<24} {'signal':<28} {'value':>16}  unit\n")
+    if streaming:
+        out.flush()
     left_out = 0
     issues = 0
     counts = ChannelCounts()
-    for res in iter_recording(path):
+    for res in source:
         counts.add_result(res)
         for iss in res.issues:
             issues += 1
@@ -114,6 +134,8 @@ def run(args) -> int:
                 for k, v in vals.items():
                     flag = "" if df.valid else f"  [invalid: {REASONS[df.reason]}]"
                     w(f"{ts:>18}  {df.channel:<8} {name:<24} {k:<28} {_fmt(v):>16}  {units.get(k, '')}{flag}\n")
+            if streaming:
+                out.flush()
     st = dec.stats
     out.flush()
     fields = counts.summary_fields(st, loaded, path)
