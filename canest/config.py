@@ -375,14 +375,21 @@ def section_options(loaded_config: Any, section: tuple[str, ...], model: type[Ba
 
 
 def load_dbc(path: Union[str, Path], strict: bool = True):
-    """Parse a DBC (or any cantools format) file; errors name the file."""
+    """Parse a DBC (or any cantools format) file; errors name the file. A DBC refused only for
+    value tables or types of signals it does not define loads without them, with a warning per
+    line (:mod:`canest.dbc_orphans`)."""
     import cantools
+
+    from .dbc_orphans import load_without_orphans
 
     p = Path(path)
     if not p.is_file():
         raise ConfigError(f"{p}: DBC file not found")
     try:
-        return cantools.database.load_file(str(p), strict=strict)
+        try:
+            return cantools.database.load_file(str(p), strict=strict)
+        except Exception as e:  # noqa: BLE001 - statements about signals that do not exist
+            return load_without_orphans(p, e, strict)
     except Exception as e:  # cantools raises several types (ParseError, UnsupportedDatabaseFormat…)
         msg = str(e).strip().splitlines()
         raise ConfigError(f"{p}: cannot load DBC: {msg[0] if msg else type(e).__name__}"
