@@ -72,8 +72,10 @@ def _byte(tok: str) -> Optional[int]:
 
 def _payload(rest: str, n: int) -> tuple[Optional[bytes], str]:
     """``n`` data bytes from the text after the length field -> (bytes or None, what follows)."""
-    toks = rest.split(None, n) if n else ["", rest.strip()]
-    if n and toks and "`" in toks[0]:                  # -S: bytes printed last first, ` between
+    if n == 0:
+        return b"", rest.strip()
+    toks = rest.split(None, n)
+    if toks and "`" in toks[0]:                  # -S: bytes printed last first, ` between
         parts = toks[0].split("`")
         vals = [_byte(p) for p in parts]
         if len(parts) != n or None in vals:
