@@ -1,7 +1,7 @@
 """``canest monitor`` keeps up with the bus when the estimator chain is slow: ticks run on a
 TickWorker thread (older ticks skipped when behind), frames are taken off the queue in batches.
-The same feed with the ticks inline on the frame thread (how the monitor worked before) falls
-behind by about a second, so the test can tell the two apart."""
+The same feed with the ticks inline on the frame thread (``inline_ticks=True``) falls behind by
+about a second, so the test can tell the two apart."""
 import threading
 import time
 import uuid
