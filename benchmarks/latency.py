@@ -1,13 +1,15 @@
 """Latency and load of ``canest run``: frame in → estimate out on the bus, and frames dropped.
 
-Two modes (figures in docs/performance.md say which machine each comes from):
+Three modes (figures in docs/performance.md say which machine each comes from):
 
-``--mode virtual`` (the host): the real daemon (:class:`canest.daemon.loop.Daemon`: one reader thread
-per bus, the frame path, the estimator chain on its tick thread, the MCAP writer process, the
-gateway sending on the first bus) fed through python-can's ``virtual`` interface from a sender
-thread (each message ID on a fixed bus of the four; the message put into the receivers' queues as
-``VirtualBus.send`` does, without its deepcopy: ``--slow-send`` keeps it), at each ``--rates``
-total frames/s for ``--seconds``. Reported per rate:
+``--mode loopback`` (the host): the real daemon (:class:`canest.daemon.loop.Daemon`: the frame
+path polling the four buses, the estimator chain on its tick thread, the MCAP writer process, the
+gateway sending on the first bus) fed through canest's in-process ``canest_loopback`` interface
+(pollable, like a socket) from a sender thread (each message ID on a fixed bus of the four), at
+each ``--rates`` total frames/s for ``--seconds``. ``--mode virtual``: the same through
+python-can's ``virtual`` interface, which the daemon reads with a reader thread per bus (the
+message put into the receivers' queues as ``VirtualBus.send`` does, without its deepcopy:
+``--slow-send`` keeps it). Reported per rate:
 
 - frames sent, processed, the backlog 3 s after the sender stopped, the sustained frames/s;
 - per-frame latency: from the frame's receive timestamp (set by the bus) to its decoded sample
@@ -22,7 +24,7 @@ counting), then ``canest run``'s daemon on the same traffic. Reported: frames re
 seconds per frame of each, and canest's throughput as a ratio to the bare loop
 (bare CPU per frame / canest CPU per frame), plus canest's latencies as above.
 
-    python benchmarks/latency.py --mode virtual --rates 1000,8000,32000 --seconds 5
+    python benchmarks/latency.py --mode loopback --rates 1000,8000,32000 --seconds 5
     scripts/vcan-vm.sh -- python benchmarks/latency.py --mode vcan --rates 500,1000 --seconds 5
 
 ``--profile out.prof`` runs cProfile over the daemon's main loop (the first rate only).
@@ -185,7 +187,8 @@ class Stages:
         import gc
 
         from canest import pipeline
-        from canest.daemon import link, status
+        from canest.daemon import status
+        from canest.io import live as link
         from canest.daemon import writer as logwriter
         from canest.frame import Frame
         put_t = self.put
@@ -400,8 +403,8 @@ def run_daemon_thread(loaded, interface, channels, out_dir, seconds, profile=Non
     return d, th, inst, result
 
 
-# ---- host: python-can virtual ------------------------------------------------------------------
-def bench_virtual(rate, seconds, profile=None, tx=True, signals=True, stages=False):
+# ---- host: in-process buses (canest_loopback, python-can virtual) ---------------------------------
+def bench_virtual(rate, seconds, profile=None, tx=True, signals=True, stages=False, interface="virtual"):
     import tempfile
 
     import can
@@ -414,12 +417,12 @@ def bench_virtual(rate, seconds, profile=None, tx=True, signals=True, stages=Fal
         st = Stages() if stages else None
         if st is not None:
             st.install_classes()
-        d, th, inst, result = run_daemon_thread(loaded, "virtual", channels, Path(tmp) / "logs", seconds + 60.0,  # stopped by request_stop; the duration is only a guard (start-up can take seconds)
+        d, th, inst, result = run_daemon_thread(loaded, interface, channels, Path(tmp) / "logs", seconds + 60.0,  # stopped by request_stop; the duration is only a guard (start-up can take seconds)
                                                 profile=profile, stages=st)
-        senders = [can.Bus(interface="virtual", channel=c) for c in channels]
+        senders = [can.Bus(interface=interface, channel=c) for c in channels]
         msgs = [(senders[bus_of(cid)], can.Message(arbitration_id=cid, data=data, is_extended_id=False))
                 for cid, data in pool]
-        send = virtual_send if FAST_SEND else (lambda b, m: b.send(m))
+        send = virtual_send if FAST_SEND and interface == "virtual" else (lambda b, m: b.send(m))
         if SENDER_RT:  # the sender stands for the bus: a preempted sender holding the GIL stalls the daemon too
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(max(1, RT_PRIORITY - 1)))
         # the sender's messages are the benchmark's, not the daemon's: out of the cyclic collector
@@ -589,7 +592,7 @@ def markdown(out) -> str:
     """The results as markdown table rows (the docs' tables)."""
     rows = []
     for r in out["results"]:
-        if out["mode"] == "virtual":
+        if out["mode"] in ("loopback", "virtual"):
             rows.append(f"| {r['rate_target']:,} | {r['sent']:,} ({r['send_rate']:,}/s) | {r['processed']:,} "
                         f"| {r['sent'] - r['processed']:,} | {r['sustained_fps']:,} | {r['catch_up_s']:.2f} "
                         f"| {_lat(r['per_frame'])} | {_lat(r['frame_to_can_out'])} | {r['daemon_cpu_per_frame_us']:.0f} "
@@ -606,7 +609,7 @@ def markdown(out) -> str:
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--mode", choices=["virtual", "vcan"], default="virtual")
+    ap.add_argument("--mode", choices=["loopback", "virtual", "vcan"], default="loopback")
     ap.add_argument("--rates", default="1000,8000,32000", help="total frames/s over the four buses")
     ap.add_argument("--seconds", type=float, default=5.0)
     ap.add_argument("--profile", default=None, help="cProfile output of the daemon main loop (first rate)")
@@ -641,7 +644,9 @@ def main():
            "write_signals": not args.no_signals, "estimators": not args.no_estimators, "results": []}
     for k, r in enumerate(rates):
         res = bench_virtual(r, args.seconds, profile=args.profile if k == 0 else None,
-                            signals=not args.no_signals, stages=args.stages) if args.mode == "virtual" \
+                            signals=not args.no_signals, stages=args.stages,
+                            interface="canest_loopback" if args.mode == "loopback" else "virtual") \
+            if args.mode in ("loopback", "virtual") \
             else bench_vcan(r, args.seconds, signals=not args.no_signals)
         out["results"].append(res)
         print(json.dumps(res), flush=True)

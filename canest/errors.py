@@ -12,3 +12,8 @@ class InputError(CanestError):
 class InterfaceUnavailable(InputError):
     """A python-can interface that cannot be used on this installation at all (unknown, or a
     Python package it needs is missing): opening it again will not help."""
+
+
+class BusDown(Exception):
+    """A live bus failed (the local controller bus-off, the interface down or gone): its link
+    closes it and reconnects."""

@@ -26,7 +26,8 @@ import can
 import pytest
 
 from canest.cli.status import format_status
-from canest.daemon.link import BusLink, Hub
+from canest.io.buslink import BusLink
+from canest.io.live import Hub
 from canest.daemon.status import bus_status
 
 from daemon_helpers import ROOT, log_messages, mcap_records, recorded_frames, write_demo_config

@@ -18,7 +18,7 @@ import pytest
 from canest.config import load_config
 from canest.daemon.loop import Daemon
 from canest.errors import InputError
-from canest.io.live import open_bus
+from canest.io.interfaces import open_bus
 
 from daemon_helpers import ROOT, log_messages, mcap_records, recorded_frames, write_demo_config
 from gateway_helpers import counter_of, e2e_ok, output_db
@@ -150,8 +150,10 @@ def test_bus_missing_at_start_then_failing_recovers_with_gap_events(tmp_path):
     d = Daemon(load_config(cfg), "virtual", [a, b], tmp_path / "logs", open_fn=open_fn, estimators=[])
     th = threading.Thread(target=d.run, kwargs={"duration": 4.0})
     th.start()
-    time.sleep(0.6)  # b came up after two failed opens
-    assert d.links[b].state == "up"
+    deadline = time.monotonic() + 10.0  # b comes up after two failed opens
+    while not (b in d.links and d.links[b].state == "up"):
+        assert time.monotonic() < deadline and calls["n"] <= 3, "bus b did not come up"
+        time.sleep(0.02)
     feed(b, recorded_frames(3000), 2.5)
     th.join(timeout=10)
     assert not th.is_alive()
@@ -258,7 +260,7 @@ def test_socketcan_buses_are_read_by_the_frame_path_with_bus_off_and_interface_d
     """The SocketCAN path without a reader thread: the frame path polls the socket; a bus-off
     error frame and the interface going down (IFF_UP) take the link down with a gap event and the
     link reconnects; frames after the recovery are processed."""
-    import canest.daemon.link as dm
+    import canest.io.buslink as dm
     up = {"fake0": True, "fake1": True}
     monkeypatch.setattr(dm, "interface_up", lambda ch: up.get(ch))
     buses = {}
@@ -284,7 +286,7 @@ def test_socketcan_buses_are_read_by_the_frame_path_with_bus_off_and_interface_d
             time.sleep(0.02)
 
     wait(lambda: len(d.links) == 2 and all(lk.mode == "socket" for lk in d.links.values())
-         and len(d.hub.socks) == 2, "links did not come up on the socket path")
+         and len(d.hub.readers) == 2, "links did not come up on the socket path")
     frames = recorded_frames(400)
     for fr in frames[:200]:
         buses["fake0"].write(fr.arbitration_id, fr.data)
@@ -296,15 +298,15 @@ def test_socketcan_buses_are_read_by_the_frame_path_with_bus_off_and_interface_d
     first = buses["fake0"]
     first.write(0x20000000 | 0x40, bytes(8))
     wait(lambda: buses["fake0"] is not first and d.links["fake0"].mode == "socket"
-         and len(d.hub.socks) == 2, "no reconnect after bus-off")
+         and len(d.hub.readers) == 2, "no reconnect after bus-off")
     assert d.links["fake0"].error_frames == 1 and d.links["fake0"].reconnects == 1
     # fake1's interface goes down (nothing on the socket), then comes back
     old1 = buses["fake1"]
     up["fake1"] = False
     wait(lambda: d.links["fake1"].state == "down", "interface down not seen")
-    assert len(d.hub.socks) == 1
+    assert len(d.hub.readers) == 1
     up["fake1"] = True
-    wait(lambda: buses["fake1"] is not old1 and d.links["fake1"].mode == "socket" and len(d.hub.socks) == 2,
+    wait(lambda: buses["fake1"] is not old1 and d.links["fake1"].mode == "socket" and len(d.hub.readers) == 2,
          "no reconnect after the interface came back")
     for fr in frames[300:400]:
         buses["fake1"].write(fr.arbitration_id, fr.data)

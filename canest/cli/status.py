@@ -42,7 +42,7 @@ def read_status_frame(interface: str, channel: str, timeout: float) -> dict:
 
     from ..gateway.encoder import check_e2e
     from ..gateway.outputs import STATUS_MESSAGE, build_outputs, default_output_dbc
-    from ..io.live import open_bus
+    from ..io.interfaces import open_bus
 
     db = cantools.database.load_file(str(default_output_dbc()))
     om = build_outputs(db)[STATUS_MESSAGE]

@@ -1,12 +1,12 @@
 """The ``canest run`` daemon: live buses → per-frame pipeline → MCAP log and CAN output, unattended.
 
-- Several buses at once, read with as few threads as the interface allows (:class:`~canest.daemon.link.Hub`): the
-  frame path polls and reads SocketCAN sockets itself, a python-can ``virtual`` bus puts its
-  frames into the inbox on the sending thread, other interfaces have a reader thread. A
-  :class:`~canest.daemon.link.BusLink` thread per bus opens it; a link that fails (bus-off, interface down, interface
-  missing at start) keeps retrying with exponential backoff; the main loop logs a gap event into
-  the MCAP, marks every signal last seen on that bus stale, and logs the recovery when the
-  interface returns.
+- Several buses at once, from the live frame source :class:`~canest.io.live.LiveInput` (the one
+  ``canest monitor`` reads too): the frame path polls and reads SocketCAN sockets and buses with
+  a ``fileno()`` itself, other interfaces have a reader thread. A
+  :class:`~canest.io.buslink.BusLink` thread per bus opens it; a link that fails (bus-off,
+  interface down, interface missing at start) keeps retrying with exponential backoff; the main
+  loop logs a gap event into the MCAP, marks every signal last seen on that bus stale, and logs
+  the recovery when the interface returns.
 - The frame path (main thread) only decodes each frame (per-frame path), publishes it on the
   signal bus and samples the inputs of the ticks it makes due; the estimator chain and the CAN
   output run on a :class:`~canest.pipeline.TickWorker` thread, and the MCAP log is written by a
@@ -30,7 +30,6 @@ import gc
 import logging
 import math
 import os
-import queue
 import signal
 import sys
 import tempfile
@@ -44,10 +43,10 @@ import can
 from ..config import LoadedConfig
 from ..errors import InterfaceUnavailable
 from ..frame import Frame
-from ..io.live import check_interface, open_bus
+from ..io.interfaces import check_interface, open_bus
+from ..io.live import LiveInput
 from ..pipeline import LivePipeline, TickWorker
 from . import rt, status
-from .link import BusDown, BusLink, Hub, read_socketcan
 from .writer import LogRotator, ProcessSink
 
 log = logging.getLogger("canest.daemon")
@@ -59,7 +58,7 @@ SHUTDOWN_S = 1.7               # SIGTERM → the MCAP finished and exit, within 
 
 
 class Daemon:
-    """``canest run`` on the calling thread: the frame path reads the buses (:mod:`.link`) and
+    """``canest run`` on the calling thread: the frame path reads the buses (:mod:`canest.io.live`) and
     runs the per-frame pipeline; :meth:`run` starts everything, loops until a stop is requested
     (:meth:`request_stop`) or its duration is over, and shuts down within the SIGTERM budget."""
 
@@ -80,10 +79,12 @@ class Daemon:
         self.state_path = state_path
         self._estimators = estimators
         self.stop_event = threading.Event()
-        self.hub = Hub()
+        self.input = LiveInput(interface, self.channels, self.cfg.reconnect_initial_s,
+                               self.cfg.reconnect_max_s, open_fn=open_fn, on_bus=self._on_bus)
+        self.hub = self.input.hub
         self.inbox = self.hub.inbox
+        self.links = self.input.links
         self.frames = 0
-        self.links: dict[str, BusLink] = {}
         self.messages_on: dict[str, set[str]] = {ch: set() for ch in self.channels}
         self.down_since: dict[str, float] = {}
         self.gaps = 0
@@ -295,10 +296,7 @@ class Daemon:
         sink.log(time.time(), "info", f"canest run: interface={self.interface} channels={','.join(self.channels)} "
                  f"tx={'on ' + self.tx_channel if self.gateway.tx.safety.transmitting else 'off (listen-only)'} "
                  f"{restored}", name="daemon")
-        for ch in self.channels:
-            self.links[ch] = BusLink(self.interface, ch, self.hub, c.reconnect_initial_s, c.reconnect_max_s,
-                                     open_fn=self.open_fn, on_bus=self._on_bus(ch))
-            self.links[ch].start()
+        self.input.start()
         self.gateway.start()
         # everything loaded so far (DBCs, estimators, libraries) lives until exit: keep it out of
         # the cyclic collector, whose full passes over it would stall the loop for tens of ms
@@ -334,100 +332,16 @@ class Daemon:
                     seen.add(df.message.name)
         return handle
 
-    def _attach(self, ev) -> None:
-        s = ev[2]
-        if s.link.mode == "socket" and s.conn == s.link.connection and not s.link._failed.is_set():
-            self.hub.register(s)
-
-    def _fail(self, ev) -> None:  # the link thread saw its interface go down: stop reading it first
-        link = self.links.get(ev[1])
-        if link is not None and ev[3] == link.connection:
-            self.hub.unregister(link)
-            link.fail(BusDown(ev[2]))
-
-    def _drop_sock(self, fd: int, s, e: BaseException) -> None:
-        """The frame path stops reading a socket that failed; its link reconnects (unless the
-        socket is of an older connection)."""
-        self.hub.socks.pop(fd, None)
-        try:
-            self.hub.poller.unregister(fd)
-        except (KeyError, ValueError, OSError):
-            pass
-        if s.conn == s.link.connection:
-            s.link.fail(e)
-
     def _frame_loop(self, duration: Optional[float]) -> None:
-        """The frame path, until a stop is requested or ``duration`` is over: read the SocketCAN
-        sockets that are ready, then the inbox (frames of the other buses, link events), and do
-        the housekeeping every 0.1 s."""
-        get = self.inbox.get
-        get_nowait = self.inbox.get_nowait
-        links = self.links
+        """The frame path, until a stop is requested or ``duration`` is over: a read round of the
+        live input (descriptors that are ready, then the inbox: frames of reader threads, link
+        events), and the housekeeping every 0.1 s."""
+        read = self.input.read
         handle = self._frame_handler()
-        attach, fail = self._attach, self._fail
-        hub = self.hub
-        socks = hub.socks
-        poll = hub.poller.poll
-        wake_fd = hub._wake_r
+        on_event = self._handle_event
         last_house = time.monotonic()
         while not self.stop_event.is_set():
-            n = 0
-            if socks:  # SocketCAN buses: the frame path reads their sockets itself
-                try:
-                    ready = poll(50)
-                except InterruptedError:
-                    ready = []
-                for fd, _ev in ready:
-                    if fd == wake_fd:
-                        hub.drain_wake()
-                        continue
-                    s = socks.get(fd)
-                    if s is None:
-                        continue
-                    try:
-                        n += read_socketcan(s, handle)
-                    except (BusDown, OSError) as e:  # bus-off or a socket error: the link reconnects
-                        self._drop_sock(fd, s, e)
-                try:
-                    item = get_nowait()
-                except queue.Empty:
-                    item = None
-            else:
-                try:
-                    item = get(timeout=0.05)
-                except queue.Empty:
-                    item = None
-            k = 0
-            while item is not None:
-                tp = type(item)
-                if tp is Frame:  # from a virtual bus's tee
-                    handle(item)
-                    n += 1
-                    lk = links.get(item.channel)
-                    if lk is not None:
-                        lk.queued_out += 1
-                        lk.frames += 1
-                elif tp is list:  # a batch from a reader thread
-                    for fr in item:
-                        handle(fr)
-                    n += len(item)
-                    lk = links.get(item[0].channel) if item else None
-                    if lk is not None:
-                        lk.queued_out += len(item)
-                elif item[0] == "attach":
-                    attach(item)
-                elif item[0] == "fail":
-                    fail(item)
-                else:
-                    self._handle_event(item)
-                k += 1
-                if k >= 512:
-                    break
-                try:
-                    item = get_nowait()
-                except queue.Empty:
-                    item = None
-            self.frames += n
+            self.frames += read(handle, on_event, 0.05)
             m = time.monotonic()
             if m - last_house >= 0.1:
                 last_house = m
@@ -480,13 +394,9 @@ class Daemon:
             self._restore_sched = None
         if self.gateway is not None:
             self.gateway.stop()
-        self.hub.closed = True  # the links no longer wait for the frame path
-        for link in self.links.values():
-            link._stop.set()
-        for link in self.links.values():
-            link.stop(timeout=0.3)
+        self.input.stop(timeout_s=0.3)  # the links no longer wait for the frame path
         unprocessed = self._drain_inbox(t0)
-        self.hub.close()
+        self.input.close()
         if self.ticker is not None:
             self.ticker.stop(timeout=max(0.05, 0.7 - (time.monotonic() - t0)))
             if self.ticker._thread.is_alive():  # a tick still running: let it end, then save here
@@ -517,18 +427,12 @@ class Daemon:
         """Frames already received are still processed and logged (until 0.5 s after ``t0``; the
         rest are counted): returns the number not processed."""
         unprocessed = 0
-        try:
-            while True:
-                item = self.inbox.get_nowait()
-                for fr in (item if type(item) is list else [item]):
-                    if type(fr) is Frame:
-                        if time.monotonic() - t0 < 0.5:
-                            self.pipe.process(fr)
-                            self.frames += 1
-                        else:
-                            unprocessed += 1
-        except queue.Empty:
-            pass
+        for fr in self.input.leftover():
+            if time.monotonic() - t0 < 0.5:
+                self.pipe.process(fr)
+                self.frames += 1
+            else:
+                unprocessed += 1
         return unprocessed
 
 

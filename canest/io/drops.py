@@ -3,7 +3,7 @@ daemon a latency rather than a loss (:func:`set_rcvbuf`), and, for a python-can 
 read through SocketCAN, the kernel's count of what was dropped anyway: the datagrams dropped on a
 UDP socket (python-can ``udp_multicast``) whose receive buffer was full, from ``/proc/net/udp``
 and ``/proc/net/udp6``. (A SocketCAN socket's count comes with every frame, ``SO_RXQ_OVFL``:
-:func:`~canest.daemon.link.read_socketcan`.)
+:func:`~canest.io.socketcan.read_socketcan`.)
 """
 from __future__ import annotations
 
