@@ -299,6 +299,8 @@ class LivePipeline:
         self._last_t: Optional[float] = None
         self.write_signals = write_signals
         self.on_estimates: list[Callable[[float, list], None]] = []
+        # called as (T, inputs, estimates) after each tick: what the estimators saw and made
+        self.on_tick: list[Callable[[float, TickInputs, list], None]] = []
         # None: ticks run inline; else called as (T, inputs, t_frame) and the tick runs elsewhere
         # (:class:`TickWorker`): the inputs are still sampled here, at the tick time
         self.tick_sink: Optional[Callable[[float, TickInputs, float], None]] = None
@@ -323,7 +325,8 @@ class LivePipeline:
             self._k += 1
 
     def step(self, T: float, u: TickInputs) -> list:
-        """One estimator tick on sampled inputs: the chain, the sink, the ``on_estimates`` callbacks."""
+        """One estimator tick on sampled inputs: the chain, the sink, the ``on_estimates`` and
+        ``on_tick`` callbacks."""
         outs = self.chain.step(T, u)
         if self.sink is not None:
             for name, ests in outs:
@@ -331,6 +334,8 @@ class LivePipeline:
                     self.sink.write_estimates(T, name, ests)
         for cb in self.on_estimates:
             cb(T, outs)
+        for cb in self.on_tick:
+            cb(T, u, outs)
         return outs
 
     def process(self, frame: Frame):

@@ -8,10 +8,16 @@ input bus shows up on the output as invalid estimates at the normal rate, never 
 frozen value. Due times advance by whole cycles (the mean rate is exactly the cycle time); after a
 stall they resynchronise instead of bursting.
 
+With :meth:`Gateway.follow_inputs` (the daemon) an estimate is valid on the bus only while the
+input signals it uses are fresh (:mod:`.freshness`): each tick's sampled inputs
+(:meth:`Gateway.on_tick`) say until when, on the gateway's clock, so the valid bits fall at the
+inputs' timeout whether or not ticks still come.
+
 Every frame passes :class:`~canest.gateway.safety.SafeTx`.
 """
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import threading
@@ -21,7 +27,9 @@ from typing import Callable, Iterable, Mapping, Optional
 
 from ..config import ConfigError
 from ..estimators.base import Estimate
+from . import rules
 from .encoder import E2ECounter, Encoder
+from .freshness import InputFreshness, chain_uses
 from .outputs import ACTUATION_MESSAGE, STATUS_MESSAGE, OutputMessage, build_outputs, default_output_dbc
 from .safety import SafeTx, TxRule, TxSafety
 
@@ -30,6 +38,26 @@ log = logging.getLogger(__name__)
 
 class GatewayError(ConfigError):
     """The ``[gateway]`` table does not fit the output DBC (names the key and what was expected)."""
+
+
+def _load_outputs(loaded, src: str) -> tuple[dict[str, OutputMessage], Path]:
+    import cantools
+
+    g = loaded.model.gateway
+    if g.dbc:
+        p = Path(g.dbc)
+        if not p.is_absolute() and loaded.path is not None:
+            p = Path(loaded.path).parent / p
+    else:
+        p = default_output_dbc(loaded.path)
+    try:
+        db = cantools.database.load_file(str(p))
+    except Exception as e:
+        raise GatewayError(f"{src}: gateway.dbc: cannot load {p}: {e}") from e
+    try:
+        return build_outputs(db), p
+    except ValueError as e:
+        raise GatewayError(f"{src}: gateway.dbc: {p}: {e}") from None
 
 
 class Gateway:
@@ -57,25 +85,21 @@ class Gateway:
         self.sent_invalid = {om.name: 0 for om in self.messages}
         self.last_estimate_wall: Optional[float] = None
         self.on_sent: list[Callable[[OutputMessage, bytes, float], None]] = []
+        self.inputs: Optional[InputFreshness] = None
+        self.warnings: list[str] = []          # the config's clamped rates, said at start
 
     # ---- construction from the config ----------------------------------------------------------
     @classmethod
-    def from_config(cls, loaded, bus=None, clock: Callable[[], float] = time.monotonic) -> "Gateway":
-        import cantools
-
+    def from_config(cls, loaded, bus=None, clock: Callable[[], float] = time.monotonic,
+                    channel: Optional[str] = None) -> "Gateway":
+        """The gateway of ``loaded``'s ``[gateway]`` table, transmitting on ``channel`` (``None``:
+        checked against the input DBCs bound to every channel). Raises :class:`GatewayError` (one
+        line naming the key) for an unknown message, an actuation request without
+        ``gateway.actuation``, or an output ID that the input DBCs use on that bus; clamps a cycle
+        time below the rate cap (:mod:`.rules`, warnings in :attr:`warnings`)."""
         g = loaded.model.gateway
-        if g.dbc:
-            p = Path(g.dbc)
-            if not p.is_absolute() and loaded.path is not None:
-                p = Path(loaded.path).parent / p
-        else:
-            p = default_output_dbc(loaded.path)
         src = str(loaded.path) if loaded.path else "<config>"
-        try:
-            db = cantools.database.load_file(str(p))
-        except Exception as e:
-            raise GatewayError(f"{src}: gateway.dbc: cannot load {p}: {e}") from e
-        outputs = build_outputs(db)
+        outputs, p = _load_outputs(loaded, src)
         names = g.messages if g.messages is not None else [n for n in outputs if n != ACTUATION_MESSAGE]
         unknown = [n for n in names if n not in outputs]
         if unknown:
@@ -83,11 +107,30 @@ class Gateway:
                                f"(messages: {', '.join(outputs)})")
         if ACTUATION_MESSAGE in names and not g.actuation:
             raise GatewayError(f"{src}: gateway.messages: {ACTUATION_MESSAGE} needs gateway.actuation = true")
-        rules = {outputs[n].frame_id: TxRule(outputs[n].frame_id, outputs[n].is_extended, outputs[n].length,
-                                             g.min_interval_fraction * outputs[n].cycle_s,
-                                             outputs[n].cycle_s, g.max_burst) for n in names}
-        safety = TxSafety(rules, enabled=g.enabled, listen_only=g.listen_only, clock=clock)
-        return cls(outputs, SafeTx(bus, safety), names, stale_cycles=g.stale_cycles, clock=clock)
+        try:
+            rules.check_not_input(outputs, names, rules.input_ids(loaded, channel), src,
+                                  "gateway.messages" if g.messages is not None else "gateway.dbc", channel)
+            periods, warnings = rules.capped_periods(outputs, names, g.min_period_s,
+                                                     g.message_min_period_s, src)
+        except ConfigError as e:
+            raise GatewayError(str(e)) from None
+        for n, period in periods.items():
+            if period != outputs[n].cycle_s:
+                outputs[n] = dataclasses.replace(outputs[n], cycle_s=period)
+        rules_tx = {outputs[n].frame_id: TxRule(outputs[n].frame_id, outputs[n].is_extended, outputs[n].length,
+                                                g.min_interval_fraction * outputs[n].cycle_s,
+                                                outputs[n].cycle_s, g.max_burst) for n in names}
+        safety = TxSafety(rules_tx, enabled=g.enabled, listen_only=g.listen_only, clock=clock)
+        gw = cls(outputs, SafeTx(bus, safety), names, stale_cycles=g.stale_cycles, clock=clock)
+        gw.warnings = warnings
+        for w in warnings:
+            log.warning("%s", w)
+        return gw
+
+    @property
+    def own_ids(self) -> dict[int, bool]:
+        """Frame ID → extended of every message this gateway may send (its TX whitelist)."""
+        return {om.frame_id: om.is_extended for om in self.messages}
 
     # ---- inputs --------------------------------------------------------------------------------
     def on_estimates(self, t: float, outs) -> None:
@@ -110,14 +153,37 @@ class Gateway:
                 self._received[e.name] = now
             self.service(now)
 
+    def follow_inputs(self, estimators, mapped_roles, timeouts) -> None:
+        """From now on an estimate is valid only while the inputs its estimator uses are fresh
+        (:mod:`.freshness`); the ticks' inputs come through :meth:`on_tick`."""
+        with self._lock:
+            self.inputs = InputFreshness(chain_uses(estimators, mapped_roles), timeouts)
+
+    def on_tick(self, t: float, u, outs) -> None:
+        """LivePipeline ``on_tick`` callback ``(t, TickInputs, outs)``: the inputs' freshness,
+        then the estimates (:meth:`on_estimates`)."""
+        with self._lock:
+            if self.inputs is not None:
+                self.inputs.update(u, self.clock())
+            self.on_estimates(t, outs)
+
     def set_status(self, **values: float) -> None:
         with self._lock:
             self._status.update(values)
 
     # ---- scheduling ----------------------------------------------------------------------------
     def fresh(self, om: OutputMessage, now: float) -> dict[str, bool]:
+        """Per estimate of ``om``: refreshed within ``stale_cycles`` cycle times and, when the
+        gateway follows the inputs, every input its estimator uses fresh now."""
         limit = self.stale_cycles * om.cycle_s
-        return {n: now - self._received.get(n, -math.inf) <= limit for n in om.estimates}
+        out = {n: now - self._received.get(n, -math.inf) <= limit for n in om.estimates}
+        inputs = self.inputs
+        if inputs is not None:
+            for n, ok in out.items():
+                if ok:
+                    e = self._est.get(n)
+                    out[n] = e is not None and inputs.fresh(e.source, now)
+        return out
 
     def frame_for(self, om: OutputMessage, now: float) -> tuple[bytes, bool]:
         """The payload ``om`` would carry now (with the next counter) and whether it is valid."""
