@@ -17,7 +17,7 @@ import math
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, Optional, Union
+from typing import Annotated, Any, Literal, Optional, Union
 
 from pydantic import BaseModel, ConfigDict, Field, StrictBool, ValidationError, field_validator
 
@@ -120,6 +120,10 @@ class Gateway(_Strict):
                                          "ID at least this fraction of its GenMsgCycleTime apart")
     max_burst: int = Field(2, ge=1, le=16, description="rate limit: at most this many frames of one "
                            "ID in any window of one cycle time")
+    min_period_s: float = Field(0.01, ge=0.001, description="rate cap: no output message more often "
+                                "than this; a shorter GenMsgCycleTime is raised to it, with a warning")
+    message_min_period_s: dict[str, Annotated[float, Field(ge=0.001)]] = Field(
+        default_factory=dict, description="rate cap per output message (by name), instead of min_period_s")
 
 
 class Daemon(_Strict):
