@@ -81,6 +81,9 @@ class Daemon:
         self.down_since: dict[str, float] = {}
         self.gaps = 0
         self.reordered = 0
+        self.own_frames = 0            # the gateway's own frames read back: not input
+        self._seen_t: Optional[float] = None   # the newest input frame time, and when it was seen
+        self._seen_m = 0.0
         self.status: dict = {}
         self.rotator: Optional[LogRotator] = None
         self.out: Optional[ProcessSink] = None
@@ -101,6 +104,8 @@ class Daemon:
 
     # ---- parts -----------------------------------------------------------------------------
     def _setup_gateway(self) -> None:
+        """The gateway of ``[gateway]`` on its TX bus: its config errors (unknown messages, output
+        IDs the input DBCs use on that bus) come before anything is started."""
         from ..gateway import Gateway
 
         g = self.loaded.model.gateway
@@ -109,8 +114,16 @@ class Daemon:
             from ..config import ConfigError
             raise ConfigError(f"gateway.channel {self.tx_channel!r} is not one of the buses "
                               f"({', '.join(self.channels)})")
-        self.gateway = Gateway.from_config(self.loaded)
-        self.pipe.on_estimates.append(self.gateway.on_estimates)
+        self.gateway = Gateway.from_config(self.loaded, channel=self.tx_channel)
+
+    def _attach_gateway(self) -> None:
+        """The gateway takes each tick's inputs and estimates: an estimate is sent valid only
+        while the inputs its estimator uses are fresh."""
+        pipe, gw = self.pipe, self.gateway
+        gw.follow_inputs(pipe.chain.estimators, self.loaded.roles, pipe.bus.timeouts)
+        pipe.on_tick.append(gw.on_tick)
+        for w in gw.warnings:
+            self.out.log(time.time(), "warning", w, name="gateway")
 
     def _setup_persistence(self) -> list[str]:
         from ..estimators import persistence
@@ -214,6 +227,7 @@ class Daemon:
         # the reader, TX and main threads share the GIL; the default 5 ms switch interval would put
         # whole milliseconds between a frame's arrival and its processing
         sys.setswitchinterval(c.gil_switch_interval_s)
+        self._setup_gateway()
         self.rotator = LogRotator(self.out_dir, c.rotate_size_mb, c.rotate_interval_s, c.min_free_mb,
                                   c.max_total_mb, c.flush_interval_s)
         self.rotator.enforce_disk()
@@ -225,7 +239,7 @@ class Daemon:
                                         write_signals=False, estimators=self._estimators)
         # estimator ticks on their own thread: a slow tick does not hold up the frames behind it
         self.ticker = TickWorker(pipe).start()
-        self._setup_gateway()
+        self._attach_gateway()
         restored = self._setup_persistence()
         sink.log(time.time(), "info", f"canest run: interface={self.interface} channels={','.join(self.channels)} "
                  f"tx={'on ' + self.tx_channel if self.gateway.tx.safety.transmitting else 'off (listen-only)'} "
@@ -250,9 +264,17 @@ class Daemon:
         process = self.pipe.process
         messages_on = self.messages_on
         last_t = -math.inf
+        # the gateway's own frames coming back (a bus that loops them back): logged, not input
+        own = self.gateway.own_ids if self.gateway is not None and self.gateway.tx.safety.transmitting else {}
+        tx_channel = getattr(self, "tx_channel", None)
+        write_frame = self.out.write_frame
 
         def handle(fr: Frame) -> None:
             nonlocal last_t
+            if own and own.get(fr.arbitration_id) == fr.is_extended and fr.channel == tx_channel:
+                self.own_frames += 1
+                write_frame(fr)
+                return
             t = fr.timestamp
             if t < last_t:
                 if last_t - t < REORDER_S:  # another bus's thread got in first: keep time monotonic
@@ -372,6 +394,9 @@ class Daemon:
     def _housekeeping(self, m: float, duration: Optional[float]) -> bool:
         """Rotation and the disk floor, the status, the periodic save of the learned parameters;
         True when the run's ``duration`` is over."""
+        t = self.pipe._last_t
+        if t != self._seen_t:
+            self._seen_t, self._seen_m = t, m
         reason = self.rotator.due()
         if reason:
             self.out.rotate(reason)
@@ -385,6 +410,13 @@ class Daemon:
             self.persist()
             self._last_persist = m
         return duration is not None and m - self._t0 >= duration
+
+    def input_time(self, m: Optional[float] = None) -> Optional[float]:
+        """Now on the input frames' clock: the newest input frame's time plus the time since it
+        was seen (to the housekeeping's 0.1 s), so signals age when every input stops."""
+        if self._seen_t is None:
+            return None
+        return self._seen_t + max(0.0, (time.monotonic() if m is None else m) - self._seen_m)
 
     def _enforce_disk(self) -> None:
         for name in self.rotator.enforce_disk():

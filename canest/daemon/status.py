@@ -21,10 +21,12 @@ def write_status(path: Path, status: dict) -> None:
     os.replace(tmp, path)
 
 
-def stale_roles(pipe) -> list[str]:
+def stale_roles(pipe, now=None) -> list[str]:
+    """The roles stale at ``now`` on the input frames' clock (default: the newest frame's time)."""
     if pipe._last_t is None:
         return sorted(pipe.loaded.roles)
-    now = pipe._last_t
+    if now is None:
+        now = pipe._last_t
     return sorted(r for r in pipe.loaded.roles if not pipe.bus.latest(r, now).valid)
 
 
@@ -77,7 +79,7 @@ def gateway_status(gateway, tx_channel: str) -> dict:
 def build_status(d, dt: float, last_counts: dict) -> dict:
     """The status of the :class:`~canest.daemon.loop.Daemon` ``d``; rates over the last ``dt`` s."""
     buses = bus_status(d.links, dt, last_counts)
-    stale = stale_roles(d.pipe)
+    stale = stale_roles(d.pipe, d.input_time())
     st = d.pipe.decoder.stats
     out, rotator = d.out, d.rotator
     return {"pid": os.getpid(), "updated_at": time.time(),
