@@ -1,8 +1,10 @@
 """The TX safety layer every outgoing frame must pass (as panda's safety modes do it).
 
 - a whitelist: only IDs that are defined in the output DBC *and* enabled in the config;
-- per-ID rate limits: consecutive frames of one ID at least ``min_interval_s`` apart, and at
-  most ``max_burst`` frames in any window of ``window_s`` (the message's cycle time);
+- per-ID rate limits: consecutive frames of one ID at least ``min_interval_s`` apart, at most
+  ``max_burst`` frames in any window of ``window_s`` (the message's cycle time, raised to the
+  rate cap), and on average one per ``window_s`` (a token bucket of ``max_burst`` frames that
+  refills one frame per ``window_s``: in any window ``W`` at most ``max_burst + W / window_s``);
 - listen-only by default and a global enable: with either, nothing is sent at all;
 - only classic frames of the DBC length (no remote, error or FD frames).
 
@@ -42,6 +44,7 @@ class TxSafety:
         self.listen_only = bool(listen_only)
         self.clock = clock
         self._sent: dict[int, collections.deque] = {i: collections.deque() for i in self.rules}
+        self._bucket: dict[int, list] = {i: [float(r.max_burst), None] for i, r in self.rules.items()}
         self.blocked = {r: 0 for r in self.REASONS}
         self.allowed = 0
         self._lock = threading.Lock()
@@ -71,6 +74,11 @@ class TxSafety:
                 q.popleft()
             if len(q) >= rule.max_burst:
                 return self._block("rate_limit")
+            b = self._bucket[frame_id]
+            tokens = b[0] if b[1] is None else min(float(rule.max_burst), b[0] + (t - b[1]) / rule.window_s)
+            if tokens < 1.0 - 1e-9:
+                return self._block("rate_limit")
+            b[0], b[1] = tokens - 1.0, t
             q.append(t)
             self.allowed += 1
             return None
