@@ -113,7 +113,7 @@ def run(rate: float, tick_hz: float, seconds: float, warmup: float, profile_writ
     natural = len(frames) / (frames[-1][0] - frames[0][0])
     speed = rate / natural
     if profile_writer:
-        orig = lw._writer_process
+        orig = lw.writer_process
 
         def profiled(*a, **k):
             import cProfile
@@ -124,12 +124,12 @@ def run(rate: float, tick_hz: float, seconds: float, warmup: float, profile_writ
             finally:
                 pr.disable()
                 pr.dump_stats(profile_writer)
-        lw._writer_process = profiled
+        lw.writer_process = profiled
     tmp = Path(tempfile.mkdtemp(prefix="canest-cpu-"))
     # time in the cyclic garbage collector, per generation, in the writer process (written to a
     # file when it finishes) and in the daemon process
     gc_file = tmp / "writer-gc.json"
-    orig_w = lw._writer_process
+    orig_w = lw.writer_process
 
     def gc_timed(*a, **k):
         g = gc_timer()
@@ -137,7 +137,7 @@ def run(rate: float, tick_hz: float, seconds: float, warmup: float, profile_writ
             orig_w(*a, **k)
         finally:
             gc_file.write_text(json.dumps(g))
-    lw._writer_process = gc_timed
+    lw.writer_process = gc_timed
     daemon_gc = gc_timer()
     if ship_interval:
         defaults = list(lw.ProcessSink.__init__.__defaults__)

@@ -1,7 +1,7 @@
 """The pipeline: source → decode → signal bus → estimators (on ticks) → sinks.
 
 - :func:`replay` runs a recording through the batched path: columnar decode of large chunks, the
-  columnar signal bus (:class:`~canest.bus.SeriesStore`), tick inputs built at once by
+  columnar signal bus (:class:`~canest.signals.SeriesStore`), tick inputs built at once by
   sample-and-hold, and the estimators stepped tick by tick.
 - :class:`LivePipeline` is the per-frame path used by ``canest monitor``, ``canest run`` and
   ``canest replay --realtime``: each frame is decoded and published as it comes, and ticks fire as
@@ -23,103 +23,19 @@ from typing import Callable, Iterable, Optional
 
 import numpy as np
 
-from .bus import SeriesStore, SignalBus
 from .config import LoadedConfig
 from .decode import Decoder
-from .estimators.base import Estimate, Estimator, TickInputs
+from .estimators.base import Estimator, TickInputs
+from .estimators.chain import EstimatorChain, default_estimators
 from .frame import Frame
+from .io.channels import ChannelCounts
+from .signals import SeriesStore, SignalBus
 
 log = logging.getLogger(__name__)
 
 DEFAULT_TICK_HZ = 100.0
 DEFAULT_GAP_S = 1.0
 REPLAY_BATCH = 262_144   # frames per batched decode in replay
-
-
-def default_estimators(loaded: LoadedConfig) -> list[Estimator]:
-    """The estimator chain for a config (empty until the estimator modules provide one)."""
-    try:
-        from .estimators.chain import default_estimators as chain
-    except ImportError:
-        return []
-    return list(chain(loaded))
-
-
-class EstimatorChain:
-    """Runs estimators in order on each tick; later ones see earlier ones' estimates."""
-
-    def __init__(self, estimators: Iterable[Estimator]):
-        self.estimators = list(estimators)
-        self.latest: dict[str, Estimate] = {}
-        self.steps = 0
-        self.failures: dict[str, int] = {}
-
-    @property
-    def roles(self) -> list[str]:
-        out: list[str] = []
-        for e in self.estimators:
-            for r in tuple(e.inputs) + tuple(getattr(e, "optional_inputs", ())):
-                if r not in out:
-                    out.append(r)
-        return out
-
-    def step(self, t: float, u: TickInputs) -> list[tuple[str, list[Estimate]]]:
-        upstream: dict[str, Estimate] = {}
-        out = []
-        for e in self.estimators:
-            try:
-                ests = e.step(t, u, upstream)
-            except Exception:  # one estimator's bug must not stop the gateway; it is logged and counted
-                self.failures[e.name] = self.failures.get(e.name, 0) + 1
-                if self.failures[e.name] <= 3:
-                    log.exception("estimator %s failed at t=%.3f", e.name, t)
-                continue
-            for est in ests:
-                if est.valid and not math.isfinite(est.value):  # never publish NaN as valid
-                    est = Estimate(est.name, est.value, est.std, False, est.t_updated, est.source)
-                upstream[est.name] = est
-                self.latest[est.name] = est
-            out.append((e.name, ests))
-        self.steps += 1
-        return out
-
-    def summary(self) -> dict:
-        """The summary's ``estimates``: flat numbers per estimate plus the full records.
-
-        For an estimate ``mass_kg`` it holds ``mass_kg`` (value), ``mass_kg_std`` and the unit-last
-        spelling ``mass_std_kg``, ``mass_kg_valid`` and ``mass_kg_t_updated``; ``details`` keeps
-        each estimator's records (value, std, valid, t_updated, source). Lists an estimator
-        publishes (e.g. ``friction``) are kept as they are.
-        """
-        detail: dict = {}
-        for e in self.estimators:
-            try:
-                detail.update(e.summary())
-            except Exception:
-                log.exception("estimator %s summary failed", e.name)
-        return flatten_estimates(detail)
-
-
-_UNIT_SUFFIXES = ("_kgm2", "_kg", "_m2", "_mps2", "_mps", "_m", "_n", "_nm", "_rad", "_s")
-
-
-def flatten_estimates(detail: dict) -> dict:
-    out: dict = {}
-    for name, rec in detail.items():
-        if not isinstance(rec, dict) or "value" not in rec:
-            out[name] = rec
-            continue
-        out[name] = rec.get("value")
-        out[f"{name}_std"] = rec.get("std")
-        for suf in _UNIT_SUFFIXES:
-            if name.endswith(suf) and len(name) > len(suf):
-                out[f"{name[:-len(suf)]}_std{suf}"] = rec.get("std")
-                break
-        out[f"{name}_valid"] = bool(rec.get("valid", False))
-        out[f"{name}_t_updated"] = rec.get("t_updated")
-    if detail:
-        out["details"] = detail
-    return out
 
 
 def tick_grid(frame_times: np.ndarray, tick_hz: float, gap_s: float = DEFAULT_GAP_S) -> np.ndarray:
@@ -145,17 +61,24 @@ class ReplayResult:
     issues: list = field(default_factory=list)
 
 
+@dataclass
+class _Tally:
+    """What the decode pass counted beyond the decoder's own stats."""
+
+    issues: list = field(default_factory=list)
+    decode_errors: int = 0
+    remote: int = 0
+    errors: int = 0
+    times: list = field(default_factory=list)    # frame timestamps per batch
+    counts: ChannelCounts = field(default_factory=ChannelCounts)   # per recording channel
+
+
 def replay(input_path, loaded: LoadedConfig, out_mcap=None, summary_path=None,
            estimators: Optional[list[Estimator]] = None, tick_hz: float = DEFAULT_TICK_HZ,
            progress: Optional[Callable[[int, Optional[int]], None]] = None, strict: bool = False,
            write_signals: bool = True, max_issues: int = 200) -> ReplayResult:
     """Replay a recording through decode → bus → estimators → sinks (the batched path)."""
-    from .errors import InputError
-    from .io.channels import ChannelCounts
-    from .io.sources import iter_recording
-
     path = Path(input_path)
-    counts = ChannelCounts()
     decoder = Decoder.from_config(loaded)
     store = SeriesStore(loaded, decoder)
     chain = EstimatorChain(default_estimators(loaded) if estimators is None else estimators)
@@ -163,74 +86,105 @@ def replay(input_path, loaded: LoadedConfig, out_mcap=None, summary_path=None,
     if out_mcap is not None:
         from .io.mcap import McapSink
         sink = McapSink(out_mcap)
-    issues: list[str] = []
-    decode_errors = 0
-    remote = errors = 0
-    all_times = []
+    tally = _Tally()
     t_wall = time.monotonic()
     try:
-        for res in iter_recording(path, progress=(lambda b: progress(b, None)) if progress else None,
-                                  min_batch=REPLAY_BATCH):
-            b = res.batch
-            remote += res.remote_frames
-            errors += res.error_frames
-            counts.add_result(res)
-            if len(b):
-                cols = decoder.decode_batch(b)
-                all_times.append(b.timestamp)
-                for c in cols:
-                    store.add(c)
-                    counts.add_decoded(c.channel, int(c.valid.sum()))
-                if sink is not None:
-                    sink.write_frames(b)
-                    if write_signals:
-                        for c in cols:
-                            sink.write_decoded(c)
-                    for c in cols:
-                        bad = np.flatnonzero(~c.valid)
-                        from .decode.decoder import REASONS
-                        for i in bad[:20]:
-                            sink.log(float(c.timestamp[i]), "warning",
-                                     f"invalid frame {c.channel}:{c.message.name} ({REASONS[int(c.reason[i])]})",
-                                     name="decode")
-            for iss in res.issues:
-                decode_errors += 1
-                if len(issues) < max_issues:
-                    issues.append(f"{path}: {iss}")
-                if sink is not None:
-                    t_iss = iss.t if iss.t is not None else (float(b.timestamp[-1]) if len(b) else 0.0)
-                    sink.log(float(t_iss), "error", f"{path}: {iss}",
-                             name="source", file=str(path), line=iss.line)
-                if strict:
-                    raise InputError(f"{path}: {iss}")
-            if progress:
-                progress(-1, decoder.stats.frames)
-        # ---- estimators on ticks ----------------------------------------------------------
-        est_summary = {}
-        if chain.estimators:
-            ft = np.sort(np.concatenate(all_times)) if all_times else np.zeros(0)
-            T = tick_grid(ft, tick_hz)
-            roles = [r for r in chain.roles if r in loaded.roles]
-            cols = {r: store.sample(r, T) for r in roles}
-            for i, t in enumerate(T):
-                vals = {r: float(c[0][i]) for r, c in cols.items()}
-                valid = {r: bool(c[1][i]) for r, c in cols.items()}
-                age = {r: float(c[2][i]) for r, c in cols.items()}
-                outs = chain.step(float(t), TickInputs(float(t), vals, valid, age))
-                if sink is not None:
-                    for name, ests in outs:
-                        if ests:
-                            sink.write_estimates(float(t), name, ests)
-            est_summary = chain.summary()
-            if chain.failures:
-                est_summary["_failures"] = dict(chain.failures)
+        _decode_recording(path, decoder, store, sink, tally, progress=progress, strict=strict,
+                          write_signals=write_signals, max_issues=max_issues)
+        est_summary = _run_estimators(chain, store, loaded, tally.times, tick_hz, sink)
     finally:
         if sink is not None:
             sink.close()
+    summary = _replay_summary(path, loaded, decoder, store, chain, tally, est_summary,
+                              time.monotonic() - t_wall)
+    if summary_path is not None:
+        write_json(summary_path, summary)
+    return ReplayResult(summary, tally.issues)
+
+
+def _decode_recording(path: Path, decoder: Decoder, store: SeriesStore, sink, tally: _Tally, *,
+                      progress, strict: bool, write_signals: bool, max_issues: int) -> None:
+    """Decode the recording in large batches into the series store (and the sink), counting
+    remote/error frames and the source's issues."""
+    from .errors import InputError
+    from .io.sources import iter_recording
+
+    for res in iter_recording(path, progress=(lambda b: progress(b, None)) if progress else None,
+                              min_batch=REPLAY_BATCH):
+        b = res.batch
+        tally.remote += res.remote_frames
+        tally.errors += res.error_frames
+        tally.counts.add_result(res)
+        if len(b):
+            cols = decoder.decode_batch(b)
+            tally.times.append(b.timestamp)
+            for c in cols:
+                store.add(c)
+                tally.counts.add_decoded(c.channel, int(c.valid.sum()))
+            if sink is not None:
+                _write_batch(sink, b, cols, write_signals)
+        for iss in res.issues:
+            tally.decode_errors += 1
+            if len(tally.issues) < max_issues:
+                tally.issues.append(f"{path}: {iss}")
+            if sink is not None:
+                t_iss = iss.t if iss.t is not None else (float(b.timestamp[-1]) if len(b) else 0.0)
+                sink.log(float(t_iss), "error", f"{path}: {iss}",
+                         name="source", file=str(path), line=iss.line)
+            if strict:
+                raise InputError(f"{path}: {iss}")
+        if progress:
+            progress(-1, decoder.stats.frames)
+
+
+def _write_batch(sink, b, cols, write_signals: bool) -> None:
+    """Raw frames, decoded signals and a warning per invalid frame (20 per message and batch)."""
+    from .decode.decoder import REASONS
+
+    sink.write_frames(b)
+    if write_signals:
+        for c in cols:
+            sink.write_decoded(c)
+    for c in cols:
+        bad = np.flatnonzero(~c.valid)
+        for i in bad[:20]:
+            sink.log(float(c.timestamp[i]), "warning",
+                     f"invalid frame {c.channel}:{c.message.name} ({REASONS[int(c.reason[i])]})",
+                     name="decode")
+
+
+def _run_estimators(chain: EstimatorChain, store: SeriesStore, loaded: LoadedConfig, times: list,
+                    tick_hz: float, sink) -> dict:
+    """Step the chain on the tick grid of the frame times, inputs by sample-and-hold from the
+    store; the estimates to the sink; returns the summary's ``estimates``."""
+    if not chain.estimators:
+        return {}
+    ft = np.sort(np.concatenate(times)) if times else np.zeros(0)
+    T = tick_grid(ft, tick_hz)
+    roles = [r for r in chain.roles if r in loaded.roles]
+    cols = {r: store.sample(r, T) for r in roles}
+    for i, t in enumerate(T):
+        vals = {r: float(c[0][i]) for r, c in cols.items()}
+        valid = {r: bool(c[1][i]) for r, c in cols.items()}
+        age = {r: float(c[2][i]) for r, c in cols.items()}
+        outs = chain.step(float(t), TickInputs(float(t), vals, valid, age))
+        if sink is not None:
+            for name, ests in outs:
+                if ests:
+                    sink.write_estimates(float(t), name, ests)
+    est_summary = chain.summary()
+    if chain.failures:
+        est_summary["_failures"] = dict(chain.failures)
+    return est_summary
+
+
+def _replay_summary(path: Path, loaded: LoadedConfig, decoder: Decoder, store: SeriesStore,
+                    chain: EstimatorChain, tally: _Tally, est_summary: dict, wall_s: float) -> dict:
+    """The replay summary (the contract other tools read)."""
     st = decoder.stats
     t0, t1 = store.t_min, store.t_max
-    if all_times and not math.isfinite(t0):  # frames but none decoded: time range from raw frames
-        ft = np.concatenate(all_times)
+    if tally.times and not math.isfinite(t0):  # frames but none decoded: time range from raw frames
+        ft = np.concatenate(tally.times)
         t0, t1 = float(ft.min()), float(ft.max())
     duration = (t1 - t0) if math.isfinite(t0) else 0.0
     summary = {
@@ -240,9 +194,9 @@ def replay(input_path, loaded: LoadedConfig, out_mcap=None, summary_path=None,
         "decoded_frames": st.decoded,
         "invalid_frames": st.invalid,
         "unknown_id_frames": st.unknown,
-        "remote_frames": remote,
-        "error_frames": errors,
-        "decode_errors": decode_errors,
+        "remote_frames": tally.remote,
+        "error_frames": tally.errors,
+        "decode_errors": tally.decode_errors,
         "duration_s": duration,
         "t_start": t0 if math.isfinite(t0) else None,
         "t_end": t1 if math.isfinite(t1) else None,
@@ -251,15 +205,13 @@ def replay(input_path, loaded: LoadedConfig, out_mcap=None, summary_path=None,
         "unknown_ids": dict(sorted(st.unknown_ids.items())),
         "checksum_unchecked": sorted(st.checksum_unchecked),
         "roles": store.counts(),
-        "issues": issues,
+        "issues": tally.issues,
         "estimates": est_summary,
         "ticks": chain.steps,
-        "wall_time_s": time.monotonic() - t_wall,
+        "wall_time_s": wall_s,
     }
-    summary.update(counts.summary_fields(st, loaded, path))
-    if summary_path is not None:
-        write_json(summary_path, summary)
-    return ReplayResult(summary, issues)
+    summary.update(tally.counts.summary_fields(st, loaded, path))
+    return summary
 
 
 def write_json(path, obj) -> None:
@@ -477,7 +429,6 @@ def replay_realtime(input_path, loaded: LoadedConfig, out_mcap=None, summary_pat
                     estimators: Optional[list[Estimator]] = None, tick_hz: float = DEFAULT_TICK_HZ,
                     speed: float = 1.0, write_signals: bool = True) -> ReplayResult:
     """Replay through the per-frame (live) path, paced at the recording's speed (``speed`` × real time)."""
-    from .io.channels import ChannelCounts
     from .io.sources import iter_recording
 
     chan_counts = ChannelCounts()

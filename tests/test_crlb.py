@@ -11,9 +11,9 @@ import pytest
 
 from canest.cli import main
 from canest.errors import InputError
-from canest.estimators.brush import brush_fx, slip_at_utilization
-from canest.estimators.brush_fit import fit_brush
 from canest.estimators.crlb import Z95, crlb, crlb_table, fisher_information, slip_ramp
+from canest.estimators.tyres.brush import brush_fx, slip_at_utilization
+from canest.estimators.tyres.brush_fit import fit_brush
 
 MU, C, FZ, VAR = 1.0, 110000.0, 7400.0, 8500.0     # thesis sec. 3.6.2
 UTILS = [0.3, 0.4, 0.5, 0.6, 0.7, 0.8]
@@ -135,14 +135,15 @@ def test_crlb_table_rows_and_order():
 
 
 @pytest.mark.parametrize("kwargs,match", [
-    (dict(util=0.0), "util"), (dict(util=1.0), "util"), (dict(util=-0.2), "util"),
-    (dict(util=1.5), "util"), (dict(samples=1), "samples"), (dict(samples=2.5), "samples"),
+    (dict(util_of_mu=0.0), "util_of_mu"), (dict(util_of_mu=1.0), "util_of_mu"),
+    (dict(util_of_mu=-0.2), "util_of_mu"), (dict(util_of_mu=1.5), "util_of_mu"),
+    (dict(samples=1), "samples"), (dict(samples=2.5), "samples"),
     (dict(noise_var=-1.0), "noise_var"), (dict(noise_var=0.0), "noise_var"),
     (dict(mu=-1.0), "mu"), (dict(slip_stiffness=0.0), "slip_stiffness"), (dict(fz=-7400), "fz"),
     (dict(mu=float("nan")), "mu"),
 ])
 def test_bad_input_raises_input_error(kwargs, match):
-    args = dict(mu=MU, slip_stiffness=C, fz=FZ, noise_var=VAR, util=0.5, samples=10)
+    args = dict(mu=MU, slip_stiffness=C, fz=FZ, noise_var=VAR, util_of_mu=0.5, samples=10)
     args.update(kwargs)
     with pytest.raises(InputError, match=match):
         crlb(**args)

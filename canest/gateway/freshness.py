@@ -1,6 +1,6 @@
 """Input freshness: an estimate goes out valid only while the input signals it uses are fresh.
 
-The signal bus already decides when a role is stale (:meth:`canest.bus.SignalBus.latest`: the
+The signal bus already decides when a role is stale (:meth:`canest.signals.SignalBus.latest`: the
 latest frame invalid, or the held value older than the role's timeout — ``timeout_s`` of the
 role, else ``dbc.timeout_cycles`` × the message's cycle time). Every tick samples that into
 :class:`~canest.estimators.base.TickInputs` (value, valid, age at the tick). From each tick's
