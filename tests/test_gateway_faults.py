@@ -22,7 +22,7 @@ import can
 import cantools
 import pytest
 
-from daemon_helpers import ROOT, recorded_frames, write_demo_config
+from daemon_helpers import ROOT, mcap_records, recorded_frames, write_demo_config
 from gateway_helpers import e2e_ok, output_db
 
 pytest.importorskip("msgpack")      # python-can's udp_multicast needs it
@@ -128,8 +128,10 @@ def test_inputs_stop_no_valid_bit_later_than_the_timeout(tmp_path):
         t_stop = pace(tx, recorded_frames(20000), 8.0)
         # foreign traffic goes on (an ID no DBC knows, 200/s): frames, but no input
         t_end = time.monotonic() + 1.5
+        n_foreign = 0
         while time.monotonic() < t_end:
             tx.send(can.Message(arbitration_id=0x7FE, data=bytes(8), is_extended_id=False))
+            n_foreign += 1
             time.sleep(0.005)
         time.sleep(1.5)     # then silence
         st = json.loads((out / "status.json").read_text())
@@ -149,6 +151,10 @@ def test_inputs_stop_no_valid_bit_later_than_the_timeout(tmp_path):
     assert max(t for t, _b in vx) > t_stop + 2.8      # sent on, invalid, not silent
     # the status (last written ≥ 1 s into the silence) says the inputs are stale
     assert st["state"] == "DEGRADED" and len(st["stale_signals"]) >= 20, (st["state"], st["stale_signals"])
+    # its own frames came back and were logged, not decoded (not unknown IDs): only the foreign ones are
+    assert 0.8 * n_foreign <= st["unknown_id_frames"] <= n_foreign, (st["unknown_id_frames"], n_foreign)
+    logged = [d["id"] for f in out.glob("*.mcap") for topic, _t, d in mcap_records(f) if topic == "/can/frames"]
+    assert sum(1 for i in logged if i == 0x6A1) > 100
 
 
 def test_output_id_of_the_input_dbc_refused_at_start(tmp_path):
