@@ -277,9 +277,10 @@ class Daemon:
         return 0
 
     def _start(self) -> None:
-        """Everything the frame path needs, in order: the log and its writer process, the pipeline,
-        the tick worker, the gateway, the learned parameters, the bus links; then the frame
-        thread's priority."""
+        """Everything the frame path needs, in order: the gateway (its config errors before
+        anything runs), the log and its writer process, the pipeline, the tick worker, the
+        gateway's inputs, the learned parameters, the bus links; then the frame thread's
+        priority."""
         c = self.cfg
         self._t0 = time.monotonic()
         self._check_status_file()
