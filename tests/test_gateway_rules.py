@@ -55,6 +55,10 @@ def test_output_id_used_by_the_input_dbc_is_refused_naming_key_and_id(tmp_path):
     ok = Gateway.from_config(load_config(config(tmp_path, f'dbc = "{dbc}"\nmessages = ["CANEST_MASS"]')),
                              channel="can0")
     assert WHEEL_SPEEDS not in ok.own_ids and ok.tx.safety.rules.keys() == {0x6A6}
+    # listen-only: nothing is sent, so nothing to refuse (it may decode another canest's output)
+    quiet = config(tmp_path, f'dbc = "{dbc}"').read_text().replace("listen_only = false", "listen_only = true")
+    (tmp_path / "quiet.toml").write_text(quiet)
+    assert not Gateway.from_config(load_config(tmp_path / "quiet.toml"), channel="can0").tx.safety.transmitting
 
 
 def test_input_ids_count_on_their_own_bus_only_and_by_frame_format(tmp_path):

@@ -3,7 +3,8 @@ TX bus, and no message faster than its minimum period.
 
 - :func:`check_not_input` refuses (one line naming the key and the ID) an enabled output message
   whose frame ID (standard/extended as in the DBC) one of the input DBCs that apply on the TX bus
-  defines: canest would send onto the bus frames it decodes as input.
+  defines: canest would send onto the bus frames it decodes as input. (Applied when the gateway
+  transmits: a listen-only canest sends nothing, and may decode another canest's output.)
 - :func:`capped_periods` gives each enabled message its period: its ``GenMsgCycleTime``, raised to
   ``gateway.message_min_period_s[name]`` or else ``gateway.min_period_s`` (default 10 ms) when
   that is longer. A cycle time below the cap is clamped with a warning (one line naming the key

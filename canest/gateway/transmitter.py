@@ -95,7 +95,8 @@ class Gateway:
         """The gateway of ``loaded``'s ``[gateway]`` table, transmitting on ``channel`` (``None``:
         checked against the input DBCs bound to every channel). Raises :class:`GatewayError` (one
         line naming the key) for an unknown message, an actuation request without
-        ``gateway.actuation``, or an output ID that the input DBCs use on that bus; clamps a cycle
+        ``gateway.actuation``, or (when it transmits) an output ID that the input DBCs use on that
+        bus; clamps a cycle
         time below the rate cap (:mod:`.rules`, warnings in :attr:`warnings`)."""
         g = loaded.model.gateway
         src = str(loaded.path) if loaded.path else "<config>"
@@ -108,8 +109,10 @@ class Gateway:
         if ACTUATION_MESSAGE in names and not g.actuation:
             raise GatewayError(f"{src}: gateway.messages: {ACTUATION_MESSAGE} needs gateway.actuation = true")
         try:
-            rules.check_not_input(outputs, names, rules.input_ids(loaded, channel), src,
-                                  "gateway.messages" if g.messages is not None else "gateway.dbc", channel)
+            if g.enabled and not g.listen_only:  # (a listen-only canest may decode canest.dbc)
+                rules.check_not_input(outputs, names, rules.input_ids(loaded, channel), src,
+                                      "gateway.messages" if g.messages is not None else "gateway.dbc",
+                                      channel)
             periods, warnings = rules.capped_periods(outputs, names, g.min_period_s,
                                                      g.message_min_period_s, src)
         except ConfigError as e:
