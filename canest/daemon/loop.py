@@ -42,8 +42,9 @@ from typing import Callable, Optional
 import can
 
 from ..config import LoadedConfig
+from ..errors import InterfaceUnavailable
 from ..frame import Frame
-from ..io.live import open_bus
+from ..io.live import check_interface, open_bus
 from ..pipeline import LivePipeline, TickWorker
 from . import rt, status
 from .link import BusDown, BusLink, Hub, read_socketcan
@@ -91,6 +92,7 @@ class Daemon:
         self._seen_t: Optional[float] = None   # the newest input frame time, and when it was seen
         self._seen_m = 0.0
         self.status: dict = {}
+        self.error: Optional[str] = None     # why the daemon stopped, when it had to
         self.rotator: Optional[LogRotator] = None
         self.out: Optional[ProcessSink] = None
         self.gateway = None
@@ -248,6 +250,10 @@ class Daemon:
     def _handle_event(self, ev) -> None:
         kind, channel, reason, wall = ev
         sink = self.out
+        if kind == "fatal":  # the interface cannot work here (a missing package): stop, exit 2
+            self.error = reason
+            sink.log(wall, "error", f"bus {channel}: {reason}", name="daemon")
+            raise InterfaceUnavailable(reason)
         if kind == "down":
             if channel in self.down_since:
                 return
@@ -519,6 +525,12 @@ class Daemon:
             if self.ticker._thread.is_alive():  # a tick still running: let it end, then save here
                 self.ticker._thread.join(0.3)
         saved = self._persist_now() if self.store is not None else False
+        # the final counts (the readers stopped, the inbox drained), not the last snapshot
+        final = None
+        if getattr(self, "_counts", None) is not None:
+            final = status.build_status(self, max(time.monotonic() - self._last_status, 1e-3), self._counts)
+            if self.error:
+                final["error"] = self.error
         unwritten = 0
         if self.out is not None:
             self.out.log(time.time(), "info", f"canest run: stopping after {self.frames} frames"
@@ -530,8 +542,8 @@ class Daemon:
         if unprocessed or unwritten:
             log.warning("at exit: %d received frames not processed, %d frames/estimates not written "
                         "to the MCAP", unprocessed, unwritten)
-        if self.status:
-            status.write_stopped(self.status_path, self.status, self.out.dropped if self.out else 0,
+        if final is not None:
+            status.write_stopped(self.status_path, final, self.out.dropped if self.out else 0,
                                  unprocessed, unwritten)
 
     def _drain_inbox(self, t0: float) -> int:
@@ -555,6 +567,7 @@ class Daemon:
 
 def run_daemon(loaded: LoadedConfig, interface: str, channels: list[str], out_dir, duration=None,
                state_path=None, rt_priority: Optional[int] = None) -> int:
+    check_interface(interface)  # a missing package fails here, before anything is started
     d = Daemon(loaded, interface, channels, out_dir, state_path=state_path, rt_priority=rt_priority)
     old = {s: signal.signal(s, d.request_stop) for s in (signal.SIGTERM, signal.SIGINT)}
     try:
