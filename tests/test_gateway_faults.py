@@ -151,10 +151,11 @@ def test_inputs_stop_no_valid_bit_later_than_the_timeout(tmp_path):
     assert max(t for t, _b in vx) > t_stop + 2.8      # sent on, invalid, not silent
     # the status (last written ≥ 1 s into the silence) says the inputs are stale
     assert st["state"] == "DEGRADED" and len(st["stale_signals"]) >= 20, (st["state"], st["stale_signals"])
-    # its own frames came back and were logged, not decoded (not unknown IDs): only the foreign ones are
+    # its own frames came back and were told apart, not decoded (not unknown IDs): only the foreign ones are
     assert 0.8 * n_foreign <= st["unknown_id_frames"] <= n_foreign, (st["unknown_id_frames"], n_foreign)
+    assert st["buses"][grp[0]]["own_tx_frames"] > 0.8 * len(outs)
     logged = [d["id"] for f in out.glob("*.mcap") for topic, _t, d in mcap_records(f) if topic == "/can/frames"]
-    assert sum(1 for i in logged if i == 0x6A1) > 100
+    assert 0x7FE in logged and 0x6A1 not in logged
 
 
 def test_output_id_of_the_input_dbc_refused_at_start(tmp_path):

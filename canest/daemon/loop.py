@@ -88,7 +88,6 @@ class Daemon:
         self.down_since: dict[str, float] = {}
         self.gaps = 0
         self.reordered = 0
-        self.own_frames = 0            # the gateway's own frames read back: not input
         self._seen_t: Optional[float] = None   # the newest input frame time, and when it was seen
         self._seen_m = 0.0
         self.status: dict = {}
@@ -330,17 +329,9 @@ class Daemon:
         process = self.pipe.process
         messages_on = self.messages_on
         last_t = -math.inf
-        # the gateway's own frames coming back (a bus that loops them back): logged, not input
-        own = self.gateway.own_ids if self.gateway is not None and self.gateway.tx.safety.transmitting else {}
-        tx_channel = getattr(self, "tx_channel", None)
-        write_frame = self.out.write_frame
 
         def handle(fr: Frame) -> None:
             nonlocal last_t
-            if own and own.get(fr.arbitration_id) == fr.is_extended and fr.channel == tx_channel:
-                self.own_frames += 1
-                write_frame(fr)
-                return
             t = fr.timestamp
             if t < last_t:
                 if last_t - t < REORDER_S:  # another bus's thread got in first: keep time monotonic
