@@ -13,9 +13,16 @@ Metrics:
 - mass, f_r, C_dA, l_f, I_z, brake gains: the final value against the truth (per row for the
   load-dependent ones), the reported std, and the fraction of 1 Hz checkpoints (after the estimate
   first becomes valid) with the truth inside ±2σ;
-- F_x per wheel and F_y per axle: NRMSE = RMS error / (max - min of the truth) over the ticks
-  where the estimate is valid and the car moves; F_z per wheel: RMS error / mean load; per-wheel
-  F_y (distributed by the vertical load): NRMSE as for the axles.
+- F_x per wheel and F_y per axle (the older tables, labelled so): range-NRMSE = RMS error /
+  (max - min of the truth) over the ticks where the estimate is valid and the car moves; F_z per
+  wheel: RMS error / mean load; per-wheel F_y (distributed by the vertical load) as for the axles;
+- the honesty contract (:mod:`honesty`, :mod:`honesty_report`): for every published numeric
+  estimate the truth covers, per drive and pooled over the drives, over EVERY tick flagged valid
+  (stops included): RMSE, NRMSE = RMSE / RMS of the truth, ±2σ / ±4σ coverage (time series:
+  every valid tick; parameters: checkpoints every 30 s from the first valid tick; μ: each valid
+  friction window), valid share, time to first valid, RMS std / RMSE, and the verdict against
+  the targets. Written to ``docs/accuracy.md`` (``--honesty-out``) between
+  ``<!-- honesty:begin/end -->`` (pooled) and ``<!-- honesty-drives:begin/end -->`` (per drive).
 
 Usage::
 
@@ -56,11 +63,15 @@ from canest.estimators.chain import EstimatorChain, default_estimators  # noqa: 
 from canest.io.sources import iter_recording  # noqa: E402
 from canest.pipeline import tick_grid  # noqa: E402
 from canest.signals import SeriesStore  # noqa: E402
+from honesty import Score  # noqa: E402
+from honesty_report import drives_table, pooled_table, score_drive  # noqa: E402
 
 WHEELS = ("fl", "fr", "rl", "rr")
 BEGIN, END = "<!-- accuracy:begin -->", "<!-- accuracy:end -->"
 BEGIN_LONG, END_LONG = "<!-- accuracy-long:begin -->", "<!-- accuracy-long:end -->"
 BEGIN_PAYLOAD, END_PAYLOAD = "<!-- accuracy-payload:begin -->", "<!-- accuracy-payload:end -->"
+BEGIN_HONESTY, END_HONESTY = "<!-- honesty:begin -->", "<!-- honesty:end -->"
+BEGIN_DRIVES, END_DRIVES = "<!-- honesty-drives:begin -->", "<!-- honesty-drives:end -->"
 
 
 def read_truth_csv(path: Path) -> dict[str, np.ndarray]:
@@ -208,6 +219,9 @@ def evaluate(truth_json: Path, loaded) -> dict:
     r["fy_wheel_nrmse"] = {w: _nrmse(val[f"fy_{w}_n"], at(f"fy_{w}"), ok[f"fy_{w}_n"] & (vx > 3))
                            for w in WHEELS}
     r["load_cases"] = load_case_rows(meta, tr, T, val, std, ok, loaded)
+    records = next((e.records for e in chain.estimators if hasattr(e, "records")), [])
+    r["honesty"] = score_drive(meta, at, T, val, std, ok, records,
+                               dict(l_f=nom.cog_to_front_axle_m, I_z=nom.yaw_inertia_kgm2))
     r["nan_valid"] = sorted(n for n in val if np.any(ok[n] & ~np.isfinite(val[n])))
     r["failures"] = dict(chain.failures)
     return r
@@ -384,8 +398,8 @@ def table(results: list[dict]) -> str:
             f"| {_f(iz['value'] - iz['truth'], '{:+.0f}')} / {_f(nom['I_z_err'], '{:+.0f}')} / "
             f"{_f(izp['value'] - izp['truth'], '{:+.0f}')}{'' if izp['valid'] else ' (invalid)'} |")
     L.append("")
-    L.append("| recording | F_x NRMSE fl/fr/rl/rr | F_y NRMSE front/rear | F_y per wheel (by F_z) "
-             "fl/fr/rl/rr | F_z rel. RMSE fl/fr/rl/rr | ±2σ coverage v_x / m / f_r / C_dA / l_f / I_z "
+    L.append("| recording | F_x range-NRMSE, valid & moving, fl/fr/rl/rr | F_y range-NRMSE, valid & "
+             "v > 3 m/s, front/rear | F_y per wheel (by F_z) fl/fr/rl/rr | F_z rel. RMSE, moving, fl/fr/rl/rr | ±2σ coverage v_x / m / f_r / C_dA / l_f / I_z "
              "| brake gain err fl/rl | slip RMS (max over wheels) |")
     L.append("| --- | --- | --- | --- | --- | --- | --- | --- |")
     for r in results:
@@ -442,11 +456,20 @@ def write_doc(path: Path, text: str, begin: str = BEGIN, end: str = END) -> None
     path.write_text("# Estimator accuracy\n\n" + block + "\n", encoding="utf-8")
 
 
+def _jsonable(x):
+    if isinstance(x, Score):
+        return dict(vars(x), rmse=x.rmse, nrmse=x.nrmse, cov2=x.cov2, cov4=x.cov4,
+                    valid_share=x.valid_share, std_ratio=x.std_ratio)
+    return float(x)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("truth", nargs="*", type=Path)
     ap.add_argument("--config", type=Path, default=ROOT / "config" / "demo-ev.toml")
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "estimators.md")
+    ap.add_argument("--honesty-out", type=Path, default=ROOT / "docs" / "accuracy.md",
+                    help="where the honesty-contract tables go (between their markers)")
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--long", action="store_true",
                     help="also simulate and evaluate benchmarks/scenarios/*.toml (5-minute drives)")
@@ -484,8 +507,13 @@ def main(argv=None) -> int:
                     + machine_line(t_start, load_start))
     print(text_payload)
     write_doc(a.out, text_payload, BEGIN_PAYLOAD, END_PAYLOAD)
+    cmd = "python benchmarks/estimator_accuracy.py" + (" --long" if a.long else "")
+    text_h = (pooled_table(results) + "\n\n`" + cmd + "`; " + machine_line(t_start, load_start))
+    print(text_h)
+    write_doc(a.honesty_out, text_h, BEGIN_HONESTY, END_HONESTY)
+    write_doc(a.honesty_out, drives_table(results), BEGIN_DRIVES, END_DRIVES)
     if a.json:
-        a.json.write_text(json.dumps(results, indent=1, default=float))
+        a.json.write_text(json.dumps(results, indent=1, default=_jsonable))
     return 0
 
 

@@ -48,6 +48,7 @@ SPECS += [(f"brake gain {w}", f"brake_gain_{w}", f"brake_gain_{w}", True, None) 
 VX_LOW = ("v_x < 5 m/s", ("rmse", 0.10))
 MU_LABEL = "μ windows"
 NOMINAL_LABELS = {"l_f seatbelt": "l_f", "I_z seatbelt": "I_z"}
+NOMINAL_TOL = 0.002   # "no farther than nominal" up to 0.2 % of the nominal value (rounding)
 
 
 def _mu_windows(records, excitations) -> list:
@@ -79,14 +80,16 @@ def score_drive(meta, at, T, val, std, ok, friction_records, nominal) -> dict:
         if label in NOMINAL_LABELS:
             ks = checkpoint_indices(T, ok[name])
             nom = nominal[NOMINAL_LABELS[label]]
-            extra[label] = (int(np.sum(np.abs(val[name][ks] - tr[ks]) <= np.abs(nom - tr[ks]) + 1e-9)),
+            tol = NOMINAL_TOL * abs(nom)
+            extra[label] = (int(np.sum(np.abs(val[name][ks] - tr[ks]) <= np.abs(nom - tr[ks]) + tol)),
                             int(len(ks)))
     vx = at("v_x")
     out[VX_LOW[0]] = score(T, val["vx_mps"], std["vx_mps"], ok["vx_mps"], vx, select=vx < 5.0)
-    wins = _mu_windows(friction_records, meta.get("excitations", []))
-    out[MU_LABEL] = score_windows([w[:4] for w in wins])
-    hi = [w for w in wins if w[3] and w[4] is not None and w[4] >= 0.7]
-    extra[MU_LABEL] = (sum(abs(w[0] - w[2]) <= 0.05 for w in hi), len(hi))
+    if meta.get("excitations"):       # μ has a truth only where the simulator excited the tyres
+        wins = _mu_windows(friction_records, meta["excitations"])
+        out[MU_LABEL] = score_windows([w[:4] for w in wins])
+        hi = [w for w in wins if w[3] and w[4] is not None and w[4] >= 0.7]
+        extra[MU_LABEL] = (sum(abs(w[0] - w[2]) <= 0.05 for w in hi), len(hi))
     return dict(scores=out, extra=extra)
 
 
@@ -107,8 +110,10 @@ def _err_cell(s: Score, target) -> str:
     return _f(s.rmse, "{:.3g}") + " (" + _f(100 * s.nrmse, "{:.1f}") + " %)"
 
 
-def verdict(s: Score, target, extra=None) -> tuple[str, list[str]]:
-    """PASS / FAIL and the reasons: coverage, accuracy target, std tracking, extra checks."""
+def verdict(s: Score, target, extra=None, label: str = "") -> tuple[str, list[str]]:
+    """PASS / FAIL and the reasons: coverage, accuracy target, std tracking, and the extra check
+    ``(passed, of)`` (seatbelt l_f / I_z against nominal at the checkpoints, μ at utilization
+    >= 0.7)."""
     why = []
     if s.n_valid == 0:
         return "FAIL", ["never valid"]
@@ -124,7 +129,8 @@ def verdict(s: Score, target, extra=None) -> tuple[str, list[str]]:
         if err > lim / 2 and not (0.5 <= s.std_ratio <= 2.0):
             why.append(f"std/RMSE {s.std_ratio:.2f}")
     if extra is not None and extra[1] and extra[0] < extra[1]:
-        why.append("μ off by > 0.05 at utilization ≥ 0.7")
+        why.append(f"{extra[1] - extra[0]} of {extra[1]} " + (
+            "windows off by > 0.05" if label == MU_LABEL else "checkpoints farther than nominal"))
     return ("PASS" if not why else "FAIL"), why
 
 
@@ -156,9 +162,9 @@ def pooled_table(results: list[dict]) -> str:
         ex = [r["honesty"]["extra"][label] for r in results if label in r["honesty"]["extra"]]
         extra = (sum(e[0] for e in ex), sum(e[1] for e in ex)) if ex else None
         tg = targets.get(label)
-        v, why = verdict(s, tg, extra if label == MU_LABEL else None)
+        v, why = verdict(s, tg, extra, label)
         tgt = ("–" if tg is None else f"RMSE ≤ {tg[1]:g}" if tg[0] == "rmse" else f"NRMSE ≤ {100 * tg[1]:g} %")
-        note = "; ".join(why + ([_extra_text(label, extra)] if extra else []))
+        note = "; ".join(why + ([_extra_text(label, extra)] if extra and v == "PASS" else []))
         L.append(f"| {label} | {s.drives} ({s.drives_never_valid}) " + _row(s, tg)
                  + f" {tgt} | **{v}**{': ' + note if note else ''} |")
     return "\n".join(L)
@@ -167,7 +173,7 @@ def pooled_table(results: list[dict]) -> str:
 def drives_table(results: list[dict]) -> str:
     """One row per estimate and drive."""
     targets = _targets()
-    L = ["| drive | estimate " + HEAD, "| --- " * 9 + "|"]
+    L = ["| drive | estimate " + HEAD.replace(" (worst)", ""), "| --- " * 9 + "|"]
     for r in results:
         for label, s in r["honesty"]["scores"].items():
             L.append(f"| {r['name']} | {label} " + _row(s, targets.get(label)))

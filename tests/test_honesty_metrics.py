@@ -111,3 +111,6 @@ def test_windows_and_verdicts():
     assert any("std/RMSE" in x for x in why)
     never = score(t, value, np.ones(100), np.zeros(100, bool), truth)
     assert honesty_report.verdict(never, None) == ("FAIL", ["never valid"])
+    v, why = honesty_report.verdict(s, None, (15, 16), "l_f seatbelt")     # one checkpoint farther
+    assert v == "FAIL" and why == ["1 of 16 checkpoints farther than nominal"]
+    assert honesty_report.verdict(s, None, (16, 16), "l_f seatbelt") == ("PASS", [])
