@@ -4,7 +4,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..errors import InputError
-from ..io.mcap import McapReadIssue, recover_mcap
+from ..io.mcap import McapReadIssue
+from ..io.mcap_recover import recover_mcap
 from ._common import check_input
 
 
