@@ -30,6 +30,7 @@ UNITS: dict[str, dict[str, float]] = {
     "pressure": {"Pa": 1.0, "hPa": 1e2, "kPa": 1e3, "MPa": 1e6, "bar": 1e5, "mbar": 1e2,
                  "psi": 6894.757293168},
     "latlon": {"deg": 1.0, "°": 1.0},
+    "length": {"m": 1.0, "km": 1000.0, "cm": 0.01, "mm": 0.001, "ft": 0.3048},
     "fraction": {"": 1.0, "1": 1.0, "%": 0.01},
     "bool": {"": 1.0, "1": 1.0},
     "enum": {"": 1.0, "1": 1.0},
@@ -68,6 +69,7 @@ def _roles() -> dict[str, Role]:
     add("ice_speed", "angular_velocity", "rad/s", "combustion engine speed")
     add("gps_latitude", "latlon", "deg", "WGS84 latitude")
     add("gps_longitude", "latlon", "deg", "WGS84 longitude")
+    add("gps_altitude", "length", "m", "GNSS altitude, as the receiver gives it (the MCAP /gps fixes)")
     add("gps_speed", "velocity", "m/s", "GNSS ground speed")
     add("gps_heading", "angle", "rad", "GNSS course over ground")
     add("vehicle_speed", "velocity", "m/s", "vehicle speed as reported by the car")

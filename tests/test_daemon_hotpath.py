@@ -58,9 +58,9 @@ def test_writer_process_logs_the_live_decode_in_order(tmp_path, shipment):
     for name, t, valid, values in expect:
         t2, valid2, sig = by_msg[name].pop(0)  # per message in time order
         assert (t2, valid2) == (t, valid)
-        assert sig.keys() == values.keys()
+        assert sig.keys() == {k for k, v in values.items() if math.isfinite(v)}
         for k, v in values.items():
-            assert (sig[k] is None and not math.isfinite(v)) or sig[k] == pytest.approx(v, rel=1e-12, abs=1e-12)
+            assert (k not in sig and not math.isfinite(v)) or sig[k] == pytest.approx(v, rel=1e-12, abs=1e-12)
     assert sum(1 for *_x, valid, _v in expect if not valid) >= 1
     msgs = log_messages([rot.path])
     assert "halfway" in msgs and any(m.startswith("invalid frame") for m in msgs)

@@ -1,7 +1,7 @@
 """The MCAP sink formats its frequent records (raw frames, decoded frames, estimates) directly
 instead of through ``json.dumps`` of a dict (the VM soak's writer process fell behind): the bytes
 must be exactly what ``json.dumps(..., separators=(",", ":"))`` of the documented dict gives, for
-any channel/message/signal/estimate name, non-finite numbers (``null``) and numpy floats."""
+any channel/message/signal/estimate name, non-finite numbers (their keys left out) and numpy floats."""
 from __future__ import annotations
 
 import json
@@ -19,9 +19,21 @@ from canest.frame import Frame
 from canest.io.mcap import McapSink, iter_mcap_frames, iter_mcap_records
 
 
-def _num(x):
-    x = float(x)
-    return x if math.isfinite(x) else None
+def _fin(d: dict) -> dict:
+    """The documented dict's numbers: a key whose number is not finite is left out."""
+    return {k: float(v) for k, v in d.items() if math.isfinite(v)}
+
+
+def _est(v, s, ok, tu) -> dict:
+    e = {k: float(x) for k, x in (("value", v), ("std", s)) if math.isfinite(x)}
+    e["valid"] = ok
+    if math.isfinite(tu):
+        e["t_updated"] = float(tu)
+    return e
+
+
+def _msg(name, signals):
+    return SimpleNamespace(name=name, signals=[SimpleNamespace(name=k) for k in signals])
 
 
 def _time(t):
@@ -50,7 +62,7 @@ def test_records_are_json_dumps_of_the_documented_dicts(tmp_path_factory, t, cha
     path = tmp_path_factory.mktemp("m") / "a.mcap"
     tt = np.float64(t) if numpy_t else t
     fr = Frame(tt, channel, cid, ext, fd, data)
-    df = SimpleNamespace(timestamp=tt, channel=channel, message=SimpleNamespace(name=msg), valid=valid,
+    df = SimpleNamespace(timestamp=tt, channel=channel, message=_msg(msg, sigs), valid=valid,
                          reason=reason, values={k: (np.float64(v) if numpy_t else v) for k, v in sigs.items()})
     objs = [Estimate(n, v, s, ok, tu, "src") for n, v, s, ok, tu in ests]
     with McapSink(path) as sink:
@@ -64,9 +76,9 @@ def test_records_are_json_dumps_of_the_documented_dicts(tmp_path_factory, t, cha
     assert recs[0][3] == dumps({"timestamp": _time(t), "t": t, "channel": channel, "id": cid, "extended": ext,
                                 "fd": fd, "dlc": len(data), "data": data.hex()})
     assert recs[1][3] == dumps({"timestamp": _time(t), "t": t, "channel": channel, "valid": valid,
-                                "reason": REASONS[reason], "signals": {k: _num(v) for k, v in sigs.items()}})
+                                "reason": REASONS[reason], "signals": _fin(sigs)})
     want = dumps({"timestamp": _time(t), "t": t, "estimates": {
-        n: {"value": _num(v), "std": _num(s), "valid": ok, "t_updated": _num(tu)} for n, v, s, ok, tu in ests}})
+        n: _est(v, s, ok, tu) for n, v, s, ok, tu in ests}})
     assert recs[2][3] == want and recs[3][3] == want
     assert all(r[2] == int(round(t * 1e9)) for r in recs)
     back = [f for res in iter_mcap_frames(path) for f in res.batch.frames()]
@@ -113,7 +125,7 @@ def test_batch_paths_write_the_same_records(tmp_path):
             t = float(cols.timestamp[i])
             want.append(dumps({"timestamp": _time(t), "t": t, "channel": cols.channel, "valid": bool(cols.valid[i]),
                                "reason": REASONS[int(cols.reason[i])],
-                               "signals": {n: _num(cols.values[n][i]) for n in names}}))
+                               "signals": _fin({n: cols.values[n][i] for n in names})}))
     got = [r[3] for r in ra if r[0].startswith("/signals/")]
     assert len(got) > 1000 and got == want
 
@@ -135,13 +147,12 @@ def test_repeated_numbers_reuse_their_text_exactly(tmp_path_factory, rows, t0):
             tu = t if tu == "tick" else tu
             sink.write_estimates(t, "e", [("a", v, s, True, tu), ("b", s, v, False, tu)])
             want_e.append(dumps({"timestamp": _time(t), "t": t, "estimates": {
-                "a": {"value": _num(v), "std": _num(s), "valid": True, "t_updated": _num(tu)},
-                "b": {"value": _num(s), "std": _num(v), "valid": False, "t_updated": _num(tu)}}}))
-            df = SimpleNamespace(timestamp=t, channel="c", message=SimpleNamespace(name="M"), valid=True,
+                "a": _est(v, s, True, tu), "b": _est(s, v, False, tu)}}))
+            df = SimpleNamespace(timestamp=t, channel="c", message=_msg("M", "xy"), valid=True,
                                  reason=0, values={"x": v, "y": s})
             sink.write_decoded_frame(df)
             want_s.append(dumps({"timestamp": _time(t), "t": t, "channel": "c", "valid": True,
-                                 "reason": REASONS[0], "signals": {"x": _num(v), "y": _num(s)}}))
+                                 "reason": REASONS[0], "signals": _fin({"x": v, "y": s})}))
     recs = list(iter_mcap_records(path))
     assert [r[3] for r in recs if r[0] == "/estimates/e"] == want_e
     assert [r[3] for r in recs if r[0] == "/signals/M"] == want_s

@@ -8,6 +8,7 @@ from collections import defaultdict
 
 from ..errors import InputError
 from ..io.mcap import McapReadIssue, iter_mcap_records
+from ..io.mcap_schemas import schema_kind
 from ._common import check_input
 
 
@@ -57,16 +58,13 @@ def inspect_mcap(path) -> dict:
             tp["t_start"] = min(tp["t_start"], t)
             tp["t_end"] = max(tp["t_end"], t)
             t_lo, t_hi = min(t_lo, t), max(t_hi, t)
-            if schema == "canest.DecodedMessage":
+            kind = schema_kind(schema)
+            if kind == "canest.DecodedMessage":
                 d = json.loads(data)
                 msg = topic.rsplit("/", 1)[-1]
                 for k, v in d.get("signals", {}).items():
                     sigs[f"{msg}.{k}"].add(v, t)
-            elif schema == "canest.RoleSample":
-                d = json.loads(data)
-                for k, v in d.get("values", {}).items():
-                    sigs[f"role:{k}"].add(v, t)
-            elif schema == "canest.Estimates":
+            elif kind == "canest.Estimates":
                 d = json.loads(data)
                 for k, e in d.get("estimates", {}).items():
                     sigs[f"estimate:{k}"].add(e.get("value"), t)

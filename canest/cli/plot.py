@@ -10,6 +10,7 @@ from pathlib import Path
 
 from ..errors import InputError
 from ..io.mcap import McapReadIssue, iter_mcap_records
+from ..io.mcap_schemas import schema_kind
 from ._common import check_input
 
 # estimate name -> column of the simulator's truth CSV (scalars come from .truth.json "vehicle")
@@ -42,7 +43,7 @@ def read_estimates(path, names: set[str]) -> dict[str, list[tuple]]:
     out: dict[str, list[tuple]] = {n: [] for n in names}
     try:
         for topic, schema, log_time, data in iter_mcap_records(path):
-            if schema != "canest.Estimates":
+            if schema_kind(schema) != "canest.Estimates":
                 continue
             d = json.loads(data)
             for n, e in d.get("estimates", {}).items():

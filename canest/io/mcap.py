@@ -1,9 +1,14 @@
 """MCAP sink and reader (the ``mcap`` library), JSON-encoded channels that Foxglove plots.
 
+The channels and their schemas are described in :mod:`canest.io.mcap_schemas`: every field is
+typed so that Foxglove plots it with no setup, GNSS fixes go on ``/gps`` as ``foxglove.LocationFix``
+(the Map panel) and events on ``/log`` as ``foxglove.Log``; a number that is not finite is left out
+of its message.
+
 The sink bounds what a crash can lose: the chunk in progress is written out at least every
 ``flush_interval_s`` (default 0.5 s) and whenever it exceeds ``chunk_size``, so a ``kill -9`` loses
 about a second at most. A file cut off by a crash has no summary; :func:`iter_mcap_records` reads it
-linearly up to the last complete chunk, and :func:`recover_mcap` copies every complete chunk of
+linearly up to the last complete chunk, and :func:`~canest.io.mcap_recover.recover_mcap` copies every complete chunk of
 such a file into a valid MCAP (what the ``mcap recover`` command does).
 
 Files are created ``0640`` (before the umask): a log holds GPS positions; the owner's group (an
@@ -16,7 +21,6 @@ import logging
 import math
 import os
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Iterator, Optional
 
@@ -25,12 +29,16 @@ from mcap.writer import CompressionType, IndexType, Writer
 
 from ..frame import FrameBatch
 from .candump import LineIssue, ParseResult
-from .mcap_schemas import schema_bytes
+from .gps import LocationFixes
+from .mcap_schemas import decoded_message_schema, estimates_schema, roles_schema, schema_bytes
 
 log = logging.getLogger(__name__)
 
 FRAMES_TOPIC = "/can/frames"
 LOG_TOPIC = "/log"
+ROLES_TOPIC = "/roles"
+GPS_TOPIC = "/gps"
+GPS_FRAME_ID = "gps"
 LEVELS = {"debug": 1, "info": 2, "warning": 3, "error": 4, "fatal": 5}
 FILE_MODE = 0o640
 
@@ -54,20 +62,32 @@ def _num(x) -> Optional[float]:
     return x if math.isfinite(x) else None
 
 
+def _si_unit(role: str) -> str:
+    from ..units import ROLES
+    r = ROLES.get(role)
+    return r.si_unit if r is not None else "1"   # seatbelt_<seat>: a boolean
+
+
 json_number = _num
 json_time = _time
 
 # the per-record JSON of the frequent channels, formatted directly (byte for byte what
 # json.dumps(..., separators=(",", ":")) gives for the same dict: floats as float.__repr__,
-# non-finite numbers as null, strings through json.dumps)
+# a key whose number is not finite left out, strings through json.dumps)
 _frepr = float.__repr__
 _JBOOL = ("false", "true")
 _INF = math.inf
 
 
-def _jnum(x) -> str:
+def _jnum(x) -> Optional[str]:
+    """The JSON text of a finite number; None for NaN and inf (the key is then left out)."""
     x = float(x)
-    return "null" if x != x or x == _INF or x == -_INF else _frepr(x)
+    return None if x != x or x == _INF or x == -_INF else _frepr(x)
+
+
+def _finite(d: dict) -> dict:
+    """``d`` without the keys whose number is not finite."""
+    return {k: float(v) for k, v in d.items() if v is not None and math.isfinite(v)}
 
 
 _FRAME_JSON = ('{"timestamp":{"sec":%d,"nsec":%d},"t":%s,"channel":%s,"id":%d,"extended":%s,'
@@ -75,7 +95,7 @@ _FRAME_JSON = ('{"timestamp":{"sec":%d,"nsec":%d},"t":%s,"channel":%s,"id":%d,"e
 _DECODED_JSON = ('{"timestamp":{"sec":%d,"nsec":%d},"t":%s,"channel":%s,"valid":%s,"reason":%s,'
                  '"signals":{%s}}')
 _ESTIMATES_JSON = '{"timestamp":{"sec":%d,"nsec":%d},"t":%s,"estimates":{%s}}'
-_EST_JSON = '%s:{"value":%s,"std":%s,"valid":%s,"t_updated":%s}'
+_EST_JSON = '%s:{%s%s"valid":%s%s}'
 
 
 class McapSink:
@@ -105,6 +125,7 @@ class McapSink:
         self.closed = False
         self.flushed_offset = 0      # the file's size after the last flush: a record boundary
         self.flushed_messages = 0    # messages in the file up to there
+        self._fixes: Optional[LocationFixes] = None   # set by write_roles when GPS is mapped
 
     # ---- plumbing ----------------------------------------------------------------------------
     def _channel(self, topic: str, schema: str, schema_json: Optional[dict] = None) -> int:
@@ -140,10 +161,12 @@ class McapSink:
         for k, v in zip(names, values):
             c = cache.get(k)
             if c is not None and v == c[0] and v != 0.0:
-                out.append(c[1])
+                txt = c[1]
             else:
-                txt = self._jstr(k) + ":" + _jnum(v)
+                j = _jnum(v)
+                txt = None if j is None else self._jstr(k) + ":" + j
                 cache[k] = (v, txt)
+            if txt is not None:   # a number that is not finite: the key is left out
                 out.append(txt)
         return out
 
@@ -224,12 +247,17 @@ class McapSink:
                                                 len(data), data.hex())).encode())
         self.maybe_flush()
 
+    def _signals_channel(self, topic: str, message) -> int:
+        return self._channels.get(topic) or self._channel(
+            topic, "canest.DecodedMessage." + message.name,
+            decoded_message_schema(message.name, [sg.name for sg in message.signals]))
+
     def write_decoded(self, cols) -> None:
         """One message on ``/signals/<MESSAGE>`` per decoded frame (a MessageColumns), formatted
         like :meth:`write_decoded_frame`."""
         from ..decode.decoder import REASONS
         topic = "/signals/" + cols.message.name
-        cid = self._channel(topic, "canest.DecodedMessage")
+        cid = self._signals_channel(topic, cols.message)
         names = list(cols.values)
         vals = (np.column_stack([cols.values[n] for n in names]) if names else np.zeros((len(cols), 0))).tolist()
         chan = self._jstr(cols.channel)
@@ -242,12 +270,20 @@ class McapSink:
                                            _JBOOL[bool(ok)], js(REASONS[int(r)]), sig)).encode())
         self.maybe_flush()
 
-    def write_decoded_frame(self, df) -> None:
+    def write_decoded_frame(self, df, signals: bool = True) -> None:
         """One decoded frame on ``/signals/<MESSAGE>`` (the per-frame path), formatted directly
-        like :meth:`write_frame` (the same JSON as ``json.dumps`` of the dict)."""
+        like :meth:`write_frame` (the same JSON as ``json.dumps`` of the dict, a signal whose value
+        is not finite left out); a GNSS fix on ``/gps`` where it makes one. ``signals=False``:
+        only the fix."""
+        if self._fixes is not None:
+            fix = self._fixes.from_frame(df)
+            if fix is not None:
+                self.write_location_fix(*fix)
+        if not signals:
+            return
         from ..decode.decoder import REASONS
         topic = "/signals/" + df.message.name
-        cid = self._channels.get(topic) or self._channel(topic, "canest.DecodedMessage")
+        cid = self._channels.get(topic) or self._signals_channel(topic, df.message)
         t = float(df.timestamp)
         ns = _ns(t)
         js = self._jstr
@@ -257,10 +293,35 @@ class McapSink:
                                                   js(REASONS[df.reason]), sig)).encode())
         self.maybe_flush()
 
-    def write_roles(self, t: float, values: dict, valid: dict) -> None:
-        cid = self._channel("/roles", "canest.RoleSample")
-        self._add(cid, t, {"timestamp": _time(t), "t": t, "values": {k: _num(v) for k, v in values.items()},
-                           "valid": {k: bool(v) for k, v in valid.items()}})
+    def write_location_fixes(self, cols_list) -> None:
+        """The ``/gps`` fixes of one batch's decoded columns (every message of the batch; after
+        :meth:`write_roles` with the GNSS roles mapped, else nothing)."""
+        if self._fixes is not None:
+            for fix in self._fixes.from_columns(cols_list):
+                self.write_location_fix(*fix)
+
+    def write_roles(self, t: float, roles: dict) -> None:
+        """The ``/roles`` message (the config's role → signal mapping, written once per file, at
+        the file's first time ``t``), and from now on a ``/gps`` fix for each decoded frame that
+        makes one (:class:`~canest.io.gps.LocationFixes`; the config must map ``gps_latitude`` and
+        ``gps_longitude``). ``roles`` are the config's :class:`~canest.config.RoleBinding` by role."""
+        payload = {"timestamp": _time(t), "t": float(t), "roles": {
+            r: {"signal": f"{b.message}.{b.signal}", "channel": b.channel or "", "unit": b.unit,
+                "si_unit": _si_unit(r), "factor": float(b.factor), "per_wheel_radius": bool(b.per_radius),
+                "scale": float(b.scale), "offset": float(b.offset)} for r, b in roles.items()}}
+        self._add(self._channel(ROLES_TOPIC, "canest.Roles", roles_schema(list(roles))), t, payload)
+        self._fixes = LocationFixes.from_roles(roles)
+        self.maybe_flush()
+
+    def write_location_fix(self, t: float, latitude: float, longitude: float,
+                           altitude: Optional[float] = None) -> None:
+        """One GNSS fix on ``/gps`` (``foxglove.LocationFix``): degrees WGS84, altitude in m
+        (0 when unknown); the covariance is unknown (``position_covariance_type`` 0)."""
+        cid = self._channels.get(GPS_TOPIC) or self._channel(GPS_TOPIC, "foxglove.LocationFix")
+        alt = float(altitude) if altitude is not None and math.isfinite(altitude) else 0.0
+        self._add(cid, t, {"timestamp": _time(t), "frame_id": GPS_FRAME_ID, "latitude": float(latitude),
+                           "longitude": float(longitude), "altitude": alt,
+                           "position_covariance": [0.0] * 9, "position_covariance_type": 0})
 
     def write_estimates(self, t: float, estimator: str, estimates) -> None:
         """One message on ``/estimates/<estimator>``: ``estimates`` are
@@ -272,10 +333,15 @@ class McapSink:
         on the demo drive at 10 Hz) or a ``t_updated`` equal to the tick time (28 %) reuses its
         text; the bytes are the same."""
         topic = "/estimates/" + estimator
-        cid = self._channels.get(topic) or self._channel(topic, "canest.Estimates")
+        cid = self._channels.get(topic)
+        if cid is None:
+            estimates = list(estimates)
+            names = [e[0] if type(e) is tuple else e.name for e in estimates]
+            cid = self._channel(topic, "canest.Estimates." + estimator, estimates_schema(estimator, names))
         t = float(t)
         ns = _ns(t)
         ts = _frepr(t)
+        tus = ',"t_updated":' + ts
         js = self._jstr
         cache = self._num_cache.get(topic)
         if cache is None:
@@ -288,25 +354,29 @@ class McapSink:
             c = cache.get(name)
             if c is None:
                 c = cache[name] = [math.nan, "", math.nan, "", math.nan, ""]
+            # each text with its key (and comma), "" for a number that is not finite (left out)
             v = e[1]
             if v == c[0] and v != 0.0:    # (0.0 == -0.0, their text differs)
                 vs = c[1]
             else:
-                vs = _jnum(v)
+                j = _jnum(v)
+                vs = "" if j is None else '"value":' + j + ","
                 c[0], c[1] = v, vs
             v = e[2]
             if v == c[2] and v != 0.0:
                 ss = c[3]
             else:
-                ss = _jnum(v)
+                j = _jnum(v)
+                ss = "" if j is None else '"std":' + j + ","
                 c[2], c[3] = v, ss
             v = e[4]
             if v == t and t != 0.0:
-                us = ts
+                us = tus
             elif v == c[4] and v != 0.0:
                 us = c[5]
             else:
-                us = _jnum(v)
+                j = _jnum(v)
+                us = "" if j is None else ',"t_updated":' + j
                 c[4], c[5] = v, us
             parts.append(_EST_JSON % (js(name), vs, ss, _JBOOL[bool(e[3])], us))
         self._add_bytes(cid, ns, (_ESTIMATES_JSON % (ns // 1_000_000_000, ns % 1_000_000_000, ts,
@@ -314,9 +384,10 @@ class McapSink:
         self.maybe_flush()
 
     def log(self, t: float, level: str, message: str, name: str = "canest", file: str = "", line: int = 0) -> None:
-        cid = self._channel(LOG_TOPIC, "foxglove.Log")
-        self._add(cid, t, {"timestamp": _time(t), "level": LEVELS.get(level, 2), "message": message,
-                           "name": name, "file": file, "line": int(line)})
+        """One event on ``/log`` (``foxglove.Log``; ``level`` one of :data:`LEVELS`)."""
+        cid = self._channels.get(LOG_TOPIC) or self._channel(LOG_TOPIC, "foxglove.Log")
+        self._add(cid, t, {"timestamp": _time(t), "level": LEVELS.get(level, 2), "message": str(message),
+                           "name": str(name), "file": str(file or ""), "line": max(0, int(line or 0))})
 
     def close(self) -> None:
         if self.closed:
@@ -421,123 +492,3 @@ def iter_mcap_frames(path, batch_size: int = 65536, progress=None) -> Iterator[P
     if not seen_schema:
         res.issues.append(LineIssue(0, "no canest.CanFrame channel in this MCAP file (not written by canest?)"))
     yield res
-
-
-# ---- recovery -------------------------------------------------------------------------------
-@dataclass
-class Recovered:
-    """What :func:`recover_mcap` copied, and why it stopped."""
-    messages: int = 0
-    chunks: int = 0
-    bad_chunks: list = field(default_factory=list)   # (byte offset, reason) of chunks skipped
-    channels: int = 0
-    attachments: int = 0
-    metadata: int = 0
-    stopped_at: int = 0          # byte offset where reading ended
-    stop_reason: str = ""        # "" when the file ended with its footer
-
-
-class _Copy:
-    """The records of one MCAP file into a :class:`~mcap.writer.Writer`, schema and channel ids
-    renumbered as the writer registers them (a channel when its first message comes)."""
-
-    def __init__(self, w: Writer, res: Recovered):
-        self.w, self.res = w, res
-        self.started = False
-        self.schemas: dict = {}       # id in the input -> Schema
-        self.channels: dict = {}      # id in the input -> Channel
-        self.schema_ids: dict = {}    # id in the input -> id in the output
-        self.channel_ids: dict = {}
-
-    def start(self, profile: str = "", library: str = "canest recover") -> None:
-        if not self.started:
-            self.w.start(profile=profile, library=library)
-            self.started = True
-
-    def _channel(self, cid: int) -> Optional[int]:
-        if cid not in self.channel_ids:
-            ch = self.channels.get(cid)
-            if ch is None:
-                return None
-            sid = 0
-            if ch.schema_id:
-                if ch.schema_id not in self.schema_ids:
-                    sc = self.schemas.get(ch.schema_id)
-                    if sc is None:
-                        return None
-                    self.schema_ids[ch.schema_id] = self.w.register_schema(sc.name, sc.encoding, sc.data)
-                sid = self.schema_ids[ch.schema_id]
-            self.channel_ids[cid] = self.w.register_channel(ch.topic, ch.message_encoding, sid,
-                                                            dict(ch.metadata))
-            self.res.channels += 1
-        return self.channel_ids[cid]
-
-    def record(self, r) -> None:
-        from mcap.records import Attachment, Channel, Header, Message, Metadata, Schema
-
-        if isinstance(r, Header):
-            self.start(r.profile, r.library)
-        elif isinstance(r, Schema):
-            self.schemas.setdefault(r.id, r)
-        elif isinstance(r, Channel):
-            self.channels.setdefault(r.id, r)
-        elif isinstance(r, Message):
-            self.start()
-            cid = self._channel(r.channel_id)
-            if cid is not None:  # a message of a channel never defined cannot be kept
-                self.w.add_message(cid, r.log_time, r.data, r.publish_time, r.sequence)
-                self.res.messages += 1
-        elif isinstance(r, Attachment):
-            self.start()
-            self.w.add_attachment(r.create_time, r.log_time, r.name, r.media_type, r.data)
-            self.res.attachments += 1
-        elif isinstance(r, Metadata):
-            self.start()
-            self.w.add_metadata(r.name, dict(r.metadata))
-            self.res.metadata += 1
-
-
-def recover_mcap(src, dst, compression: str = "zstd") -> Recovered:
-    """Copy every complete record of an MCAP file (one cut off by a crash: no footer, no summary,
-    a partial record at its end) into a new, valid MCAP file at ``dst``: the schemas, channels,
-    messages (in file order, with their times and sequence numbers), attachments and metadata of
-    every complete chunk whose CRC matches, then a rebuilt summary. A chunk that fails its CRC or
-    does not decompress is skipped (counted in :attr:`Recovered.bad_chunks`); reading stops at the
-    first incomplete or unreadable record. The reference is the ``mcap recover`` command.
-    Raises :class:`McapReadIssue` when ``src`` does not start like an MCAP file."""
-    from mcap.writer import MCAP0_MAGIC
-    from mcap.records import Chunk, Footer
-    from mcap.stream_reader import StreamReader, breakup_chunk
-
-    if Path(src).resolve() == Path(dst).resolve():
-        raise ValueError(f"{dst}: the output must be another file than the input")
-    comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}[compression]
-    res = Recovered(stop_reason="end of file without a footer")
-    with open(src, "rb") as f:
-        if f.read(len(MCAP0_MAGIC)) != MCAP0_MAGIC:
-            raise McapReadIssue(f"{src}: not an MCAP file (it does not start with the MCAP magic)")
-        f.seek(0)
-        with create_file(dst) as out:
-            w = Writer(out, compression=comp)
-            cp = _Copy(w, res)
-            try:
-                for rec in StreamReader(f, skip_magic=False, emit_chunks=True).records:
-                    if isinstance(rec, Chunk):
-                        try:
-                            inner = breakup_chunk(rec, validate_crc=True)
-                        except Exception as e:  # a damaged chunk: the next one may be whole
-                            res.bad_chunks.append((f.tell(), f"{type(e).__name__}: {e}"))
-                            continue
-                        res.chunks += 1
-                        for r in inner:
-                            cp.record(r)
-                    elif isinstance(rec, Footer):
-                        res.stop_reason = ""
-                    else:
-                        cp.record(rec)
-                    res.stopped_at = f.tell()
-            except Exception as e:
-                res.stop_reason = f"{type(e).__name__}: {e}" if str(e) else type(e).__name__
-            cp.start()
-            w.finish()
-    return res
