@@ -117,6 +117,8 @@ def _decode_recording(path: Path, decoder: Decoder, store: SeriesStore, sink, ta
         tally.counts.add_result(res)
         if len(b):
             cols = decoder.decode_batch(b)
+            if sink is not None and not tally.times:   # the file's role mapping, at its first frame
+                sink.write_roles(float(b.timestamp[0]), store.loaded.roles)
             tally.times.append(b.timestamp)
             for c in cols:
                 store.add(c)
@@ -138,10 +140,12 @@ def _decode_recording(path: Path, decoder: Decoder, store: SeriesStore, sink, ta
 
 
 def _write_batch(sink, b, cols, write_signals: bool) -> None:
-    """Raw frames, decoded signals and a warning per invalid frame (20 per message and batch)."""
+    """Raw frames, decoded signals (or only the GNSS fixes) and a warning per invalid frame (20
+    per message and batch)."""
     from .decode.decoder import REASONS
 
     sink.write_frames(b)
+    sink.write_location_fixes(cols)
     if write_signals:
         for c in cols:
             sink.write_decoded(c)
@@ -250,6 +254,8 @@ class LivePipeline:
         self._k = 0
         self._last_t: Optional[float] = None
         self.write_signals = write_signals
+        # without the signals, the GNSS messages still reach the sink (its /gps fixes)
+        self._gps_messages = frozenset(b.message for r, b in loaded.roles.items() if r.startswith("gps_"))
         self.on_estimates: list[Callable[[float, list], None]] = []
         # None: ticks run inline; else called as (T, inputs, t_frame) and the tick runs elsewhere
         # (:class:`TickWorker`): the inputs are still sampled here, at the tick time
@@ -304,7 +310,9 @@ class LivePipeline:
         self._run_ticks(t, inclusive=True)
         if self.sink is not None:
             self.sink.write_frame(frame)
-            if df is not None and self.write_signals:
+            if df is not None and not self.write_signals and df.message.name in self._gps_messages:
+                self.sink.write_decoded_frame(df, signals=False)
+            elif df is not None and self.write_signals:
                 self.sink.write_decoded_frame(df)
                 if not df.valid:
                     from .decode.decoder import REASONS
@@ -446,6 +454,8 @@ def replay_realtime(input_path, loaded: LoadedConfig, out_mcap=None, summary_pat
             for fr in res.batch.frames():
                 if t_first is None:
                     t_first = fr.timestamp
+                    if sink is not None:   # the file's role mapping, at its first frame
+                        sink.write_roles(fr.timestamp, loaded.roles)
                 delay = (fr.timestamp - t_first) / speed - (time.monotonic() - wall0)
                 if delay > 0:
                     time.sleep(min(delay, 1.0))

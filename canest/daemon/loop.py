@@ -220,7 +220,8 @@ class Daemon:
         # the writer process is forked first, before any thread of ours exists; it decodes the
         # logged frames itself (batched), so the pipeline only hands it the raw frames
         from ..decode import Decoder
-        sink = self.out = ProcessSink(self.rotator, Decoder.from_config(self.loaded) if c.write_signals else None)
+        sink = self.out = ProcessSink(self.rotator, Decoder.from_config(self.loaded), roles=self.loaded.roles,
+                                      signals=c.write_signals)
         pipe = self.pipe = LivePipeline(self.loaded, sink=sink, tick_hz=self.tick_hz,
                                         write_signals=False, estimators=self._estimators)
         # estimator ticks on their own thread: a slow tick does not hold up the frames behind it

@@ -34,7 +34,8 @@ from typing import Callable, Optional
 
 from ..frame import Frame
 from ..io.mcap import FILE_MODE, McapSink
-from .writer_process import RESUME_FREE_MB, SPACE_BACK, WRITING, WriterShared, utc_hms, writer_process
+from .writer_process import (RESUME_FREE_MB, SPACE_BACK, WRITING, WriterFiles, WriterShared, utc_hms,
+                             writer_process)
 
 log = logging.getLogger("canest.daemon")
 
@@ -75,8 +76,10 @@ class ProcessSink:
       ``decoder``, decodes the frames of each shipment with :meth:`~canest.decode.Decoder.decode_batch` —
       the batched path over the same compiled description as the live per-frame path, its own
       per-message state fed the same frames in the same order, so the logged signals and validity
-      flags equal the live ones — and writes ``/signals/<MESSAGE>`` and the invalid-frame warnings.
-      It flushes the file at least every ``flush_interval_s``, and writes no message indexes
+      flags equal the live ones — and writes ``/signals/<MESSAGE>`` (with ``signals=False`` only
+      the GNSS messages are decoded) and the invalid-frame warnings. With ``roles`` (the config's
+      role bindings) every file it opens starts with ``/roles``, and the decoded GNSS frames give
+      ``/gps`` fixes (:meth:`McapSink.write_roles`). It flushes the file at least every ``flush_interval_s``, and writes no message indexes
       (a chunk index per flush is kept until the file is finished; see :class:`McapSink`).
 
     A ``kill -9`` of the daemon closes the pipe: the writer writes what it got, finishes the file
@@ -93,7 +96,8 @@ class ProcessSink:
     """
 
     def __init__(self, rotator: "LogRotator", decoder=None, max_pending: int = 200_000,
-                 ship_interval_s: float = SHIP_INTERVAL_S, max_pending_mb: float = MAX_PENDING_MB):
+                 ship_interval_s: float = SHIP_INTERVAL_S, max_pending_mb: float = MAX_PENDING_MB,
+                 roles: Optional[dict] = None, signals: bool = True):
         from multiprocessing import Pipe
 
         self.rotator = rotator
@@ -124,7 +128,8 @@ class ProcessSink:
             try:
                 tx.close()
                 back_rx.close()
-                writer_process(rx, path, rotator.flush_interval_s, decoder, back_tx, self._shared)
+                writer_process(rx, path, rotator.flush_interval_s, decoder, back_tx, self._shared,
+                               WriterFiles(roles, signals))
             except BaseException:
                 code = 1
                 try:
@@ -171,7 +176,7 @@ class ProcessSink:
         self._q.append(frame)
         self._frames_in += 1
 
-    def write_decoded_frame(self, df) -> None:  # the writer decodes the frames itself (batched)
+    def write_decoded_frame(self, df, signals: bool = True) -> None:  # the writer decodes (batched)
         pass
 
     def write_estimates(self, t: float, estimator: str, estimates) -> None:

@@ -15,6 +15,7 @@ import pickle
 import shutil
 import signal
 import time
+from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Optional
@@ -53,6 +54,15 @@ class WriterShared:
         self.switches = RawValue("q", 0)    # file switches the writer has made
 
 
+@dataclass(frozen=True)
+class WriterFiles:
+    """What every file the writer opens starts with, and what it decodes: ``roles`` (the config's
+    role bindings) give each file its ``/roles`` message and the ``/gps`` fixes; ``signals=False``
+    decodes only the frames of the GNSS messages (for those fixes)."""
+    roles: Optional[dict] = None
+    signals: bool = True
+
+
 class WriterLoop:
     """The writer process's loop (see :class:`ProcessSink`).
 
@@ -63,12 +73,19 @@ class WriterLoop:
     checks the free space; at :data:`RESUME_FREE_MB` it says ``SPACE_BACK``, the daemon's rotator
     names a new file (:meth:`LogRotator.due` → ``"disk space back"``), and logging resumes there."""
 
-    def __init__(self, rx, path: Path, flush_interval_s: float, decoder, back, shared: WriterShared):
+    def __init__(self, rx, path: Path, flush_interval_s: float, decoder, back, shared: WriterShared,
+                 files: WriterFiles = WriterFiles()):
         from ..decode.decoder import REASONS
+        from ..io.gps import LocationFixes
 
         self.rx, self.back, self.shared = rx, back, shared
         self.flush_interval_s = flush_interval_s
         self.decoder = decoder
+        self.files = files
+        fixes = LocationFixes.from_roles(files.roles)
+        # without the signals: only the GNSS messages' frames are decoded, by (id, extended)
+        self.gps_keys = None if files.signals or decoder is None else frozenset(
+            m.key for m in decoder.all_messages() if fixes is not None and m.name in fixes.messages)
         self.reasons = REASONS
         self.hurry: list = []   # SIGUSR1 (the daemon's shutdown deadline): skip frames and estimates
         self.unwritten = 0
@@ -82,6 +99,8 @@ class WriterLoop:
     def _open(self, path: Path) -> bool:
         try:
             self.sink = McapSink(path, flush_interval_s=self.flush_interval_s, message_index=False)
+            if self.files.roles is not None:
+                self.sink.write_roles(time.time(), self.files.roles)
             return True
         except OSError as e:
             self.sink = None
@@ -169,7 +188,9 @@ class WriterLoop:
 
     def write_frames(self) -> None:
         frames, sink, decoder = self.frames, self.sink, self.decoder
-        if len(frames) < SMALL_BATCH and not self.hurry:
+        if self.gps_keys is not None:
+            self.write_frames_gps_only()
+        elif len(frames) < SMALL_BATCH and not self.hurry:
             # a small shipment (a quiet bus): the per-frame decoder path is cheaper than numpy's
             # per-message overhead; same description, same state, same values and validity
             for f in frames:
@@ -190,13 +211,30 @@ class WriterLoop:
                 batch = FrameBatch.from_frames([Frame(*f) for f in frames[a:a + 1024]])
                 sink.write_frames(batch)
                 if decoder is not None:
-                    for cols in decoder.decode_batch(batch):
+                    cols_list = decoder.decode_batch(batch)
+                    sink.write_location_fixes(cols_list)
+                    for cols in cols_list:
                         sink.write_decoded(cols)
                         for i in np.flatnonzero(~cols.valid):
                             sink.log(float(cols.timestamp[i]), "warning", f"invalid frame {cols.channel}:"
                                      f"{cols.message.name} ({self.reasons[int(cols.reason[i])]})",
                                      name="decode")
         frames.clear()
+
+    def write_frames_gps_only(self) -> None:
+        """The raw frames, and the ``/gps`` fixes of the GNSS messages' frames (no signals)."""
+        sink, keys, decoder = self.sink, self.gps_keys, self.decoder
+        frames = [Frame(*f) for f in self.frames]
+        if len(frames) < SMALL_BATCH:
+            for fr in frames:
+                sink.write_frame(fr)
+        else:
+            sink.write_frames(FrameBatch.from_frames(frames))
+        for fr in frames:
+            if (fr.arbitration_id, bool(fr.is_extended)) in keys:
+                df = decoder.decode_frame(fr)
+                if df is not None:
+                    sink.write_decoded_frame(df, signals=False)
 
     def handle(self, ops) -> bool:
         """One shipment; returns True at its end record (the daemon closes the log)."""
@@ -257,7 +295,8 @@ class WriterLoop:
                 pass
 
 
-def writer_process(rx, path: Path, flush_interval_s: float, decoder, back, shared: WriterShared) -> None:
+def writer_process(rx, path: Path, flush_interval_s: float, decoder, back, shared: WriterShared,
+                   files: WriterFiles = WriterFiles()) -> None:
     """The writer process (see :class:`ProcessSink` and :class:`WriterLoop`)."""
     # the daemon's heap came with the fork: keep it out of this process's cyclic collector too
     # (a full pass over it costs seconds in the emulated VM and copies every page it touches)
@@ -270,7 +309,7 @@ def writer_process(rx, path: Path, flush_interval_s: float, decoder, back, share
         except OSError:
             pass
     logging.getLogger("canest.decode").setLevel(logging.ERROR)  # the daemon's decoder says it once
-    w = WriterLoop(rx, path, flush_interval_s, decoder, back, shared)
+    w = WriterLoop(rx, path, flush_interval_s, decoder, back, shared, files)
     signal.signal(signal.SIGUSR1, lambda *_: w.hurry.append(1))
     w.run()
 
