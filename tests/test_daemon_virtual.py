@@ -94,6 +94,13 @@ def test_daemon_two_buses_gateway_output_status_and_persistence(tmp_path, capsys
     # every frame received is in the logs (split over the rotated files)
     n_logged = sum(1 for f in files for topic, _t, _d in mcap_records(f) if topic == "/can/frames")
     assert n_logged == d.frames == d.links[a].frames + d.links[b].frames
+    # each rotated file starts with the role mapping; the GNSS frames are on /gps for the Map
+    for f in files:
+        recs = mcap_records(f)
+        assert recs[0][0] == "/roles" and [r[0] for r in recs].count("/roles") == 1
+        assert recs[0][2]["roles"]["gps_latitude"]["signal"] == "GPS_POSITION.GPS_LATITUDE"
+    fixes = [d for f in files for topic, _t, d in mcap_records(f) if topic == "/gps"]
+    assert len(fixes) >= 2 and all(abs(fx["latitude"] - 57.7089) < 0.05 for fx in fixes)
     assert d.links[b].frames > 0 and d.links[a].dropped == 0
     # status file, canest status, persistence
     st = json.loads((out / "status.json").read_text())
