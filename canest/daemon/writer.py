@@ -79,8 +79,9 @@ class ProcessSink:
       flags equal the live ones — and writes ``/signals/<MESSAGE>`` (with ``signals=False`` only
       the GNSS messages are decoded) and the invalid-frame warnings. With ``roles`` (the config's
       role bindings) every file it opens starts with ``/roles``, and the decoded GNSS frames give
-      ``/gps`` fixes (:meth:`McapSink.write_roles`). It flushes the file at least every ``flush_interval_s``, and writes no message indexes
-      (a chunk index per flush is kept until the file is finished; see :class:`McapSink`).
+      ``/gps`` fixes (:meth:`McapSink.write_roles`). It flushes the file at least every
+      ``flush_interval_s``, and writes no message indexes (a chunk index per flush is kept until
+      the file is finished; see :class:`McapSink`).
 
     A ``kill -9`` of the daemon closes the pipe: the writer writes what it got, finishes the file
     and exits, so only the records of the last ``ship_interval_s`` are lost. The writer ignores SIGINT/SIGTERM
