@@ -25,11 +25,10 @@ def _fin(d: dict) -> dict:
 
 
 def _est(v, s, ok, tu) -> dict:
-    e = {k: float(x) for k, x in (("value", v), ("std", s)) if math.isfinite(x)}
-    e["valid"] = ok
-    if math.isfinite(tu):
-        e["t_updated"] = float(tu)
-    return e
+    """An estimate's dict: every key there, null for a number that is not finite."""
+    def num(x):
+        return float(x) if math.isfinite(x) else None
+    return {"value": num(v), "std": num(s), "valid": ok, "t_updated": num(tu)}
 
 
 def _msg(name, signals):

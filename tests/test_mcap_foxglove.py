@@ -86,6 +86,20 @@ def read_mcap(path) -> list[tuple]:
     return out
 
 
+def _nullable_estimates(schema: dict) -> dict:
+    """The schema as a validator reads canest's estimates: their value, std and t_updated are
+    declared ``number`` (the one type Foxglove's reader takes) and written null when not finite."""
+    est = schema.get("properties", {}).get("estimates")
+    if not schema.get("title", "").startswith("canest.Estimates.") or est is None:
+        return schema
+    out = json.loads(json.dumps(schema))
+    for e in list(out["properties"]["estimates"]["properties"].values()) + \
+            [out["properties"]["estimates"]["additionalProperties"]]:
+        for k in ("value", "std", "t_updated"):
+            e["properties"][k] = {"type": ["number", "null"]}
+    return out
+
+
 def check_schemas_and_messages(recs) -> dict:
     """Every message valid against its schema, every schema readable by Foxglove, one schema per
     name; returns {topic: Foxglove's fields}."""
@@ -94,7 +108,7 @@ def check_schemas_and_messages(recs) -> dict:
         assert by_name.setdefault(name, sj) == sj, f"two schemas named {name} (Foxglove keeps one)"
         if topic not in fields:
             jsonschema.Draft202012Validator.check_schema(sj)
-            validators[topic] = jsonschema.Draft202012Validator(sj)
+            validators[topic] = jsonschema.Draft202012Validator(_nullable_estimates(sj))
             fields[topic] = foxglove_fields(sj)
         errs = list(validators[topic].iter_errors(d))
         assert not errs, f"{topic}: {errs[0].message} in {d}"
@@ -142,13 +156,14 @@ def test_replayed_mcap_is_valid_and_plottable(replayed):
                 assert f[f"estimates.{key}.value"] == f[f"estimates.{key}.std"] == "float64"
                 assert f[f"estimates.{key}.valid"] == "bool" and isinstance(e["valid"], bool)
                 assert f[f"estimates.{key}.t_updated"] == "float64"
-                n_values += "value" in e
+                assert set(e) == {"value", "std", "valid", "t_updated"}, e
+                n_values += e["value"] is not None
             assert f["t"] == "float64"
         elif topic.startswith("/signals/"):
             assert d["signals"] and all(f[f"signals.{k}"] == "float64" for k in d["signals"])
     assert n_values > 1000
     mass = [d["estimates"]["mass_kg"] for _n, _s, topic, _t, d in recs if topic == "/estimates/inertial"]
-    assert mass and all(math.isfinite(e["value"]) for e in mass if "value" in e)
+    assert mass and all(math.isfinite(e["value"]) for e in mass if e["value"] is not None)
 
 
 def test_well_known_schemas_are_foxglove_published_definitions(replayed):

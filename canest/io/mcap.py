@@ -2,8 +2,9 @@
 
 The channels and their schemas are described in :mod:`canest.io.mcap_schemas`: every field is
 typed so that Foxglove plots it with no setup, GNSS fixes go on ``/gps`` as ``foxglove.LocationFix``
-(the Map panel) and events on ``/log`` as ``foxglove.Log``; a number that is not finite is left out
-of its message.
+(the Map panel) and events on ``/log`` as ``foxglove.Log``. An estimate's ``value``, ``std`` and
+``t_updated`` are always written, ``null`` when not finite; a decoded signal that is not finite is
+left out of its message.
 
 The sink bounds what a crash can lose: the chunk in progress is written out at least every
 ``flush_interval_s`` (default 0.5 s) and whenever it exceeds ``chunk_size``, so a ``kill -9`` loses
@@ -73,7 +74,7 @@ json_time = _time
 
 # the per-record JSON of the frequent channels, formatted directly (byte for byte what
 # json.dumps(..., separators=(",", ":")) gives for the same dict: floats as float.__repr__,
-# a key whose number is not finite left out, strings through json.dumps)
+# a signal whose number is not finite left out, an estimate's null, strings through json.dumps)
 _frepr = float.__repr__
 _JBOOL = ("false", "true")
 _INF = math.inf
@@ -354,20 +355,20 @@ class McapSink:
             c = cache.get(name)
             if c is None:
                 c = cache[name] = [math.nan, "", math.nan, "", math.nan, ""]
-            # each text with its key (and comma), "" for a number that is not finite (left out)
+            # each text with its key (and comma), null for a number that is not finite
             v = e[1]
             if v == c[0] and v != 0.0:    # (0.0 == -0.0, their text differs)
                 vs = c[1]
             else:
                 j = _jnum(v)
-                vs = "" if j is None else '"value":' + j + ","
+                vs = '"value":' + ("null" if j is None else j) + ","
                 c[0], c[1] = v, vs
             v = e[2]
             if v == c[2] and v != 0.0:
                 ss = c[3]
             else:
                 j = _jnum(v)
-                ss = "" if j is None else '"std":' + j + ","
+                ss = '"std":' + ("null" if j is None else j) + ","
                 c[2], c[3] = v, ss
             v = e[4]
             if v == t and t != 0.0:
@@ -376,7 +377,7 @@ class McapSink:
                 us = c[5]
             else:
                 j = _jnum(v)
-                us = "" if j is None else ',"t_updated":' + j
+                us = ',"t_updated":' + ("null" if j is None else j)
                 c[4], c[5] = v, us
             parts.append(_EST_JSON % (js(name), vs, ss, _JBOOL[bool(e[3])], us))
         self._add_bytes(cid, ns, (_ESTIMATES_JSON % (ns // 1_000_000_000, ns % 1_000_000_000, ts,

@@ -6,8 +6,10 @@ every field must have one ``type`` (``number``, ``integer``, ``boolean``, ``stri
 ``array``) or be an enum of numbers (``oneOf`` of ``const``). So the channels whose keys depend on
 the DBC or the estimators (``/signals/<MESSAGE>``, ``/estimates/<estimator>``, ``/roles``) get a
 schema of their own, listing their keys, named ``<kind>.<name>`` (Foxglove keeps one field list per
-schema name); :func:`schema_kind` gives the kind back. A number that is not finite (NaN, inf) is
-left out of its message (JSON has no such number, and Foxglove's ``number`` admits no ``null``).
+schema name); :func:`schema_kind` gives the kind back. JSON has no NaN or inf, and Foxglove's
+``number`` admits no ``null`` in its schema: a decoded signal that is not finite is left out of its
+message; an estimate's ``value``, ``std`` and ``t_updated`` are always written (the contract's
+keys), ``null`` when not finite, and declared ``number``.
 
 Times are ``timestamp`` ``{sec, nsec}`` (what Foxglove reads as a time) and a float ``t`` (seconds)
 for easy plotting; every message's log time is its ``t``. Topics:
@@ -47,13 +49,17 @@ CAN_FRAME = {
 }
 
 _NUMBER = {"type": "number"}
+# value, std and t_updated are always there: a number, or null when it is not finite (not
+# estimated yet, an undefined or unbounded std). Foxglove's schema reader takes one type per
+# field, so the schema says "number" (the Plot panel leaves a gap at a null).
 _EST = {"type": "object",
-        "properties": {"value": {"type": "number", "description": "absent when not finite"},
-                       "std": {"type": "number", "description": "standard deviation; absent when "
+        "properties": {"value": {"type": "number", "description": "null when not finite"},
+                       "std": {"type": "number", "description": "standard deviation; null when "
                                                                 "not finite (undefined or unbounded)"},
                        "valid": {"type": "boolean"},
-                       "t_updated": {"type": "number", "description": "time of the last update, s"}},
-        "required": ["valid"]}
+                       "t_updated": {"type": "number", "description": "time of the last update, s; "
+                                                                      "null when not finite"}},
+        "required": ["value", "std", "valid", "t_updated"]}
 
 ROLE_BINDING = {
     "type": "object",
