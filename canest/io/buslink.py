@@ -77,9 +77,7 @@ class PolledBus:
                     handle(fr)
                     n += 1
         finally:
-            link.frames += n
-            link.queued_in += n
-            link.queued_out += n
+            link.count_direct(n)
         return n
 
 
@@ -188,6 +186,12 @@ class BusLink:
         n = self._drops()
         if n is not None:
             self.kernel_dropped = self._drops_base + n
+
+    def count_direct(self, n: int) -> None:
+        """``n`` frames the frame path read from this bus itself (not through the inbox)."""
+        self.frames += n
+        self.queued_in += n
+        self.queued_out += n
 
     # ---- one message --------------------------------------------------------------------------
     def accept(self, msg: can.Message) -> Optional[Frame]:

@@ -118,7 +118,5 @@ def read_socketcan(s: SocketReader, handle: Callable[[Frame], None], limit: int 
                          cf[8:8 + length]))
             n += 1
     finally:
-        link.frames += n
-        link.queued_in += n
-        link.queued_out += n
+        link.count_direct(n)
     return n
