@@ -85,39 +85,44 @@ def test_no_valid_output_is_nan():
             assert not np.any(rec.valid[name] & ~np.isfinite(rec.value[name])), name
 
 
-def _tick(wheel_speed: float, t: float = 10.0):
-    """One tick of a car on level ground: front brakes with 380 N·m of torque capacity, the rear
-    motor with 20 N·m at its shaft, wheels at ``wheel_speed``, wheel accelerations zero."""
+
+def _held_tick(est_b, est_f, wheel_speed: float, pressure_pa: float, t: float):
+    """One tick of a car on level ground through brake_torque then tyre_forces: the rear motor
+    with 20 N·m at its shaft, every wheel at ``wheel_speed`` under ``pressure_pa``."""
     from canest.estimators._common import estimate
     from canest.estimators.base import TickInputs
 
     roles = {"em_torque_front": 0.0, "em_torque_rear": 20.0, "accel_x": 0.0, "accel_y": 0.0,
              "yaw_rate": 0.0, "steering_wheel_angle": 0.0}
     roles.update({f"wheel_speed_{w}": wheel_speed for w in W})
+    roles.update({f"brake_pressure_{w}": pressure_pa for w in W})
     u = TickInputs(t, roles, {r: True for r in roles}, {r: 0.0 for r in roles})
-    up = {}
-    for w in W:
-        up[f"wheel_accel_{w}_radps2"] = estimate(f"wheel_accel_{w}_radps2", 0.0, 0.2, True, t, "velocity")
-        tb = 380.0 if w in ("fl", "fr") else 0.0
-        up[f"brake_torque_{w}_nm"] = estimate(f"brake_torque_{w}_nm", tb, 0.1 * tb + 1, True, t, "brake_torque")
-    return u, up
+    up = {f"wheel_accel_{w}_radps2": estimate(f"wheel_accel_{w}_radps2", 0.0, 0.2, True, t, "velocity")
+          for w in W}
+    bt = {e.name: e for e in est_b.step(t, u, up)}
+    up.update(bt)
+    fx = {e.name: e for e in est_f.step(t, u, up) if e.name.startswith("fx_")}
+    return bt, fx
 
 
 def test_a_held_wheel_has_no_force_from_its_brake_torque(demo_config_path):
-    """Standstill with the brake held: the brake torque bounds the force (static friction in the
-    brake), the wheel equation would publish −T_B/R ≈ −1.1 kN that the tyre does not carry.
-    A held wheel's F_x is invalid; a free wheel keeps F_x = T_EM,i / R; a rolling wheel under
-    the same brake torque is the wheel equation again."""
+    """Standstill with the brake held: G·p bounds the torque the brake transmits (static friction
+    in the brake); the wheel equation would publish −G p / R ≈ −1.5 kN that the tyre does not
+    carry. The held wheel's brake torque and F_x are invalid; a stopped wheel without pressure
+    keeps F_x = T_EM,i / R; a rolling wheel under the same pressure is the wheel equation again."""
     from canest.config import load_config
+    from canest.estimators.brake_torque import BrakeTorqueEstimator
     from canest.estimators.tyre_forces import TyreForceEstimator
 
     loaded = load_config(demo_config_path)
-    est = TyreForceEstimator(loaded)
-    vc = est.vc
-    u, up = _tick(wheel_speed=0.0)
-    fx = {e.name: e for e in est.step(10.0, u, up) if e.name.startswith("fx_")}
-    assert not fx["fx_fl_n"].valid and not fx["fx_fr_n"].valid
+    est_b = BrakeTorqueEstimator(loaded, gain_prior_rel_std=0.05)   # gains known: valid from the start
+    est_f = TyreForceEstimator(loaded)
+    vc = est_f.vc
+    bt, fx = _held_tick(est_b, est_f, wheel_speed=0.0, pressure_pa=20e5, t=10.0)
+    assert not bt["brake_torque_fl_nm"].valid and bt["brake_torque_fl_nm"].value > 400.0
+    assert not any(fx[f"fx_{w}_n"].valid for w in W)
+    bt, fx = _held_tick(est_b, est_f, wheel_speed=0.0, pressure_pa=0.0, t=10.01)
     assert fx["fx_rl_n"].valid and fx["fx_rl_n"].value == pytest.approx(20.0 * vc.i_r / 2 / vc.R)
-    u, up = _tick(wheel_speed=30.0, t=10.01)
-    fx = {e.name: e for e in est.step(10.01, u, up) if e.name.startswith("fx_")}
-    assert fx["fx_fl_n"].valid and fx["fx_fl_n"].value == pytest.approx(-380.0 / vc.R)
+    bt, fx = _held_tick(est_b, est_f, wheel_speed=30.0, pressure_pa=20e5, t=10.02)
+    g = bt["brake_torque_fl_nm"]
+    assert g.valid and fx["fx_fl_n"].valid and fx["fx_fl_n"].value == pytest.approx(-g.value / vc.R)

@@ -28,7 +28,11 @@ ABS/ESC and without a locked wheel (a locked wheel transmits less than ``G p``),
 turns the estimator off when the ABS is active.
 
 Outputs: ``brake_gain_fl``.. (N·m/Pa), ``brake_torque_fl_nm``.. (N·m, ``G_i p_i``, eq. 3.30–3.31
-use it for the axle forces in :mod:`canest.estimators.tyre_forces`).
+use it for the axle forces in :mod:`canest.estimators.tyre_forces`). ``G_i p_i`` is the torque the
+brake transmits while the wheel turns (sliding friction in the brake). A wheel that stands still
+under pressure is held by static friction: the brake then transmits only what the wheel needs
+(on level ground often nothing; the internal forces a stop leaves between the axles), and
+``G_i p_i`` is the most it could hold — its ``brake_torque`` is published invalid.
 """
 from __future__ import annotations
 
@@ -48,6 +52,7 @@ _pack = struct.Struct("<d").pack
 _PRESSURE_ROLES = tuple(f"brake_pressure_{w}" for w in WHEELS)
 _SLIP_NAMES = tuple(f"slip_{w}" for w in WHEELS)
 _WHEEL_ACCEL_NAMES = tuple(f"wheel_accel_{w}_radps2" for w in WHEELS)
+_WHEEL_SPEED_ROLES = tuple(f"wheel_speed_{w}" for w in WHEELS)
 _GAIN_NAMES = tuple(f"brake_gain_{w}" for w in WHEELS)
 _TORQUE_NAMES = tuple(f"brake_torque_{w}_nm" for w in WHEELS)
 
@@ -68,6 +73,7 @@ DEFAULTS = {
     "std_inflation": 1.5,
     "valid_rel_std": 0.2,
     "gain_rel_std_floor": 0.03,      # mass/torque-scale errors enter y in proportion
+    "stopped_wheel_radps": 0.05,     # a wheel slower than this stands: its brake holds it
 }
 
 
@@ -76,7 +82,7 @@ class BrakeTorqueEstimator(Estimator):
     inputs = ("accel_x",)
     optional_inputs = tuple(f"brake_pressure_{w}" for w in WHEELS) + (
         "brake_pressure", "em_torque_front", "em_torque_rear", "steering_wheel_angle",
-        "abs_active", "esc_active")
+        "abs_active", "esc_active") + tuple(f"wheel_speed_{w}" for w in WHEELS)
     optional_inputs += ("ice_torque",)  # mapped: the drive torque is unknown (motor_torque)
     learned = _GAIN_NAMES
 
@@ -154,7 +160,12 @@ class BrakeTorqueEstimator(Estimator):
         block = self._blocks.add(t, smp)
         if block is not None and self.rls.update(block[1], block[0]):
             self.t_learned = t
-        return self._outputs(t, press)
+        return self._outputs(t, press, u)
+
+    def _held(self, u: TickInputs, i: int) -> bool:
+        """Wheel ``i`` stands still (its brake holds it by static friction)."""
+        w = u.get(_WHEEL_SPEED_ROLES[i])
+        return _isfinite(w) and abs(w) < self.opt["stopped_wheel_radps"]
 
     def gains(self) -> tuple[np.ndarray, np.ndarray]:
         fl = self.opt["gain_rel_std_floor"]
@@ -180,7 +191,7 @@ class BrakeTorqueEstimator(Estimator):
             self._gain_key = key
         return self._gain_cache
 
-    def _outputs(self, t: float, press: list[float]) -> list[Estimate]:
+    def _outputs(self, t: float, press: list[float], u: TickInputs) -> list[Estimate]:
         th, sd, gain_ok, gain_ests = self._gain_estimates()
         src = self.name
         out = list(gain_ests)
@@ -190,9 +201,9 @@ class BrakeTorqueEstimator(Estimator):
             p_ok = p is not None and _isfinite(p)
             if p_ok and p < 0.1e5:      # no pressure: no friction torque, known exactly
                 out.append(estimate(_TORQUE_NAMES[i], 0.0, 0.0, True, t, src))
-            else:
+            else:                       # G p; a held wheel's brake transmits less (docstring)
                 out.append(estimate(_TORQUE_NAMES[i], th[a] * p, sd[a] * p,
-                                    p_ok and gain_ok[a], t, src))
+                                    p_ok and gain_ok[a] and not self._held(u, i), t, src))
         self._last = out
         return out
 

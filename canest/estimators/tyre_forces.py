@@ -16,13 +16,13 @@ eq. 3.36 relates to the slip ratio); eq. 3.30–3.31 also subtract the rolling r
 ``max_fx_per_static_load`` times the wheel's static load is no tyre force (an implausible torque
 input) and is published invalid.
 
-A wheel that stands still under a brake torque is held by static friction in the brake: ``T_B``
-is then the most the brake could hold, not what it holds, and the wheel equation says nothing.
-At a standstill the force balance gives only the sum, ``Σ F_x,i = m (a_x,meas − b)`` (no drag, no
-acceleration: gravity along a grade); how the held wheels share it, and what internal forces
-they keep from the stop (one axle pulling against the other), is statically indeterminate. So
-the F_x of a stopped wheel under a brake torque (a held car, a locked wheel) is published
-invalid; a stopped wheel without one keeps the wheel equation (``F_x = T_EM,i / R``).
+A wheel that stands still under brake pressure is held by static friction in the brake: ``G p``
+is then the most the brake could hold, not what it transmits, and
+:mod:`canest.estimators.brake_torque` publishes its torque invalid, so F_x is invalid too. At a
+standstill the force balance gives only the sum, ``Σ F_x,i = m (a_x,meas − b)`` (no drag, no
+acceleration: gravity along a grade); how the held wheels share it, and what internal forces they
+keep from the stop (one axle pulling against the other), is statically indeterminate. A stopped
+wheel without pressure keeps the wheel equation (``F_x = T_EM,i / R``).
 
 Vertical, quasi-static load transfer with the measured specific forces (the accelerometer includes
 the grade and bank, Paper A)::
@@ -62,7 +62,6 @@ _FY_NAMES = tuple(f"fy_{w}_n" for w in WHEELS)
 _WHEEL_ACCEL_NAMES = tuple(f"wheel_accel_{w}_radps2" for w in WHEELS)
 _BRAKE_TORQUE_NAMES = tuple(f"brake_torque_{w}_nm" for w in WHEELS)
 _BRAKE_PRESSURE_ROLES = tuple(f"brake_pressure_{w}" for w in WHEELS)
-_WHEEL_SPEED_ROLES = tuple(f"wheel_speed_{w}" for w in WHEELS)
 
 DEFAULTS = {
     "roll_stiffness_front_share": 0.0,   # 0: the static front load share
@@ -71,8 +70,6 @@ DEFAULTS = {
     "accel_y_std_mps2": 0.05,
     "yaw_accel_std_radps2": 0.03,
     "fz_model_rel_std": 0.05,            # quasi-static load transfer vs. a real suspension
-    "stopped_wheel_radps": 0.05,         # a wheel slower than this stands (its brake may hold it)
-    "brake_hold_nm": 5.0,                # a brake torque above this can hold a stopped wheel
     "max_fx_per_static_load": 2.5,       # |F_x| above this × the wheel's static load is no tyre
                                          # force (μ ≤ ~1.3 with load transfer ≤ ~1.5×): an
                                          # implausible torque input, F_x invalid
@@ -83,7 +80,7 @@ class TyreForceEstimator(Estimator):
     name = "tyre_forces"
     inputs = ("em_torque_front", "em_torque_rear", "accel_x", "accel_y", "yaw_rate",
               "steering_wheel_angle")
-    optional_inputs = tuple(f"wheel_speed_{w}" for w in WHEELS)
+    optional_inputs = ()
     optional_inputs += ("ice_torque",)  # mapped: the drive torque is unknown (motor_torque)
 
     def __init__(self, loaded_config: Any = None, vehicle: VehicleConstants | None = None,
@@ -155,16 +152,10 @@ class TyreForceEstimator(Estimator):
             s = math.hypot(ts_std * tq_i / R,
                            (tb_s if tb_s is not None and isf(tb_s) else 0.0) / R, I_w * wds / R, 5.0)
             static = static_f if i < 2 else static_r
-            ok = ok and abs(fx) <= fx_max * static and not self._held(u, i, tb_v)
+            ok = ok and abs(fx) <= fx_max * static
             Fx.append((fx, s, ok))
             out.append(estimate(_FX_NAMES[i], fx, s, ok, t, src))
         return self._lateral(t, out, Fx, Fz, (m, sm, lf, slf, Iz, sIz), a_y, delta, r_dot)
-
-    def _held(self, u: TickInputs, i: int, tb: float) -> bool:
-        """The wheel stands under a brake torque: that torque only bounds the force."""
-        w = u.get(_WHEEL_SPEED_ROLES[i])
-        return (w is not None and _isfinite(w) and abs(w) < self.opt["stopped_wheel_radps"]
-                and _isfinite(tb) and tb > self.opt["brake_hold_nm"])
 
     def _lateral(self, t: float, out: list, Fx: list, Fz: list, inertia: tuple, a_y: float,
                  delta: float, r_dot: float) -> list[Estimate]:
