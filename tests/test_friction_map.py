@@ -9,7 +9,7 @@ import pytest
 
 from canest.cli import main
 from canest.friction_map import (FrictionMap, build_map, cell_key, cell_polygon, map_from_records,
-                                 read_map, write_map)
+                                 read_map, to_geojson, write_map)
 
 from conftest import ROOT
 
@@ -67,7 +67,7 @@ def test_cell_values_are_the_inverse_variance_mean_with_birge_inflation():
     mu = 0.8 + sd * rng.standard_normal(400)
     pts = [_offset(LAT0, LON0, 5.0, 5.0)] * 400
     m = map_from_records([_rec(la, lo, a, b) for (la, lo), a, b in zip(pts, mu, sd)], 50.0)
-    (f,) = m.to_geojson()["features"]
+    (f,) = to_geojson(m)["features"]
     w = 1 / sd ** 2
     assert f["properties"]["mu"] == pytest.approx(np.sum(w * mu) / np.sum(w), rel=1e-12)
     chi2 = np.sum(w * (mu - np.sum(w * mu) / np.sum(w)) ** 2) / 399
@@ -76,7 +76,7 @@ def test_cell_values_are_the_inverse_variance_mean_with_birge_inflation():
     assert abs(f["properties"]["mu"] - 0.8) < 3 * f["properties"]["mu_std"]
     # two roads in one cell (0.3 and 1.0, each claiming ±0.02): the std grows with the scatter
     recs = [_rec(LAT0, LON0, 0.3, 0.02), _rec(LAT0, LON0, 1.0, 0.02)] * 5
-    (f,) = map_from_records(recs).to_geojson()["features"]
+    (f,) = to_geojson(map_from_records(recs))["features"]
     assert f["properties"]["mu"] == pytest.approx(0.65)
     # the mean's std from the scatter (0.35 around 0.65, ten estimates), not the claimed 0.02/√10
     assert f["properties"]["mu_std"] == pytest.approx(0.35 * math.sqrt(10 / 9) / math.sqrt(10))
@@ -93,7 +93,7 @@ def test_passive_invalid_and_unplaced_records():
     m = map_from_records(recs, 50.0, vehicle="car1")
     st = m.stats
     assert (st.records, st.used, st.used_passive, st.invalid, st.no_position, st.bad) == (7, 3, 2, 1, 2, 1)
-    feats = {f["properties"]["cell"]: f["properties"] for f in m.to_geojson()["features"]}
+    feats = {f["properties"]["cell"]: f["properties"] for f in to_geojson(m)["features"]}
     pa, pb = feats[cell_key(*a, 50.0)], feats[cell_key(*b, 50.0)]
     assert pa["mu"] == pytest.approx(0.9) and pa["source"] == "active"
     assert (pa["count"], pa["count_active"], pa["count_passive"]) == (2, 1, 1)
@@ -137,8 +137,8 @@ def test_geojson_is_valid_and_merge_equals_the_map_of_everything(tmp_path):
     every = map_from_records(ra, 50.0, "a")
     for r in rb:
         every.add(r, "b")
-    fa = {f["id"]: f["properties"] for f in merged.to_geojson()["features"]}
-    fe = {f["id"]: f["properties"] for f in every.to_geojson()["features"]}
+    fa = {f["id"]: f["properties"] for f in to_geojson(merged)["features"]}
+    fe = {f["id"]: f["properties"] for f in to_geojson(every)["features"]}
     assert fa.keys() == fe.keys()
     for k in fe:
         for q in ("mu", "mu_std", "mu_passive", "mu_passive_std"):
@@ -148,8 +148,8 @@ def test_geojson_is_valid_and_merge_equals_the_map_of_everything(tmp_path):
         for q in ("count", "count_active", "count_passive", "last_seen", "vehicles"):
             assert fa[k][q] == fe[k][q]
     assert any(len(p["vehicles"]) == 2 for p in fa.values())
-    assert merged.to_geojson()["canest"]["vehicles"] == {"a": sum(r["valid"] for r in ra),
-                                                         "b": sum(r["valid"] for r in rb)}
+    assert to_geojson(merged)["canest"]["vehicles"] == {"a": sum(r["valid"] for r in ra),
+                                                        "b": sum(r["valid"] for r in rb)}
     with pytest.raises(Exception, match="different cell sizes"):
         ma.merge(FrictionMap(25.0))
 
@@ -226,7 +226,7 @@ def test_process_pool_gives_the_local_result(tmp_path):
     rng = np.random.default_rng(6)
     paths = [str(_summary(tmp_path / f"p{k}.summary.json", _random_records(rng, 20, 1.7e9 + 50 * k)))
              for k in range(3)]
-    assert build_map(paths, jobs=2).to_geojson() == build_map(paths).to_geojson()
+    assert to_geojson(build_map(paths, jobs=2)) == to_geojson(build_map(paths))
 
 
 def test_a_bad_config_is_exit_2(tmp_path, capsys):
@@ -255,6 +255,6 @@ def test_dask_cluster_gives_the_local_result(tmp_path):
         # and through an address, as --scheduler gives it
         by_addr = build_map(paths[:2], config_path=cfg, scheduler=cluster.scheduler_address)
     assert seen[-1] == (len(paths), len(paths))
-    assert dist.to_geojson() == local.to_geojson()
-    assert by_addr.to_geojson() == build_map(paths[:2], config_path=cfg).to_geojson()
+    assert to_geojson(dist) == to_geojson(local)
+    assert to_geojson(by_addr) == to_geojson(build_map(paths[:2], config_path=cfg))
     assert local.stats.recordings == 1 and local.stats.maps == 1 and local.stats.summaries == 5
