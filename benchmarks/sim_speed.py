@@ -13,7 +13,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from canest.sim.recording import merge_frames, truth_table, write_log, write_truth_csv
+from canest.io.writers import write_log
+from canest.sim.recording import frame_batch, merge_frames, truth_table, write_truth_csv
 from canest.sim.run import run_scenario
 from canest.sim.sensors import build_frames
 
@@ -34,7 +35,7 @@ def main() -> None:
     t2 = time.perf_counter()
     c2 = time.process_time()
     with tempfile.TemporaryDirectory() as d:
-        write_log(Path(d) / "x.log", *merged)
+        write_log(Path(d) / "x.log", frame_batch(*merged))
         cols, table = truth_table(run)
         write_truth_csv(Path(d) / "x.truth.csv", cols, table)
         size = (Path(d) / "x.log").stat().st_size

@@ -328,18 +328,12 @@ FORMATS = [".log", ".log.gz", ".asc", ".asc.gz", ".csv", ".trc", ".blf", ".db", 
 @pytest.mark.parametrize("suffix", FORMATS)
 def test_replay_conserves_frames_on_every_format(suffix, demo, tmp_path):
     """frames read = decoded + invalid + unknown ID, with known, unknown and invalid frames
-    (a wrong DLC for a known message) — written through the simulator's own log writer."""
-    from canest.sim.recording import write_log
+    (a wrong DLC for a known message) — written through canest's log writer."""
+    from canest.frame import Frame, FrameBatch
+    from canest.io.writers import write_log
 
-    t = np.array([m.timestamp for m in MSGS])
-    ids = np.array([m.arbitration_id for m in MSGS], np.uint32)
-    ext = np.array([m.is_extended_id for m in MSGS])
-    dlc = np.array([m.dlc for m in MSGS], np.uint8)
-    data = np.zeros((len(MSGS), 8), np.uint8)
-    for k, m in enumerate(MSGS):
-        data[k, :m.dlc] = list(m.data)
     p = tmp_path / f"x{suffix}"
-    write_log(p, t, ids, ext, dlc, data)
+    write_log(p, FrameBatch.from_frames([Frame.from_can_message(m, "can0") for m in MSGS]))
     frames, issues = _read(p)
     assert not issues and len(frames) == len(MSGS) and _keys(frames) == KEYS
     s = replay(p, demo.loaded, estimators=[]).summary

@@ -1,6 +1,8 @@
 """Frames in and out: recordings, live buses and the MCAP sink.
 
-- :mod:`.sources`      ``open_source(path)``: a recording chosen by suffix, yielding frames
+- :mod:`.formats`      the one table of recording formats by suffix: how each is read and written
+- :mod:`.sources`      ``iter_recording(path)``: a recording chosen by suffix, yielding frames
+- :mod:`.writers`      ``write_log(path, batch)``: frames into a recording, the format by suffix
 - :mod:`.candump`      vectorized candump reader (``(ts) can0 123#DEADBEEF``); :mod:`.candump_jit`
   its optional numba scanner
 - :mod:`.logfile`      every other format python-can reads (ASC, BLF, CSV, SQLite, MF4, TRC)

@@ -32,20 +32,12 @@ import can
 from ..frame import Frame, FrameBatch
 from .candump import LineIssue, ParseResult
 from .channels import NO_CHANNEL_COLUMN, channel_name
+from .formats import TEXT_SUFFIXES, base_suffix
 from .linekinds import ERROR_FRAME, FRAME, line_kind
 
 log = logging.getLogger(__name__)
 
-PYTHON_CAN_SUFFIXES = (".asc", ".blf", ".csv", ".db", ".log", ".mf4", ".trc")
-TEXT_SUFFIXES = (".asc", ".csv", ".trc", ".log")
 MAX_ISSUES = 10_000          # a file of nothing but garbage still ends (each issue costs a restart)
-
-
-def _base_suffix(path: Path) -> str:
-    s = [x.lower() for x in path.suffixes]
-    if len(s) >= 2 and s[-1] == ".gz":
-        return s[-2]
-    return s[-1] if s else ""
 
 
 _FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
@@ -152,7 +144,7 @@ class _Collector:
 
 def iter_python_can(path: Path, batch_size: int = 65536, progress=None) -> Iterator[ParseResult]:
     path = Path(path)
-    base = _base_suffix(path)
+    base = base_suffix(path)[0]
     if base in TEXT_SUFFIXES:
         return _iter_text(path, base, batch_size, progress)
     if base == ".blf" and not path.name.lower().endswith(".gz"):
@@ -179,7 +171,7 @@ def _iter_generic(path: Path, batch_size: int, progress) -> Iterator[ParseResult
     except Exception as e:  # python-can raises various types on a broken header
         yield _open_error(path, e)
         return
-    col = _Collector(batch_size, progress, _base_suffix(path))
+    col = _Collector(batch_size, progress, base_suffix(path)[0])
     it = iter(reader)
     try:
         while True:

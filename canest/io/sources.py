@@ -1,10 +1,11 @@
-"""Sources: anything that yields timestamped frames. Chosen by file suffix, like python-can's LogReader.
+"""Sources: anything that yields timestamped frames. Chosen by file suffix from the table of
+formats (:data:`canest.io.formats.FORMATS`), like python-can's LogReader.
 
 - ``.log`` / ``.log.gz`` in candump format: canest's vectorized reader (:mod:`canest.io.candump`);
 - ``.mcap``: raw frames written by canest (:mod:`canest.io.mcap`);
 - every other format python-can reads (``.asc .blf .csv .db .mf4 .trc``, ``.gz`` of text formats).
 
-Live buses are in :mod:`canest.io.live`.
+Live buses are in :mod:`canest.io.live`; writing a recording in :mod:`canest.io.writers`.
 """
 from __future__ import annotations
 
@@ -13,22 +14,16 @@ from typing import Iterator
 
 from ..errors import InputError
 from .candump import ParseResult, iter_candump, sniff_candump
-from .logfile import PYTHON_CAN_SUFFIXES, iter_python_can
+from .formats import FORMATS, SUPPORTED, base_suffix
+from .logfile import iter_python_can
 from .mcap import iter_mcap_frames
-
-SUPPORTED = PYTHON_CAN_SUFFIXES + (".mcap",)
 
 
 def recording_kind(path: Path) -> str:
-    name = path.name.lower()
-    suffixes = [s.lower() for s in path.suffixes]
-    base = suffixes[-2] if suffixes and suffixes[-1] == ".gz" and len(suffixes) >= 2 else (suffixes[-1] if suffixes else "")
-    if base == ".mcap":
-        return "mcap"
-    if base == ".log" and sniff_candump(path):
-        return "candump"
-    if base in PYTHON_CAN_SUFFIXES:
-        return "python-can"
+    """``"candump"``, ``"mcap"`` or ``"python-can"``: the reader of ``path`` (FORMATS)."""
+    fmt = FORMATS.get(base_suffix(path)[0])
+    if fmt is not None:
+        return "python-can" if fmt.reader == "candump" and not sniff_candump(path) else fmt.reader
     raise InputError(f"{path}: unknown recording format {''.join(path.suffixes[-2:]) or '(no suffix)'} "
                      f"(supported: {', '.join(SUPPORTED)}, and .gz of the text formats)")
 

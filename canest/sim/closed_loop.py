@@ -398,29 +398,23 @@ def write_closed_loop(res: ClosedLoopResult, out: Path, gzip_csv: Optional[bool]
     """Write what a logger on the bus saw (the car's frames and canest's requests) and the truth."""
     import json
 
-    from .recording import (_jsonable, truth_json, truth_paths, truth_stride, truth_table,
-                            write_log, write_truth_csv)
+    from ..frame import FrameBatch
+    from ..io.writers import write_log
+    from .recording import _jsonable, truth_json, truth_paths, truth_stride, truth_table, write_truth_csv
 
     out = Path(out)
     truth_stride(res.run, truth_rate_hz)
-    allf = sorted(res.frames + res.tx_frames, key=lambda f: f.timestamp)
-    t = np.array([f.timestamp for f in allf])
-    ids = np.array([f.arbitration_id for f in allf], np.uint32)
-    ext = np.array([f.is_extended for f in allf], bool)
-    dlc = np.array([len(f.data) for f in allf], np.uint8)
-    data = np.zeros((len(allf), 8), np.uint8)
-    for i, f in enumerate(allf):
-        data[i, :len(f.data)] = np.frombuffer(f.data, np.uint8)
+    batch = FrameBatch.from_frames(sorted(res.frames + res.tx_frames, key=lambda f: f.timestamp))
     gz = out.name.endswith(".gz") if gzip_csv is None else gzip_csv
     jpath, cpath = truth_paths(out, gz)
     cols, table = truth_table(res.run, T0, truth_rate_hz)
     write_truth_csv(cpath, cols, table)
     meta = _jsonable(truth_json(res.run, T0, {"log": out.name, "truth_csv": cpath.name,
-                                               "frames": int(len(t))}, truth_rate_hz))
+                                               "frames": len(batch)}, truth_rate_hz))
     meta["closed_loop"] = _jsonable({"planner": res.summary.get("excitation_planner"),
                                      "friction_vs_truth": friction_vs_truth(res),
                                      "vcu": {"received": res.vcu.received, "rejected": res.vcu.rejected,
                                              "active_frames": res.vcu.active_frames}})
-    write_log(out, t, ids, ext, dlc, data, truth=None)
+    write_log(out, batch)
     jpath.write_text(json.dumps(meta, indent=1) + "\n", encoding="utf-8")
-    return {"log": out, "truth_json": jpath, "truth_csv": cpath, "frames": len(t)}
+    return {"log": out, "truth_json": jpath, "truth_csv": cpath, "frames": len(batch)}

@@ -2,11 +2,9 @@
 
 Files for ``--out recordings/NAME.log``:
 
-- ``NAME.log`` — the frames. The format follows the suffix as python-can's ``can.Logger`` does
-  (``.log`` candump, ``.asc``, ``.blf``, ``.csv``, ``.trc``, … and ``.gz`` of the text ones);
-  ``.log``/``.log.gz`` are written directly in candump's format for speed
-  (``(1700000000.010000) can0 0B0#0011223344556677``), ``.mcap`` through canest's MCAP sink
-  (raw frames channel).
+- ``NAME.log`` — the frames on channel ``can0``, in the format of the suffix (``.log`` candump,
+  ``.log.gz``, ``.asc``, ``.blf``, ``.csv``, ``.trc``, ``.mcap``, …:
+  :func:`canest.io.writers.write_log`).
 - ``NAME.truth.json`` — scalar truth (parameters, load cases, road segments with their time and
   distance ranges, excitation windows with the truth slip stiffness, sensor errors).
 - ``NAME.truth.csv`` (``.truth.csv.gz`` when asked) — the truth time series, by default at the
@@ -22,16 +20,17 @@ One clock: the log's timestamps and the truth's ``t`` are UNIX seconds, ``t = T0
 """
 from __future__ import annotations
 
-import gzip
 import io
 import json
 import math
 from pathlib import Path
-from typing import Optional
+from typing import Iterator, Optional
 
 import numpy as np
 
 from .. import __version__
+from ..frame import FrameBatch
+from ..io.writers import TopicMessage, write_gz_text, write_log
 from .params import WHEELS
 from .sensors import MessageFrames, build_frames
 from .tyre import cornering_stiffness
@@ -67,19 +66,11 @@ def merge_frames(frames: list[MessageFrames], t0: float = T0):
     return t[order], ids[order], ext[order], dlc[order], data[order]
 
 
-def _candump_lines(t, ids, ext, dlc, data) -> str:
-    hexdata = [bytes(row[:n]).hex().upper() for row, n in zip(data, dlc)]
-    out = io.StringIO()
-    for ti, i, e, h in zip(t.tolist(), ids.tolist(), ext.tolist(), hexdata):
-        out.write(f"({ti:.6f}) {CHANNEL} {i:08X}#{h}\n" if e else f"({ti:.6f}) {CHANNEL} {i:03X}#{h}\n")
-    return out.getvalue()
-
-
-def _write_gz(path: Path, text: str) -> None:
-    """gzip without a time stamp or name in the header, so the same seed gives the same bytes."""
-    with open(path, "wb") as raw, gzip.GzipFile(filename="", mode="wb", fileobj=raw, mtime=0,
-                                                compresslevel=9) as fh:
-        fh.write(text.encode("ascii"))
+def frame_batch(t, ids, ext, dlc, data) -> FrameBatch:
+    """The merged frames (:func:`merge_frames`) as a batch on the simulator's one channel."""
+    return FrameBatch(timestamp=t, channel=np.zeros(len(t), np.int16), channels=[CHANNEL],
+                      arbitration_id=ids, is_extended=ext, is_fd=np.zeros(len(t), bool),
+                      dlc=dlc, data=data)
 
 
 TRUTH_TOPIC = "/truth"
@@ -101,85 +92,24 @@ TRUTH_META_SCHEMA = {"title": "canest.SimTruthMeta", "type": "object",
                      "description": "the NAME.truth.json document (format canest-sim-truth/1)"}
 
 
-def write_log(path: Path, t, ids, ext, dlc, data, truth=None) -> None:
-    """Write the frames in the format of ``path``'s suffix. ``truth`` = (columns, rows, meta
-    dict) goes into an ``.mcap`` as the ``/truth`` and ``/truth/meta`` topics (ignored otherwise)."""
-    name = path.name.lower()
-    if name.endswith(".log") or name.endswith(".log.gz"):
-        text = _candump_lines(t, ids, ext, dlc, data)
-        if name.endswith(".gz"):
-            _write_gz(path, text)
-        else:
-            path.write_text(text, encoding="ascii")
-        return
-    if name.endswith(".mcap"):
-        from ..frame import FrameBatch
-        from ..io.mcap import McapSink
+def truth_messages(cols, rows, meta) -> tuple[list[TopicMessage], Iterator[TopicMessage]]:
+    """The truth as MCAP topics: ``/truth/meta`` (the ``.truth.json`` document, written before the
+    frames) and one ``/truth`` message per row (in time order, among the frames)."""
+    from ..io.mcap import json_number, json_time
 
-        batch = FrameBatch(timestamp=t, channel=np.zeros(len(t), np.int16), channels=[CHANNEL],
-                           arbitration_id=ids, is_extended=ext, is_fd=np.zeros(len(t), bool),
-                           dlc=dlc, data=data)
-        from ..io.mcap import json_number, json_time
+    ti = cols.index("t")
+    t_first = float(rows[0, ti]) if len(rows) else T0
+    head = [TopicMessage(TRUTH_META_TOPIC, "canest.SimTruthMeta", t_first,
+                         {"timestamp": json_time(t_first), "truth": meta}, TRUTH_META_SCHEMA)]
+    schema = _truth_schema(cols)
 
-        with McapSink(path) as sink:
-            k = 0
-            if truth is not None:
-                tcols, trows, meta = truth
-                schema = _truth_schema(tcols)
-                ti = tcols.index("t")
-                sink.write_message(TRUTH_META_TOPIC, "canest.SimTruthMeta", float(trows[0, ti]) if len(trows) else T0,
-                                   {"timestamp": json_time(float(trows[0, ti]) if len(trows) else T0),
-                                    "truth": meta}, schema_json=TRUTH_META_SCHEMA)
-            step = 8192          # ~10 s of frames, then the truth rows up to their time
-            for a in range(0, len(t), step):
-                sink.write_frames(batch_slice(batch, a, a + step))
-                if truth is not None:
-                    t_end = float(t[min(a + step, len(t)) - 1]) if a + step < len(t) else math.inf
-                    while k < len(trows) and trows[k, ti] <= t_end:
-                        row = trows[k]
-                        msg = {"timestamp": json_time(float(row[ti]))}
-                        msg.update({c: json_number(v) for c, v in zip(tcols, row.tolist())})
-                        sink.write_message(TRUTH_TOPIC, "canest.SimTruth", float(row[ti]), msg,
-                                           schema_json=schema)
-                        k += 1
-        return
-    if name.endswith(".db"):
-        _write_sqlite(path, t, ids, ext, dlc, data)
-        return
-    import can
+    def rows_():
+        for row in rows:
+            msg = {"timestamp": json_time(float(row[ti]))}
+            msg.update({c: json_number(v) for c, v in zip(cols, row.tolist())})
+            yield TopicMessage(TRUTH_TOPIC, "canest.SimTruth", float(row[ti]), msg, schema)
 
-    with can.Logger(str(path)) as logger:
-        for ti, i, e, n, row in zip(t.tolist(), ids.tolist(), ext.tolist(), dlc.tolist(), data):
-            logger.on_message_received(can.Message(timestamp=ti, arbitration_id=i, is_extended_id=e,
-                                                   dlc=n, data=bytes(row[:n]), channel=CHANNEL))
-
-
-def _write_sqlite(path: Path, t, ids, ext, dlc, data) -> None:
-    """python-can's SQLite layout (``can.SqliteReader`` reads it). Written here because
-    python-can 4.6's ``SqliteWriter`` stops after its first 500-message batch when ``stop()``
-    comes while its queue is still full (1524 frames in, 501 in the file)."""
-    import sqlite3
-
-    if path.exists():
-        path.unlink()
-    con = sqlite3.connect(path)
-    try:
-        con.execute("CREATE TABLE messages (ts REAL, arbitration_id INTEGER, extended INTEGER, "
-                    "remote INTEGER, error INTEGER, dlc INTEGER, data BLOB)")
-        con.executemany("INSERT INTO messages VALUES (?, ?, ?, 0, 0, ?, ?)",
-                        ((ti, i, int(e), n, bytes(row[:n])) for ti, i, e, n, row in
-                         zip(t.tolist(), ids.tolist(), ext.tolist(), dlc.tolist(), data)))
-        con.commit()
-    finally:
-        con.close()
-
-
-def batch_slice(b, a: int, z: int):
-    from ..frame import FrameBatch
-
-    return FrameBatch(timestamp=b.timestamp[a:z], channel=b.channel[a:z], channels=b.channels,
-                      arbitration_id=b.arbitration_id[a:z], is_extended=b.is_extended[a:z],
-                      is_fd=b.is_fd[a:z], dlc=b.dlc[a:z], data=b.data[a:z])
+    return head, rows_()
 
 
 # --------------------------------------------------------------------------------------------
@@ -256,7 +186,7 @@ def truth_csv_text(cols, table) -> str:
 def write_truth_csv(path: Path, cols, table) -> str:
     text = truth_csv_text(cols, table)
     if path.name.endswith(".gz"):
-        _write_gz(path, text)
+        write_gz_text(path, text)
     else:
         path.write_text(text, encoding="ascii")
     return text
@@ -509,12 +439,12 @@ def write_recording(run, out: Path, gzip_csv: Optional[bool] = None, t0: float =
     if is_mcap:
         files["truth_topics"] = [TRUTH_TOPIC, TRUTH_META_TOPIC]
     meta = _jsonable(truth_json(run, t0, files, truth_rate_hz))
-    truth = None
+    head, messages = [], []
     if is_mcap:
         # the values exactly as the CSV prints them, so both truth files agree
         rows = np.loadtxt(io.StringIO(text), delimiter=",", skiprows=1, ndmin=2)
-        truth = (cols, rows, meta)
-    write_log(out, t, ids, ext, dlc, data, truth=truth)
+        head, messages = truth_messages(cols, rows, meta)
+    write_log(out, frame_batch(t, ids, ext, dlc, data), head, messages)
     jpath.write_text(json.dumps(meta, indent=1) + "\n", encoding="utf-8")
     return {"log": out, "truth_json": jpath, "truth_csv": cpath, "frames": len(t)}
 
