@@ -17,9 +17,10 @@ import math
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, Optional, Union
+from typing import Any, Literal, Mapping, Optional, Union
 
-from pydantic import BaseModel, ConfigDict, Field, StrictBool, ValidationError, field_validator
+from pydantic import (BaseModel, ConfigDict, Field, StrictBool, ValidationError, create_model,
+                      field_validator)
 
 from . import units as U
 from .errors import CanestError
@@ -134,7 +135,11 @@ class Daemon(_Strict):
     status_interval_s: float = Field(1.0, gt=0, description="status line (log + MCAP) period")
     reconnect_initial_s: float = Field(0.25, gt=0, description="first retry delay of a lost bus")
     reconnect_max_s: float = Field(5.0, gt=0, description="retry delay cap (exponential backoff)")
-    persist_interval_s: float = Field(300.0, gt=0, description="save learned parameters this often")
+    persist_interval_s: float = Field(30.0, gt=0, description="save learned parameters this often")
+    persist_min_interval_s: float = Field(10.0, ge=0, description="a significant change of a learned "
+                                          "parameter (moved by more than its std, or its valid flag "
+                                          "changed) saves early, but not sooner than this after the "
+                                          "last save (an SD card is not worn)")
     tick_hz: float = Field(100.0, gt=0, le=1000.0, description="estimator tick rate")
     write_signals: bool = Field(True, description="log decoded signals to the MCAP, not just frames")
     status_file: Optional[str] = Field(None, description="JSON status file read by canest status; "
@@ -234,6 +239,14 @@ class Planner(_Strict):
         return v
 
 
+class State(_Strict):
+    """``[state]``: where the learned parameters persist (:mod:`canest.estimators.persistence`)."""
+
+    path: Optional[str] = Field(None, min_length=1, description="learned-parameter file (relative to "
+                                "the config file); default: $CANEST_STATE, else "
+                                "~/.local/state/canest/params.json")
+
+
 class Config(_Strict):
     vehicle: Vehicle
     dbc: Dbc
@@ -242,7 +255,7 @@ class Config(_Strict):
     gateway: Gateway = Field(default_factory=Gateway)
     daemon: Daemon = Field(default_factory=Daemon)
     planner: Planner = Field(default_factory=Planner)
-    state: dict[str, Any] = Field(default_factory=dict)
+    state: State = Field(default_factory=State)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -294,12 +307,13 @@ def _fmt_loc(loc: tuple) -> str:
     return out
 
 
-def _explain(e: ValidationError, source: str) -> ConfigError:
-    """One line: ``FILE: invalid config: KEY: what was expected (got X); KEY2: ...``."""
+def _explain(e: ValidationError, source: str, prefix: tuple[str, ...] = ()) -> ConfigError:
+    """One line: ``FILE: invalid config: KEY: what was expected (got X); KEY2: ...`` (the keys
+    under ``prefix`` when ``e`` is a table's)."""
     errors = []
     for err in e.errors():
-        loc = tuple(p for p in err["loc"] if p not in ("str", "SignalMap", "DbcFile")
-                    and not (isinstance(p, str) and p.startswith(("union[", "function-"))))
+        loc = prefix + tuple(p for p in err["loc"] if p not in ("str", "SignalMap", "DbcFile")
+                             and not (isinstance(p, str) and p.startswith(("union[", "function-"))))
         errors.append((loc, err))
     lines = []
     for loc, err in errors:
@@ -331,15 +345,63 @@ def _explain(e: ValidationError, source: str) -> ConfigError:
     return ConfigError(f"{source}: invalid config: " + "; ".join(uniq))
 
 
+# ---- options tables: [planner], [estimators.<name>] ------------------------------------------
+_OPTION_MODELS: dict[tuple[str, int], type[BaseModel]] = {}
+
+
+def option_model(name: str, defaults: Mapping[str, Any]) -> type[BaseModel]:
+    """A strict model of one options table, each key typed by its default (a float also takes an
+    integer; a tuple default takes a TOML array of its elements' type)."""
+    key = (name, id(defaults))
+    model = _OPTION_MODELS.get(key)
+    if model is None:
+        fields: dict[str, Any] = {}
+        for k, v in defaults.items():
+            if isinstance(v, tuple):
+                elem = type(v[0]) if v else Any
+                fields[k] = (tuple[elem, ...], Field(v, strict=False))
+            else:
+                fields[k] = (type(v) if v is not None else Any, v)
+        model = _OPTION_MODELS[key] = create_model(
+            name, __config__=ConfigDict(extra="forbid", frozen=True, strict=True), **fields)
+    return model
+
+
+def section_options(loaded_config: Any, section: tuple[str, ...], model: type[BaseModel],
+                    overrides: Optional[Mapping[str, Any]] = None) -> BaseModel:
+    """The options table at ``section`` of a config (its defaults when the config or the table is
+    absent) validated by ``model``, with ``overrides`` (code, tests) applied over it; a wrong key
+    or type is one :class:`ConfigError` line naming ``section.key``."""
+    cfg = getattr(loaded_config, "model", loaded_config)
+    table: Any = cfg
+    for part in section:
+        table = table.get(part) if isinstance(table, Mapping) else getattr(table, part, None)
+        if table is None:
+            break
+    user = table.model_dump() if isinstance(table, BaseModel) else dict(table or {})
+    try:
+        return model(**{**user, **dict(overrides or {})})
+    except ValidationError as e:
+        src = getattr(loaded_config, "path", None) or "<config>"
+        raise _explain(e, str(src), prefix=section) from None
+
+
 def load_dbc(path: Union[str, Path], strict: bool = True):
-    """Parse a DBC (or any cantools format) file; errors name the file."""
+    """Parse a DBC (or any cantools format) file; errors name the file. A DBC refused only for
+    value tables or types of signals it does not define loads without them, with a warning per
+    line (:mod:`canest.dbc_orphans`)."""
     import cantools
+
+    from .dbc_orphans import load_without_orphans
 
     p = Path(path)
     if not p.is_file():
         raise ConfigError(f"{p}: DBC file not found")
     try:
-        return cantools.database.load_file(str(p), strict=strict)
+        try:
+            return cantools.database.load_file(str(p), strict=strict)
+        except Exception as e:  # noqa: BLE001 - statements about signals that do not exist
+            return load_without_orphans(p, e, strict)
     except Exception as e:  # cantools raises several types (ParseError, UnsupportedDatabaseFormat…)
         msg = str(e).strip().splitlines()
         raise ConfigError(f"{p}: cannot load DBC: {msg[0] if msg else type(e).__name__}"
