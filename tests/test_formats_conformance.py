@@ -349,6 +349,13 @@ def rav4_head(tmp_path_factory):
 
 
 def _convert(src: Path, dst: Path) -> None:
+    if dst.suffix == ".db":
+        # python-can's SqliteWriter drops frames when its writer thread falls behind (a loaded
+        # machine): canest's own SQLite writer gives every frame (the table has no channel column)
+        from canest.frame import Frame, FrameBatch
+        from canest.io.writers import write_log
+        write_log(dst, FrameBatch.from_frames([Frame.from_can_message(m, "can0") for m in can.LogReader(str(src))]))
+        return
     with can.Logger(str(dst)) as w:
         for m in can.LogReader(str(src)):
             if isinstance(m.channel, str) and m.channel.startswith("can"):
@@ -396,7 +403,7 @@ def test_format_without_channel_column_warns(rav4_head, suffix, tmp_path, capsys
     conv = tmp_path / f"drive{suffix}"
     _convert(src, conv)
     rc, s, err = _replay(conv, tmp_path, capsys)
-    n = len(list(can.LogReader(str(conv))))        # python-can's SQLite writer may keep fewer
+    n = len(list(can.LogReader(str(conv))))
     assert n > 1000
     assert f"has no channel column: {n} frames assigned to can0" in err
     assert s["channels"]["can0"]["frames"] == n
