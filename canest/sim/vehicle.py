@@ -48,6 +48,7 @@ on the per-wheel state (:class:`_Wheels`) in place, so the loop passes it only t
 from __future__ import annotations
 
 import math
+import struct
 from array import array
 from dataclasses import dataclass, field
 from typing import Callable, NamedTuple, Optional
@@ -508,6 +509,8 @@ def _run(p: VehicleParams, road: Road, w: _Wheels, steps: _Steps, ld: tuple, ini
     integration of the body (semi-implicit Euler)."""
     surfaces, control, actuate, vertical_loads, tyre_forces, turn_wheels, heat_brakes, body, record_truth = steps
     grade_piece, sin, cos = road.grade_piece, math.sin, math.cos
+    # a row of SRC_COLUMNS as native float32: the bytes array("f").extend stores, packed faster
+    append_src, pack_src = src_buf.frombytes, struct.Struct(f"@{len(SRC_COLUMNS)}f").pack
     half_gf, half_gr = p.front.gear_ratio * 0.5, p.rear.gear_ratio * 0.5
     om, pr = w.om, w.pr
     inr, m, lf, lr, ycg, hcg, Iz = ld
@@ -538,10 +541,10 @@ def _run(p: VehicleParams, road: Road, w: _Wheels, steps: _Steps, ld: tuple, ini
         if ctl_step:
             heat_brakes((o0, o1, o2, o3))
         FXg, FYg, ax, ay, rdot, fdrag, froll, fgrade = body(cd, sd, vx, psi, theta, m, lf, lr, ycg, Iz)
-        src_buf.extend((o0, o1, o2, o3, vx, vy, r, rdot, ax, ay, theta, -dtheta_ds * vx, xe, yn, psi,
-                        delta, Tmf, Tmr, half_gf * (o0 + o1), half_gr * (o2 + o3), pr[0], pr[1], pr[2],
-                        pr[3], cmd.accel_pedal, cmd.brake_pedal, cmd.abs_active, cmd.esc_active,
-                        cmd.tcs_active, cmd.gear, cmd.drive_mode, lf, ycg))
+        append_src(pack_src(o0, o1, o2, o3, vx, vy, r, rdot, ax, ay, theta, -dtheta_ds * vx, xe, yn, psi,
+                            delta, Tmf, Tmr, half_gf * (o0 + o1), half_gr * (o2 + o3), pr[0], pr[1], pr[2],
+                            pr[3], cmd.accel_pedal, cmd.brake_pedal, cmd.abs_active, cmd.esc_active,
+                            cmd.tcs_active, cmd.gear, cmd.drive_mode, lf, ycg))
         if k % record_every == 0:
             record_truth(k // record_every, t, xe, yn, psi, dist, vx, vy, r, ax, ay, rdot, theta, delta,
                          o0, o1, o2, o3, fdrag, froll, fgrade, Tmf, Tmr, m, lf, ycg, hcg, Iz)
