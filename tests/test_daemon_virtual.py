@@ -18,7 +18,7 @@ import pytest
 from canest.config import load_config
 from canest.daemon.loop import Daemon
 from canest.errors import InputError
-from canest.io.live import open_bus
+from canest.io.interfaces import open_bus
 
 from daemon_helpers import ROOT, log_messages, mcap_records, recorded_frames, write_demo_config
 from gateway_helpers import counter_of, e2e_ok, output_db
@@ -94,6 +94,13 @@ def test_daemon_two_buses_gateway_output_status_and_persistence(tmp_path, capsys
     # every frame received is in the logs (split over the rotated files)
     n_logged = sum(1 for f in files for topic, _t, _d in mcap_records(f) if topic == "/can/frames")
     assert n_logged == d.frames == d.links[a].frames + d.links[b].frames
+    # each rotated file starts with the role mapping; the GNSS frames are on /gps for the Map
+    for f in files:
+        recs = mcap_records(f)
+        assert recs[0][0] == "/roles" and [r[0] for r in recs].count("/roles") == 1
+        assert recs[0][2]["roles"]["gps_latitude"]["signal"] == "GPS_POSITION.GPS_LATITUDE"
+    fixes = [d for f in files for topic, _t, d in mcap_records(f) if topic == "/gps"]
+    assert len(fixes) >= 2 and all(abs(fx["latitude"] - 57.7089) < 0.05 for fx in fixes)
     assert d.links[b].frames > 0 and d.links[a].dropped == 0
     # status file, canest status, persistence
     st = json.loads((out / "status.json").read_text())
@@ -150,8 +157,10 @@ def test_bus_missing_at_start_then_failing_recovers_with_gap_events(tmp_path):
     d = Daemon(load_config(cfg), "virtual", [a, b], tmp_path / "logs", open_fn=open_fn, estimators=[])
     th = threading.Thread(target=d.run, kwargs={"duration": 4.0})
     th.start()
-    time.sleep(0.6)  # b came up after two failed opens
-    assert d.links[b].state == "up"
+    deadline = time.monotonic() + 10.0  # b comes up after two failed opens
+    while not (b in d.links and d.links[b].state == "up"):
+        assert time.monotonic() < deadline and calls["n"] <= 3, "bus b did not come up"
+        time.sleep(0.02)
     feed(b, recorded_frames(3000), 2.5)
     th.join(timeout=10)
     assert not th.is_alive()
@@ -200,8 +209,10 @@ def test_sigterm_exits_0_within_2_s_with_log_and_parameters(tmp_path):
     assert json.loads(state.read_text())["vehicles"]["demo-ev"]["estimators"]
 
 
-def test_bus_off_error_frame_reconnects(tmp_path):
-    """A bus-off error frame (CAN_ERR_BUSOFF, as SocketCAN reports it) takes the link down and back."""
+def test_bus_off_error_frame_of_another_node_is_counted_not_a_reconnect(tmp_path):
+    """An error frame with the bus-off class (CAN_ERR_BUSOFF) that another node sends on a
+    virtual bus says nothing about this bus's controller: counted, the link stays up and the
+    frames after it are processed."""
     ch = f"e-{uuid.uuid4().hex[:6]}"
     cfg = write_demo_config(tmp_path, daemon="reconnect_initial_s = 0.1")
     d = Daemon(load_config(cfg), "virtual", [ch], tmp_path / "logs", estimators=[])
@@ -211,14 +222,18 @@ def test_bus_off_error_frame_reconnects(tmp_path):
     while ch not in d.links or d.links[ch].state != "up":
         assert th.is_alive() and time.monotonic() < deadline
         time.sleep(0.05)
+    frames = recorded_frames(200)
     with can.Bus(interface="virtual", channel=ch) as tx:
-        tx.send(can.Message(arbitration_id=0x40, is_error_frame=True, is_extended_id=False, data=bytes(8)))
+        for _ in range(50):
+            tx.send(can.Message(arbitration_id=0x40, is_error_frame=True, is_extended_id=False, data=bytes(8)))
+        for fr in frames:
+            tx.send(can.Message(arbitration_id=fr.arbitration_id, data=fr.data, is_extended_id=fr.is_extended))
     th.join(timeout=10)
     link = d.links[ch]
-    assert link.error_frames == 1 and link.reconnects == 1 and link.state == "up"
+    assert link.error_frames == 50 and link.bus_off == 0 and link.reconnects == 0 and link.state == "up"
+    assert link.frames == d.frames == len(frames)
     msgs = log_messages(sorted((tmp_path / "logs").glob("*.mcap")))
-    assert any(m.startswith(f"gap: bus {ch} down") and f"bus-off on {ch}" in m for m in msgs), msgs
-    assert any(m.startswith(f"bus {ch} back after a gap") for m in msgs)
+    assert not any(m.startswith(f"gap: bus {ch} down") for m in msgs), msgs
 
 
 class SocketBus(can.BusABC):
@@ -252,7 +267,7 @@ def test_socketcan_buses_are_read_by_the_frame_path_with_bus_off_and_interface_d
     """The SocketCAN path without a reader thread: the frame path polls the socket; a bus-off
     error frame and the interface going down (IFF_UP) take the link down with a gap event and the
     link reconnects; frames after the recovery are processed."""
-    import canest.daemon.link as dm
+    import canest.io.buslink as dm
     up = {"fake0": True, "fake1": True}
     monkeypatch.setattr(dm, "interface_up", lambda ch: up.get(ch))
     buses = {}
@@ -278,7 +293,7 @@ def test_socketcan_buses_are_read_by_the_frame_path_with_bus_off_and_interface_d
             time.sleep(0.02)
 
     wait(lambda: len(d.links) == 2 and all(lk.mode == "socket" for lk in d.links.values())
-         and len(d.hub.socks) == 2, "links did not come up on the socket path")
+         and len(d.hub.readers) == 2, "links did not come up on the socket path")
     frames = recorded_frames(400)
     for fr in frames[:200]:
         buses["fake0"].write(fr.arbitration_id, fr.data)
@@ -290,15 +305,15 @@ def test_socketcan_buses_are_read_by_the_frame_path_with_bus_off_and_interface_d
     first = buses["fake0"]
     first.write(0x20000000 | 0x40, bytes(8))
     wait(lambda: buses["fake0"] is not first and d.links["fake0"].mode == "socket"
-         and len(d.hub.socks) == 2, "no reconnect after bus-off")
+         and len(d.hub.readers) == 2, "no reconnect after bus-off")
     assert d.links["fake0"].error_frames == 1 and d.links["fake0"].reconnects == 1
     # fake1's interface goes down (nothing on the socket), then comes back
     old1 = buses["fake1"]
     up["fake1"] = False
     wait(lambda: d.links["fake1"].state == "down", "interface down not seen")
-    assert len(d.hub.socks) == 1
+    assert len(d.hub.readers) == 1
     up["fake1"] = True
-    wait(lambda: buses["fake1"] is not old1 and d.links["fake1"].mode == "socket" and len(d.hub.socks) == 2,
+    wait(lambda: buses["fake1"] is not old1 and d.links["fake1"].mode == "socket" and len(d.hub.readers) == 2,
          "no reconnect after the interface came back")
     for fr in frames[300:400]:
         buses["fake1"].write(fr.arbitration_id, fr.data)

@@ -42,7 +42,7 @@ def read_status_frame(interface: str, channel: str, timeout: float) -> dict:
 
     from ..gateway.encoder import check_e2e
     from ..gateway.outputs import STATUS_MESSAGE, build_outputs, default_output_dbc
-    from ..io.live import open_bus
+    from ..io.interfaces import open_bus
 
     db = cantools.database.load_file(str(default_output_dbc()))
     om = build_outputs(db)[STATUS_MESSAGE]
@@ -73,14 +73,18 @@ def format_status(st: dict, now: float) -> str:
     if "source" in st:
         head += f" from {st['source']}, CRC {'ok' if st.get('crc_ok') else 'BAD'}"
     lines.append(head)
+    for reason in st.get("degraded_reasons") or []:
+        lines.append(f"  degraded: {reason}")
     if "file" in st:
         lines.append(f"  log: {st['file']} ({st.get('files_opened', 0)} opened, {st.get('deleted_files', 0)} deleted)")
-    lines.append(f"  frames/s: {st.get('frames_per_s', 0):.0f}  dropped: {st.get('dropped', 0)}  "
+    dropped = st.get("dropped", 0)
+    lines.append(f"  frames/s: {st.get('frames_per_s', 0):.0f}  dropped: {'unknown' if dropped is None else dropped}  "
                  f"invalid: {st.get('invalid_frames', '-')}  gaps: {st.get('gaps', '-')}")
     for ch, b in st.get("buses", {}).items():
         err = f"  ({b['last_error']})" if b.get("last_error") and b.get("state") != "up" else ""
         lines.append(f"  bus {ch}: {b['state']}, {b['frames_per_s']:.0f} frames/s, {b['frames']} frames, "
-                     f"{b['dropped']} dropped, {b['reconnects']} reconnects{err}")
+                     f"{'unknown' if b['dropped'] is None else b['dropped']} dropped, "
+                     f"{b.get('error_frames', 0)} error frames, {b['reconnects']} reconnects{err}")
     stale = st.get("stale_signals", [])
     if isinstance(stale, list):
         lines.append(f"  stale signals ({len(stale)}): {', '.join(stale[:12])}{' …' if len(stale) > 12 else ''}")
@@ -93,7 +97,8 @@ def format_status(st: dict, now: float) -> str:
         sent = sum(gw.get("sent", {}).values())
         blocked = {k: v for k, v in gw.get("blocked", {}).items() if v}
         lines.append(f"  CAN output: {'on ' + gw['channel'] if gw.get('transmitting') else 'off (listen-only)'}, "
-                     f"{sent} frames sent, blocked {blocked or 0}, {gw.get('tx_errors', 0)} TX errors")
+                     f"{sent} frames sent, blocked {blocked or 0}, {gw.get('tx_errors', 0)} TX errors"
+                     + (f" ({gw['tx_last_error']})" if gw.get("tx_errors") and gw.get("tx_last_error") else ""))
     return "\n".join(lines)
 
 

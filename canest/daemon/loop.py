@@ -1,12 +1,12 @@
 """The ``canest run`` daemon: live buses → per-frame pipeline → MCAP log and CAN output, unattended.
 
-- Several buses at once, read with as few threads as the interface allows (:class:`~canest.daemon.link.Hub`): the
-  frame path polls and reads SocketCAN sockets itself, a python-can ``virtual`` bus puts its
-  frames into the inbox on the sending thread, other interfaces have a reader thread. A
-  :class:`~canest.daemon.link.BusLink` thread per bus opens it; a link that fails (bus-off, interface down, interface
-  missing at start) keeps retrying with exponential backoff; the main loop logs a gap event into
-  the MCAP, marks every signal last seen on that bus stale, and logs the recovery when the
-  interface returns.
+- Several buses at once, from the live frame source :class:`~canest.io.live.LiveInput` (the one
+  ``canest monitor`` reads too): the frame path polls and reads SocketCAN sockets and buses with
+  a ``fileno()`` itself, other interfaces have a reader thread. A
+  :class:`~canest.io.buslink.BusLink` thread per bus opens it; a link that fails (bus-off,
+  interface down, interface missing at start) keeps retrying with exponential backoff; the main
+  loop logs a gap event into the MCAP, marks every signal last seen on that bus stale, and logs
+  the recovery when the interface returns.
 - The frame path (main thread) only decodes each frame (per-frame path), publishes it on the
   signal bus and samples the inputs of the ticks it makes due; the estimator chain and the CAN
   output run on a :class:`~canest.pipeline.TickWorker` thread, and the MCAP log is written by a
@@ -15,7 +15,11 @@
   so they sort by time; while free disk space is below the floor (or the logs exceed their total
   budget) the oldest files are deleted first. Records reach the writer within 200 ms and the file
   is flushed at least every 0.5 s; after a ``kill -9`` the writer finishes the file.
-- Learned parameters are restored at start, saved periodically and on exit.
+- Learned parameters are restored at start (a corrupt file is moved aside; an unwritable path
+  makes the status DEGRADED with the reason in ``degraded_reasons``), saved atomically every
+  ``persist_interval_s`` and early on a significant change (not sooner than
+  ``persist_min_interval_s`` after the last save, see :class:`~canest.estimators.persistence.SavePolicy`),
+  and on exit.
 - SIGTERM/SIGINT: stop reading, flush and close the MCAP, persist, exit 0 (well within 2 s).
 - A status line every ``status_interval_s`` (Python log + MCAP ``/log``), a JSON status file that
   ``canest status`` reads, and the ``CANEST_STATUS`` frame on CAN through the gateway.
@@ -25,9 +29,10 @@ from __future__ import annotations
 import gc
 import logging
 import math
-import queue
+import os
 import signal
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -36,11 +41,12 @@ from typing import Callable, Optional
 import can
 
 from ..config import LoadedConfig
+from ..errors import InterfaceUnavailable
 from ..frame import Frame
-from ..io.live import open_bus
+from ..io.interfaces import check_interface, open_bus
+from ..io.live import LiveInput
 from ..pipeline import LivePipeline, TickWorker
 from . import rt, status
-from .link import BusDown, BusLink, Hub, read_socketcan
 from .writer import LogRotator, ProcessSink
 
 log = logging.getLogger("canest.daemon")
@@ -52,7 +58,7 @@ SHUTDOWN_S = 1.7               # SIGTERM → the MCAP finished and exit, within 
 
 
 class Daemon:
-    """``canest run`` on the calling thread: the frame path reads the buses (:mod:`.link`) and
+    """``canest run`` on the calling thread: the frame path reads the buses (:mod:`canest.io.live`) and
     runs the per-frame pipeline; :meth:`run` starts everything, loops until a stop is requested
     (:meth:`request_stop`) or its duration is over, and shuts down within the SIGTERM budget."""
 
@@ -73,21 +79,29 @@ class Daemon:
         self.state_path = state_path
         self._estimators = estimators
         self.stop_event = threading.Event()
-        self.hub = Hub()
+        self.input = LiveInput(interface, self.channels, self.cfg.reconnect_initial_s,
+                               self.cfg.reconnect_max_s, open_fn=open_fn, on_bus=self._on_bus)
+        self.hub = self.input.hub
         self.inbox = self.hub.inbox
+        self.links = self.input.links
         self.frames = 0
-        self.links: dict[str, BusLink] = {}
         self.messages_on: dict[str, set[str]] = {ch: set() for ch in self.channels}
         self.down_since: dict[str, float] = {}
         self.gaps = 0
         self.reordered = 0
+        self._seen_t: Optional[float] = None   # the newest input frame time, and when it was seen
+        self._seen_m = 0.0
         self.status: dict = {}
+        self.error: Optional[str] = None     # why the daemon stopped, when it had to
         self.rotator: Optional[LogRotator] = None
         self.out: Optional[ProcessSink] = None
         self.gateway = None
         self.pipe: Optional[LivePipeline] = None
         self.ticker: Optional[TickWorker] = None
         self.store = None
+        self.save_policy = None
+        # short reasons why the daemon is DEGRADED although its buses are up, by what they concern
+        self.degraded: dict[str, str] = {}
         self.status_path = Path(self.cfg.status_file) if self.cfg.status_file else self.out_dir / "status.json"
         if not self.status_path.is_absolute() and self.cfg.status_file and loaded.path is not None:
             self.status_path = Path(loaded.path).parent / self.status_path
@@ -101,6 +115,8 @@ class Daemon:
 
     # ---- parts -----------------------------------------------------------------------------
     def _setup_gateway(self) -> None:
+        """The gateway of ``[gateway]`` on its TX bus: its config errors (unknown messages, output
+        IDs the input DBCs use on that bus) come before anything is started."""
         from ..gateway import Gateway
 
         g = self.loaded.model.gateway
@@ -109,21 +125,67 @@ class Daemon:
             from ..config import ConfigError
             raise ConfigError(f"gateway.channel {self.tx_channel!r} is not one of the buses "
                               f"({', '.join(self.channels)})")
-        self.gateway = Gateway.from_config(self.loaded)
-        self.pipe.on_estimates.append(self.gateway.on_estimates)
+        self.gateway = Gateway.from_config(self.loaded, channel=self.tx_channel)
 
-    def _setup_persistence(self) -> list[str]:
+    def _attach_gateway(self) -> None:
+        """The gateway takes each tick's inputs and estimates: an estimate is sent valid only
+        while the inputs its estimator uses are fresh."""
+        pipe, gw = self.pipe, self.gateway
+        gw.follow_inputs(pipe.chain.estimators, self.loaded.roles, pipe.bus.timeouts)
+        pipe.on_tick.append(gw.on_tick)
+        for w in gw.warnings:
+            self.out.log(time.time(), "warning", w, name="gateway")
+
+    def _check_status_file(self) -> None:
+        """The status file's directory must be writable: a config error naming the key (or
+        ``--out-dir`` for the default place) before anything starts."""
+        from ..config import ConfigError
+
+        key = "daemon.status_file" if self.cfg.status_file else "--out-dir"
+        d = self.status_path.parent
+        if self.status_path.is_dir():
+            raise ConfigError(f"{key}: the status file {self.status_path} is a directory")
+        try:
+            d.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(prefix=self.status_path.name + ".", suffix=".tmp", dir=d)
+            os.close(fd)
+            os.unlink(tmp)
+        except OSError as e:
+            raise ConfigError(f"{key}: cannot write the status file {self.status_path} "
+                              f"({e.strerror or e})") from None
+
+    def _setup_persistence(self) -> str:
+        """Restore the learned parameters; returns the ``restored=… rejected=…`` part of the
+        start line. A state path that cannot be written makes the status DEGRADED."""
         from ..estimators import persistence
 
         ests = self.pipe.chain.estimators
         if not ests:
-            return []
-        self.store = persistence.open_store(self.loaded, self.state_path)
+            return "restored=-"
+        store = self.store = persistence.open_store(self.loaded, self.state_path)
+        problem = store.check()
+        if problem:
+            log.warning("%s; learning is not saved", problem)
+            self.degraded["state"] = f"state: {problem}; learning is not saved"
         try:
-            return persistence.restore(ests, self.store, self.loaded.vehicle.id)
+            done, rejected = persistence.restore_checked(ests, store, self.loaded.vehicle.id)
         except Exception:
             log.exception("restoring learned parameters failed; starting from priors")
-            return []
+            done, rejected = [], []
+        if store.moved_to is not None:
+            self.out.log(time.time(), "warning", f"corrupt learned-parameter file {store.path} moved "
+                         f"aside to {store.moved_to.name}; starting from priors", name="daemon")
+        if rejected:
+            log.warning("%s: stored state of %s rejected as implausible; %s from priors",
+                        store.path, ", ".join(rejected), "they start" if len(rejected) > 1 else "it starts")
+        self.save_policy = persistence.SavePolicy(self.cfg.persist_interval_s, self.cfg.persist_min_interval_s)
+        self.save_policy.start(time.monotonic(), self._learned_snapshot())
+        return f"restored={','.join(done) or '-'}" + (f" rejected={','.join(rejected)}" if rejected else "")
+
+    def _learned_snapshot(self) -> dict:
+        from ..estimators import persistence
+        # one C-level copy of the tick thread's dict under the GIL (as the status does)
+        return persistence.learned_snapshot(self.pipe.chain.estimators, dict(self.pipe.chain.latest))
 
     def persist(self) -> bool:
         """Save the learned parameters now (the tick thread must not be running), or, while it
@@ -139,10 +201,21 @@ class Daemon:
         from ..estimators import persistence
         try:
             persistence.save(self.pipe.chain.estimators, self.store, self.loaded.vehicle.id)
-            return True
         except Exception as e:
-            log.error("saving learned parameters to %s failed: %s", self.store.path, e)
+            if "state" not in self.degraded:  # said once, until a save succeeds again
+                log.error("saving learned parameters to %s failed: %s", self.store.path, e)
+            self.degraded["state"] = (f"state: cannot save learned parameters to {self.store.path}: "
+                                      f"{getattr(e, 'strerror', None) or e}")
             return False
+        if self.degraded.pop("state", None) is not None:
+            log.warning("learned parameters saved to %s again", self.store.path)
+        return True
+
+    def degraded_reasons(self) -> list[str]:
+        """Why the daemon is DEGRADED although its buses are up (``degraded_reasons`` in the
+        status), one line each, ``<what>: <why>``: the log's (disk floor, full disk, writer gone),
+        then the daemon's own (the learned-parameter file)."""
+        return (self.out.degraded_reasons() if self.out else []) + list(self.degraded.values())
 
     def _on_bus(self, channel: str):
         def cb(bus):
@@ -177,6 +250,10 @@ class Daemon:
     def _handle_event(self, ev) -> None:
         kind, channel, reason, wall = ev
         sink = self.out
+        if kind == "fatal":  # the interface cannot work here (a missing package): stop, exit 2
+            self.error = reason
+            sink.log(wall, "error", f"bus {channel}: {reason}", name="daemon")
+            raise InterfaceUnavailable(reason)
         if kind == "down":
             if channel in self.down_since:
                 return
@@ -206,34 +283,35 @@ class Daemon:
         return 0
 
     def _start(self) -> None:
-        """Everything the frame path needs, in order: the log and its writer process, the pipeline,
-        the tick worker, the gateway, the learned parameters, the bus links; then the frame
-        thread's priority."""
+        """Everything the frame path needs, in order: the gateway (its config errors before
+        anything runs), the log and its writer process, the pipeline, the tick worker, the
+        gateway's inputs, the learned parameters, the bus links; then the frame thread's
+        priority."""
         c = self.cfg
         self._t0 = time.monotonic()
+        self._check_status_file()
         # the reader, TX and main threads share the GIL; the default 5 ms switch interval would put
         # whole milliseconds between a frame's arrival and its processing
         sys.setswitchinterval(c.gil_switch_interval_s)
+        self._setup_gateway()
         self.rotator = LogRotator(self.out_dir, c.rotate_size_mb, c.rotate_interval_s, c.min_free_mb,
                                   c.max_total_mb, c.flush_interval_s)
         self.rotator.enforce_disk()
         # the writer process is forked first, before any thread of ours exists; it decodes the
         # logged frames itself (batched), so the pipeline only hands it the raw frames
         from ..decode import Decoder
-        sink = self.out = ProcessSink(self.rotator, Decoder.from_config(self.loaded) if c.write_signals else None)
+        sink = self.out = ProcessSink(self.rotator, Decoder.from_config(self.loaded), roles=self.loaded.roles,
+                                      signals=c.write_signals)
         pipe = self.pipe = LivePipeline(self.loaded, sink=sink, tick_hz=self.tick_hz,
                                         write_signals=False, estimators=self._estimators)
         # estimator ticks on their own thread: a slow tick does not hold up the frames behind it
         self.ticker = TickWorker(pipe).start()
-        self._setup_gateway()
+        self._attach_gateway()
         restored = self._setup_persistence()
         sink.log(time.time(), "info", f"canest run: interface={self.interface} channels={','.join(self.channels)} "
                  f"tx={'on ' + self.tx_channel if self.gateway.tx.safety.transmitting else 'off (listen-only)'} "
-                 f"restored={','.join(restored) or '-'}", name="daemon")
-        for ch in self.channels:
-            self.links[ch] = BusLink(self.interface, ch, self.hub, c.reconnect_initial_s, c.reconnect_max_s,
-                                     open_fn=self.open_fn, on_bus=self._on_bus(ch))
-            self.links[ch].start()
+                 f"{restored}", name="daemon")
+        self.input.start()
         self.gateway.start()
         # everything loaded so far (DBCs, estimators, libraries) lives until exit: keep it out of
         # the cyclic collector, whose full passes over it would stall the loop for tens of ms
@@ -241,7 +319,7 @@ class Daemon:
         gc.freeze()
         # last, so that no thread of ours inherits it (the writer process was forked before)
         self._restore_sched = self._raise_priority()
-        self._last_status = self._last_persist = time.monotonic()
+        self._last_status = time.monotonic()
         self._counts = {}
 
     def _frame_handler(self) -> Callable[[Frame], None]:
@@ -269,100 +347,16 @@ class Daemon:
                     seen.add(df.message.name)
         return handle
 
-    def _attach(self, ev) -> None:
-        s = ev[2]
-        if s.link.mode == "socket" and s.conn == s.link.connection and not s.link._failed.is_set():
-            self.hub.register(s)
-
-    def _fail(self, ev) -> None:  # the link thread saw its interface go down: stop reading it first
-        link = self.links.get(ev[1])
-        if link is not None and ev[3] == link.connection:
-            self.hub.unregister(link)
-            link.fail(BusDown(ev[2]))
-
-    def _drop_sock(self, fd: int, s, e: BaseException) -> None:
-        """The frame path stops reading a socket that failed; its link reconnects (unless the
-        socket is of an older connection)."""
-        self.hub.socks.pop(fd, None)
-        try:
-            self.hub.poller.unregister(fd)
-        except (KeyError, ValueError, OSError):
-            pass
-        if s.conn == s.link.connection:
-            s.link.fail(e)
-
     def _frame_loop(self, duration: Optional[float]) -> None:
-        """The frame path, until a stop is requested or ``duration`` is over: read the SocketCAN
-        sockets that are ready, then the inbox (frames of the other buses, link events), and do
-        the housekeeping every 0.1 s."""
-        get = self.inbox.get
-        get_nowait = self.inbox.get_nowait
-        links = self.links
+        """The frame path, until a stop is requested or ``duration`` is over: a read round of the
+        live input (descriptors that are ready, then the inbox: frames of reader threads, link
+        events), and the housekeeping every 0.1 s."""
+        read = self.input.read
         handle = self._frame_handler()
-        attach, fail = self._attach, self._fail
-        hub = self.hub
-        socks = hub.socks
-        poll = hub.poller.poll
-        wake_fd = hub._wake_r
+        on_event = self._handle_event
         last_house = time.monotonic()
         while not self.stop_event.is_set():
-            n = 0
-            if socks:  # SocketCAN buses: the frame path reads their sockets itself
-                try:
-                    ready = poll(50)
-                except InterruptedError:
-                    ready = []
-                for fd, _ev in ready:
-                    if fd == wake_fd:
-                        hub.drain_wake()
-                        continue
-                    s = socks.get(fd)
-                    if s is None:
-                        continue
-                    try:
-                        n += read_socketcan(s, handle)
-                    except (BusDown, OSError) as e:  # bus-off or a socket error: the link reconnects
-                        self._drop_sock(fd, s, e)
-                try:
-                    item = get_nowait()
-                except queue.Empty:
-                    item = None
-            else:
-                try:
-                    item = get(timeout=0.05)
-                except queue.Empty:
-                    item = None
-            k = 0
-            while item is not None:
-                tp = type(item)
-                if tp is Frame:  # from a virtual bus's tee
-                    handle(item)
-                    n += 1
-                    lk = links.get(item.channel)
-                    if lk is not None:
-                        lk.queued_out += 1
-                        lk.frames += 1
-                elif tp is list:  # a batch from a reader thread
-                    for fr in item:
-                        handle(fr)
-                    n += len(item)
-                    lk = links.get(item[0].channel) if item else None
-                    if lk is not None:
-                        lk.queued_out += len(item)
-                elif item[0] == "attach":
-                    attach(item)
-                elif item[0] == "fail":
-                    fail(item)
-                else:
-                    self._handle_event(item)
-                k += 1
-                if k >= 512:
-                    break
-                try:
-                    item = get_nowait()
-                except queue.Empty:
-                    item = None
-            self.frames += n
+            self.frames += read(handle, on_event, 0.05)
             m = time.monotonic()
             if m - last_house >= 0.1:
                 last_house = m
@@ -372,6 +366,9 @@ class Daemon:
     def _housekeeping(self, m: float, duration: Optional[float]) -> bool:
         """Rotation and the disk floor, the status, the periodic save of the learned parameters;
         True when the run's ``duration`` is over."""
+        t = self.pipe._last_t
+        if t != self._seen_t:
+            self._seen_t, self._seen_m = t, m
         reason = self.rotator.due()
         if reason:
             self.out.rotate(reason)
@@ -381,10 +378,19 @@ class Daemon:
             status.publish_status(self, self.status)
             self._last_status = m
             self._enforce_disk()
-        if m - self._last_persist >= self.cfg.persist_interval_s:
-            self.persist()
-            self._last_persist = m
+        if self.save_policy is not None:
+            snap = self._learned_snapshot()
+            if self.save_policy.due(m, snap):
+                self.persist()
+                self.save_policy.saved(m, snap)
         return duration is not None and m - self._t0 >= duration
+
+    def input_time(self, m: Optional[float] = None) -> Optional[float]:
+        """Now on the input frames' clock: the newest input frame's time plus the time since it
+        was seen (to the housekeeping's 0.1 s), so signals age when every input stops."""
+        if self._seen_t is None:
+            return None
+        return self._seen_t + max(0.0, (time.monotonic() if m is None else m) - self._seen_m)
 
     def _enforce_disk(self) -> None:
         for name in self.rotator.enforce_disk():
@@ -413,18 +419,20 @@ class Daemon:
             self._restore_sched = None
         if self.gateway is not None:
             self.gateway.stop()
-        self.hub.closed = True  # the links no longer wait for the frame path
-        for link in self.links.values():
-            link._stop.set()
-        for link in self.links.values():
-            link.stop(timeout=0.3)
+        self.input.stop(timeout_s=0.3)  # the links no longer wait for the frame path
         unprocessed = self._drain_inbox(t0)
-        self.hub.close()
+        self.input.close()
         if self.ticker is not None:
             self.ticker.stop(timeout=max(0.05, 0.7 - (time.monotonic() - t0)))
             if self.ticker._thread.is_alive():  # a tick still running: let it end, then save here
                 self.ticker._thread.join(0.3)
         saved = self._persist_now() if self.store is not None else False
+        # the final counts (the readers stopped, the inbox drained), not the last snapshot
+        final = None
+        if getattr(self, "_counts", None) is not None:
+            final = status.build_status(self, max(time.monotonic() - self._last_status, 1e-3), self._counts)
+            if self.error:
+                final["error"] = self.error
         unwritten = 0
         if self.out is not None:
             self.out.log(time.time(), "info", f"canest run: stopping after {self.frames} frames"
@@ -436,31 +444,26 @@ class Daemon:
         if unprocessed or unwritten:
             log.warning("at exit: %d received frames not processed, %d frames/estimates not written "
                         "to the MCAP", unprocessed, unwritten)
-        if self.status:
-            status.write_stopped(self.status_path, self.status, self.out.dropped if self.out else 0,
+        if final is not None:
+            status.write_stopped(self.status_path, final, self.out.dropped if self.out else 0,
                                  unprocessed, unwritten)
 
     def _drain_inbox(self, t0: float) -> int:
         """Frames already received are still processed and logged (until 0.5 s after ``t0``; the
         rest are counted): returns the number not processed."""
         unprocessed = 0
-        try:
-            while True:
-                item = self.inbox.get_nowait()
-                for fr in (item if type(item) is list else [item]):
-                    if type(fr) is Frame:
-                        if time.monotonic() - t0 < 0.5:
-                            self.pipe.process(fr)
-                            self.frames += 1
-                        else:
-                            unprocessed += 1
-        except queue.Empty:
-            pass
+        for fr in self.input.leftover():
+            if time.monotonic() - t0 < 0.5:
+                self.pipe.process(fr)
+                self.frames += 1
+            else:
+                unprocessed += 1
         return unprocessed
 
 
 def run_daemon(loaded: LoadedConfig, interface: str, channels: list[str], out_dir, duration=None,
                state_path=None, rt_priority: Optional[int] = None) -> int:
+    check_interface(interface)  # a missing package fails here, before anything is started
     d = Daemon(loaded, interface, channels, out_dir, state_path=state_path, rt_priority=rt_priority)
     old = {s: signal.signal(s, d.request_stop) for s in (signal.SIGTERM, signal.SIGINT)}
     try:

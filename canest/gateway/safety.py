@@ -1,8 +1,10 @@
 """The TX safety layer every outgoing frame must pass (as panda's safety modes do it).
 
 - a whitelist: only IDs that are defined in the output DBC *and* enabled in the config;
-- per-ID rate limits: consecutive frames of one ID at least ``min_interval_s`` apart, and at
-  most ``max_burst`` frames in any window of ``window_s`` (the message's cycle time);
+- per-ID rate limits: consecutive frames of one ID at least ``min_interval_s`` apart, at most
+  ``max_burst`` frames in any window of ``window_s`` (the message's cycle time, raised to the
+  rate cap), and on average one per ``window_s`` (a token bucket of ``max_burst`` frames that
+  refills one frame per ``window_s``: in any window ``W`` at most ``max_burst + W / window_s``);
 - listen-only by default and a global enable: with either, nothing is sent at all;
 - only classic frames of the DBC length (no remote, error or FD frames).
 
@@ -12,6 +14,7 @@ asks :class:`TxSafety` about every frame. Blocked frames are counted per reason.
 from __future__ import annotations
 
 import collections
+import errno
 import threading
 import time
 from dataclasses import dataclass
@@ -42,6 +45,7 @@ class TxSafety:
         self.listen_only = bool(listen_only)
         self.clock = clock
         self._sent: dict[int, collections.deque] = {i: collections.deque() for i in self.rules}
+        self._bucket: dict[int, list] = {i: [float(r.max_burst), None] for i, r in self.rules.items()}
         self.blocked = {r: 0 for r in self.REASONS}
         self.allowed = 0
         self._lock = threading.Lock()
@@ -71,6 +75,11 @@ class TxSafety:
                 q.popleft()
             if len(q) >= rule.max_burst:
                 return self._block("rate_limit")
+            b = self._bucket[frame_id]
+            tokens = b[0] if b[1] is None else min(float(rule.max_burst), b[0] + (t - b[1]) / rule.window_s)
+            if tokens < 1.0 - 1e-9:
+                return self._block("rate_limit")
+            b[0], b[1] = tokens - 1.0, t
             q.append(t)
             self.allowed += 1
             return None
@@ -88,6 +97,13 @@ class SafeTx:
         self.safety = safety
         self.errors = 0
         self.last_error: Optional[str] = None
+        self.error_kinds: collections.Counter = collections.Counter()  # "bus down", exception names
+
+    def _error(self, kind: str, message: str) -> bool:
+        self.errors += 1
+        self.error_kinds[kind] += 1
+        self.last_error = message
+        return False
 
     def set_bus(self, bus: Optional[can.BusABC]) -> None:
         """Swap the bus (after a reconnect); ``None`` while it is down."""
@@ -98,14 +114,17 @@ class SafeTx:
             return False
         bus = self._bus
         if bus is None:
-            self.errors += 1
-            self.last_error = "bus down"
-            return False
+            return self._error("bus down", "bus down")
         try:
             bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=is_extended,
                                  is_fd=False), timeout=0.005)
         except (can.CanError, OSError, ValueError) as e:
-            self.errors += 1
-            self.last_error = f"{type(e).__name__}: {e}"
-            return False
+            cause = e.__cause__  # python-can wraps the OSError (ENOBUFS: the TX queue full, …)
+            kind = type(e).__name__
+            if isinstance(cause, OSError) and cause.errno:
+                kind += f" {errno.errorcode.get(cause.errno, cause.errno)}"
+            elif isinstance(e, OSError) and e.errno:
+                kind += f" {errno.errorcode.get(e.errno, e.errno)}"
+            detail = f" ({cause})" if cause is not None else ""
+            return self._error(kind, f"0x{frame_id:X}: {type(e).__name__}: {e}{detail}")
         return True

@@ -1,15 +1,26 @@
 """MCAP sink and reader (the ``mcap`` library), JSON-encoded channels that Foxglove plots.
 
+The channels and their schemas are described in :mod:`canest.io.mcap_schemas`: every field is
+typed so that Foxglove plots it with no setup, GNSS fixes go on ``/gps`` as ``foxglove.LocationFix``
+(the Map panel) and events on ``/log`` as ``foxglove.Log``. An estimate's ``value``, ``std`` and
+``t_updated`` are always written, ``null`` when not finite; a decoded signal that is not finite is
+left out of its message.
+
 The sink bounds what a crash can lose: the chunk in progress is written out at least every
 ``flush_interval_s`` (default 0.5 s) and whenever it exceeds ``chunk_size``, so a ``kill -9`` loses
 about a second at most. A file cut off by a crash has no summary; :func:`iter_mcap_records` reads it
-linearly up to the last complete chunk.
+linearly up to the last complete chunk, and :func:`~canest.io.mcap_recover.recover_mcap` copies every complete chunk of
+such a file into a valid MCAP (what the ``mcap recover`` command does).
+
+Files are created ``0640`` (before the umask): a log holds GPS positions; the owner's group (an
+operator) may read it, other users may not.
 """
 from __future__ import annotations
 
 import json
 import logging
 import math
+import os
 import time
 from pathlib import Path
 from typing import IO, Iterator, Optional
@@ -19,13 +30,23 @@ from mcap.writer import CompressionType, IndexType, Writer
 
 from ..frame import FrameBatch
 from .candump import LineIssue, ParseResult
-from .mcap_schemas import schema_bytes
+from .gps import LocationFixes
+from .mcap_schemas import decoded_message_schema, estimates_schema, roles_schema, schema_bytes
 
 log = logging.getLogger(__name__)
 
 FRAMES_TOPIC = "/can/frames"
 LOG_TOPIC = "/log"
+ROLES_TOPIC = "/roles"
+GPS_TOPIC = "/gps"
+GPS_FRAME_ID = "gps"
 LEVELS = {"debug": 1, "info": 2, "warning": 3, "error": 4, "fatal": 5}
+FILE_MODE = 0o640
+
+
+def create_file(path, mode: int = FILE_MODE) -> IO[bytes]:
+    """A new file (truncated if it exists) opened for binary writing, created with ``mode``."""
+    return os.fdopen(os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, mode), "wb")
 
 
 def _ns(t: float) -> int:
@@ -42,20 +63,32 @@ def _num(x) -> Optional[float]:
     return x if math.isfinite(x) else None
 
 
+def _si_unit(role: str) -> str:
+    from ..units import ROLES
+    r = ROLES.get(role)
+    return r.si_unit if r is not None else "1"   # seatbelt_<seat>: a boolean
+
+
 json_number = _num
 json_time = _time
 
 # the per-record JSON of the frequent channels, formatted directly (byte for byte what
 # json.dumps(..., separators=(",", ":")) gives for the same dict: floats as float.__repr__,
-# non-finite numbers as null, strings through json.dumps)
+# a signal whose number is not finite left out, an estimate's null, strings through json.dumps)
 _frepr = float.__repr__
 _JBOOL = ("false", "true")
 _INF = math.inf
 
 
-def _jnum(x) -> str:
+def _jnum(x) -> Optional[str]:
+    """The JSON text of a finite number; None for NaN and inf (the key is then left out)."""
     x = float(x)
-    return "null" if x != x or x == _INF or x == -_INF else _frepr(x)
+    return None if x != x or x == _INF or x == -_INF else _frepr(x)
+
+
+def _finite(d: dict) -> dict:
+    """``d`` without the keys whose number is not finite."""
+    return {k: float(v) for k, v in d.items() if v is not None and math.isfinite(v)}
 
 
 _FRAME_JSON = ('{"timestamp":{"sec":%d,"nsec":%d},"t":%s,"channel":%s,"id":%d,"extended":%s,'
@@ -63,7 +96,7 @@ _FRAME_JSON = ('{"timestamp":{"sec":%d,"nsec":%d},"t":%s,"channel":%s,"id":%d,"e
 _DECODED_JSON = ('{"timestamp":{"sec":%d,"nsec":%d},"t":%s,"channel":%s,"valid":%s,"reason":%s,'
                  '"signals":{%s}}')
 _ESTIMATES_JSON = '{"timestamp":{"sec":%d,"nsec":%d},"t":%s,"estimates":{%s}}'
-_EST_JSON = '%s:{"value":%s,"std":%s,"valid":%s,"t_updated":%s}'
+_EST_JSON = '%s:{%s%s"valid":%s%s}'
 
 
 class McapSink:
@@ -77,7 +110,7 @@ class McapSink:
         (≈ 2.3 kB per chunk with 24 channels: 16 MiB per hour-long file; without: 0.4 kB) and
         the indexes were 3/4 of such a file's bytes."""
         self.path = Path(path)
-        self._fh: IO[bytes] = open(self.path, "wb")
+        self._fh: IO[bytes] = create_file(self.path)
         comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}[compression]
         index = IndexType.ALL if message_index else IndexType.ALL & ~IndexType.MESSAGE
         self._w = Writer(self._fh, chunk_size=chunk_size, compression=comp, index_types=index)
@@ -91,6 +124,9 @@ class McapSink:
         self._jstrs: dict[str, str] = {}
         self._num_cache: dict[str, dict] = {}   # topic -> field -> last numbers and their text
         self.closed = False
+        self.flushed_offset = 0      # the file's size after the last flush: a record boundary
+        self.flushed_messages = 0    # messages in the file up to there
+        self._fixes: Optional[LocationFixes] = None   # set by write_roles when GPS is mapped
 
     # ---- plumbing ----------------------------------------------------------------------------
     def _channel(self, topic: str, schema: str, schema_json: Optional[dict] = None) -> int:
@@ -126,10 +162,12 @@ class McapSink:
         for k, v in zip(names, values):
             c = cache.get(k)
             if c is not None and v == c[0] and v != 0.0:
-                out.append(c[1])
+                txt = c[1]
             else:
-                txt = self._jstr(k) + ":" + _jnum(v)
+                j = _jnum(v)
+                txt = None if j is None else self._jstr(k) + ":" + j
                 cache[k] = (v, txt)
+            if txt is not None:   # a number that is not finite: the key is left out
                 out.append(txt)
         return out
 
@@ -146,8 +184,29 @@ class McapSink:
             self.flush()
 
     def flush(self) -> None:
-        self._w.flush()
+        self._w.flush()  # the chunk in progress, and the file object's buffer
+        self.flushed_offset = self._fh.tell()
+        self.flushed_messages = self.messages
         self._last_flush = time.monotonic()
+
+    def abandon(self) -> int:
+        """After a failed write (a full disk): close the file without finishing it and cut it back
+        to the end of the last flush, a record boundary, so that it holds only complete records
+        (readable linearly, and by the mcap library after :func:`recover_mcap`); an empty file is
+        removed. Returns the number of messages lost (written since that flush)."""
+        self.closed = True
+        try:
+            self._fh.close()  # may fail again flushing its buffer; the descriptor is closed
+        except OSError:
+            pass
+        try:
+            if self.flushed_offset:
+                os.truncate(self.path, self.flushed_offset)
+            else:
+                self.path.unlink()
+        except OSError as e:
+            log.warning("cannot cut %s back to its last complete record: %s", self.path, e)
+        return self.messages - self.flushed_messages
 
     # ---- content -----------------------------------------------------------------------------
     def write_message(self, topic: str, schema: str, t: float, payload: dict,
@@ -189,12 +248,17 @@ class McapSink:
                                                 len(data), data.hex())).encode())
         self.maybe_flush()
 
+    def _signals_channel(self, topic: str, message) -> int:
+        return self._channels.get(topic) or self._channel(
+            topic, "canest.DecodedMessage." + message.name,
+            decoded_message_schema(message.name, [sg.name for sg in message.signals]))
+
     def write_decoded(self, cols) -> None:
         """One message on ``/signals/<MESSAGE>`` per decoded frame (a MessageColumns), formatted
         like :meth:`write_decoded_frame`."""
         from ..decode.decoder import REASONS
         topic = "/signals/" + cols.message.name
-        cid = self._channel(topic, "canest.DecodedMessage")
+        cid = self._signals_channel(topic, cols.message)
         names = list(cols.values)
         vals = (np.column_stack([cols.values[n] for n in names]) if names else np.zeros((len(cols), 0))).tolist()
         chan = self._jstr(cols.channel)
@@ -207,12 +271,20 @@ class McapSink:
                                            _JBOOL[bool(ok)], js(REASONS[int(r)]), sig)).encode())
         self.maybe_flush()
 
-    def write_decoded_frame(self, df) -> None:
+    def write_decoded_frame(self, df, signals: bool = True) -> None:
         """One decoded frame on ``/signals/<MESSAGE>`` (the per-frame path), formatted directly
-        like :meth:`write_frame` (the same JSON as ``json.dumps`` of the dict)."""
+        like :meth:`write_frame` (the same JSON as ``json.dumps`` of the dict, a signal whose value
+        is not finite left out); a GNSS fix on ``/gps`` where it makes one. ``signals=False``:
+        only the fix."""
+        if self._fixes is not None:
+            fix = self._fixes.from_frame(df)
+            if fix is not None:
+                self.write_location_fix(*fix)
+        if not signals:
+            return
         from ..decode.decoder import REASONS
         topic = "/signals/" + df.message.name
-        cid = self._channels.get(topic) or self._channel(topic, "canest.DecodedMessage")
+        cid = self._channels.get(topic) or self._signals_channel(topic, df.message)
         t = float(df.timestamp)
         ns = _ns(t)
         js = self._jstr
@@ -222,10 +294,35 @@ class McapSink:
                                                   js(REASONS[df.reason]), sig)).encode())
         self.maybe_flush()
 
-    def write_roles(self, t: float, values: dict, valid: dict) -> None:
-        cid = self._channel("/roles", "canest.RoleSample")
-        self._add(cid, t, {"timestamp": _time(t), "t": t, "values": {k: _num(v) for k, v in values.items()},
-                           "valid": {k: bool(v) for k, v in valid.items()}})
+    def write_location_fixes(self, cols_list) -> None:
+        """The ``/gps`` fixes of one batch's decoded columns (every message of the batch; after
+        :meth:`write_roles` with the GNSS roles mapped, else nothing)."""
+        if self._fixes is not None:
+            for fix in self._fixes.from_columns(cols_list):
+                self.write_location_fix(*fix)
+
+    def write_roles(self, t: float, roles: dict) -> None:
+        """The ``/roles`` message (the config's role → signal mapping, written once per file, at
+        the file's first time ``t``), and from now on a ``/gps`` fix for each decoded frame that
+        makes one (:class:`~canest.io.gps.LocationFixes`; the config must map ``gps_latitude`` and
+        ``gps_longitude``). ``roles`` are the config's :class:`~canest.config.RoleBinding` by role."""
+        payload = {"timestamp": _time(t), "t": float(t), "roles": {
+            r: {"signal": f"{b.message}.{b.signal}", "channel": b.channel or "", "unit": b.unit,
+                "si_unit": _si_unit(r), "factor": float(b.factor), "per_wheel_radius": bool(b.per_radius),
+                "scale": float(b.scale), "offset": float(b.offset)} for r, b in roles.items()}}
+        self._add(self._channel(ROLES_TOPIC, "canest.Roles", roles_schema(list(roles))), t, payload)
+        self._fixes = LocationFixes.from_roles(roles)
+        self.maybe_flush()
+
+    def write_location_fix(self, t: float, latitude: float, longitude: float,
+                           altitude: Optional[float] = None) -> None:
+        """One GNSS fix on ``/gps`` (``foxglove.LocationFix``): degrees WGS84, altitude in m
+        (0 when unknown); the covariance is unknown (``position_covariance_type`` 0)."""
+        cid = self._channels.get(GPS_TOPIC) or self._channel(GPS_TOPIC, "foxglove.LocationFix")
+        alt = float(altitude) if altitude is not None and math.isfinite(altitude) else 0.0
+        self._add(cid, t, {"timestamp": _time(t), "frame_id": GPS_FRAME_ID, "latitude": float(latitude),
+                           "longitude": float(longitude), "altitude": alt,
+                           "position_covariance": [0.0] * 9, "position_covariance_type": 0})
 
     def write_estimates(self, t: float, estimator: str, estimates) -> None:
         """One message on ``/estimates/<estimator>``: ``estimates`` are
@@ -237,10 +334,15 @@ class McapSink:
         on the demo drive at 10 Hz) or a ``t_updated`` equal to the tick time (28 %) reuses its
         text; the bytes are the same."""
         topic = "/estimates/" + estimator
-        cid = self._channels.get(topic) or self._channel(topic, "canest.Estimates")
+        cid = self._channels.get(topic)
+        if cid is None:
+            estimates = list(estimates)
+            names = [e[0] if type(e) is tuple else e.name for e in estimates]
+            cid = self._channel(topic, "canest.Estimates." + estimator, estimates_schema(estimator, names))
         t = float(t)
         ns = _ns(t)
         ts = _frepr(t)
+        tus = ',"t_updated":' + ts
         js = self._jstr
         cache = self._num_cache.get(topic)
         if cache is None:
@@ -253,25 +355,29 @@ class McapSink:
             c = cache.get(name)
             if c is None:
                 c = cache[name] = [math.nan, "", math.nan, "", math.nan, ""]
+            # each text with its key (and comma), null for a number that is not finite
             v = e[1]
             if v == c[0] and v != 0.0:    # (0.0 == -0.0, their text differs)
                 vs = c[1]
             else:
-                vs = _jnum(v)
+                j = _jnum(v)
+                vs = '"value":' + ("null" if j is None else j) + ","
                 c[0], c[1] = v, vs
             v = e[2]
             if v == c[2] and v != 0.0:
                 ss = c[3]
             else:
-                ss = _jnum(v)
+                j = _jnum(v)
+                ss = '"std":' + ("null" if j is None else j) + ","
                 c[2], c[3] = v, ss
             v = e[4]
             if v == t and t != 0.0:
-                us = ts
+                us = tus
             elif v == c[4] and v != 0.0:
                 us = c[5]
             else:
-                us = _jnum(v)
+                j = _jnum(v)
+                us = ',"t_updated":' + ("null" if j is None else j)
                 c[4], c[5] = v, us
             parts.append(_EST_JSON % (js(name), vs, ss, _JBOOL[bool(e[3])], us))
         self._add_bytes(cid, ns, (_ESTIMATES_JSON % (ns // 1_000_000_000, ns % 1_000_000_000, ts,
@@ -279,9 +385,10 @@ class McapSink:
         self.maybe_flush()
 
     def log(self, t: float, level: str, message: str, name: str = "canest", file: str = "", line: int = 0) -> None:
-        cid = self._channel(LOG_TOPIC, "foxglove.Log")
-        self._add(cid, t, {"timestamp": _time(t), "level": LEVELS.get(level, 2), "message": message,
-                           "name": name, "file": file, "line": int(line)})
+        """One event on ``/log`` (``foxglove.Log``; ``level`` one of :data:`LEVELS`)."""
+        cid = self._channels.get(LOG_TOPIC) or self._channel(LOG_TOPIC, "foxglove.Log")
+        self._add(cid, t, {"timestamp": _time(t), "level": LEVELS.get(level, 2), "message": str(message),
+                           "name": str(name), "file": str(file or ""), "line": max(0, int(line or 0))})
 
     def close(self) -> None:
         if self.closed:
