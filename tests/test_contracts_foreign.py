@@ -484,9 +484,11 @@ def test_run_on_virtual_status_and_log(drives, tmp_path):
             except (OSError, ValueError, KeyError):
                 pass
             time.sleep(0.1)
-        _feed(ch, drives["foreign"]["log"], 3.0, stop)
-        time.sleep(1.5)
+        feed = threading.Thread(target=_feed, args=(ch, drives["foreign"]["log"], 4.0, stop))
+        feed.start()
+        time.sleep(2.5)          # while the frames come (once they stop, the signals go stale)
         seen["status"] = run_cli(["status", "--dir", out, "--json"])
+        feed.join()
 
     th = threading.Thread(target=side)
     th.start()
