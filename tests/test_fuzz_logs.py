@@ -174,9 +174,9 @@ def test_damaged_text_logs_lose_only_the_damaged_lines(suffix, good, demo, tmp_p
     n_keep = len(MSGS)
     if cut_at is not None:
         body = body[: int(len(body) * cut_at)]
-        # frames whose line is complete before the cut (a last line without its newline that
+        # frames whose line is complete before the cut (a last line without its line end that
         # holds every field is a frame, as python-can reads it)
-        ends = np.cumsum([len(x) + 1 for x in out]) - 1
+        ends = np.cumsum([len(x) + 1 for x in out]) - 1 - np.array([x.endswith(b"\r") for x in out])
         n_lines = int(np.searchsorted(ends, len(body), side="right"))
         n_keep = sum(1 for k, i in enumerate(where) if lineno_of[i] <= n_lines)
     p = tmp_path_factory.mktemp("t") / f"bad{suffix}"

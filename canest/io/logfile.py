@@ -216,8 +216,16 @@ def _line_check(base: str, header_text: str) -> Callable[[str, can.Message], Opt
                 return None
             parts = line.split()
             if base == ".asc":
-                if len(parts) < 6 or parts[4].lower() != "d":
+                if len(parts) < 6 or not parts[1].isdigit() or parts[3].lower() not in ("rx", "tx"):
                     return None               # CAN FD and other layouts: python-can's parse stands
+                if parts[4].lower() != "d":
+                    return f"expected d (a data frame) after {parts[3]}, got {parts[4]}"
+                try:
+                    dlc = int(parts[5], 16)
+                except ValueError:
+                    return f"DLC must be one hex digit, got {parts[5]}"
+                if min(dlc, 8) != n:
+                    return f"DLC {parts[5]} but {n} data bytes read"
                 toks = parts[6:6 + n]
             else:
                 toks = parts[-n:]
