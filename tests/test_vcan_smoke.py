@@ -77,15 +77,20 @@ def _open_pair(channel: str, can_id: int, *, extended: bool = False, fd: bool = 
     return tx, rx
 
 
-def test_classic_frame_round_trip(vcan0: str) -> None:
-    tx, rx = _open_pair(vcan0, 0x123)
+def _round_trip(channel: str, sent: can.Message, *, fd: bool = False):
+    """``sent`` from one bus on ``channel``, what a second bus filtered on its ID receives (None: nothing)."""
+    tx, rx = _open_pair(channel, sent.arbitration_id, extended=sent.is_extended_id, fd=fd)
     try:
-        sent = can.Message(arbitration_id=0x123, is_extended_id=False, data=bytes([0xDE, 0xAD, 0xBE, 0xEF, 1, 2, 3, 4]))
         tx.send(sent, timeout=RECV_TIMEOUT)
-        got = rx.recv(timeout=RECV_TIMEOUT)
+        return rx.recv(timeout=RECV_TIMEOUT)
     finally:
         tx.shutdown()
         rx.shutdown()
+
+
+def test_classic_frame_round_trip(vcan0: str) -> None:
+    sent = can.Message(arbitration_id=0x123, is_extended_id=False, data=bytes([0xDE, 0xAD, 0xBE, 0xEF, 1, 2, 3, 4]))
+    got = _round_trip(vcan0, sent)
     assert got is not None, "frame not received"
     assert got.arbitration_id == 0x123
     assert not got.is_extended_id
@@ -99,13 +104,7 @@ def test_classic_frame_round_trip(vcan0: str) -> None:
 
 
 def test_extended_id_frame_round_trip(vcan0: str) -> None:
-    tx, rx = _open_pair(vcan0, 0x18DAF110, extended=True)
-    try:
-        tx.send(can.Message(arbitration_id=0x18DAF110, is_extended_id=True, data=b"\x02\x10\x03"), timeout=RECV_TIMEOUT)
-        got = rx.recv(timeout=RECV_TIMEOUT)
-    finally:
-        tx.shutdown()
-        rx.shutdown()
+    got = _round_trip(vcan0, can.Message(arbitration_id=0x18DAF110, is_extended_id=True, data=b"\x02\x10\x03"))
     assert got is not None, "frame not received"
     assert got.arbitration_id == 0x18DAF110
     assert got.is_extended_id
@@ -115,21 +114,9 @@ def test_extended_id_frame_round_trip(vcan0: str) -> None:
 
 def test_can_fd_frame_round_trip(fd_vcan0: str) -> None:
     payload = bytes(range(64))
-    tx, rx = _open_pair(fd_vcan0, 0x321, fd=True)
-    try:
-        sent = can.Message(
-            arbitration_id=0x321,
-            is_extended_id=False,
-            is_fd=True,
-            bitrate_switch=True,
-            error_state_indicator=True,
-            data=payload,
-        )
-        tx.send(sent, timeout=RECV_TIMEOUT)
-        got = rx.recv(timeout=RECV_TIMEOUT)
-    finally:
-        tx.shutdown()
-        rx.shutdown()
+    sent = can.Message(arbitration_id=0x321, is_extended_id=False, is_fd=True, bitrate_switch=True,
+                       error_state_indicator=True, data=payload)
+    got = _round_trip(fd_vcan0, sent, fd=True)
     assert got is not None, "CAN FD frame not received"
     assert got.arbitration_id == 0x321
     assert got.is_fd
@@ -141,13 +128,8 @@ def test_can_fd_frame_round_trip(fd_vcan0: str) -> None:
 
 def test_can_fd_odd_length_is_padded_to_dlc(fd_vcan0: str) -> None:
     # 13 data bytes are not a valid FD length: the kernel pads to the next DLC (16).
-    tx, rx = _open_pair(fd_vcan0, 0x322, fd=True)
-    try:
-        tx.send(can.Message(arbitration_id=0x322, is_extended_id=False, is_fd=True, data=b"\xAA" * 13), timeout=RECV_TIMEOUT)
-        got = rx.recv(timeout=RECV_TIMEOUT)
-    finally:
-        tx.shutdown()
-        rx.shutdown()
+    got = _round_trip(fd_vcan0, can.Message(arbitration_id=0x322, is_extended_id=False, is_fd=True, data=b"\xAA" * 13),
+                      fd=True)
     assert got is not None
     assert got.is_fd
     assert not got.bitrate_switch
