@@ -14,7 +14,6 @@
 """
 import json
 import os
-import random
 import signal
 import subprocess
 import sys
@@ -30,24 +29,11 @@ from canest.io.buslink import BusLink
 from canest.io.live import Hub
 from canest.daemon.status import bus_status
 
-from daemon_helpers import ROOT, log_messages, mcap_records, recorded_frames, write_demo_config
+from daemon_helpers import ROOT, log_messages, recorded_frames, write_demo_config
+from daemon_process import DaemonProcess, Group, as_messages, play
 from live_helpers import vcan_available
 
 ERR_BUSOFF = 0x40   # linux/can/error.h CAN_ERR_BUSOFF, as python-can carries it in an error frame
-
-
-class Group:
-    """A multicast group and port of one test."""
-
-    def __init__(self):
-        self.addr = f"239.{random.randint(1, 254)}.{random.randint(1, 254)}.{random.randint(1, 254)}"
-        self.port = random.randint(20000, 60000)
-
-    def env(self, **extra) -> dict:
-        return {**os.environ, "CAN_CONFIG": json.dumps({"port": self.port}), **extra}
-
-    def bus(self) -> can.BusABC:
-        return can.Bus(interface="udp_multicast", channel=self.addr, port=self.port)
 
 
 def udp_socket_of(pid: int, port: int):
@@ -74,77 +60,25 @@ def udp_socket_of(pid: int, port: int):
     return None
 
 
-class RunningDaemon:
-    """``canest run -i udp_multicast`` on the test's group, as a process."""
+class RunningDaemon(DaemonProcess):
+    """``canest run`` on the test's group (another interface and channel through ``kwargs``), its
+    config the demo's with ``gateway`` and ``daemon`` lines."""
 
-    def __init__(self, tmp_path, group: Group, gateway: str = "", daemon: str = "status_interval_s = 0.2"):
-        self.cfg = write_demo_config(tmp_path, gateway=gateway, daemon=daemon)
-        self.out = tmp_path / "logs"
-        self.status_path = self.out / "status.json"
-        self.group = group
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "canest", "run", "-i", "udp_multicast", "-C", group.addr, "-c", str(self.cfg),
-             "-o", str(self.out), "--state", str(tmp_path / "params.json")],
-            stderr=subprocess.PIPE, text=True, env=group.env())
+    def __init__(self, tmp_path, group: Group, gateway: str = "", daemon: str = "status_interval_s = 0.2",
+                 **kwargs):
+        super().__init__(tmp_path, write_demo_config(tmp_path, gateway=gateway, daemon=daemon), group=group,
+                         **kwargs)
 
     def wait_bus_open(self, timeout=60.0) -> None:
         deadline = time.monotonic() + timeout
         while udp_socket_of(self.proc.pid, self.group.port) is None:
-            assert self.proc.poll() is None, self.proc.stderr.read()
+            assert self.proc.poll() is None, self.stderr()
             assert time.monotonic() < deadline, "the daemon did not open its bus"
             time.sleep(0.05)
 
-    def status(self) -> dict:
-        try:
-            return json.loads(self.status_path.read_text())
-        except (OSError, ValueError):
-            return {}
-
-    def wait_frames(self, n: int, timeout=30.0) -> dict:
-        """Wait until the periodic status counts ``n`` frames (or more) on the bus."""
-        deadline = time.monotonic() + timeout
-        while True:
-            st = self.status()
-            if st.get("buses", {}).get(self.group.addr, {}).get("frames", 0) >= n:
-                return st
-            assert self.proc.poll() is None, self.proc.stderr.read()
-            assert time.monotonic() < deadline, st
-            time.sleep(0.1)
-
-    def stop(self) -> dict:
-        """SIGTERM; returns the final status (STOPPED)."""
-        self.proc.send_signal(signal.SIGTERM)
-        rc = self.proc.wait(timeout=15)
-        assert rc == 0, self.proc.stderr.read()
-        st = self.status()
-        assert st.get("state") == "STOPPED", st
-        return st
-
-    def kill(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGCONT)
-            self.proc.kill()
-            self.proc.wait()
-
-    def logged_frames(self) -> int:
-        return sum(1 for f in self.out.glob("*.mcap") for topic, _t, _d in mcap_records(f) if topic == "/can/frames")
-
-    def log(self) -> list:
-        return log_messages(sorted(self.out.glob("*.mcap")))
-
 
 def data_messages(n: int) -> list:
-    return [can.Message(arbitration_id=f.arbitration_id, data=f.data, is_extended_id=f.is_extended)
-            for f in recorded_frames(n)]
-
-
-def send_paced(bus, msgs, per_s: float) -> None:
-    t0 = time.monotonic()
-    for i, m in enumerate(msgs):
-        wait = i / per_s - (time.monotonic() - t0)
-        if wait > 0:
-            time.sleep(wait)
-        bus.send(m)
+    return as_messages(recorded_frames(n))
 
 
 @pytest.fixture
@@ -162,7 +96,7 @@ def test_error_frame_flood_from_another_node_does_not_reopen_the_bus(tmp_path, g
         for i in range(0, len(data), 10):  # 20 bus-off error frames between every 10 data frames
             flood += [err] * 20 + data[i:i + 10]
         with group.bus() as tx:
-            send_paced(tx, flood, 3000.0)
+            play(tx, flood, rate=3000.0)
         d.wait_frames(len(data))
         st = d.stop()
     finally:
@@ -194,7 +128,7 @@ def test_frames_lost_in_the_socket_are_counted(tmp_path, group):
         # the daemon reads what its socket kept, then the counts stand still
         last, deadline = None, time.monotonic() + 30
         while True:
-            b = d.status().get("buses", {}).get(group.addr, {})
+            b = d.bus_status()
             now = (b.get("frames"), b.get("kernel_dropped"))
             if now == last and now[0]:
                 break
@@ -216,7 +150,7 @@ def test_own_output_is_neither_input_nor_unknown_ids(tmp_path, group):
         d.wait_bus_open()
         with group.bus() as tx:
             data = data_messages(3000)
-            send_paced(tx, data, 1500.0)
+            play(tx, data, rate=1500.0)
         d.wait_frames(len(data))
         time.sleep(0.5)
         st = d.stop()
@@ -239,7 +173,7 @@ def test_stopped_status_has_the_final_counts(tmp_path, group):
         d.wait_bus_open()
         data = data_messages(800)
         with group.bus() as tx:
-            send_paced(tx, data, 2000.0)
+            play(tx, data, rate=2000.0)
         deadline = time.monotonic() + 30
         while int(udp_socket_of(d.proc.pid, group.port)[4].split(":")[1], 16):  # rx_queue: not all read
             assert time.monotonic() < deadline
@@ -349,7 +283,7 @@ def test_vcan_error_frames_another_program_writes_do_not_reopen_the_bus(tmp_path
             flood = []
             for i in range(0, len(data), 10):
                 flood += [err] * 20 + data[i:i + 10]
-            send_paced(tx, flood, 3000.0)
+            play(tx, flood, rate=3000.0)
         st = d.stop_after(len(data))
     finally:
         d.kill()
@@ -365,7 +299,7 @@ def test_vcan_own_output_is_not_input(tmp_path):
     try:
         data = data_messages(3000)
         with can.Bus(interface="socketcan", channel="vcan0") as tx:
-            send_paced(tx, data, 1500.0)
+            play(tx, data, rate=1500.0)
         st = d.stop_after(len(data))
     finally:
         d.kill()
@@ -374,25 +308,15 @@ def test_vcan_own_output_is_not_input(tmp_path):
 
 
 class RunningVcan(RunningDaemon):
+    """``canest run`` on vcan0, once its bus is up."""
+
     def __init__(self, tmp_path, gateway: str = ""):
-        self.cfg = write_demo_config(tmp_path, gateway=gateway, daemon="status_interval_s = 0.2")
-        self.out = tmp_path / "logs"
-        self.status_path = self.out / "status.json"
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "canest", "run", "-i", "socketcan", "-C", "vcan0", "-c", str(self.cfg),
-             "-o", str(self.out), "--state", str(tmp_path / f"params-{uuid.uuid4().hex[:6]}.json")],
-            stderr=subprocess.PIPE, text=True)
-        deadline = time.monotonic() + 60
-        while self.status().get("buses", {}).get("vcan0", {}).get("state") != "up":
-            assert self.proc.poll() is None, self.proc.stderr.read()
-            assert time.monotonic() < deadline, "the daemon did not open vcan0"
-            time.sleep(0.05)
+        super().__init__(tmp_path, None, gateway, interface="socketcan", channel="vcan0",
+                         state=tmp_path / f"params-{uuid.uuid4().hex[:6]}.json")
+        self.wait_for(lambda s: self.bus_status(s).get("state") == "up", 60, "vcan0 up")
 
     def stop_after(self, n: int) -> dict:
-        deadline = time.monotonic() + 30
-        while self.status().get("buses", {}).get("vcan0", {}).get("frames", 0) < n:
-            assert time.monotonic() < deadline, self.status()
-            time.sleep(0.1)
+        self.wait_frames(n)
         return self.stop()
 
 

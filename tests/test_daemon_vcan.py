@@ -14,7 +14,6 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 
 import can
@@ -26,30 +25,16 @@ from canest.gateway import Gateway
 
 from daemon_helpers import log_messages, mcap_records, recorded_frames, write_demo_config
 from gateway_helpers import counter_of, e2e_ok, output_db
+from daemon_process import Capture
 from live_helpers import vcan_available
 
 pytestmark = [pytest.mark.vcan,
               pytest.mark.skipif(not vcan_available(), reason="no vcan0 here (run scripts/vcan-vm.sh)")]
 
 
-class Collector(threading.Thread):
-    def __init__(self, channel):
-        super().__init__(daemon=True)
-        self.bus = can.Bus(interface="socketcan", channel=channel)
-        self.got = []
-        self.stop = threading.Event()
-
-    def run(self):
-        while not self.stop.is_set():
-            m = self.bus.recv(0.05)
-            if m is not None:
-                self.got.append((time.time(), m))
-
-    def finish(self):
-        self.stop.set()
-        self.join(2)
-        self.bus.shutdown()
-        return self.got
+def Collector(channel):
+    """Every frame on ``channel``, read by a bus of its own in a thread (see :class:`Capture`)."""
+    return Capture(can.Bus(interface="socketcan", channel=channel))
 
 
 def E(name, v, sd=0.0, ok=True):

@@ -3,7 +3,6 @@ buses, CAN output read back by an independent reader, status file and ``canest s
 parameters persisted, a bus missing at start and failing mid-run recovering with gap events, and
 SIGTERM → exit 0 within 2 s."""
 import json
-import math
 import os
 import signal
 import subprocess
@@ -20,24 +19,15 @@ from canest.daemon.loop import Daemon
 from canest.errors import InputError
 from canest.io.interfaces import open_bus
 
-from daemon_helpers import ROOT, log_messages, mcap_records, recorded_frames, write_demo_config
+from daemon_helpers import log_messages, mcap_records, recorded_frames, write_demo_config
+from daemon_process import play
 from gateway_helpers import counter_of, e2e_ok, output_db
 
 
 def feed(channel, frames, seconds, stop_at=None):
     """Send recorded frames on ``channel`` at their recorded pace for ``seconds``."""
-    tx = can.Bus(interface="virtual", channel=channel)
-    try:
-        t0, f0 = time.monotonic(), frames[0].timestamp
-        for fr in frames:
-            wait = (fr.timestamp - f0) - (time.monotonic() - t0)
-            if wait > 0:
-                time.sleep(wait)
-            if time.monotonic() - t0 > seconds:
-                break
-            tx.send(can.Message(arbitration_id=fr.arbitration_id, data=fr.data, is_extended_id=fr.is_extended))
-    finally:
-        tx.shutdown()
+    with can.Bus(interface="virtual", channel=channel) as tx:
+        play(tx, frames, seconds=seconds)
 
 
 def test_daemon_two_buses_gateway_output_status_and_persistence(tmp_path, capsys):

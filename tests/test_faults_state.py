@@ -10,14 +10,13 @@ import random
 import signal
 import subprocess
 import sys
-import threading
 import time
 
-import can
 import numpy as np
 import pytest
 
-from daemon_helpers import log_messages, recorded_frames, write_demo_config
+from daemon_helpers import log_messages, write_demo_config
+from daemon_process import DaemonProcess
 
 VEHICLE = "demo-ev"
 # a learned-parameter file as the daemon writes it (its estimators' states after a drive)
@@ -33,128 +32,26 @@ CORRUPT = {
 }
 
 
-class Sender(threading.Thread):
-    """Plays the recorded drive onto the multicast group at its recorded pace, looped."""
-
-    def __init__(self, group: str, port: int):
-        super().__init__(daemon=True)
-        self.bus = can.Bus(interface="udp_multicast", channel=group, port=port)
-        self.frames = recorded_frames(20000)
-        self.stop = threading.Event()
-
-    def run(self):
-        f0, span = self.frames[0].timestamp, self.frames[-1].timestamp - self.frames[0].timestamp + 0.01
-        t0, k = time.monotonic(), 0
-        try:
-            while not self.stop.is_set():
-                f = self.frames[k % len(self.frames)]
-                due = t0 + (k // len(self.frames)) * span + f.timestamp - f0
-                wait = due - time.monotonic()
-                if wait > 0.002:
-                    time.sleep(wait)
-                self.bus.send(can.Message(arbitration_id=f.arbitration_id, data=f.data,
-                                          is_extended_id=f.is_extended))
-                k += 1
-        finally:
-            self.bus.shutdown()
-
-    def close(self):
-        self.stop.set()
-        self.join(timeout=5)
-
-
-class Run:
-    """``canest run`` as its own process on a fresh multicast group and port, with a sender."""
-
-    def __init__(self, tmp_path, state, daemon_cfg: str = "", extra: str = ""):
-        self.out = tmp_path / "logs"
-        self.group = f"239.{random.randint(64, 250)}.{random.randint(0, 255)}.{random.randint(1, 254)}"
-        self.port = random.randint(40000, 60000)
-        cfg = write_demo_config(tmp_path, daemon="status_interval_s = 0.3\n" + daemon_cfg)
-        if extra:
-            cfg.write_text(cfg.read_text() + extra)
-        self.err = open(tmp_path / "daemon.err", "w+")
-        env = dict(os.environ, CAN_CONFIG=json.dumps({"port": self.port}))
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "canest", "run", "-i", "udp_multicast", "-C", self.group, "-c", str(cfg),
-             "-o", str(self.out), "--state", str(state)], stderr=self.err, env=env)
-        self.sender = None
-        self.writer_pid = None
-        try:
-            self.wait_for(lambda s: True, 60, "the first status.json")
-            self.sender = Sender(self.group, self.port)
-            self.sender.start()
-            s = self.wait_for(lambda s: s["frames"] > 0, 30, "frames")
-        except BaseException:
-            self.kill()
-            raise
-        self.writer_pid = s.get("writer_pid")
-
-    def stderr(self) -> str:
-        self.err.seek(0)
-        return self.err.read()
-
-    def status(self):
-        try:
-            return json.loads((self.out / "status.json").read_text())
-        except (OSError, ValueError):
-            return None
-
-    def wait_for(self, cond, timeout: float, what: str):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            assert self.proc.poll() is None, f"canest run exited ({self.proc.returncode}): {self.stderr()}"
-            s = self.status()
-            if s is not None and cond(s):
-                return s
-            time.sleep(0.1)
-        raise AssertionError(f"no {what} within {timeout} s; last status: {self.status()}\n{self.stderr()}")
-
-    def _stop_sender(self):
-        if self.sender is not None:
-            self.sender.close()
-
-    def sigterm(self) -> int:
-        self._stop_sender()
-        self.proc.send_signal(signal.SIGTERM)
-        return self.proc.wait(timeout=15)
-
-    def kill(self):
-        """SIGKILL the daemon; its MCAP writer process finishes the file and exits by itself."""
-        self._stop_sender()
-        if self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait(timeout=10)
-        if self.writer_pid:
-            deadline = time.monotonic() + 10
-            while time.monotonic() < deadline and _alive(self.writer_pid):
-                time.sleep(0.1)
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    try:  # a zombie of an exited writer is gone for our purpose
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
+def start(tmp_path, state, daemon_cfg: str = "", extra: str = "") -> DaemonProcess:
+    """``canest run`` on a fresh multicast group with the recorded drive looped at its own pace,
+    once it counts frames."""
+    cfg = write_demo_config(tmp_path, daemon="status_interval_s = 0.3\n" + daemon_cfg)
+    if extra:
+        cfg.write_text(cfg.read_text() + extra)
+    return DaemonProcess.fed(tmp_path, cfg, state=state)
 
 
 @pytest.fixture
 def run_daemon():
     runs = []
 
-    def start(*a, **k):
-        r = Run(*a, **k)
+    def run(*a, **k):
+        r = start(*a, **k)
         runs.append(r)
         return r
-    yield start
+    yield run
     for r in runs:
-        r.kill()
-        r.err.close()
+        r.close()
 
 
 def saved(state) -> dict:

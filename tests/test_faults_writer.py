@@ -6,18 +6,16 @@ reads it, the processes' exit codes and what is left on the disk."""
 import errno
 import json
 import os
-import random
 import signal
 import subprocess
 import sys
-import threading
 import time
 
-import can
 import pytest
 from mcap.reader import make_reader
 
-from daemon_helpers import log_messages, mcap_records, recorded_frames, write_demo_config
+from daemon_helpers import log_messages, mcap_records, write_demo_config
+from daemon_process import DaemonProcess
 
 RATE = 500.0   # frames/s the sender paces (the recording's mix of IDs)
 
@@ -40,83 +38,10 @@ def small_disk(tmp_path):
         subprocess.run(["umount", "-l", str(d)], capture_output=True, timeout=20)
 
 
-class Sender(threading.Thread):
-    """Sends the recorded drive's frames onto the multicast group at :data:`RATE`."""
-
-    def __init__(self, group: str, port: int):
-        super().__init__(daemon=True)
-        self.bus = can.Bus(interface="udp_multicast", channel=group, port=port)
-        self.frames = recorded_frames(20000)
-        self.sent = 0
-        self.stop = threading.Event()
-
-    def run(self):
-        t0 = time.monotonic()
-        try:
-            while not self.stop.is_set():
-                f = self.frames[self.sent % len(self.frames)]
-                self.bus.send(can.Message(arbitration_id=f.arbitration_id, data=f.data,
-                                          is_extended_id=f.is_extended))
-                self.sent += 1
-                if self.sent % 10 == 0:
-                    time.sleep(max(0.0, t0 + self.sent / RATE - time.monotonic()))
-        finally:
-            self.bus.shutdown()
-
-    def close(self):
-        self.stop.set()
-        self.join(timeout=5)
-
-
-class Run:
-    """``canest run`` as its own process on a fresh multicast group and port, with a sender."""
-
-    def __init__(self, tmp_path, out, daemon_cfg: str = ""):
-        self.out = out
-        self.group = f"239.{random.randint(64, 250)}.{random.randint(0, 255)}.{random.randint(1, 254)}"
-        self.port = random.randint(40000, 60000)
-        cfg = write_demo_config(tmp_path, daemon="status_interval_s = 0.3\n" + daemon_cfg)
-        self.err = open(tmp_path / "daemon.err", "w+")
-        env = dict(os.environ, CAN_CONFIG=json.dumps({"port": self.port}))
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "canest", "run", "-i", "udp_multicast", "-C", self.group, "-c", str(cfg),
-             "-o", str(out), "--state", str(tmp_path / "params.json")],
-            stderr=self.err, env=env, preexec_fn=lambda: os.umask(0o022))
-        self.sender = Sender(self.group, self.port)
-        self.wait_for(lambda s: True, 60, "the first status.json")
-        self.sender.start()
-
-    def stderr(self) -> str:
-        self.err.seek(0)
-        return self.err.read()
-
-    def status(self):
-        try:
-            return json.loads((self.out / "status.json").read_text())
-        except (OSError, ValueError):
-            return None
-
-    def wait_for(self, cond, timeout: float, what: str):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            assert self.proc.poll() is None, f"canest run exited ({self.proc.returncode}): {self.stderr()}"
-            s = self.status()
-            if s is not None and cond(s):
-                return s
-            time.sleep(0.1)
-        raise AssertionError(f"no {what} within {timeout} s; last status: {self.status()}\n{self.stderr()}")
-
-    def sigterm(self) -> int:
-        self.sender.close()
-        time.sleep(0.3)
-        self.proc.send_signal(signal.SIGTERM)
-        return self.proc.wait(timeout=15)
-
-    def kill(self):
-        self.sender.close()
-        if self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait(timeout=10)
+def fed_daemon(tmp_path, out, daemon_cfg: str = "") -> DaemonProcess:
+    """``canest run`` on a fresh multicast group, umask 022, fed the recorded drive at :data:`RATE`."""
+    cfg = write_demo_config(tmp_path, daemon="status_interval_s = 0.3\n" + daemon_cfg)
+    return DaemonProcess.fed(tmp_path, cfg, RATE, out=out, umask=0o022)
 
 
 def finished(path) -> bool:
@@ -134,7 +59,7 @@ def frames_in(path) -> list[float]:
 
 def test_disk_smaller_than_the_floor_keeps_the_live_log_and_says_why(tmp_path, small_disk):
     """Default floor (min_free_mb 512) on a 64 MB disk: the live MCAP is never deleted."""
-    run = Run(tmp_path, small_disk)
+    run = fed_daemon(tmp_path, small_disk)
     try:
         st = run.wait_for(lambda s: s["frames"] > 300 and s["state"] == "DEGRADED", 30, "DEGRADED status")
         time.sleep(1.5)  # several passes of the disk floor with traffic
@@ -168,7 +93,7 @@ def fill(disk) -> None:
 
 
 def test_full_disk_writer_survives_reports_and_resumes_when_space_returns(tmp_path, small_disk):
-    run = Run(tmp_path, small_disk, "min_free_mb = 0")
+    run = fed_daemon(tmp_path, small_disk, "min_free_mb = 0")
     try:
         st = run.wait_for(lambda s: s["frames"] > 300, 30, "traffic")
         fill(small_disk)
@@ -212,7 +137,7 @@ def library_messages(path) -> list:
 
 def test_writer_and_daemon_killed_recover_keeps_every_complete_message(tmp_path):
     out = tmp_path / "logs"
-    run = Run(tmp_path, out)
+    run = fed_daemon(tmp_path, out)
     try:
         st = run.wait_for(lambda s: s["frames"] > 1000, 30, "traffic")
         os.kill(st["writer_pid"], signal.SIGKILL)                   # OOM / cgroup kill of the writer
@@ -241,7 +166,7 @@ def test_writer_and_daemon_killed_recover_keeps_every_complete_message(tmp_path)
 
 def test_logs_and_status_are_not_readable_by_other_users(tmp_path):
     out = tmp_path / "logs"
-    run = Run(tmp_path, out)   # umask 022: the modes are canest's own
+    run = fed_daemon(tmp_path, out)   # umask 022: the modes are canest's own
     try:
         run.wait_for(lambda s: s["frames"] > 100, 30, "traffic")
         rc = run.sigterm()

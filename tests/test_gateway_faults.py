@@ -9,13 +9,8 @@ everything on the group.
 - a 1 ms cycle time in the output DBC: clamped to the 10 ms cap, which holds on the bus.
 """
 import json
-import os
-import random
 import re
-import signal
 import subprocess
-import sys
-import threading
 import time
 
 import can
@@ -23,6 +18,7 @@ import cantools
 import pytest
 
 from daemon_helpers import ROOT, mcap_records, recorded_frames, write_demo_config
+from daemon_process import Capture, DaemonProcess, Group, play
 from gateway_helpers import e2e_ok, output_db
 
 pytest.importorskip("msgpack")      # python-can's udp_multicast needs it
@@ -34,81 +30,30 @@ INPUT_TIMEOUT_S = 5 * 10e-3     # timeout_cycles 5 × the 10 ms of WHEEL_SPEEDS,
 SLACK_S = 0.25
 
 
-def group():
-    """A multicast group and port of this test only."""
-    return f"239.{random.randint(1, 254)}.{random.randint(1, 254)}.{random.randint(1, 254)}", \
-        random.randint(20000, 60000)
-
-
-def bus(grp):
-    return can.Bus(interface="udp_multicast", channel=grp[0], port=grp[1])
-
-
 def start_daemon(tmp_path, grp, gateway="enabled = true\nlisten_only = false", daemon="status_interval_s = 0.5",
-                 output_dbc=None):
+                 output_dbc=None) -> DaemonProcess:
     cfg = write_demo_config(tmp_path, gateway=gateway, daemon=daemon + "\nwrite_signals = false")
     if output_dbc is not None:
         cfg.write_text(cfg.read_text().replace(str(ROOT / "dbc" / "canest.dbc"), str(output_dbc)))
-    out = tmp_path / "logs"
-    env = dict(os.environ, CAN_CONFIG=json.dumps({"port": grp[1]}), CANEST_STATE=str(tmp_path / "params.json"))
-    proc = subprocess.Popen([sys.executable, "-m", "canest", "run", "-i", "udp_multicast", "-C", grp[0],
-                             "-c", str(cfg), "-o", str(out)], stderr=subprocess.PIPE, text=True, env=env)
-    return proc, out
+    return DaemonProcess(tmp_path, cfg, group=grp)
 
 
-def wait_started(proc, out, s=120.0):
-    deadline = time.monotonic() + s
-    while not (out / "status.json").exists():
-        assert proc.poll() is None, proc.stderr.read()
-        assert time.monotonic() < deadline, "daemon did not start"
-        time.sleep(0.1)
+def wait_started(d, s=120.0):
+    d.wait_for(lambda st: True, s, "the first status.json")
 
 
-def stop(proc):
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-    return proc.returncode, proc.stderr.read()
+def stop(d):
+    """SIGTERM (SIGKILL when it has not exited after 15 s); the exit code and stderr."""
+    try:
+        d.sigterm()
+    except subprocess.TimeoutExpired:
+        d.kill()
+    return d.proc.returncode, d.stderr()
 
 
-class Capture(threading.Thread):
-    """Every frame on the group with its receive time (the kernel's, wall clock)."""
-
-    def __init__(self, grp):
-        super().__init__(daemon=True)
-        self.bus = bus(grp)
-        self.frames = []
-        self.halt = threading.Event()
-
-    def run(self):
-        while not self.halt.is_set():
-            m = self.bus.recv(0.05)
-            if m is not None:
-                self.frames.append((m.timestamp, m.arbitration_id, bytes(m.data)))
-
-    def close(self):
-        self.halt.set()
-        self.join(2)
-        self.bus.shutdown()
-
-
-def pace(tx, frames, seconds):
-    """Send ``frames`` on ``tx`` at their recorded pace for ``seconds``; wall time of the last."""
-    t0, f0 = time.monotonic(), frames[0].timestamp
-    last = None
-    for fr in frames:
-        wait = (fr.timestamp - f0) - (time.monotonic() - t0)
-        if wait > 0:
-            time.sleep(wait)
-        if time.monotonic() - t0 > seconds:
-            break
-        tx.send(can.Message(arbitration_id=fr.arbitration_id, data=fr.data, is_extended_id=fr.is_extended))
-        last = time.time()
-    return last
+def frames_of(cap):
+    """(receive time: the kernel's, wall clock; ID; data) of every frame ``cap`` read."""
+    return [(m.timestamp, m.arbitration_id, bytes(m.data)) for _t, m in cap.finish()]
 
 
 def valid_bits(db, frame_id, data):
@@ -118,14 +63,15 @@ def valid_bits(db, frame_id, data):
 
 
 def test_inputs_stop_no_valid_bit_later_than_the_timeout(tmp_path):
-    grp = group()
-    proc, out = start_daemon(tmp_path, grp)
-    cap = Capture(grp)
+    grp = Group()
+    run = start_daemon(tmp_path, grp)
+    out = run.out
+    cap = Capture(grp.bus())
     cap.start()
-    tx = bus(grp)
+    tx = grp.bus()
     try:
-        wait_started(proc, out)
-        t_stop = pace(tx, recorded_frames(20000), 8.0)
+        wait_started(run)
+        t_stop = play(tx, recorded_frames(20000), seconds=8.0)
         # foreign traffic goes on (an ID no DBC knows, 200/s): frames, but no input
         t_end = time.monotonic() + 1.5
         n_foreign = 0
@@ -137,11 +83,11 @@ def test_inputs_stop_no_valid_bit_later_than_the_timeout(tmp_path):
         st = json.loads((out / "status.json").read_text())
     finally:
         tx.shutdown()
-        rc, err = stop(proc)
-        cap.close()
+        rc, err = stop(run)
+        frames = frames_of(cap)
     assert rc == 0, err
     db = output_db()
-    outs = [(t, i, d) for t, i, d in cap.frames if 0x6A1 <= i <= 0x6AB]
+    outs = [(t, i, d) for t, i, d in frames if 0x6A1 <= i <= 0x6AB]
     assert outs and all(e2e_ok(i, d) for _t, i, d in outs)
     vx = [(t, valid_bits(db, i, d)["VX_MPS_VALID"]) for t, i, d in outs if i == 0x6A1]
     assert sum(b for t, b in vx if t_stop - 1.0 < t <= t_stop) > 20, "v_x not valid before the stop"
@@ -153,7 +99,7 @@ def test_inputs_stop_no_valid_bit_later_than_the_timeout(tmp_path):
     assert st["state"] == "DEGRADED" and len(st["stale_signals"]) >= 20, (st["state"], st["stale_signals"])
     # its own frames came back and were told apart, not decoded (not unknown IDs): only the foreign ones are
     assert 0.8 * n_foreign <= st["unknown_id_frames"] <= n_foreign, (st["unknown_id_frames"], n_foreign)
-    assert st["buses"][grp[0]]["own_tx_frames"] > 0.8 * len(outs)
+    assert st["buses"][grp.addr]["own_tx_frames"] > 0.8 * len(outs)
     logged = [d["id"] for f in out.glob("*.mcap") for topic, _t, d in mcap_records(f) if topic == "/can/frames"]
     assert 0x7FE in logged and 0x6A1 not in logged
 
@@ -162,12 +108,12 @@ def test_output_id_of_the_input_dbc_refused_at_start(tmp_path):
     text = re.sub(r"\b1697\b", "176", (ROOT / "dbc" / "canest.dbc").read_text())   # CANEST_VELOCITY → 0x0B0
     dbc = tmp_path / "out.dbc"
     dbc.write_text(text)
-    grp = group()
-    proc, out = start_daemon(tmp_path, grp, output_dbc=dbc)
+    run = start_daemon(tmp_path, Group(), output_dbc=dbc)
+    out = run.out
     try:
-        rc = proc.wait(timeout=60)     # a config it accepts would run on
+        rc = run.proc.wait(timeout=60)     # a config it accepts would run on
     finally:
-        rc, err = stop(proc)
+        rc, err = stop(run)
     lines = [ln for ln in err.splitlines() if ln.strip()]
     assert rc == 2 and len(lines) == 1, err
     assert "gateway.dbc: CANEST_VELOCITY (0xB0) is an input ID" in lines[0] and "WHEEL_SPEEDS" in lines[0]
@@ -179,19 +125,19 @@ def test_rate_cap_holds_for_a_1_ms_cycle_time(tmp_path):
         'BA_ "GenMsgCycleTime" BO_ 1697 20;', 'BA_ "GenMsgCycleTime" BO_ 1697 1;')
     dbc = tmp_path / "out.dbc"
     dbc.write_text(text)
-    grp = group()
-    proc, out = start_daemon(tmp_path, grp, output_dbc=dbc)
-    cap = Capture(grp)
+    grp = Group()
+    run = start_daemon(tmp_path, grp, output_dbc=dbc)
+    cap = Capture(grp.bus())
     cap.start()
     try:
-        wait_started(proc, out)
+        wait_started(run)
         time.sleep(3.0)
     finally:
-        rc, err = stop(proc)
-        cap.close()
+        rc, err = stop(run)
+        frames = frames_of(cap)
     assert rc == 0, err
     assert "gateway.min_period_s: CANEST_VELOCITY (0x6A1) has a cycle time of 1 ms; sent every 10 ms" in err
-    t = [ts for ts, i, _d in cap.frames if i == 0x6A1]
+    t = [ts for ts, i, _d in frames if i == 0x6A1]
     t = [x for x in t if t[0] + 0.5 <= x <= t[-1] - 0.5]    # the steady part
     span = t[-1] - t[0]
     assert span > 1.5
