@@ -1,35 +1,67 @@
-"""The per-frame live path on python-can's ``virtual`` interface (in-process bus, no mock):
-frames sent by a second bus come out decoded exactly as the batched replay decodes them."""
+"""The per-frame live path on real buses (no mock): python-can's ``virtual``, canest's
+``canest_loopback``, python-can's ``udp_multicast`` and SocketCAN on vcan0 where there is one:
+frames sent by a second bus come out decoded exactly as the batched replay decodes them. The
+daemon on vcan (SIGTERM, kill -9, link down/up) is tested in tests/test_daemon_vcan.py."""
+import importlib.util
 import time
+import uuid
 
 import can
 import pytest
 
-from canest.config import load_config
+from canest.config import config_from_dbc, load_config
 from canest.decode import Decoder
 from canest.frame import Frame, FrameBatch
 from canest.io.live import open_live
 from canest.pipeline import LivePipeline
 
-from live_helpers import rav4_messages
+from conftest import RAV4
+from daemon_process import Group
+from live_helpers import rav4_messages, vcan_available
 
 
-def test_live_virtual_bus_decodes_like_replay():
-    from canest.config import config_from_dbc
+def _pair(interface: str):
+    """(channel, kwargs of the live source, the sender's bus) of one interface."""
+    if interface == "udp_multicast":
+        grp = Group()
+        return grp.addr, {"port": grp.port}, grp.bus()
+    channel = "vcan0" if interface == "socketcan" else f"canest-test-{uuid.uuid4().hex[:6]}"
+    return channel, {}, can.Bus(interface=interface, channel=channel)
 
-    from conftest import RAV4
 
+# (interface, pause between sends: a network bus must not overflow its socket's receive buffer
+# before the source reads it, the in-process ones queue them all; how long the frames may take,
+# longer in the emulated VM that has vcan)
+INTERFACES = [
+    pytest.param("virtual", 0.0, 10.0, id="virtual"),
+    pytest.param("canest_loopback", 0.0, 10.0, id="canest_loopback"),
+    pytest.param("udp_multicast", 0.0005, 10.0, id="udp_multicast",
+                 marks=pytest.mark.skipif(importlib.util.find_spec("msgpack") is None,
+                                          reason="python-can's udp_multicast needs msgpack")),
+    pytest.param("socketcan", 0.0005, 30.0, id="vcan",
+                 marks=[pytest.mark.vcan,
+                        pytest.mark.skipif(not vcan_available(), reason="no vcan0 here (run scripts/vcan-vm.sh)")]),
+]
+
+
+@pytest.mark.parametrize("interface, gap_s, wait_s", INTERFACES)
+def test_live_decodes_like_the_batched_path(interface, gap_s, wait_s):
+    """Frames a second bus sends come out of the live source decoded exactly as the batched
+    replay decodes the same frames."""
     loaded = config_from_dbc([RAV4 / "toyota_new_mc_pt_generated.dbc"])  # DBC on every channel
     msgs = rav4_messages(600)
-    src = open_live("virtual", ["canest-test-a"])
-    tx = can.Bus(interface="virtual", channel="canest-test-a")
+    channel, kwargs, tx = _pair(interface)
+    src = open_live(interface, [channel], **kwargs)
     pipe = LivePipeline(loaded)
     got, decoded = [], []
     try:
+        time.sleep(0.1)
         for m in msgs:
             tx.send(can.Message(arbitration_id=m.arbitration_id, data=m.data, is_extended_id=False,
                                 timestamp=m.timestamp))
-        deadline = time.monotonic() + 10
+            if gap_s:
+                time.sleep(gap_s)
+        deadline = time.monotonic() + wait_s
         for fr in src.frames(timeout=0.05):
             if fr is not None:
                 got.append(fr)
@@ -40,12 +72,11 @@ def test_live_virtual_bus_decodes_like_replay():
         src.stop()
         tx.shutdown()
     assert len(got) == len(msgs)
-    assert all(f.channel == "canest-test-a" for f in got)
+    assert all(f.channel == channel for f in got)
     assert [f.data for f in got] == [bytes(m.data) for m in msgs]
-    assert all(d is not None for d in decoded) and pipe.decoder.stats.invalid == 0
+    assert all(d is not None and d.valid for d in decoded) and pipe.decoder.stats.invalid == 0
     # the batched path on the same frames gives the same values
-    bat = Decoder.from_config(loaded)
-    cols = bat.decode_batch(FrameBatch.from_frames(got))
+    cols = Decoder.from_config(loaded).decode_batch(FrameBatch.from_frames(got))
     n = 0
     for c in cols:
         rows = [d for d in decoded if d.message.name == c.message.name]
