@@ -373,15 +373,15 @@ def run_daemon_thread(loaded, interface, channels, out_dir, seconds, profile=Non
     if stages is not None:
         stages.install_daemon(d)
     inst = {}
-    orig_setup = d._setup_gateway
+    orig_attach = d._attach_gateway   # the pipeline and the gateway both exist from here
 
-    def setup():
-        orig_setup()
+    def attach():
+        orig_attach()
         inst["i"] = Instrumented(d)
         inst["i"].install()
         if stages is not None:
             stages.install_pipe(d.pipe)
-    d._setup_gateway = setup
+    d._attach_gateway = attach
     result = {}
 
     def target():
