@@ -85,16 +85,6 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
-def _parse_float(option: str, text: str) -> float:
-    try:
-        v = float(text)
-    except (TypeError, ValueError):
-        raise InputError(f"{option}: expected a number, got {text!r}") from None
-    if not math.isfinite(v) or v <= 0.0:
-        raise InputError(f"{option}: must be a finite number > 0, got {text!r}")
-    return v
-
-
 def _split(option: str, text: str) -> list[str]:
     items = [s.strip() for s in str(text).split(",")]
     if not items or any(s == "" for s in items):
@@ -146,12 +136,12 @@ def _num(x: float):
 
 
 def run(args) -> int:
-    from ..estimators.crlb import crlb_table, table_grid
+    from ..estimators.crlb import check_positive, crlb_table, table_grid
 
-    mu = _parse_float("--mu", args.mu)
-    c = _parse_float("--slip-stiffness", args.slip_stiffness)
-    fz = _parse_float("--fz", args.fz)
-    noise_var = _parse_float("--noise-var", args.noise_var)
+    mu = check_positive("--mu", args.mu)
+    c = check_positive("--slip-stiffness", args.slip_stiffness)
+    fz = check_positive("--fz", args.fz)
+    noise_var = check_positive("--noise-var", args.noise_var)
     utils = default_utils(mu) if args.util is None else parse_utils(args.util, mu)
     samples = parse_samples(args.samples)
     show = _split("--show", args.show)

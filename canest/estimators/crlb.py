@@ -107,7 +107,8 @@ class CrlbResult:
         return d
 
 
-def _check_positive(name: str, value: float) -> float:
+def check_positive(name: str, value: float) -> float:
+    """``value`` as a finite float > 0; an InputError naming ``name`` otherwise."""
     try:
         v = float(value)
     except (TypeError, ValueError):
@@ -161,9 +162,9 @@ def slip_ramp(mu: float, slip_stiffness: float, fz: float, util_of_mu: float, sa
     ``include_zero=True``: ``σ_x[k] = k σ_max/(N-1)``, k = 0…N-1 (the reading of Appendix A used
     for the tables); ``False``: ``σ_x[n] = n σ_max/N``, n = 1…N. Positive slip (thesis sign).
     """
-    mu = _check_positive("mu", mu)
-    slip_stiffness = _check_positive("slip_stiffness", slip_stiffness)
-    fz = _check_positive("fz", fz)
+    mu = check_positive("mu", mu)
+    slip_stiffness = check_positive("slip_stiffness", slip_stiffness)
+    fz = check_positive("fz", fz)
     util_of_mu = _check_util_of_mu(util_of_mu)
     n = _check_samples(samples)
     sigma_max = float(slip_at_utilization(util_of_mu, mu, slip_stiffness, fz))
@@ -213,7 +214,7 @@ def crlb(mu: float, slip_stiffness: float, fz: float, noise_var: float, util_of_
     samples : int
         Number of samples N >= 2 on the ramp (see the module docstring for the mapping).
     """
-    noise_var = _check_positive("noise_var", noise_var)
+    noise_var = check_positive("noise_var", noise_var)
     sigma_x = slip_ramp(mu, slip_stiffness, fz, util_of_mu, samples, include_zero=include_zero)
     P = _inverse_information(sigma_x, float(mu), float(slip_stiffness), float(fz), noise_var)
     std_mu = math.sqrt(P[0, 0])
@@ -235,7 +236,7 @@ def crlb_at_util(mu: float, slip_stiffness: float, fz: float, noise_var: float, 
     and the bound are those of ``crlb(..., util_of_mu=util / μ, ...)``; the result's ``util`` is
     ``util`` as given.
     """
-    mu = _check_positive("mu", mu)
+    mu = check_positive("mu", mu)
     u = _check_util(util, mu)
     r = crlb(mu, slip_stiffness, fz, noise_var, u / mu, samples, include_zero=include_zero)
     return replace(r, util=u)
@@ -250,7 +251,7 @@ def crlb_table(mu: float, slip_stiffness: float, fz: float, noise_var: float,
     (:func:`crlb_at_util`). Each row: ``samples, util, util_of_mu, std_mu, std_slip_stiffness,
     ci95_mu, ci95_slip_stiffness, slip_max, corr``.
     """
-    mu = _check_positive("mu", mu)
+    mu = check_positive("mu", mu)
     utils = [_check_util(u, mu) for u in utils]
     samples = [_check_samples(n) for n in samples]
     if not utils:

@@ -86,6 +86,17 @@ def _jnum(x) -> Optional[str]:
     return None if x != x or x == _INF or x == -_INF else _frepr(x)
 
 
+def _num_text(cache: list, i: int, v: float, key: str) -> str:
+    """``key`` + the JSON number of ``v`` (null when not finite) + ``,``; the text of ``cache[i+1]``
+    again when ``v`` equals ``cache[i]`` (0.0 and -0.0 are equal but print differently)."""
+    if v == cache[i] and v != 0.0:
+        return cache[i + 1]
+    j = _jnum(v)
+    txt = key + ("null" if j is None else j) + ","
+    cache[i], cache[i + 1] = v, txt
+    return txt
+
+
 def _finite(d: dict) -> dict:
     """``d`` without the keys whose number is not finite."""
     return {k: float(v) for k, v in d.items() if v is not None and math.isfinite(v)}
@@ -356,20 +367,8 @@ class McapSink:
             if c is None:
                 c = cache[name] = [math.nan, "", math.nan, "", math.nan, ""]
             # each text with its key (and comma), null for a number that is not finite
-            v = e[1]
-            if v == c[0] and v != 0.0:    # (0.0 == -0.0, their text differs)
-                vs = c[1]
-            else:
-                j = _jnum(v)
-                vs = '"value":' + ("null" if j is None else j) + ","
-                c[0], c[1] = v, vs
-            v = e[2]
-            if v == c[2] and v != 0.0:
-                ss = c[3]
-            else:
-                j = _jnum(v)
-                ss = '"std":' + ("null" if j is None else j) + ","
-                c[2], c[3] = v, ss
+            vs = _num_text(c, 0, e[1], '"value":')
+            ss = _num_text(c, 2, e[2], '"std":')
             v = e[4]
             if v == t and t != 0.0:
                 us = tus
