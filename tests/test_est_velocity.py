@@ -100,3 +100,42 @@ def test_covariance_resets_keep_it_positive_semidefinite():
         np.testing.assert_allclose(R, P, rtol=1e-2, atol=1e-9)
 
     check()
+
+
+def test_held_wheel_speed_samples_are_aged_to_the_tick(demo_config_path):
+    """A wheel-speed frame every 20 ms, ticks at 100 Hz, the car accelerating at 2 m/s² from
+    1 m/s: the sample a tick holds is up to 20 ms old, i.e. up to 0.04 m/s behind. The wheel
+    measurement is taken at the sample's time (z + v̇ τ), so v_x at the tick has no lag: the
+    mean error stays below 0.004 m/s and the truth is within ±2σ at ≥ 90 % of the ticks."""
+    import math
+
+    from canest.config import load_config
+    from canest.estimators.base import TickInputs
+
+    loaded = load_config(demo_config_path)
+    est = VelocityEstimator(loaded)
+    R = est.vc.R
+    a, v0, dt = 2.0, 1.0, 0.01
+    errs, stds = [], []
+    t_frame = 0.0
+    for k in range(200):
+        t = k * dt
+        if k % 2 == 0:
+            t_frame = t                  # a frame every 20 ms, read right away
+        held_t = t_frame                 # the sample held at this tick
+        v_sample = v0 + a * held_t
+        vals = {f"wheel_speed_{w}": v_sample / R for w in ("fl", "fr", "rl", "rr")}
+        vals["accel_x"] = a
+        ages = {r: (t - held_t) for r in vals}
+        ages["accel_x"] = 0.0
+        u = TickInputs(t, vals, {r: True for r in vals}, ages)
+        out = {e.name: e for e in est.step(t, u, {})}
+        vx = out["vx_mps"]
+        if t > 0.5 and vx.valid:
+            errs.append(vx.value - (v0 + a * t))
+            stds.append(vx.std)
+    errs, stds = np.array(errs), np.array(stds)
+    assert len(errs) > 100
+    assert abs(errs.mean()) < 0.004, errs.mean()
+    assert np.mean(np.abs(errs) <= 2 * stds) >= 0.9, (errs[:10], stds[:10])
+    assert all(math.isfinite(s) for s in stds)

@@ -53,6 +53,8 @@ from .velocity_inputs import AccelCheck, Standstill, WheelGate, WheelSensors, gr
 
 DEFAULTS = {
     "wheel_speed_std_mps": 0.05,       # wheel-speed noise incl. quantization, m/s
+    "wheel_speed_latency_s": 0.0,      # sensor time to frame time (known part), s
+    "wheel_speed_latency_std_s": 0.01, # its unknown part: the speed change over it is noise
     "gps_speed_std_mps": 0.08,
     "accel_noise_std_mps2": 0.15,      # white noise on a_x driving the prediction
     "bias_random_walk_mps2_per_sqrt_s": 0.02,  # β drift (grade changes), m/s²/√s
@@ -219,7 +221,7 @@ class VelocityEstimator(Estimator):
                                      float(kf.x[0, 0]) if self._initialized else None)
         wdot = self._wheels.wheel_accels(t, omega, usable)
         z, r_var = ground_speeds(self.vc, o, u, omega, usable, delta, psi_dot, a_m, a_ok,
-                                 self.offset, self._fz_nom)
+                                 self.offset, self._fz_nom, self._speed_change_rate(a_m, a_ok))
         if self._initialized and self._axles_disagree(t, z):
             z, r_var = [math.nan] * 4, [math.inf] * 4
         n_use = usable[0] + usable[1] + usable[2] + usable[3]
@@ -240,6 +242,13 @@ class VelocityEstimator(Estimator):
         self._gps_update(t, u)
         keep_psd(kf.P)
         return self._outputs(t, u, z, omega, wdot, delta, psi_dot, still, True, w_ok)
+
+    def _speed_change_rate(self, a_m: float, a_ok: bool) -> float:
+        """dv_x/dt by the process equation, ``a_x − β`` (0 before the filter starts or without a
+        plausible a_x): what ages a wheel-speed sample between its measurement and the tick."""
+        if not (self._initialized and a_ok and self._accel.plausible):
+            return 0.0
+        return a_m - float(self.kf.x[1, 0])
 
     def _read_inputs(self, u: TickInputs) -> tuple:
         """(ω of each wheel, which are finite, a_x, a_x finite, ψ̇, road-wheel angle δ); an

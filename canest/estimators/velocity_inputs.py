@@ -28,6 +28,7 @@ from ._common import WHEELS, LowPassDerivative, VehicleConstants, motor_torque
 
 _isfinite = math.isfinite
 _BRAKE_PRESSURE_ROLES = tuple(f"brake_pressure_{w}" for w in WHEELS)
+_WHEEL_SPEED_ROLES = tuple(f"wheel_speed_{w}" for w in WHEELS)
 
 
 class WheelSensors:
@@ -107,10 +108,12 @@ class WheelSensors:
 
 def ground_speeds(vc: VehicleConstants, o: dict, u: TickInputs, omega: list, usable: list,
                   delta: float, psi_dot: float, a_m: float, a_ok: bool, offset: float,
-                  fz_nom: list) -> tuple[list[float], list[float]]:
-    """Ground speed seen by each usable wheel, compensated for yaw, steer and expected slip,
-    and its variance: ``z_i = (ω_i R cos δ_i ± ψ̇ S/2) / (1 + s_i)``; NaN (variance ∞) for a
-    wheel that is no reference."""
+                  fz_nom: list, v_dot: float = 0.0) -> tuple[list[float], list[float]]:
+    """Ground speed seen by each usable wheel at the tick, compensated for yaw, steer and
+    expected slip, and its variance: ``z_i = (ω_i R cos δ_i ± ψ̇ S/2) / (1 + s_i) + v̇ τ_i``, where
+    ``τ_i`` is the sample's age at the tick plus the sensor's latency (a sample of a speed that
+    changes at ``v̇`` is that much behind; the latency's unknown part adds ``(v̇ σ_τ)²`` to the
+    variance); NaN (variance ∞) for a wheel that is no reference."""
     isf = _isfinite
     R, g = vc.R, vc.g
     torques = wheel_torques(vc, u)
@@ -147,7 +150,10 @@ def ground_speeds(vc: VehicleConstants, o: dict, u: TickInputs, omega: list, usa
             continue   # too much unknown slip: not a reference now (excitation, hard braking)
         # the slip-model error is common to the wheels: it must not average out over them
         sd = math.sqrt(ws_var + 4.0 * (sd_rel * v_corr) ** 2)
-        z[i], r_var[i] = v_corr, sd * sd
+        tau = u.age(_WHEEL_SPEED_ROLES[i]) + o["wheel_speed_latency_s"]
+        if isf(tau):
+            v_corr += v_dot * tau
+        z[i], r_var[i] = v_corr, sd * sd + (v_dot * o["wheel_speed_latency_std_s"]) ** 2
     return z, r_var
 
 
