@@ -100,21 +100,9 @@ def default_utils(mu: float) -> list[float]:
 
 def parse_utils(text: str, mu: float) -> list[float]:
     """``--util``: the thesis's utilizations ``|F_x|/F_z``, each in (0, mu)."""
-    out = []
-    for s in _split("--util", text):
-        try:
-            u = float(s)
-        except ValueError:
-            raise InputError(f"--util: {s!r} is not a number (list: {text!r})") from None
-        if not (u > 0.0 and math.isfinite(u)):
-            raise InputError(f"--util: friction utilization |F_x|/F_z must lie in the open "
-                             f"interval (0, mu) = (0, {mu:g}), got {s}")
-        if u >= mu:
-            raise InputError(f"--util: {s} is unreachable with --mu {mu:g}: |F_x|/F_z is the share "
-                             f"of the normal load and the tyre carries at most mu F_z, so each "
-                             f"utilization must lie in (0, {mu:g})")
-        out.append(u)
-    return out
+    from ..estimators.crlb import check_util
+
+    return [check_util(s, mu, "--util", "--mu ") for s in _split("--util", text)]
 
 
 def parse_samples(text: str) -> list[int]:

@@ -129,17 +129,18 @@ def _check_util_of_mu(util_of_mu) -> float:
     return u
 
 
-def _check_util(util, mu: float) -> float:
-    """The thesis's utilization ``|F_x|/F_z``: in (0, μ); at or above μ the tyre cannot reach it."""
+def check_util(util, mu: float, name: str = "util", mu_name: str = "mu = ") -> float:
+    """The thesis's utilization ``|F_x|/F_z``: in (0, μ); at or above μ the tyre cannot reach it.
+    The errors name the value as ``name`` and μ as ``mu_name`` (the command's options)."""
     try:
         u = float(util)
     except (TypeError, ValueError):
-        raise InputError(f"util: expected a number in (0, mu), got {util!r}") from None
+        raise InputError(f"{name}: expected a number in (0, mu), got {util!r}") from None
     if not (u > 0.0 and math.isfinite(u)):
-        raise InputError(f"util: the maximum friction utilization |F_x|/F_z must lie in the open "
+        raise InputError(f"{name}: the maximum friction utilization |F_x|/F_z must lie in the open "
                          f"interval (0, mu) = (0, {mu:g}), got {util!r}")
     if u >= mu:
-        raise InputError(f"util: |F_x|/F_z = {util!r} is unreachable with mu = {mu:g}: the tyre "
+        raise InputError(f"{name}: |F_x|/F_z = {util!r} is unreachable with {mu_name}{mu:g}: the tyre "
                          f"carries at most mu F_z, so the utilization must lie in (0, {mu:g})")
     return u
 
@@ -237,7 +238,7 @@ def crlb_at_util(mu: float, slip_stiffness: float, fz: float, noise_var: float, 
     ``util`` as given.
     """
     mu = check_positive("mu", mu)
-    u = _check_util(util, mu)
+    u = check_util(util, mu)
     r = crlb(mu, slip_stiffness, fz, noise_var, u / mu, samples, include_zero=include_zero)
     return replace(r, util=u)
 
@@ -252,7 +253,7 @@ def crlb_table(mu: float, slip_stiffness: float, fz: float, noise_var: float,
     ci95_mu, ci95_slip_stiffness, slip_max, corr``.
     """
     mu = check_positive("mu", mu)
-    utils = [_check_util(u, mu) for u in utils]
+    utils = [check_util(u, mu) for u in utils]
     samples = [_check_samples(n) for n in samples]
     if not utils:
         raise InputError("util: need at least one friction utilization")
