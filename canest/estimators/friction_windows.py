@@ -54,6 +54,7 @@ class AxleSignals(NamedTuple):
     v_std: float
     beta: float
     m_est: float
+    tau: tuple          # age of each axle's wheel-speed samples at the tick, s
 
 
 def axle_signals(vc: VehicleConstants, u: TickInputs, upstream: Mapping[str, Estimate]) -> AxleSignals:
@@ -78,6 +79,9 @@ def axle_signals(vc: VehicleConstants, u: TickInputs, upstream: Mapping[str, Est
     v_std = ve.std if ve is not None and finite(ve.std) else 0.05
     beta = up("accel_bias_x_mps2")
     beta = beta if finite(beta) else 0.0
+    # how long before the tick each axle's wheel speeds were measured (the held samples' age):
+    # its ω R is paired with the speed of that instant (window_rows)
+    tau = tuple(0.5 * (u.age(f"wheel_speed_{a}") + u.age(f"wheel_speed_{b}")) for a, b in (("fl", "fr"), ("rl", "rr")))
     F = (fx[0] + fx[1], fx[2] + fx[3])
     # an axle's two wheels share its motor's (and brake gain's) scale error: the stds add
     sF = (sfx[0] + sfx[1], sfx[2] + sfx[3])
@@ -90,7 +94,7 @@ def axle_signals(vc: VehicleConstants, u: TickInputs, upstream: Mapping[str, Est
     brake = [max(u.get(f"brake_pressure_{w}", 0.0) for w in pair) > 0.5e5
              for pair in (("fl", "fr"), ("rl", "rr"))]
     ok = finite(a_x) and (ax_ok[0] or ax_ok[1])
-    return AxleSignals(F, sF, Fz, wr, ax_ok, util, brake, ok, a_x, v, v_std, beta, m_est)
+    return AxleSignals(F, sF, Fz, wr, ax_ok, util, brake, ok, a_x, v, v_std, beta, m_est, tau)
 
 
 def opposite(s: AxleSignals, i: int, o: dict) -> bool:
@@ -121,6 +125,9 @@ def window_rows(w: Window, t: float, s: AxleSignals, cond: bool, max_invalid_s: 
         # passive: one axle at least rolls freely, the velocity estimate holds (and a long
         # drive changes grade, which a frozen β would integrate as a drift)
         v_row = w.v_int if w.kind == "excitation" else s.v
+        tau = s.tau[w.axle]
+        if finite(v_row, tau):      # v_x when the axle's ω R was measured
+            v_row -= (a_x - w.beta) * tau
         if cond and s.ax_ok[w.axle] and finite(v_row):
             F, sF = s.F, s.sF
             w.rows.append((t, s.wr[w.axle], v_row, F[w.axle], s.Fz[w.axle]))

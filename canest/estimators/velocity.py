@@ -191,6 +191,7 @@ class VelocityEstimator(Estimator):
         self._t_prev = math.nan
         self._last_accept_t = -math.inf      # last tick a measurement was taken
         self._accel_in_range = True
+        self._v_dot = 0.0             # dv_x/dt of the last tick (ages the wheel-speed samples)
         self._axle_split_t = -math.inf
         self._consensus_since = math.nan
         self._wheels = WheelSensors()
@@ -220,8 +221,9 @@ class VelocityEstimator(Estimator):
         usable = self._wheels.screen(t, omega, w_ok, self.vc.R, o,
                                      float(kf.x[0, 0]) if self._initialized else None)
         wdot = self._wheels.wheel_accels(t, omega, usable)
+        self._v_dot = self._speed_change_rate(a_m, a_ok)
         z, r_var = ground_speeds(self.vc, o, u, omega, usable, delta, psi_dot, a_m, a_ok,
-                                 self.offset, self._fz_nom, self._speed_change_rate(a_m, a_ok))
+                                 self.offset, self._fz_nom, self._v_dot)
         if self._initialized and self._axles_disagree(t, z):
             z, r_var = [math.nan] * 4, [math.inf] * 4
         n_use = usable[0] + usable[1] + usable[2] + usable[3]
@@ -249,6 +251,12 @@ class VelocityEstimator(Estimator):
         if not (self._initialized and a_ok and self._accel.plausible):
             return 0.0
         return a_m - float(self.kf.x[1, 0])
+
+    def _sample_age(self, u: TickInputs, i: int) -> float:
+        """How long before the tick wheel ``i``'s speed was measured: the held sample's age plus
+        the sensor latency (0 when unknown)."""
+        tau = u.age(_WHEEL_SPEED_ROLES[i]) + self.opt["wheel_speed_latency_s"]
+        return tau if _isfinite(tau) else 0.0
 
     def _read_inputs(self, u: TickInputs) -> tuple:
         """(ω of each wheel, which are finite, a_x, a_x finite, ψ̇, road-wheel angle δ); an
@@ -442,7 +450,8 @@ class VelocityEstimator(Estimator):
             if slips and w_ok[i] and not frozen[i] and not jumped[i]:
                 v_w = omega[i] * R * (cos_delta if i < 2 else 1.0) \
                     + (half_s if i in (0, 2) else -half_s) * psi_dot
-                s = (v_w - v) / abs(v)
+                v_i = v - self._v_dot * self._sample_age(u, i)   # v_x when ω_i was measured
+                s = (v_w - v_i) / abs(v_i)
                 ss = math.hypot(sv * abs(v_w) / (v * v), ws_std / abs(v))
                 sok = True
             out.append(estimate(_SLIP_NAMES[i], s, ss, sok, t, src))
