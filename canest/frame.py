@@ -88,6 +88,13 @@ class FrameBatch:
             o = i * w
             yield Frame(t, names[c], a, x, f, raw[o:o + n])
 
+    def take(self, rows) -> "FrameBatch":
+        """The frames at ``rows`` (a slice or an index array)."""
+        return FrameBatch(self.timestamp[rows], self.channel[rows], self.channels,
+                          self.arbitration_id[rows], self.is_extended[rows], self.is_fd[rows],
+                          self.dlc[rows], self.data[rows],
+                          None if self.source_rows is None else self.source_rows[rows])
+
     @staticmethod
     def concat(batches: Sequence["FrameBatch"]) -> "FrameBatch":
         batches = [b for b in batches if len(b)]

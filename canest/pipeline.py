@@ -1,15 +1,19 @@
 """The pipeline: source → decode → signal bus → estimators (on ticks) → sinks.
 
-- :func:`replay` runs a recording through the batched path: columnar decode of large chunks, the
-  columnar signal bus (:class:`~canest.signals.SeriesStore`), tick inputs built at once by
-  sample-and-hold, and the estimators stepped tick by tick.
+- :func:`replay` runs a recording through the batched path, chunk by chunk: columnar decode of
+  large chunks, the role samples and frame times of each chunk to a
+  :class:`~canest.stream.StreamTicker` (the tick grid and sample-and-hold built incrementally, the
+  estimator state carried across chunks), and the estimators stepped on the ticks each chunk makes
+  final; memory does not grow with the recording.
 - :class:`LivePipeline` is the per-frame path used by ``canest monitor``, ``canest run`` and
   ``canest replay --realtime``: each frame is decoded and published as it comes, and ticks fire as
   frame time passes.
 
 Ticks are at ``t0 + k/tick_hz`` from the first frame; after a gap in the frames longer than
 ``gap_s`` (or time going backwards: a logger clock reset) the tick grid restarts at the next frame.
-Both paths use the same grid rule and the same estimator code.
+Both paths use the same grid rule and the same estimator code. Replay sorts frames that are out of
+order by less than its margin (:data:`canest.stream.DEFAULT_MARGIN_S`, e.g. across buses) into
+time order first; the live path takes them as they come.
 """
 from __future__ import annotations
 
@@ -29,7 +33,7 @@ from .estimators.base import Estimator, TickInputs
 from .estimators.chain import EstimatorChain, default_estimators
 from .frame import Frame
 from .io.channels import ChannelCounts
-from .signals import SeriesStore, SignalBus
+from .signals import SignalBus
 
 log = logging.getLogger(__name__)
 
@@ -69,74 +73,163 @@ class _Tally:
     decode_errors: int = 0
     remote: int = 0
     errors: int = 0
-    times: list = field(default_factory=list)    # frame timestamps per batch
+    max_issues: int = 200
+    frames: int = 0                          # data frames seen (decoded or not)
+    t_raw: tuple = (math.inf, -math.inf)     # time range of every data frame
     counts: ChannelCounts = field(default_factory=ChannelCounts)   # per recording channel
 
 
 def replay(input_path, loaded: LoadedConfig, out_mcap=None, summary_path=None,
            estimators: Optional[list[Estimator]] = None, tick_hz: float = DEFAULT_TICK_HZ,
            progress: Optional[Callable[[int, Optional[int]], None]] = None, strict: bool = False,
-           write_signals: bool = True, max_issues: int = 200) -> ReplayResult:
-    """Replay a recording through decode → bus → estimators → sinks (the batched path)."""
+           write_signals: bool = True, max_issues: int = 200,
+           chunk_frames: Optional[int] = None) -> ReplayResult:
+    """Replay a recording through decode → bus → estimators → sinks (the batched path), chunk
+    by chunk: see :mod:`canest.stream` for what is kept between chunks and the frontier rule.
+
+    ``chunk_frames``: at most this many frames per chunk (default: the source's batches of at
+    least ``REPLAY_BATCH`` frames); the outputs do not depend on it."""
     path = Path(input_path)
     decoder = Decoder.from_config(loaded)
-    store = SeriesStore(loaded, decoder)
     chain = EstimatorChain(default_estimators(loaded) if estimators is None else estimators)
-    sink = None
+    run = _StreamRun(loaded, decoder, chain, tick_hz)
     if out_mcap is not None:
         from .io.mcap import McapSink
-        sink = McapSink(out_mcap)
-    tally = _Tally()
+        run.sink = McapSink(out_mcap)
+    tally = _Tally(max_issues=max_issues)
     t_wall = time.monotonic()
     try:
-        _decode_recording(path, decoder, store, sink, tally, progress=progress, strict=strict,
-                          write_signals=write_signals, max_issues=max_issues)
-        est_summary = _run_estimators(chain, store, loaded, tally.times, tick_hz, sink)
+        _decode_recording(path, run, tally, progress=progress, strict=strict,
+                          write_signals=write_signals, chunk=chunk_frames)
+        run.tick(run.ticker.finish() if run.ticker else ())
     finally:
-        if sink is not None:
-            sink.close()
-    summary = _replay_summary(path, loaded, decoder, store, chain, tally, est_summary,
+        if run.sink is not None:
+            run.sink.close()
+    est_summary = _estimates_summary(chain)
+    summary = _replay_summary(path, loaded, decoder, run, chain, tally, est_summary,
                               time.monotonic() - t_wall)
     if summary_path is not None:
         write_json(summary_path, summary)
     return ReplayResult(summary, tally.issues)
 
 
-def _decode_recording(path: Path, decoder: Decoder, store: SeriesStore, sink, tally: _Tally, *,
-                      progress, strict: bool, write_signals: bool, max_issues: int) -> None:
-    """Decode the recording in large batches into the series store (and the sink), counting
-    remote/error frames and the source's issues."""
+class _StreamRun:
+    """One streaming replay's state: role counts, the ticker (none without estimators), the chain
+    and the sink."""
+
+    def __init__(self, loaded: LoadedConfig, decoder: Decoder, chain: EstimatorChain, tick_hz: float):
+        from .signals import bindings_by_message, role_timeouts
+        from .stream import StreamTicker
+
+        self.loaded, self.decoder, self.chain, self.sink = loaded, decoder, chain, None
+        self.by_message = bindings_by_message(loaded)
+        self.wheel_radius = loaded.vehicle.wheel_radius_m
+        self.counts = {r: {"samples": 0, "valid": 0} for r in loaded.roles}
+        self.t_min, self.t_max = math.inf, -math.inf
+        self.ticker = None
+        if chain.estimators:
+            roles = [r for r in chain.roles if r in loaded.roles]
+            self.ticker = StreamTicker(roles, role_timeouts(loaded, decoder), tick_hz, DEFAULT_GAP_S)
+
+    def add(self, timestamps: np.ndarray, cols) -> None:
+        """One chunk's frame times and decoded columns."""
+        from .signals import role_columns
+
+        if self.ticker is not None:
+            self.ticker.add_frames(timestamps)
+        for c in cols:
+            if len(c):
+                self.t_min = min(self.t_min, float(c.timestamp.min()))
+                self.t_max = max(self.t_max, float(c.timestamp.max()))
+            for role, t, v, ok in role_columns(self.by_message, c, self.wheel_radius):
+                self.counts[role]["samples"] += int(len(t))
+                self.counts[role]["valid"] += int(ok.sum())
+                if self.ticker is not None:
+                    self.ticker.add_samples(role, t, v, ok)
+
+    def tick(self, ticks) -> None:
+        """Step the chain on ticks, the estimates to the sink."""
+        chain, sink = self.chain, self.sink
+        for t, u in ticks:
+            outs = chain.step(t, u)
+            if sink is not None:
+                for name, ests in outs:
+                    if ests:
+                        sink.write_estimates(t, name, ests)
+
+
+def _pieces(b, chunk: Optional[int]):
+    if chunk is None or len(b) <= chunk:
+        yield b
+        return
+    for i in range(0, len(b), chunk):
+        yield b.take(slice(i, i + chunk))
+
+
+def _decode_recording(path: Path, run: _StreamRun, tally: _Tally, *, progress, strict: bool,
+                      write_signals: bool, chunk: Optional[int]) -> None:
+    """Decode the recording in large batches, each ticked as far as its frames make final (and
+    written to the sink), counting remote/error frames and the source's issues."""
     from .errors import InputError
     from .io.sources import iter_recording
 
     for res in iter_recording(path, progress=(lambda b: progress(b, None)) if progress else None,
-                              min_batch=REPLAY_BATCH):
+                              min_batch=chunk or REPLAY_BATCH):
         b = res.batch
         tally.remote += res.remote_frames
         tally.errors += res.error_frames
         tally.counts.add_result(res)
-        if len(b):
-            cols = decoder.decode_batch(b)
-            if sink is not None and not tally.times:   # the file's role mapping, at its first frame
-                sink.write_roles(float(b.timestamp[0]), store.loaded.roles)
-            tally.times.append(b.timestamp)
-            for c in cols:
-                store.add(c)
-                tally.counts.add_decoded(c.channel, int(c.valid.sum()))
-            if sink is not None:
-                _write_batch(sink, b, cols, write_signals)
+        for piece in _pieces(b, chunk):
+            _chunk(path, piece, run, tally, write_signals)
         for iss in res.issues:
             tally.decode_errors += 1
-            if len(tally.issues) < max_issues:
+            if len(tally.issues) < tally.max_issues:
                 tally.issues.append(f"{path}: {iss}")
-            if sink is not None:
+            if run.sink is not None:
                 t_iss = iss.t if iss.t is not None else (float(b.timestamp[-1]) if len(b) else 0.0)
-                sink.log(float(t_iss), "error", f"{path}: {iss}",
-                         name="source", file=str(path), line=iss.line)
+                run.sink.log(float(t_iss), "error", f"{path}: {iss}",
+                             name="source", file=str(path), line=iss.line)
             if strict:
                 raise InputError(f"{path}: {iss}")
         if progress:
-            progress(-1, decoder.stats.frames)
+            progress(-1, run.decoder.stats.frames)
+
+
+def _chunk(path: Path, b, run: _StreamRun, tally: _Tally, write_signals: bool) -> None:
+    """One chunk, decoded and ticked; cut where time goes backwards by more than the margin
+    (there the ticker restarts: a new time line, reported)."""
+    while run.ticker is not None and len(b):
+        cut = run.ticker.late_index(b.timestamp)
+        if cut is None:
+            break
+        if cut:
+            _decode_chunk(b.take(slice(0, cut)), run, tally, write_signals)
+        t_new = float(b.timestamp[cut])
+        msg = f"time backwards: {run.ticker.newest:.6f} -> {t_new:.6f}; tick grid restarted"
+        if len(tally.issues) < tally.max_issues:
+            tally.issues.append(f"{path}: {msg}")
+        if run.sink is not None:
+            run.sink.log(t_new, "warning", msg, name="pipeline")
+        run.tick(run.ticker.restart())
+        b = b.take(slice(cut, None))
+    if len(b):
+        _decode_chunk(b, run, tally, write_signals)
+
+
+def _decode_chunk(b, run: _StreamRun, tally: _Tally, write_signals: bool) -> None:
+    cols = run.decoder.decode_batch(b)
+    if run.sink is not None and tally.frames == 0:   # the file's role mapping, at its first frame
+        run.sink.write_roles(float(b.timestamp[0]), run.loaded.roles)
+    tally.frames += len(b)
+    tally.t_raw = (min(tally.t_raw[0], float(b.timestamp.min())),
+                   max(tally.t_raw[1], float(b.timestamp.max())))
+    run.add(b.timestamp, cols)
+    for c in cols:
+        tally.counts.add_decoded(c.channel, int(c.valid.sum()))
+    if run.sink is not None:
+        _write_batch(run.sink, b, cols, write_signals)
+    if run.ticker is not None:
+        run.tick(run.ticker.advance())
 
 
 def _write_batch(sink, b, cols, write_signals: bool) -> None:
@@ -157,39 +250,23 @@ def _write_batch(sink, b, cols, write_signals: bool) -> None:
                      name="decode")
 
 
-def _run_estimators(chain: EstimatorChain, store: SeriesStore, loaded: LoadedConfig, times: list,
-                    tick_hz: float, sink) -> dict:
-    """Step the chain on the tick grid of the frame times, inputs by sample-and-hold from the
-    store; the estimates to the sink; returns the summary's ``estimates``."""
+def _estimates_summary(chain: EstimatorChain) -> dict:
+    """The summary's ``estimates``."""
     if not chain.estimators:
         return {}
-    ft = np.sort(np.concatenate(times)) if times else np.zeros(0)
-    T = tick_grid(ft, tick_hz)
-    roles = [r for r in chain.roles if r in loaded.roles]
-    cols = {r: store.sample(r, T) for r in roles}
-    for i, t in enumerate(T):
-        vals = {r: float(c[0][i]) for r, c in cols.items()}
-        valid = {r: bool(c[1][i]) for r, c in cols.items()}
-        age = {r: float(c[2][i]) for r, c in cols.items()}
-        outs = chain.step(float(t), TickInputs(float(t), vals, valid, age))
-        if sink is not None:
-            for name, ests in outs:
-                if ests:
-                    sink.write_estimates(float(t), name, ests)
     est_summary = chain.summary()
     if chain.failures:
         est_summary["_failures"] = dict(chain.failures)
     return est_summary
 
 
-def _replay_summary(path: Path, loaded: LoadedConfig, decoder: Decoder, store: SeriesStore,
+def _replay_summary(path: Path, loaded: LoadedConfig, decoder: Decoder, run: _StreamRun,
                     chain: EstimatorChain, tally: _Tally, est_summary: dict, wall_s: float) -> dict:
     """The replay summary (the contract other tools read)."""
     st = decoder.stats
-    t0, t1 = store.t_min, store.t_max
-    if tally.times and not math.isfinite(t0):  # frames but none decoded: time range from raw frames
-        ft = np.concatenate(tally.times)
-        t0, t1 = float(ft.min()), float(ft.max())
+    t0, t1 = run.t_min, run.t_max
+    if tally.frames and not math.isfinite(t0):  # frames but none decoded: time range from raw frames
+        t0, t1 = tally.t_raw
     duration = (t1 - t0) if math.isfinite(t0) else 0.0
     summary = {
         "input": str(path),
@@ -208,7 +285,7 @@ def _replay_summary(path: Path, loaded: LoadedConfig, decoder: Decoder, store: S
         "invalid_by_message": st.by_message,
         "unknown_ids": dict(sorted(st.unknown_ids.items())),
         "checksum_unchecked": sorted(st.checksum_unchecked),
-        "roles": store.counts(),
+        "roles": run.counts,
         "issues": tally.issues,
         "estimates": est_summary,
         "ticks": chain.steps,

@@ -153,6 +153,23 @@ class SignalBus:
         self._subscribers.append(callback)
 
 
+def role_columns(by_message: dict[str, list[RoleBinding]], cols, wheel_radius: float):
+    """The role samples of one decoded message's columns: ``(role, t, value SI, valid)``."""
+    for b in by_message.get(cols.message.name, ()):
+        if b.channel is not None and b.channel != cols.channel:
+            continue
+        present = cols.present[b.signal]
+        v = b.to_si(cols.values[b.signal][present], wheel_radius)
+        yield b.role, cols.timestamp[present], v, cols.valid[present] & np.isfinite(v)
+
+
+def bindings_by_message(loaded: LoadedConfig) -> dict[str, list[RoleBinding]]:
+    out: dict[str, list[RoleBinding]] = {}
+    for b in loaded.roles.values():
+        out.setdefault(b.message, []).append(b)
+    return out
+
+
 class SeriesStore:
     """Replay signal bus: columnar series per role, built from decoded message columns."""
 
@@ -162,9 +179,7 @@ class SeriesStore:
         self.wheel_radius = loaded.vehicle.wheel_radius_m
         self.timeouts = role_timeouts(loaded, decoder)
         self._parts: dict[str, list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = {r: [] for r in self.roles}
-        self._by_message: dict[str, list[RoleBinding]] = {}
-        for b in self.roles.values():
-            self._by_message.setdefault(b.message, []).append(b)
+        self._by_message = bindings_by_message(loaded)
         self._series: Optional[dict] = None
         self.t_min = math.inf
         self.t_max = -math.inf
@@ -173,14 +188,8 @@ class SeriesStore:
         if len(cols):
             self.t_min = min(self.t_min, float(cols.timestamp.min()))
             self.t_max = max(self.t_max, float(cols.timestamp.max()))
-        for b in self._by_message.get(cols.message.name, ()):
-            if b.channel is not None and b.channel != cols.channel:
-                continue
-            present = cols.present[b.signal]
-            t = cols.timestamp[present]
-            v = b.to_si(cols.values[b.signal][present], self.wheel_radius)
-            ok = cols.valid[present] & np.isfinite(v)
-            self._parts[b.role].append((t, v, ok))
+        for role, t, v, ok in role_columns(self._by_message, cols, self.wheel_radius):
+            self._parts[role].append((t, v, ok))
         self._series = None
 
     def series(self, role: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
