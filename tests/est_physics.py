@@ -51,6 +51,11 @@ class Car:
     chi_f: float = 0.58        # roll-stiffness share of the front axle
     gain_f: float = 3.0e-4     # brake gain, N·m/Pa (30 N·m/bar)
     gain_r: float = 1.6e-4
+    gain_lr: tuple = (0.0, 0.0)   # left/right asymmetry per axle: G_left = g (1 + a), G_right = g (1 - a)
+    # "split": 65 % of the friction braking on the front axle, equal pressures left/right;
+    # "equal": one master-cylinder pressure on all four wheels (the split is the gains');
+    # "per_wheel": brake-by-wire, the four pressures modulated independently (and the front share)
+    brake_mode: str = "split"
     drive_front_share: float = 0.4   # of the drive and regen force (1.0: front motor only)
 
 
@@ -120,6 +125,23 @@ def mixed_schedule(T: float, seed: int = 0, excitation: list | None = None):
             segs.append((d, a, gr, st))
             t += d if d else 12.0
     return segs
+
+
+def brake_gains(car: Car) -> np.ndarray:
+    """The four brake gains fl, fr, rl, rr (N·m/Pa)."""
+    af, ar = car.gain_lr
+    return np.array([car.gain_f * (1 + af), car.gain_f * (1 - af), car.gain_r * (1 + ar), car.gain_r * (1 - ar)])
+
+
+def _wheel_shares(car: Car, gains: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Each wheel's share of its axle's brake torque (times 2): the gains' own at equal
+    pressures, modulated left/right (two frequencies, one per axle) for ``per_wheel``."""
+    sf = 2 * gains[0] / (gains[0] + gains[1])
+    sr = 2 * gains[2] / (gains[2] + gains[3])
+    left = np.stack([np.full(t.size, sf), np.full(t.size, sr)], axis=1)
+    if car.brake_mode == "per_wheel":
+        left = left + np.stack([0.3 * np.sin(2 * np.pi * t / 5.3), 0.3 * np.sin(2 * np.pi * t / 3.7 + 1.0)], axis=1)
+    return np.stack([left[:, 0], 2 - left[:, 0], left[:, 1], 2 - left[:, 1]], axis=1)
 
 
 def simulate(T: float = 120.0, car: Car | None = None, sensors: Sensors | None = None,
@@ -219,6 +241,13 @@ def simulate(T: float = 120.0, car: Car | None = None, sensors: Sensors | None =
     F_rear = np.zeros(n)
     brake_f = np.zeros(n)   # friction-brake force on the axle, N (>0 retarding)
     brake_r = np.zeros(n)
+    gains = brake_gains(car)
+    if car.brake_mode == "equal":
+        share_f = np.full(n, (gains[0] + gains[1]) / gains.sum())
+    elif car.brake_mode == "per_wheel":
+        share_f = 0.65 + 0.15 * np.sin(2 * np.pi * t / 9.0)
+    else:
+        share_f = np.full(n, 0.65)
     for j in range(n):
         Fn = F_need[j]              # the slip forces carry the resistances too
         if not moving[j]:
@@ -231,7 +260,7 @@ def simulate(T: float = 120.0, car: Car | None = None, sensors: Sensors | None =
             fric = Fn - regen
             rf = 0.5 if sf < 1.0 else 1.0
             F_front[j], F_rear[j] = rf * regen, (1 - rf) * regen
-            brake_f[j], brake_r[j] = -0.65 * fric, -0.35 * fric
+            brake_f[j], brake_r[j] = -share_f[j] * fric, -(1.0 - share_f[j]) * fric
             F_front[j] -= brake_f[j]
             F_rear[j] -= brake_r[j]
     # excitation: front drive force ramps up, rear brake balances it (Paper C)
@@ -261,7 +290,7 @@ def simulate(T: float = 120.0, car: Car | None = None, sensors: Sensors | None =
     # wheel torques from the wheel dynamics: T = I_w ω̇ + R F_x
     T_w = car.I_w * omega_dot + car.R * Fx
     # friction brake torque on each wheel (drive side stays the motor's): T_w = T_mot - T_brake
-    Tb = np.stack([brake_f / 2, brake_f / 2, brake_r / 2, brake_r / 2], axis=1) * car.R
+    Tb = np.stack([brake_f / 2, brake_f / 2, brake_r / 2, brake_r / 2], axis=1) * car.R * _wheel_shares(car, gains, t)
     T_mot = T_w + Tb
     # an open differential gives equal torque left/right: the axle motor torque is the sum
     T_em_f = (T_mot[:, 0] + T_mot[:, 1]) / car.i_f
@@ -271,8 +300,8 @@ def simulate(T: float = 120.0, car: Car | None = None, sensors: Sensors | None =
     T_axle_r = T_em_r * car.i_r
     T_mot_eq = np.stack([T_axle_f / 2, T_axle_f / 2, T_axle_r / 2, T_axle_r / 2], axis=1)
     Fx_true = (T_mot_eq - Tb - car.I_w * omega_dot) / car.R
-    p_f = brake_f / 2 * car.R / car.gain_f
-    p_r = brake_r / 2 * car.R / car.gain_r
+    p_w = Tb / gains                      # the line pressure of each wheel
+    p_f, p_r = 0.5 * (p_w[:, 0] + p_w[:, 1]), 0.5 * (p_w[:, 2] + p_w[:, 3])
     # per-wheel lateral forces from a load-sensitive cornering stiffness
     def c_alpha(fz):
         return 30.0 * fz - 1.2e-3 * fz ** 2
@@ -299,7 +328,7 @@ def simulate(T: float = 120.0, car: Car | None = None, sensors: Sensors | None =
     sig["em_torque_front"] = T_em_f * sen.torque_scale + rng.normal(0, 0.5, n)
     sig["em_torque_rear"] = T_em_r * sen.torque_scale + rng.normal(0, 0.5, n)
     for i, w in enumerate(W):
-        p = p_f if i < 2 else p_r
+        p = p_w[:, i]
         sig[f"brake_pressure_{w}"] = np.maximum(0.0, p + rng.normal(0, 2000.0, n) * (p > 0))
     sig["brake_pedal"] = ((p_f > 1e4) | (p_r > 1e4)).astype(float)
     # GPS 1 Hz, dropouts; held value with age
@@ -319,6 +348,7 @@ def simulate(T: float = 120.0, car: Car | None = None, sensors: Sensors | None =
     truth = dict(vx=vx, ax=ax, theta=theta, omega=omega, omega_dot=omega_dot, slip=slip,
                  Fx=Fx_true, Fz=Fz, Fyf=Fyf, Fyr=Fyr, Fy_w=Fy_w, delta=delta, r=r, ay=ay,
                  rdot=rdot, exc=exc, moving=moving, brake_torque=Tb, p_f=p_f, p_r=p_r,
+                 brake_gains=gains,
                  accel_bias=sen.accel_offset + G * math.sin(phi))
     return dict(t=t, truth=truth, sig=sig, ages=ages, car=car, sensors=sen, dt=dt)
 

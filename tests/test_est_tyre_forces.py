@@ -51,7 +51,8 @@ def test_fx_during_friction_braking():
 
 
 def test_brake_gain_total_torque():
-    """With the thesis's known front/rear ratio only the total is identified: check the total."""
+    """With equal pressures front and rear only the total is identified: check the total, and the
+    front gain within the std that carries the unidentified split."""
     d, rec, _ = run_chain("full")
     car = d["car"]
     k = len(d["t"]) - 1

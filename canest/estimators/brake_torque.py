@@ -1,4 +1,4 @@
-"""Friction brake torque: the pressure-to-torque gain by RLS with a forgetting factor.
+"""Friction brake torque: the pressure-to-torque gain per wheel by RLS with a forgetting factor.
 
 Albinsson (2015) sec. 3.4.2, eq. 3.26–3.31. The thesis estimates the total brake torque ``T_B``
 from the longitudinal equation of motion and the wheel dynamics (eq. 3.26–3.28) with a known
@@ -7,21 +7,41 @@ pressures on the bus, canest estimates the slowly varying gains instead, ``T_B,i
 the distribution follows from the pressures and the torque is known at every tick::
 
     y(k) = Σ_i (T_EM,i - I_w ω̇_i) / R - m (a_m - b) - f_r m g - ½ ρ C_dA v_x²    (eq. 3.26)
-    h(k) = [(p_fl + p_fr) / R, (p_rl + p_rr) / R]                                 (eq. 3.28)
-    θ(k) = [G_F, G_R]   (N·m/Pa; one gain per axle: the thesis's equal pad friction
-                           left and right)                                         (eq. 3.27)
-
-By default (``model = "ratio"``) the front/rear gain ratio is taken as known, as eq. 3.28 takes
-``B_ratioF`` as known: ``θ = [c]``, ``G = c · [G_F0, G_R0]``, ``h = (G_F0 (p_fl + p_fr) +
-G_R0 (p_rl + p_rr)) / R``. With ``model = "axle"`` both gains are estimated.
+    y(k) = Σ_i G_i p_i / R + w(k)                       (eq. 3.27–3.28 with B_ratioF = the
+                                                          pressures' own distribution)
 
 ``y`` is the total brake force (N) the vehicle's deceleration asks for beyond what the motors,
 rolling resistance and drag explain; ``m``, ``f_r``, ``C_dA`` come from
 :mod:`canest.estimators.inertial` (the nominal mass with its prior std until that is valid), ``b``
-is the accelerometer offset. The forgetting factor (``forgetting`` per 0.05 s block of braking,
-default 0.995, a memory of about 10 s of braking) lets the gain follow pad temperature. When the
-front/rear pressure ratio never changes only the sum is identifiable; the split then stays near
-the prior and its std says so.
+is the accelerometer offset.
+
+**What the data separates.** Eq. 3.26 sees only ``Σ G_i p_i``: the gains separate only where the
+pressure distribution changes (a rear-only brake as in the Paper C excitation, EBD, per-wheel
+pressures modulated independently). Where it does not, the split between the wheels is the
+prior's, and its uncertainty is part of each gain's std. The prior is written in logarithms::
+
+    log G_i = log G_i0 + c + ½ s_i δ + ½ t_i ε_axle(i)
+
+with ``c`` the common scale (std ``gain_prior_rel_std``), ``δ`` the log front:rear gain ratio
+(std ``ratio_rel_std``; ``s_i`` = +1 front, −1 rear) and ``ε_F``, ``ε_R`` the log left:right ratio
+of each axle (std ``asymmetry_rel_std``; ``t_i`` = +1 left, −1 right). Linearised, the per-wheel
+prior covariance is ``C0 = D B Σ Bᵀ D`` (``D = diag(G_i0)``, ``B`` the 4×4 matrix of the
+coefficients above, ``Σ = diag(σ_c², σ_δ², σ_ε², σ_ε²)``). The RLS state is ``θ`` with
+``G = A θ``, ``h = Aᵀ p / R``:
+
+- ``model = "wheel"`` (default): ``A = I``, ``θ = [G_fl, G_fr, G_rl, G_rr]``, prior ``C0``;
+- ``model = "axle"``: left = right, ``θ = [G_F, G_R]``; the left/right asymmetry is not
+  learnt and stays in the std;
+- ``model = "ratio"``: eq. 3.28's known ``B_ratioF``, ``θ = [c]``, ``G = c · G_0``; the split and
+  the asymmetry stay in the std.
+
+The published covariance of the four gains is ``A P Aᵀ + Q``, ``Q`` the prior covariance of what
+the model does not learn. ``P`` is bounded by its prior (:class:`~canest.estimators.rls.
+RecursiveLeastSquares` ``P_bound``): with forgetting a direction the data does not excite (the
+split while the pressures stay proportional) keeps its prior std instead of winding up, and a
+direction it does excite forgets as usual. The forgetting factor (``forgetting`` per 0.05 s block
+of braking, default 0.995, a memory of about 10 s of braking) lets the gains follow pad
+temperature. A gain is valid when its std is below ``valid_rel_std`` of its value.
 
 Updates only while braking (pressure above ``p_min``), above ``v_min``, straight ahead, without
 ABS/ESC and without a locked wheel (a locked wheel transmits less than ``G p``), as the thesis
@@ -59,9 +79,11 @@ _TORQUE_NAMES = tuple(f"brake_torque_{w}_nm" for w in WHEELS)
 DEFAULTS = {
     "gain_front_prior": 2.5e-4,      # N·m/Pa (25 N·m/bar)
     "gain_rear_prior": 1.25e-4,      # front:rear 2:1, a common brake bias at equal pressure
-    "gain_prior_rel_std": 0.6,
-    "model": "ratio",                # "ratio": known front/rear gain ratio (eq. 3.28's B_ratioF),
-                                     # one scale on both gains; "axle": a gain per axle
+    "gain_prior_rel_std": 0.6,       # the common scale of the four gains
+    "ratio_rel_std": 0.25,           # log front:rear gain ratio (1σ: 1.56–2.57 around 2:1)
+    "asymmetry_rel_std": 0.08,       # log left:right gain ratio of an axle (pads, discs, wear)
+    "model": "wheel",                # "wheel": a gain per wheel; "axle": left = right;
+                                     # "ratio": known front/rear ratio (eq. 3.28's B_ratioF)
     "forgetting": 0.995,
     "block_s": 0.05,
     "p_min_pa": 2.0e5,
@@ -75,6 +97,37 @@ DEFAULTS = {
     "gain_rel_std_floor": 0.03,      # mass/torque-scale errors enter y in proportion
     "stopped_wheel_radps": 0.05,     # a wheel slower than this stands: its brake holds it
 }
+
+
+_MODELS = ("wheel", "axle", "ratio")
+# log G_i = log G_i0 + B[i] · (c, δ, ε_F, ε_R): scale, front:rear ratio, left:right per axle
+_LOG_BASIS = np.array([[1.0, 0.5, 0.5, 0.0],
+                       [1.0, 0.5, -0.5, 0.0],
+                       [1.0, -0.5, 0.0, 0.5],
+                       [1.0, -0.5, 0.0, -0.5]])
+_LEARNT = {"wheel": 4, "axle": 2, "ratio": 1}    # leading columns of _LOG_BASIS the model learns
+
+
+def _model_prior(o: Mapping[str, Any]):
+    """``(θ0, P0, A, Q)``: the model's prior, its map to the four gains (``G = A θ``) and the
+    prior covariance of the gains' components it does not learn (module docstring)."""
+    gf, gr = o["gain_front_prior"], o["gain_rear_prior"]
+    g0 = np.array([gf, gf, gr, gr])
+    sig = np.array([o["gain_prior_rel_std"], o["ratio_rel_std"],
+                    o["asymmetry_rel_std"], o["asymmetry_rel_std"]])
+    DB = g0[:, None] * _LOG_BASIS * sig            # D B Σ^½
+    k = _LEARNT[o["model"]]
+    learnt, fixed = DB[:, :k], DB[:, k:]
+    if o["model"] == "wheel":
+        A, th0 = np.eye(4), g0.copy()
+    elif o["model"] == "axle":
+        A, th0 = np.array([[1.0, 0.0], [1.0, 0.0], [0.0, 1.0], [0.0, 1.0]]), np.array([gf, gr])
+    else:
+        A, th0 = g0[:, None].copy(), np.ones(1)
+    Ai = np.linalg.pinv(A)
+    P0 = Ai @ learnt @ learnt.T @ Ai.T
+    P0 = 0.5 * (P0 + P0.T) + 1e-9 * np.diag(np.diag(P0))   # the ratio/asymmetry std may be 0
+    return th0, P0, A, fixed @ fixed.T
 
 
 class BrakeTorqueEstimator(Estimator):
@@ -92,17 +145,17 @@ class BrakeTorqueEstimator(Estimator):
         self.opt = options(loaded_config, "brake_torque", DEFAULTS)
         self.opt.update(overrides)
         o = self.opt
-        if o["model"] not in ("ratio", "axle"):
+        if o["model"] not in _MODELS:
             from ..config import ConfigError
-            raise ConfigError(f"estimators.brake_torque.model: expected 'ratio' or 'axle', got {o['model']!r}")
-        self._g0 = np.array([o["gain_front_prior"], o["gain_rear_prior"]])
-        th0 = np.ones(1) if o["model"] == "ratio" else self._g0.copy()
-        self._prior = (th0, (o["gain_prior_rel_std"] * th0) ** 2)
-        self.rls = RecursiveLeastSquares(th0, self._prior[1], lam=o["forgetting"],
+            raise ConfigError("estimators.brake_torque.model: expected 'wheel', 'axle' or 'ratio', "
+                              f"got {o['model']!r}")
+        th0, P0, self._A, self._Q = _model_prior(o)
+        self._prior = (th0, P0)
+        self.rls = RecursiveLeastSquares(th0, P0, lam=o["forgetting"],
                                          r=o["residual_std_n"] ** 2, learn_r=True,
                                          r_floor=(0.5 * o["residual_std_n"]) ** 2,
                                          r_time_constant=100.0, outlier_sigma=6.0,
-                                         P_max=self._prior[1] * 4.0, r_inflation=o["std_inflation"] ** 2)
+                                         P_bound=P0, r_inflation=o["std_inflation"] ** 2)
         self._blocks = BlockAverage(o["block_s"], min_samples=2)
         self.t_learned = math.nan      # last RLS update: the gains' t_updated
         self._last: list[Estimate] = []
@@ -149,10 +202,7 @@ class BrakeTorqueEstimator(Estimator):
         v = ve.value
         y = ((tf * vc.i_f + tr * vc.i_r - vc.I_w * sum(e.value for e in wdot)) / vc.R
              - m * (a_m - b) - fr * m * vc.g - 0.5 * o["rho_air"] * cda * v * v)
-        h = np.array([(press[0] + press[1]) / vc.R, (press[2] + press[3]) / vc.R])
-        if o["model"] == "ratio":
-            h = np.array([float(h @ self._g0)])
-        return y, h
+        return y, self._A.T @ (np.array(press) / vc.R)
 
     def step(self, t: float, u: TickInputs, upstream: Mapping[str, Estimate]) -> list[Estimate]:
         press = self.pressures(u)
@@ -168,15 +218,14 @@ class BrakeTorqueEstimator(Estimator):
         return _isfinite(w) and abs(w) < self.opt["stopped_wheel_radps"]
 
     def gains(self) -> tuple[np.ndarray, np.ndarray]:
-        fl = self.opt["gain_rel_std_floor"]
-        if self.opt["model"] == "ratio":
-            th = self._g0 * self.rls.theta[0]
-            return th, np.hypot(self._g0 * self.rls.std()[0], fl * th)
-        th = self.rls.theta.copy()
-        return th, np.hypot(self.rls.std(), fl * th)
+        """The four gains and their stds: ``A θ`` and ``sqrt(diag(A P Aᵀ + Q))`` with the floor."""
+        A, rls = self._A, self.rls
+        th = A @ rls.theta
+        var = np.einsum("ij,jk,ik->i", A, rls.P, A) + self._Q.diagonal()
+        return th, np.hypot(np.sqrt(np.maximum(var, 0.0)), self.opt["gain_rel_std_floor"] * th)
 
     def _gain_estimates(self):
-        """(θ per axle, std per axle, valid per axle, the four gain estimates). They change only
+        """(gain, std and valid per wheel, the four gain estimates). They change only
         when the RLS state or ``t_learned`` does: cached on their exact bits (an estimate is
         immutable, so the same objects are published again)."""
         rls = self.rls
@@ -184,9 +233,9 @@ class BrakeTorqueEstimator(Estimator):
         if key != self._gain_key:
             th, sd = self.gains()
             src = self.name
-            gain_ok = [bool(0.0 < th[a] and sd[a] < self.opt["valid_rel_std"] * th[a]) for a in (0, 1)]
-            ests = [estimate(_GAIN_NAMES[i], th[a], sd[a], gain_ok[a], self.t_learned, src)
-                    for i, a in enumerate((0, 0, 1, 1))]
+            gain_ok = [bool(0.0 < th[i] and sd[i] < self.opt["valid_rel_std"] * th[i]) for i in range(4)]
+            ests = [estimate(_GAIN_NAMES[i], th[i], sd[i], gain_ok[i], self.t_learned, src)
+                    for i in range(4)]
             self._gain_cache = (th, sd, gain_ok, ests)
             self._gain_key = key
         return self._gain_cache
@@ -196,14 +245,13 @@ class BrakeTorqueEstimator(Estimator):
         src = self.name
         out = list(gain_ests)
         for i in range(4):
-            a = 0 if i < 2 else 1
             p = press[i]
             p_ok = p is not None and _isfinite(p)
             if p_ok and p < 0.1e5:      # no pressure: no friction torque, known exactly
                 out.append(estimate(_TORQUE_NAMES[i], 0.0, 0.0, True, t, src))
             else:                       # G p; a held wheel's brake transmits less (docstring)
-                out.append(estimate(_TORQUE_NAMES[i], th[a] * p, sd[a] * p,
-                                    p_ok and gain_ok[a] and not self._held(u, i), t, src))
+                out.append(estimate(_TORQUE_NAMES[i], th[i] * p, sd[i] * p,
+                                    p_ok and gain_ok[i] and not self._held(u, i), t, src))
         self._last = out
         return out
 
@@ -215,7 +263,7 @@ class BrakeTorqueEstimator(Estimator):
         if not isinstance(rls, Mapping):
             return False
         probe = RecursiveLeastSquares(self._prior[0], self._prior[1])
-        hi = 20.0 if self.opt["model"] == "ratio" else 0.01
+        hi = 20.0 if self.opt["model"] == "ratio" else 0.01   # θ is a scale, or N·m/Pa
         if probe.load_state(rls) and np.all(probe.theta > 0) and np.all(probe.theta < hi):
             return self.rls.load_state(rls)
         return False

@@ -48,12 +48,18 @@ class RecursiveLeastSquares:
         Factor on ``r`` in the gain (eq. 3.13): residuals correlated in time carry less
         information than white ones; ``r_inflation = k²`` makes P about k² times the white-noise
         covariance (the learnt ``r`` itself stays the plain residual variance).
+    P_bound
+        A covariance P may never exceed (``P ≤ P_bound`` as matrices; usually the prior). With
+        λ < 1 the directions the data does not excite grow by 1/λ every update (wind-up): the
+        bound keeps each of them at its prior while the excited ones forget as usual (the
+        bounded-covariance forgetting of Salgado, Goodwin & Middleton, Int. J. Control 47(2),
+        1988).
     """
 
     def __init__(self, theta0: Sequence[float], P0, lam: float = 1.0, r: float = 1.0,
                  learn_r: bool = False, r_floor: float = 0.0, r_time_constant: float = 200.0,
                  outlier_sigma: Optional[float] = None, P_max: Optional[Sequence[float]] = None,
-                 r_inflation: float = 1.0):
+                 r_inflation: float = 1.0, P_bound=None):
         if not 0.0 < lam <= 1.0:
             raise ValueError(f"forgetting factor lam must be in (0, 1], got {lam}")
         self.theta = np.array(theta0, dtype=float)
@@ -70,6 +76,12 @@ class RecursiveLeastSquares:
         self.outlier_sigma = outlier_sigma
         self.P_max = None if P_max is None else np.asarray(P_max, dtype=float)
         self.r_inflation = float(r_inflation)
+        self._bound = None
+        if P_bound is not None:
+            B = np.asarray(P_bound, dtype=float)
+            B = np.diag(B) if B.ndim == 1 else B
+            L = np.linalg.cholesky(B)
+            self._bound = (L, np.linalg.inv(L))
         self.n_updates = 0
         self.n_rejected = 0
         self.last_residual = math.nan
@@ -119,6 +131,8 @@ class RecursiveLeastSquares:
             scale = np.minimum(1.0, np.sqrt(self.P_max) / d)
             if np.any(scale < 1.0):
                 P = P * np.outer(scale, scale)
+        if self._bound is not None:
+            P = self._bounded(P)
         self.theta, self.P = theta, P
         self.last_residual = e
         if self.learn_r:
@@ -127,6 +141,16 @@ class RecursiveLeastSquares:
             self.r = max(self.r_floor, (1.0 - self._r_alpha) * self.r + self._r_alpha * sample)
         self.n_updates += 1
         return True
+
+    def _bounded(self, P: np.ndarray) -> np.ndarray:
+        """``P`` with every eigenvalue of ``L⁻¹ P L⁻ᵀ`` (``L Lᵀ = P_bound``) clipped at 1."""
+        L, Li = self._bound
+        w, V = np.linalg.eigh(Li @ P @ Li.T)
+        if w[-1] <= 1.0:
+            return P
+        LV = L @ V
+        P = (LV * np.minimum(w, 1.0)) @ LV.T
+        return 0.5 * (P + P.T)
 
     def widen(self, added_cov) -> None:
         """Add process noise to P (a vector is a diagonal), e.g. when the vehicle may have changed."""
