@@ -92,3 +92,25 @@ def test_widen_grows_the_covariance():
     rls = RecursiveLeastSquares([0.0, 0.0], [1.0, 1.0])
     rls.widen([4.0, 0.0])
     assert rls.std().tolist() == pytest.approx([math.sqrt(5.0), 1.0])
+
+
+def test_p_bound_keeps_an_unexcited_direction_at_its_prior():
+    """With forgetting and h always along (1, 1), the difference direction is never measured:
+    unbounded it winds up by 1/λ per update; bounded by the prior it stays at the prior while
+    the sum direction shrinks."""
+    import numpy as np
+    from canest.estimators.rls import RecursiveLeastSquares
+    P0 = np.diag([1.0, 1.0])
+    free = RecursiveLeastSquares([0.0, 0.0], P0, lam=0.95, r=0.01)
+    bound = RecursiveLeastSquares([0.0, 0.0], P0, lam=0.95, r=0.01, P_bound=P0)
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        y = 3.0 + rng.normal(0, 0.1)       # θ = (1, 2): only the sum is seen
+        free.update([1.0, 1.0], y)
+        bound.update([1.0, 1.0], y)
+    d = np.array([1.0, -1.0]) / np.sqrt(2)
+    s = np.array([1.0, 1.0]) / np.sqrt(2)
+    assert d @ free.P @ d > 100.0
+    assert d @ bound.P @ d == pytest.approx(1.0, rel=1e-6)
+    assert s @ bound.P @ s < 0.01
+    assert bound.theta.sum() == pytest.approx(3.0, abs=0.05)
