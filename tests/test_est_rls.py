@@ -114,3 +114,27 @@ def test_p_bound_keeps_an_unexcited_direction_at_its_prior():
     assert d @ bound.P @ d == pytest.approx(1.0, rel=1e-6)
     assert s @ bound.P @ s < 0.01
     assert bound.theta.sum() == pytest.approx(3.0, abs=0.05)
+
+
+def test_directional_forgetting_keeps_what_an_unmeasured_direction_learnt():
+    """Both parameters learnt, then only the first measured: exponential forgetting loses the
+    second (its variance returns to the prior bound), directional forgetting keeps it, and both
+    track the first alike."""
+    import numpy as np
+    from canest.estimators.rls import RecursiveLeastSquares
+    P0 = np.diag([1.0, 1.0])
+    exp_ = RecursiveLeastSquares([0.0, 0.0], P0, lam=0.95, r=0.01, P_bound=P0)
+    dirf = RecursiveLeastSquares([0.0, 0.0], P0, lam=0.95, r=0.01, P_bound=P0, directional=True)
+    for est in (exp_, dirf):
+        for _ in range(50):
+            est.update([1.0, 0.0], 1.0)
+            est.update([0.0, 1.0], 2.0)
+    p_learnt = dirf.P[1, 1]
+    for est in (exp_, dirf):
+        for _ in range(300):
+            est.update([1.0, 0.0], 1.5)      # the first parameter moved
+    assert exp_.P[1, 1] == pytest.approx(1.0, rel=1e-3)
+    assert dirf.P[1, 1] == pytest.approx(p_learnt, rel=1e-6)
+    assert dirf.theta[1] == pytest.approx(2.0, abs=0.01)
+    assert dirf.theta[0] == pytest.approx(1.5, abs=0.01) and exp_.theta[0] == pytest.approx(1.5, abs=0.01)
+    assert dirf.P[0, 0] == pytest.approx(exp_.P[0, 0], rel=0.05)

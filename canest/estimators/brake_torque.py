@@ -36,12 +36,14 @@ coefficients above, ``Σ = diag(σ_c², σ_δ², σ_ε², σ_ε²)``). The RLS s
   the asymmetry stay in the std.
 
 The published covariance of the four gains is ``A P Aᵀ + Q``, ``Q`` the prior covariance of what
-the model does not learn. ``P`` is bounded by its prior (:class:`~canest.estimators.rls.
-RecursiveLeastSquares` ``P_bound``): with forgetting a direction the data does not excite (the
-split while the pressures stay proportional) keeps its prior std instead of winding up, and a
-direction it does excite forgets as usual. The forgetting factor (``forgetting`` per 0.05 s block
-of braking, default 0.995, a memory of about 10 s of braking) lets the gains follow pad
-temperature. A gain is valid when its std is below ``valid_rel_std`` of its value.
+the model does not learn. The prior's stds are relative: ``P0`` and ``Q`` are scaled by the learnt
+level of the gains (the mean of ``G_i / G_i0``). Forgetting is directional (:class:`~canest.
+estimators.rls.RecursiveLeastSquares` ``directional``, Kulhavý 1987): only the direction a block
+measures forgets, so a rear-only brake does not erase what the front has learnt, and ``P`` is
+bounded by the scaled prior (``P_bound``): a direction the data never excites (the split while
+the pressures stay proportional) keeps its prior std. The forgetting factor (``forgetting`` per
+0.05 s block of braking, default 0.995, a memory of about 10 s of braking) lets the gains follow
+pad temperature. A gain is valid when its std is below ``valid_rel_std`` of its value.
 
 Updates only while braking (pressure above ``p_min``), above ``v_min``, straight ahead, without
 ABS/ESC and without a locked wheel (a locked wheel transmits less than ``G p``), as the thesis
@@ -155,7 +157,10 @@ class BrakeTorqueEstimator(Estimator):
                                          r=o["residual_std_n"] ** 2, learn_r=True,
                                          r_floor=(0.5 * o["residual_std_n"]) ** 2,
                                          r_time_constant=100.0, outlier_sigma=6.0,
-                                         P_bound=P0, r_inflation=o["std_inflation"] ** 2)
+                                         P_bound=P0, directional=True,
+                                         r_inflation=o["std_inflation"] ** 2)
+        self._k_max = 1.0
+        self._g0w = np.array([o["gain_front_prior"]] * 2 + [o["gain_rear_prior"]] * 2)
         self._blocks = BlockAverage(o["block_s"], min_samples=2)
         self.t_learned = math.nan      # last RLS update: the gains' t_updated
         self._last: list[Estimate] = []
@@ -210,6 +215,7 @@ class BrakeTorqueEstimator(Estimator):
         block = self._blocks.add(t, smp)
         if block is not None and self.rls.update(block[1], block[0]):
             self.t_learned = t
+            self._follow_level()
         return self._outputs(t, press, u)
 
     def _held(self, u: TickInputs, i: int) -> bool:
@@ -217,11 +223,27 @@ class BrakeTorqueEstimator(Estimator):
         w = u.get(_WHEEL_SPEED_ROLES[i])
         return _isfinite(w) and abs(w) < self.opt["stopped_wheel_radps"]
 
+    def _follow_level(self) -> None:
+        """Scale the prior with the learnt level ``k``: the bound becomes ``k² P0``, and when ``k``
+        rises above the highest level so far ``P`` gets the prior's share of the rise,
+        ``(k² − k_max²) P0`` (the directions the data never measured keep a relative std)."""
+        k, rls = self._level(), self.rls
+        rls.scale_bound(k)
+        if k > self._k_max:
+            rls.widen((k * k - self._k_max ** 2) * self._prior[1])
+            self._k_max = k
+            rls.P = rls._bounded(rls.P)
+
+    def _level(self) -> float:
+        """The learnt level of the gains relative to the prior's (the prior's stds are relative:
+        its covariance, linearised at the prior, scales with it)."""
+        return min(4.0, max(0.25, float(np.mean(self._A @ self.rls.theta / self._g0w))))
+
     def gains(self) -> tuple[np.ndarray, np.ndarray]:
         """The four gains and their stds: ``A θ`` and ``sqrt(diag(A P Aᵀ + Q))`` with the floor."""
         A, rls = self._A, self.rls
         th = A @ rls.theta
-        var = np.einsum("ij,jk,ik->i", A, rls.P, A) + self._Q.diagonal()
+        var = np.einsum("ij,jk,ik->i", A, rls.P, A) + self._level() ** 2 * self._Q.diagonal()
         return th, np.hypot(np.sqrt(np.maximum(var, 0.0)), self.opt["gain_rel_std_floor"] * th)
 
     def _gain_estimates(self):
@@ -265,7 +287,10 @@ class BrakeTorqueEstimator(Estimator):
         probe = RecursiveLeastSquares(self._prior[0], self._prior[1])
         hi = 20.0 if self.opt["model"] == "ratio" else 0.01   # θ is a scale, or N·m/Pa
         if probe.load_state(rls) and np.all(probe.theta > 0) and np.all(probe.theta < hi):
-            return self.rls.load_state(rls)
+            ok = self.rls.load_state(rls)
+            self._k_max = self._level()
+            self.rls.scale_bound(self._k_max)
+            return ok
         return False
 
     def summary(self) -> dict[str, Any]:

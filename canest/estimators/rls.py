@@ -53,13 +53,20 @@ class RecursiveLeastSquares:
         λ < 1 the directions the data does not excite grow by 1/λ every update (wind-up): the
         bound keeps each of them at its prior while the excited ones forget as usual (the
         bounded-covariance forgetting of Salgado, Goodwin & Middleton, Int. J. Control 47(2),
-        1988).
+        1988). :meth:`scale_bound` scales it (a prior given in relative terms follows the
+        learnt level).
+    directional
+        Forget only along the measured direction ``h`` (restricted exponential forgetting,
+        Kulhavý, Automatica 23(5), 1987): before each update
+        ``P ← P + ((1 − λ)/λ) P h hᵀ P / (hᵀ P h)``, then eq. 3.13–3.14 with λ = 1. The gain
+        ``K`` is the same as with exponential forgetting; what a direction the data does not
+        measure has learnt is kept instead of forgotten.
     """
 
     def __init__(self, theta0: Sequence[float], P0, lam: float = 1.0, r: float = 1.0,
                  learn_r: bool = False, r_floor: float = 0.0, r_time_constant: float = 200.0,
                  outlier_sigma: Optional[float] = None, P_max: Optional[Sequence[float]] = None,
-                 r_inflation: float = 1.0, P_bound=None):
+                 r_inflation: float = 1.0, P_bound=None, directional: bool = False):
         if not 0.0 < lam <= 1.0:
             raise ValueError(f"forgetting factor lam must be in (0, 1], got {lam}")
         self.theta = np.array(theta0, dtype=float)
@@ -82,6 +89,8 @@ class RecursiveLeastSquares:
             B = np.diag(B) if B.ndim == 1 else B
             L = np.linalg.cholesky(B)
             self._bound = (L, np.linalg.inv(L))
+        self._bound0 = self._bound
+        self.directional = bool(directional)
         self.n_updates = 0
         self.n_rejected = 0
         self.last_residual = math.nan
@@ -121,7 +130,11 @@ class RecursiveLeastSquares:
             return False
         K = Ph / s
         theta = self.theta + K * e
-        P = (self.P - np.outer(K, Ph)) / self.lam
+        if self.directional and hPh > 0.0:
+            Pb = self.P + ((1.0 - self.lam) / self.lam) * np.outer(Ph, Ph) / hPh
+            P = Pb - np.outer(K, Ph / self.lam)         # P̄ h = P h / λ
+        else:
+            P = (self.P - np.outer(K, Ph)) / self.lam
         P = 0.5 * (P + P.T)
         if not (np.all(np.isfinite(theta)) and np.all(np.isfinite(P))):
             self.n_rejected += 1
@@ -141,6 +154,12 @@ class RecursiveLeastSquares:
             self.r = max(self.r_floor, (1.0 - self._r_alpha) * self.r + self._r_alpha * sample)
         self.n_updates += 1
         return True
+
+    def scale_bound(self, k: float) -> None:
+        """Make the bound ``k² P_bound`` (``P_bound`` as given)."""
+        if self._bound0 is not None and math.isfinite(k) and k > 0.0:
+            L, Li = self._bound0
+            self._bound = (k * L, Li / k)
 
     def _bounded(self, P: np.ndarray) -> np.ndarray:
         """``P`` with every eigenvalue of ``L⁻¹ P L⁻ᵀ`` (``L Lᵀ = P_bound``) clipped at 1."""
