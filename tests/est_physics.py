@@ -396,6 +396,7 @@ PAYLOADS = {
                               "rear_right": 38.0}, cargo_kg=40.0),
     "full": dict(occupants={"driver": 92.0, "passenger": 85.0, "rear_left": 70.0,
                             "rear_center": 66.0, "rear_right": 80.0}, cargo_kg=120.0),
+    "boot": dict(occupants={"driver": 80.0}, cargo_kg=150.0),
 }
 
 

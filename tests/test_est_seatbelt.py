@@ -90,3 +90,101 @@ def test_a_clock_step_back_does_not_freeze_the_seatbelt_estimate():
     lf_more = lf_at(1000.0 + 1.0, 2100.0)          # 100+ kg more: l_f moves back
     assert lf_more > lf_before + 0.03
     assert lf_at(1000.0 - 3600.0, 1875.0) == pytest.approx(lf_before)   # right after the step
+
+
+# ---- the occupants/cargo split as uncertainty, against the load model's physics -------------
+
+def _truth(occupants: dict, cargo_kg: float, cargo_x: float, m0=1800.0, lf0=1.30, iz0=2900.0):
+    """l_f, I_z and mass of a car of unladen (m0, lf0, iz0) with point-mass occupants and cargo,
+    computed independently of the estimator (parallel-axis theorem)."""
+    pts = [(mk, *SEAT_XY[s]) for s, mk in occupants.items()] + [(cargo_kg, cargo_x, 0.0)]
+    m = m0 + sum(p[0] for p in pts)
+    lf = (m0 * lf0 + sum(p[0] * p[1] for p in pts)) / m
+    iz = iz0 + m0 * (lf0 - lf) ** 2 + sum(p[0] * ((p[1] - lf) ** 2 + p[2] ** 2) for p in pts)
+    return m, lf, iz
+
+
+from est_physics import SEATS as SEAT_XY  # noqa: E402
+
+LOAD_CASES = {
+    # boot luggage: the mass alone could be heavy occupants; the truth is cargo
+    "boot 150": ({"driver": 78.0}, 150.0),
+    "boot 90, two aboard": ({"driver": 80.0, "passenger": 70.0}, 90.0),
+    # heavy occupants, no cargo: the excess is on the seats
+    "five heavy": ({s: 88.0 for s in SEATS}, 0.0),
+    # lightly laden: a bag the mass barely shows
+    "light 30": ({"driver": 75.0}, 30.0),
+    "light 25, lighter passenger": ({"driver": 75.0, "passenger": 62.0}, 25.0),
+}
+
+
+@pytest.mark.parametrize("case", list(LOAD_CASES))
+@pytest.mark.parametrize("mass_err_sigma", [-1.0, 0.0, 1.0])
+def test_split_as_uncertainty_covers_the_truth_and_never_beats_nominal_the_wrong_way(case, mass_err_sigma):
+    """The estimator gets the seat belts and a mass estimate with a 1.5 % std, off by up to ±1σ;
+    the truth must be inside ±2σ, the estimate never farther from it than the nominal value (a
+    tie within 0.1σ allowed: a 25 kg bag and a -1σ mass error cancel, the data cannot tell), and
+    where truth and nominal differ by more than the std the estimate is closer."""
+    occ, cargo = LOAD_CASES[case]
+    m, lf_t, iz_t = _truth(occ, cargo, 3.1)
+    est = SeatbeltInertiaEstimator(vehicle_config())
+    sm = 0.015 * m
+    lf, slf, iz, siz = est._compute(m + mass_err_sigma * sm, sm, [s in occ for s in SEATS])
+    for val, std, truth, nom in ((lf, slf, lf_t, NOMINAL_LF), (iz, siz, iz_t, NOMINAL_IZ)):
+        assert abs(val - truth) <= 2.0 * std
+        assert abs(val - truth) <= abs(nom - truth) + 0.1 * std
+        if abs(nom - truth) > std:
+            assert abs(val - truth) < abs(nom - truth)
+
+
+def test_boot_cargo_moves_lf_most_of_the_way():
+    """150 kg in the boot is beyond what one driver's spread explains: l_f moves at least 3/4 of
+    the way from nominal to the truth (deciding 'occupants first' moved it the wrong way)."""
+    occ, cargo = LOAD_CASES["boot 150"]
+    m, lf_t, _ = _truth(occ, cargo, 3.1)
+    est = SeatbeltInertiaEstimator(vehicle_config())
+    lf, slf, _, _ = est._compute(m, 0.015 * m, [s in occ for s in SEATS])
+    assert (lf - NOMINAL_LF) >= 0.75 * (lf_t - NOMINAL_LF)
+
+
+def test_an_ambiguous_excess_widens_the_std():
+    """An excess the occupants' spread can barely explain (the split is in doubt) gives a wider
+    l_f std from the load model (the unladen reference's share set to zero) than no excess, and its
+    value lies between the two readings (all on the driver, all in the boot)."""
+    est = SeatbeltInertiaEstimator(vehicle_config(), unladen_cog_std_m=0.0)
+    b = [s == "driver" for s in SEATS]
+    m_nom = est.m0 + 75.0
+    s0 = est._compute(m_nom, 28.0, b)[1]
+    lf_amb, s_amb, _, _ = est._compute(m_nom + 45.0, 28.0, b)
+    assert s_amb > 1.5 * s0
+    lf_occ = est.distribute(m_nom + 45.0, b)[0]               # all 45 kg on the driver
+    lf_cargo = est.distribute(m_nom + 45.0, b, cargo_kg=45.0)[0]   # all 45 kg in the boot
+    assert lf_occ + 0.2 * (lf_cargo - lf_occ) < lf_amb < lf_cargo
+
+
+def test_random_loads_honesty_contract():
+    """Random cars (unladen reference off by its configured std), occupants N(75, 15) kg on
+    random seats, cargo none or uniform up to 300 kg at 0.3 ± 0.5 m behind the rear axle, mass
+    estimate with a 1.5 % std: over them the truth is within ±2σ ≥ 90 % and ±4σ ≥ 99 %, and the
+    estimate never goes the wrong way from nominal by more than its std."""
+    rng = np.random.default_rng(3)
+    est = SeatbeltInertiaEstimator(vehicle_config())
+    z_lf, z_iz, wrong = [], [], 0
+    for _ in range(600):
+        seats = [s for s in SEATS if s == "driver" or rng.random() < 0.4]
+        occ = {s: float(np.clip(rng.normal(75.0, 15.0), 25.0, 140.0)) for s in seats}
+        cargo = 0.0 if rng.random() < 0.5 else float(rng.uniform(0.0, 300.0))
+        lf0 = 1.30 + rng.normal(0.0, 0.04)
+        iz0 = 2900.0 * (1.0 + rng.normal(0.0, 0.05))
+        m, lf_t, iz_t = _truth(occ, cargo, 3.07 + rng.normal(0.0, 0.5), lf0=lf0, iz0=iz0)
+        sm = 0.015 * m
+        lf, slf, iz, siz = est._compute(m + rng.normal(0.0, sm), sm, [s in occ for s in SEATS])
+        z_lf.append(abs(lf - lf_t) / slf)
+        z_iz.append(abs(iz - iz_t) / siz)
+        # the truth's shift from the nominal value, without the (unseen) reference error
+        _, lf_t_ref, _ = _truth(occ, cargo, 3.07)
+        shift_t, shift_e = lf_t_ref - NOMINAL_LF, lf - NOMINAL_LF
+        wrong += shift_t * shift_e < 0 and abs(shift_e) > slf
+    for z in (np.array(z_lf), np.array(z_iz)):
+        assert np.mean(z <= 2.0) >= 0.90 and np.mean(z <= 4.0) >= 0.99
+    assert wrong == 0

@@ -126,3 +126,38 @@ def test_a_held_wheel_has_no_force_from_its_brake_torque(demo_config_path):
     bt, fx = _held_tick(est_b, est_f, wheel_speed=30.0, pressure_pa=20e5, t=10.02)
     g = bt["brake_torque_fl_nm"]
     assert g.valid and fx["fx_fl_n"].valid and fx["fx_fl_n"].value == pytest.approx(-g.value / vc.R)
+
+
+@pytest.mark.parametrize("case", ["boot 150", "boot 90, two aboard", "five heavy", "light 30"])
+@pytest.mark.parametrize("mass_err_sigma", [-1.0, 1.0])
+def test_rear_fz_carries_the_seatbelt_uncertainty(case, mass_err_sigma):
+    """Downstream of the seatbelt estimate: the static rear-wheel load m g l_f / 2L of the true
+    load case is inside ±2σ of F_z computed from the estimated m and l_f (cruising straight,
+    level), and the std holds the l_f share ∂F_z/∂l_f · σ_lf = m g σ_lf / 2L."""
+    from canest.estimators.base import Estimate, TickInputs
+    from canest.estimators.seatbelt import SeatbeltInertiaEstimator
+    from canest.estimators.tyre_forces import TyreForceEstimator
+    from est_physics import SEATS, vehicle_config
+    from test_est_seatbelt import LOAD_CASES, _truth
+
+    occ, cargo = LOAD_CASES[case]
+    m, lf_t, _ = _truth(occ, cargo, 3.1)
+    vc = vehicle_config()
+    sm = 0.015 * m
+    m_hat = m + mass_err_sigma * sm
+    lf, slf, iz, siz = SeatbeltInertiaEstimator(vc)._compute(m_hat, sm, [s in occ for s in SEATS])
+    up = {"mass_kg": Estimate("mass_kg", m_hat, sm, True, 0.0, "inertial"),
+          "cog_to_front_axle_m": Estimate("cog_to_front_axle_m", lf, slf, True, 0.0, "seatbelt"),
+          "yaw_inertia_kgm2": Estimate("yaw_inertia_kgm2", iz, siz, True, 0.0, "seatbelt")}
+    vals = {"accel_x": 0.0, "accel_y": 0.0, "yaw_rate": 0.0, "steering_wheel_angle": 0.0,
+            "em_torque_front": 0.0, "em_torque_rear": 0.0}
+    u = TickInputs(0.0, vals, {k: True for k in vals}, {k: 0.0 for k in vals})
+    est = TyreForceEstimator(vc)
+    out = {e.name: e for e in est.step(0.0, u, up)}
+    L, g = est.vc.L, est.vc.g
+    truth = m * g * lf_t / (2 * L)
+    for w in ("rl", "rr"):
+        e = out[f"fz_{w}_n"]
+        assert e.valid
+        assert abs(e.value - truth) <= 2.0 * e.std, w
+        assert e.std >= m_hat * g * slf / (2 * L), w

@@ -10,25 +10,34 @@ a driver of the first seat's ``occupant_mass_kg`` in the first seat (``nominal_l
 the default; ``"empty"`` takes them as the unladen car), and the unladen values follow by the
 parallel-axis theorem; ``[estimators.seatbelt] unladen_*`` override them. The point masses are: an
 occupant at each seat whose belt is buckled (``seatbelt_<seat>`` roles, seat positions ``x_m``
-behind the front axle and ``y_m`` from the config) and, when the estimated mass (from
-:mod:`canest.estimators.inertial`) exceeds the vehicle plus its occupants, first heavier occupants
-(up to ``occupant_extra_max_kg`` each) and then the rest as cargo at ``cargo_x_m`` (default:
-0.3 m behind the rear axle). When the estimate is below ``m_0`` plus the nominal
-occupant masses, the occupants are scaled to fit (the thesis needs the mean occupant mass known;
-the mass estimate corrects it)::
+behind the front axle and ``y_m`` from the config) and a cargo mass at ``cargo_x_m`` (default:
+0.3 m behind the rear axle). The thesis (sec. 3.5, sec. 4.2) needs the mean occupant mass known
+and gives no rule for what the mass estimate (eq. 3.32) finds beyond it; the mass alone cannot
+tell heavier occupants from luggage in the boot, so the split is a posterior, not a decision::
 
-    Δm = m̂ - m_0,   occupants j ∈ buckled seats
-    l_f = (m_0 l_f0 + Σ m_j x_j) / (m_0 + Σ m_j)
-    I_z = I_z0 + m_0 (l_f0 - l_f)² + Σ m_j ((x_j - l_f)² + y_j²)     (parallel-axis theorem)
+    Δ = m̂ - m_0 - Σ_j m_j,nom = D + c + e         (e: mass-estimate error, std σ_m)
+    D ~ N(0, σ_o² n (1 + ρ (n - 1)))                 (occupants' total deviation, n buckled seats,
+                                                      deviations correlated by ρ: a car of adults)
+    c:  0 with probability p_0, else uniform on (0, c_max]          (cargo mass)
+    p(c | Δ) ∝ p(c) N(Δ - c; 0, σ_D² + σ_m²),   D | c ~ N(k (Δ - c), σ_D² σ_m² / (σ_D² + σ_m²))
+    with σ_D² = Var D, k = σ_D² / (σ_D² + σ_m²), and for each (D, c):
+    m_j = m_j,nom (1 + D / Σ m_j,nom)
+    l_f = (m_0 l_f0 + Σ m_j x_j + c x_c) / (m_0 + Σ m_j + c)
+    I_z = I_z0 + m_0 (l_f0 - l_f)² + Σ m_j ((x_j - l_f)² + y_j²) + c (x_c - l_f)²   (parallel axes)
 
-The std propagates the mass std, an occupant-mass spread (``occupant_std_kg``), the cargo
-position spread (``cargo_x_std_m``) by finite differences, and the uncertainty of the unladen
-reference (``unladen_cog_std_m``, ``unladen_yaw_inertia_rel_std``). The thesis found this better than the
-nominal values on average, with the error for a given load case unknown; the std says how unknown.
-The error is the unladen reference's (no load model sees it: with the nominal load the method
-returns the nominal values, and a light load can leave it farther from the truth than they are)
-plus the load model's (cargo position, occupants/cargo split); a measured reference
-(``unladen_*``, e.g. from axle scales) removes the first.
+Published: the posterior means of l_f and I_z (quadrature over a cargo-mass grid); the std by the
+law of total variance — the spread over the split, plus within each split the remaining occupant
+mass (σ_D), the cargo position (``cargo_x_std_m``), the occupants' uneven share among the seats
+(covariance σ_o² (1 - ρ) (I - 11ᵀ/n)), and the unladen reference (``unladen_cog_std_m``,
+``unladen_yaw_inertia_rel_std``). Options: σ_o = ``occupant_std_kg``, ρ =
+``occupant_correlation``, p_0 =
+``cargo_prior_none``, c_max = ``cargo_max_kg``. So an excess that the occupants' spread explains
+leaves l_f near the occupants-only value with a std that admits some cargo; an excess far beyond it
+goes to the boot; an ambiguous one moves l_f part of the way with a std covering both ends. The
+thesis found the method better than the nominal values on average, with the error for a given
+load case unknown; the std says how unknown. The unladen reference's error is common to both (no
+load model sees it: with the nominal load the method returns about the nominal values); a measured
+reference (``unladen_*``, e.g. from axle scales) removes it.
 
 **Planar method** (:class:`PlanarInertiaEstimator`, Paper B's first approach, found not robust).
 With the longitudinal forces known from the motor torque (Paper A), the planar equations of motion
@@ -68,7 +77,10 @@ SEATBELT_DEFAULTS = {
     "unladen_cog_to_front_axle_m": 0.0,
     "unladen_yaw_inertia_kgm2": 0.0,
     "cargo_x_m": 0.0,                  # 0: 0.3 m behind the rear axle
-    "occupant_extra_max_kg": 20.0,     # excess mass first makes occupants heavier, up to this
+    "occupant_correlation": 0.3,       # between the occupants' deviations (a car of adults)
+    "cargo_prior_none": 0.5,           # prior probability of no cargo at all
+    "cargo_max_kg": 300.0,             # else the cargo mass is uniform on (0, this]
+    "cargo_grid_points": 120,          # quadrature of the cargo mass posterior
     "cargo_x_std_m": 0.5,
     "unladen_cog_std_m": 0.04,         # how well the nominal l_f is known
     "unladen_yaw_inertia_rel_std": 0.05,
@@ -112,72 +124,83 @@ class SeatbeltInertiaEstimator(Estimator):
         self._cached = (self.lf0, 0.0, self.Iz0, 0.0, False)
         self._last: list[Estimate] = []
 
-    def distribute(self, m_hat: float, buckled: list[bool], cargo_x: float | None = None,
-                   occ_scale: float = 1.0, to_cargo_kg: float = 0.0) -> tuple[float, float]:
-        """(l_f, I_z) for total mass ``m_hat`` with the buckled seats occupied.
+    def _loads(self, buckled: list[bool]):
+        """Arrays (mass, x, y) of the buckled seats' nominal occupants."""
+        occ = [(mo, x, y) for (n, x, y, mo), b in zip(self.seats, buckled) if b]
+        return (np.array([p[0] for p in occ], float), np.array([p[1] for p in occ], float),
+                np.array([p[2] for p in occ], float))
 
-        ``to_cargo_kg`` moves that much of the occupants' mass to the cargo position (for the
-        std: the mass estimate cannot tell light occupants plus cargo from heavy occupants).
-        """
-        cx = self.cargo_x if cargo_x is None else cargo_x
-        masses = []   # (m, x, y)
-        occ = [(x, y, mo * occ_scale) for (n, x, y, mo), b in zip(self.seats, buckled) if b]
-        M_O = sum(p[2] for p in occ)
-        dm = m_hat - self.m0
-        if M_O > 0:
-            extra_max = self.opt["occupant_extra_max_kg"] * len(occ)
-            if dm <= M_O:
-                a = max(0.0, dm) / M_O
-                masses = [(mo * a, x, y) for x, y, mo in occ]
-            elif dm <= M_O + extra_max:
-                a = dm / M_O
-                masses = [(mo * a, x, y) for x, y, mo in occ]
-            else:
-                a = (M_O + extra_max) / M_O
-                masses = [(mo * a, x, y) for x, y, mo in occ] + [(dm - M_O - extra_max, cx, 0.0)]
-        elif dm > 0:
-            masses = [(dm, cx, 0.0)]
-        if to_cargo_kg and masses:
-            occ_m = sum(p[0] for p in masses[:len(occ)])
-            mv = min(to_cargo_kg, occ_m)
-            if occ_m > 0 and mv > 0:
-                f = (occ_m - mv) / occ_m
-                masses = [(mj * f, x, y) for mj, x, y in masses[:len(occ)]] + \
-                    masses[len(occ):] + [(mv, cx, 0.0)]
-        M = self.m0 + sum(p[0] for p in masses)
-        lf = (self.m0 * self.lf0 + sum(mj * x for mj, x, _ in masses)) / M
-        Iz = self.Iz0 + self.m0 * (self.lf0 - lf) ** 2 + sum(
-            mj * ((x - lf) ** 2 + y * y) for mj, x, y in masses)
+    def point_masses(self, buckled: list[bool], dev_kg, cargo_kg, cargo_x):
+        """(l_f, I_z) of the unladen car plus the buckled seats' occupants, heavier in total by
+        ``dev_kg`` (shared in proportion to their nominal masses, never below zero), plus
+        ``cargo_kg`` at ``cargo_x``; arrays broadcast (parallel-axis theorem)."""
+        mo, xo, yo = self._loads(buckled)
+        dev, c, xc = np.broadcast_arrays(np.asarray(dev_kg, float), np.asarray(cargo_kg, float),
+                                         np.asarray(cargo_x, float))
+        M_O = mo.sum()
+        scale = np.maximum(0.0, 1.0 + dev / M_O) if M_O > 0 else np.zeros_like(dev)
+        mj = scale[..., None] * mo                      # occupant masses, per seat
+        M = self.m0 + mj.sum(-1) + c
+        lf = (self.m0 * self.lf0 + (mj * xo).sum(-1) + c * xc) / M
+        Iz = (self.Iz0 + self.m0 * (self.lf0 - lf) ** 2
+              + (mj * ((xo - lf[..., None]) ** 2 + yo ** 2)).sum(-1) + c * (xc - lf) ** 2)
         return lf, Iz
 
-    def _compute(self, m_hat: float, sm: float, buckled: list[bool]):
+    def distribute(self, m_hat: float, buckled: list[bool], cargo_kg: float = 0.0,
+                   cargo_x: float | None = None) -> tuple[float, float]:
+        """(l_f, I_z) for total mass ``m_hat``: ``cargo_kg`` at the cargo position, the rest of
+        the mass above the unladen car on the buckled seats' occupants."""
+        M_O = self._loads(buckled)[0].sum()
+        cx = self.cargo_x if cargo_x is None else cargo_x
+        dev = m_hat - self.m0 - M_O - cargo_kg if M_O > 0 else 0.0
+        c = cargo_kg if M_O > 0 else max(0.0, m_hat - self.m0)
+        lf, Iz = self.point_masses(buckled, dev, c, cx)
+        return float(lf), float(Iz)
+
+    def cargo_posterior(self, excess_kg: float, var_kg2: float) -> tuple[np.ndarray, np.ndarray]:
+        """Cargo masses and their posterior weights, given the mass above the unladen car and the
+        nominal occupants ``excess_kg`` = (occupants' deviation) + cargo + (mass-estimate error),
+        the first and last Gaussian of total variance ``var_kg2``; prior: no cargo with
+        probability ``cargo_prior_none``, else uniform on (0, ``cargo_max_kg``]."""
         o = self.opt
-        lf, Iz = self.distribute(m_hat, buckled)
-        var_lf = var_iz = 0.0
-        # mass std
-        lf2, Iz2 = self.distribute(m_hat + sm, buckled)
-        var_lf += (lf2 - lf) ** 2
-        var_iz += (Iz2 - Iz) ** 2
-        # occupant-mass spread (matters when the mass estimate cannot split occupants/cargo)
-        n_occ = sum(buckled)
-        if n_occ:
-            mean_occ = np.mean([s[3] for s, b in zip(self.seats, buckled) if b])
-            sc = 1.0 + o["occupant_std_kg"] / math.sqrt(n_occ) / mean_occ
-            lf3, Iz3 = self.distribute(m_hat, buckled, occ_scale=sc)
-            var_lf += (lf3 - lf) ** 2
-            var_iz += (Iz3 - Iz) ** 2
-            lf5, Iz5 = self.distribute(m_hat, buckled, to_cargo_kg=o["occupant_std_kg"] * math.sqrt(n_occ))
-            var_lf += (lf5 - lf) ** 2
-            var_iz += (Iz5 - Iz) ** 2
-        # cargo position
-        lf4, Iz4 = self.distribute(m_hat, buckled, cargo_x=self.cargo_x + o["cargo_x_std_m"])
-        var_lf += (lf4 - lf) ** 2
-        var_iz += (Iz4 - Iz) ** 2
+        n, cmax, p0 = int(o["cargo_grid_points"]), o["cargo_max_kg"], o["cargo_prior_none"]
+        dc = cmax / n
+        c = np.concatenate(([0.0], (np.arange(n) + 0.5) * dc))
+        logw = -0.5 * (excess_kg - c) ** 2 / var_kg2
+        logw[0] += math.log(max(p0, 1e-300))
+        logw[1:] += math.log(max(1.0 - p0, 1e-300) * dc / cmax)
+        w = np.exp(logw - logw.max())
+        return c, w / w.sum()
+
+    def _compute(self, m_hat: float, sm: float, buckled: list[bool]):
+        """Posterior mean and std of (l_f, I_z) over the occupants/cargo split (law of total
+        variance), the cargo position, the occupants' spread among the seats and the reference."""
+        o = self.opt
+        mo, xo, yo = self._loads(buckled)
+        n_occ, M_O = len(mo), float(mo.sum())
+        so, rho = o["occupant_std_kg"], o["occupant_correlation"]
+        so2 = so ** 2 * n_occ * (1.0 + rho * (n_occ - 1))   # occupants' total deviation, variance
+        sm2 = max(sm, 1e-3) ** 2
+        c, w = self.cargo_posterior(m_hat - self.m0 - M_O, so2 + sm2)
+        k = so2 / (so2 + sm2)                            # share of a residual the occupants take
+        dev = (m_hat - self.m0 - M_O - c) * k
+        s_dev = math.sqrt(so2 * sm2 / (so2 + sm2))
+        lf, Iz = self.point_masses(buckled, dev, c, self.cargo_x)
+        lf_d, Iz_d = self.point_masses(buckled, dev + s_dev, c, self.cargo_x)
+        lf_x, Iz_x = self.point_masses(buckled, dev, c, self.cargo_x + o["cargo_x_std_m"])
+        lf_m, Iz_m = float(w @ lf), float(w @ Iz)
+        var_lf = float(w @ ((lf - lf_m) ** 2 + (lf_d - lf) ** 2 + (lf_x - lf) ** 2))
+        var_iz = float(w @ ((Iz - Iz_m) ** 2 + (Iz_d - Iz) ** 2 + (Iz_x - Iz) ** 2))
+        if n_occ > 1:   # a fixed total shared unevenly among the seats: cov σ²(1-ρ)(I - 11ᵀ/n)
+            M = self.m0 + M_O + float(w @ (dev + c))
+            g, h = (xo - lf_m) / M, (xo - lf_m) ** 2 + yo ** 2
+            var_lf += so ** 2 * (1.0 - rho) * float(((g - g.mean()) ** 2).sum())
+            var_iz += so ** 2 * (1.0 - rho) * float(((h - h.mean()) ** 2).sum())
         # the unladen reference itself (the config's nominal values are not the truth)
         var_lf += (o["unladen_cog_std_m"] * self.m0 / m_hat) ** 2
         var_iz += (o["unladen_yaw_inertia_rel_std"] * self.Iz0) ** 2 \
-            + (2 * self.m0 * abs(self.lf0 - lf) * o["unladen_cog_std_m"]) ** 2
-        return lf, math.sqrt(var_lf), Iz, math.sqrt(var_iz)
+            + (2 * self.m0 * abs(self.lf0 - lf_m) * o["unladen_cog_std_m"]) ** 2
+        return lf_m, math.sqrt(var_lf), Iz_m, math.sqrt(var_iz)
 
     def step(self, t: float, u: TickInputs, upstream: Mapping[str, Estimate]) -> list[Estimate]:
         o = self.opt

@@ -30,7 +30,10 @@ the grade and bank, Paper A)::
     F_z,f = (m g l_r - m a_x h) / L,   F_z,r = (m g l_f + m a_x h) / L
     F_z,fl/fr = F_z,f / 2 ∓ χ_f m a_y h / S,   F_z,rl/rr = F_z,r / 2 ∓ (1 - χ_f) m a_y h / S
 
-with the front roll-stiffness share ``χ_f`` (default: the static front load share).
+with the front roll-stiffness share ``χ_f`` (default: the static front load share). Their std
+propagates σ_m (``F_z,i σ_m / m`` at the static load) and σ_lf, which moves load between the axles
+(``∂F_z,i/∂l_f = ∓ m g / 2L``: a boot load the seatbelt estimate cannot place is the rear wheels'
+uncertainty), plus the quasi-static model's own error (``fz_model_rel_std`` of the transfer).
 
 Lateral, per axle from the single-track equations (eq. 3.2–3.3; the thesis's eq. 3.19–3.20 are
 their steady-state form)::
@@ -122,13 +125,13 @@ class TyreForceEstimator(Estimator):
         dyr = (1.0 - chi) * m * a_y * h / S
         Fz = [Fzf / 2 - dyf, Fzf / 2 + dyf, Fzr / 2 - dyr, Fzr / 2 + dyr]
         static_f, static_r = m * g * (lr / L) / 2, m * g * (lf / L) / 2
-        rel_inertial = math.hypot(sm / m, slf / L)
+        s_lf_load = m * g * slf / (2 * L)     # ∂F_z,i/∂l_f = ∓ m g / (2L): ±slf moves load f↔r
         fz_rel = o["fz_model_rel_std"]
         out = []
         for i in range(4):
             static = static_f if i < 2 else static_r
             sfz = math.hypot(fz_rel * abs(Fz[i] - static) + 0.01 * static,
-                             static * rel_inertial,
+                             static * sm / m, s_lf_load,
                              0.15 * static if ax_bad else 0.0)
             out.append(estimate(_FZ_NAMES[i], Fz[i], sfz, fz_ok and Fz[i] >= 0.0, t, src))
 
