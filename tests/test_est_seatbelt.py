@@ -148,18 +148,18 @@ def test_boot_cargo_moves_lf_most_of_the_way():
 
 
 def test_an_ambiguous_excess_widens_the_std():
-    """An excess the occupants' spread can barely explain (the split is in doubt) gives a wider
+    """An excess (60 kg over one driver) the occupants' spread can barely explain (the split is in doubt) gives a wider
     l_f std from the load model (the unladen reference's share set to zero) than no excess, and its
     value lies between the two readings (all on the driver, all in the boot)."""
     est = SeatbeltInertiaEstimator(vehicle_config(), unladen_cog_std_m=0.0)
     b = [s == "driver" for s in SEATS]
     m_nom = est.m0 + 75.0
     s0 = est._compute(m_nom, 28.0, b)[1]
-    lf_amb, s_amb, _, _ = est._compute(m_nom + 45.0, 28.0, b)
-    assert s_amb > 1.5 * s0
-    lf_occ = est.distribute(m_nom + 45.0, b)[0]               # all 45 kg on the driver
-    lf_cargo = est.distribute(m_nom + 45.0, b, cargo_kg=45.0)[0]   # all 45 kg in the boot
-    assert lf_occ + 0.2 * (lf_cargo - lf_occ) < lf_amb < lf_cargo
+    lf_amb, s_amb, _, _ = est._compute(m_nom + 60.0, 28.0, b)
+    assert s_amb > 2.0 * s0
+    lf_occ = est.distribute(m_nom + 60.0, b)[0]               # all 60 kg on the driver
+    lf_cargo = est.distribute(m_nom + 60.0, b, cargo_kg=60.0)[0]   # all 60 kg in the boot
+    assert lf_occ + 0.2 * (lf_cargo - lf_occ) < lf_amb < lf_cargo - 0.2 * (lf_cargo - lf_occ)
 
 
 def test_random_loads_honesty_contract():
@@ -188,3 +188,21 @@ def test_random_loads_honesty_contract():
     for z in (np.array(z_lf), np.array(z_iz)):
         assert np.mean(z <= 2.0) >= 0.90 and np.mean(z <= 4.0) >= 0.99
     assert wrong == 0
+
+
+def test_without_a_mass_estimate_it_keeps_the_nominal_occupants():
+    """No valid mass: nothing has measured a load, so l_f and I_z are the buckled seats' nominal
+    occupants (the prior's mean would put a cargo in the boot that nothing has seen), with a std
+    wider than with a mass estimate (the prior's loads)."""
+    from canest.estimators.base import Estimate, TickInputs
+
+    vc = vehicle_config()
+    belts = {"seatbelt_" + s: 1.0 if s == "driver" else 0.0 for s in SEATS}
+    u = TickInputs(0.0, belts, {k: True for k in belts}, {k: 0.0 for k in belts})
+    est = SeatbeltInertiaEstimator(vc)
+    lf, iz = est.step(0.0, u, {})
+    assert lf.value == pytest.approx(NOMINAL_LF) and iz.value == pytest.approx(NOMINAL_IZ)
+    m = est.m0 + 75.0
+    with_mass = SeatbeltInertiaEstimator(vc).step(
+        0.0, u, {"mass_kg": Estimate("mass_kg", m, 0.015 * m, True, 0.0, "inertial")})
+    assert lf.std > 1.3 * with_mass[0].std and iz.std > 1.3 * with_mass[1].std

@@ -33,7 +33,9 @@ mass (σ_D), the cargo position (``cargo_x_std_m``), the occupants' uneven share
 ``occupant_correlation``, p_0 =
 ``cargo_prior_none``, c_max = ``cargo_max_kg``. So an excess that the occupants' spread explains
 leaves l_f near the occupants-only value with a std that admits some cargo; an excess far beyond it
-goes to the boot; an ambiguous one moves l_f part of the way with a std covering both ends. The
+goes to the boot; an ambiguous one moves l_f part of the way with a std covering both ends.
+Without a valid mass estimate nothing has measured a load: the nominal occupants' l_f and I_z,
+with a std that covers the prior's loads (the prior's mean is a cargo nobody saw). The
 thesis found the method better than the nominal values on average, with the error for a given
 load case unknown; the std says how unknown. The unladen reference's error is common to both (no
 load model sees it: with the nominal load the method returns about the nominal values); a measured
@@ -78,7 +80,7 @@ SEATBELT_DEFAULTS = {
     "unladen_yaw_inertia_kgm2": 0.0,
     "cargo_x_m": 0.0,                  # 0: 0.3 m behind the rear axle
     "occupant_correlation": 0.3,       # between the occupants' deviations (a car of adults)
-    "cargo_prior_none": 0.5,           # prior probability of no cargo at all
+    "cargo_prior_none": 0.8,           # prior probability of no cargo (an empty boot)
     "cargo_max_kg": 300.0,             # else the cargo mass is uniform on (0, this]
     "cargo_grid_points": 120,          # quadrature of the cargo mass posterior
     "cargo_x_std_m": 0.5,
@@ -218,6 +220,12 @@ class SeatbeltInertiaEstimator(Estimator):
         # clock stepped back (a logger clock reset must not hold the old result until it catches up)
         if key != self._key or not 0.0 <= t - self._t_calc < o["update_period_s"]:
             lf, slf, Iz, sIz = self._compute(m_hat, sm, buckled)
+            if not from_est:
+                # no mass estimate, no evidence of a load: the nominal occupants, and a std that
+                # covers the prior's loads (its mean would be a load nothing has measured)
+                lf_n, Iz_n = self.distribute(m_hat, buckled)
+                slf, sIz = math.hypot(slf, lf - lf_n), math.hypot(sIz, Iz - Iz_n)
+                lf, Iz = lf_n, Iz_n
             self._cached = (lf, slf, Iz, sIz, belts_ok or bool(self.seats) is False)
             self._key, self._t_calc = key, t
         lf, slf, Iz, sIz, ok = self._cached
