@@ -58,3 +58,16 @@ name = "driver"
 x_m = 1.2
 y_m = 0.4
 """
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _learned_state_in_a_temporary_file(tmp_path_factory):
+    """Learned parameters of daemons the tests start without --state go to a file of this test
+    session, never to the user's ~/.local/state/canest/params.json."""
+    old = os.environ.get("CANEST_STATE")
+    os.environ["CANEST_STATE"] = str(tmp_path_factory.mktemp("state") / "params.json")
+    yield
+    if old is None:
+        os.environ.pop("CANEST_STATE", None)
+    else:
+        os.environ["CANEST_STATE"] = old
