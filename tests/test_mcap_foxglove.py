@@ -314,3 +314,30 @@ def test_daemon_writer_every_rotated_file_has_roles_and_gps(tmp_path, signals, s
         assert any(r[2].startswith("/signals/") for r in recs) == signals
     assert len(expect) >= 5
     assert got == [(lat, lon, round(t * 1e9)) for t, lat, lon, _alt in expect]
+
+
+def test_simulator_mcap_is_readable_by_foxglove(tmp_path):
+    """`canest simulate --out x.mcap`: the frames, the /truth rows and /truth/meta all have
+    schemas Foxglove's reader takes, and every message is valid against its schema (a truth value
+    that is not finite is null)."""
+    from canest.cli import main
+
+    out = tmp_path / "sim.mcap"
+    assert main(["simulate", "-s", "braking", "--duration", "2", "--out", str(out), "--no-progress"]) == 0
+    recs = read_mcap(out)
+    topics = {topic for _n, _s, topic, _t, _d in recs}
+    assert {"/truth", "/truth/meta"} <= topics
+    checked = set()
+    for name, sj, topic, _t, d in recs:
+        if topic not in checked:
+            foxglove_fields(sj)
+            checked.add(topic)
+        nullable = json.loads(json.dumps(sj))
+        if name == "canest.SimTruth":
+            for k, f in nullable["properties"].items():
+                if f.get("type") == "number":
+                    f["type"] = ["number", "null"]
+        errs = list(jsonschema.Draft202012Validator(nullable).iter_errors(d))
+        assert not errs, f"{topic}: {errs[0].message}"
+    truth = [d for _n, _s, topic, _t, d in recs if topic == "/truth"]
+    assert len(truth) > 100 and all(isinstance(d["v_x"], float) for d in truth)

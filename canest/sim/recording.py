@@ -81,15 +81,23 @@ def _truth_schema(cols) -> dict:
     from ..io.mcap_schemas import TIME
 
     props = {"timestamp": TIME}
-    props.update({c: {"type": ["number", "null"]} for c in cols})
+    # one type per field, as Foxglove's schema reader takes it: a value that is not finite is
+    # written null (the Plot panel leaves a gap)
+    props.update({c: {"type": "number"} for c in cols})
     return {"title": "canest.SimTruth", "type": "object", "properties": props,
             "description": "simulator truth, one row of NAME.truth.csv (SI units, see /truth/meta "
-                           "'conventions'); t is UNIX seconds on the log's clock"}
+                           "'conventions'; null where a value is not finite); t is UNIX seconds on "
+                           "the log's clock"}
 
 
-TRUTH_META_SCHEMA = {"title": "canest.SimTruthMeta", "type": "object",
-                     "properties": {"timestamp": {"type": "object"}, "truth": {"type": "object"}},
-                     "description": "the NAME.truth.json document (format canest-sim-truth/1)"}
+def _truth_meta_schema() -> dict:
+    from ..io.mcap_schemas import TIME
+
+    return {"title": "canest.SimTruthMeta", "type": "object",
+            "properties": {"timestamp": TIME,
+                           "truth": {"type": "object", "properties": {},
+                                     "description": "the NAME.truth.json document"}},
+            "description": "the NAME.truth.json document (format canest-sim-truth/1)"}
 
 
 def truth_messages(cols, rows, meta) -> tuple[list[TopicMessage], Iterator[TopicMessage]]:
@@ -100,7 +108,7 @@ def truth_messages(cols, rows, meta) -> tuple[list[TopicMessage], Iterator[Topic
     ti = cols.index("t")
     t_first = float(rows[0, ti]) if len(rows) else T0
     head = [TopicMessage(TRUTH_META_TOPIC, "canest.SimTruthMeta", t_first,
-                         {"timestamp": json_time(t_first), "truth": meta}, TRUTH_META_SCHEMA)]
+                         {"timestamp": json_time(t_first), "truth": meta}, _truth_meta_schema())]
     schema = _truth_schema(cols)
 
     def rows_():
