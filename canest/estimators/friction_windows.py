@@ -81,7 +81,8 @@ def axle_signals(vc: VehicleConstants, u: TickInputs, upstream: Mapping[str, Est
     beta = beta if finite(beta) else 0.0
     # how long before the tick each axle's wheel speeds were measured (the held samples' age):
     # its ω R is paired with the speed of that instant (window_rows)
-    tau = tuple(0.5 * (u.age(f"wheel_speed_{a}") + u.age(f"wheel_speed_{b}")) for a, b in (("fl", "fr"), ("rl", "rr")))
+    tau = tuple(0.5 * (u.age(f"wheel_speed_{a}") + u.age(f"wheel_speed_{b}"))
+                for a, b in (("fl", "fr"), ("rl", "rr")))
     F = (fx[0] + fx[1], fx[2] + fx[3])
     # an axle's two wheels share its motor's (and brake gain's) scale error: the stds add
     sF = (sfx[0] + sfx[1], sfx[2] + sfx[3])

@@ -49,7 +49,7 @@ from filterpy.kalman import KalmanFilter
 
 from .base import Estimate, Estimator, TickInputs
 from ._common import WHEELS, VehicleConstants, estimate, finite, options
-from .velocity_inputs import AccelCheck, Standstill, WheelGate, WheelSensors, ground_speeds
+from .velocity_inputs import AccelCheck, Standstill, WheelGate, WheelSensors, ground_speeds, sample_age
 
 DEFAULTS = {
     "wheel_speed_std_mps": 0.05,       # wheel-speed noise incl. quantization, m/s
@@ -252,12 +252,6 @@ class VelocityEstimator(Estimator):
             return 0.0
         return a_m - float(self.kf.x[1, 0])
 
-    def _sample_age(self, u: TickInputs, i: int) -> float:
-        """How long before the tick wheel ``i``'s speed was measured: the held sample's age plus
-        the sensor latency (0 when unknown)."""
-        tau = u.age(_WHEEL_SPEED_ROLES[i]) + self.opt["wheel_speed_latency_s"]
-        return tau if _isfinite(tau) else 0.0
-
     def _read_inputs(self, u: TickInputs) -> tuple:
         """(ω of each wheel, which are finite, a_x, a_x finite, ψ̇, road-wheel angle δ); an
         ``|a_x|`` beyond ``accel_max_mps2`` (a sensor stuck at full scale) is not a measurement."""
@@ -450,7 +444,7 @@ class VelocityEstimator(Estimator):
             if slips and w_ok[i] and not frozen[i] and not jumped[i]:
                 v_w = omega[i] * R * (cos_delta if i < 2 else 1.0) \
                     + (half_s if i in (0, 2) else -half_s) * psi_dot
-                v_i = v - self._v_dot * self._sample_age(u, i)   # v_x when ω_i was measured
+                v_i = v - self._v_dot * sample_age(u, i, o)   # v_x when ω_i was measured
                 s = (v_w - v_i) / abs(v_i)
                 ss = math.hypot(sv * abs(v_w) / (v * v), ws_std / abs(v))
                 sok = True

@@ -106,6 +106,13 @@ class WheelSensors:
         return [dw[i].update(t, omega[i]) if usable[i] else math.nan for i in range(4)]
 
 
+def sample_age(u: TickInputs, i: int, o: dict) -> float:
+    """How long before the tick wheel ``i``'s speed was measured: the held sample's age plus the
+    sensor latency (0 when unknown)."""
+    tau = u.age(_WHEEL_SPEED_ROLES[i]) + o["wheel_speed_latency_s"]
+    return tau if _isfinite(tau) else 0.0
+
+
 def ground_speeds(vc: VehicleConstants, o: dict, u: TickInputs, omega: list, usable: list,
                   delta: float, psi_dot: float, a_m: float, a_ok: bool, offset: float,
                   fz_nom: list, v_dot: float = 0.0) -> tuple[list[float], list[float]]:
@@ -150,9 +157,7 @@ def ground_speeds(vc: VehicleConstants, o: dict, u: TickInputs, omega: list, usa
             continue   # too much unknown slip: not a reference now (excitation, hard braking)
         # the slip-model error is common to the wheels: it must not average out over them
         sd = math.sqrt(ws_var + 4.0 * (sd_rel * v_corr) ** 2)
-        tau = u.age(_WHEEL_SPEED_ROLES[i]) + o["wheel_speed_latency_s"]
-        if isf(tau):
-            v_corr += v_dot * tau
+        v_corr += v_dot * sample_age(u, i, o)
         z[i], r_var[i] = v_corr, sd * sd + (v_dot * o["wheel_speed_latency_std_s"]) ** 2
     return z, r_var
 
