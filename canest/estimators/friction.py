@@ -49,9 +49,9 @@ from scipy.stats import linregress
 from ._common import VehicleConstants, estimate, finite, options
 from .base import Estimate, Estimator, TickInputs
 from .crlb import crlb
-from .friction_fit import DEFAULT_SHAPE, fit_shape, fit_window
-from .friction_windows import (AxleSignals, Window, axle_signals, opposite, passive_ref,
-                               window_rows)
+from .friction_fit import DEFAULT_SHAPE, fit_shape, fit_window, shape_grid, shape_spread
+from .friction_windows import (AxleSignals, PitchIntegrator, Window, axle_signals, opposite,
+                               passive_ref, window_rows)
 
 log = logging.getLogger(__name__)
 
@@ -76,7 +76,8 @@ DEFAULTS = {
     "shape_min_utilization": 0.85,  # windows that teach the tyre shape …
     "shape_max_std": 0.3,         # … when their c is this well determined
     "shape_prior_std": 0.2,       # std of the prior c (passenger-car tyres: about 1.3–1.7)
-    "shape_floor_rel": 0.02,      # relative model error left with the shape known (E held)
+    "shape_floor_rel": 0.02,      # relative model error left with the shape known
+    "shape_e_std": 0.5,           # std of the curvature E about its prior (Pacejka: −1 < E < 1)
     "shape_gap_std": True,        # the learned c's std is at least its distance to the prior
                                   # c (a shape learned far from it is trusted less; docs/friction.md)
     "keep_windows": 20,           # buffered rows of the last windows (``window_data``)
@@ -92,6 +93,10 @@ DEFAULTS = {
     # the ±0.05 accuracy figure is for (below it the published std is honest but about 0.05 on
     # dry, docs/friction.md)
     "claim_min_utilization": 0.7,
+    # the pitch-rate gyro's offset (rad/s): its std before a standstill measured it, and the
+    # floor of its std after (a drift of the offset since the standstill)
+    "pitch_offset_std_rad_s": 0.002,
+    "pitch_offset_floor_rad_s": 0.0002,
 }
 
 
@@ -110,7 +115,7 @@ class FrictionEstimator(Estimator):
     name = "friction"
     inputs = ("wheel_speed_fl", "wheel_speed_fr", "wheel_speed_rl", "wheel_speed_rr", "accel_x")
     optional_inputs = ("gps_latitude", "gps_longitude", "brake_pressure_fl", "brake_pressure_fr",
-                       "brake_pressure_rl", "brake_pressure_rr")
+                       "brake_pressure_rl", "brake_pressure_rr", "pitch_rate")
     learned = ("mu", "slip_stiffness")   # a new excitation record; the shape c learned with it
 
     def __init__(self, loaded_config: Any = None, vehicle: VehicleConstants | None = None,
@@ -131,7 +136,9 @@ class FrictionEstimator(Estimator):
         self.shape_t_updated = math.nan
         self._out: list[Estimate] = []
         self._pre: list[tuple] = []         # (t, ωR f, ωR r, a_x, F f, F r, F_z f, F_z r, v, v_std, β,
-        #                                     σF f, σF r, m)
+        #                                     σF f, σF r, m, θ)
+        self.pitch = PitchIntegrator(self.opt["pitch_offset_std_rad_s"],
+                                     self.opt["pitch_offset_floor_rad_s"])
 
     # ---- the learned shape ------------------------------------------------------------------
     @property
@@ -148,9 +155,10 @@ class FrictionEstimator(Estimator):
 
     def shape_from_window(self, rows: np.ndarray, v0_std: float) -> Optional[tuple[float, float]]:
         """(c, σ_c) from one window's rows, or None when the window cannot teach it."""
-        t, wr, v, f, fz = np.asarray(rows, float).T
+        rows = np.asarray(rows, float)
+        t, wr, v, f, fz = rows[:, :5].T
         sf = fit_shape(wr, v, f, fz, shape0=self.shape, t_rel=t - t[0],
-                       dv_prior_std=max(v0_std, 0.005))
+                       dv_prior_std=max(v0_std, 0.005), db_prior_std=self._drift_prior(rows))
         c, sd = sf.shape[0], sf.shape_std[0]
         if sf.success and not sf.at_bound and math.isfinite(sd) and 0.0 < sd < self.opt["shape_max_std"]:
             return c, sd
@@ -210,18 +218,19 @@ class FrictionEstimator(Estimator):
             self._clock_stepped_back(u)
         self._t_last = t
         s = axle_signals(self.vc, u, upstream)
+        theta = self.pitch.step(t, u, upstream)
         excite = (s.ok and finite(s.v) and abs(s.v) >= self.opt["min_speed_mps"]
                   and abs(s.a_x - s.beta) < self.opt["max_accel_mps2"]
                   and (opposite(s, 0, self.opt) or opposite(s, 1, self.opt)))
         w = self._win
         if w is None:
             w = self._maybe_open(t, s, excite)
-        self._buffer_pre(t, s)
+        self._buffer_pre(t, s, theta)
         if w is not None:
             cond = excite if w.kind == "excitation" else (
                 s.ok and finite(s.v) and s.util[w.axle] >= self.opt["passive_util_off"]
                 and not excite and passive_ref(s, w.axle, self.opt))
-            window_rows(w, t, s, cond, self.opt["max_invalid_s"])
+            window_rows(w, t, s, cond, self.opt["max_invalid_s"], theta, self.vc.g)
             self._window_end(w, t, u, cond)
         self._out = self._outputs(t)
         return self._out
@@ -250,11 +259,11 @@ class FrictionEstimator(Estimator):
             self._win = self._open(kind, axle, t, s.v, s.v_std, s.beta)
         return self._win
 
-    def _buffer_pre(self, t: float, s: AxleSignals) -> None:
+    def _buffer_pre(self, t: float, s: AxleSignals, theta: float) -> None:
         """The pre-trigger buffer: the last ``pre_trigger_s`` of valid rows."""
         if s.ok and finite(s.v):
             self._pre.append((t, s.wr[0], s.wr[1], s.a_x, s.F[0], s.F[1], s.Fz[0], s.Fz[1], s.v,
-                              s.v_std, s.beta, s.sF[0], s.sF[1], s.m_est))
+                              s.v_std, s.beta, s.sF[0], s.sF[1], s.m_est, theta))
         else:
             self._pre.clear()
         while self._pre and t - self._pre[0][0] > self.opt["pre_trigger_s"]:
@@ -282,14 +291,18 @@ class FrictionEstimator(Estimator):
         (before both axles' forces were clear of zero) is where C and the velocity show best."""
         pre = self._pre
         if not pre:
-            return Window(kind, axle, t, v, v_std, beta)
+            w = Window(kind, axle, t, v, v_std, beta)
+            w.grade_std = self.pitch.offset_std()
+            return w
         t0, v0, v0_std, beta0 = pre[0][0], pre[0][8], pre[0][9], pre[0][10]
         w = Window(kind, axle, t0, v0, v0_std, beta0)
         w.t_trigger = t
-        for (tk, wf, wrr, ak, Ff, Fr, Zf, Zr, vk, _s, _b, sf, sr, mk) in pre:
+        w.grade_std = self.pitch.offset_std()
+        for (tk, wf, wrr, ak, Ff, Fr, Zf, Zr, vk, _s, _b, sf, sr, mk, thk) in pre:
+            ac = w.accel(ak, thk, self.vc.g)
             if w.t_prev is not None:
-                w.v_int += 0.5 * (w.a_prev + ak - 2.0 * w.beta) * (tk - w.t_prev)
-            w.t_prev, w.a_prev = tk, ak
+                w.v_int += 0.5 * (w.a_prev + ac) * (tk - w.t_prev)
+            w.t_prev, w.a_prev = tk, ac
             row = (tk, wf if axle == 0 else wrr, w.v_int if kind == "excitation" else vk,
                    Ff if axle == 0 else Fr, Zf if axle == 0 else Zr)
             if finite(*row):
@@ -302,6 +315,7 @@ class FrictionEstimator(Estimator):
     def _close(self, w: Window, u: TickInputs) -> None:
         o = self.opt
         rows = np.array(w.rows, dtype=float).reshape(-1, 5)
+        rows = np.column_stack([rows, np.full(len(rows), w.grade_std)])   # the pitch offset std
         bal = np.array(w.bal, dtype=float).reshape(-1, 6)
         if len(rows) and w.kind == "excitation":
             # the ramp up only: after the peak force the torque returns (relaxation hysteresis)
@@ -411,14 +425,24 @@ class FrictionEstimator(Estimator):
                    used=True, reason="")
         return out
 
+    def _drift_prior(self, rows: np.ndarray) -> float:
+        """The prior std of the window velocity's drift δb (m/s²): the pitch gyro's offset std
+        σ_q (rows' sixth column) turns into a grade error σ_q t and a velocity error
+        g σ_q t²/2, whose least-squares line over a window of T seconds has the slope
+        3 g σ_q T / 8. 0 (the drift held at 0) where the grade is not tracked."""
+        if rows.shape[1] < 6 or not math.isfinite(rows[0, 5]) or rows[0, 5] <= 0:
+            return 0.0
+        return 0.375 * self.vc.g * float(rows[0, 5]) * float(rows[-1, 0] - rows[0, 0])
+
     def _fit(self, rows: np.ndarray, kind: str, v0_std: float, rec: dict, learn: bool,
              scale: Optional[Mapping[str, Any]] = None) -> None:
         o = self.opt
-        t, wr, v, f_raw, fz = rows.T
+        t, wr, v, f_raw, fz = rows[:, :5].T
         sc = float(scale["scale"]) if scale else 1.0
         sc_std = float(scale["scale_std"]) if scale else o["torque_scale_std"]
         f = f_raw / sc          # the excited axle's force, its scale from the force balance
-        kw = dict(t_rel=t - t[0], dv_prior_std=max(v0_std, 0.005))
+        db = self._drift_prior(rows)
+        kw = dict(t_rel=t - t[0], dv_prior_std=max(v0_std, 0.005), db_prior_std=db)
         base = fit_window(wr, v, f_raw, fz, model="brush", **kw)   # the thesis method as it is
         shape = self.shape
         imp = fit_window(wr, v, f, fz, model="mf", shape=shape, **kw)
@@ -444,10 +468,11 @@ class FrictionEstimator(Estimator):
         c_std = self.shape_std if learned else o["shape_prior_std"]
         if learned and o["shape_gap_std"]:
             c_std = max(c_std, abs(shape[0] - DEFAULT_SHAPE[0]))
-        alt = fit_window(wr, v, f, fz, model="mf", shape=(shape[0] + c_std, shape[1]), **kw)
-        ext_mu = math.hypot(alt.mu - imp.mu, o["shape_floor_rel"] * imp.mu)
-        ext_c = math.hypot(alt.slip_stiffness - imp.slip_stiffness,
-                           o["shape_floor_rel"] * imp.slip_stiffness)
+        others = [fit_window(wr, v, f, fz, model="mf", shape=sh, **kw)
+                  for sh in shape_grid(shape, c_std, o["shape_e_std"])]
+        s_mu, s_c, shape_w = shape_spread(imp, others)
+        ext_mu = math.hypot(s_mu, o["shape_floor_rel"] * imp.mu)
+        ext_c = math.hypot(s_c, o["shape_floor_rel"] * imp.slip_stiffness)
         i_mu_std = math.sqrt(imp.std_mu ** 2 + ext_mu ** 2 + (sens * imp.mu) ** 2)
         i_c_std = math.sqrt(imp.std_slip_stiffness ** 2 + ext_c ** 2
                             + (sc_std * imp.slip_stiffness) ** 2)
@@ -477,7 +502,8 @@ class FrictionEstimator(Estimator):
                    valid=valid, velocity_offset_mps=imp.dv, velocity_offset_std_mps=imp.std_dv,
                    mu_fit_std=imp.std_mu, crlb_mu_std=crlb_mu, crlb_slip_stiffness_std=crlb_c,
                    fz_n=fzm, shape=list(shape), shape_learned=learned, ramp_fraction=ramp,
-                   torque_scale=sc, torque_scale_std=sc_std,
+                   torque_scale=sc, torque_scale_std=sc_std, shape_mu_std=s_mu,
+                   shape_weights=shape_w, velocity_drift_prior_std=db,
                    force_balance=dict(scale) if scale else None,
                    reason="" if valid else "not excited enough or uncertain",
                    baseline={"method": "brush eq. 3.36", "mu": base.mu, "mu_std": b_mu_std,
@@ -488,7 +514,9 @@ class FrictionEstimator(Estimator):
         # a well-excited excitation teaches the tyre shape (the vehicle's, kept across drives)
         if (learn and kind == "excitation" and valid
                 and imp.max_utilization >= o["shape_min_utilization"]):
-            got = self.shape_from_window(np.column_stack([t, wr, v, f, fz]), v0_std)
+            got = self.shape_from_window(np.column_stack([t, wr, v, f, fz, rows[:, 5:6]]
+                                                         if rows.shape[1] > 5 else
+                                                         [t, wr, v, f, fz]), v0_std)
             if got is not None:
                 self.learn_shape(got[0], got[1], float(t[-1]))
                 rec["shape_fit"] = list(got)

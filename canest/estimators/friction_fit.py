@@ -75,6 +75,7 @@ class WindowFit:
     at_bound: bool
     shape: tuple = (math.nan, math.nan)
     shape_std: tuple = (math.nan, math.nan)
+    rss: float = math.nan    # Σ residual² of the force rows (N²), the priors' rows left out
 
     @property
     def valid(self) -> bool:
@@ -215,10 +216,44 @@ def fit_window(omega_r, v_ref, fx, fz, model: str = "brush", shape=DEFAULT_SHAPE
                      std_dv=float(sd[2]) if fit_dv else 0.0, noise_var=var, rho=rho, n=n,
                      max_utilization=float(np.max(f / fzv)) / mu_hat,
                      max_slip=float(np.max(k)), success=bool(sol.status > 0),
-                     at_bound=at_bound, shape=sh, shape_std=sh_sd)
+                     at_bound=at_bound, shape=sh, shape_std=sh_sd, rss=float(res @ res))
 
 
 def fit_shape(omega_r, v_ref, fx, fz, shape0=DEFAULT_SHAPE, **kw) -> WindowFit:
     """The shape factor c (E held at ``shape0[1]``) from one well-excited window, fitted with
     μ, C and the velocity: ``shape``/``shape_std`` of the result (E's std 0: it is held)."""
     return fit_window(omega_r, v_ref, fx, fz, model="mf", shape=shape0, fit_shape_too=True, **kw)
+
+
+def shape_spread(best: WindowFit, others: list[WindowFit]) -> tuple[float, float, list[float]]:
+    """The spread of μ and C over tyre shapes the data cannot tell apart: ``(σ_μ, σ_C, w)``.
+
+    ``best`` is the fit with the shape used, ``others`` the same window fitted with the other
+    shapes of the prior (c and E one std away). Each shape is weighed by its likelihood relative
+    to the best one under the thesis's Gaussian noise model (eq. 3.35), with the residual
+    variance of ``best`` and its AR(1) factor (correlated residuals carry fewer samples'
+    information): ``w = exp(−(RSS − RSS_best) / (2 σ̂² (1 + ρ)/(1 − ρ)))``, at most 1. Where the
+    data stop far below the peak all shapes fit alike (w ≈ 1) and μ spreads as far as the
+    shapes do; near the peak the wrong shapes fit worse and drop out. The result is the
+    weighted RMS distance of the shapes' μ (C) from ``best``'s."""
+    n = max(best.n - 2, 1)
+    var = best.rss / n if math.isfinite(best.rss) and best.rss > 0 else best.noise_var
+    infl = (1.0 + best.rho) / (1.0 - best.rho)
+    ws, dmu, dc = [1.0], [0.0], [0.0]
+    for f in others:
+        if not (f.success and math.isfinite(f.mu) and math.isfinite(f.rss)):
+            continue
+        ws.append(math.exp(-max(f.rss - best.rss, 0.0) / (2.0 * var * infl)))
+        dmu.append(f.mu - best.mu)
+        dc.append(f.slip_stiffness - best.slip_stiffness)
+    w = np.array(ws)
+    s_mu = math.sqrt(float(w @ np.square(dmu)) / float(w.sum()))
+    s_c = math.sqrt(float(w @ np.square(dc)) / float(w.sum()))
+    return s_mu, s_c, ws[1:]
+
+
+def shape_grid(shape, c_std: float, e_std: float) -> list[tuple[float, float]]:
+    """The four shapes (c ± c_std, E ± e_std) around ``shape``, inside ``SHAPE_BOUNDS``."""
+    (c_lo, c_hi), (e_lo, e_hi) = SHAPE_BOUNDS
+    return [(min(max(shape[0] + dc, c_lo), c_hi), min(max(shape[1] + de, e_lo), e_hi))
+            for dc in (-c_std, c_std) for de in (-e_std, e_std)]

@@ -20,7 +20,7 @@ class Window:
     carried through it."""
 
     __slots__ = ("kind", "axle", "t0", "t_trigger", "t_last_ok", "t_fail", "rows", "bal", "v0", "v0_std",
-                 "beta", "v_int", "t_prev", "a_prev", "aborted")
+                 "beta", "v_int", "t_prev", "a_prev", "aborted", "theta0", "th_prev", "grade_std")
 
     def __init__(self, kind: str, axle: int, t0: float, v0: float, v0_std: float, beta: float):
         self.kind, self.axle, self.t0 = kind, axle, t0
@@ -36,6 +36,21 @@ class Window:
         self.t_prev: Optional[float] = None
         self.a_prev = math.nan
         self.aborted = ""
+        # the road's pitch change through the window (∫ pitch rate): its first value, the previous
+        # row's, and the std of the pitch gyro's offset (NaN: no pitch rate, the grade is held)
+        self.theta0 = math.nan
+        self.th_prev = math.nan
+        self.grade_std = math.nan
+
+    def accel(self, a_x: float, theta: float, g: float) -> float:
+        """The speed's rate ``a_x − β̂(t₀) − g (θ − θ₀)``: the accelerometer reads the road's
+        grade as acceleration, and β̂ holds the grade of the window's start (the velocity
+        filter coasts while no wheel rolls freely), so a grade change through the window is
+        taken out by the integrated pitch rate when it is known."""
+        if finite(theta) and not finite(self.theta0):
+            self.theta0 = theta
+        dth = theta - self.theta0 if finite(theta, self.theta0) else 0.0
+        return a_x - self.beta - g * dth
 
 
 class AxleSignals(NamedTuple):
@@ -117,13 +132,15 @@ def passive_ref(s: AxleSignals, i: int, o: dict) -> bool:
     return s.ax_ok[j] and s.util[j] <= o["passive_other_max_util"] and not s.brake[j]
 
 
-def window_rows(w: Window, t: float, s: AxleSignals, cond: bool, max_invalid_s: float) -> None:
+def window_rows(w: Window, t: float, s: AxleSignals, cond: bool, max_invalid_s: float,
+                theta: float = math.nan, g: float = 9.81) -> None:
     """A row of the open window (while its condition holds) and of the force balance; the
-    velocity through the window: v̂(t₀) and the integrated accelerometer."""
+    velocity through the window: v̂(t₀) and the integrated accelerometer (``Window.accel``:
+    the grade change from the integrated pitch rate ``theta`` taken out)."""
     if s.ok:
-        a_x = s.a_x
+        a_x = w.accel(s.a_x, theta, g)
         if w.t_prev is not None and finite(w.a_prev):
-            w.v_int += 0.5 * (w.a_prev + a_x - 2.0 * w.beta) * (t - w.t_prev)
+            w.v_int += 0.5 * (w.a_prev + a_x) * (t - w.t_prev)
         w.t_prev, w.a_prev = t, a_x
         w.t_last_ok = t
         # passive: one axle at least rolls freely, the velocity estimate holds (and a long
@@ -131,11 +148,58 @@ def window_rows(w: Window, t: float, s: AxleSignals, cond: bool, max_invalid_s: 
         v_row = w.v_int if w.kind == "excitation" else s.v
         tau = s.tau[w.axle]
         if finite(v_row, tau):      # v_x when the axle's ω R was measured
-            v_row -= (a_x - w.beta) * tau
+            v_row -= a_x * tau
         if cond and s.ax_ok[w.axle] and finite(v_row):
             F, sF = s.F, s.sF
             w.rows.append((t, s.wr[w.axle], v_row, F[w.axle], s.Fz[w.axle]))
             j = 1 - w.axle
-            w.bal.append((F[w.axle], sF[w.axle], F[j], sF[j], a_x - w.beta, s.m_est))
+            # the balance takes the specific force as read (the grade is no force on the tyres)
+            w.bal.append((F[w.axle], sF[w.axle], F[j], sF[j], s.a_x - w.beta, s.m_est))
     elif t - w.t_last_ok > max_invalid_s:
         w.aborted = "inputs invalid"
+
+
+class PitchIntegrator:
+    """The body's nose-up pitch change ``θ = −∫(q − b̂) dt`` from the pitch-rate gyro (ISO 8855:
+    ``q`` positive nose-down), for the grade change through a window (:meth:`Window.accel`).
+
+    The gyro's offset ``b̂`` is the mean pitch rate over the standstills seen (the velocity
+    estimator's ``standstill``: the body does not pitch then), its std the samples' spread over
+    √N, at least ``floor``; before a standstill the offset is 0 with std ``prior_std``. ``θ`` is
+    NaN (unknown) while the pitch rate is missing or invalid, and restarts at 0 after it."""
+
+    def __init__(self, prior_std: float, floor: float):
+        self.prior_std, self.floor = prior_std, floor
+        self.n, self.sum, self.sum2 = 0, 0.0, 0.0
+        self.theta = math.nan
+        self._t: Optional[float] = None
+
+    def offset(self) -> float:
+        return self.sum / self.n if self.n else 0.0
+
+    def offset_std(self) -> float:
+        """The std of the offset (rad/s): NaN when the car has no pitch rate."""
+        if self._t is None and self.n == 0:
+            return math.nan
+        if self.n < 50:
+            return self.prior_std
+        var = max(self.sum2 / self.n - self.offset() ** 2, 0.0)
+        return max(math.sqrt(var / self.n), self.floor)
+
+    def step(self, t: float, u: TickInputs, upstream: Mapping[str, Estimate]) -> float:
+        """θ at ``t`` (rad, since the gyro's last restart), NaN without a pitch rate."""
+        q = u.get("pitch_rate") if u.has("pitch_rate") else math.nan
+        if not finite(q):
+            self.theta, self._t = math.nan, None
+            return self.theta
+        st = upstream.get("standstill")
+        if st is not None and st.valid and st.value >= 0.5:
+            self.n += 1
+            self.sum += q
+            self.sum2 += q * q
+        if self._t is None or not finite(self.theta) or t < self._t:
+            self.theta = 0.0
+        else:
+            self.theta -= (q - self.offset()) * (t - self._t)
+        self._t = t
+        return self.theta
