@@ -97,6 +97,9 @@ DEFAULTS = {
     # floor of its std after (a drift of the offset since the standstill)
     "pitch_offset_std_rad_s": 0.002,
     "pitch_offset_floor_rad_s": 0.0002,
+    # without a pitch rate: the std of the road's grade rate through a window (rad/s; a crest
+    # or sag curve of a few % over a few hundred metres at 50–90 km/h)
+    "grade_rate_std_rad_s": 0.002,
 }
 
 
@@ -158,7 +161,7 @@ class FrictionEstimator(Estimator):
         rows = np.asarray(rows, float)
         t, wr, v, f, fz = rows[:, :5].T
         sf = fit_shape(wr, v, f, fz, shape0=self.shape, t_rel=t - t[0],
-                       dv_prior_std=max(v0_std, 0.005), db_prior_std=self._drift_prior(rows))
+                       dv_prior_std=max(v0_std, 0.005), **self._drift_prior(rows))
         c, sd = sf.shape[0], sf.shape_std[0]
         if sf.success and not sf.at_bound and math.isfinite(sd) and 0.0 < sd < self.opt["shape_max_std"]:
             return c, sd
@@ -315,7 +318,10 @@ class FrictionEstimator(Estimator):
     def _close(self, w: Window, u: TickInputs) -> None:
         o = self.opt
         rows = np.array(w.rows, dtype=float).reshape(-1, 5)
-        rows = np.column_stack([rows, np.full(len(rows), w.grade_std)])   # the pitch offset std
+        # the grade rate's std through the window: the pitch gyro's offset std, or without a
+        # pitch rate the road's (an unobserved grade change drifts the velocity alike)
+        g_std = w.grade_std if finite(w.grade_std) else o["grade_rate_std_rad_s"]
+        rows = np.column_stack([rows, np.full(len(rows), g_std)])
         bal = np.array(w.bal, dtype=float).reshape(-1, 6)
         if len(rows) and w.kind == "excitation":
             # the ramp up only: after the peak force the torque returns (relaxation hysteresis)
@@ -425,14 +431,15 @@ class FrictionEstimator(Estimator):
                    used=True, reason="")
         return out
 
-    def _drift_prior(self, rows: np.ndarray) -> float:
-        """The prior std of the window velocity's drift δb (m/s²): the pitch gyro's offset std
-        σ_q (rows' sixth column) turns into a grade error σ_q t and a velocity error
-        g σ_q t²/2, whose least-squares line over a window of T seconds has the slope
-        3 g σ_q T / 8. 0 (the drift held at 0) where the grade is not tracked."""
+    def _drift_prior(self, rows: np.ndarray) -> dict:
+        """The window velocity's drift from the grade tracking (``fit_window``'s keywords):
+        the pitch gyro's offset error δq (prior: its std, rows' sixth column) integrates into
+        a grade error δq t and a velocity error g δq t²/2 — the drift's shape, fitted with δq.
+        Where the grade is not tracked the drift is held at 0 (no keywords)."""
         if rows.shape[1] < 6 or not math.isfinite(rows[0, 5]) or rows[0, 5] <= 0:
-            return 0.0
-        return 0.375 * self.vc.g * float(rows[0, 5]) * float(rows[-1, 0] - rows[0, 0])
+            return {}
+        t = rows[:, 0] - rows[0, 0]
+        return dict(db_prior_std=float(rows[0, 5]), drift_shape=0.5 * self.vc.g * t * t)
 
     def _fit(self, rows: np.ndarray, kind: str, v0_std: float, rec: dict, learn: bool,
              scale: Optional[Mapping[str, Any]] = None) -> None:
@@ -441,8 +448,8 @@ class FrictionEstimator(Estimator):
         sc = float(scale["scale"]) if scale else 1.0
         sc_std = float(scale["scale_std"]) if scale else o["torque_scale_std"]
         f = f_raw / sc          # the excited axle's force, its scale from the force balance
-        db = self._drift_prior(rows)
-        kw = dict(t_rel=t - t[0], dv_prior_std=max(v0_std, 0.005), db_prior_std=db)
+        drift = self._drift_prior(rows)
+        kw = dict(t_rel=t - t[0], dv_prior_std=max(v0_std, 0.005), **drift)
         base = fit_window(wr, v, f_raw, fz, model="brush", **kw)   # the thesis method as it is
         shape = self.shape
         imp = fit_window(wr, v, f, fz, model="mf", shape=shape, **kw)
@@ -471,8 +478,19 @@ class FrictionEstimator(Estimator):
         others = [fit_window(wr, v, f, fz, model="mf", shape=sh, **kw)
                   for sh in shape_grid(shape, c_std, o["shape_e_std"])]
         s_mu, s_c, shape_w = shape_spread(imp, others)
-        ext_mu = math.hypot(s_mu, o["shape_floor_rel"] * imp.mu)
-        ext_c = math.hypot(s_c, o["shape_floor_rel"] * imp.slip_stiffness)
+        # the drift's reach: μ is far from linear in the curvature a drift fakes (and the
+        # drift trades against the shape), so the fit's linearized std understates it below
+        # the peak; refitted with the drift held one prior std either side (sigma points of
+        # its prior, not weighed by the data: the shape's error would pick one)
+        d_mu = d_c = 0.0
+        if drift:
+            plain = {k: x for k, x in kw.items() if k not in drift}
+            held = [fit_window(wr, v + sg * drift["db_prior_std"] * drift["drift_shape"], f, fz,
+                               model="mf", shape=shape, **plain) for sg in (-1.0, 1.0)]
+            d_mu = math.sqrt(sum((h.mu - imp.mu) ** 2 for h in held) / 2.0)
+            d_c = math.sqrt(sum((h.slip_stiffness - imp.slip_stiffness) ** 2 for h in held) / 2.0)
+        ext_mu = math.sqrt(s_mu ** 2 + d_mu ** 2 + (o["shape_floor_rel"] * imp.mu) ** 2)
+        ext_c = math.sqrt(s_c ** 2 + d_c ** 2 + (o["shape_floor_rel"] * imp.slip_stiffness) ** 2)
         i_mu_std = math.sqrt(imp.std_mu ** 2 + ext_mu ** 2 + (sens * imp.mu) ** 2)
         i_c_std = math.sqrt(imp.std_slip_stiffness ** 2 + ext_c ** 2
                             + (sc_std * imp.slip_stiffness) ** 2)
@@ -503,7 +521,8 @@ class FrictionEstimator(Estimator):
                    mu_fit_std=imp.std_mu, crlb_mu_std=crlb_mu, crlb_slip_stiffness_std=crlb_c,
                    fz_n=fzm, shape=list(shape), shape_learned=learned, ramp_fraction=ramp,
                    torque_scale=sc, torque_scale_std=sc_std, shape_mu_std=s_mu,
-                   shape_weights=shape_w, velocity_drift_prior_std=db,
+                   shape_weights=shape_w, drift_mu_std=d_mu,
+                   pitch_offset_std_rad_s=drift.get("db_prior_std"),
                    force_balance=dict(scale) if scale else None,
                    reason="" if valid else "not excited enough or uncertain",
                    baseline={"method": "brush eq. 3.36", "mu": base.mu, "mu_std": b_mu_std,

@@ -120,7 +120,7 @@ def _rho(res: np.ndarray) -> float:
 def fit_window(omega_r, v_ref, fx, fz, model: str = "brush", shape=DEFAULT_SHAPE,
                t_rel=None, dv_prior_std: float = 0.05, db_prior_std: float = 0.0,
                fit_dv: bool = True, fit_shape_too: bool = False,
-               mu_bounds=MU_BOUNDS) -> WindowFit:
+               mu_bounds=MU_BOUNDS, drift_shape=None) -> WindowFit:
     """Fit (μ, C, δv, δb) — and the shape factor c with ``fit_shape_too`` — to one window.
 
     ``omega_r``: the axle's mean wheel ground speed ω R (m/s) per sample; ``v_ref``: the velocity
@@ -133,6 +133,9 @@ def fit_window(omega_r, v_ref, fx, fz, model: str = "brush", shape=DEFAULT_SHAPE
     by about 0.01 m/s, and a drift trades against C), both as Gaussian priors (pseudo-measurements weighted by the force noise std, which is
     taken from the sample-to-sample differences, i.e. independent of the model's fit). Without
     the priors a drift and C are not separable in the linear region (both make κ ∝ t).
+    ``drift_shape``: the drift's time course instead of ``t_rel`` (per sample; the friction
+    estimator passes ``g t²/2`` for a pitch gyro's offset error δq, rad/s, integrated into the
+    grade and the velocity — then ``db_prior_std`` is that offset's std).
     ``fit_dv=False``: the velocity is taken as exact (truth-fed reference fits).
     Raises ``ValueError`` for fewer than 8 samples or non-finite data.
     """
@@ -143,6 +146,8 @@ def fit_window(omega_r, v_ref, fx, fz, model: str = "brush", shape=DEFAULT_SHAPE
     f = np.asarray(fx, float)
     fzv = np.broadcast_to(np.asarray(fz, float), f.shape).astype(float)
     tr = np.zeros_like(f) if t_rel is None else np.asarray(t_rel, float)
+    if drift_shape is not None:
+        tr = np.broadcast_to(np.asarray(drift_shape, float), f.shape)
     if wr.size < 8 or not (np.all(np.isfinite(wr)) and np.all(np.isfinite(vr))
                            and np.all(np.isfinite(f)) and np.all(np.isfinite(fzv))
                            and np.all(np.isfinite(tr))) or np.any(np.abs(vr) < 1.0):
