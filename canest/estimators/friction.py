@@ -12,10 +12,13 @@ force versus slip (:mod:`.friction_fit`):
   well-excited windows and persisted (``state_dict``/``load_state``); before any is learned a
   generic passenger-car shape is used.
 
-The velocity is fitted with them (Paper C): the slip uses ``v_x = v̂_x(t₀) + ∫(a_x − β̂) dt + δv``,
-the velocity estimate at the window's start (when the wheels still rolled freely) carried through
-the window by the accelerometer, with the offset ``δv`` a third fitted parameter (prior: the
-velocity estimate's std). The velocity estimator itself is weak while all wheels slip.
+The velocity is fitted with them (Paper C): the slip uses
+``v_x = v̂_x(t₀) + ∫(a_x − β̂ − g(θ − θ₀)) dt + δv + δq g t²/2``, the velocity estimate at the
+window's start (when the wheels still rolled freely) carried through the window by the
+accelerometer, the grade change taken out by the integrated pitch rate θ
+(:class:`.friction_windows.PitchIntegrator`), with the offset ``δv`` (prior: the velocity
+estimate's std) and the pitch offset's error ``δq`` (prior: its std; without a pitch rate the
+road's grade-rate std) fitted too. The velocity estimator itself is weak while all wheels slip.
 
 The excited axle's force scale (motor torque gain) is corrected by the vehicle's force balance
 (eq. 3.23): the holding axle keeps the speed, so the balance's residual against the excited
@@ -24,9 +27,10 @@ axle's force measures the two axles' relative scale, split between them by their
 the force as read (the thesis method as it is).
 
 The published std of μ (and C) is the fit's ``σ̂²(JᵀJ)⁻¹`` (residual autocorrelation included)
-combined with the model error (baseline: its distance to the shape model; improved: the change
-of μ when c moves by its std, which grows the farther below the peak the data stop) and the
-sensors' scale errors (the torque scale — after the force balance its posterior std — and the
+combined with the model error (baseline: its distance to the shape model; improved: the
+likelihood-weighted spread of μ over the tyre shapes (c, E) the data cannot tell apart, eq.
+3.35 — wide where the data stop below the peak, narrow through it — and the change of μ with
+the velocity drift one prior std either side) and the sensors' scale errors (the torque scale — after the force balance its posterior std — and the
 F_z estimate scale μ). The CRLB (:func:`.crlb.crlb`) for the same N and utilization is reported
 beside it: a floor, not the std.
 
@@ -320,7 +324,8 @@ class FrictionEstimator(Estimator):
         rows = np.array(w.rows, dtype=float).reshape(-1, 5)
         # the grade rate's std through the window: the pitch gyro's offset std, or without a
         # pitch rate the road's (an unobserved grade change drifts the velocity alike)
-        g_std = w.grade_std if finite(w.grade_std) else o["grade_rate_std_rad_s"]
+        g_std = ((w.grade_std if finite(w.grade_std) else o["grade_rate_std_rad_s"])
+                 if w.kind == "excitation" else math.nan)   # passive: v̂ tracks the grade
         rows = np.column_stack([rows, np.full(len(rows), g_std)])
         bal = np.array(w.bal, dtype=float).reshape(-1, 6)
         if len(rows) and w.kind == "excitation":
@@ -441,6 +446,31 @@ class FrictionEstimator(Estimator):
         t = rows[:, 0] - rows[0, 0]
         return dict(db_prior_std=float(rows[0, 5]), drift_shape=0.5 * self.vc.g * t * t)
 
+    def _model_error(self, imp, data, shape, c_std: float, kw: dict, drift: dict) -> tuple:
+        """The improved fit's model error: ``(σ_μ, σ_C, shape σ_μ, shape weights, drift σ_μ)``.
+
+        The spread over the tyre shapes (c ± c_std, E ± ``shape_e_std``) weighed by their
+        likelihood (:func:`.friction_fit.shape_spread`, eq. 3.35), and the drift's reach: μ is
+        far from linear in the curvature a velocity drift fakes (and the drift trades against
+        the shape), so the fit's linearized std understates it below the peak; the window is
+        refitted with the drift held one prior std either side (sigma points of its prior, not
+        weighed by the data: the shape's error would pick one). Plus ``shape_floor_rel``."""
+        o = self.opt
+        wr, v, f, fz = data
+        others = [fit_window(wr, v, f, fz, model="mf", shape=sh, **kw)
+                  for sh in shape_grid(shape, c_std, o["shape_e_std"])]
+        s_mu, s_c, shape_w = shape_spread(imp, others)
+        d_mu = d_c = 0.0
+        if drift:
+            plain = {k: x for k, x in kw.items() if k not in drift}
+            held = [fit_window(wr, v + sg * drift["db_prior_std"] * drift["drift_shape"], f, fz,
+                               model="mf", shape=shape, **plain) for sg in (-1.0, 1.0)]
+            d_mu = math.sqrt(sum((h.mu - imp.mu) ** 2 for h in held) / 2.0)
+            d_c = math.sqrt(sum((h.slip_stiffness - imp.slip_stiffness) ** 2 for h in held) / 2.0)
+        fl = o["shape_floor_rel"]
+        return (math.sqrt(s_mu ** 2 + d_mu ** 2 + (fl * imp.mu) ** 2),
+                math.sqrt(s_c ** 2 + d_c ** 2 + (fl * imp.slip_stiffness) ** 2), s_mu, shape_w, d_mu)
+
     def _fit(self, rows: np.ndarray, kind: str, v0_std: float, rec: dict, learn: bool,
              scale: Optional[Mapping[str, Any]] = None) -> None:
         o = self.opt
@@ -475,22 +505,8 @@ class FrictionEstimator(Estimator):
         c_std = self.shape_std if learned else o["shape_prior_std"]
         if learned and o["shape_gap_std"]:
             c_std = max(c_std, abs(shape[0] - DEFAULT_SHAPE[0]))
-        others = [fit_window(wr, v, f, fz, model="mf", shape=sh, **kw)
-                  for sh in shape_grid(shape, c_std, o["shape_e_std"])]
-        s_mu, s_c, shape_w = shape_spread(imp, others)
-        # the drift's reach: μ is far from linear in the curvature a drift fakes (and the
-        # drift trades against the shape), so the fit's linearized std understates it below
-        # the peak; refitted with the drift held one prior std either side (sigma points of
-        # its prior, not weighed by the data: the shape's error would pick one)
-        d_mu = d_c = 0.0
-        if drift:
-            plain = {k: x for k, x in kw.items() if k not in drift}
-            held = [fit_window(wr, v + sg * drift["db_prior_std"] * drift["drift_shape"], f, fz,
-                               model="mf", shape=shape, **plain) for sg in (-1.0, 1.0)]
-            d_mu = math.sqrt(sum((h.mu - imp.mu) ** 2 for h in held) / 2.0)
-            d_c = math.sqrt(sum((h.slip_stiffness - imp.slip_stiffness) ** 2 for h in held) / 2.0)
-        ext_mu = math.sqrt(s_mu ** 2 + d_mu ** 2 + (o["shape_floor_rel"] * imp.mu) ** 2)
-        ext_c = math.sqrt(s_c ** 2 + d_c ** 2 + (o["shape_floor_rel"] * imp.slip_stiffness) ** 2)
+        err = self._model_error(imp, (wr, v, f, fz), shape, c_std, kw, drift)
+        ext_mu, ext_c, s_mu, shape_w, d_mu = err
         i_mu_std = math.sqrt(imp.std_mu ** 2 + ext_mu ** 2 + (sens * imp.mu) ** 2)
         i_c_std = math.sqrt(imp.std_slip_stiffness ** 2 + ext_c ** 2
                             + (sc_std * imp.slip_stiffness) ** 2)
