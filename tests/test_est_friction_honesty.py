@@ -84,7 +84,10 @@ def test_shape_spread_is_wide_below_the_peak_and_narrow_past_it():
 def test_pitch_integrator_learns_the_offset_at_standstill_and_integrates_nose_up():
     """ISO 8855 pitch rate (positive nose-down) with an offset: the standstill mean is the
     offset; climbing onto a steeper grade (nose up) integrates to a positive θ."""
-    pi = PitchIntegrator(0.002, 0.0002)
+    pi = PitchIntegrator(0.0002)
+    moving0 = {"standstill": Estimate("standstill", 0.0, 0.0, True, 0.0)}
+    ti = TickInputs(0.0, {"pitch_rate": 0.001}, {"pitch_rate": True}, {"pitch_rate": 0.0})
+    assert math.isnan(pi.step(0.0, ti, moving0)) and math.isnan(pi.offset_std())  # not yet known
     still = {"standstill": Estimate("standstill", 1.0, 0.0, True, 0.0)}
     moving = {"standstill": Estimate("standstill", 0.0, 0.0, True, 0.0)}
     rng = np.random.default_rng(0)
@@ -104,24 +107,23 @@ def test_pitch_integrator_learns_the_offset_at_standstill_and_integrates_nose_up
     nan = pi.step(t + 0.01, TickInputs(t, {"pitch_rate": 0.0}, {"pitch_rate": False},
                                        {"pitch_rate": 0.0}), moving)
     assert math.isnan(nan)
-    assert math.isnan(PitchIntegrator(0.002, 0.0002).offset_std())   # no gyro: unknown
 
 
 def _grade_ticks(est, pitch: bool, mu=1.0, C=150000.0, v=17.9, n_ramp=800, dtheta_dt=-0.0022):
-    """A standstill (the gyro offset), then a cruise and a slow front-drive / rear-brake ramp
+    """A 10 s standstill (the gyro offset), then a cruise and a slow front-drive / rear-brake ramp
     to half the peak while the road's grade falls at ``dtheta_dt`` (rad/s): the accelerometer
     reads g sin θ, the pitch gyro (offset 0.001 rad/s, ISO 8855) −dθ/dt."""
     g, q_off = 9.81, 0.001
     k = np.linspace(0.0, 0.3, 8000)
     f = magic_formula(k, mu, C, FZ)
     kap = np.linspace(0.0, k[np.argmax(f >= 0.5 * f.max())], n_ramp)
-    seq = [(0.0, 0.0, True)] * 300 + [(v, 0.0, False)] * 300 + [
+    seq = [(0.0, 0.0, True)] * 1000 + [(v, 0.0, False)] * 300 + [
         (v * (1 + kk), magic_formula(kk, mu, C, FZ), False) for kk in kap] + [(v, 0.0, False)] * 100
     theta = 0.02
     rng = np.random.default_rng(3)
     for i, (w_r, fx, still) in enumerate(seq):
         t = 1000.0 + 0.01 * i
-        moving_ramp = 600 <= i < 600 + n_ramp
+        moving_ramp = 1300 <= i < 1300 + n_ramp
         rate = dtheta_dt if moving_ramp else 0.0
         theta += rate * 0.01
         ax = g * math.sin(theta) + rng.normal(0, 0.02)
@@ -146,18 +148,27 @@ def _grade_ticks(est, pitch: bool, mu=1.0, C=150000.0, v=17.9, n_ramp=800, dthet
 def test_a_grade_change_through_the_window_is_taken_out_by_the_pitch_rate():
     """The road's grade falls by 0.018 rad through an 8 s ramp: the accelerometer-carried
     velocity drifts by ≈ 0.7 m/s, which stretches the slip quadratically in time and reads as
-    curvature (a held drift gave μ 0.50 ± 0.08, valid, against 1.0). With the pitch rate the
-    drift is taken out (the velocity holds within the gyro offset's error) and the rest fitted
-    with the offset's std as prior; without it the road's grade-rate prior: either way the
-    window is invalid or covers the truth."""
+    curvature (the grade held: μ 0.50 ± 0.08, valid, against 1.0). With the pitch rate (its
+    offset from the standstill) the drift is taken out, the velocity holds and what the offset's
+    error leaves is in the std: invalid or covering the truth."""
     without, with_q = FrictionEstimator(vehicle=VC), FrictionEstimator(vehicle=VC)
     _grade_ticks(without, pitch=False)
     _grade_ticks(with_q, pitch=True)
     (a,), (b,) = without.summary()["friction"], with_q.summary()["friction"]
-    for r in (a, b):     # without the pitch rate the road's grade-rate prior says so too
-        assert not r["valid"] or abs(r["mu"] - 1.0) <= 2 * r["mu_std"], r
-    rows = with_q.window_data[-1][0]
-    assert abs(rows[-1, 2] - 17.9) < 0.15            # the window's velocity holds (a without: 0.7)
     assert abs(without.window_data[-1][0][-1, 2] - 17.9) > 0.5
+    rows = with_q.window_data[-1][0]
+    assert abs(rows[-1, 2] - 17.9) < 0.1             # the velocity holds (held grade: 0.7)
     assert rows[0, 5] < 5e-4                         # the gyro offset from the standstill
+    assert not b["valid"] or abs(b["mu"] - 1.0) <= 2 * b["mu_std"], b
     assert b["pitch_offset_std_rad_s"] < a["pitch_offset_std_rad_s"]
+
+
+@pytest.mark.parametrize("rate", [0.0, -0.0004])
+def test_without_a_pitch_rate_the_roads_grade_rate_is_in_the_std(rate):
+    """No pitch rate: a grade changing at the road prior's rate (0.0005 rad/s) or not at all —
+    half the peak is then not enough to publish μ (or its std covers the truth)."""
+    est = FrictionEstimator(vehicle=VC)
+    _grade_ticks(est, pitch=False, dtheta_dt=rate)
+    (r,) = est.summary()["friction"]
+    assert r["pitch_offset_std_rad_s"] == est.opt["grade_rate_std_rad_s"]
+    assert not r["valid"] or abs(r["mu"] - 1.0) <= 2 * r["mu_std"], r

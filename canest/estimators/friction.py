@@ -13,12 +13,13 @@ force versus slip (:mod:`.friction_fit`):
   generic passenger-car shape is used.
 
 The velocity is fitted with them (Paper C): the slip uses
-``v_x = v̂_x(t₀) + ∫(a_x − β̂ − g(θ − θ₀)) dt + δv + δq g t²/2``, the velocity estimate at the
-window's start (when the wheels still rolled freely) carried through the window by the
-accelerometer, the grade change taken out by the integrated pitch rate θ
-(:class:`.friction_windows.PitchIntegrator`), with the offset ``δv`` (prior: the velocity
-estimate's std) and the pitch offset's error ``δq`` (prior: its std; without a pitch rate the
-road's grade-rate std) fitted too. The velocity estimator itself is weak while all wheels slip.
+``v_x = v̂_x(t₀) + ∫(a_x − β̂ − g(θ − θ₀)) dt + δv``, the velocity estimate at the window's
+start (when the wheels still rolled freely) carried through the window by the accelerometer,
+the grade change taken out by the integrated pitch rate θ once standstills measured the gyro's
+offset (:class:`.friction_windows.PitchIntegrator`), with the offset ``δv`` fitted too (prior:
+the velocity estimate's std). What the grade tracking leaves, a drift ``δq g t²/2`` (δq: the
+gyro offset's error, or the road's grade rate where the grade is not tracked), enters the std.
+The velocity estimator itself is weak while all wheels slip.
 
 The excited axle's force scale (motor torque gain) is corrected by the vehicle's force balance
 (eq. 3.23): the holding axle keeps the speed, so the balance's residual against the excited
@@ -97,13 +98,13 @@ DEFAULTS = {
     # the ±0.05 accuracy figure is for (below it the published std is honest but about 0.05 on
     # dry, docs/friction.md)
     "claim_min_utilization": 0.7,
-    # the pitch-rate gyro's offset (rad/s): its std before a standstill measured it, and the
-    # floor of its std after (a drift of the offset since the standstill)
-    "pitch_offset_std_rad_s": 0.002,
+    # the floor of the pitch-rate gyro's offset std once standstills measured it (rad/s: a
+    # drift of the offset since); before that the grade is not tracked
     "pitch_offset_floor_rad_s": 0.0002,
-    # without a pitch rate: the std of the road's grade rate through a window (rad/s; a crest
-    # or sag curve of a few % over a few hundred metres at 50–90 km/h)
-    "grade_rate_std_rad_s": 0.002,
+    # where the grade is not tracked (no pitch rate, or its offset not yet measured): the std
+    # of the road's grade rate through a window (rad/s; 0.0005: a vertical curve of 1 % per
+    # 280 m at 50 km/h)
+    "grade_rate_std_rad_s": 0.0005,
 }
 
 
@@ -144,8 +145,7 @@ class FrictionEstimator(Estimator):
         self._out: list[Estimate] = []
         self._pre: list[tuple] = []         # (t, ωR f, ωR r, a_x, F f, F r, F_z f, F_z r, v, v_std, β,
         #                                     σF f, σF r, m, θ)
-        self.pitch = PitchIntegrator(self.opt["pitch_offset_std_rad_s"],
-                                     self.opt["pitch_offset_floor_rad_s"])
+        self.pitch = PitchIntegrator(self.opt["pitch_offset_floor_rad_s"])
 
     # ---- the learned shape ------------------------------------------------------------------
     @property
@@ -165,7 +165,7 @@ class FrictionEstimator(Estimator):
         rows = np.asarray(rows, float)
         t, wr, v, f, fz = rows[:, :5].T
         sf = fit_shape(wr, v, f, fz, shape0=self.shape, t_rel=t - t[0],
-                       dv_prior_std=max(v0_std, 0.005), **self._drift_prior(rows))
+                       dv_prior_std=max(v0_std, 0.005))
         c, sd = sf.shape[0], sf.shape_std[0]
         if sf.success and not sf.at_bound and math.isfinite(sd) and 0.0 < sd < self.opt["shape_max_std"]:
             return c, sd
@@ -437,10 +437,10 @@ class FrictionEstimator(Estimator):
         return out
 
     def _drift_prior(self, rows: np.ndarray) -> dict:
-        """The window velocity's drift from the grade tracking (``fit_window``'s keywords):
-        the pitch gyro's offset error δq (prior: its std, rows' sixth column) integrates into
-        a grade error δq t and a velocity error g δq t²/2 — the drift's shape, fitted with δq.
-        Where the grade is not tracked the drift is held at 0 (no keywords)."""
+        """The window velocity's drift left by the grade tracking: the grade rate's error δq
+        (rad/s; prior std in the rows' sixth column: the pitch gyro's offset std, or the road's
+        grade-rate std where the grade is not tracked) integrates into a velocity error
+        ``g δq t²/2``. ``{}`` where no prior is given (rows of five columns)."""
         if rows.shape[1] < 6 or not math.isfinite(rows[0, 5]) or rows[0, 5] <= 0:
             return {}
         t = rows[:, 0] - rows[0, 0]
@@ -450,11 +450,14 @@ class FrictionEstimator(Estimator):
         """The improved fit's model error: ``(σ_μ, σ_C, shape σ_μ, shape weights, drift σ_μ)``.
 
         The spread over the tyre shapes (c ± c_std, E ± ``shape_e_std``) weighed by their
-        likelihood (:func:`.friction_fit.shape_spread`, eq. 3.35), and the drift's reach: μ is
-        far from linear in the curvature a velocity drift fakes (and the drift trades against
-        the shape), so the fit's linearized std understates it below the peak; the window is
-        refitted with the drift held one prior std either side (sigma points of its prior, not
-        weighed by the data: the shape's error would pick one). Plus ``shape_floor_rel``."""
+        likelihood (:func:`.friction_fit.shape_spread`, eq. 3.35), and the drift's reach: the
+        drift is not fitted (in the linear region it trades against C, and a free drift takes
+        up the shape's error), μ is far from linear in the curvature a drift fakes, so the
+        window is refitted with the drift two prior stds either side (not weighed by the data:
+        the shape's error would pick one), half their RMS distance taken as the std (a secant
+        over ±2σ: μ grows without bound as the curvature seen goes to 0, a ±1σ secant would
+        understate the tail), infinite when a ±2σ fit does not converge inside the bounds
+        (μ is then not determined). Plus ``shape_floor_rel``."""
         o = self.opt
         wr, v, f, fz = data
         others = [fit_window(wr, v, f, fz, model="mf", shape=sh, **kw)
@@ -462,11 +465,13 @@ class FrictionEstimator(Estimator):
         s_mu, s_c, shape_w = shape_spread(imp, others)
         d_mu = d_c = 0.0
         if drift:
-            plain = {k: x for k, x in kw.items() if k not in drift}
             held = [fit_window(wr, v + sg * drift["db_prior_std"] * drift["drift_shape"], f, fz,
-                               model="mf", shape=shape, **plain) for sg in (-1.0, 1.0)]
-            d_mu = math.sqrt(sum((h.mu - imp.mu) ** 2 for h in held) / 2.0)
-            d_c = math.sqrt(sum((h.slip_stiffness - imp.slip_stiffness) ** 2 for h in held) / 2.0)
+                               model="mf", shape=shape, **kw) for sg in (-2.0, 2.0)]
+            if not all(h.valid for h in held):
+                return math.inf, math.inf, s_mu, shape_w, math.inf
+            d_mu = 0.5 * math.sqrt(sum((h.mu - imp.mu) ** 2 for h in held) / 2.0)
+            d_c = 0.5 * math.sqrt(sum((h.slip_stiffness - imp.slip_stiffness) ** 2
+                                      for h in held) / 2.0)
         fl = o["shape_floor_rel"]
         return (math.sqrt(s_mu ** 2 + d_mu ** 2 + (fl * imp.mu) ** 2),
                 math.sqrt(s_c ** 2 + d_c ** 2 + (fl * imp.slip_stiffness) ** 2), s_mu, shape_w, d_mu)
@@ -479,7 +484,7 @@ class FrictionEstimator(Estimator):
         sc_std = float(scale["scale_std"]) if scale else o["torque_scale_std"]
         f = f_raw / sc          # the excited axle's force, its scale from the force balance
         drift = self._drift_prior(rows)
-        kw = dict(t_rel=t - t[0], dv_prior_std=max(v0_std, 0.005), **drift)
+        kw = dict(t_rel=t - t[0], dv_prior_std=max(v0_std, 0.005))
         base = fit_window(wr, v, f_raw, fz, model="brush", **kw)   # the thesis method as it is
         shape = self.shape
         imp = fit_window(wr, v, f, fz, model="mf", shape=shape, **kw)

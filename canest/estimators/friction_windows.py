@@ -165,11 +165,15 @@ class PitchIntegrator:
 
     The gyro's offset ``b̂`` is the mean pitch rate over the standstills seen (the velocity
     estimator's ``standstill``: the body does not pitch then), its std the samples' spread over
-    √N, at least ``floor``; before a standstill the offset is 0 with std ``prior_std``. ``θ`` is
-    NaN (unknown) while the pitch rate is missing or invalid, and restarts at 0 after it."""
+    √N, at least ``floor``. Until 50 standstill samples measured it the offset is unknown — a
+    gyro's offset (≈ 0.001 rad/s) integrated over a window is as large as the grade change it
+    would measure — and ``θ`` is NaN (the grade is held), as it is while the pitch rate is
+    missing or invalid; it restarts at 0 after."""
 
-    def __init__(self, prior_std: float, floor: float):
-        self.prior_std, self.floor = prior_std, floor
+    MIN_SAMPLES = 50
+
+    def __init__(self, floor: float):
+        self.floor = floor
         self.n, self.sum, self.sum2 = 0, 0.0, 0.0
         self.theta = math.nan
         self._t: Optional[float] = None
@@ -178,16 +182,14 @@ class PitchIntegrator:
         return self.sum / self.n if self.n else 0.0
 
     def offset_std(self) -> float:
-        """The std of the offset (rad/s): NaN when the car has no pitch rate."""
-        if self._t is None and self.n == 0:
+        """The std of the offset (rad/s); NaN while it is unknown (no standstill yet)."""
+        if self.n < self.MIN_SAMPLES:
             return math.nan
-        if self.n < 50:
-            return self.prior_std
         var = max(self.sum2 / self.n - self.offset() ** 2, 0.0)
         return max(math.sqrt(var / self.n), self.floor)
 
     def step(self, t: float, u: TickInputs, upstream: Mapping[str, Estimate]) -> float:
-        """θ at ``t`` (rad, since the gyro's last restart), NaN without a pitch rate."""
+        """θ at ``t`` (rad, since the gyro's last restart); NaN where the grade is not tracked."""
         q = u.get("pitch_rate") if u.has("pitch_rate") else math.nan
         if not finite(q):
             self.theta, self._t = math.nan, None
@@ -197,6 +199,9 @@ class PitchIntegrator:
             self.n += 1
             self.sum += q
             self.sum2 += q * q
+        if self.n < self.MIN_SAMPLES:
+            self.theta, self._t = math.nan, None
+            return self.theta
         if self._t is None or not finite(self.theta) or t < self._t:
             self.theta = 0.0
         else:
