@@ -8,7 +8,7 @@ Measures, in one run on the same file:
   3. canest's batched path: the vectorized candump reader, ``Decoder.decode_batch`` and the
      columnar signal bus.
 
-canest's reader runs with its compiled scanner when numba is installed (``CANEST_NO_JIT=1``: the
+canest's reader runs with its compiled scanner when numba is installed (``CANEST_JIT=off``: the
 numpy tiers); ``canest replay`` itself takes the scanner only where numba is loaded already
 (``canest.io.candump.iter_candump``): importing it for the scanner alone costs more than it saves.
 
@@ -152,7 +152,7 @@ def main() -> int:
                             f"--frames {args.frames}` on one {args.frames:,}-frame candump log (the real RAV4 "
                             "drive repeated; 38 % of its frames are messages of the DBC on can0, the rest are "
                             f"counted as unknown IDs). Fastest of {args.repeat} runs per pipeline. The batched "
-                            "reader uses numba when installed (`canest[fast]`), numpy otherwise.\n\n" + text)
+                            "reader uses numba unless `CANEST_JIT=off`, numpy then.\n\n" + text)
     return 0
 
 

@@ -326,7 +326,7 @@ def test_compiled_and_numpy_candump_paths_agree(monkeypatch):
     from canest.io import candump_jit
 
     if not candump_jit.AVAILABLE:
-        pytest.skip("numba not installed (pip install 'canest[fast]')")
+        pytest.skip("numba not installed or CANEST_JIT=off")
     rng = np.random.default_rng(7)
     lines = open(RAV4 / "can.log", "rb").read().splitlines()[:5000]
     extra = [b"(1.000000) can0 123#R", b"(2.000000) vcan1 123##1AABBCCDD", b"(2.1) vcan1 123##2AABBCCDD",
@@ -358,7 +358,7 @@ def test_iter_candump_takes_the_compiled_scanner_where_numba_is_loaded(tmp_path,
     from canest.io import candump_jit
 
     if not candump_jit.AVAILABLE:
-        pytest.skip("numba not installed (pip install 'canest[fast]')")
+        pytest.skip("numba not installed or CANEST_JIT=off")
     p = tmp_path / "rav4_head.log"
     p.write_bytes(b"".join(open(RAV4 / "can.log", "rb").readlines()[:6000]))
     calls = []

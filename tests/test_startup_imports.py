@@ -57,10 +57,9 @@ with open(os.environ["PROBE_OUT"], "w") as fh:
 # never needed to parse a command line
 HEAVY = ("numpy", "scipy", "pydantic", "cantools", "can", "mcap", "rich", "numba", "asammdf", "pandas",
          "filterpy", "matplotlib", "dask")
-# never needed by a candump replay without windows to fit, MCAP output or a progress bar
-# (scipy.stats and with it scipy.optimize come in with filterpy, the velocity estimator's Kalman
-# filter, on every replay)
-NOT_FOR_CANDUMP = ("numba", "mcap", "rich", "matplotlib", "dask", "jsonschema")
+# never needed by a candump replay without windows to fit, MCAP output or a progress bar (numba:
+# a short replay runs the kernels as Python, canest.kernels.jit)
+NOT_FOR_CANDUMP = ("numba", "scipy", "filterpy", "mcap", "rich", "matplotlib", "dask", "jsonschema")
 # may come in through cantools (it imports python-can, which imports asammdf and pandas when
 # installed), never from canest itself
 FOREIGN = ("can", "asammdf", "pandas")
@@ -112,11 +111,10 @@ def test_candump_replay_leaves_unused_packages_alone(tmp_path, small_candump):
 
 def test_replay_modules_import_no_reader_or_fit_library(tmp_path):
     """The modules a replay runs import none of python-can, cantools, mcap, numba, rich: each is
-    imported where it is used (a DBC loaded, an MCAP written, a python-can format read). filterpy
-    (the velocity filter) is imported, and with it scipy.stats."""
+    imported where it is used (a DBC loaded, an MCAP written, a python-can format read)."""
     mods = ["canest.pipeline", "canest.io.sources", "canest.io.candump", "canest.io.mcap", "canest.decode",
             "canest.estimators.chain", "canest.signals", "canest.stream", "canest.config", "canest.cli.replay"]
-    watch = ("can", "cantools", "mcap.writer", "numba", "rich", "asammdf", "pandas")
+    watch = ("can", "cantools", "mcap.writer", "numba", "rich", "asammdf", "pandas", "scipy")
     r = probe(tmp_path, "--import", *mods, watch=watch)
     loaded = [m for m in watch if m in r["modules"]]
     assert loaded == [], f"importing {mods} loaded {loaded}: {r['importers']}"

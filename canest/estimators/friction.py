@@ -44,7 +44,6 @@ import math
 from typing import Any, Mapping, Optional
 
 import numpy as np
-from scipy.stats import linregress
 
 from ._common import VehicleConstants, estimate, finite, options
 from .base import Estimate, Estimator, TickInputs
@@ -392,6 +391,7 @@ class FrictionEstimator(Estimator):
 
         s_e, s_h = rel_std(fe, sfe), rel_std(fh, sfh)
         r = m * acc - fe - fh
+        from scipy.stats import linregress   # only here: scipy.stats takes ~1 s to import
         lr = linregress(fe, r)
         res = r - (lr.intercept + lr.slope * fe)
         rho = _lag1(res)

@@ -1,6 +1,6 @@
 """Longitudinal velocity v_x, wheel slip ratios, accelerometer offset and road grade.
 
-A Kalman filter (filterpy) with state ``x = [v_x, β, ε, e]``: ``v_x`` the longitudinal velocity
+A Kalman filter (:class:`.velocity_filter.ConsiderKalmanFilter`) with state ``x = [v_x, β, ε, e]``: ``v_x`` the longitudinal velocity
 (m/s), ``β`` the bias of the longitudinal accelerometer (m/s²) — its offset and mounting pitch plus
 the gravity component of the road grade, ``β = b + g sin θ`` —, ``ε`` the common-mode error of
 the rolling radius, ``R_true = R (1 + ε)`` (tyre wear and pressure, the car's own wheel-speed
@@ -15,7 +15,7 @@ it::
                                                      expected slip; linearized v_x − v̂_x ε + v̂_x e)
     v_gps(t - τ) = v_x(t - τ) + noise                (1 Hz, with dropouts; latency τ)
 
-Only GPS speed updates ε (:func:`consider_update`: for the wheel and zero-speed updates ε is a
+Only GPS speed updates ε (a consider update: for the wheel and zero-speed updates ε is a
 consider parameter, and e is one for every update). Without a speed reference ε keeps its prior
 (``wheel_radius_rel_std``), so the std of v_x carries the scale uncertainty; where GPS speed is on the bus the filter learns ε
 (``wheel_radius_scale`` = 1 + ε, persisted) and the std shrinks to what the fixes support.
@@ -65,11 +65,10 @@ from collections import deque
 from typing import Any, Mapping
 
 import numpy as np
-from filterpy.kalman import KalmanFilter
 
 from .base import Estimate, Estimator, TickInputs
 from ._common import WHEELS, VehicleConstants, estimate, finite, options
-from .velocity_filter import _inv, consider_update, keep_psd, set_variance
+from .velocity_filter import ConsiderKalmanFilter, keep_psd, set_variance
 from .velocity_inputs import AccelCheck, Standstill, WheelGate, WheelSensors, ground_speeds, sample_age
 
 DEFAULTS = {
@@ -182,11 +181,9 @@ class VelocityEstimator(Estimator):
         self.vc = vehicle or VehicleConstants.from_config(loaded_config)
         self.opt = options(loaded_config, "velocity", DEFAULTS)
         self.opt.update(overrides)
-        kf = KalmanFilter(dim_x=4, dim_z=1)
-        kf.x = np.zeros((4, 1))
-        kf.P = np.diag([100.0, self.opt["offset_prior_std_mps2"] ** 2 + 0.05 ** 2,
+        kf = ConsiderKalmanFilter(4)
+        kf.P[:] = np.diag([100.0, self.opt["offset_prior_std_mps2"] ** 2 + 0.05 ** 2,
                         self.opt["wheel_radius_rel_std"] ** 2, 1e-8])
-        kf.inv = _inv
         self.kf = kf
         # the prediction's F, Q, B and u, filled in each tick (see _predict)
         self._pred = (np.eye(4), np.zeros((4, 4)), np.zeros((4, 1)), np.zeros((1, 1)))
@@ -306,7 +303,7 @@ class VelocityEstimator(Estimator):
         gap in the clock the covariance grows instead."""
         kf, o = self.kf, self.opt
         if gap:
-            kf.P = kf.P + _GAP_Q
+            kf.P += _GAP_Q
             dt = 0.0
         if dt > 0.0:
             acc_ok = a_ok and self._accel.plausible
@@ -320,7 +317,7 @@ class VelocityEstimator(Estimator):
             else:
                 a_in, sa = beta, 3.0
             qb = o["bias_random_walk_mps2_per_sqrt_s"] ** 2 * dt
-            # the arrays are reused: filterpy reads F, Q, B and u, it keeps none of them
+            # the arrays are reused: the filter reads F, Q, B and u, it keeps none of them
             F, Q, B, u_in = self._pred
             F[0, 1] = -dt
             Q[0, 0] = (sa * dt) ** 2
@@ -331,7 +328,7 @@ class VelocityEstimator(Estimator):
             Q[3, 3] = self._slip_rel ** 2 * (1.0 - f_e * f_e)   # first order, stationary σ_e²
             B[0, 0] = dt
             u_in[0, 0] = a_in
-            kf.predict(u=u_in, B=B, F=F, Q=Q)
+            kf.predict(F, Q, B, u_in)
 
     def _zero_velocity_updates(self, t: float, zero: bool, still: bool, v_hat: float,
                                a_m: float, a_ok: bool) -> bool:
@@ -346,12 +343,12 @@ class VelocityEstimator(Estimator):
             # below the sensors' floor but perhaps moving: the constraint 0 <= v <= v_floor
             vf = self.opt["wheel_speed_floor_mps"]
             if v_hat > vf or v_hat < 0.0:
-                consider_update(kf, np.array([[min(max(v_hat, 0.0), vf)]]), _R_FLOOR, _H_V)
+                kf.update(np.array([[min(max(v_hat, 0.0), vf)]]), _R_FLOOR, _H_V)
             set_variance(kf.P, 0, min(float(kf.P[0, 0]), (0.5 * vf) ** 2))
             self._last_accept_t = t
             self._gate.reset()
         if still:
-            consider_update(kf, np.array([[0.0]]), _R_STILL, _H_V)
+            kf.update(np.array([[0.0]]), _R_STILL, _H_V)
             # zero wheels and a quiet accelerometer are a stop or a creep below the sensors'
             # cut-off: v_x is 0 within the standstill's own uncertainty, not within noise
             if float(kf.P[0, 0]) < o["standstill_std_mps"] ** 2:
@@ -376,7 +373,7 @@ class VelocityEstimator(Estimator):
         n_used = len(zs)
         if zs:
             self._last_wheel_t = t
-            consider_update(kf, np.array(zs), np.diag(Rs), _wheel_H(n_used, v_hat))
+            kf.update(np.array(zs), np.diag(Rs), _wheel_H(n_used, v_hat))
             self._last_accept_t = t
             self._consensus_since = math.nan
         else:
@@ -412,8 +409,7 @@ class VelocityEstimator(Estimator):
                 reanchor = lost and nu * nu > 25.0 * S
                 if reanchor:
                     kf.P[0, 0] += nu * nu
-                consider_update(kf, np.array([[v_gps]]), np.array([[Rg]]), _H_V,
-                                slice(2, None) if reanchor else slice(3, None))
+                kf.update(np.array([[v_gps]]), np.array([[Rg]]), _H_V, 2 if reanchor else 3)
                 gps.rejects = 0
                 gps.last_t = t
             else:

@@ -1,6 +1,6 @@
 """Optional compiled candump scanner (numba). Same output as :func:`canest.io.candump.parse_chunk`'s
-numpy tiers, one pass per line in machine code; used when numba is installed
-(``pip install 'canest[fast]'``) unless ``CANEST_NO_JIT=1``.
+numpy tiers, one pass per line in machine code; used unless ``CANEST_JIT=off``
+(:mod:`canest.kernels.jit`).
 
 Per line its columns (CAN FD's flags nibble in ``flags``) and a status: 0 data frame, 1 remote
 frame, 2 error frame, 3 blank, 4 anything else (handed to the per-line parser, which reads it or
@@ -8,16 +8,16 @@ reports what is wrong).
 """
 from __future__ import annotations
 
-import os
-
 import numpy as np
 
+from ..kernels.jit import mode as _jit_mode
+
 try:  # pragma: no cover - exercised when numba is installed
-    if os.environ.get("CANEST_NO_JIT"):
-        raise ImportError("disabled by CANEST_NO_JIT")
+    if _jit_mode() == "off":
+        raise ImportError("disabled by CANEST_JIT=off")
     from numba import njit
     AVAILABLE = True
-except ImportError:  # pragma: no cover
+except (ImportError, OSError):  # pragma: no cover - OSError: no executable memory for a JIT
     AVAILABLE = False
 
 POW10 = np.array([10.0 ** k for k in range(23)])

@@ -1,0 +1,11 @@
+"""canest's kernels: the estimators' per-tick math as pure functions over plain arrays.
+
+A kernel takes its state (a vector, a covariance) and its inputs as numpy arrays and updates the
+state in place; it uses only what numba compiles (array arithmetic, ``@``, ``np.linalg``,
+loops over scalars), so the one function runs both as Python and compiled (:mod:`.jit`). The
+estimators are small classes around them (:mod:`canest.estimators`), as filterpy's filters are
+around their equations.
+
+- :mod:`.kalman`: the Kalman filter's time update and the Schmidt–Kalman consider update, and
+  the covariance repairs the velocity filter needs.
+"""

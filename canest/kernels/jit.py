@@ -1,0 +1,136 @@
+"""When a kernel runs compiled: numba where it is installed and allowed, the same Python function
+otherwise.
+
+``CANEST_JIT`` chooses, per process:
+
+- ``auto`` (the default): a kernel runs as Python until it has been called
+  :data:`AUTO_CALLS` times, then numba compiles it (or loads it from numba's cache) and the
+  compiled function takes over. A short replay never pays numba's import and load (≈ 0.6 s);
+  a long one runs compiled after its first seconds.
+- ``on``: compiled from the first call.
+- ``off``: always Python. The shipped systemd unit (``deploy/canest.service``) sets it with
+  ``MemoryDenyWriteExecute=yes``: a JIT writes machine code into memory it then executes, which
+  that forbids. (Where numba finds no executable memory the kernels run as Python anyway, with
+  one warning.)
+
+The compiled and the Python function compute the same arithmetic; their results agree to
+rounding (the matrix products' summation order, ≲ 1e-12 relative), which the tests check. A
+kernel numba cannot compile runs as Python, with one warning.
+"""
+from __future__ import annotations
+
+import logging
+import os
+from typing import Callable
+
+log = logging.getLogger(__name__)
+
+AUTO_CALLS = 2000
+MODES = ("auto", "on", "off")
+
+
+def mode() -> str:
+    m = os.environ.get("CANEST_JIT", "auto").strip().lower() or "auto"
+    if m not in MODES:
+        raise ValueError(f"CANEST_JIT={m!r}: expected one of {', '.join(MODES)}")
+    return m
+
+
+class Kernel:
+    """A kernel function, called as Python or compiled (see the module docstring). ``py`` is the
+    Python function itself; :meth:`compiled` the numba-compiled one, or None where numba is not
+    installed or cannot compile it."""
+
+    __slots__ = ("py", "_fn", "_calls", "_threshold", "_jitted", "__name__", "__wrapped__")
+
+    def __init__(self, fn: Callable):
+        self.py = fn
+        self.__name__ = fn.__name__
+        self.__wrapped__ = fn
+        self._jitted = None          # None: not tried; False: cannot compile
+        m = mode()
+        self._threshold = {"auto": AUTO_CALLS, "on": 0, "off": -1}[m]
+        self._calls = 0
+        self._fn = self.py if self._threshold != 0 else self._switch
+
+    def __call__(self, *args):
+        return self._fn(*args)
+
+    def _switch(self, *args):
+        fn = self.compiled()
+        if fn is None:
+            self._fn = self.py
+            return self.py(*args)
+        try:
+            out = fn(*args)      # numba compiles for these argument types on this first call
+        except Exception as e:
+            if not _is_numba_error(e):
+                raise
+            log.warning("kernel %s runs as Python: numba cannot compile it (%s)", self.__name__,
+                        str(e).splitlines()[0] if str(e) else type(e).__name__)
+            self._jitted = False
+            self._fn = self.py
+            return self.py(*args)
+        self._fn = fn
+        return out
+
+    def counting(self, *args):
+        """The Python function, counting calls toward the switch (``auto``)."""
+        self._calls += 1
+        if self._calls >= self._threshold:
+            return self._switch(*args)
+        return self.py(*args)
+
+    @property
+    def is_compiled(self) -> bool:
+        """Whether calls now run the compiled function."""
+        return bool(self._jitted) and self._fn is self._jitted
+
+    def compiled(self):
+        if self._jitted is None:
+            self._jitted = _compile(self.py) or False
+        return self._jitted or None
+
+
+def _is_numba_error(e: Exception) -> bool:
+    try:
+        from numba.core.errors import NumbaError
+    except ImportError:  # pragma: no cover
+        return False
+    return isinstance(e, NumbaError)
+
+
+_njit = None     # numba's njit once imported; False where it cannot be
+
+
+def _numba_njit():
+    global _njit
+    if _njit is None:
+        try:
+            from numba import njit
+            _njit = njit
+        except ImportError:
+            _njit = False
+        except OSError as e:    # llvmlite's check: no executable memory (MemoryDenyWriteExecute)
+            log.warning("canest's kernels run as Python: this process may not execute memory "
+                        "it writes (%s); set CANEST_JIT=off to say so", e)
+            _njit = False
+    return _njit
+
+
+def _compile(fn: Callable):
+    njit = _numba_njit()
+    if not njit:
+        return None
+    try:
+        return njit(cache=True, nogil=True)(fn)
+    except RuntimeError:  # no writable cache directory: compiled in each process
+        return njit(nogil=True)(fn)
+
+
+def kernel(fn: Callable) -> Kernel:
+    """Decorator: ``fn`` as a :class:`Kernel`."""
+    k = Kernel(fn)
+    if k._threshold > 0:
+        k._fn = k.counting
+    return k
