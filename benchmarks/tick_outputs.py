@@ -11,7 +11,7 @@ current directory, so a snapshot of the tree can be checked), ``canest replay RE
 
 ``compare REF DIR`` says whether two recorded sets are identical: the summaries as JSON objects
 (``wall_time_s`` excepted), the MCAP records and traces line by line. With ``--rel-tol`` numbers
-may differ by that much relative (for a change that only moves the last bits; say why when using
+may differ by that much relative (and ``--abs-tol`` that much absolute, for values near zero) (for a change that only moves the last bits; say why when using
 it). Exit status 0: identical (or within the tolerance), 1: they differ (the first differences
 are printed).
 
@@ -68,6 +68,9 @@ def record(out: Path, only=None) -> None:
               file=sys.stderr)
 
 
+ABS_TOL = 0.0    # --abs-tol
+
+
 def _close(a, b, rel: float) -> bool:
     if isinstance(a, dict) and isinstance(b, dict):
         return a.keys() == b.keys() and all(_close(a[k], b[k], rel) for k in a)
@@ -76,7 +79,7 @@ def _close(a, b, rel: float) -> bool:
     if isinstance(a, float) and isinstance(b, float) and not isinstance(a, bool):
         if math.isnan(a) or math.isnan(b):
             return math.isnan(a) and math.isnan(b)
-        return a == b or abs(a - b) <= rel * max(abs(a), abs(b))
+        return a == b or abs(a - b) <= rel * max(abs(a), abs(b)) + ABS_TOL
     return a == b
 
 
@@ -152,10 +155,14 @@ def main(argv=None) -> int:
     c.add_argument("ref")
     c.add_argument("new")
     c.add_argument("--rel-tol", type=float, default=0.0)
+    c.add_argument("--abs-tol", type=float, default=0.0,
+                   help="and numbers may differ by this much absolute (values near zero)")
     a = ap.parse_args(argv)
     if a.cmd == "record":
         record(Path(a.out), a.only)
         return 0
+    global ABS_TOL
+    ABS_TOL = a.abs_tol
     return compare(Path(a.ref), Path(a.new), a.rel_tol)
 
 

@@ -13,6 +13,7 @@ otherwise.
   that forbids. (Where numba finds no executable memory the kernels run as Python anyway, with
   one warning.)
 
+A kernel may call other kernels (module globals): compiled, it calls their compiled functions.
 The compiled and the Python function compute the same arithmetic; their results agree to
 rounding (the matrix products' summation order, ≲ 1e-12 relative), which the tests check. A
 kernel numba cannot compile runs as Python, with one warning.
@@ -21,6 +22,7 @@ from __future__ import annotations
 
 import logging
 import os
+import types
 from typing import Callable
 
 log = logging.getLogger(__name__)
@@ -119,9 +121,17 @@ def _numba_njit():
 
 
 def _compile(fn: Callable):
+    """``fn`` compiled; the kernels it calls (globals of its module) are bound compiled too."""
     njit = _numba_njit()
     if not njit:
         return None
+    inner = {name: k.compiled() for name, k in fn.__globals__.items()
+             if isinstance(k, Kernel) and name in fn.__code__.co_names}
+    if any(c is None for c in inner.values()):
+        return None
+    if inner:
+        g = dict(fn.__globals__, **inner)
+        fn = types.FunctionType(fn.__code__, g, fn.__name__, fn.__defaults__, fn.__closure__)
     try:
         return njit(cache=True, nogil=True)(fn)
     except RuntimeError:  # no writable cache directory: compiled in each process
