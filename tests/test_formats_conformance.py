@@ -28,7 +28,9 @@ from canest.io.writers import write_log
 
 from conftest import RAV4, ROOT
 
-THIRD = Path(__file__).parent / "data" / "thirdparty" / "python-can"
+CORPUS = Path(__file__).parent / "data" / "thirdparty"
+THIRD = CORPUS / "python-can"
+KVASER = CORPUS / "kvaser"
 RAV4_CONFIG = ROOT / "config" / "rav4.toml"
 
 
@@ -97,13 +99,17 @@ def canest_read(path: Path) -> dict:
 # ---- real third-party files -------------------------------------------------------------------
 # python-can's synthetic BLF test frames hold values no bus carries (an 11-bit ID of 0x4444444,
 # a classic DLC of 0x33): python-can returns them, canest reports each one (the named difference)
-OUT_OF_RANGE = {"test_CanMessage.blf", "test_CanFdMessage.blf"}
-FILES = sorted(p.name for p in THIRD.iterdir() if p.suffix in (".asc", ".trc", ".blf"))
+OUT_OF_RANGE = {"python-can/test_CanMessage.blf", "python-can/test_CanFdMessage.blf"}
+# every file of the corpus that python-can reads, as "<source folder>/<file>"
+FILES = sorted(f"{d.name}/{p.name}" for d in (THIRD, KVASER) for p in d.iterdir()
+               if p.suffix in (".asc", ".trc", ".blf", ".mf4"))
 
 
 @pytest.mark.parametrize("name", [n for n in FILES if n not in OUT_OF_RANGE])
 def test_third_party_file_reads_as_python_can_reads_it(name):
-    path = THIRD / name
+    path = CORPUS / name
+    if path.suffix == ".mf4":
+        pytest.importorskip("asammdf")
     want_data, want_other = python_can_frames(path)
     got = canest_read(path)
     assert not got["issues"], [str(i) for i in got["issues"]]
@@ -125,7 +131,7 @@ def test_third_party_fd_frames_keep_brs_and_esi():
 
 @pytest.mark.parametrize("name", sorted(OUT_OF_RANGE))
 def test_out_of_range_synthetic_frames_are_reported_not_used(name):
-    path = THIRD / name
+    path = CORPUS / name
     want_data, _ = python_can_frames(path)
     got = canest_read(path)
     assert want_data and not got["data"]

@@ -16,7 +16,7 @@ def register(sub) -> None:
     p = sub.add_parser("decode", help="decode a recording with a DBC and print its signals",
                        description="Decode every frame of a recording (any format canest reads) with "
                        "the DBCs of a config or given directly, and print one row per decoded signal. "
-                       "The first channel of a recording is can0 in every format (docs/formats.md). "
+                       "The first channel of a recording is can0 in every format but MF4 (docs/formats.md). "
                        "Exit status: 0 ok, 1 input errors or not one frame decoded, 2 bad arguments.")
     p.add_argument("input", metavar="INPUT", help="recording: .log (candump) .asc .blf .csv .db .mf4 .trc .mcap, "
                    "or .gz / .zst of the text ones; - reads candump output from standard input (candump -L can0 | canest decode -c C -)")

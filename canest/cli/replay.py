@@ -17,7 +17,7 @@ def register(sub) -> None:
                        "estimates, log events) and a JSON summary. Exit status: 0 ok, 1 the input "
                        "had errors (reported on stderr; every good frame was still used) or not one "
                        "of its frames decoded, 2 bad arguments/config. Channels: the first channel "
-                       "of a recording is can0 in every format (docs/formats.md); a channel no "
+                       "of a recording is can0 in every format but MF4 (docs/formats.md); a channel no "
                        "[[dbc.files]] channels entry names is warned about on stderr. Several "
                        "inputs (a fleet) need --out-dir: one summary (and with --mcap one MCAP) per "
                        "input there, and fleet.json listing each input's status; exit 1 if any "
