@@ -58,3 +58,14 @@ def test_kvaser_csv_is_reported_not_misread():
     asc = canest_read(KVASER / "logfile003.asc")["data"]
     assert [(f"can{int(r[1]) - 1}", int(r[2]), bytes(int(x) for x in r[5:5 + int(r[4])]))
             for r in rows] == [(k[2], k[3], k[6]) for k in asc]
+
+
+def test_kvaser_asc_with_windows_line_ends_reads_the_same(tmp_path):
+    """Kvaser's converter runs on Windows too, and its repository keeps this ASC with CRLF line
+    ends: canest reads the same frames and counts the same lines either way."""
+    src = KVASER / "logfile003.asc"
+    crlf = tmp_path / "logfile003.asc"
+    crlf.write_bytes(src.read_bytes().replace(b"\n", b"\r\n"))
+    lf, got = canest_read(src), canest_read(crlf)
+    assert not got["issues"] and got["data"] == lf["data"] and got["skipped"] == lf["skipped"]
+    assert len(got["data"]) == 60
