@@ -199,10 +199,11 @@ def test_without_a_mass_estimate_it_keeps_the_nominal_occupants():
     vc = vehicle_config()
     belts = {"seatbelt_" + s: 1.0 if s == "driver" else 0.0 for s in SEATS}
     u = TickInputs(0.0, belts, {k: True for k in belts}, {k: 0.0 for k in belts})
-    est = SeatbeltInertiaEstimator(vc)
+    exact_reference = dict(unladen_cog_std_m=0.0, unladen_yaw_inertia_rel_std=0.0)
+    est = SeatbeltInertiaEstimator(vc, **exact_reference)   # the loads' spread alone
     lf, iz = est.step(0.0, u, {})
     assert lf.value == pytest.approx(NOMINAL_LF) and iz.value == pytest.approx(NOMINAL_IZ)
     m = est.m0 + 75.0
-    with_mass = SeatbeltInertiaEstimator(vc).step(
+    with_mass = SeatbeltInertiaEstimator(vc, **exact_reference).step(
         0.0, u, {"mass_kg": Estimate("mass_kg", m, 0.015 * m, True, 0.0, "inertial")})
     assert lf.std > 1.3 * with_mass[0].std and iz.std > 1.3 * with_mass[1].std

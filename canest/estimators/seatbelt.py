@@ -85,7 +85,8 @@ SEATBELT_DEFAULTS = {
     "cargo_grid_points": 120,          # quadrature of the cargo mass posterior
     "cargo_x_std_m": 0.5,
     "unladen_cog_std_m": 0.04,         # how well the nominal l_f is known
-    "unladen_yaw_inertia_rel_std": 0.05,
+    "unladen_yaw_inertia_rel_std": 0.10, # how well the nominal I_z is known: a config's I_z is
+                                         # mostly an approximation (k² m, m l_f l_r), ~10 %
     "occupant_std_kg": 15.0,
     "update_period_s": 0.5,
     "valid_rel_std_lf": 0.1,
