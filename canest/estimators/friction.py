@@ -97,12 +97,10 @@ DEFAULTS = {
     # the ±0.05 accuracy figure is for (below it the published std is honest but about 0.05 on
     # dry, docs/friction.md)
     "claim_min_utilization": 0.7,
-    # the floor of the pitch-rate gyro's offset std once standstills measured it (rad/s: a
-    # drift of the offset since); before that the grade is not tracked
+    # the floor of the pitch gyro's offset std once standstills measured it (rad/s); where the
+    # grade is not tracked (no pitch rate, or its offset not yet measured): the std of the
+    # road's grade rate through a window (rad/s; a vertical curve of 1 % per 280 m at 50 km/h)
     "pitch_offset_floor_rad_s": 0.0002,
-    # where the grade is not tracked (no pitch rate, or its offset not yet measured): the std
-    # of the road's grade rate through a window (rad/s; 0.0005: a vertical curve of 1 % per
-    # 280 m at 50 km/h)
     "grade_rate_std_rad_s": 0.0005,
 }
 
