@@ -31,7 +31,7 @@ The published std of μ (and C) is the fit's ``σ̂²(JᵀJ)⁻¹`` (residual au
 combined with the model error (baseline: its distance to the shape model; improved: the
 likelihood-weighted spread of μ over the tyre shapes (c, E) the data cannot tell apart, eq.
 3.35 — wide where the data stop below the peak, narrow through it — and the change of μ with
-the velocity drift one prior std either side) and the sensors' scale errors (the torque scale — after the force balance its posterior std — and the
+the velocity drift two prior stds either side) and the sensors' scale errors (the torque scale — after the force balance its posterior std — and the
 F_z estimate scale μ). The CRLB (:func:`.crlb.crlb`) for the same N and utilization is reported
 beside it: a floor, not the std.
 
@@ -53,7 +53,8 @@ import numpy as np
 from ._common import VehicleConstants, estimate, finite, options
 from .base import Estimate, Estimator, TickInputs
 from .crlb import crlb
-from .friction_fit import DEFAULT_SHAPE, fit_shape, fit_window, shape_grid, shape_spread
+from .friction_fit import DEFAULT_SHAPE, MU_BOUNDS, fit_shape, fit_window, shape_grid, shape_spread
+from .friction_fit import _rho as _lag1   # the residuals' lag-1 autocorrelation, as the fits
 from .friction_windows import (AxleSignals, PitchIntegrator, Window, axle_signals, opposite,
                                passive_ref, window_rows)
 
@@ -105,15 +106,6 @@ DEFAULTS = {
 }
 
 
-def _lag1(res: np.ndarray) -> float:
-    """Lag-1 autocorrelation of residuals, clipped to [0, 0.95] (as the window fits)."""
-    r = res - res.mean()
-    d = float(r @ r)
-    if d <= 0.0 or r.size < 4:
-        return 0.0
-    return float(np.clip((r[1:] @ r[:-1]) / d, 0.0, 0.95))
-
-
 class FrictionEstimator(Estimator):
     """μ and slip stiffness per excitation window, baseline (brush) and improved (shape model)."""
 
@@ -129,7 +121,7 @@ class FrictionEstimator(Estimator):
         self.opt = options(loaded_config, "friction", DEFAULTS)
         self.opt.update(overrides)
         self.records: list[dict] = []
-        self.window_data: list[tuple[np.ndarray, str, float]] = []   # (rows t,ωR,v,F_x,F_z; kind; v0 std)
+        self.window_data: list[tuple[np.ndarray, str, float]] = []   # (rows t,ωR,v,F_x,F_z,σ_q; kind; v0 std; scale)
         self._win: Optional[Window] = None
         self._latest: Optional[dict] = None
         self.planner = None                 # the excitation planner whose published state we follow
@@ -454,8 +446,8 @@ class FrictionEstimator(Estimator):
         window is refitted with the drift two prior stds either side (not weighed by the data:
         the shape's error would pick one), half their RMS distance taken as the std (a secant
         over ±2σ: μ grows without bound as the curvature seen goes to 0, a ±1σ secant would
-        understate the tail), infinite when a ±2σ fit does not converge inside the bounds
-        (μ is then not determined). Plus ``shape_floor_rel``."""
+        understate the tail), as wide as μ's range when a ±2σ fit does not converge inside the
+        bounds (μ is then not determined). Plus ``shape_floor_rel``."""
         o = self.opt
         wr, v, f, fz = data
         others = [fit_window(wr, v, f, fz, model="mf", shape=sh, **kw)
@@ -465,11 +457,11 @@ class FrictionEstimator(Estimator):
         if drift:
             held = [fit_window(wr, v + sg * drift["db_prior_std"] * drift["drift_shape"], f, fz,
                                model="mf", shape=shape, **kw) for sg in (-2.0, 2.0)]
-            if not all(h.valid for h in held):
-                return math.inf, math.inf, s_mu, shape_w, math.inf
             d_mu = 0.5 * math.sqrt(sum((h.mu - imp.mu) ** 2 for h in held) / 2.0)
             d_c = 0.5 * math.sqrt(sum((h.slip_stiffness - imp.slip_stiffness) ** 2
                                       for h in held) / 2.0)
+            if not all(h.valid for h in held):   # μ not determined: as wide as its range
+                d_mu, d_c = max(d_mu, MU_BOUNDS[1]), max(d_c, imp.slip_stiffness)
         fl = o["shape_floor_rel"]
         return (math.sqrt(s_mu ** 2 + d_mu ** 2 + (fl * imp.mu) ** 2),
                 math.sqrt(s_c ** 2 + d_c ** 2 + (fl * imp.slip_stiffness) ** 2), s_mu, shape_w, d_mu)
