@@ -121,7 +121,8 @@ class FrictionEstimator(Estimator):
         self.opt = options(loaded_config, "friction", DEFAULTS)
         self.opt.update(overrides)
         self.records: list[dict] = []
-        self.window_data: list[tuple[np.ndarray, str, float]] = []   # (rows t,ωR,v,F_x,F_z,σ_q; kind; v0 std; scale)
+        # per window: rows (t, ω R, v, F_x, F_z, σ_q), kind, v0 std, force-balance scale
+        self.window_data: list[tuple[np.ndarray, str, float, Any]] = []
         self._win: Optional[Window] = None
         self._latest: Optional[dict] = None
         self.planner = None                 # the excitation planner whose published state we follow
