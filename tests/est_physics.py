@@ -92,6 +92,7 @@ def loaded_car(occupants: dict, cargo_kg: float = 0.0, cargo_x: float = 3.2, m0:
 @dataclass
 class Sensors:
     torque_scale: float = 1.02
+    torque_scale_rear: float | None = None   # the rear motor's own scale (None: torque_scale)
     accel_offset: float = 0.04
     mount_pitch: float = math.radians(0.5)
     body_pitch_gradient: float = 0.025   # rad/g: the body pitches nose down by K a_x / g braking
@@ -330,7 +331,8 @@ def simulate(T: float = 120.0, car: Car | None = None, sensors: Sensors | None =
     sig["yaw_rate"] = r + sen.yaw_offset + rng.normal(0, 0.002, n)
     sig["steering_wheel_angle"] = delta * car.i_s + rng.normal(0, 0.002, n)
     sig["em_torque_front"] = T_em_f * sen.torque_scale + rng.normal(0, 0.5, n)
-    sig["em_torque_rear"] = T_em_r * sen.torque_scale + rng.normal(0, 0.5, n)
+    rear_scale = sen.torque_scale if sen.torque_scale_rear is None else sen.torque_scale_rear
+    sig["em_torque_rear"] = T_em_r * rear_scale + rng.normal(0, 0.5, n)
     for i, w in enumerate(W):
         p = p_w[:, i]
         sig[f"brake_pressure_{w}"] = np.maximum(0.0, p + rng.normal(0, 2000.0, n) * (p > 0))

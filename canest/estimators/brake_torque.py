@@ -35,8 +35,14 @@ coefficients above, ``Σ = diag(σ_c², σ_δ², σ_ε², σ_ε²)``). The RLS s
 - ``model = "ratio"``: eq. 3.28's known ``B_ratioF``, ``θ = [c]``, ``G = c · G_0``; the split and
   the asymmetry stay in the std.
 
-The published covariance of the four gains is ``A P Aᵀ + Q``, ``Q`` the prior covariance of what
-the model does not learn. The prior's stds are relative: ``P0`` and ``Q`` are scaled by the learnt
+The published covariance of the four gains is ``A (P + S Σ_κ Sᵀ) Aᵀ + Q``, ``Q`` the prior
+covariance of what the model does not learn and ``S Σ_κ Sᵀ`` what the errors of eq. 3.26's other
+terms leave in the gains (consider parameters, :mod:`canest.estimators.rls`): the two motors'
+torque scales (``torque_scale_std`` each; in blended braking ``y`` is a small difference of the
+regenerative force and ``m a``, so 1.5 % of the regen force can be 15 % of ``y``), the mass, the
+accelerometer offset, ``f_r`` and ``C_dA`` (the upstream estimates' stds; a learnt ``f_r``
+carries the offset's share, ``θ₂/m + b/g``, which cancels in ``y``). They do not average out over
+brakings. The prior's stds are relative: ``P0`` and ``Q`` are scaled by the learnt
 level of the gains (the mean of ``G_i / G_i0``). Forgetting is directional (:class:`~canest.
 estimators.rls.RecursiveLeastSquares` ``directional``, Kulhavý 1987): only the direction a block
 measures forgets, so a rear-only brake does not erase what the front has learnt, and ``P`` is
@@ -96,12 +102,16 @@ DEFAULTS = {
     "residual_std_n": 150.0,
     "std_inflation": 1.5,
     "valid_rel_std": 0.2,
-    "gain_rel_std_floor": 0.03,      # mass/torque-scale errors enter y in proportion
+    "gain_rel_std_floor": 0.03,      # what else enters y in proportion (pad temperature ...)
+    "torque_scale_std": 0.015,       # relative 1σ accuracy of each motor's reported torque
     "stopped_wheel_radps": 0.05,     # a wheel slower than this stands: its brake holds it
 }
 
 
 _MODELS = ("wheel", "axle", "ratio")
+# the consider parameters of eq. 3.26 (module docstring): front and rear motor torque scale,
+# mass (kg), accelerometer offset (m/s²), f_r, C_dA (m²)
+_CONSIDER = ("torque_scale_front", "torque_scale_rear", "mass", "accel_offset", "f_r", "drag_area")
 # log G_i = log G_i0 + B[i] · (c, δ, ε_F, ε_R): scale, front:rear ratio, left:right per axle
 _LOG_BASIS = np.array([[1.0, 0.5, 0.5, 0.0],
                        [1.0, 0.5, -0.5, 0.0],
@@ -158,7 +168,11 @@ class BrakeTorqueEstimator(Estimator):
                                          r_floor=(0.5 * o["residual_std_n"]) ** 2,
                                          r_time_constant=100.0, outlier_sigma=6.0,
                                          P_bound=P0, directional=True,
-                                         r_inflation=o["std_inflation"] ** 2)
+                                         r_inflation=o["std_inflation"] ** 2,
+                                         n_consider=len(_CONSIDER))
+        # the consider parameters' stds (_CONSIDER), the upstream ones as last seen
+        self._kappa_std = np.array([o["torque_scale_std"], o["torque_scale_std"],
+                                    0.1 * self.vc.m, 0.3, 0.005, 0.2])
         self._k_max = 1.0
         self._g0w = np.array([o["gain_front_prior"]] * 2 + [o["gain_rear_prior"]] * 2)
         self._blocks = BlockAverage(o["block_s"], min_samples=2)
@@ -199,23 +213,32 @@ class BrakeTorqueEstimator(Estimator):
         wdot = [upstream.get(name) for name in _WHEEL_ACCEL_NAMES]
         if not finite(a_m, tf, tr) or any(e is None or not e.valid for e in wdot):
             return None
-        m, _, _ = upstream_value(upstream, "mass_kg", vc.m, 0.1 * vc.m)
-        fr, _, _ = upstream_value(upstream, "rolling_resistance_coeff", 0.012, 0.005)
-        cda, _, _ = upstream_value(upstream, "drag_area_m2", 0.3 * vc.A_f, 0.2)
-        b = upstream.get("accel_offset_x_mps2")
-        b = b.value if b is not None and b.valid else 0.0
+        m, sm, _ = upstream_value(upstream, "mass_kg", vc.m, 0.1 * vc.m)
+        fr, sfr, fr_learnt = upstream_value(upstream, "rolling_resistance_coeff", 0.012, 0.005)
+        cda, scda, _ = upstream_value(upstream, "drag_area_m2", 0.3 * vc.A_f, 0.2)
+        b, sb, _ = upstream_value(upstream, "accel_offset_x_mps2", 0.0, 0.3)
+        if fr_learnt:
+            # the inertial estimator's f_r is θ₂/m + b/g: its std holds the offset's, which
+            # cancels in y (m b − f_r m g = −θ₂ g); the rest is the fit's own
+            sfr, sb = math.sqrt(max(sfr * sfr - (sb / vc.g) ** 2, 0.0)), 0.0
         v = ve.value
         wsum = sum(e.value for e in wdot)
         a_c = pitch_corrected_accel(a_m, upstream, wsum, vc.R)[0]
-        y = ((tf * vc.i_f + tr * vc.i_r - vc.I_w * wsum) / vc.R
-             - m * (a_c - b) - fr * m * vc.g - 0.5 * o["rho_air"] * cda * v * v)
-        return y, self._A.T @ (np.array(press) / vc.R)
+        f_f, f_r = tf * vc.i_f / vc.R, tr * vc.i_r / vc.R
+        drag = 0.5 * o["rho_air"] * v * v
+        y = f_f + f_r - vc.I_w * wsum / vc.R - m * (a_c - b) - fr * m * vc.g - cda * drag
+        ks = self._kappa_std
+        ks[2], ks[3], ks[4], ks[5] = sm, sb, sfr, scda
+        # ∂y/∂κ of each consider parameter (_CONSIDER), block-averaged with h
+        phi = (f_f, f_r, -(a_c - b), m, -m * vc.g, -drag)
+        return y, np.concatenate((self._A.T @ (np.array(press) / vc.R), phi))
 
     def step(self, t: float, u: TickInputs, upstream: Mapping[str, Estimate]) -> list[Estimate]:
         press = self.pressures(u)
         smp = self._sample(u, upstream, press)
         block = self._blocks.add(t, smp)
-        if block is not None and self.rls.update(block[1], block[0]):
+        n = self.rls.n
+        if block is not None and self.rls.update(block[1][:n], block[0], phi=block[1][n:]):
             self.t_learned = t
             self._follow_level()
         return self._outputs(t, press, u)
@@ -245,7 +268,8 @@ class BrakeTorqueEstimator(Estimator):
         """The four gains and their stds: ``A θ`` and ``sqrt(diag(A P Aᵀ + Q))`` with the floor."""
         A, rls = self._A, self.rls
         th = A @ rls.theta
-        var = np.einsum("ij,jk,ik->i", A, rls.P, A) + self._level() ** 2 * self._Q.diagonal()
+        P = rls.P + rls.consider_cov(self._kappa_std)
+        var = np.einsum("ij,jk,ik->i", A, P, A) + self._level() ** 2 * self._Q.diagonal()
         return th, np.hypot(np.sqrt(np.maximum(var, 0.0)), self.opt["gain_rel_std_floor"] * th)
 
     def _gain_estimates(self):
@@ -253,7 +277,8 @@ class BrakeTorqueEstimator(Estimator):
         when the RLS state or ``t_learned`` does: cached on their exact bits (an estimate is
         immutable, so the same objects are published again)."""
         rls = self.rls
-        key = rls.theta.tobytes() + rls.P.tobytes() + _pack(self.t_learned)
+        key = rls.theta.tobytes() + rls.P.tobytes() + rls.S.tobytes() + self._kappa_std.tobytes() \
+            + _pack(self.t_learned)
         if key != self._gain_key:
             th, sd = self.gains()
             src = self.name

@@ -15,6 +15,17 @@ With the measurement variance ``r`` in eq. 3.13, ``P`` is the covariance of θ̂
 update or learned from the a-priori residuals (``learn_r=True``; an exponentially weighted mean of
 ``e² - hᵀPh``, floored), which keeps ``P`` honest when the noise level is not known in advance.
 
+Systematic errors in ``y`` that the data cannot reveal (a scale error of a sensor, an upstream
+estimate's error: ``y = hᵀθ + φᵀκ + w`` with ``κ ~ N(0, diag(σ_κ²))`` fixed over the data) are
+*consider* parameters (Schmidt 1966; Bierman, *Factorization Methods for Discrete Sequential
+Estimation*, 1977, ch. VIII): θ̂ is linear in ``y``, so its sensitivity ``S = ∂θ̂/∂κ`` follows
+the same recursion as θ̂ with ``y`` replaced by ``φ``::
+
+    S[k] = S[k-1] + K[k] (φᵀ[k] - hᵀ[k] S[k-1])
+
+and ``P + S diag(σ_κ²) Sᵀ`` (:meth:`RecursiveLeastSquares.consider_cov`) is the covariance of θ̂
+with those errors included — they do not average out over updates, unlike ``w``.
+
 Only updates that pass :meth:`RecursiveLeastSquares.update`'s checks change the state: a
 non-finite ``h`` or ``y``, or an innovation beyond ``outlier_sigma`` standard deviations, is
 rejected and the estimate is left as it was (openpilot paramsd: bad input never poisons θ).
@@ -55,6 +66,9 @@ class RecursiveLeastSquares:
         bounded-covariance forgetting of Salgado, Goodwin & Middleton, Int. J. Control 47(2),
         1988). :meth:`scale_bound` scales it (a prior given in relative terms follows the
         learnt level).
+    n_consider
+        The number of consider parameters κ (module docstring): :meth:`update` takes their
+        regressor ``phi`` and keeps ``S = ∂θ̂/∂κ``.
     directional
         Forget only along the measured direction ``h`` (restricted exponential forgetting,
         Kulhavý, Automatica 23(5), 1987): before each update
@@ -66,7 +80,8 @@ class RecursiveLeastSquares:
     def __init__(self, theta0: Sequence[float], P0, lam: float = 1.0, r: float = 1.0,
                  learn_r: bool = False, r_floor: float = 0.0, r_time_constant: float = 200.0,
                  outlier_sigma: Optional[float] = None, P_max: Optional[Sequence[float]] = None,
-                 r_inflation: float = 1.0, P_bound=None, directional: bool = False):
+                 r_inflation: float = 1.0, P_bound=None, directional: bool = False,
+                 n_consider: int = 0):
         if not 0.0 < lam <= 1.0:
             raise ValueError(f"forgetting factor lam must be in (0, 1], got {lam}")
         self.theta = np.array(theta0, dtype=float)
@@ -91,6 +106,7 @@ class RecursiveLeastSquares:
             self._bound = (L, np.linalg.inv(L))
         self._bound0 = self._bound
         self.directional = bool(directional)
+        self.S = np.zeros((n, int(n_consider)))    # ∂θ̂/∂κ of the consider parameters
         self.n_updates = 0
         self.n_rejected = 0
         self.last_residual = math.nan
@@ -106,8 +122,10 @@ class RecursiveLeastSquares:
     def predict(self, h: Sequence[float]) -> float:
         return float(np.dot(np.asarray(h, dtype=float), self.theta))
 
-    def update(self, h: Sequence[float], y: float, r: Optional[float] = None) -> bool:
-        """One RLS step (eq. 3.12–3.14). Returns False (and changes nothing) if rejected."""
+    def update(self, h: Sequence[float], y: float, r: Optional[float] = None,
+               phi: Optional[Sequence[float]] = None) -> bool:
+        """One RLS step (eq. 3.12–3.14); ``phi`` the consider parameters' regressor (zeros when
+        not given). Returns False (and changes nothing) if rejected."""
         h = np.asarray(h, dtype=float)
         if h.shape != self.theta.shape or not np.all(np.isfinite(h)) or not math.isfinite(y):
             self.n_rejected += 1
@@ -146,6 +164,12 @@ class RecursiveLeastSquares:
                 P = P * np.outer(scale, scale)
         if self._bound is not None:
             P = self._bounded(P)
+        if self.S.shape[1]:
+            ph = np.zeros(self.S.shape[1]) if phi is None else np.asarray(phi, dtype=float)
+            if ph.shape == (self.S.shape[1],) and np.all(np.isfinite(ph)):
+                self.S = self.S + np.outer(K, ph - h @ self.S)
+            else:
+                self.S = self.S - np.outer(K, h @ self.S)
         self.theta, self.P = theta, P
         self.last_residual = e
         if self.learn_r:
@@ -171,6 +195,11 @@ class RecursiveLeastSquares:
         P = (LV * np.minimum(w, 1.0)) @ LV.T
         return 0.5 * (P + P.T)
 
+    def consider_cov(self, sigma: Sequence[float]) -> np.ndarray:
+        """``S diag(σ²) Sᵀ``: θ̂'s covariance from the consider parameters of std ``sigma``."""
+        Ss = self.S * np.asarray(sigma, dtype=float)
+        return Ss @ Ss.T
+
     def widen(self, added_cov) -> None:
         """Add process noise to P (a vector is a diagonal), e.g. when the vehicle may have changed."""
         Q = np.asarray(added_cov, dtype=float)
@@ -180,12 +209,16 @@ class RecursiveLeastSquares:
         self.theta = np.array(theta0, dtype=float)
         P0 = np.asarray(P0, dtype=float)
         self.P = np.diag(P0) if P0.ndim == 1 else P0.copy()
+        self.S = np.zeros_like(self.S)
         self.n_updates = 0
 
     # -- persistence -------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
-        return {"theta": self.theta.tolist(), "P": self.P.tolist(), "r": self.r,
-                "n_updates": self.n_updates}
+        st = {"theta": self.theta.tolist(), "P": self.P.tolist(), "r": self.r,
+              "n_updates": self.n_updates}
+        if self.S.shape[1]:
+            st["S"] = self.S.tolist()
+        return st
 
     def load_state(self, state: Mapping[str, Any]) -> bool:
         """Restore θ, P, r; returns False (and keeps the current state) if anything is off."""
@@ -206,6 +239,16 @@ class RecursiveLeastSquares:
             np.linalg.cholesky(P + 1e-12 * np.eye(P.shape[0]) * max(1.0, float(np.max(np.abs(P)))))
         except np.linalg.LinAlgError:
             return False
+        S = np.zeros_like(self.S)
+        if self.S.shape[1] and state.get("S") is not None:
+            try:
+                S_in = np.asarray(state["S"], dtype=float)
+            except (TypeError, ValueError):
+                return False
+            if S_in.shape != S.shape or not np.all(np.isfinite(S_in)):
+                return False
+            S = S_in
         self.theta, self.P, self.r = theta, 0.5 * (P + P.T), r
+        self.S = S
         self.n_updates = n
         return True
