@@ -133,11 +133,12 @@ def _mode_probe(mode: str) -> list[str]:
     code = ("import numpy as np, sys\n"
             "from canest.kernels import jit, kalman\n"
             "P = np.eye(2)\n"
-            "for i in range(jit.AUTO_CALLS + 1):\n"
+            "for i in range(3000):\n"
             "    kalman.set_variance(P, 0, 1.0 + i % 3)\n"
-            "    if i in (0, jit.AUTO_CALLS - 2, jit.AUTO_CALLS):\n"
-            "        print(i, kalman.set_variance.is_compiled,"
-            " 'numba' in sys.modules)\n")
+            "print(kalman.set_variance.is_compiled, 'numba' in sys.modules)\n"
+            "print(jit.use_compiled())\n"
+            "kalman.set_variance(P, 0, 2.0)\n"
+            "print(kalman.set_variance.is_compiled, 'numba' in sys.modules)\n")
     env = dict(os.environ, CANEST_JIT=mode)
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                          check=True).stdout
@@ -145,12 +146,38 @@ def _mode_probe(mode: str) -> list[str]:
 
 
 def test_jit_modes():
-    """auto: Python (numba not even imported) until AUTO_CALLS calls, compiled after; on:
-    compiled at once; off: never compiled, never imported."""
-    n = jit.AUTO_CALLS
-    assert _mode_probe("auto") == ["0 False False", f"{n - 2} False False", f"{n} True True"]
-    assert _mode_probe("on") == ["0 True True", f"{n - 2} True True", f"{n} True True"]
-    assert _mode_probe("off") == ["0 False False", f"{n - 2} False False", f"{n} False False"]
+    """auto: Python (numba not even imported) however often a kernel is called, compiled once
+    the process asks for it; on: compiled at once; off: never compiled, never imported."""
+    assert _mode_probe("auto") == ["False False", "True", "True True"]
+    assert _mode_probe("on") == ["True True", "True", "True True"]
+    assert _mode_probe("off") == ["False False", "False", "False False"]
+
+
+def test_a_long_replay_switches_to_compiled_kernels_between_chunks(tmp_path):
+    """canest replay: Python for the first AUTO_TICKS ticks, compiled from the chunk after."""
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    code = ("import sys\n"
+            "from canest.cli import main\n"
+            "from canest.kernels import kalman\n"
+            "rc = main(sys.argv[1:])\n"
+            "print(rc, kalman.predict.is_compiled)\n")
+    out = {}
+    for name, frames in (("short", 20000), ("long", None)):
+        args = [sys.executable, "-c", code, "replay",
+                os.path.join(root, "recordings", "mixed_light.log.gz"), "-c",
+                os.path.join(root, "config", "demo-ev.toml"), "--no-progress",
+                "--summary", str(tmp_path / f"{name}.json")]
+        if frames:   # the first 26 s: fewer ticks than AUTO_TICKS
+            import gzip
+            with gzip.open(args[4], "rt") as f:
+                head = [next(f) for _ in range(frames)]
+            (tmp_path / "short.log").write_text("".join(head))
+            args[4] = str(tmp_path / "short.log")
+        env = dict(os.environ, CANEST_JIT="auto")
+        p = subprocess.run(args, env=env, capture_output=True, text=True, timeout=900)
+        assert p.returncode == 0, p.stderr
+        out[name] = p.stdout.split()[-2:]
+    assert out == {"short": ["0", "False"], "long": ["0", "True"]}
 
 
 def test_a_wrong_jit_mode_is_an_error(monkeypatch):

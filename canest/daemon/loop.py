@@ -42,6 +42,7 @@ import can
 
 from ..config import LoadedConfig
 from ..errors import InterfaceUnavailable
+from ..estimators.chain import compile_kernels
 from ..frame import Frame
 from ..io.interfaces import check_interface, open_bus
 from ..io.live import LiveInput
@@ -305,6 +306,7 @@ class Daemon:
         # whole milliseconds between a frame's arrival and its processing
         sys.setswitchinterval(c.gil_switch_interval_s)
         self._setup_gateway()
+        compile_kernels(self.loaded)    # before the first tick needs them (canest.kernels.jit)
         self.rotator = LogRotator(self.out_dir, c.rotate_size_mb, c.rotate_interval_s, c.min_free_mb,
                                   c.max_total_mb, c.flush_interval_s)
         self.rotator.enforce_disk()

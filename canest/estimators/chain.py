@@ -58,6 +58,24 @@ def save_learned(estimators: Iterable[Estimator], loaded_config: Any,
     save(estimators, open_store(loaded_config, path), loaded_config.vehicle.id)
 
 
+def compile_kernels(loaded_config: Any) -> bool:
+    """Switch the kernels to compiled (:func:`canest.kernels.jit.use_compiled`) and compile them
+    now: a throwaway chain steps through one second of steady synthetic driving (10 m/s, every
+    role valid), so that numba compiles (or loads from its cache) before the first real tick
+    rather than in it. False (nothing done) where ``CANEST_JIT=off``."""
+    from ..kernels.jit import use_compiled
+
+    if not use_compiled():
+        return False
+    chain = EstimatorChain(default_estimators(loaded_config))
+    R = loaded_config.vehicle.wheel_radius_m
+    values = {r: (10.0 / R if r.startswith("wheel_speed_") else 0.0) for r in chain.roles}
+    valid, age = {r: True for r in values}, {r: 0.0 for r in values}
+    for k in range(100):
+        chain.step(0.01 * k, TickInputs(0.01 * k, values, valid, age))
+    return True
+
+
 class EstimatorChain:
     """Runs estimators in order on each tick; later ones see earlier ones' estimates."""
 

@@ -3,10 +3,11 @@ otherwise.
 
 ``CANEST_JIT`` chooses, per process:
 
-- ``auto`` (the default): a kernel runs as Python until it has been called
-  :data:`AUTO_CALLS` times, then numba compiles it (or loads it from numba's cache) and the
-  compiled function takes over. A short replay never pays numba's import and load (≈ 0.6 s);
-  a long one runs compiled after its first seconds.
+- ``auto`` (the default): kernels run as Python until the process asks for them compiled
+  (:func:`use_compiled`): ``canest replay`` once it has ticked :data:`AUTO_TICKS` ticks (a minute
+  of driving at 100 Hz; at a chunk boundary, so the same recording switches at the same tick),
+  ``canest run`` at its start. A short replay pays neither numba's import nor its load (≈ 0.6 s);
+  a long one and the daemon run compiled.
 - ``on``: compiled from the first call.
 - ``off``: always Python. The shipped systemd unit (``deploy/canest.service``) sets it with
   ``MemoryDenyWriteExecute=yes``: a JIT writes machine code into memory it then executes, which
@@ -27,8 +28,9 @@ from typing import Callable
 
 log = logging.getLogger(__name__)
 
-AUTO_CALLS = 2000
+AUTO_TICKS = 6000
 MODES = ("auto", "on", "off")
+_KERNELS: list = []      # every kernel made, for use_compiled
 
 
 def mode() -> str:
@@ -43,17 +45,15 @@ class Kernel:
     Python function itself; :meth:`compiled` the numba-compiled one, or None where numba is not
     installed or cannot compile it."""
 
-    __slots__ = ("py", "_fn", "_calls", "_threshold", "_jitted", "__name__", "__wrapped__")
+    __slots__ = ("py", "_fn", "_jitted", "__name__", "__wrapped__")
 
     def __init__(self, fn: Callable):
         self.py = fn
         self.__name__ = fn.__name__
         self.__wrapped__ = fn
         self._jitted = None          # None: not tried; False: cannot compile
-        m = mode()
-        self._threshold = {"auto": AUTO_CALLS, "on": 0, "off": -1}[m]
-        self._calls = 0
-        self._fn = self.py if self._threshold != 0 else self._switch
+        self._fn = self._switch if mode() == "on" else self.py
+        _KERNELS.append(self)
 
     def __call__(self, *args):
         return self._fn(*args)
@@ -75,13 +75,6 @@ class Kernel:
             return self.py(*args)
         self._fn = fn
         return out
-
-    def counting(self, *args):
-        """The Python function, counting calls toward the switch (``auto``)."""
-        self._calls += 1
-        if self._calls >= self._threshold:
-            return self._switch(*args)
-        return self.py(*args)
 
     @property
     def is_compiled(self) -> bool:
@@ -140,7 +133,15 @@ def _compile(fn: Callable):
 
 def kernel(fn: Callable) -> Kernel:
     """Decorator: ``fn`` as a :class:`Kernel`."""
-    k = Kernel(fn)
-    if k._threshold > 0:
-        k._fn = k.counting
-    return k
+    return Kernel(fn)
+
+
+def use_compiled() -> bool:
+    """From now on every kernel of this process runs compiled (compiled at its next call, or
+    loaded from numba's cache), unless ``CANEST_JIT=off``; False when it is off."""
+    if mode() == "off":
+        return False
+    for k in _KERNELS:
+        if not k.is_compiled and k._jitted is not False:
+            k._fn = k._switch
+    return True
