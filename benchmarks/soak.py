@@ -222,31 +222,15 @@ def python_sender(interface, channel, rate, stop, counter, frames):
 
 
 def count_logged(out_dir: Path) -> tuple[int, list[str]]:
-    """Frames on /can/frames in every MCAP of ``out_dir``: from the summary statistics of a file
-    closed cleanly, else by reading it linearly."""
-    from mcap.reader import make_reader
-
-    from canest.io.mcap import McapReadIssue, iter_mcap_records
+    """Raw frames in every MCAP of ``out_dir`` (either layout: frame batches or one message per
+    frame), read linearly (a killed writer's file has no summary)."""
+    from canest.io.mcap import iter_mcap_frames
 
     n, notes = 0, []
     for p in sorted(out_dir.glob("*.mcap")):
-        got = None
-        try:
-            with open(p, "rb") as f:
-                s = make_reader(f).get_summary()
-            if s is not None and s.statistics is not None:
-                ids = [c.id for c in s.channels.values() if c.topic == "/can/frames"]
-                got = sum(s.statistics.channel_message_counts.get(i, 0) for i in ids)
-        except Exception as e:  # no summary (killed writer): read it linearly
-            notes.append(f"{p.name}: no summary ({type(e).__name__}); read linearly")
-        if got is None:
-            got = 0
-            try:
-                for topic, _s, _t, _d in iter_mcap_records(p):
-                    got += topic == "/can/frames"
-            except McapReadIssue as e:
-                notes.append(f"{p.name}: {e}")
-        n += got
+        for res in iter_mcap_frames(p):
+            n += len(res.batch)
+            notes += [f"{p.name}: {i}" for i in res.issues]
     return n, notes
 
 

@@ -2,6 +2,7 @@
 import json
 from pathlib import Path
 
+from canest.io.frame_batches import FRAME_BATCHES_TOPIC, decode
 from canest.io.mcap import McapReadIssue, iter_mcap_records
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -34,11 +35,20 @@ def recorded_frames(n: int, name: str = "mixed_light"):
 
 
 def mcap_records(path):
-    """(topic, log_time s, decoded JSON) of every readable message, tolerating a cut-off tail."""
+    """(topic, log_time s, decoded JSON) of every readable message, tolerating a cut-off tail;
+    the raw frames of a ``/can/frame_batches`` message as one ``/can/frames`` entry each (the
+    ``canest.CanFrame`` fields: t, channel, id, extended, fd, dlc, data hex), so that a test
+    counts and reads frames the same way in either layout."""
     out = []
     try:
         for topic, _schema, t, data in iter_mcap_records(path):
-            out.append((topic, t * 1e-9, json.loads(data)))
+            if topic == FRAME_BATCHES_TOPIC:
+                out += [("/can/frames", f.timestamp, {"t": f.timestamp, "channel": f.channel,
+                                                      "id": f.arbitration_id, "extended": f.is_extended,
+                                                      "fd": f.is_fd, "dlc": len(f.data), "data": f.data.hex()})
+                        for f in decode(data).frames()]
+            else:
+                out.append((topic, t * 1e-9, json.loads(data)))
     except McapReadIssue:
         pass
     return out

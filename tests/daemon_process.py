@@ -227,7 +227,7 @@ class DaemonProcess:
                              f"{n} frames on {self.channel}")
 
     def logged_frames(self) -> int:
-        """The ``/can/frames`` messages in its MCAP files."""
+        """The raw frames in its MCAP files."""
         return sum(1 for f in self.out.glob("*.mcap") for topic, _t, _d in mcap_records(f) if topic == "/can/frames")
 
     def log(self) -> list:

@@ -87,12 +87,15 @@ def test_inspect_json_and_table(tmp_path, capsys):
     capsys.readouterr()
     assert main(["inspect", str(out), "--json"]) == 0
     info = json.loads(capsys.readouterr().out)
-    assert info["channels"]["/can/frames"]["messages"] == 2000
+    fb = info["channels"]["/can/frame_batches"]
+    assert fb["schema"] == "canest.CanFrameBatch" and fb["frames"] == 2000 and fb["messages"] == 1
+    times = [float(line.split()[0].strip(b"()")) for line in small.read_bytes().splitlines()]
+    assert (fb["t_start"], fb["t_end"]) == (min(times), max(times))
     ws = info["signals"]["WHEEL_SPEEDS.WHEEL_SPEED_FL"]
     assert 28 < ws["min"] <= ws["max"] < 40 and 70 < ws["rate_hz"] < 110
     assert main(["inspect", str(out)]) == 0
     txt = capsys.readouterr().out
-    assert "/can/frames" in txt and "WHEEL_SPEEDS.WHEEL_SPEED_FL" in txt
+    assert "/can/frame_batches" in txt and "WHEEL_SPEEDS.WHEEL_SPEED_FL" in txt
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(b"not an mcap")
     assert main(["inspect", str(bad)]) == 2

@@ -399,7 +399,7 @@ def test_inspect_plot_and_friction_map_on_the_foreign_drive(drives):
     assert rc == 0, err
     info = json.loads(out)
     text = json.dumps(info)
-    assert "/signals/ImuMux" in text and "/signals/WhlRotFront" in text and "/can/frames" in text
+    assert "/signals/ImuMux" in text and "/signals/WhlRotFront" in text and "/can/frame_batches" in text
     png = tmp / "mass.png"
     rc, _, err = run_cli(["plot", mcap, "--estimate", "mass_kg", "--truth", drives["foreign"]["log"].with_suffix(".truth.csv"),
                           "--out", png])

@@ -1,6 +1,7 @@
 """The daemon's hot path: the MCAP writer process (raw frames shipped, signals decoded there in
 batches) logs what the per-frame path decoded, survives the daemon's death with a finished file,
 and the estimator ticks run off the frame thread with the inline path's inputs and results."""
+import json
 import math
 import os
 import threading
@@ -121,7 +122,7 @@ def test_rotation_through_the_writer_process(tmp_path):
         with open(p, "rb") as f:
             rd = make_reader(f)
             assert rd.get_summary().chunk_indexes
-            assert sum(1 for _ in rd.iter_messages(topics=["/can/frames"])) == k
+            assert sum(json.loads(m.data)["count"] for _s, _c, m in rd.iter_messages(topics=["/can/frame_batches"])) == k
         with open(p, "rb") as f:
             assert not any(isinstance(r, MessageIndex) for r in StreamReader(f).records)
     # what canest replay reads (iter_recording of the .mcap): every frame, in order, no issue

@@ -29,6 +29,9 @@ import pytest
 from canest.config import ConfigError, load_config
 from canest.daemon.loop import Daemon
 from canest.io.foxglove_live import FoxgloveSink, parse_address
+from canest.io.frame_batches import FRAME_BATCHES_TOPIC
+from canest.io.frame_batches import decode as decode_frame_batch
+from canest.io.json_channels import JsonChannels
 
 from daemon_helpers import ROOT, recorded_frames, write_demo_config
 from daemon_process import DaemonProcess, Group, play
@@ -38,15 +41,38 @@ from import_hooks import hide_package
 EST = "/estimates/velocity"
 
 
+class _PerFrame(JsonChannels):
+    """The per-frame ``/can/frames`` messages (what the live view serves) of frames."""
+
+    def __init__(self):
+        super().__init__()
+        self.out = []
+
+    def _register(self, topic, schema, data):
+        return (topic, schema, data)
+
+    def _add_bytes(self, cid, ns, data):
+        self.out.append((cid, ns, data))
+
+
 def mcap_channels(paths):
-    """topic -> (schema name, schema bytes), and (topic, log time) -> message bytes, of MCAP files."""
+    """topic -> (schema name, schema bytes), and (topic, log time) -> message bytes, of MCAP files;
+    the frames of ``/can/frame_batches`` also as the ``/can/frames`` message of each (the live
+    view serves raw frames one per message)."""
     from mcap.reader import make_reader
     schemas, messages = {}, {}
+    per_frame = _PerFrame()
     for p in paths:
         with open(p, "rb") as f:
             for schema, channel, msg in make_reader(f).iter_messages():
                 schemas[channel.topic] = (schema.name, schema.data)
                 messages[(channel.topic, msg.log_time)] = msg.data
+                if channel.topic == FRAME_BATCHES_TOPIC:
+                    for fr in decode_frame_batch(msg.data).frames():
+                        per_frame.write_frame(fr)
+    for (topic, name, data), ns, payload in per_frame.out:
+        schemas[topic] = (name, data)
+        messages[(topic, ns)] = payload
     return schemas, messages
 
 
@@ -62,6 +88,8 @@ def check_estimates(msgs, key="vx_mps"):
 
 
 def test_daemon_serves_the_mcap_channels_live(tmp_path):
+    """The live channels are the MCAP's, byte for byte; raw frames come one per message
+    (``/can/frames``), each one a frame of the MCAP's ``/can/frame_batches``."""
     ch = f"fx-{uuid.uuid4().hex[:6]}"
     port = free_port()
     cfg = write_demo_config(tmp_path, daemon="status_interval_s = 0.5")

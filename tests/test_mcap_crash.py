@@ -40,7 +40,7 @@ def test_kill_9_loses_at_most_about_a_second(tmp_path):
     n = 0
     try:
         for topic, schema, log_time, _data in iter_mcap_records(out):
-            if topic == "/can/frames":
+            if topic == "/can/frame_batches":
                 n += 1
                 last = log_time * 1e-9
     except McapReadIssue:

@@ -16,6 +16,7 @@ from hypothesis import strategies as st
 from canest.decode.decoder import REASONS
 from canest.estimators.base import Estimate
 from canest.frame import Frame
+from canest.io.json_channels import JsonChannels
 from canest.io.mcap import McapSink, iter_mcap_frames, iter_mcap_records
 
 
@@ -66,7 +67,7 @@ def test_records_are_json_dumps_of_the_documented_dicts(tmp_path_factory, t, cha
                          reason=reason, values={k: (np.float64(v) if numpy_t else v) for k, v in sigs.items()})
     objs = [Estimate(n, v, s, ok, tu, "src") for n, v, s, ok, tu in ests]
     with McapSink(path) as sink:
-        sink.write_frame(fr)
+        JsonChannels.write_frame(sink, fr)    # one message per frame: the live view, older files
         sink.write_decoded_frame(df)
         sink.write_estimates(tt, "est", objs)
         sink.write_estimates(tt, "est", ests)        # the writer process's tuples
@@ -89,14 +90,25 @@ def test_records_are_json_dumps_of_the_documented_dicts(tmp_path_factory, t, cha
 
 
 def test_nan_timestamp_is_refused(tmp_path):
-    """json.dumps(allow_nan=False) refused a NaN timestamp; the direct path must not write one."""
-    with McapSink(tmp_path / "a.mcap") as sink, pytest.raises(ValueError):
-        sink.write_frame(Frame(math.nan, "c", 1, False, False, b""))
+    """json.dumps(allow_nan=False) refuses a NaN timestamp; neither frame layout writes one."""
+    from canest.frame import FrameBatch
+    from canest.io.json_channels import JsonChannels
+
+    nan = Frame(math.nan, "c", 1, False, False, b"")
+    with McapSink(tmp_path / "a.mcap") as sink:
+        with pytest.raises(ValueError):
+            JsonChannels.write_frame(sink, nan)
+        with pytest.raises(ValueError):
+            sink.write_frames(FrameBatch.from_frames([Frame(1.0, "c", 1, False, False, b""), nan]))
+        with pytest.raises(ValueError):   # held until a batch is made of it
+            sink.write_frame(nan)
+            sink.flush()
 
 
 def test_batch_paths_write_the_same_records(tmp_path):
-    """The writer process's batched path (write_frames, write_decoded of a decode_batch) formats
-    like the per-frame path / json.dumps of the documented dict, on the demo drive's frames."""
+    """The batched path (write_frames, write_decoded of a decode_batch) writes what the per-frame
+    path does (frames held by write_frame make the same frame batch; a decoded frame formats like
+    json.dumps of the documented dict), on the demo drive's frames."""
     from canest.config import load_config
     from canest.decode import Decoder
     from canest.frame import FrameBatch
@@ -124,7 +136,9 @@ def test_batch_paths_write_the_same_records(tmp_path):
             a.write_decoded(cols)
     ra = [r for r in iter_mcap_records(tmp_path / "a.mcap")]
     rb = [r for r in iter_mcap_records(tmp_path / "b.mcap")]
-    assert [r[3] for r in ra if r[0] == "/can/frames"] == [r[3] for r in rb]
+    assert [r[0] for r in rb] == ["/can/frame_batches"]
+    assert [r[3] for r in ra if r[0] == "/can/frame_batches"] == [r[3] for r in rb]
+    assert [f for res in iter_mcap_frames(tmp_path / "b.mcap") for f in res.batch.frames()] == frames
     want = []
     for cols in cols_all:
         names = list(cols.values)

@@ -235,7 +235,7 @@ def test_roles_once_per_file_at_its_first_frame(replayed):
     roles = [(t, d) for _n, _s, topic, t, d in recs if topic == "/roles"]
     assert len(roles) == 1
     t, d = roles[0]
-    assert t == min(t2 for _n, _s, topic, t2, _d in recs if topic == "/can/frames")
+    assert t == min(t2 for _n, _s, topic, t2, _d in recs if topic == "/can/frame_batches")
     assert set(d["roles"]) == set(loaded.roles)
     b = loaded.roles["wheel_speed_fl"]
     assert d["roles"]["wheel_speed_fl"] == {

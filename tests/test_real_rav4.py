@@ -99,11 +99,12 @@ def test_replay_main_job_mcap_and_summary(tmp_path, rav4_config_path):
         summ_rec = r.get_summary()
         counts = summ_rec.statistics.channel_message_counts
         topics = {summ_rec.channels[c].topic: n for c, n in counts.items()}
-        assert topics["/can/frames"] == 98800
+        import json
+        assert "/can/frames" not in topics
+        assert sum(json.loads(m.data)["count"] for _s, _c, m in r.iter_messages(topics=["/can/frame_batches"])) == 98800
         assert topics["/signals/WHEEL_SPEEDS"] == 4974
         schemas = {s.name: s.encoding for s in summ_rec.schemas.values()}
-        assert schemas["canest.CanFrame"] == "jsonschema"
-        import json
+        assert schemas["canest.CanFrameBatch"] == "jsonschema"
         for schema, channel, message in r.iter_messages(topics=["/signals/WHEEL_SPEEDS"]):
             d = json.loads(message.data)
             assert set(d["timestamp"]) == {"sec", "nsec"}

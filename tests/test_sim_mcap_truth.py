@@ -47,7 +47,7 @@ def test_truth_topic_read_with_the_mcap_library_equals_the_csv(sim):
     with open(res["log"], "rb") as f:
         reader = make_reader(f)
         topics = {c.topic for c in reader.get_summary().channels.values()}
-        assert {"/can/frames", "/truth", "/truth/meta"} <= topics
+        assert {"/can/frame_batches", "/truth", "/truth/meta"} <= topics
         rows, meta = [], None
         for schema, channel, message in reader.iter_messages(topics=["/truth", "/truth/meta"]):
             d = json.loads(message.data)

@@ -281,7 +281,8 @@ def test_mcap_round_trip_and_truncation(tmp_path):
     batch = FrameBatch.from_frames([__import__("canest.frame", fromlist=["Frame"]).Frame.from_can_message(m) for m in ref])
     p = tmp_path / "f.mcap"
     with McapSink(p, chunk_size=16 * 1024) as s:
-        s.write_frames(batch)
+        for a in range(0, 5000, 250):
+            s.write_frames(batch.take(slice(a, a + 250)))
     frames, issues = _frames(p)
     assert not issues and len(frames) == 5000
     assert all(f.data == bytes(m.data) and f.arbitration_id == m.arbitration_id for f, m in zip(frames, ref))

@@ -42,6 +42,7 @@ class _Stat:
 
 
 def inspect_mcap(path) -> dict:
+    from ..io.frame_batches import SCHEMA_NAME
     from ..io.mcap import McapReadIssue, iter_mcap_records
     from ..io.mcap_schemas import schema_kind
 
@@ -58,9 +59,12 @@ def inspect_mcap(path) -> dict:
             tp["messages"] += 1
             tp["t_start"] = min(tp["t_start"], t)
             tp["t_end"] = max(tp["t_end"], t)
-            t_lo, t_hi = min(t_lo, t), max(t_hi, t)
             kind = schema_kind(schema)
-            if kind == "canest.DecodedMessage":
+            if kind == SCHEMA_NAME:
+                _add_frame_batch(tp, data)
+            elif kind == "canest.CanFrame":
+                tp["frames"] = tp.get("frames", 0) + 1
+            elif kind == "canest.DecodedMessage":
                 d = json.loads(data)
                 msg = topic.rsplit("/", 1)[-1]
                 for k, v in d.get("signals", {}).items():
@@ -73,6 +77,8 @@ def inspect_mcap(path) -> dict:
         error = str(e)
     except Exception as e:  # not an MCAP at all
         raise InputError(f"{path}: not a readable MCAP file: {type(e).__name__}: {e}") from None
+    for tp in topics.values():
+        t_lo, t_hi = min(t_lo, tp["t_start"]), max(t_hi, tp["t_end"])
     return {
         "file": str(path),
         "t_start": t_lo if math.isfinite(t_lo) else None,
@@ -84,6 +90,23 @@ def inspect_mcap(path) -> dict:
                         "rate_hz": s.rate(), "nulls": s.nulls} for k, s in sorted(sigs.items())},
         "error": error,
     }
+
+
+def _add_frame_batch(tp: dict, data: bytes) -> None:
+    """A ``canest.CanFrameBatch`` message: its frames counted, its last frame's time the
+    channel's end (its log time is the first frame's)."""
+    import base64
+
+    import numpy as np
+
+    try:
+        times = np.frombuffer(base64.b64decode(json.loads(data)["time"]), "<f8")
+    except (ValueError, KeyError, TypeError):   # malformed: counted as a message only
+        return
+    tp["frames"] = tp.get("frames", 0) + len(times)
+    if len(times):
+        tp["t_end"] = max(tp["t_end"], float(times.max()))
+        tp["t_start"] = min(tp["t_start"], float(times.min()))
 
 
 def run(args) -> int:
@@ -103,9 +126,10 @@ def run(args) -> int:
         con.print(f"[bold]{path}[/]: {info['messages']} messages, {len(info['channels'])} channels, "
                   f"{info['duration_s']:.3f} s"
                   + (f" ({info['t_start']:.6f} … {info['t_end']:.6f})" if info["t_start"] is not None else ""))
-        t = Table("topic", "schema", "messages", "start", "end", title="channels")
+        t = Table("topic", "schema", "messages", "frames", "start", "end", title="channels")
         for name, tp in sorted(info["channels"].items()):
-            t.add_row(name, tp["schema"], str(tp["messages"]), f"{tp['t_start']:.3f}", f"{tp['t_end']:.3f}")
+            t.add_row(name, tp["schema"], str(tp["messages"]), str(tp.get("frames", "")),
+                      f"{tp['t_start']:.3f}", f"{tp['t_end']:.3f}")
         con.print(t)
         if info["signals"]:
             s = Table("signal", "count", "min", "max", "rate Hz", title="signals")

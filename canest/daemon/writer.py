@@ -72,7 +72,7 @@ class ProcessSink:
     - a shipper thread sends what is queued every ``ship_interval_s`` (:data:`SHIP_INTERVAL_S`,
       200 ms) to the writer as one pickled list (frames and estimates as plain tuples: ≈ 0.5 µs
       per frame);
-    - the writer (forked at start, before any reader thread) writes ``/can/frames`` and, with
+    - the writer (forked at start, before any reader thread) writes ``/can/frame_batches`` and, with
       ``decoder``, decodes the frames of each shipment with :meth:`~canest.decode.Decoder.decode_batch` —
       the batched path over the same compiled description as the live per-frame path, its own
       per-message state fed the same frames in the same order, so the logged signals and validity

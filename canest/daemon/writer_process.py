@@ -1,6 +1,6 @@
 """The MCAP writer process of the daemon's log (:class:`~canest.logwriter.ProcessSink` forks it).
 
-It gets the daemon's records in pickled shipments over a pipe, writes ``/can/frames``, decodes the
+It gets the daemon's records in pickled shipments over a pipe, writes ``/can/frame_batches``, decodes the
 frames in batches for ``/signals/<MESSAGE>``, and writes estimates and log events. A write that
 fails (a full disk) does not end it: see :class:`WriterLoop`. What the daemon needs to know (records
 handled, the writer's state after a failed write, records lost) is in shared memory

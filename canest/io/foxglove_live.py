@@ -24,7 +24,7 @@ import time
 from typing import Optional
 
 from ..errors import InputError
-from .json_channels import FRAMES_TOPIC, GPS_TOPIC, LOG_TOPIC, ROLES_TOPIC, JsonChannels
+from .json_channels import FRAME_BATCHES_TOPIC, FRAMES_TOPIC, GPS_TOPIC, LOG_TOPIC, ROLES_TOPIC, JsonChannels
 
 log = logging.getLogger(__name__)
 
@@ -147,7 +147,7 @@ class FoxgloveSink(JsonChannels):
             super().write_frame(frame)
 
     def write_frames(self, batch) -> None:
-        if not self._idle(FRAMES_TOPIC):
+        if not self._idle(FRAME_BATCHES_TOPIC):
             super().write_frames(batch)
 
     def write_decoded(self, cols) -> None:

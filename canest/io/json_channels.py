@@ -4,7 +4,9 @@
 fixes, estimates, log events — as the JSON messages of its channels (schemas in
 :mod:`canest.io.mcap_schemas`). A sink subclasses it and says where a channel and a message go:
 :class:`~canest.io.mcap.McapSink` into an MCAP file, :class:`~canest.io.foxglove_live.FoxgloveSink`
-to the Foxglove app over its WebSocket protocol; both carry the same channels, schemas and bytes.
+to the Foxglove app over its WebSocket protocol; both carry the same channels, schemas and bytes,
+raw frames apart: a file holds them in batches (:meth:`JsonChannels.write_frames`), the live view
+serves them one per message (:meth:`JsonChannels.write_frame`).
 
 The frequent channels' JSON is formatted directly: byte for byte what
 ``json.dumps(..., separators=(",", ":"))`` gives for the same dict (floats as ``float.__repr__``,
@@ -20,10 +22,12 @@ from typing import Optional
 import numpy as np
 
 from ..frame import FrameBatch
+from . import frame_batches as fb
 from .gps import LocationFixes
 from .mcap_schemas import decoded_message_schema, estimates_schema, roles_schema, schema_bytes
 
 FRAMES_TOPIC = "/can/frames"
+FRAME_BATCHES_TOPIC = fb.FRAME_BATCHES_TOPIC
 LOG_TOPIC = "/log"
 ROLES_TOPIC = "/roles"
 GPS_TOPIC = "/gps"
@@ -176,27 +180,26 @@ class JsonChannels:
         self.maybe_flush()
 
     def write_frames(self, batch: FrameBatch) -> None:
-        """One ``/can/frames`` message per frame of a batch (formatted like :meth:`write_frame`)."""
-        cid = self._channels.get(FRAMES_TOPIC) or self._channel(FRAMES_TOPIC, "canest.CanFrame")
-        chans = [self._jstr(c) for c in batch.channels]
-        data = batch.data
-        add = self._add_bytes
-        fdk = batch.is_fd.astype(np.uint8) << 2
-        if batch.bitrate_switch is not None or batch.error_state_indicator is not None:
-            brs, esi = batch.fd_flags()
-            fdk = fdk | (brs.astype(np.uint8) << 1) | esi.astype(np.uint8)
-        for i, (t, ch, a, ext, fd, n) in enumerate(zip(batch.timestamp.tolist(), batch.channel.tolist(),
-                                                      batch.arbitration_id.tolist(), batch.is_extended.tolist(),
-                                                      fdk.tolist(), batch.dlc.tolist())):
-            ns = _ns(t)
-            add(cid, ns, (_FRAME_JSON % (ns // 1_000_000_000, ns % 1_000_000_000, _frepr(t), chans[ch], a,
-                                         _JBOOL[ext], _FD_JSON[fd], n, data[i, :n].tobytes().hex())).encode())
+        """Raw frames on ``/can/frame_batches`` (``canest.CanFrameBatch``: up to
+        :data:`~canest.io.frame_batches.MAX_FRAMES` frames per message, columnar)."""
+        self._frame_batch_messages(batch)
         self.maybe_flush()
 
+    def _frame_batch_messages(self, batch: FrameBatch) -> None:
+        n = len(batch)
+        if not n:
+            return
+        cid = self._channels.get(FRAME_BATCHES_TOPIC) or self._channel(FRAME_BATCHES_TOPIC, fb.SCHEMA_NAME)
+        step = fb.MAX_FRAMES
+        for a in range(0, n, step):
+            ns, data = fb.encode(batch if n <= step else batch.take(slice(a, a + step)))
+            self._add_bytes(cid, ns, data)
+
     def write_frame(self, frame) -> None:
-        """One raw frame (the per-frame path). The JSON is formatted directly (what ``json.dumps``
-        of the ``canest.CanFrame`` dict gives, 4× cheaper: the daemon's writer process writes
-        one per frame on a slow CPU)."""
+        """One raw frame as one ``/can/frames`` message (``canest.CanFrame``: what the live
+        Foxglove view serves; :class:`~canest.io.mcap.McapSink` writes frame batches instead).
+        The JSON is formatted directly (what ``json.dumps`` of the ``canest.CanFrame`` dict
+        gives, 4× cheaper)."""
         cid = self._channels.get(FRAMES_TOPIC) or self._channel(FRAMES_TOPIC, "canest.CanFrame")
         t = float(frame.timestamp)
         ns = _ns(t)

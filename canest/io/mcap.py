@@ -26,7 +26,8 @@ from typing import IO, Iterator
 
 from ..frame import FrameBatch
 from .candump import LineIssue, ParseResult
-from .json_channels import (FRAMES_TOPIC, GPS_FRAME_ID, GPS_TOPIC, LEVELS, LOG_TOPIC,  # noqa: F401
+from .frame_batches import MAX_FRAMES
+from .json_channels import (FRAME_BATCHES_TOPIC, FRAMES_TOPIC, GPS_FRAME_ID, GPS_TOPIC, LEVELS, LOG_TOPIC,  # noqa: F401
                             ROLES_TOPIC, JsonChannels, json_number, json_time)
 
 log = logging.getLogger(__name__)
@@ -67,6 +68,25 @@ class McapSink(JsonChannels):
         self.closed = False
         self.flushed_offset = 0      # the file's size after the last flush: a record boundary
         self.flushed_messages = 0    # messages in the file up to there
+        self._pending: list = []     # frames of write_frame, not yet in a /can/frame_batches message
+
+    # ---- raw frames: many per message ----------------------------------------------------------
+    def write_frame(self, frame) -> None:
+        """One raw frame (the per-frame path): held until :data:`~canest.io.frame_batches.MAX_FRAMES`
+        frames, a flush or the end make a ``/can/frame_batches`` message of them."""
+        self._pending.append(frame)
+        if len(self._pending) >= MAX_FRAMES:
+            self._write_pending()
+        self.maybe_flush()
+
+    def write_frames(self, batch: FrameBatch) -> None:
+        self._write_pending()
+        super().write_frames(batch)
+
+    def _write_pending(self) -> None:
+        if self._pending:
+            frames, self._pending = self._pending, []
+            self._frame_batch_messages(FrameBatch.from_frames(frames))
 
     # ---- plumbing ----------------------------------------------------------------------------
     def _register(self, topic: str, schema: str, data: bytes) -> int:
@@ -88,6 +108,7 @@ class McapSink(JsonChannels):
             self.flush()
 
     def flush(self) -> None:
+        self._write_pending()
         self._w.flush()  # the chunk in progress, and the file object's buffer
         self.flushed_offset = self._fh.tell()
         self.flushed_messages = self.messages
@@ -115,6 +136,7 @@ class McapSink(JsonChannels):
     def close(self) -> None:
         if self.closed:
             return
+        self._write_pending()
         self._w.finish()
         self._fh.close()
         self.closed = True
@@ -170,17 +192,58 @@ def iter_mcap_records(path, with_sequence: bool = False) -> Iterator[tuple]:
                                 f"{type(e).__name__}: {e}") from e
 
 
-def iter_mcap_frames(path, batch_size: int = 65536, progress=None) -> Iterator[ParseResult]:
-    """Raw CAN frames from the ``canest.CanFrame`` channels of an MCAP file canest wrote."""
+class _FrameCollector:
+    """The frames read so far, of either layout, until they make a batch to yield."""
+
+    def __init__(self):
+        self.parts: list[FrameBatch] = []
+        self.frames: list = []        # canest.CanFrame messages' frames, not yet in parts
+        self.n = 0
+
+    def add_batch(self, b: FrameBatch) -> None:
+        self._seal()
+        self.parts.append(b)
+        self.n += len(b)
+
+    def add_frame(self, f) -> None:
+        self.frames.append(f)
+        self.n += 1
+
+    def _seal(self) -> None:
+        if self.frames:
+            self.parts.append(FrameBatch.from_frames(self.frames))
+            self.frames = []
+
+    def take(self) -> ParseResult:
+        self._seal()
+        parts, self.parts, self.n = self.parts, [], 0
+        return ParseResult(parts[0] if len(parts) == 1 else FrameBatch.concat(parts))
+
+
+def _json_frame(data: bytes):
+    """The frame of one ``canest.CanFrame`` message (one frame per message)."""
     from ..frame import Frame
 
-    frames: list[Frame] = []
+    d = json.loads(data)
+    fd = bool(d.get("fd", False))
+    t = float(d["t"]) if "t" in d else d["timestamp"]["sec"] + d["timestamp"]["nsec"] * 1e-9
+    return Frame(t, str(d["channel"]), int(d["id"]), bool(d["extended"]), fd, bytes.fromhex(d["data"]),
+                 False, False, fd and bool(d.get("brs", False)), fd and bool(d.get("esi", False)))
+
+
+def iter_mcap_frames(path, batch_size: int = 65536, progress=None) -> Iterator[ParseResult]:
+    """Raw CAN frames from an MCAP file canest wrote: the ``canest.CanFrameBatch`` messages
+    (:mod:`canest.io.frame_batches`, many frames each) and the ``canest.CanFrame`` messages of
+    files written with one message per frame, in file order."""
+    from . import frame_batches
+
+    got = _FrameCollector()
     seen_schema = False
-    n = 0
+    n = 0                             # frame messages read
     next_seq: dict[str, int] = {}
     try:
         for topic, schema, _t, data, seq in iter_mcap_records(path, with_sequence=True):
-            if schema != "canest.CanFrame":
+            if schema not in (frame_batches.SCHEMA_NAME, "canest.CanFrame"):
                 continue
             seen_schema = True
             # canest numbers each channel's messages 0, 1, 2, ...: a jump means records were
@@ -190,30 +253,26 @@ def iter_mcap_frames(path, batch_size: int = 65536, progress=None) -> Iterator[P
                 raise McapReadIssue(f"MCAP file is corrupt: {topic} message {exp} is followed by "
                                     f"{seq} ({abs(seq - exp)} missing or out of order)")
             next_seq[topic] = seq + 1
+            n += 1
             try:
-                d = json.loads(data)
-                fd = bool(d.get("fd", False))
-                frames.append(Frame(float(d["t"]) if "t" in d else d["timestamp"]["sec"] + d["timestamp"]["nsec"] * 1e-9,
-                                    str(d["channel"]), int(d["id"]), bool(d["extended"]), fd,
-                                    bytes.fromhex(d["data"]), False, False,
-                                    fd and bool(d.get("brs", False)), fd and bool(d.get("esi", False))))
+                if schema == "canest.CanFrame":
+                    got.add_frame(_json_frame(data))
+                else:
+                    got.add_batch(frame_batches.decode(data))
             except (ValueError, KeyError, TypeError) as e:
-                res = ParseResult(FrameBatch.from_frames(frames) if frames else FrameBatch.empty())
-                res.issues.append(LineIssue(n + 1, f"malformed canest.CanFrame message #{n + 1}: {e}",
-                                            unit="frame"))
-                frames = []
+                res = got.take()
+                res.issues.append(LineIssue(n, f"malformed {schema} message #{n}: {e}", unit="message"))
                 yield res
                 continue
-            n += 1
-            if len(frames) >= batch_size:
-                yield ParseResult(FrameBatch.from_frames(frames))
-                frames = []
+            if got.n >= batch_size:
+                yield got.take()
     except McapReadIssue as e:
-        res = ParseResult(FrameBatch.from_frames(frames) if frames else FrameBatch.empty())
-        res.issues.append(LineIssue(n + 1, f"{e} (after {n} frames)", unit="frame"))
+        res = got.take()
+        res.issues.append(LineIssue(n + 1, f"{e} (after {n} frame messages)", unit="message"))
         yield res
         return
-    res = ParseResult(FrameBatch.from_frames(frames) if frames else FrameBatch.empty())
+    res = got.take()
     if not seen_schema:
-        res.issues.append(LineIssue(0, "no canest.CanFrame channel in this MCAP file (not written by canest?)"))
+        res.issues.append(LineIssue(0, "no canest.CanFrameBatch or canest.CanFrame channel in this "
+                                       "MCAP file (not written by canest?)"))
     yield res

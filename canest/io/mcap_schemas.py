@@ -14,7 +14,10 @@ keys), ``null`` when not finite, and declared ``number``.
 Times are ``timestamp`` ``{sec, nsec}`` (what Foxglove reads as a time) and a float ``t`` (seconds)
 for easy plotting; every message's log time is its ``t``. Topics:
 
-- ``/can/frames`` — raw frames (``canest.CanFrame``); ``canest replay`` reads these back.
+- ``/can/frame_batches`` — raw frames, many per message, columnar (``canest.CanFrameBatch``,
+  :mod:`canest.io.frame_batches`); ``canest replay`` reads these back, and the one-frame
+  ``/can/frames`` messages (``canest.CanFrame``) of files written that way, which the live
+  Foxglove view serves.
 - ``/signals/<MESSAGE>`` — decoded signals of one DBC message, DBC units
   (``canest.DecodedMessage.<MESSAGE>``): ``signals.<SIGNAL>``.
 - ``/estimates/<estimator>`` — estimates (``canest.Estimates.<estimator>``):
@@ -29,6 +32,8 @@ from __future__ import annotations
 import json
 from functools import lru_cache
 from pathlib import Path
+
+from .frame_batches import SCHEMA as FRAME_BATCH, SCHEMA_NAME as FRAME_BATCH_SCHEMA_NAME
 
 _FOXGLOVE_DIR = Path(__file__).with_name("foxglove")
 
@@ -130,7 +135,7 @@ def foxglove_schema(name: str) -> dict:
     return json.loads(path.read_text())
 
 
-SCHEMAS = {"canest.CanFrame": CAN_FRAME}
+SCHEMAS = {"canest.CanFrame": CAN_FRAME, FRAME_BATCH_SCHEMA_NAME: FRAME_BATCH}
 KINDS = ("canest.DecodedMessage", "canest.Estimates", "canest.Roles", "canest.CanFrame")
 
 

@@ -3,7 +3,7 @@
 - ``.log``: candump's format, written directly for speed
   (``(1700000000.010000) can0 0B0#0011223344556677``; a CAN FD frame ``0B0##1…`` with its
   BRS/ESI flags nibble);
-- ``.mcap``: canest's MCAP sink (:mod:`canest.io.mcap`, the ``/can/frames`` channel), with
+- ``.mcap``: canest's MCAP sink (:mod:`canest.io.mcap`, the ``/can/frame_batches`` channel), with
   messages of other topics beside the frames if given;
 - ``.db``: python-can's SQLite layout (``can.SqliteReader`` reads it), written here;
 - every other suffix (``.asc``, ``.blf``, ``.csv``, ``.mf4``, ``.trc``, …): python-can's writer of

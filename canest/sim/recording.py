@@ -9,7 +9,7 @@ Files for ``--out recordings/NAME.log``:
   distance ranges, excitation windows with the truth slip stiffness, sensor errors).
 - ``NAME.truth.csv`` (``.truth.csv.gz`` when asked) — the truth time series, by default at the
   kernel's 100 Hz truth rate, or decimated to ``truth_rate_hz`` (the shipped recordings: 10 Hz).
-- For ``.mcap`` the MCAP holds the truth too, next to the raw frames (``/can/frames``):
+- For ``.mcap`` the MCAP holds the truth too, next to the raw frames (``/can/frame_batches``):
   ``/truth`` one message per truth row (the CSV's columns as numbers, the same values as the CSV
   to its printed resolution, schema ``canest.SimTruth``) and ``/truth/meta`` one message holding
   the ``.truth.json`` document (schema ``canest.SimTruthMeta``). canest's MCAP frame readers skip
