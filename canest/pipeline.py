@@ -325,9 +325,11 @@ class LivePipeline:
     def __init__(self, loaded: LoadedConfig, sink=None, estimators: Optional[list[Estimator]] = None,
                  tick_hz: float = DEFAULT_TICK_HZ, gap_s: float = DEFAULT_GAP_S, write_signals: bool = True,
                  live=None):
-        """``sink`` gets the decoded signals as ``write_signals`` says; ``live`` (the live Foxglove
-        view, :class:`~canest.io.foxglove_live.FoxgloveSink`), when given, gets everything the
-        sink would with the signals."""
+        """``sink`` gets the decoded signals as ``write_signals`` says, or, when it
+        ``takes_decoded`` (the daemon's :class:`~canest.daemon.writer.ProcessSink`), every frame
+        with its decode result (``write_frame_decoded``: it chooses what to log); ``live`` (the
+        live Foxglove view, :class:`~canest.io.foxglove_live.FoxgloveSink`), when given, gets
+        everything the sink would with the signals."""
         self.loaded = loaded
         self.decoder = Decoder.from_config(loaded)
         self.bus = SignalBus(loaded, self.decoder)
@@ -335,7 +337,8 @@ class LivePipeline:
         self.roles = [r for r in self.chain.roles if r in loaded.roles]
         self.sink = sink
         self.live = live
-        self._outs = [(o, sig) for o, sig in ((sink, write_signals), (live, True)) if o is not None]
+        self._outs = [(o, None if getattr(o, "takes_decoded", False) else sig)
+                      for o, sig in ((sink, write_signals), (live, True)) if o is not None]
         self.dt = 1.0 / tick_hz
         self.gap_s = gap_s
         self._t0: Optional[float] = None
@@ -403,6 +406,9 @@ class LivePipeline:
             self.bus.publish_decoded(df)
         self._run_ticks(t, inclusive=True)
         for sink, signals in self._outs:
+            if signals is None:
+                sink.write_frame_decoded(frame, df)
+                continue
             sink.write_frame(frame)
             if df is not None and not signals and df.message.name in self._gps_messages:
                 sink.write_decoded_frame(df, signals=False)

@@ -10,7 +10,8 @@
 - The frame path (main thread) only decodes each frame (per-frame path), publishes it on the
   signal bus and samples the inputs of the ticks it makes due; the estimator chain and the CAN
   output run on a :class:`~canest.pipeline.TickWorker` thread, and the MCAP log is written by a
-  forked writer process (:class:`~canest.daemon.writer.ProcessSink`) that decodes the logged frames in batches.
+  forked writer process (:class:`~canest.daemon.writer.ProcessSink`) fed each frame with what the
+  frame path decoded of it (it decodes nothing again).
 - The MCAP log rotates by size and by time (:class:`~canest.daemon.writer.LogRotator`); file names are UTC timestamps,
   so they sort by time; while free disk space is below the floor (or the logs exceed their total
   budget) the oldest files are deleted first. Records reach the writer within 200 ms and the file
@@ -308,8 +309,8 @@ class Daemon:
         self.rotator = LogRotator(self.out_dir, c.rotate_size_mb, c.rotate_interval_s, c.min_free_mb,
                                   c.max_total_mb, c.flush_interval_s)
         self.rotator.enforce_disk()
-        # the writer process is forked first, before any thread of ours exists; it decodes the
-        # logged frames itself (batched), so the pipeline only hands it the raw frames
+        # the writer process is forked first, before any thread of ours exists; the pipeline hands
+        # it each frame with its decode result (the decoder here gives it the messages' schemas)
         from ..decode import Decoder
         sink = self.out = ProcessSink(self.rotator, Decoder.from_config(self.loaded), roles=self.loaded.roles,
                                       signals=c.write_signals,

@@ -4,9 +4,9 @@
   due (size, time, disk space back after a failed write) and deletes the oldest finished files at
   the free-disk floor or total budget, never one being written.
 - :class:`ProcessSink` is the daemon's sink: the frame path only appends records to a queue; a
-  shipper thread sends them every 200 ms to a writer process
-  (:func:`~canest.daemon.writer_process.writer_process`, forked at start) that encodes, decodes the
-  logged frames in batches and writes the MCAP file; a full disk pauses it, counted, until space
+  shipper thread sends them every 200 ms, with what the frame path decoded of them, to a writer
+  process (:func:`~canest.daemon.writer_process.writer_process`, forked at start) that encodes
+  and writes the MCAP file; a full disk pauses it, counted, until space
   returns (:class:`~canest.daemon.writer_process.WriterLoop`).
 - :func:`write_status` writes ``status.json`` atomically.
 
@@ -49,7 +49,8 @@ MAX_PENDING_MB = 8.0           # the queue for a writer that is behind, bounded 
                                # records are dropped and counted): ≈ 80 s at the VM soak's rate,
                                # ≈ 6 s at a full 500 kbit/s bus
 FRAME_BYTES = 220              # memory of one queued frame (tracemalloc: Frame tuple, payload,
-                               # timestamp), of an estimates record and of each estimate in it
+                               # timestamp), of its decode result (DecodedFrame, values: the demo
+DECODED_BYTES = 480            # EV's bus), of an estimates record and of each estimate in it
 EST_BYTES, EST_ITEM_BYTES = 120, 170
 PIECE = 2_000                  # records per pickled piece of a shipment (a writer that is behind
                                # gets pieces of bounded size, and can act on a hurry between them)
@@ -60,28 +61,25 @@ def mcap_name(now: Optional[float] = None) -> str:
     return f"canest-{t.strftime('%Y%m%dT%H%M%S')}-{t.microsecond // 1000:03d}Z.mcap"
 
 
-
 class ProcessSink:
     """MCAP writing in a child process, so the frame path only appends to a queue.
 
     JSON encoding, chunk compression and the decoded-signal channels run in a writer process (on
     the other core where there is one, and never under the daemon's GIL):
 
-    - the pipeline's writes are appended, in order, to a deque: a frame as it is (the ``Frame``
-      named tuple, nothing copied), estimates and log events as tagged tuples;
+    - the pipeline's writes are appended, in order, to a deque: a frame with what the frame path
+      decoded of it (:meth:`write_frame_decoded`: the ``Frame`` and the ``DecodedFrame``, nothing
+      copied), estimates and log events as tagged tuples;
     - a shipper thread sends what is queued every ``ship_interval_s`` (:data:`SHIP_INTERVAL_S`,
-      200 ms) to the writer as one pickled list (frames and estimates as plain tuples: ≈ 0.5 µs
-      per frame);
-    - the writer (forked at start, before any reader thread) writes ``/can/frame_batches`` and, with
-      ``decoder``, decodes the frames of each shipment with :meth:`~canest.decode.Decoder.decode_batch` —
-      the batched path over the same compiled description as the live per-frame path, its own
-      per-message state fed the same frames in the same order, so the logged signals and validity
-      flags equal the live ones — and writes ``/signals/<MESSAGE>`` (with ``signals=False`` only
-      the GNSS messages are decoded) and the invalid-frame warnings. With ``roles`` (the config's
-      role bindings) every file it opens starts with ``/roles``, and the decoded GNSS frames give
-      ``/gps`` fixes (:meth:`McapSink.write_roles`). It flushes the file at least every
-      ``flush_interval_s``, and writes no message indexes (a chunk index per flush is kept until
-      the file is finished; see :class:`McapSink`).
+      200 ms) to the writer as one pickled list of plain tuples (a frame with its message name,
+      validity, reason and values; with ``signals=False`` the values of the GNSS messages only);
+    - the writer (forked at start, before any reader thread) writes the frames of a shipment as
+      ``/can/frame_batches`` and their decoded values as ``/signals/<MESSAGE>`` and the
+      invalid-frame warnings — the signals and validity flags of the frame path, not decoded
+      again. A frame given alone (:meth:`write_frame`) is decoded there with ``decoder``'s batched
+      path. With ``roles`` (the config's role bindings) every file it opens starts with
+      ``/roles``, and the decoded GNSS frames give ``/gps`` fixes (:meth:`McapSink.write_roles`).
+      It flushes the file at least every ``flush_interval_s``, and writes no message indexes.
 
     A ``kill -9`` of the daemon closes the pipe: the writer writes what it got, finishes the file
     and exits, so only the records of the last ``ship_interval_s`` are lost. The writer ignores SIGINT/SIGTERM
@@ -109,6 +107,7 @@ class ProcessSink:
         # bytes queued (the tick thread), bytes shipped (the shipper): one writer each, so no
         # update is lost between threads
         self._frames_in = 0
+        self._dec_in = 0            # of them with a decode result (the frame thread)
         self._est_in = 0
         self._out = 0
         self._dropping = 0          # records dropped in the current episode
@@ -117,6 +116,9 @@ class ProcessSink:
         self.shipped = 0
         self._q: "collections.deque" = collections.deque()
         self.unwritten = 0          # records the writer skipped to meet the shutdown deadline
+        # without the signals, only the GNSS messages' decode results are shipped (their /gps fixes)
+        self._gps_only = None if signals else frozenset(
+            b.message for r, b in (roles or {}).items() if r.startswith("gps_"))
         path = rotator.new_path()
         rx, tx = Pipe(duplex=False)
         back_rx, back_tx = Pipe(duplex=False)
@@ -166,19 +168,32 @@ class ProcessSink:
     @property
     def pending_bytes(self) -> int:
         """Estimated memory of the queued frames and estimates."""
-        return self._frames_in * FRAME_BYTES + self._est_in - self._out
+        return self._frames_in * FRAME_BYTES + self._dec_in * DECODED_BYTES + self._est_in - self._out
 
     def _full(self) -> bool:
         return len(self._q) >= self.max_pending or self.pending_bytes >= self.max_pending_bytes
 
+    takes_decoded = True   # LivePipeline hands every frame to write_frame_decoded
+
     def write_frame(self, frame: Frame) -> None:
+        """A raw frame alone: the writer decodes it (batched) for ``/signals``."""
         if self._full():
             self._drop()
             return
         self._q.append(frame)
         self._frames_in += 1
 
-    def write_decoded_frame(self, df, signals: bool = True) -> None:  # the writer decodes (batched)
+    def write_frame_decoded(self, frame: Frame, df) -> None:
+        """A frame and what the frame path decoded of it (a DecodedFrame, None for an unknown
+        id): the writer logs both and decodes nothing (:attr:`takes_decoded`)."""
+        if self._full():
+            self._drop()
+            return
+        self._q.append((frame, df))
+        self._frames_in += 1
+        self._dec_in += 1
+
+    def write_decoded_frame(self, df, signals: bool = True) -> None:  # see write_frame_decoded
         pass
 
     def write_estimates(self, t: float, estimator: str, estimates) -> None:
@@ -264,17 +279,19 @@ class ProcessSink:
                 return
             pop = q.popleft
             F = Frame
+            dec = self._decoded
             while n > 0:  # in pieces, so that the writer can act on a hurry request between them
                 k = min(n, PIECE)
-                ops = [op[:6] if type(op) is F else op for op in [pop() for _ in range(k)]]
-                nf = 0
-                eb = 0
+                ops = [op[:6] if type(op) is F else dec(*op) if type(op[0]) is F else op
+                       for op in [pop() for _ in range(k)]]
+                nf = nd = eb = 0
                 for op in ops:
                     if type(op[0]) is not str:
                         nf += 1
+                        nd += len(op) == 7
                     elif op[0] == "e":
                         eb += EST_BYTES + EST_ITEM_BYTES * len(op[3])
-                self._out += nf * FRAME_BYTES + eb
+                self._out += nf * FRAME_BYTES + nd * DECODED_BYTES + eb
                 n -= k
                 if self._dropping and self.pending_bytes < self.max_pending_bytes // 2 \
                         and len(q) < self.max_pending // 2:
@@ -288,9 +305,16 @@ class ProcessSink:
                     self._writer_gone = True
                     self._dropped += k + n
                     q.clear()
-                    self._out = self._frames_in * FRAME_BYTES + self._est_in
+                    self._out = self._frames_in * FRAME_BYTES + self._dec_in * DECODED_BYTES + self._est_in
                     log.error("MCAP writer process gone (%s); records are no longer logged", e)
                     return
+
+    def _decoded(self, frame: Frame, df) -> tuple:
+        """A frame of :meth:`write_frame_decoded` as shipped: its first six fields and
+        ``(message, valid, reason, values)`` (None: nothing decoded, or not logged)."""
+        if df is None or (self._gps_only is not None and df.message.name not in self._gps_only):
+            return (*frame[:6], None)
+        return (*frame[:6], (df.message.name, df.valid, df.reason, df.values))
 
     def _run(self) -> None:
         while not self._stop.wait(self.ship_interval_s):
@@ -525,7 +549,6 @@ class LogRotator:
     def close(self) -> None:
         if self.sink is not None:
             self.sink.close()
-
 
 
 def _shape(reason: str) -> str:

@@ -1,7 +1,8 @@
 """The MCAP writer process of the daemon's log (:class:`~canest.logwriter.ProcessSink` forks it).
 
-It gets the daemon's records in pickled shipments over a pipe, writes ``/can/frame_batches``, decodes the
-frames in batches for ``/signals/<MESSAGE>``, and writes estimates and log events. A write that
+It gets the daemon's records in pickled shipments over a pipe: frames with what the daemon's frame
+path decoded of them, written as ``/can/frame_batches`` and ``/signals/<MESSAGE>`` (frames given
+without it are decoded here, in batches), estimates and log events. A write that
 fails (a full disk) does not end it: see :class:`WriterLoop`. What the daemon needs to know (records
 handled, the writer's state after a failed write, records lost) is in shared memory
 (:class:`WriterShared`).
@@ -9,6 +10,7 @@ handled, the writer's state after a failed write, records lost) is in shared mem
 from __future__ import annotations
 
 import gc
+import itertools
 import logging
 import os
 import pickle
@@ -22,6 +24,7 @@ from typing import Optional
 
 import numpy as np
 
+from ..decode.decoder import DecodedFrame
 from ..frame import Frame, FrameBatch
 from ..io.mcap import McapSink
 
@@ -89,6 +92,7 @@ class WriterLoop:
         self.gps_keys = None if files.signals or decoder is None else frozenset(
             m.key for m in decoder.all_messages() if fixes is not None and m.name in fixes.messages)
         self.reasons = REASONS
+        self.messages = {m.name: m for m in decoder.all_messages()} if decoder is not None else {}
         self.hurry: list = []   # SIGUSR1 (the daemon's shutdown deadline): skip frames and estimates
         self.unwritten = 0
         self.frames: list = []
@@ -189,6 +193,41 @@ class WriterLoop:
             self._guard(self.write_frames)
 
     def write_frames(self) -> None:
+        """The frames of a shipment: runs of frames the daemon decoded (7-tuples: the frame's
+        fields and its decode result) are written as they are; frames alone are decoded here."""
+        frames = self.frames
+        if all(len(f) == 7 for f in frames):
+            self.write_decoded_frames(frames)
+        else:
+            for given, run in itertools.groupby(frames, key=lambda f: len(f) == 7):
+                self.frames = list(run)
+                self.write_decoded_frames(self.frames) if given else self.decode_and_write()
+            self.frames = frames
+        frames.clear()
+
+    def write_decoded_frames(self, recs: list) -> None:
+        """Frames with the daemon's decode results: ``/can/frame_batches``, ``/signals``, the
+        invalid-frame warnings and ``/gps`` from those results (nothing is decoded again)."""
+        sink, messages, signals = self.sink, self.messages, self.files.signals
+        for a in range(0, len(recs), 1024):
+            if self.hurry:
+                self.unwritten += len(recs) - a
+                break
+            part = recs[a:a + 1024]
+            sink.write_frames(FrameBatch.from_frames([Frame(*r[:6]) for r in part]))
+            for r in part:
+                d = r[6]
+                m = messages.get(d[0]) if d is not None else None
+                if m is None:
+                    continue
+                df = DecodedFrame(r[0], r[1], m, d[1], d[2], d[3])
+                sink.write_decoded_frame(df, signals=signals)
+                if signals and not df.valid:
+                    sink.log(df.timestamp, "warning", f"invalid frame {df.channel}:{m.name} "
+                             f"({self.reasons[df.reason]})", name="decode")
+
+    def decode_and_write(self) -> None:
+        """Frames given alone: decoded here (frame by frame for a small shipment, else batched)."""
         frames, sink, decoder = self.frames, self.sink, self.decoder
         if self.gps_keys is not None:
             self.write_frames_gps_only()
@@ -221,7 +260,6 @@ class WriterLoop:
                             sink.log(float(cols.timestamp[i]), "warning", f"invalid frame {cols.channel}:"
                                      f"{cols.message.name} ({self.reasons[int(cols.reason[i])]})",
                                      name="decode")
-        frames.clear()
 
     def write_frames_gps_only(self) -> None:
         """The raw frames, and the ``/gps`` fixes of the GNSS messages' frames (no signals)."""
