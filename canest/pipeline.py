@@ -98,7 +98,8 @@ def replay(input_path, loaded: LoadedConfig, out_mcap=None, summary_path=None,
         raise ValueError("give out_mcap or sink, not both")
     if out_mcap is not None:
         from .io.mcap import McapSink
-        sink = McapSink(out_mcap)
+        from .io.mcap_writers import fast_writer
+        sink = McapSink(out_mcap, writer=fast_writer())   # a file written start to finish
     run.sink = sink
     tally = _Tally(max_issues=max_issues)
     t_wall = time.monotonic()
@@ -539,7 +540,8 @@ def replay_realtime(input_path, loaded: LoadedConfig, out_mcap=None, summary_pat
     sink = None
     if out_mcap is not None:
         from .io.mcap import McapSink
-        sink = McapSink(out_mcap)
+        from .io.mcap_writers import fast_writer
+        sink = McapSink(out_mcap, writer=fast_writer())
     pipe = LivePipeline(loaded, sink=sink, estimators=estimators, tick_hz=tick_hz, write_signals=write_signals)
     issues: list[str] = []
     remote = errors = 0

@@ -45,26 +45,30 @@ class McapSink(JsonChannels):
     :class:`~canest.io.json_channels.JsonChannels`) to one MCAP file."""
 
     def __init__(self, path, flush_interval_s: float = 0.5, chunk_size: int = 512 * 1024,
-                 compression: str = "zstd", profile: str = "canest", message_index: bool = True):
+                 compression: str = "zstd", profile: str = "canest", message_index: bool = True,
+                 writer: str = "mcap"):
         """``message_index=False`` writes no MessageIndex records (optional in MCAP; readers scan
         the chunk instead): the daemon's writer, flushing every 0.5 s, would otherwise keep one
         chunk index with an offset per channel for every flush until the file is finished
         (≈ 2.3 kB per chunk with 24 channels: 16 MiB per hour-long file; without: 0.4 kB) and
-        the indexes were 3/4 of such a file's bytes."""
+        the indexes were 3/4 of such a file's bytes. ``writer``: ``"mcap"`` (the mcap package's
+        writer; :meth:`abandon` needs it) or ``"foxglove"`` (foxglove-sdk's, faster; see
+        :mod:`canest.io.mcap_writers`)."""
         super().__init__()
-        from mcap.writer import CompressionType, IndexType, Writer  # here: reading needs none of it
+        from .mcap_writers import FoxgloveWriter, McapPyWriter
 
         self.path = Path(path)
         self._fh: IO[bytes] = create_file(self.path)
-        comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}[compression]
-        index = IndexType.ALL if message_index else IndexType.ALL & ~IndexType.MESSAGE
-        self._w = Writer(self._fh, chunk_size=chunk_size, compression=comp, index_types=index)
-        self._w.start(profile=profile, library="canest")
-        self._schemas: dict[str, int] = {}
+        cls = {"mcap": McapPyWriter, "foxglove": FoxgloveWriter}[writer]
+        try:
+            self._w = cls(self._fh, chunk_size, compression, profile, message_index)
+        except BaseException:
+            self._fh.close()
+            raise
+        self.writer = writer
         self.flush_interval_s = flush_interval_s
         self._last_flush = time.monotonic()
         self.messages = 0
-        self._seqs: dict[int, int] = {}
         self.closed = False
         self.flushed_offset = 0      # the file's size after the last flush: a record boundary
         self.flushed_messages = 0    # messages in the file up to there
@@ -90,16 +94,11 @@ class McapSink(JsonChannels):
 
     # ---- plumbing ----------------------------------------------------------------------------
     def _register(self, topic: str, schema: str, data: bytes) -> int:
-        sid = self._schemas.get(schema)
-        if sid is None:
-            sid = self._schemas[schema] = self._w.register_schema(name=schema, encoding="jsonschema", data=data)
-        return self._w.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+        return self._w.register(topic, schema, data)
 
     def _add_bytes(self, cid: int, ns: int, data: bytes) -> None:
         # sequence numbers count per channel, so a reader can tell when records went missing
-        seq = self._seqs.get(cid, 0)
-        self._w.add_message(channel_id=cid, log_time=ns, publish_time=ns, sequence=seq, data=data)
-        self._seqs[cid] = seq + 1
+        self._w.add(cid, ns, data)
         self.messages += 1
 
     def maybe_flush(self) -> None:
@@ -110,6 +109,7 @@ class McapSink(JsonChannels):
     def flush(self) -> None:
         self._write_pending()
         self._w.flush()  # the chunk in progress, and the file object's buffer
+        self._fh.flush()
         self.flushed_offset = self._fh.tell()
         self.flushed_messages = self.messages
         self._last_flush = time.monotonic()
