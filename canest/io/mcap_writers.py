@@ -6,9 +6,8 @@
   this writer writes through and nothing else holds.
 - :class:`FoxgloveWriter` — foxglove-sdk's writer (a Rust core): twice the mcap writer's
   messages/s or more on ``canest replay``'s messages (``benchmarks/mcap_writer.py``,
-  docs/performance.md), so ``replay --out`` uses it where foxglove-sdk is installed (a core dependency on the platforms it has
-  wheels for: x86_64 and 64-bit ARM). Its files read the same with the mcap reader and every
-  reader of canest.
+  docs/performance.md), so ``replay --out`` uses it (a core dependency; the mcap writer where it
+  cannot be imported). Its files read the same with the mcap reader and every reader of canest.
 
 Both write zstd (or lz4, or no) chunks of ``chunk_size``, a chunk index per chunk and, unless
 told not to, message indexes; each channel's messages are numbered in order (the mcap writer from
