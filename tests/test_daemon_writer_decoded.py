@@ -102,3 +102,18 @@ def test_writer_decodes_nothing_of_frames_handed_over_decoded(tmp_path):
     for topic in want:
         assert got[topic] == want[topic], topic
     assert [f for r in iter_mcap_frames(rot.path) for f in r.batch.frames()] == frames
+
+
+def test_without_signals_only_the_gnss_fixes_of_the_decoded_frames(tmp_path):
+    loaded = load_config(write_demo_config(tmp_path))
+    frames = recorded_frames(3000)
+    live = Decoder.from_config(loaded)
+    rot = LogRotator(tmp_path / "logs", min_free_mb=0)
+    sink = ProcessSink(rot, _Refuses.from_config(loaded), roles=loaded.roles, signals=False)
+    for fr in frames:
+        sink.write_frame_decoded(fr, live.decode_frame(fr))
+    sink.close(timeout=10.0)
+    got = _by_topic([rot.path])
+    want = _writer_decode(loaded, frames, tmp_path / "ref.mcap")
+    assert list(got) == ["/gps"] and got["/gps"] == want["/gps"] and len(got["/gps"]) >= 2
+    assert [f for r in iter_mcap_frames(rot.path) for f in r.batch.frames()] == frames
