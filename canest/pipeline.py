@@ -33,7 +33,7 @@ from .estimators.base import DEFAULT_TICK_HZ, Estimator, TickInputs
 from .estimators.chain import EstimatorChain, default_estimators
 from .frame import Frame
 from .io.channels import ChannelCounts
-from .kernels.jit import AUTO_TICKS, use_compiled
+from .kernels.jit import AUTO_TICKS, use_compiled, use_python
 from .signals import SignalBus
 
 log = logging.getLogger(__name__)
@@ -133,7 +133,7 @@ class _StreamRun:
         self.counts = {r: {"samples": 0, "valid": 0} for r in loaded.roles}
         self.t_min, self.t_max = math.inf, -math.inf
         self.ticker = None
-        self.compiled = False
+        use_python()     # every replay the same: Python, compiled from its AUTO_TICKS-th tick
         if chain.estimators:
             roles = [r for r in chain.roles if r in loaded.roles]
             self.ticker = StreamTicker(roles, role_timeouts(loaded, decoder), tick_hz, DEFAULT_GAP_S)
@@ -155,17 +155,17 @@ class _StreamRun:
                     self.ticker.add_samples(role, t, v, ok)
 
     def tick(self, ticks) -> None:
-        """Step the chain on ticks, the estimates to the sink; after the first minute of ticks
-        the kernels run compiled (:func:`canest.kernels.jit.use_compiled`, between chunks)."""
+        """Step the chain on ticks, the estimates to the sink; from the AUTO_TICKS-th tick on the
+        kernels run compiled (:mod:`canest.kernels.jit`; the run started them as Python)."""
         chain, sink = self.chain, self.sink
         for t, u in ticks:
+            if chain.steps == AUTO_TICKS:
+                use_compiled()
             outs = chain.step(t, u)
             if sink is not None:
                 for name, ests in outs:
                     if ests:
                         sink.write_estimates(t, name, ests)
-        if not self.compiled and chain.steps >= AUTO_TICKS:
-            self.compiled = use_compiled()
 
 
 def _pieces(b, chunk: Optional[int]):

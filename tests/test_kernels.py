@@ -154,7 +154,7 @@ def test_jit_modes():
 
 
 def test_a_long_replay_switches_to_compiled_kernels_between_chunks(tmp_path):
-    """canest replay: Python for the first AUTO_TICKS ticks, compiled from the chunk after."""
+    """canest replay: Python for the first AUTO_TICKS ticks, compiled from then on."""
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     code = ("import sys\n"
             "from canest.cli import main\n"

@@ -4,9 +4,9 @@ otherwise.
 ``CANEST_JIT`` chooses, per process:
 
 - ``auto`` (the default): kernels run as Python until the process asks for them compiled
-  (:func:`use_compiled`): ``canest replay`` once it has ticked :data:`AUTO_TICKS` ticks (a minute
-  of driving at 100 Hz; at a chunk boundary, so the same recording switches at the same tick),
-  ``canest run`` at its start. A short replay pays neither numba's import nor its load (≈ 0.6 s);
+  (:func:`use_compiled`): ``canest replay`` from its :data:`AUTO_TICKS`-th tick (a minute of
+  driving at 100 Hz; each replay starts as Python, :func:`use_python`, so a recording switches
+  at the same tick however it is chunked and whatever ran before it), ``canest run`` at its start. A short replay pays neither numba's import nor its load (≈ 0.6 s);
   a long one and the daemon run compiled.
 - ``on``: compiled from the first call.
 - ``off``: always Python. The shipped systemd unit (``deploy/canest.service``) sets it with
@@ -145,3 +145,12 @@ def use_compiled() -> bool:
         if not k.is_compiled and k._jitted is not False:
             k._fn = k._switch
     return True
+
+
+def use_python() -> None:
+    """From now on every kernel runs as Python (``auto`` only; ``on`` stays compiled). What was
+    compiled stays cached for the next :func:`use_compiled`."""
+    if mode() != "auto":
+        return
+    for k in _KERNELS:
+        k._fn = k.py
