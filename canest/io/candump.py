@@ -68,6 +68,7 @@ class ParseResult:
     skipped: dict = field(default_factory=dict)        # lines that carry no frame, by kind
     other_frames: list = field(default_factory=list)   # remote and error frames (Frame, flags set)
     unassigned: int = 0         # frames of a format with no channel column (named can0)
+    notes: list = field(default_factory=list)          # what the reader says about the file (a fallback)
 
 
 def _slow_line(line: bytes, lineno: int):

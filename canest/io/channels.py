@@ -51,6 +51,7 @@ class ChannelCounts:
         self.decoded: dict[str, int] = {}
         self.unassigned = 0          # frames of a format with no channel column (given can0)
         self.skipped: dict[str, int] = {}
+        self.notes: list[str] = []    # the readers' notes on the file (a columnar reader's fallback)
 
     def add_result(self, res, frames: bool = True) -> None:
         """A :class:`~canest.io.candump.ParseResult`: its frames (unless counted one by one with
@@ -58,6 +59,7 @@ class ChannelCounts:
         if frames:
             self.add_batch(res.batch)
         self.unassigned += res.unassigned
+        self.notes += res.notes
         for k, v in res.skipped.items():
             self.skipped[k] = self.skipped.get(k, 0) + v
 
@@ -91,7 +93,8 @@ class ChannelCounts:
         chans = self.summary(stats.unknown_ids)
         suffix = split_suffix(path)[0] if path is not None else ""
         return {"channels": chans, "skipped_lines": dict(sorted(self.skipped.items())),
-                "channel_warnings": channel_warnings(chans, loaded, path, self.unassigned, suffix)}
+                "channel_warnings": channel_warnings(chans, loaded, path, self.unassigned, suffix)
+                + [f"{path}: {n}" if path is not None else n for n in self.notes]}
 
 
 def configured_channels(loaded) -> Optional[set]:

@@ -131,7 +131,7 @@ def iter_python_can(path: Path, batch_size: int = 65536, progress=None) -> Itera
     return _iter_generic(path, batch_size, progress)
 
 
-def _open_error(path: Path, e: Exception) -> ParseResult:
+def open_error(path: Path, e: Exception) -> ParseResult:
     res = ParseResult(FrameBatch.empty())
     if isinstance(e, ImportError):
         hint = f"{path}: cannot read this format: {e}"
@@ -148,7 +148,7 @@ def _iter_generic(path: Path, batch_size: int, progress) -> Iterator[ParseResult
     try:
         reader = can.LogReader(str(path))
     except Exception as e:  # python-can raises various types on a broken header
-        yield _open_error(path, e)
+        yield open_error(path, e)
         return
     col = _Collector(batch_size, progress, base_suffix(path)[0])
     it = iter(reader)
@@ -281,7 +281,7 @@ def _iter_text(path: Path, base: str, batch_size: int, progress) -> Iterator[Par
     try:
         fh = open_read(path)
     except OSError as e:
-        yield _open_error(path, e)
+        yield open_error(path, e)
         return
     col = _Collector(batch_size, progress, base)
     kind_of = line_kind(base)
@@ -509,7 +509,7 @@ def _iter_blf(path: Path, batch_size: int, progress) -> Iterator[ParseResult]:
         src = _CheckedBLF(fh, size, header_size, col)
         reader = can.BLFReader(src)
     except Exception as e:
-        yield _open_error(path, e)
+        yield open_error(path, e)
         return
 
     warnings = _PythonCanWarnings(lambda message: col.issue(src.at, message, unit="byte"))

@@ -3,6 +3,7 @@ formats (:data:`canest.io.formats.FORMATS`), like python-can's LogReader.
 
 - ``.log`` in candump format: canest's vectorized reader (:mod:`canest.io.candump`);
 - ``.mcap``: raw frames written by canest (:mod:`canest.io.mcap`);
+- ``.mf4``: asammdf's arrays of the CAN bus logging groups (:mod:`canest.io.mf4`);
 - every other format python-can reads (``.asc .blf .csv .db .mf4 .trc``).
 
 A text format may be compressed (``.log.gz``, ``.asc.zst``): :mod:`canest.io.compression`.
@@ -20,7 +21,7 @@ from .formats import FORMATS, SUPPORTED, base_suffix, check_compression
 
 
 def recording_kind(path: Path) -> str:
-    """``"candump"``, ``"mcap"`` or ``"python-can"``: the reader of ``path`` (FORMATS)."""
+    """``"candump"``, ``"mcap"``, ``"mf4"`` or ``"python-can"``: the reader of ``path`` (FORMATS)."""
     fmt = FORMATS.get(base_suffix(path)[0])
     if fmt is not None:
         check_compression(path)
@@ -39,7 +40,7 @@ def coalesce(results: Iterator[ParseResult], min_frames: int) -> Iterator[ParseR
     for r in results:
         pend.append(r)
         n += len(r.batch)
-        if n >= min_frames or r.issues:
+        if n >= min_frames or r.issues or r.notes:
             yield _merge(pend)
             pend, n = [], 0
     if pend:
@@ -59,6 +60,7 @@ def _merge(parts: list[ParseResult]) -> ParseResult:
         out.lines += p.lines
         out.unassigned += p.unassigned
         out.other_frames += p.other_frames
+        out.notes += p.notes
         for k, v in p.skipped.items():
             out.skipped[k] = out.skipped.get(k, 0) + v
     return out
@@ -87,6 +89,10 @@ def _iter_recording(path, progress=None) -> Iterator[ParseResult]:
         from .mcap import iter_mcap_frames
 
         return iter_mcap_frames(p, progress=progress)
+    if kind == "mf4":
+        from .mf4 import iter_mf4
+
+        return iter_mf4(p, progress=progress)
     from .logfile import iter_python_can
 
     return iter_python_can(p, progress=progress)
