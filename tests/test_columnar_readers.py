@@ -100,3 +100,116 @@ def test_mf4_streams_in_chunks_and_reports_frames_it_cannot_use(tmp_path):
     assert len(fd) == 1 and fd[0].is_extended and fd[0].bitrate_switch and not fd[0].error_state_indicator
     # the whole file as the replay reads it: the same frames
     assert sum(len(r.batch) for r in iter_recording(p)) == 4998
+
+
+# ---- BLF -----------------------------------------------------------------------------------------
+def _blf_object(obj_type: int, body: bytes, t_ns: int, version: int = 1) -> bytes:
+    """One object with python-can's header layouts (``can.io.blf``), padded as its writer pads."""
+    from can.io import blf
+
+    if version == 2:
+        head = blf.OBJ_HEADER_V2_STRUCT.pack(blf.TIME_ONE_NANS, 0, 0, t_ns)
+    else:
+        head = blf.OBJ_HEADER_V1_STRUCT.pack(blf.TIME_ONE_NANS, 0, 0, t_ns)
+    hs = blf.OBJ_HEADER_BASE_STRUCT.size + len(head)
+    size = hs + len(body)
+    return blf.OBJ_HEADER_BASE_STRUCT.pack(b"LOBJ", hs, version, size, obj_type) + head + body + bytes(len(body) % 4)
+
+
+def _blf_file(path: Path, objects: list[bytes], per_container: int = 3) -> None:
+    """Objects in uncompressed containers of ``per_container`` objects (python-can's structs)."""
+    import struct
+
+    from can.io import blf
+
+    body = b""
+    for a in range(0, len(objects), per_container):
+        data = b"".join(objects[a:a + per_container])
+        cont = blf.LOG_CONTAINER_STRUCT.pack(blf.NO_COMPRESSION, len(data)) + data
+        size = 16 + len(cont)
+        body += blf.OBJ_HEADER_BASE_STRUCT.pack(b"LOBJ", 16, 1, size, blf.LOG_CONTAINER) + cont + bytes(size % 4)
+    st = (2024, 5, 3, 2, 10, 20, 30, 400)
+    head = blf.FILE_HEADER_STRUCT.pack(b"LOGG", blf.FILE_HEADER_SIZE, 0, 0, 0, 0, 0, 0, 0, 0,
+                                       blf.FILE_HEADER_SIZE + len(body), len(body), len(objects), 0, *st, *st)
+    path.write_bytes(head + bytes(blf.FILE_HEADER_SIZE - len(head)) + body)
+    assert struct.unpack_from("<4s", path.read_bytes())[0] == b"LOGG"
+
+
+def _can_msg(ch, aid, data, dlc=None, flags=0, t=0, obj_type=1, version=1):
+    from can.io import blf
+
+    dlc = len(data) if dlc is None else dlc
+    return _blf_object(obj_type, blf.CAN_MSG_STRUCT.pack(ch, flags, dlc, aid, bytes(data).ljust(8, b"\0")),
+                       t, version)
+
+
+def test_blf_every_frame_object_kind_as_python_can_reads_it(tmp_path):
+    """CAN_MESSAGE, CAN_MESSAGE2 (header version 2), CAN_FD_MESSAGE with BRS/ESI, CAN_FD_MESSAGE_64
+    (remote too), CAN_ERROR_EXT, remote frames, extended IDs, three channels, objects split across
+    containers, a payload that holds the bytes "LOBJ" and a marker object that carries no frame."""
+    from can.io import blf
+
+    objs = [_can_msg(1, 0x123, b"\x11\x22\x33", t=1_000_000),
+            _can_msg(2, 0x18DAF110 | blf.CAN_MSG_EXT, b"LOBJLOBJ", t=2_000_000, obj_type=86, version=2),
+            _can_msg(1, 0x124, b"", dlc=4, flags=blf.REMOTE_FLAG, t=3_000_000),
+            _blf_object(blf.CAN_FD_MESSAGE, blf.CAN_FD_MSG_STRUCT.pack(
+                3, 0, 9, 0x200, 0, 0, blf.EDL | blf.BRS, 12, bytes(range(12)).ljust(64, b"\0")), 4_000_000),
+            _blf_object(blf.CAN_FD_MESSAGE, blf.CAN_FD_MSG_STRUCT.pack(
+                1, 0, 15, 0x201, 0, 0, blf.EDL | blf.ESI, 64, bytes(range(64))), 5_000_000),
+            _blf_object(blf.CAN_FD_MESSAGE_64, blf.CAN_FD_MSG_64_STRUCT.pack(
+                2, 13, 32, 0, 0x1ABCDE | blf.CAN_MSG_EXT, 0, 0x1000 | 0x2000 | 0x4000, 0, 0, 0, 0, 0, 0, 0, 0)
+                + bytes(range(100, 132)), 6_000_000, version=2),
+            _blf_object(blf.CAN_FD_MESSAGE_64, blf.CAN_FD_MSG_64_STRUCT.pack(
+                1, 2, 0, 0, 0x300, 0, 0x10, 0, 0, 0, 0, 0, 0, 0, 0), 7_000_000),
+            _blf_object(blf.CAN_ERROR_EXT, blf.CAN_ERROR_EXT_STRUCT.pack(
+                2, 0, 0, 0, 0, 0, 0, 0, 0, bytes(8)), 8_000_000),
+            _blf_object(blf.GLOBAL_MARKER, bytes(40), 8_500_000),
+            _can_msg(1, 0x7FF, bytes(range(8)), dlc=12, t=9_000_000)]      # classic DLC 12: 8 bytes
+    p = tmp_path / "kinds.blf"
+    _blf_file(p, objs, per_container=2)
+    got = _same_as_python_can(p)
+    assert [k[3] for k in got["data"]] == [0x123, 0x18DAF110, 0x200, 0x201, 0x1ABCDE, 0x7FF]
+    assert [k[2] for k in got["data"]] == ["can0", "can1", "can2", "can0", "can1", "can0"]
+    assert [k[7:] for k in got["data"] if k[5]] == [(True, False), (False, True), (True, True)]
+    assert got["remote"] == 2 and got["errors"] == 1
+    assert got["skipped"] == {f"blf_object_{blf.GLOBAL_MARKER}": 1}
+
+
+def test_blf_large_file_in_many_windows_matches_python_can(tmp_path, monkeypatch):
+    """Small containers and small parse windows: objects cross both boundaries."""
+    import canest.io.blf as cblf
+
+    monkeypatch.setattr(cblf, "WINDOW", 5000)
+    p = tmp_path / "many.blf"
+    with can.BLFWriter(str(p), max_container_size=700) as w:
+        for rep in range(40):
+            for m in _synthetic():
+                m.timestamp += rep
+                w.on_message_received(m)
+    got = _same_as_python_can(p)
+    assert len(got["data"]) == 40 * 24
+
+
+def test_blf_unknown_header_version_is_an_issue_and_a_short_object_falls_back(tmp_path):
+    from can.io import blf
+
+    bad_version = bytearray(_can_msg(1, 0x101, b"\x01", t=2_000_000))
+    bad_version[6] = 3                                           # header version 3
+    p = tmp_path / "v3.blf"
+    _blf_file(p, [_can_msg(1, 0x100, b"\x00", t=1_000_000), bytes(bad_version),
+                  _can_msg(1, 0x102, b"\x02", t=3_000_000)])
+    got = canest_read(p)
+    assert [k[3] for k in got["data"]] == [0x100, 0x102] == [k[3] for k in python_can_frames(p)[0]]
+    assert len(got["issues"]) == 1 and "unknown header version 3" in got["issues"][0].message
+    assert got["issues"][0].unit == "byte" and got["issues"][0].t == pytest.approx(got["data"][0][1])
+
+    # a CAN_MESSAGE object 4 bytes shorter than its fields: python-can reads on into the next
+    # object's bytes; canest hands the file to python-can's reader and says so
+    short = _blf_object(blf.CAN_MESSAGE, blf.CAN_MSG_STRUCT.pack(1, 0, 2, 0x110, b"\xaa\xbb")[:12], 1_500_000)
+    q = tmp_path / "short.blf"
+    _blf_file(q, [_can_msg(1, 0x100, b"\x00", t=1_000_000), short, _can_msg(1, 0x102, b"\x02", t=3_000_000)])
+    res = list(iter_recording(q))
+    notes = [n for r in res for n in r.notes]
+    assert len(notes) == 1 and "python-can's reader" in notes[0] and "shorter than its fields" in notes[0]
+    assert [f.arbitration_id for r in res for f in r.batch.frames()] == [m.arbitration_id for m in
+                                                                          can.BLFReader(str(q))]

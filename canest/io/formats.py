@@ -15,7 +15,7 @@ from .compression import split_suffix
 
 
 class Format(NamedTuple):
-    reader: str     # "candump" (python-can's reader when the lines are not candump's), "mcap", "mf4", "python-can"
+    reader: str     # "candump" (python-can's reader when the lines are not candump's), "blf", "mcap", "mf4", "python-can"
     writer: str     # "candump", "mcap", "sqlite", "python-can"
     text: bool      # read line by line; a ``.gz`` / ``.zst`` of it is read and written (compression)
     fd_flags: bool  # keeps CAN FD's BRS and ESI flags (canest's reader and writer of the suffix)
@@ -23,7 +23,7 @@ class Format(NamedTuple):
 
 FORMATS: dict[str, Format] = {
     ".asc": Format("python-can", "python-can", True, True),
-    ".blf": Format("python-can", "python-can", False, True),
+    ".blf": Format("blf", "python-can", False, True),      # numpy over the containers (canest.io.blf)
     ".csv": Format("python-can", "python-can", True, False),
     # python-can 4.6's SqliteWriter drops messages (see canest.io.writers): canest writes the layout
     ".db": Format("python-can", "sqlite", False, False),

@@ -31,16 +31,17 @@ from typing import Callable, Iterator, Optional
 import can
 
 from ..frame import Frame, FrameBatch
+from .blf_containers import CheckedBLF
 from .candump import LineIssue, ParseResult
 from .channels import NO_CHANNEL_COLUMN, channel_name
 from .compression import CompressedStreamError, open_read
 from .formats import TEXT_SUFFIXES, base_suffix
 from .linechecks import bad_frame, flag_fix, line_check
 from .linekinds import ERROR_FRAME, FRAME, line_kind
+from .sources import MAX_ISSUES, open_error
 
 log = logging.getLogger(__name__)
 
-MAX_ISSUES = 10_000          # a file of nothing but garbage still ends (each issue costs a restart)
 
 
 class _Collector:
@@ -131,16 +132,15 @@ def iter_python_can(path: Path, batch_size: int = 65536, progress=None) -> Itera
     return _iter_generic(path, batch_size, progress)
 
 
-def open_error(path: Path, e: Exception) -> ParseResult:
-    res = ParseResult(FrameBatch.empty())
-    if isinstance(e, ImportError):
-        hint = f"{path}: cannot read this format: {e}"
-        if path.suffix.lower() == ".mf4":
-            hint += " (install the mf4 extra: pip install 'canest[mf4]')"
-        res.issues.append(LineIssue(0, hint))
-    else:
-        res.issues.append(LineIssue(0, f"cannot open as {path.suffix} recording: {type(e).__name__}: {e}"))
-    return res
+def python_can_fallback(path: Path, batch_size: int, progress, why: str) -> Iterator[ParseResult]:
+    """The file through python-can's reader, message by message, with a note saying so."""
+    note = f"read through python-can's reader, not canest's array reader ({why})"[:300]
+    first = True
+    for res in iter_python_can(path, batch_size=batch_size, progress=progress):
+        if first:
+            res.notes.append(note)
+            first = False
+        yield res
 
 
 # ---- generic (SQLite, MF4, and anything else python-can reads) ------------------------------
@@ -341,159 +341,6 @@ def _iter_text(path: Path, base: str, batch_size: int, progress) -> Iterator[Par
 
 
 # ---- BLF ------------------------------------------------------------------------------------
-class _CheckedBLF:
-    """A BLF file as python-can's reader should see it: every container checked first.
-
-    python-can inflates each container without checking that the zlib stream ended, so a
-    damaged container can give wrong bytes and no error. Here each top-level object is read
-    on its own: a zlib container must inflate completely to its declared size, else it is left
-    out and reported at its byte offset; after a gap the next container is handed over
-    uncompressed from its first object header (an object split across the gap is lost, never
-    misread); a container cut off by the end of the file gives what it holds up to the cut.
-    Objects other than containers pass through as they are."""
-
-    def __init__(self, fh, size: int, header_size: int, col: _Collector):
-        self.fh, self.size, self.col = fh, size, col
-        fh.seek(0)
-        self.header = fh.read(header_size)
-        self.buf = bytearray(self.header)
-        self.pos = header_size               # next top-level object in the file
-        self.resync = False                  # after a gap: start at the next object header
-        self.gap = False                     # a gap: end this reader (its split object is lost)
-        self.at = header_size                # offset of the object being handed out
-
-    def _issue(self, where: int, msg: str) -> None:
-        self.col.issue(where, msg, unit="byte")
-
-    def _container(self, data: bytes) -> bytes:
-        import struct
-
-        body = struct.pack("<H6xL4x", 0, len(data)) + data
-        n = 16 + len(body)
-        return struct.pack("<4sHHLL", b"LOBJ", 16, 1, n, 10) + body + bytes(n % 4)
-
-    def _next_object(self) -> bool:
-        import struct
-        import zlib
-
-        if self.pos + 16 > self.size:
-            if self.pos < self.size:
-                self._issue(self.pos, f"file is truncated: {self.size - self.pos} bytes of an "
-                            f"object header at the end")
-            return False
-        self.fh.seek(self.pos)
-        head = self.fh.read(16)
-        sig, _hs, _hv, obj_size, obj_type = struct.unpack("<4sHHLL", head)
-        if sig != b"LOBJ" or obj_size < 16:
-            nxt = _next_object(self.fh, self.pos + 1, self.size)
-            self._issue(self.pos, f"no BLF object here (signature {sig!r}, size {obj_size}): "
-                        f"skipped {nxt - self.pos} bytes to the next object")
-            self.pos, self.resync = nxt, True
-            return self._gap()
-        start, end = self.pos, self.pos + obj_size
-        self.at = start
-        body = head + self.fh.read(obj_size - 16)
-        cut = end > self.size
-        self.pos = end + obj_size % 4
-        if obj_type != 10:
-            # BLF since version 2 keeps every object in containers (python-can reads nothing
-            # else at the top level): another type here is a damaged container header
-            self._issue(start, f"object at byte {start} is of type {obj_type}, not a container: "
-                        f"skipped")
-            self.resync = True
-            return self._gap() if not cut else False
-        if len(body) < 32:
-            self._issue(start, "file is truncated inside a container header")
-            return False
-        method, usize = struct.unpack_from("<H6xL4x", body, 16)
-        raw = body[32:]
-        if method == 2:
-            z = zlib.decompressobj()
-            try:
-                data = z.decompress(raw)
-                ok = z.eof and not z.unused_data.strip(b"\x00") and len(data) == usize
-            except zlib.error as e:
-                data, ok = b"", False
-                why = str(e)
-            else:
-                why = (f"inflates to {len(data)} of {usize} bytes" if len(data) != usize
-                       else "its zlib stream does not end")
-            if cut:
-                # a cut container: what inflated up to the cut is right (deflate output is a
-                # prefix), a corrupt one gives nothing
-                self._issue(start, f"file is truncated: the container at byte {start} ends at "
-                            f"byte {end}, the file at byte {self.size} (frames up to the cut are kept)")
-                if data:
-                    self._emit(data)
-                return False
-            if not ok:
-                self._issue(start, f"damaged container at byte {start}..{end}: {why}; its "
-                            f"frames are left out")
-                self.resync = True
-                return self._gap()
-            self._emit(data)
-            return True
-        if method == 0:
-            data = raw[:usize] if usize else raw
-            if cut:
-                self._issue(start, f"file is truncated: the container at byte {start} ends at "
-                            f"byte {end}, the file at byte {self.size}")
-            self._emit(data)
-            return not cut
-        self._issue(start, f"container at byte {start} has an unknown compression method {method}")
-        self.resync = True
-        return self._gap() if not cut else False
-
-    def _gap(self) -> bool:
-        """End the current python-can reader here: the object it holds a part of is lost, and a
-        fresh reader (no leftover bytes) starts at the next object header."""
-        self.gap = self.pos < self.size
-        return False
-
-    def restart(self) -> None:
-        self.gap = False
-        self.buf = bytearray(self.header) + self.buf
-
-    def _emit(self, data: bytes) -> None:
-        if self.resync:
-            i = data.find(b"LOBJ")
-            if i < 0:
-                return                       # all of it belongs to an object split by the gap
-            data, self.resync = data[i:], False
-            self.buf += self._container(data)
-            return
-        self.buf += self._container(data)
-
-    def read(self, n: int = -1) -> bytes:
-        while (n < 0 or len(self.buf) < n) and self._next_object():
-            pass
-        if n < 0:
-            n = len(self.buf)
-        out = bytes(self.buf[:n])
-        del self.buf[:n]
-        return out
-
-    def close(self) -> None:
-        pass
-
-
-def _next_object(fh, pos: int, size: int) -> int:
-    """Offset of the next b"LOBJ" at or after ``pos`` (``size`` if none)."""
-    fh.seek(pos)
-    tail = b""
-    base = pos
-    while True:
-        chunk = fh.read(1 << 16)
-        if not chunk:
-            return size
-        buf = tail + chunk
-        i = buf.find(b"LOBJ")
-        if i >= 0:
-            return base - len(tail) + i
-        tail = buf[-3:]
-        base += len(chunk)
-
-
 def _iter_blf(path: Path, batch_size: int, progress) -> Iterator[ParseResult]:
     import struct
 
@@ -506,7 +353,7 @@ def _iter_blf(path: Path, batch_size: int, progress) -> Iterator[ParseResult]:
         if sig != b"LOGG" or not 8 <= header_size <= size:
             raise ValueError(f"not a BLF file (signature {sig!r}, header size {header_size})")
         declared_size = struct.unpack_from("<Q", head, 16)[0] if len(head) >= 24 else 0
-        src = _CheckedBLF(fh, size, header_size, col)
+        src = CheckedBLF(fh, size, header_size, col)
         reader = can.BLFReader(src)
     except Exception as e:
         yield open_error(path, e)

@@ -167,7 +167,7 @@ def _record_arrays(mdf, data_groups: list[int], start: float) -> Iterator[tuple[
 
 def iter_mf4(path, batch_size: int = 65536, progress=None) -> Iterator[ParseResult]:
     """:class:`ParseResult` chunks of an MF4 file's CAN frames (issues as the module says)."""
-    from .logfile import open_error
+    from .sources import open_error
 
     path = Path(path)
     try:
@@ -192,23 +192,12 @@ def iter_mf4(path, batch_size: int = 65536, progress=None) -> Iterator[ParseResu
             yield res
             return
         mdf.close()
-        yield from fallback(path, batch_size, progress, f"{type(e).__name__}: {e}")
+        from .logfile import python_can_fallback
+
+        yield from python_can_fallback(path, batch_size, progress, f"{type(e).__name__}: {e}")
         return
     finally:
         mdf.close()
-
-
-def fallback(path: Path, batch_size: int, progress, why: str) -> Iterator[ParseResult]:
-    """The file through python-can's reader, message by message, with a note saying so."""
-    from .logfile import iter_python_can
-
-    note = f"read through python-can's reader, not canest's array reader ({why})"[:300]
-    first = True
-    for res in iter_python_can(path, batch_size=batch_size, progress=progress):
-        if first:
-            res.notes.append(note)
-            first = False
-        yield res
 
 
 def _read(mdf, groups, start: float, batch_size: int, progress) -> Iterator[ParseResult]:

@@ -3,6 +3,7 @@ formats (:data:`canest.io.formats.FORMATS`), like python-can's LogReader.
 
 - ``.log`` in candump format: canest's vectorized reader (:mod:`canest.io.candump`);
 - ``.mcap``: raw frames written by canest (:mod:`canest.io.mcap`);
+- ``.blf``: the containers' objects parsed with numpy (:mod:`canest.io.blf`);
 - ``.mf4``: asammdf's arrays of the CAN bus logging groups (:mod:`canest.io.mf4`);
 - every other format python-can reads (``.asc .blf .csv .db .mf4 .trc``).
 
@@ -16,19 +17,34 @@ from pathlib import Path
 from typing import Iterator
 
 from ..errors import InputError
-from .candump import ParseResult, iter_candump, sniff_candump
+from ..frame import FrameBatch
+from .candump import LineIssue, ParseResult, iter_candump, sniff_candump
 from .formats import FORMATS, SUPPORTED, base_suffix, check_compression
 
 
 def recording_kind(path: Path) -> str:
-    """``"candump"``, ``"mcap"``, ``"mf4"`` or ``"python-can"``: the reader of ``path`` (FORMATS)."""
+    """``"blf"``, ``"candump"``, ``"mcap"``, ``"mf4"`` or ``"python-can"``: the reader of ``path`` (FORMATS)."""
     fmt = FORMATS.get(base_suffix(path)[0])
     if fmt is not None:
         check_compression(path)
         return "python-can" if fmt.reader == "candump" and not sniff_candump(path) else fmt.reader
     raise InputError(f"{path}: unknown recording format {''.join(path.suffixes[-2:]) or '(no suffix)'} "
                      f"(supported: {', '.join(SUPPORTED)}, and .gz or .zst of the text formats)")
+MAX_ISSUES = 10_000          # a file of nothing but garbage still ends (each issue costs a restart)
 
+
+def open_error(path: Path, e: Exception) -> ParseResult:
+    """The one result of a recording its reader cannot open: an issue saying why (for an
+    ImportError, the extra to install)."""
+    res = ParseResult(FrameBatch.empty())
+    if isinstance(e, ImportError):
+        hint = f"{path}: cannot read this format: {e}"
+        if path.suffix.lower() == ".mf4":
+            hint += " (install the mf4 extra: pip install 'canest[mf4]')"
+        res.issues.append(LineIssue(0, hint))
+    else:
+        res.issues.append(LineIssue(0, f"cannot open as {path.suffix} recording: {type(e).__name__}: {e}"))
+    return res
 
 def coalesce(results: Iterator[ParseResult], min_frames: int) -> Iterator[ParseResult]:
     """Merge consecutive chunks until each holds at least ``min_frames`` frames (the batched
@@ -89,6 +105,10 @@ def _iter_recording(path, progress=None) -> Iterator[ParseResult]:
         from .mcap import iter_mcap_frames
 
         return iter_mcap_frames(p, progress=progress)
+    if kind == "blf" and not base_suffix(p)[1]:        # python-can reads a .blf.gz itself
+        from .blf import iter_blf
+
+        return iter_blf(p, progress=progress)
     if kind == "mf4":
         from .mf4 import iter_mf4
 
