@@ -213,3 +213,47 @@ def test_blf_unknown_header_version_is_an_issue_and_a_short_object_falls_back(tm
     assert len(notes) == 1 and "python-can's reader" in notes[0] and "shorter than its fields" in notes[0]
     assert [f.arbitration_id for r in res for f in r.batch.frames()] == [m.arbitration_id for m in
                                                                           can.BLFReader(str(q))]
+
+
+# ---- SQLite --------------------------------------------------------------------------------------
+def _sqlite(path: Path, rows: list[tuple], layout: str = "ts REAL, arbitration_id INTEGER, extended INTEGER, "
+            "remote INTEGER, error INTEGER, dlc INTEGER, data BLOB") -> None:
+    import sqlite3
+
+    con = sqlite3.connect(path)
+    con.execute(f"CREATE TABLE messages ({layout})")
+    con.executemany(f"INSERT INTO messages VALUES ({', '.join('?' * len(rows[0]))})", rows)
+    con.commit()
+    con.close()
+
+
+def test_sqlite_rows_as_python_can_reads_them_in_chunks(tmp_path):
+    from canest.io.sqlite import iter_sqlite
+
+    rows = [(1000.0 + i / 100, 0x100 + i % 7, 0, 0, 0, i % 9, bytes(range(i % 9))) for i in range(300)]
+    rows[10] = (1000.1, 0x18DA00F1, 1, 0, 0, 12, bytes(range(12)))        # CAN FD by its length
+    rows[11] = (1000.11, 0x123, 0, 1, 0, 4, b"")                           # remote
+    rows[12] = (1000.12, 0, 0, 0, 1, 0, b"")                               # error
+    rows[13] = (1000.13, 0x124, 0, 0, 0, 8, None)                          # no data: DLC 8, 0 bytes
+    rows[14] = (1000.14, 0x125, 0, 0, 0, 2, bytes(2))
+    p = tmp_path / "x.db"
+    _sqlite(p, rows)
+    want_data, want_other = python_can_frames(p, fd_by_length=True)
+    got = canest_read(p)
+    assert [(i.line, i.unit) for i in got["issues"]] == [(14, "frame")]
+    assert "DLC 8 but 0 data bytes" in got["issues"][0].message
+    assert got["issues"][0].t == pytest.approx(1000.13)
+    assert got["data"] == [k for k in want_data if k[3] != 0x124] and len(got["data"]) == 297
+    assert got["other"] == want_other and got["remote"] == 1 and got["errors"] == 1
+    assert {k[2] for k in got["data"]} == {"can0"} and [k[5] for k in got["data"]].count(True) == 1
+    chunks = list(iter_sqlite(p, batch_size=64))
+    assert len(chunks) == 5 and sum(c.unassigned for c in chunks) == 297
+
+
+def test_sqlite_of_another_layout_is_read_by_python_can_with_a_note(tmp_path):
+    p = tmp_path / "other.db"
+    _sqlite(p, [(1.0 + i, 0x100 + i, 0, 0, 0, 1, bytes([i]), "x") for i in range(5)],
+            layout="ts REAL, arbitration_id INTEGER, extended INTEGER, remote INTEGER, error INTEGER, "
+                   "dlc INTEGER, payload BLOB, note TEXT")
+    res = list(iter_recording(p))
+    assert any("python-can's reader" in n and "payload" in n for r in res for n in r.notes)

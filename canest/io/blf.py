@@ -9,7 +9,7 @@ containers is carried over, one split by a damaged container is lost, never misr
 
 What python-can's ``BLFReader`` returns, canest returns, frame by frame; on top of it:
 
-- a frame python-can builds but canest cannot use (:func:`canest.io.linechecks.bad_frame`: a DLC
+- a frame python-can builds but canest cannot use (:func:`canest.io.linechecks.bad_frames`: a DLC
   the data disagrees with, an ID out of range) is an issue at the byte offset of its container;
 - an object of an unknown header version is an issue (python-can logs a warning and skips it);
 - objects that carry no CAN frame (markers, other buses' frames, statistics) are counted by type
@@ -31,10 +31,10 @@ from .blf_containers import CheckedBLF
 from .blf_objects import Objects, _Views, chain, parse
 from .candump import LineIssue, ParseResult
 from .channels import channel_name
+from .linechecks import bad_frames
 from .sources import MAX_ISSUES, open_error
 
 WINDOW = 4 << 20             # inflated bytes parsed at a time
-_FD_LENGTHS = np.array([0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64])
 
 
 # signature, header size, application and format versions (8 bytes), file size, uncompressed
@@ -216,7 +216,7 @@ class _Reader:
         issues = [(int(p), f"object of unknown header version {hv} (python-can skips it)", None)
                   for p, hv in got.bad_version]
         other = f.remote | f.error
-        bad, why = _bad(f)
+        bad, why = bad_frames(f.t, f.aid, f.ext, f.fd, f.dlc, f.n)
         bad &= ~other
         for i in np.flatnonzero(bad).tolist():
             issues.append((int(f.at[i]), f"not a valid frame: {why[i]}", float(f.t[i])))
@@ -243,29 +243,6 @@ class _Reader:
             self.pending_t = []
             self.last_t = float(res.batch.timestamp[-1])
         return res
-
-
-def _bad(f: Objects) -> tuple[np.ndarray, dict]:
-    """The rows that are not frames canest uses, and why ({row: why}), as ``bad_frame`` says."""
-    n, dlc = f.n, f.dlc
-    classic_fd_code = (n == 8) & (((dlc >= 9) & (dlc <= 15)) | np.isin(dlc, _FD_LENGTHS[9:]))
-    too_long = ~f.fd & (n > 8)
-    classic_dlc = ~f.fd & ~too_long & (dlc != n) & ~classic_fd_code
-    fd_len = np.where(dlc <= 15, _FD_LENGTHS[np.minimum(dlc, 15)], -1)
-    fd_dlc = f.fd & (n != dlc) & ~((dlc <= 15) & (n == fd_len))
-    bad_id = ~f.ext & (f.aid > 0x7FF)
-    bad = too_long | classic_dlc | fd_dlc | bad_id
-    why = {}
-    for i in np.flatnonzero(bad).tolist():
-        if too_long[i]:
-            why[i] = f"{int(n[i])} data bytes in a classic CAN frame"
-        elif classic_dlc[i]:
-            why[i] = f"DLC {int(dlc[i])} but {int(n[i])} data bytes (line cut off?)"
-        elif fd_dlc[i]:
-            why[i] = f"CAN FD DLC {int(dlc[i])} but {int(n[i])} data bytes (line cut off?)"
-        else:
-            why[i] = f"arbitration ID 0x{int(f.aid[i]):X} out of range"
-    return bad, why
 
 
 def _names(chans: np.ndarray) -> tuple[np.ndarray, list[str]]:

@@ -15,7 +15,7 @@ from .compression import split_suffix
 
 
 class Format(NamedTuple):
-    reader: str     # "candump" (python-can's reader when the lines are not candump's), "blf", "mcap", "mf4", "python-can"
+    reader: str     # "candump" (python-can's reader when the lines are not candump's), "blf", "mcap", "mf4", "sqlite", "python-can"
     writer: str     # "candump", "mcap", "sqlite", "python-can"
     text: bool      # read line by line; a ``.gz`` / ``.zst`` of it is read and written (compression)
     fd_flags: bool  # keeps CAN FD's BRS and ESI flags (canest's reader and writer of the suffix)
@@ -26,7 +26,7 @@ FORMATS: dict[str, Format] = {
     ".blf": Format("blf", "python-can", False, True),      # numpy over the containers (canest.io.blf)
     ".csv": Format("python-can", "python-can", True, False),
     # python-can 4.6's SqliteWriter drops messages (see canest.io.writers): canest writes the layout
-    ".db": Format("python-can", "sqlite", False, False),
+    ".db": Format("sqlite", "sqlite", False, False),        # one query, by columns (canest.io.sqlite)
     ".log": Format("candump", "candump", True, True),
     ".mf4": Format("mf4", "python-can", False, True),      # asammdf's arrays (canest.io.mf4)
     # written by python-can's TRCWriter with CAN FD lines (canest.io.trcwriter)

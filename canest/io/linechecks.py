@@ -2,7 +2,7 @@
 TRC 2.x lines as PEAK defines them (:func:`flag_fix`).
 
 - :func:`bad_frame`: a message that is not a frame canest should use (a DLC that disagrees with
-  the data, a non-finite time, an ID out of range);
+  the data, a non-finite time, an ID out of range); :func:`bad_frames` the same over columns;
 - :func:`line_check`: a text line python-can read wrongly (a CSV flag other than 0/1, an
   ASC/TRC data byte of one hex digit);
 - :func:`flag_fix`: TRC 2.x ``FB`` is BRS, ``FE`` ESI, ``BI`` both (python-can 4.6 reads ``FE``
@@ -12,9 +12,12 @@ from __future__ import annotations
 
 import math
 import re
-from typing import Callable, Optional
+from typing import TYPE_CHECKING, Callable, Optional
 
-import can
+import numpy as np
+
+if TYPE_CHECKING:
+    import can
 
 _FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
 
@@ -38,6 +41,34 @@ def bad_frame(msg: can.Message) -> Optional[str]:
     if msg.arbitration_id < 0 or msg.arbitration_id >= (1 << (29 if msg.is_extended_id else 11)):
         return f"arbitration ID 0x{msg.arbitration_id:X} out of range"
     return None
+
+
+def bad_frames(t: np.ndarray, aid: np.ndarray, ext: np.ndarray, fd: np.ndarray, dlc: np.ndarray,
+               n: np.ndarray) -> tuple[np.ndarray, dict[int, str]]:
+    """:func:`bad_frame` over columns (time, ID, extended, CAN FD, the message's DLC, its data
+    length): a bool mask of the rows that are not frames, and why for each ({row: why})."""
+    dlc, n = dlc.astype(np.int64), n.astype(np.int64)
+    fd_len = np.asarray(_FD_LENGTHS)
+    bad_t = ~np.isfinite(t)
+    too_long = ~fd & (n > 8)
+    classic_code = (n == 8) & (((dlc >= 9) & (dlc <= 15)) | np.isin(dlc, fd_len[9:]))
+    classic_dlc = ~fd & ~too_long & (dlc != n) & ~classic_code
+    fd_dlc = fd & (n != dlc) & ~((dlc <= 15) & (n == fd_len[np.clip(dlc, 0, 15)]))
+    bad_id = aid.astype(np.int64) >= np.where(ext, 1 << 29, 1 << 11)
+    bad = bad_t | too_long | classic_dlc | fd_dlc | bad_id
+    why = {}
+    for i in np.flatnonzero(bad).tolist():
+        if bad_t[i]:
+            why[i] = f"timestamp {t[i]} is not finite"
+        elif too_long[i]:
+            why[i] = f"{int(n[i])} data bytes in a classic CAN frame"
+        elif classic_dlc[i]:
+            why[i] = f"DLC {int(dlc[i])} but {int(n[i])} data bytes (line cut off?)"
+        elif fd_dlc[i]:
+            why[i] = f"CAN FD DLC {int(dlc[i])} but {int(n[i])} data bytes (line cut off?)"
+        else:
+            why[i] = f"arbitration ID 0x{int(aid[i]):X} out of range"
+    return bad, why
 
 
 def line_check(base: str, header_text: str) -> Callable[[str, can.Message], Optional[str]]:

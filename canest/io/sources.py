@@ -4,6 +4,7 @@ formats (:data:`canest.io.formats.FORMATS`), like python-can's LogReader.
 - ``.log`` in candump format: canest's vectorized reader (:mod:`canest.io.candump`);
 - ``.mcap``: raw frames written by canest (:mod:`canest.io.mcap`);
 - ``.blf``: the containers' objects parsed with numpy (:mod:`canest.io.blf`);
+- ``.db``: python-can's SQLite table by columns (:mod:`canest.io.sqlite`);
 - ``.mf4``: asammdf's arrays of the CAN bus logging groups (:mod:`canest.io.mf4`);
 - every other format python-can reads (``.asc .blf .csv .db .mf4 .trc``).
 
@@ -23,7 +24,7 @@ from .formats import FORMATS, SUPPORTED, base_suffix, check_compression
 
 
 def recording_kind(path: Path) -> str:
-    """``"blf"``, ``"candump"``, ``"mcap"``, ``"mf4"`` or ``"python-can"``: the reader of ``path`` (FORMATS)."""
+    """``"blf"``, ``"candump"``, ``"mcap"``, ``"mf4"``, ``"sqlite"`` or ``"python-can"``: the reader of ``path`` (FORMATS)."""
     fmt = FORMATS.get(base_suffix(path)[0])
     if fmt is not None:
         check_compression(path)
@@ -109,6 +110,10 @@ def _iter_recording(path, progress=None) -> Iterator[ParseResult]:
         from .blf import iter_blf
 
         return iter_blf(p, progress=progress)
+    if kind == "sqlite":
+        from .sqlite import iter_sqlite
+
+        return iter_sqlite(p, progress=progress)
     if kind == "mf4":
         from .mf4 import iter_mf4
 
