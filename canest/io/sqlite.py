@@ -73,18 +73,24 @@ def iter_sqlite(path, batch_size: int = 65536, progress=None) -> Iterator[ParseR
         con.close()
 
 
-def _floats(values, default: float) -> np.ndarray:
-    return np.array([default if v is None else v for v in values], np.float64)
+def _ints(values: tuple, default: int = 0) -> np.ndarray:
+    try:
+        return np.fromiter(values, np.int64, len(values))
+    except TypeError:                       # NULLs (or text) in the column
+        return np.array([default if v is None else int(v) for v in values], np.int64)
 
 
 def _chunk(rows: list, first: int, last_t: Optional[float]) -> ParseResult:
     ts, aid, ext, remote, error, dlc, data = zip(*rows)
-    t = _floats(ts, math.nan)
-    aid = np.array([0 if v is None else v for v in aid], np.int64)
-    ext, remote, error = (np.array([bool(v) for v in c], bool) for c in (ext, remote, error))
-    payload = [b"" if d is None else bytes(d) for d in data]
+    t = np.array(ts, np.float64)            # NULL: nan (an issue)
+    aid = _ints(aid)
+    ext, remote, error = (_ints(c) != 0 for c in (ext, remote, error))
+    if set(map(type, data)) != {bytes}:      # NULLs, text or memoryviews: as bytes
+        data = tuple(b"" if d is None else bytes(d) for d in data)
+    payload = data
     n = np.fromiter(map(len, payload), np.int64, len(payload))
-    dlc = np.array([ln if d is None else d for d, ln in zip(dlc, n.tolist())], np.int64)
+    dlc = _ints(dlc, -1)
+    dlc = np.where(dlc < 0, n, dlc)
     fd = n > 8                                  # no FD column: the length says it
     other = remote | error
     bad, why = bad_frames(t, aid, ext, fd, dlc, n)
@@ -112,7 +118,8 @@ def _batch(t, aid, ext, fd, n, payload: list, rows: np.ndarray) -> FrameBatch:
     ln = n[rows]
     w = max(8, int(ln.max()))
     data = np.zeros((len(rows), w), np.uint8)
-    flat = np.frombuffer(b"".join(payload[i] for i in rows.tolist()), np.uint8)
+    keep = payload if len(rows) == len(payload) else [payload[i] for i in rows.tolist()]
+    flat = np.frombuffer(b"".join(keep), np.uint8)
     if flat.size:
         r = np.repeat(np.arange(len(rows)), ln)
         c = np.arange(flat.size) - np.repeat(np.cumsum(ln) - ln, ln)
