@@ -125,6 +125,10 @@ class _Collector:
 def iter_python_can(path: Path, batch_size: int = 65536, progress=None) -> Iterator[ParseResult]:
     path = Path(path)
     base, comp = base_suffix(path)
+    if base in (".asc", ".trc"):
+        from .textfast import iter_text_fast
+
+        return iter_text_fast(path, base, batch_size, progress)
     if base in TEXT_SUFFIXES:
         return _iter_text(path, base, batch_size, progress)
     if base == ".blf" and not comp:
@@ -277,17 +281,29 @@ def _text_warning(ref: list) -> Callable[[str], None]:
 
 
 def _iter_text(path: Path, base: str, batch_size: int, progress) -> Iterator[ParseResult]:
-    make = _READERS[base]
     try:
         fh = open_read(path)
     except OSError as e:
         yield open_error(path, e)
         return
+    try:
+        yield from text_lines(fh, base, batch_size, progress)
+    finally:
+        fh.close()
+
+
+def text_lines(fh, base: str, batch_size: int, progress, header: Optional[list] = None,
+               lineno: int = 0, last_t: Optional[float] = None) -> Iterator[ParseResult]:
+    """The lines of ``fh`` (binary, read with ``readline``) through python-can's reader of
+    ``base``: ``header`` — (line number, text) lines replayed first (a file's header, when
+    ``fh`` holds lines from inside it) —, ``lineno`` the number of the line before ``fh``'s
+    first, ``last_t`` the time of the frame before it."""
+    make = _READERS[base]
     col = _Collector(batch_size, progress, base)
+    col.last_t = last_t
     kind_of = line_kind(base)
-    header: list[tuple[int, str]] = []    # the lines before the first frame, replayed on a restart
+    header = list(header or [])           # the lines before the first frame, replayed on a restart
     header_done = False
-    lineno = 0
     ref: list = [None]
     last_fail = None
     check = fix = None
@@ -336,7 +352,6 @@ def _iter_text(path: Path, base: str, batch_size: int, progress) -> Iterator[Par
                 ref[0] = None
     finally:
         warnings.__exit__()
-        fh.close()
     yield col.take()
 
 
