@@ -257,3 +257,61 @@ def test_sqlite_of_another_layout_is_read_by_python_can_with_a_note(tmp_path):
                    "dlc INTEGER, payload BLOB, note TEXT")
     res = list(iter_recording(p))
     assert any("python-can's reader" in n and "payload" in n for r in res for n in r.notes)
+
+
+# ---- ASC and TRC ---------------------------------------------------------------------------------
+def test_asc_fast_lines_and_python_can_lines_interleave_in_file_order(tmp_path, monkeypatch):
+    """A python-can ASC with CANoe's other lines, CAN FD, remote and error frames among the plain
+    frames, read in small blocks: the same frames as python-can's reader, the other lines
+    counted, a garbled line reported by its number."""
+    import canest.io.textfast as tf
+    from test_formats_conformance import CANOE_SNIPPET
+
+    monkeypatch.setattr(tf, "CHUNK", 700)
+    p = tmp_path / "mix.asc"
+    with can.ASCWriter(str(p)) as w:
+        for rep in range(30):
+            for m in _synthetic():
+                m.timestamp += rep
+                w.on_message_received(m)
+    lines = p.read_text().splitlines(keepends=True)
+    extra = [ln for ln in CANOE_SNIPPET.splitlines(keepends=True)
+             if "Statistic" in ln or "SV:" in ln or "OverloadFrame" in ln]
+    body = lines[5:]
+    lines = lines[:5] + body[:200] + extra + body[200:400] + extra + body[400:]
+    bad = 5 + 300
+    assert " d " in lines[bad]
+    ref = tmp_path / "ref.asc"                     # python-can raises on the garbled line
+    ref.write_text("".join(lines[:bad] + lines[bad + 1:]))
+    want_data, want_other = python_can_frames(ref)
+    lines[bad] = lines[bad].replace(" d ", " d Z ")
+    p.write_text("".join(lines))
+    got = canest_read(p)
+    assert [(i.line, i.unit) for i in got["issues"]] == [(bad + 1, "line")]
+    assert got["data"] == want_data and len(want_data) == 30 * 24 - 1
+    assert got["other"] == want_other
+    assert got["skipped"] == {"statistic": 2, "system_variable": 2, "trigger_block": 2,
+                              "start_of_measurement": 1}
+    assert got["errors"] == sum(k[0] == "error" for k in want_other) + 4     # overload frames
+
+
+def test_trc_fast_lines_keep_channels_flags_and_line_numbers(tmp_path, monkeypatch):
+    import canest.io.textfast as tf
+    from canest.frame import Frame, FrameBatch
+    from canest.io.writers import write_log
+
+    monkeypatch.setattr(tf, "CHUNK", 500)
+    msgs = [m for m in _synthetic() if not (m.is_remote_frame or m.is_error_frame)] * 20
+    p = tmp_path / "x.trc"
+    write_log(p, FrameBatch.from_frames([Frame.from_can_message(m, f"can{m.channel}") for m in msgs]))
+    got = canest_read(p)
+    assert not got["issues"]
+    assert [(k[2], k[3], k[5], k[6], k[7], k[8]) for k in got["data"]] == [
+        (f"can{m.channel}", m.arbitration_id, m.is_fd, bytes(m.data), m.is_fd and m.bitrate_switch,
+         m.is_fd and m.error_state_indicator) for m in msgs]
+    # the lines read here carry their line numbers (the first frame line, read with the header
+    # by python-can's reader, does not)
+    rows = np.concatenate([r.batch.source_rows for r in iter_recording(p) if r.batch.source_rows is not None])
+    text = p.read_text().splitlines()
+    assert all(not text[i - 1].startswith(";") and text[i - 1].split()[0].isdigit() for i in rows.tolist())
+    assert len(rows) == len(msgs) - 1 and np.all(np.diff(rows) == 1)

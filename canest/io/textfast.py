@@ -37,7 +37,7 @@ from .sources import open_error
 _DLC2LEN = np.array([0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64], np.int64)
 _PCAN_FD = {b"DT": (False, False, False), b"FD": (True, False, False), b"FB": (True, True, False),
             b"FE": (True, False, True), b"BI": (True, True, True)}
-_DATA = rb"((?:[ \t]+[0-9A-Fa-f]{2}(?![^ \t\r\n]))*)"      # tokens of two hex digits
+_DATA = rb"((?:[ \t]+[0-9A-Fa-f]{2})*)"      # tokens of two hex digits (a longer one fails the rest)
 _EOL = rb"[ \t]*\r?$"
 _HEXDIG = np.full(256, 255, np.int64)
 for _i, _c in enumerate(b"0123456789abcdef"):
