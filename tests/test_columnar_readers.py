@@ -315,3 +315,24 @@ def test_trc_fast_lines_keep_channels_flags_and_line_numbers(tmp_path, monkeypat
     text = p.read_text().splitlines()
     assert all(not text[i - 1].startswith(";") and text[i - 1].split()[0].isdigit() for i in rows.tolist())
     assert len(rows) == len(msgs) - 1 and np.all(np.diff(rows) == 1)
+
+
+# ---- MCAP (canest.CanFrame, one message per frame) -----------------------------------------------
+def test_mcap_frames_decoded_in_batches_with_a_malformed_message_named(tmp_path):
+    from canest.frame import Frame, FrameBatch
+    from canest.io.mcap import McapSink, iter_mcap_frames
+
+    frames = [Frame(100.0 + i / 100, f"can{i % 2}", 0x100 + i, i % 3 == 0, i % 5 == 0,
+                    bytes(range(i % 5 == 0 and 12 or i % 9)), False, False, i % 10 == 0, i % 15 == 0)
+              for i in range(50)]
+    p = tmp_path / "f.mcap"
+    with McapSink(p) as s:
+        s.write_frames(FrameBatch.from_frames(frames[:20]))
+        s.write_message("/can/frames", "canest.CanFrame", 100.2, {"t": 100.2, "channel": "can0"})
+        s.write_frames(FrameBatch.from_frames(frames[20:]))
+    chunks = list(iter_mcap_frames(p, batch_size=16))
+    issues = [i for c in chunks for i in c.issues]
+    assert [(i.line, i.unit) for i in issues] == [(21, "frame")] and "malformed" in issues[0].message
+    assert issues[0].t == pytest.approx(100.19)
+    got = [f for c in chunks for f in c.batch.frames()]
+    assert got == frames

@@ -171,12 +171,14 @@ def iter_mcap_records(path, with_sequence: bool = False) -> Iterator[tuple]:
 
 
 def iter_mcap_frames(path, batch_size: int = 65536, progress=None) -> Iterator[ParseResult]:
-    """Raw CAN frames from the ``canest.CanFrame`` channels of an MCAP file canest wrote."""
-    from ..frame import Frame
+    """Raw CAN frames from the ``canest.CanFrame`` channels of an MCAP file canest wrote.
 
-    frames: list[Frame] = []
+    The messages' JSON is decoded a batch at a time (one ``json.loads`` of the batch as a JSON
+    array) into columns; a batch with a malformed message is decoded message by message, each
+    malformed one an issue naming it."""
+    pending: list[bytes] = []
     seen_schema = False
-    n = 0
+    n = frames = 0                  # messages, frames read
     next_seq: dict[str, int] = {}
     try:
         for topic, schema, _t, data, seq in iter_mcap_records(path, with_sequence=True):
@@ -190,30 +192,71 @@ def iter_mcap_frames(path, batch_size: int = 65536, progress=None) -> Iterator[P
                 raise McapReadIssue(f"MCAP file is corrupt: {topic} message {exp} is followed by "
                                     f"{seq} ({abs(seq - exp)} missing or out of order)")
             next_seq[topic] = seq + 1
-            try:
-                d = json.loads(data)
-                fd = bool(d.get("fd", False))
-                frames.append(Frame(float(d["t"]) if "t" in d else d["timestamp"]["sec"] + d["timestamp"]["nsec"] * 1e-9,
-                                    str(d["channel"]), int(d["id"]), bool(d["extended"]), fd,
-                                    bytes.fromhex(d["data"]), False, False,
-                                    fd and bool(d.get("brs", False)), fd and bool(d.get("esi", False))))
-            except (ValueError, KeyError, TypeError) as e:
-                res = ParseResult(FrameBatch.from_frames(frames) if frames else FrameBatch.empty())
-                res.issues.append(LineIssue(n + 1, f"malformed canest.CanFrame message #{n + 1}: {e}",
-                                            unit="frame"))
-                frames = []
+            pending.append(data)
+            if len(pending) >= batch_size:
+                res = _frames_result(pending, n)
+                n, frames, pending = n + len(pending), frames + len(res.batch), []
                 yield res
-                continue
-            n += 1
-            if len(frames) >= batch_size:
-                yield ParseResult(FrameBatch.from_frames(frames))
-                frames = []
     except McapReadIssue as e:
-        res = ParseResult(FrameBatch.from_frames(frames) if frames else FrameBatch.empty())
-        res.issues.append(LineIssue(n + 1, f"{e} (after {n} frames)", unit="frame"))
+        res = _frames_result(pending, n)
+        frames += len(res.batch)
+        res.issues.append(LineIssue(frames + 1, f"{e} (after {frames} frames)", unit="frame"))
         yield res
         return
-    res = ParseResult(FrameBatch.from_frames(frames) if frames else FrameBatch.empty())
+    res = _frames_result(pending, n)
     if not seen_schema:
         res.issues.append(LineIssue(0, "no canest.CanFrame channel in this MCAP file (not written by canest?)"))
     yield res
+
+
+def _frames_result(datas: list[bytes], before: int) -> ParseResult:
+    """``canest.CanFrame`` JSON messages (the ``before``-th message of the file first) as one
+    result: their frames, and an issue for each malformed one."""
+    if not datas:
+        return ParseResult(FrameBatch.empty())
+    try:
+        msgs = json.loads(b"[" + b",".join(datas) + b"]")
+        return ParseResult(_frame_columns(msgs))
+    except (ValueError, KeyError, TypeError, AttributeError):
+        pass
+    good, issues = [], []
+    for i, data in enumerate(datas):
+        try:
+            d = json.loads(data)
+            t = float(_frame_columns([d]).timestamp[0])
+            good.append(d)
+        except (ValueError, KeyError, TypeError, AttributeError) as e:
+            k = before + i + 1
+            issues.append(LineIssue(k, f"malformed canest.CanFrame message #{k}: {e}", unit="frame",
+                                    t=t if good else None))
+    res = ParseResult(_frame_columns(good) if good else FrameBatch.empty())
+    res.issues = issues
+    return res
+
+
+def _frame_columns(msgs: list) -> FrameBatch:
+    """Decoded ``canest.CanFrame`` messages as a FrameBatch."""
+    import numpy as np
+
+    t = np.array([float(d["t"]) if "t" in d else d["timestamp"]["sec"] + d["timestamp"]["nsec"] * 1e-9
+                  for d in msgs], np.float64)
+    names = [str(d["channel"]) for d in msgs]
+    chans = sorted(set(names))
+    idx = {c: i for i, c in enumerate(chans)}
+    payload = [bytes.fromhex(d["data"]) for d in msgs]
+    ln = np.fromiter(map(len, payload), np.int64, len(payload))
+    w = max(8, int(ln.max(initial=0)))
+    data = np.zeros((len(msgs), w), np.uint8)
+    flat = np.frombuffer(b"".join(payload), np.uint8)
+    if flat.size:
+        r = np.repeat(np.arange(len(msgs)), ln)
+        data[r, np.arange(flat.size) - np.repeat(np.cumsum(ln) - ln, ln)] = flat
+    fd = np.array([bool(d.get("fd", False)) for d in msgs], bool)
+    brs = esi = None
+    if fd.any():
+        brs = fd & np.array([bool(d.get("brs", False)) for d in msgs], bool)
+        esi = fd & np.array([bool(d.get("esi", False)) for d in msgs], bool)
+    return FrameBatch(t, np.array([idx[c] for c in names], np.int16), chans,
+                      np.array([int(d["id"]) for d in msgs], np.uint32),
+                      np.array([bool(d["extended"]) for d in msgs], bool), fd, ln.astype(np.uint8),
+                      data, bitrate_switch=brs, error_state_indicator=esi)
