@@ -58,6 +58,7 @@ class Spec(NamedTuple):
     ext_by_length: bool       # TRC: an ID of more than 4 digits is extended; ASC: the ``x``
     length: str               # "asc": the DLC, its first min(8, len) bytes; "dlc"/"len": TRC's
     exact: bool               # every data token is one of the frame's (nothing after them)
+    layout: tuple = ()        # the fields before the data, for runs of one layout (textcols)
 
 
 def _spec(body: bytes, groups: tuple, **kw) -> Spec:
@@ -74,7 +75,7 @@ def asc_spec(header: str) -> Optional[Spec]:
             rb"([0-9A-Fa-f])(?![^ \t\r\n])" + _DATA + rb"(?:[ \t]+[^\r\n]*)?\r?")
     return _spec(body, ("t", "ch", "id", "x", "len", "data"), time=lambda t: t + 0.0,
                  channel=lambda c: channel_name(int(c) - 1, ".asc"), ext_by_length=False,
-                 length="asc", exact=False)
+                 length="asc", exact=False, layout=("time", "chan", "idx", "dir", "d", "dlc1"))
 
 
 def trc_spec(header: str) -> Optional[Spec]:
@@ -90,11 +91,13 @@ def trc_spec(header: str) -> Optional[Spec]:
     sp, num, hexid = rb"[ \t]+", rb"(\d+\.\d*)", rb"([0-9A-Fa-f]{1,8})"
     if version == "1.1":
         body = rb"[ \t]*\d+\)" + sp + num + sp + rb"(?:Rx|Tx)" + sp + hexid + sp + rb"(\d)" + _DATA + _EOL
-        return _spec(body, ("t", "id", "len", "data"), length="dlc", **kw)
+        return _spec(body, ("t", "id", "len", "data"), length="dlc",
+                     layout=("seq)", "time", "dir", "id", "len"), **kw)
     if version == "1.3":
         body = (rb"[ \t]*\d+\)" + sp + num + sp + rb"(\d+)" + sp + rb"(?:Rx|Tx)" + sp + hexid + sp
                 + rb"-" + sp + rb"(\d)" + _DATA + _EOL)
-        return _spec(body, ("t", "ch", "id", "len", "data"), length="dlc", **kw)
+        return _spec(body, ("t", "ch", "id", "len", "data"), length="dlc",
+                     layout=("seq)", "time", "chan", "dir", "id", "-", "len"), **kw)
     m = re.search(r"^;\$COLUMNS=(\S+)", header, re.M)
     cols = m.group(1).split(",") if m else []
     field = {"N": (rb"\d+", None), "O": (rb"(-?\d+\.\d*)", "t"), "T": (rb"(DT|FD|FB|FE|BI)", "type"),
@@ -110,7 +113,10 @@ def trc_spec(header: str) -> Optional[Spec]:
         if g:
             groups.append(g)
     body = rb"[ \t]*" + sp.join(parts) + _DATA + _EOL
-    return _spec(body, tuple(groups) + ("data",), length="dlc" if "L" in cols else "len", **kw)
+    roles = {"N": "seq", "O": "time", "T": "type", "B": "chan", "I": "id", "d": "dir", "R": "-",
+             "L": "len", "l": "len"}
+    return _spec(body, tuple(groups) + ("data",), length="dlc" if "L" in cols else "len",
+                 layout=tuple(roles[c] for c in cols[:-1]), **kw)
 
 
 SPECS = {".asc": asc_spec, ".trc": trc_spec}
@@ -184,6 +190,67 @@ def parse_lines(spec: Spec, chunk: bytes, first_line: int) -> Rows:
             other[i] = lines[i]
         batch = batch.take(np.flatnonzero(ok))
     return Rows(fast, batch, other)
+
+
+def parse_block(spec: Spec, chunk: bytes, first_line: int) -> Rows:
+    """:func:`parse_lines`, the runs of lines of one layout taken as columns first
+    (:mod:`canest.io.textcols`)."""
+    from . import textcols
+
+    arr = np.frombuffer(chunk, np.uint8)
+    ends = np.flatnonzero(arr == 10)
+    starts = np.concatenate(([0], ends[:-1] + 1))
+    done = np.zeros(len(ends), bool)
+    batches = []
+    for idx, m in textcols.groups(arr, starts, ends) if spec.layout else ():
+        for _pattern in range(8):          # the lines of each blank pattern (IDs of 2, 3, 8 digits)
+            same = np.flatnonzero(textcols.same_blanks(m))
+            f = textcols.parse_run(m[same], spec.layout, spec.length)
+            if f is not None and f.ok.any():
+                rows = idx[same[f.ok]]
+                done[rows] = True
+                batches.append(_fields_batch(spec, f, rows + first_line))
+            left = np.ones(len(m), bool)
+            left[same] = False
+            if left.sum() < textcols.MIN_RUN:
+                break
+            idx, m = idx[left], m[left]
+    if not done.any():
+        return parse_lines(spec, chunk, first_line)
+    fast = done.copy()
+    other: list = [b""] * len(ends)
+    rest = np.flatnonzero(~done)
+    if len(rest):
+        lines = chunk.split(b"\n")
+        sub = parse_lines(spec, b"".join(lines[i] + b"\n" for i in rest.tolist()), 0)
+        fast[rest] = sub.fast
+        for i, o in zip(rest.tolist(), sub.other):
+            other[i] = o
+        if sub.batch is not None and len(sub.batch):
+            sub.batch.source_rows = rest[sub.batch.source_rows] + first_line
+            batches.append(sub.batch)
+    batch = FrameBatch.concat(batches)
+    batch = batch.take(np.argsort(batch.source_rows, kind="stable"))
+    return Rows(fast, batch, other)
+
+
+def _fields_batch(spec: Spec, f, linenos: np.ndarray) -> FrameBatch:
+    ok = f.ok
+    if f.chan is not None:
+        vals, inv = np.unique(f.chan[ok], return_inverse=True)
+        names = [spec.channel(int(v)) for v in vals.tolist()]
+        ch = inv.astype(np.int16).ravel()
+    else:
+        names, ch = [spec.channel(1)], np.zeros(int(ok.sum()), np.int16)
+    fd = f.fd[ok]
+    n = f.n[ok]
+    w = max(8, int(n.max(initial=0)))
+    anyfd = bool(fd.any())
+    return FrameBatch(spec.time(f.t[ok]), ch, names, f.aid[ok].astype(np.uint32), f.ext[ok], fd,
+                      n.astype(np.uint8), np.ascontiguousarray(f.data[ok, :w]),
+                      source_rows=linenos.astype(np.int64),
+                      bitrate_switch=f.brs[ok] if anyfd else None,
+                      error_state_indicator=f.esi[ok] if anyfd else None)
 
 
 def _batch(t, chan, aid, ext, fd, brs, esi, n, ntok, flat, linenos, ok) -> FrameBatch:
@@ -293,7 +360,7 @@ class _Run:
         yield from self._slow_run()
 
     def _lines(self, spec, buf: bytes, first: int) -> Iterator[ParseResult]:
-        rows = parse_lines(spec, buf, first)
+        rows = parse_block(spec, buf, first)
         fast = rows.fast
         edges = np.flatnonzero(np.diff(fast.astype(np.int8))) + 1
         starts = [0] + edges.tolist()
