@@ -367,3 +367,26 @@ def test_columns_of_one_layout_and_the_line_parser_agree_with_python_can(suffix,
     cols, plain = parse_block(spec, buf, 1), parse_lines(spec, buf, 1)
     assert list(cols.batch.frames()) == list(plain.batch.frames())
     assert np.array_equal(cols.fast, plain.fast) and cols.fast.sum() >= 5990
+
+
+def test_csv_lines_as_python_can_reads_them_and_unassigned_counted(tmp_path):
+    p = tmp_path / "x.csv"
+    with can.CSVWriter(str(p)) as w:
+        for rep in range(10):
+            for m in _synthetic():
+                m.timestamp += rep
+                w.on_message_received(m)
+    lines = p.read_text().splitlines(keepends=True)
+    bad = 100
+    ref = tmp_path / "ref.csv"
+    ref.write_text("".join(lines[:bad] + lines[bad + 1:]))
+    want_data, want_other = python_can_frames(ref, fd_by_length=True)
+    f = lines[bad].split(",")
+    lines[bad] = ",".join(f[:2] + ["2"] + f[3:])                # extended flag 2: python-can reads 0
+    p.write_text("".join(lines))
+    res = list(iter_recording(p))
+    got = canest_read(p)
+    assert [(i.line, i.unit) for i in got["issues"]] == [(bad + 1, "line")]
+    assert got["data"] == want_data and got["other"] == want_other
+    assert sum(r.unassigned for r in res) == len(want_data) and {k[2] for k in got["data"]} == {"can0"}
+    assert sum(k[5] for k in got["data"]) == 60                   # CAN FD by its length

@@ -125,7 +125,7 @@ class _Collector:
 def iter_python_can(path: Path, batch_size: int = 65536, progress=None) -> Iterator[ParseResult]:
     path = Path(path)
     base, comp = base_suffix(path)
-    if base in (".asc", ".trc"):
+    if base in (".asc", ".trc", ".csv"):
         from .textfast import iter_text_fast
 
         return iter_text_fast(path, base, batch_size, progress)

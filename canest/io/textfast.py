@@ -19,6 +19,7 @@ frames counted, issues naming their line, a last line without its newline.
 """
 from __future__ import annotations
 
+import binascii
 import operator
 import re
 from datetime import datetime, timedelta, timezone
@@ -29,7 +30,7 @@ import numpy as np
 
 from ..frame import FrameBatch
 from .candump import ParseResult
-from .channels import channel_name
+from .channels import FIRST, NO_CHANNEL_COLUMN, channel_name
 from .compression import CompressedStreamError, open_read
 from .linekinds import line_kind
 from .sources import open_error
@@ -119,7 +120,30 @@ def trc_spec(header: str) -> Optional[Spec]:
                  layout=tuple(roles[c] for c in cols[:-1]), **kw)
 
 
-SPECS = {".asc": asc_spec, ".trc": trc_spec}
+def csv_spec(header: str) -> Optional[Spec]:
+    """python-can's CSV data frames: ``<time>,0x<id>,<extended>,0,0,<DLC>,<base64 data>``."""
+    if header.strip() != "timestamp,arbitration_id,extended,remote,error,dlc,data":
+        return None
+    body = rb"(\d+\.\d*|\d+),(0x[0-9a-fA-F]{1,8}),([01]),0,0,(\d{1,2}),([A-Za-z0-9+/]*={0,2})\r?"
+    return _spec(body, ("t", "id", "x", "len", "data"), time=lambda t: t, channel=lambda c: FIRST,
+                 ext_by_length=False, length="csv", exact=True)
+
+
+def _base64(texts) -> list:
+    """Each payload decoded as python-can decodes it (None where it raises)."""
+    try:
+        return list(map(binascii.a2b_base64, texts))
+    except binascii.Error:
+        out = []
+        for x in texts:
+            try:
+                out.append(binascii.a2b_base64(x))
+            except binascii.Error:
+                out.append(None)
+        return out
+
+
+SPECS = {".asc": asc_spec, ".trc": trc_spec, ".csv": csv_spec}
 
 
 class Rows(NamedTuple):
@@ -155,16 +179,33 @@ def parse_lines(spec: Spec, chunk: bytes, first_line: int) -> Rows:
     ids = col("id")
     aid = np.array([int(x, 16) for x in ids], np.int64)
     ext = (np.array([len(x) > 4 for x in ids], bool) if spec.ext_by_length
-           else np.array([x == b"x" for x in col("x")], bool))
+           else np.array([x in (b"x", b"1") for x in col("x")], bool))
     fd = brs = esi = np.zeros(len(rows), bool)
     if "type" in g:
         flags = np.array([_PCAN_FD[x] for x in col("type")], bool).reshape(-1, 3)
         fd, brs, esi = flags[:, 0], flags[:, 1] & flags[:, 0], flags[:, 2] & flags[:, 0]
     data_txt = col("data")
-    ntok = np.fromiter(map(len, map(bytes.split, data_txt)), np.int64, len(rows))
-    flat = np.frombuffer(bytes.fromhex(b" ".join(data_txt).decode("ascii")), np.uint8)
     length = col("len")
-    if spec.length == "asc":
+    if spec.length == "csv":
+        payload = _base64(data_txt)
+        ntok = np.array([-1 if d is None else len(d) for d in payload], np.int64)
+        flat = np.frombuffer(b"".join(d for d in payload if d is not None), np.uint8)
+        flat = np.concatenate((flat, np.zeros(1, np.uint8)))     # rows with no payload index 0
+        ntok_flat = np.maximum(ntok, 0)
+        v = np.array([int(x) for x in length], np.int64)
+        fd = ntok > 8                        # no FD column: the length says it
+        n = ntok_flat
+        code_ok = np.isin(v, (9, 10, 11, 12, 13, 14, 15, 12, 16, 20, 24, 32, 48, 64))
+        ok = (ntok >= 0) & np.where(fd, (n <= 64) & ((n == v) | ((v <= 15) & (n == _DLC2LEN[np.clip(v, 0, 15)]))),
+                                   (n == v) | ((n == 8) & code_ok))
+        ntok = ntok_flat
+        brs = esi = np.zeros(len(rows), bool)
+    else:
+        ntok = np.fromiter(map(len, map(bytes.split, data_txt)), np.int64, len(rows))
+        flat = np.frombuffer(bytes.fromhex(b" ".join(data_txt).decode("ascii")), np.uint8)
+    if spec.length == "csv":
+        pass
+    elif spec.length == "asc":
         n = np.minimum(8, _DLC2LEN[_HEXDIG[np.frombuffer(b"".join(length), np.uint8)]])
         ok = ntok >= n
     else:
@@ -306,8 +347,9 @@ def iter_text_fast(path, base: str, batch_size: int = 65536, progress=None) -> I
             return
         # the line at which python-can's header parse ends (it takes that line along): ASC's
         # events line; for TRC a blank line (a run may start with a ";" comment line)
-        end = "internal events logged\n" if base == ".asc" else "\n"
-        header.append((header[-1][0] if header else 0, end))
+        if base != ".csv":
+            end = "internal events logged\n" if base == ".asc" else "\n"
+            header.append((header[-1][0] if header else 0, end))
         run = _Run(base, batch_size, progress, header)
         yield from run.read(fh, head, spec, broken)
     finally:
@@ -394,7 +436,10 @@ class _Run:
         self.last_t = float(batch.timestamp[-1])
         if self.progress is not None:
             self.progress(None)
-        yield ParseResult(batch)
+        res = ParseResult(batch)
+        if self.base in NO_CHANNEL_COLUMN:
+            res.unassigned = len(batch)              # every frame given can0 (the replay warns)
+        yield res
 
     def _slow_run(self) -> Iterator[ParseResult]:
         if not self.slow:
