@@ -309,12 +309,12 @@ def test_trc_fast_lines_keep_channels_flags_and_line_numbers(tmp_path, monkeypat
     assert [(k[2], k[3], k[5], k[6], k[7], k[8]) for k in got["data"]] == [
         (f"can{m.channel}", m.arbitration_id, m.is_fd, bytes(m.data), m.is_fd and m.bitrate_switch,
          m.is_fd and m.error_state_indicator) for m in msgs]
-    # the lines read here carry their line numbers (the first frame line, read with the header
-    # by python-can's reader, does not)
-    rows = np.concatenate([r.batch.source_rows for r in iter_recording(p) if r.batch.source_rows is not None])
+    # every frame line is read here, with its line number; the header's lines carry no frame
+    res = list(iter_recording(p))
+    rows = np.concatenate([r.batch.source_rows for r in res if len(r.batch)])
     text = p.read_text().splitlines()
     assert all(not text[i - 1].startswith(";") and text[i - 1].split()[0].isdigit() for i in rows.tolist())
-    assert len(rows) == len(msgs) - 1 and np.all(np.diff(rows) == 1)
+    assert len(rows) == len(msgs) and np.all(np.diff(rows) == 1)
 
 
 # ---- MCAP (canest.CanFrame, one message per frame) -----------------------------------------------

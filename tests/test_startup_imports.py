@@ -120,3 +120,24 @@ def test_replay_modules_import_no_reader_or_fit_library(tmp_path):
     r = probe(tmp_path, "--import", *mods, watch=watch)
     loaded = [m for m in watch if m in r["modules"]]
     assert loaded == [], f"importing {mods} loaded {loaded}: {r['importers']}"
+
+
+@pytest.mark.parametrize("suffix", [".asc", ".trc", ".csv", ".blf", ".db"])
+def test_array_readers_replay_without_python_can(tmp_path, small_candump, suffix):
+    """A recording of plain data frames in a format canest reads as arrays: canest itself imports
+    neither python-can nor asammdf for it (cantools may import python-can)."""
+    from canest.frame import FrameBatch
+    from canest.io.sources import iter_recording
+    from canest.io.writers import write_log
+
+    rec = tmp_path / f"coast{suffix}"
+    write_log(rec, FrameBatch.concat([r.batch for r in iter_recording(small_candump)]))
+    summary = tmp_path / "summary.json"
+    r = probe(tmp_path, "replay", str(rec), "-c", str(ROOT / "config" / "demo-ev.toml"),
+              "--summary", str(summary), "--no-progress")
+    assert r["rc"] in (0, 1)             # CSV and SQLite warn about their missing channel column
+    assert json.loads(summary.read_text())["frames"] == 2300
+    by_canest = {m: who for m, who in r["importers"].items()
+                 if m in FOREIGN and who and who.split(".")[0] == "canest"}
+    assert by_canest == {}, f"canest imported {sorted(by_canest)} itself: {by_canest}"
+    assert "canest.io.logfile" not in r["modules"]

@@ -106,6 +106,11 @@ def _iter_recording(path, progress=None) -> Iterator[ParseResult]:
         from .mcap import iter_mcap_frames
 
         return iter_mcap_frames(p, progress=progress)
+    base = base_suffix(p)[0]
+    if kind == "python-can" and base in (".asc", ".trc", ".csv"):
+        from .textfast import iter_text_fast
+
+        return iter_text_fast(p, base, progress=progress)
     if kind == "blf" and not base_suffix(p)[1]:        # python-can reads a .blf.gz itself
         from .blf import iter_blf
 

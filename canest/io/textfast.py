@@ -32,7 +32,7 @@ from ..frame import FrameBatch
 from .candump import ParseResult
 from .channels import FIRST, NO_CHANNEL_COLUMN, channel_name
 from .compression import CompressedStreamError, open_read
-from .linekinds import line_kind
+from .linekinds import ERROR_FRAME, FRAME, line_kind
 from .sources import open_error
 
 _DLC2LEN = np.array([0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64], np.int64)
@@ -316,9 +316,7 @@ CHUNK = 4 << 20             # bytes of lines parsed at a time
 
 
 def iter_text_fast(path, base: str, batch_size: int = 65536, progress=None) -> Iterator[ParseResult]:
-    """:class:`ParseResult` chunks of an ASC or TRC file (compressed too), in file order."""
-    from .logfile import _iter_text
-
+    """:class:`ParseResult` chunks of an ASC, TRC or CSV file (compressed too), in file order."""
     path = Path(path)
     try:
         fh = open_read(path)
@@ -342,6 +340,8 @@ def iter_text_fast(path, base: str, batch_size: int = 65536, progress=None) -> I
         header = [(n + 1, r.decode("utf-8", "replace")) for n, r in enumerate(head[:-1])]
         spec = SPECS[base]("".join(t for _n, t in header))
         if spec is None and broken is None:
+            from .logfile import _iter_text
+
             fh.close()
             yield from _iter_text(path, base, batch_size, progress)
             return
@@ -368,10 +368,13 @@ class _Run:
         self.last_t: Optional[float] = None
 
     def read(self, fh, head: list, spec, broken) -> Iterator[ParseResult]:
+        if broken is not None:
+            head, rest = head, b""
+        else:                                        # the first line after the header: a block's
+            head, rest = head[:-1], head[-1] if head else b""
         for i, raw in enumerate(head):
             self._slow(i + 1, raw)
-        lineno = len(head)                           # lines read so far
-        rest = b""
+        lineno = len(head)                           # lines before ``rest``
         try:
             if broken is not None:
                 raise broken
@@ -441,15 +444,42 @@ class _Run:
             res.unassigned = len(batch)              # every frame given can0 (the replay warns)
         yield res
 
+    def _no_frames(self, first: int) -> Optional[dict]:
+        """The counts by kind of the pending lines when none of them can give a frame, an error
+        frame or an issue (complete UTF-8 lines that are headers, comments or counted events);
+        None when python-can's reader must see them."""
+        kinds: dict = {}
+        kind_of = line_kind(self.base)
+        for i, raw in enumerate(self.slow):
+            if not raw.endswith(b"\n"):
+                return None
+            try:
+                text = raw.decode("utf-8")
+            except UnicodeDecodeError:
+                return None
+            kind = kind_of(text, first + i)
+            if kind in (FRAME, ERROR_FRAME):
+                return None
+            if kind is not None and text.strip():
+                kinds[kind] = kinds.get(kind, 0) + 1
+        return kinds
+
     def _slow_run(self) -> Iterator[ParseResult]:
         if not self.slow:
             return
         import io
 
-        from .logfile import text_lines
-
         first = self.slow_from
         header = self.header if first > 1 else []
+        skipped = self._no_frames(first)
+        if skipped is not None:               # lines that carry no frame: counted by kind here
+            self.slow = []
+            res = ParseResult(FrameBatch.empty())
+            res.skipped = skipped
+            yield res
+            return
+        from .logfile import text_lines
+
         buf = io.BytesIO(b"".join(self.slow))
         self.slow = []
         for res in text_lines(buf, self.base, self.batch_size, None, header, first - 1, self.last_t):
