@@ -1,21 +1,25 @@
-"""ASC and TRC read by a tight line parser into arrays, python-can's reader for the other lines.
+"""ASC, TRC and CSV read in blocks of lines into arrays, python-can's reader for the other lines.
 
-Most lines of a recording are plain data frames of one layout. Those are parsed here with one
-regular expression and ``str.split`` into columns (no message objects, no per-line reader state):
+Most lines of a recording are plain data frames of one layout. A block of lines (4 MB) is read
+as columns: the lines of one length and blank pattern with numpy (:mod:`canest.io.textcols`),
+the others through one regular expression over the block (``findall``: every line gives its
+fields, or its text when it is not such a frame), with no message object per line:
 
 - ASC (hex base): ``<time> <channel> <id>[x] Rx|Tx d <DLC> <bytes>…`` — classic CAN frames;
 - TRC 1.1, 1.3: ``N) <offset ms> [<bus>] Rx|Tx <id> [-] <DLC> <bytes>`` with nothing after the
   bytes; TRC 2.0, 2.1: the ``$COLUMNS`` layout, types ``DT FD FB FE BI`` (CAN FD flags as PEAK
-  defines them, :func:`canest.io.linechecks.flag_fix`).
+  defines them, :func:`canest.io.linechecks.flag_fix`);
+- CSV (python-can's): ``<time>,0x<id>,<extended>,0,0,<DLC>,<base64 data>``.
 
 A line is taken here only when it gives, field by field, what python-can's reader and canest's
 checks (:mod:`canest.io.linechecks`) give for it: its time (python-can's arithmetic), ID, channel
-(:mod:`canest.io.channels`), flags, and a data byte of two hex digits for every byte its DLC
-says. Every other line — remote, error and CAN FD lines of ASC, status and event lines, comments,
-a line cut off, a bad line — goes, with the runs of such lines around it, through the reader of
-:mod:`canest.io.logfile` (python-can's, the file's header replayed before it, its line numbers
-kept), so every rule of docs/formats.md holds for them: lines counted by kind, error and overload
-frames counted, issues naming their line, a last line without its newline.
+(:mod:`canest.io.channels`), flags, and every data byte its DLC says. Runs of lines that carry no
+frame (headers, comments, the events counted by kind) are counted here; every other line —
+remote, error and CAN FD lines of ASC, remote and error lines of TRC, a line cut off, a bad
+line — goes, with the run of such lines around it, through the reader of :mod:`canest.io.logfile`
+(python-can's, the file's header replayed before it, its line numbers kept), so every rule of
+docs/formats.md holds for them: lines counted by kind, error and overload frames counted, issues
+naming their line, a last line without its newline.
 """
 from __future__ import annotations
 
