@@ -6,7 +6,12 @@ formats (:data:`canest.io.formats.FORMATS`), like python-can's LogReader.
 - ``.blf``: the containers' objects parsed with numpy (:mod:`canest.io.blf`);
 - ``.db``: python-can's SQLite table by columns (:mod:`canest.io.sqlite`);
 - ``.mf4``: asammdf's arrays of the CAN bus logging groups (:mod:`canest.io.mf4`);
-- every other format python-can reads (``.asc .blf .csv .db .mf4 .trc``).
+- ``.asc .trc .csv``: blocks of lines as columns, python-can's reader for the lines it leaves
+  (:mod:`canest.io.textfast`);
+- a ``.blf.gz``, a candump-suffixed file in another format: python-can's readers
+  (:mod:`canest.io.logfile`).
+
+Each array reader hands a file it cannot follow to python-can's reader, with a note.
 
 A text format may be compressed (``.log.gz``, ``.asc.zst``): :mod:`canest.io.compression`.
 
