@@ -338,3 +338,34 @@ def test_csv_lines_as_python_can_reads_them_and_unassigned_counted(tmp_path):
     assert got["data"] == want_data and got["other"] == want_other
     assert sum(r.unassigned for r in res) == len(want_data) and {k[2] for k in got["data"]} == {"can0"}
     assert sum(k[5] for k in got["data"]) == 60                   # CAN FD by its length
+
+
+@pytest.mark.parametrize("suffix", [".asc", ".trc"])
+def test_columns_of_one_layout_and_the_line_parser_agree_with_python_can(suffix, tmp_path):
+    """The real drive's frames as ASC / TRC: the lines of one length and layout are read as
+    columns, the others by the line parser or python-can's reader; a line whose DLC is one less
+    than its bytes (python-can reads the first DLC bytes), and an extended ID, among them."""
+    from conftest import RAV4
+
+    from canest.io.textfast import asc_spec, parse_block, parse_lines, trc_spec
+
+    msgs = list(can.LogReader(str(RAV4 / "can.log")))[:6000]
+    for m in msgs:
+        m.channel = int(m.channel[3:])
+    msgs[100].arbitration_id, msgs[100].is_extended_id = 0x18DAF110, True
+    p = tmp_path / f"drive{suffix}"
+    with can.Logger(str(p)) as w:
+        for m in msgs:
+            w.on_message_received(m)
+    lines = p.read_text().splitlines(keepends=True)
+    k = next(i for i, ln in enumerate(lines) if i > 3000 and (" d 8 " in ln or " 8    " in ln))
+    lines[k] = lines[k].replace(" d 8 ", " d 7 ") if suffix == ".asc" else lines[k]
+    p.write_text("".join(lines))
+    got = _same_as_python_can(p)
+    assert len(got["data"]) == 6000 and got["data"][100][4]
+    buf = p.read_bytes()
+    head = "".join(lines[:20])
+    spec = asc_spec(head) if suffix == ".asc" else trc_spec(head)
+    cols, plain = parse_block(spec, buf, 1), parse_lines(spec, buf, 1)
+    assert list(cols.batch.frames()) == list(plain.batch.frames())
+    assert np.array_equal(cols.fast, plain.fast) and cols.fast.sum() >= 5990
