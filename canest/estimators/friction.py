@@ -12,10 +12,14 @@ force versus slip (:mod:`.friction_fit`):
   well-excited windows and persisted (``state_dict``/``load_state``); before any is learned a
   generic passenger-car shape is used.
 
-The velocity is fitted with them (Paper C): the slip uses ``v_x = v̂_x(t₀) + ∫(a_x − β̂) dt + δv``,
-the velocity estimate at the window's start (when the wheels still rolled freely) carried through
-the window by the accelerometer, with the offset ``δv`` a third fitted parameter (prior: the
-velocity estimate's std). The velocity estimator itself is weak while all wheels slip.
+The velocity is fitted with them (Paper C): the slip uses
+``v_x = v̂_x(t₀) + ∫(a_x − β̂ − g(θ − θ₀)) dt + δv``, the velocity estimate at the window's
+start (when the wheels still rolled freely) carried through the window by the accelerometer,
+the grade change taken out by the integrated pitch rate θ once standstills measured the gyro's
+offset (:class:`.friction_windows.PitchIntegrator`), with the offset ``δv`` fitted too (prior:
+the velocity estimate's std). What the grade tracking leaves, a drift ``δq g t²/2`` (δq: the
+gyro offset's error, or the road's grade rate where the grade is not tracked), enters the std.
+The velocity estimator itself is weak while all wheels slip.
 
 The excited axle's force scale (motor torque gain) is corrected by the vehicle's force balance
 (eq. 3.23): the holding axle keeps the speed, so the balance's residual against the excited
@@ -24,9 +28,10 @@ axle's force measures the two axles' relative scale, split between them by their
 the force as read (the thesis method as it is).
 
 The published std of μ (and C) is the fit's ``σ̂²(JᵀJ)⁻¹`` (residual autocorrelation included)
-combined with the model error (baseline: its distance to the shape model; improved: the change
-of μ when c moves by its std, which grows the farther below the peak the data stop) and the
-sensors' scale errors (the torque scale — after the force balance its posterior std — and the
+combined with the model error (baseline: its distance to the shape model; improved: the
+likelihood-weighted spread of μ over the tyre shapes (c, E) the data cannot tell apart, eq.
+3.35 — wide where the data stop below the peak, narrow through it — and the change of μ with
+the velocity drift two prior stds either side) and the sensors' scale errors (the torque scale — after the force balance its posterior std — and the
 F_z estimate scale μ). The CRLB (:func:`.crlb.crlb`) for the same N and utilization is reported
 beside it: a floor, not the std.
 
@@ -48,9 +53,10 @@ import numpy as np
 from ._common import VehicleConstants, estimate, finite, options
 from .base import Estimate, Estimator, TickInputs
 from .crlb import crlb
-from .friction_fit import DEFAULT_SHAPE, fit_shape, fit_window
-from .friction_windows import (AxleSignals, Window, axle_signals, opposite, passive_ref,
-                               window_rows)
+from .friction_fit import DEFAULT_SHAPE, MU_BOUNDS, fit_shape, fit_window, shape_grid, shape_spread
+from .friction_fit import _rho as _lag1   # the residuals' lag-1 autocorrelation, as the fits
+from .friction_windows import (AxleSignals, PitchIntegrator, Window, axle_signals, opposite,
+                               passive_ref, window_rows)
 
 log = logging.getLogger(__name__)
 
@@ -75,7 +81,8 @@ DEFAULTS = {
     "shape_min_utilization": 0.85,  # windows that teach the tyre shape …
     "shape_max_std": 0.3,         # … when their c is this well determined
     "shape_prior_std": 0.2,       # std of the prior c (passenger-car tyres: about 1.3–1.7)
-    "shape_floor_rel": 0.02,      # relative model error left with the shape known (E held)
+    "shape_floor_rel": 0.02,      # relative model error left with the shape known
+    "shape_e_std": 0.5,           # std of the curvature E about its prior (Pacejka: −1 < E < 1)
     "shape_gap_std": True,        # the learned c's std is at least its distance to the prior
                                   # c (a shape learned far from it is trusted less; docs/friction.md)
     "keep_windows": 20,           # buffered rows of the last windows (``window_data``)
@@ -91,16 +98,12 @@ DEFAULTS = {
     # the ±0.05 accuracy figure is for (below it the published std is honest but about 0.05 on
     # dry, docs/friction.md)
     "claim_min_utilization": 0.7,
+    # the floor of the pitch gyro's offset std once standstills measured it (rad/s); where the
+    # grade is not tracked (no pitch rate, or its offset not yet measured): the std of the
+    # road's grade rate through a window (rad/s; a vertical curve of 1 % per 280 m at 50 km/h)
+    "pitch_offset_floor_rad_s": 0.0002,
+    "grade_rate_std_rad_s": 0.0005,
 }
-
-
-def _lag1(res: np.ndarray) -> float:
-    """Lag-1 autocorrelation of residuals, clipped to [0, 0.95] (as the window fits)."""
-    r = res - res.mean()
-    d = float(r @ r)
-    if d <= 0.0 or r.size < 4:
-        return 0.0
-    return float(np.clip((r[1:] @ r[:-1]) / d, 0.0, 0.95))
 
 
 class FrictionEstimator(Estimator):
@@ -109,7 +112,7 @@ class FrictionEstimator(Estimator):
     name = "friction"
     inputs = ("wheel_speed_fl", "wheel_speed_fr", "wheel_speed_rl", "wheel_speed_rr", "accel_x")
     optional_inputs = ("gps_latitude", "gps_longitude", "brake_pressure_fl", "brake_pressure_fr",
-                       "brake_pressure_rl", "brake_pressure_rr")
+                       "brake_pressure_rl", "brake_pressure_rr", "pitch_rate")
     learned = ("mu", "slip_stiffness")   # a new excitation record; the shape c learned with it
 
     def __init__(self, loaded_config: Any = None, vehicle: VehicleConstants | None = None,
@@ -118,7 +121,8 @@ class FrictionEstimator(Estimator):
         self.opt = options(loaded_config, "friction", DEFAULTS)
         self.opt.update(overrides)
         self.records: list[dict] = []
-        self.window_data: list[tuple[np.ndarray, str, float]] = []   # (rows t,ωR,v,F_x,F_z; kind; v0 std)
+        # per window: rows (t, ω R, v, F_x, F_z, σ_q), kind, v0 std, force-balance scale
+        self.window_data: list[tuple[np.ndarray, str, float, Any]] = []
         self._win: Optional[Window] = None
         self._latest: Optional[dict] = None
         self.planner = None                 # the excitation planner whose published state we follow
@@ -130,7 +134,8 @@ class FrictionEstimator(Estimator):
         self.shape_t_updated = math.nan
         self._out: list[Estimate] = []
         self._pre: list[tuple] = []         # (t, ωR f, ωR r, a_x, F f, F r, F_z f, F_z r, v, v_std, β,
-        #                                     σF f, σF r, m)
+        #                                     σF f, σF r, m, θ)
+        self.pitch = PitchIntegrator(self.opt["pitch_offset_floor_rad_s"])
 
     # ---- the learned shape ------------------------------------------------------------------
     @property
@@ -147,7 +152,8 @@ class FrictionEstimator(Estimator):
 
     def shape_from_window(self, rows: np.ndarray, v0_std: float) -> Optional[tuple[float, float]]:
         """(c, σ_c) from one window's rows, or None when the window cannot teach it."""
-        t, wr, v, f, fz = np.asarray(rows, float).T
+        rows = np.asarray(rows, float)
+        t, wr, v, f, fz = rows[:, :5].T
         sf = fit_shape(wr, v, f, fz, shape0=self.shape, t_rel=t - t[0],
                        dv_prior_std=max(v0_std, 0.005))
         c, sd = sf.shape[0], sf.shape_std[0]
@@ -209,18 +215,19 @@ class FrictionEstimator(Estimator):
             self._clock_stepped_back(u)
         self._t_last = t
         s = axle_signals(self.vc, u, upstream)
+        theta = self.pitch.step(t, u, upstream)
         excite = (s.ok and finite(s.v) and abs(s.v) >= self.opt["min_speed_mps"]
                   and abs(s.a_x - s.beta) < self.opt["max_accel_mps2"]
                   and (opposite(s, 0, self.opt) or opposite(s, 1, self.opt)))
         w = self._win
         if w is None:
             w = self._maybe_open(t, s, excite)
-        self._buffer_pre(t, s)
+        self._buffer_pre(t, s, theta)
         if w is not None:
             cond = excite if w.kind == "excitation" else (
                 s.ok and finite(s.v) and s.util[w.axle] >= self.opt["passive_util_off"]
                 and not excite and passive_ref(s, w.axle, self.opt))
-            window_rows(w, t, s, cond, self.opt["max_invalid_s"])
+            window_rows(w, t, s, cond, self.opt["max_invalid_s"], theta, self.vc.g)
             self._window_end(w, t, u, cond)
         self._out = self._outputs(t)
         return self._out
@@ -249,11 +256,11 @@ class FrictionEstimator(Estimator):
             self._win = self._open(kind, axle, t, s.v, s.v_std, s.beta)
         return self._win
 
-    def _buffer_pre(self, t: float, s: AxleSignals) -> None:
+    def _buffer_pre(self, t: float, s: AxleSignals, theta: float) -> None:
         """The pre-trigger buffer: the last ``pre_trigger_s`` of valid rows."""
         if s.ok and finite(s.v):
             self._pre.append((t, s.wr[0], s.wr[1], s.a_x, s.F[0], s.F[1], s.Fz[0], s.Fz[1], s.v,
-                              s.v_std, s.beta, s.sF[0], s.sF[1], s.m_est))
+                              s.v_std, s.beta, s.sF[0], s.sF[1], s.m_est, theta))
         else:
             self._pre.clear()
         while self._pre and t - self._pre[0][0] > self.opt["pre_trigger_s"]:
@@ -281,14 +288,18 @@ class FrictionEstimator(Estimator):
         (before both axles' forces were clear of zero) is where C and the velocity show best."""
         pre = self._pre
         if not pre:
-            return Window(kind, axle, t, v, v_std, beta)
+            w = Window(kind, axle, t, v, v_std, beta)
+            w.grade_std = self.pitch.offset_std()
+            return w
         t0, v0, v0_std, beta0 = pre[0][0], pre[0][8], pre[0][9], pre[0][10]
         w = Window(kind, axle, t0, v0, v0_std, beta0)
         w.t_trigger = t
-        for (tk, wf, wrr, ak, Ff, Fr, Zf, Zr, vk, _s, _b, sf, sr, mk) in pre:
+        w.grade_std = self.pitch.offset_std()
+        for (tk, wf, wrr, ak, Ff, Fr, Zf, Zr, vk, _s, _b, sf, sr, mk, thk) in pre:
+            ac = w.accel(ak, thk, self.vc.g)
             if w.t_prev is not None:
-                w.v_int += 0.5 * (w.a_prev + ak - 2.0 * w.beta) * (tk - w.t_prev)
-            w.t_prev, w.a_prev = tk, ak
+                w.v_int += 0.5 * (w.a_prev + ac) * (tk - w.t_prev)
+            w.t_prev, w.a_prev = tk, ac
             row = (tk, wf if axle == 0 else wrr, w.v_int if kind == "excitation" else vk,
                    Ff if axle == 0 else Fr, Zf if axle == 0 else Zr)
             if finite(*row):
@@ -301,6 +312,11 @@ class FrictionEstimator(Estimator):
     def _close(self, w: Window, u: TickInputs) -> None:
         o = self.opt
         rows = np.array(w.rows, dtype=float).reshape(-1, 5)
+        # the grade rate's std through the window: the pitch gyro's offset std, or without a
+        # pitch rate the road's (an unobserved grade change drifts the velocity alike)
+        g_std = ((w.grade_std if finite(w.grade_std) else o["grade_rate_std_rad_s"])
+                 if w.kind == "excitation" else math.nan)   # passive: v̂ tracks the grade
+        rows = np.column_stack([rows, np.full(len(rows), g_std)])
         bal = np.array(w.bal, dtype=float).reshape(-1, 6)
         if len(rows) and w.kind == "excitation":
             # the ramp up only: after the peak force the torque returns (relaxation hysteresis)
@@ -411,13 +427,54 @@ class FrictionEstimator(Estimator):
                    used=True, reason="")
         return out
 
+    def _drift_prior(self, rows: np.ndarray) -> dict:
+        """The window velocity's drift left by the grade tracking: the grade rate's error δq
+        (rad/s; prior std in the rows' sixth column: the pitch gyro's offset std, or the road's
+        grade-rate std where the grade is not tracked) integrates into a velocity error
+        ``g δq t²/2``. ``{}`` where no prior is given (rows of five columns)."""
+        if rows.shape[1] < 6 or not math.isfinite(rows[0, 5]) or rows[0, 5] <= 0:
+            return {}
+        t = rows[:, 0] - rows[0, 0]
+        return dict(db_prior_std=float(rows[0, 5]), drift_shape=0.5 * self.vc.g * t * t)
+
+    def _model_error(self, imp, data, shape, c_std: float, kw: dict, drift: dict) -> tuple:
+        """The improved fit's model error: ``(σ_μ, σ_C, shape σ_μ, shape weights, drift σ_μ)``.
+
+        The spread over the tyre shapes (c ± c_std, E ± ``shape_e_std``) weighed by their
+        likelihood (:func:`.friction_fit.shape_spread`, eq. 3.35), and the drift's reach: the
+        drift is not fitted (in the linear region it trades against C, and a free drift takes
+        up the shape's error), μ is far from linear in the curvature a drift fakes, so the
+        window is refitted with the drift two prior stds either side (not weighed by the data:
+        the shape's error would pick one), half their RMS distance taken as the std (a secant
+        over ±2σ: μ grows without bound as the curvature seen goes to 0, a ±1σ secant would
+        understate the tail), as wide as μ's range when a ±2σ fit does not converge inside the
+        bounds (μ is then not determined). Plus ``shape_floor_rel``."""
+        o = self.opt
+        wr, v, f, fz = data
+        others = [fit_window(wr, v, f, fz, model="mf", shape=sh, **kw)
+                  for sh in shape_grid(shape, c_std, o["shape_e_std"])]
+        s_mu, s_c, shape_w = shape_spread(imp, others)
+        d_mu = d_c = 0.0
+        if drift:
+            held = [fit_window(wr, v + sg * drift["db_prior_std"] * drift["drift_shape"], f, fz,
+                               model="mf", shape=shape, **kw) for sg in (-2.0, 2.0)]
+            d_mu = 0.5 * math.sqrt(sum((h.mu - imp.mu) ** 2 for h in held) / 2.0)
+            d_c = 0.5 * math.sqrt(sum((h.slip_stiffness - imp.slip_stiffness) ** 2
+                                      for h in held) / 2.0)
+            if not all(h.valid for h in held):   # μ not determined: as wide as its range
+                d_mu, d_c = max(d_mu, MU_BOUNDS[1]), max(d_c, imp.slip_stiffness)
+        fl = o["shape_floor_rel"]
+        return (math.sqrt(s_mu ** 2 + d_mu ** 2 + (fl * imp.mu) ** 2),
+                math.sqrt(s_c ** 2 + d_c ** 2 + (fl * imp.slip_stiffness) ** 2), s_mu, shape_w, d_mu)
+
     def _fit(self, rows: np.ndarray, kind: str, v0_std: float, rec: dict, learn: bool,
              scale: Optional[Mapping[str, Any]] = None) -> None:
         o = self.opt
-        t, wr, v, f_raw, fz = rows.T
+        t, wr, v, f_raw, fz = rows[:, :5].T
         sc = float(scale["scale"]) if scale else 1.0
         sc_std = float(scale["scale_std"]) if scale else o["torque_scale_std"]
         f = f_raw / sc          # the excited axle's force, its scale from the force balance
+        drift = self._drift_prior(rows)
         kw = dict(t_rel=t - t[0], dv_prior_std=max(v0_std, 0.005))
         base = fit_window(wr, v, f_raw, fz, model="brush", **kw)   # the thesis method as it is
         shape = self.shape
@@ -444,10 +501,8 @@ class FrictionEstimator(Estimator):
         c_std = self.shape_std if learned else o["shape_prior_std"]
         if learned and o["shape_gap_std"]:
             c_std = max(c_std, abs(shape[0] - DEFAULT_SHAPE[0]))
-        alt = fit_window(wr, v, f, fz, model="mf", shape=(shape[0] + c_std, shape[1]), **kw)
-        ext_mu = math.hypot(alt.mu - imp.mu, o["shape_floor_rel"] * imp.mu)
-        ext_c = math.hypot(alt.slip_stiffness - imp.slip_stiffness,
-                           o["shape_floor_rel"] * imp.slip_stiffness)
+        err = self._model_error(imp, (wr, v, f, fz), shape, c_std, kw, drift)
+        ext_mu, ext_c, s_mu, shape_w, d_mu = err
         i_mu_std = math.sqrt(imp.std_mu ** 2 + ext_mu ** 2 + (sens * imp.mu) ** 2)
         i_c_std = math.sqrt(imp.std_slip_stiffness ** 2 + ext_c ** 2
                             + (sc_std * imp.slip_stiffness) ** 2)
@@ -477,7 +532,9 @@ class FrictionEstimator(Estimator):
                    valid=valid, velocity_offset_mps=imp.dv, velocity_offset_std_mps=imp.std_dv,
                    mu_fit_std=imp.std_mu, crlb_mu_std=crlb_mu, crlb_slip_stiffness_std=crlb_c,
                    fz_n=fzm, shape=list(shape), shape_learned=learned, ramp_fraction=ramp,
-                   torque_scale=sc, torque_scale_std=sc_std,
+                   torque_scale=sc, torque_scale_std=sc_std, shape_mu_std=s_mu,
+                   shape_weights=shape_w, drift_mu_std=d_mu,
+                   pitch_offset_std_rad_s=drift.get("db_prior_std"),
                    force_balance=dict(scale) if scale else None,
                    reason="" if valid else "not excited enough or uncertain",
                    baseline={"method": "brush eq. 3.36", "mu": base.mu, "mu_std": b_mu_std,
@@ -488,7 +545,9 @@ class FrictionEstimator(Estimator):
         # a well-excited excitation teaches the tyre shape (the vehicle's, kept across drives)
         if (learn and kind == "excitation" and valid
                 and imp.max_utilization >= o["shape_min_utilization"]):
-            got = self.shape_from_window(np.column_stack([t, wr, v, f, fz]), v0_std)
+            got = self.shape_from_window(np.column_stack([t, wr, v, f, fz, rows[:, 5:6]]
+                                                         if rows.shape[1] > 5 else
+                                                         [t, wr, v, f, fz]), v0_std)
             if got is not None:
                 self.learn_shape(got[0], got[1], float(t[-1]))
                 rec["shape_fit"] = list(got)
