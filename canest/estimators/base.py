@@ -94,6 +94,15 @@ class TickInputs:
     def has(self, role: str) -> bool:
         return role in self._values
 
+    def fill(self, roles: Iterable[str], values, valid, ages) -> None:
+        """The inputs of ``roles`` as arrays (for a kernel): ``values`` the held values (read only
+        where valid), ``valid`` 1 valid, 0 not, -1 the role not there at all (:meth:`has`),
+        ``ages`` the ages (∞ where unknown)."""
+        vals, ok, age = self._values, self._valid.get, self._age.get
+        values[:] = [vals.get(r, NAN) for r in roles]
+        valid[:] = [(1 if ok(r, False) else 0) if r in vals else -1 for r in roles]
+        ages[:] = [age(r, math.inf) for r in roles]
+
 
 class Estimator:
     """Base class. Subclasses set ``name``, ``inputs`` (roles) and implement ``step``.
