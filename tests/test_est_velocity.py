@@ -79,7 +79,13 @@ def test_covariance_resets_keep_it_positive_semidefinite():
     variance (seen as ``math.sqrt`` of a negative number in the innovation gate)."""
     from hypothesis import given, settings, strategies as st
 
-    from canest.estimators.velocity_filter import keep_psd, set_variance
+    from canest.kernels.kalman import keep_psd as _keep_psd, set_variance as _set_variance
+
+    def set_variance(P, i, var):
+        _set_variance(P, i, float(var))
+
+    def keep_psd(P):
+        _keep_psd(P, 1e-12)
 
     pos = st.floats(1e-6, 1e4)
 

@@ -72,7 +72,7 @@ def step(t, x, P, sf, si, sb, hist, buf, prm, vals, valid, ages, out):
     zero, still = detect_standstill(t, omega, usable, n_use, a_m, a_ok, sf[OFFSET], sf, prm)
     if not sb[INITIALIZED] and not start(z, x, P, sb):
         outputs(t, x, P, sf, si, sb, prm, vals, valid, ages, omega, w_ok, wdot, delta, psi_dot,
-                still, False, out)
+                still, sb[INITIALIZED], out)    # not started: no estimate valid
         return
     predict_step(dt, gap, a_m, a_ok, x, P, sf, sb, prm)
     v_hat = x[0, 0]
@@ -89,7 +89,7 @@ def step(t, x, P, sf, si, sb, hist, buf, prm, vals, valid, ages, out):
     gps_update(t, x, P, sf, si, hist, prm, vals, valid, ages)
     keep_psd(P, 1e-12)
     outputs(t, x, P, sf, si, sb, prm, vals, valid, ages, omega, w_ok, wdot, delta, psi_dot,
-            still, True, out)
+            still, sb[INITIALIZED], out)
 
 
 @kernel
