@@ -70,7 +70,7 @@ import numpy as np
 
 from ..kernels import velocity as kernel
 from ..kernels import velocity_layout as L
-from .base import Estimate, Estimator, TickInputs, make_estimate
+from .base import Estimate, Estimator, TickInputs
 from ._common import WHEELS, VehicleConstants, finite, options
 
 DEFAULTS = {
@@ -127,6 +127,22 @@ DEFAULTS = {
 
 
 
+_new, _set = object.__new__, object.__setattr__
+
+
+def _estimates(out: np.ndarray, src: str) -> list[Estimate]:
+    """The kernel's outputs (value, std, valid, t_updated rows) as estimates:
+    :func:`~.base.make_estimate` inlined (19 a tick)."""
+    ests = []
+    append = ests.append
+    for n, (v, s, ok, tu) in zip(L.OUTPUTS, out.tolist()):
+        e = _new(Estimate)
+        _set(e, "__dict__", {"name": n, "value": v, "std": s, "valid": ok == 1.0,
+                             "t_updated": tu, "source": src})
+        append(e)
+    return ests
+
+
 class VelocityEstimator(Estimator):
     name = "velocity"
     inputs = tuple(f"wheel_speed_{w}" for w in WHEELS) + ("accel_x",)
@@ -159,10 +175,7 @@ class VelocityEstimator(Estimator):
         u.fill(L.ROLES, self._vals, self._valid, self._ages)
         kernel.step(float(t), self.x, self.P, self._sf, self._si, self._sb, self._hist, self._buf,
                     self._prm, self._vals, self._valid, self._ages, self._out)
-        src = self.name
-        out = [make_estimate(n, v, s, ok == 1.0, tu, src)
-               for n, (v, s, ok, tu) in zip(L.OUTPUTS, self._out.tolist())]
-        self._last = out
+        self._last = out = _estimates(self._out, self.name)
         return out
 
     def step_block(self, ts: np.ndarray, vals: np.ndarray, valid: np.ndarray,
@@ -179,9 +192,7 @@ class VelocityEstimator(Estimator):
                               np.ascontiguousarray(valid, dtype=np.int8),
                               np.ascontiguousarray(ages, dtype=float), out, *self._state(),
                               self._prm)
-            src = self.name
-            self._last = [make_estimate(nm, v, s, ok == 1.0, tu, src)
-                          for nm, (v, s, ok, tu) in zip(L.OUTPUTS, out[-1].tolist())]
+            self._last = _estimates(out[-1], self.name)
         return out
 
     # ---- the accelerometer offset b, learnt at stops (persisted) ---------------------------

@@ -8,4 +8,7 @@ around their equations.
 
 - :mod:`.kalman`: the Kalman filter's time update and the Schmidt–Kalman consider update, and
   the covariance repairs the velocity filter needs.
+- :mod:`.velocity`: the velocity estimator's whole tick (and a block of ticks), on
+  :mod:`.velocity_screen` (its measurements screened) and :mod:`.velocity_layout` (what each
+  entry of its arrays is).
 """

@@ -103,6 +103,18 @@ def _is_numba_error(e: Exception) -> bool:
 
 
 _njit = None     # numba's njit once imported; False where it cannot be
+_on_numba: list[Callable] = []
+
+
+def when_compiling(fn: Callable) -> Callable:
+    """Decorator: ``fn()`` runs once numba is imported to compile a kernel (at once if it is
+    already): where a module registers numba implementations of functions its kernels call, so
+    that a process that never compiles never imports numba."""
+    if _njit:
+        fn()
+    else:
+        _on_numba.append(fn)
+    return fn
 
 
 def _numba_njit():
@@ -111,6 +123,8 @@ def _numba_njit():
         try:
             from numba import njit
             _njit = njit
+            for fn in _on_numba:
+                fn()
         except ImportError:
             _njit = False
         except OSError as e:    # llvmlite's check: no executable memory (MemoryDenyWriteExecute)

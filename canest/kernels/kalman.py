@@ -34,13 +34,15 @@ def predict(x, P, F, Q, B, u):
 def consider_update(x, P, z, R, H, c):
     """The measurement update ``z = H x + v``, ``v ~ N(0, R)``, with states ``c..`` considered
     (their gain rows zero). A 1×1 innovation covariance inverts by one division (what LAPACK's
-    solve computes for it, bit for bit)."""
+    solve computes for it, bit for bit); a larger one by LAPACK's ``gesv`` against the identity
+    (what ``numpy.linalg.inv`` computes, and numba's ``solve``; numba's ``inv`` takes another
+    route)."""
     PHt = P @ H.T
     S = H @ PHt + R
     if S.shape[0] == 1:
         K = PHt @ (1.0 / S)
     else:
-        K = PHt @ np.linalg.inv(S)
+        K = PHt @ np.linalg.solve(S, np.eye(S.shape[0]))
     K[c:, :] = 0.0
     x[:] = x + K @ (z - H @ x)
     IKH = np.eye(P.shape[0]) - K @ H

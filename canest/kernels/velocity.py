@@ -13,6 +13,7 @@ import math
 
 import numpy as np
 
+from .fp import hypot, sq
 from .jit import kernel
 from .kalman import consider_update, keep_psd, predict, set_variance
 from .velocity_layout import (
@@ -148,19 +149,19 @@ def predict_step(dt, gap, a_m, a_ok, x, P, sf, sb, prm):
             # the body pitches with the acceleration: the accelerometer reads (1 + K) of it
             k = prm[PITCH_GRADIENT_RAD_PER_G]
             a_in = beta + (a_m - beta) / (1.0 + k)
-            sa = math.hypot(prm[ACCEL_NOISE_STD_MPS2],
+            sa = hypot(prm[ACCEL_NOISE_STD_MPS2],
                             prm[PITCH_GRADIENT_STD_RAD_PER_G] * (a_m - beta))
         else:
             a_in, sa = beta, 3.0
         F, Q = np.eye(4), np.zeros((4, 4))
         B, u = np.zeros((4, 1)), np.empty((1, 1))
         F[0, 1] = -dt
-        Q[0, 0] = (sa * dt) ** 2
-        Q[1, 1] = prm[BIAS_RANDOM_WALK_MPS2_PER_SQRT_S] ** 2 * dt
-        Q[2, 2] = prm[WHEEL_RADIUS_RANDOM_WALK_PER_SQRT_S] ** 2 * dt
+        Q[0, 0] = sq(sa * dt)
+        Q[1, 1] = sq(prm[BIAS_RANDOM_WALK_MPS2_PER_SQRT_S]) * dt
+        Q[2, 2] = sq(prm[WHEEL_RADIUS_RANDOM_WALK_PER_SQRT_S]) * dt
         f_e = math.exp(-dt / prm[SLIP_ERROR_TIME_CONSTANT_S])
         F[3, 3] = f_e
-        Q[3, 3] = sf[SLIP_REL] ** 2 * (1.0 - f_e * f_e)   # first order, stationary σ_e²
+        Q[3, 3] = sq(sf[SLIP_REL]) * (1.0 - f_e * f_e)   # first order, stationary σ_e²
         B[0, 0] = dt
         u[0, 0] = a_in
         predict(x, P, F, Q, B, u)
@@ -190,15 +191,15 @@ def zero_velocity_updates(t, zero, still, v_hat, a_m, a_ok, x, P, sf, si, sb, bu
         vf = prm[WHEEL_SPEED_FLOOR_MPS]
         if v_hat > vf or v_hat < 0.0:
             speed_update(x, P, min(max(v_hat, 0.0), vf), _R_FLOOR, 2)
-        set_variance(P, 0, min(P[0, 0], (0.5 * vf) ** 2))
+        set_variance(P, 0, min(P[0, 0], sq(0.5 * vf)))
         sf[LAST_ACCEPT_T] = t
         sb[BAD:BAD + 4] = False
     if still:
         speed_update(x, P, 0.0, _R_STILL, 2)
         # zero wheels and a quiet accelerometer are a stop or a creep below the sensors'
         # cut-off: v_x is 0 within the standstill's own uncertainty, not within noise
-        if P[0, 0] < prm[STANDSTILL_STD_MPS] ** 2:
-            set_variance(P, 0, prm[STANDSTILL_STD_MPS] ** 2)
+        if P[0, 0] < sq(prm[STANDSTILL_STD_MPS]):
+            set_variance(P, 0, sq(prm[STANDSTILL_STD_MPS]))
         sf[LAST_ACCEPT_T] = t
         stop_sample(t, a_m, a_ok, sf, si, buf)
     if not still:
@@ -266,7 +267,7 @@ def recover_from_wheels(t, z, x, P, sf, sb, prm):
                 if i != j:
                     P[i, j] = 0.0
         P[0, 0] = max(P[0, 0], _REANCHOR_VAR)
-        P[1, 1] = max(P[1, 1], min(1.0, (nu / 1.0) ** 2))
+        P[1, 1] = max(P[1, 1], min(1.0, sq(nu / 1.0)))
         sb[BAD:BAD + 4] = False
         sf[LAST_ACCEPT_T] = t
         sf[CONSENSUS_SINCE] = _NAN
@@ -294,7 +295,7 @@ def gps_update(t, x, P, sf, si, hist, prm, vals, valid, ages):
                 v_gps = v_gps + (x[0, 0] - hist[k, 1])
                 break
         v_hat = x[0, 0]
-        Rg = prm[GPS_SPEED_STD_MPS] ** 2
+        Rg = sq(prm[GPS_SPEED_STD_MPS])
         S = P[0, 0] + Rg
         nu = v_gps - v_hat
         # the third fix in a row beyond 5σ re-anchors the filter — unless the wheels are
@@ -357,8 +358,8 @@ def stop_fused(sf, si, prm):
     if not (n >= 50 and _isfinite(sf[STILL_SINCE])):
         return False, False, b, var
     mean = sf[STOP_SUM] / n
-    r = (prm[VEH_G] * prm[STANDSTILL_GRADE_STD_RAD]) ** 2 + _STOP_NOISE / n
-    d2, lim = (mean - b) ** 2, prm[OFFSET_GATE_SIGMA] ** 2 * (var + r)
+    r = sq(prm[VEH_G] * prm[STANDSTILL_GRADE_STD_RAD]) + _STOP_NOISE / n
+    d2, lim = sq(mean - b), sq(prm[OFFSET_GATE_SIGMA]) * (var + r)
     if d2 > lim:
         return True, False, b, var
     k = var / (var + r)
@@ -470,7 +471,7 @@ def slip_outputs(x, P, sf, sb, prm, ages, omega, w_ok, delta, psi_dot, v_ok, out
             v_i = v - sf[V_DOT] * sample_age(ages, i, prm, omega[i])[0]
             s = (v_w - v_i) / abs(v_i)
             # v_w and v_x share ε: the std of v_w − v_x, with v_w ∝ 1 + ε
-            ss = math.hypot(std_less_scaled(P, v_w) / abs(v), ws_std / abs(v))
+            ss = hypot(std_less_scaled(P, v_w) / abs(v), ws_std / abs(v))
             sok = True
         out[OUT_SLIP + i, 0] = s
         out[OUT_SLIP + i, 1] = ss

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 
+from .fp import hypot, sq
 from .jit import kernel
 from .velocity_layout import (
     ACC_DV, ACCEL_CHECK_MIN_VAR, ACCEL_CHECK_SLOPE_RANGE_HI, ACCEL_CHECK_SLOPE_RANGE_LO,
@@ -163,7 +164,7 @@ def sample_age(ages, i, prm, omega):
     if tooth > 0.0 and _isfinite(omega):
         lag = min(0.5 * tooth / max(abs(omega), 1e-3), prm[WHEEL_EDGE_LAG_MAX_S])
     tau = ages[IN_WHEEL_SPEED + i] + prm[WHEEL_SPEED_LATENCY_S] + lag
-    return (tau if _isfinite(tau) else lag), math.hypot(prm[WHEEL_SPEED_LATENCY_STD_S], lag)
+    return (tau if _isfinite(tau) else lag), hypot(prm[WHEEL_SPEED_LATENCY_STD_S], lag)
 
 
 @kernel
@@ -199,7 +200,7 @@ def ground_speeds(prm, vals, valid, ages, omega, usable, delta, psi_dot, a_m, a_
     cos_delta = math.cos(delta)
     c_slip = prm[SLIP_STIFFNESS_PER_LOAD]
     max_unc = prm[MAX_WHEEL_SLIP_UNCERTAINTY]
-    ws_var = prm[WHEEL_SPEED_STD_MPS] ** 2
+    ws_var = sq(prm[WHEEL_SPEED_STD_MPS])
     for i in range(4):
         z[i], r_var[i] = _NAN, _INF
         if not usable[i]:
@@ -225,16 +226,16 @@ def ground_speeds(prm, vals, valid, ages, omega, usable, delta, psi_dot, a_m, a_
         s_exp = max(-0.2, min(0.2, s_exp))
         v_corr = v_w / (1.0 + s_exp)
         # relative uncertainty of the wheel as a speed reference: the slip we cannot predict
-        sd_rel = math.hypot(s_unc, prm[BRAKE_SLIP_PER_BAR] * p_bar)
+        sd_rel = hypot(s_unc, prm[BRAKE_SLIP_PER_BAR] * p_bar)
         if sd_rel > max_unc:
             continue   # too much unknown slip: not a reference now (excitation, hard braking)
         # the slip-model error is common to the wheels (the filter's state e, sized by the
         # largest); each wheel keeps as much again of its own
         common = max(common, sd_rel)
-        sd = math.sqrt(ws_var + (sd_rel * v_corr) ** 2)
+        sd = math.sqrt(ws_var + sq(sd_rel * v_corr))
         age, age_std = sample_age(ages, i, prm, omega[i])
         v_corr += v_dot * age
-        z[i], r_var[i] = v_corr, sd * sd + (v_dot * age_std) ** 2
+        z[i], r_var[i] = v_corr, sd * sd + sq(v_dot * age_std)
     return common
 
 
