@@ -33,6 +33,7 @@ from .estimators.base import DEFAULT_TICK_HZ, Estimator, TickInputs
 from .estimators.chain import EstimatorChain, default_estimators
 from .frame import Frame
 from .io.channels import ChannelCounts
+from .kernels.jit import AUTO_TICKS, use_compiled
 from .signals import SignalBus
 
 log = logging.getLogger(__name__)
@@ -98,7 +99,8 @@ def replay(input_path, loaded: LoadedConfig, out_mcap=None, summary_path=None,
         raise ValueError("give out_mcap or sink, not both")
     if out_mcap is not None:
         from .io.mcap import McapSink
-        sink = McapSink(out_mcap)
+        from .io.mcap_writers import fast_writer
+        sink = McapSink(out_mcap, writer=fast_writer())   # a file written start to finish
     run.sink = sink
     tally = _Tally(max_issues=max_issues)
     t_wall = time.monotonic()
@@ -131,6 +133,7 @@ class _StreamRun:
         self.counts = {r: {"samples": 0, "valid": 0} for r in loaded.roles}
         self.t_min, self.t_max = math.inf, -math.inf
         self.ticker = None
+        self.compiled = False
         if chain.estimators:
             roles = [r for r in chain.roles if r in loaded.roles]
             self.ticker = StreamTicker(roles, role_timeouts(loaded, decoder), tick_hz, DEFAULT_GAP_S)
@@ -152,7 +155,8 @@ class _StreamRun:
                     self.ticker.add_samples(role, t, v, ok)
 
     def tick(self, ticks) -> None:
-        """Step the chain on ticks, the estimates to the sink."""
+        """Step the chain on ticks, the estimates to the sink; after the first minute of ticks
+        the kernels run compiled (:func:`canest.kernels.jit.use_compiled`, between chunks)."""
         chain, sink = self.chain, self.sink
         for t, u in ticks:
             outs = chain.step(t, u)
@@ -160,6 +164,8 @@ class _StreamRun:
                 for name, ests in outs:
                     if ests:
                         sink.write_estimates(t, name, ests)
+        if not self.compiled and chain.steps >= AUTO_TICKS:
+            self.compiled = use_compiled()
 
 
 def _pieces(b, chunk: Optional[int]):
@@ -325,9 +331,11 @@ class LivePipeline:
     def __init__(self, loaded: LoadedConfig, sink=None, estimators: Optional[list[Estimator]] = None,
                  tick_hz: float = DEFAULT_TICK_HZ, gap_s: float = DEFAULT_GAP_S, write_signals: bool = True,
                  live=None):
-        """``sink`` gets the decoded signals as ``write_signals`` says; ``live`` (the live Foxglove
-        view, :class:`~canest.io.foxglove_live.FoxgloveSink`), when given, gets everything the
-        sink would with the signals."""
+        """``sink`` gets the decoded signals as ``write_signals`` says, or, when it
+        ``takes_decoded`` (the daemon's :class:`~canest.daemon.writer.ProcessSink`), every frame
+        with its decode result (``write_frame_decoded``: it chooses what to log); ``live`` (the
+        live Foxglove view, :class:`~canest.io.foxglove_live.FoxgloveSink`), when given, gets
+        everything the sink would with the signals."""
         self.loaded = loaded
         self.decoder = Decoder.from_config(loaded)
         self.bus = SignalBus(loaded, self.decoder)
@@ -335,7 +343,8 @@ class LivePipeline:
         self.roles = [r for r in self.chain.roles if r in loaded.roles]
         self.sink = sink
         self.live = live
-        self._outs = [(o, sig) for o, sig in ((sink, write_signals), (live, True)) if o is not None]
+        self._outs = [(o, None if getattr(o, "takes_decoded", False) else sig)
+                      for o, sig in ((sink, write_signals), (live, True)) if o is not None]
         self.dt = 1.0 / tick_hz
         self.gap_s = gap_s
         self._t0: Optional[float] = None
@@ -403,6 +412,9 @@ class LivePipeline:
             self.bus.publish_decoded(df)
         self._run_ticks(t, inclusive=True)
         for sink, signals in self._outs:
+            if signals is None:
+                sink.write_frame_decoded(frame, df)
+                continue
             sink.write_frame(frame)
             if df is not None and not signals and df.message.name in self._gps_messages:
                 sink.write_decoded_frame(df, signals=False)
@@ -533,7 +545,8 @@ def replay_realtime(input_path, loaded: LoadedConfig, out_mcap=None, summary_pat
     sink = None
     if out_mcap is not None:
         from .io.mcap import McapSink
-        sink = McapSink(out_mcap)
+        from .io.mcap_writers import fast_writer
+        sink = McapSink(out_mcap, writer=fast_writer())
     pipe = LivePipeline(loaded, sink=sink, estimators=estimators, tick_hz=tick_hz, write_signals=write_signals)
     issues: list[str] = []
     remote = errors = 0
