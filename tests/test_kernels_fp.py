@@ -24,7 +24,7 @@ def test_sq_is_pythons_square(x):
     except OverflowError:    # Python raises; the compiled square is inf
         assert fp.sq.compiled()(x) == math.inf
         return
-    for fn in (fp.sq.py, fp.sq.compiled()):
+    for fn in (fp.sq.__wrapped__, fp.sq.py, fp.sq.compiled()):
         assert _same(fn(x), want), (x, fn(x), want)
 
 
@@ -33,7 +33,7 @@ def test_sq_is_pythons_square(x):
 @settings(max_examples=400, deadline=None)
 @given(_floats, _floats)
 def test_hypot_is_pythons(a, b):
-    for fn in (fp.hypot.py, fp.hypot.compiled()):
+    for fn in (fp.hypot.__wrapped__, fp.hypot.py, fp.hypot.compiled()):
         assert _same(fn(a, b), math.hypot(a, b)), (a, b, fn(a, b), math.hypot(a, b))
 
 

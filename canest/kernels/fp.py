@@ -10,8 +10,8 @@ kernels must compute what Python computes, bit for bit, where numba's own versio
   squares are LLVM's and may differ in the last bit).
 - :func:`hypot`: CPython's ``math.hypot`` (3.10, 3.11) is its own algorithm (a lossless
   scaling, Dekker's split, compensated sums of the squares and one correction of the square
-  root), not the C library's ``hypot`` that numba calls; here it is the same algorithm in
-  Python arithmetic, so both paths give CPython 3.11's result.
+  root), not the C library's ``hypot`` that numba calls; compiled, it is the same algorithm here
+  (as Python, ``math.hypot`` itself on those versions), so both paths give CPython 3.11's result.
 
 Matrix products, ``sqrt``, ``exp``, ``cos``, ``asin`` and the LAPACK solves are the same bits in
 numpy and in numba (the tests check what the kernels use).
@@ -21,6 +21,7 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import math
+import sys
 
 from .jit import kernel, when_compiling
 
@@ -74,13 +75,18 @@ def _register_pow():
         return lambda x, y: _pow_call(float(x), float(y))
 
 
-@kernel
+def _square(x):
+    return x ** 2
+
+
+@kernel(python=_square)
 def sq(x):
     """``x ** 2`` as CPython computes it: the C library's ``pow(x, 2.0)``."""
     return _pow(x, 2.0)
 
 
-@kernel
+# as Python, CPython's own hypot where it is this algorithm (the same bits, 20× faster)
+@kernel(python=math.hypot if sys.version_info[:2] in ((3, 10), (3, 11)) else None)
 def hypot(a, b):
     """``math.hypot(a, b)`` of CPython 3.10 and 3.11, bit for bit."""
     a, b = abs(a), abs(b)

@@ -42,13 +42,13 @@ def mode() -> str:
 
 class Kernel:
     """A kernel function, called as Python or compiled (see the module docstring). ``py`` is the
-    Python function itself; :meth:`compiled` the numba-compiled one, or None where numba is not
-    installed or cannot compile it."""
+    Python function itself (or the faster one given for it); :meth:`compiled` the numba-compiled
+    one, or None where numba is not installed or cannot compile it."""
 
     __slots__ = ("py", "_fn", "_jitted", "__name__", "__wrapped__")
 
-    def __init__(self, fn: Callable):
-        self.py = fn
+    def __init__(self, fn: Callable, python: Callable | None = None):
+        self.py = python or fn
         self.__name__ = fn.__name__
         self.__wrapped__ = fn
         self._jitted = None          # None: not tried; False: cannot compile
@@ -83,7 +83,7 @@ class Kernel:
 
     def compiled(self):
         if self._jitted is None:
-            self._jitted = _compile(self.py) or False
+            self._jitted = _compile(self.__wrapped__) or False
         return self._jitted or None
 
 
@@ -145,9 +145,12 @@ def _compile(fn: Callable):
         return njit(nogil=True)(fn)
 
 
-def kernel(fn: Callable) -> Kernel:
-    """Decorator: ``fn`` as a :class:`Kernel`."""
-    return Kernel(fn)
+def kernel(fn: Callable | None = None, *, python: Callable | None = None):
+    """Decorator: ``fn`` as a :class:`Kernel`. With ``python``, that function is the Python path
+    (one that computes the same bits faster, e.g. a builtin) and ``fn`` the one compiled."""
+    if fn is None:
+        return lambda f: Kernel(f, python)
+    return Kernel(fn, python)
 
 
 def use_compiled() -> bool:
