@@ -158,9 +158,9 @@ def test_a_long_replay_switches_to_compiled_kernels_between_chunks(tmp_path):
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     code = ("import sys\n"
             "from canest.cli import main\n"
-            "from canest.kernels import kalman\n"
+            "from canest.kernels import velocity\n"
             "rc = main(sys.argv[1:])\n"
-            "print(rc, kalman.predict.is_compiled)\n")
+            "print(rc, velocity.step.is_compiled)\n")
     out = {}
     for name, frames in (("short", 20000), ("long", None)):
         args = [sys.executable, "-c", code, "replay",

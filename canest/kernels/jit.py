@@ -45,24 +45,43 @@ class Kernel:
     Python function itself (or the faster one given for it); :meth:`compiled` the numba-compiled
     one, or None where numba is not installed or cannot compile it."""
 
-    __slots__ = ("py", "_fn", "_jitted", "__name__", "__wrapped__")
+    __slots__ = ("py", "_fn", "_jitted", "_bound", "__name__", "__wrapped__")
 
     def __init__(self, fn: Callable, python: Callable | None = None):
         self.py = python or fn
         self.__name__ = fn.__name__
         self.__wrapped__ = fn
         self._jitted = None          # None: not tried; False: cannot compile
-        self._fn = self._switch if mode() == "on" else self.py
+        self._bound = None
+        self._fn = self._switch if mode() == "on" else self._as_python
         _KERNELS.append(self)
 
     def __call__(self, *args):
         return self._fn(*args)
 
+    def _as_python(self, *args):
+        self._fn = self.python()
+        return self._fn(*args)
+
+    def python(self) -> Callable:
+        """The Python function with the kernels it calls bound as their Python functions in
+        turn (what a call of the kernel runs as Python: no dispatch per inner call)."""
+        if self._bound is None:
+            fn = self.py
+            if fn is self.__wrapped__:
+                inner = {name: k.python() for name, k in fn.__globals__.items()
+                         if isinstance(k, Kernel) and name in fn.__code__.co_names}
+                if inner:
+                    fn = types.FunctionType(fn.__code__, dict(fn.__globals__, **inner),
+                                            fn.__name__, fn.__defaults__, fn.__closure__)
+            self._bound = fn
+        return self._bound
+
     def _switch(self, *args):
         fn = self.compiled()
         if fn is None:
-            self._fn = self.py
-            return self.py(*args)
+            self._fn = self.python()
+            return self._fn(*args)
         try:
             out = fn(*args)      # numba compiles for these argument types on this first call
         except Exception as e:
@@ -71,8 +90,8 @@ class Kernel:
             log.warning("kernel %s runs as Python: numba cannot compile it (%s)", self.__name__,
                         str(e).splitlines()[0] if str(e) else type(e).__name__)
             self._jitted = False
-            self._fn = self.py
-            return self.py(*args)
+            self._fn = self.python()
+            return self._fn(*args)
         self._fn = fn
         return out
 

@@ -382,11 +382,11 @@ def close_stop(sf, si, prm):
 def seal(out, t):
     """Every estimate's valid flag and time: never valid with a non-finite value or an infinite
     or negative std (a NaN std: none defined)."""
-    for k in range(out.shape[0]):
-        value, std = out[k, 0], out[k, 1]
-        std_ok = std != std or (std >= 0.0 and std != _INF)
-        out[k, 2] = 1.0 if out[k, 2] != 0.0 and -_INF < value < _INF and std_ok else 0.0
-        out[k, 3] = t
+    value, std = out[:, 0], out[:, 1]
+    ok = (out[:, 2] != 0.0) & (value > -_INF) & (value < _INF) & \
+        ((std != std) | ((std >= 0.0) & (std != _INF)))
+    out[:, 2] = ok
+    out[:, 3] = t
 
 
 @kernel
