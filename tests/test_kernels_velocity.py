@@ -92,7 +92,8 @@ def _agree(a, b):
 def test_compiled_step_is_the_python_step_over_a_real_recording(ticks):
     """30 s of recordings/mixed_light.log.gz (starting, driving, the accelerometer's check and
     the wheels' gate at work): every output of every tick, compiled and as Python, agree to
-    1e-9 relative (1e-12 absolute), every valid flag the same, and so does the state after."""
+    1e-9 relative (1e-12 absolute), every valid flag the same, and so does the state after —
+    in fact bit for bit."""
     loaded, T, vals, valid, ages = ticks
     est = VelocityEstimator(loaded)
     compiled = K.step.compiled()
@@ -103,6 +104,10 @@ def test_compiled_step_is_the_python_step_over_a_real_recording(ticks):
     _agree(c_out, py_out)
     for a, b in zip(c_state, py_state):
         np.testing.assert_allclose(a, b, rtol=RTOL, atol=ATOL, equal_nan=True)
+    # and bit for bit (what the friction fits downstream need: see canest.kernels.fp)
+    np.testing.assert_array_equal(c_out, py_out)
+    for a, b in zip(c_state, py_state):
+        np.testing.assert_array_equal(a, b)
     vx = py_out[:, L.OUT_VX]
     assert vx[:, 2].sum() > 0.9 * len(T) and np.nanmax(vx[:, 0]) > 5.0    # it drove
 
