@@ -189,4 +189,4 @@ def use_python() -> None:
     if mode() != "auto":
         return
     for k in _KERNELS:
-        k._fn = k.py
+        k._fn = k.python()
