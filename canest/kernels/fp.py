@@ -18,8 +18,6 @@ numpy and in numba (the tests check what the kernels use).
 """
 from __future__ import annotations
 
-import ctypes
-import ctypes.util
 import math
 import sys
 
@@ -37,6 +35,9 @@ def _pow(x, y):
 
 
 def _libm_pow_address():
+    import ctypes
+    import ctypes.util
+
     for name in (ctypes.util.find_library("m"), "libm.so.6", "ucrtbase", "msvcrt"):
         if name:
             try:
