@@ -42,27 +42,46 @@ def mode() -> str:
 
 class Kernel:
     """A kernel function, called as Python or compiled (see the module docstring). ``py`` is the
-    Python function itself; :meth:`compiled` the numba-compiled one, or None where numba is not
-    installed or cannot compile it."""
+    Python function itself (or the faster one given for it); :meth:`compiled` the numba-compiled
+    one, or None where numba is not installed or cannot compile it."""
 
-    __slots__ = ("py", "_fn", "_jitted", "__name__", "__wrapped__")
+    __slots__ = ("py", "_fn", "_jitted", "_bound", "__name__", "__wrapped__")
 
-    def __init__(self, fn: Callable):
-        self.py = fn
+    def __init__(self, fn: Callable, python: Callable | None = None):
+        self.py = python or fn
         self.__name__ = fn.__name__
         self.__wrapped__ = fn
         self._jitted = None          # None: not tried; False: cannot compile
-        self._fn = self._switch if mode() == "on" else self.py
+        self._bound = None
+        self._fn = self._switch if mode() == "on" else self._as_python
         _KERNELS.append(self)
 
     def __call__(self, *args):
         return self._fn(*args)
 
+    def _as_python(self, *args):
+        self._fn = self.python()
+        return self._fn(*args)
+
+    def python(self) -> Callable:
+        """The Python function with the kernels it calls bound as their Python functions in
+        turn (what a call of the kernel runs as Python: no dispatch per inner call)."""
+        if self._bound is None:
+            fn = self.py
+            if fn is self.__wrapped__:
+                inner = {name: k.python() for name, k in fn.__globals__.items()
+                         if isinstance(k, Kernel) and name in fn.__code__.co_names}
+                if inner:
+                    fn = types.FunctionType(fn.__code__, dict(fn.__globals__, **inner),
+                                            fn.__name__, fn.__defaults__, fn.__closure__)
+            self._bound = fn
+        return self._bound
+
     def _switch(self, *args):
         fn = self.compiled()
         if fn is None:
-            self._fn = self.py
-            return self.py(*args)
+            self._fn = self.python()
+            return self._fn(*args)
         try:
             out = fn(*args)      # numba compiles for these argument types on this first call
         except Exception as e:
@@ -71,8 +90,8 @@ class Kernel:
             log.warning("kernel %s runs as Python: numba cannot compile it (%s)", self.__name__,
                         str(e).splitlines()[0] if str(e) else type(e).__name__)
             self._jitted = False
-            self._fn = self.py
-            return self.py(*args)
+            self._fn = self.python()
+            return self._fn(*args)
         self._fn = fn
         return out
 
@@ -83,7 +102,7 @@ class Kernel:
 
     def compiled(self):
         if self._jitted is None:
-            self._jitted = _compile(self.py) or False
+            self._jitted = _compile(self.__wrapped__) or False
         return self._jitted or None
 
 
@@ -96,6 +115,18 @@ def _is_numba_error(e: Exception) -> bool:
 
 
 _njit = None     # numba's njit once imported; False where it cannot be
+_on_numba: list[Callable] = []
+
+
+def when_compiling(fn: Callable) -> Callable:
+    """Decorator: ``fn()`` runs once numba is imported to compile a kernel (at once if it is
+    already): where a module registers numba implementations of functions its kernels call, so
+    that a process that never compiles never imports numba."""
+    if _njit:
+        fn()
+    else:
+        _on_numba.append(fn)
+    return fn
 
 
 def _numba_njit():
@@ -104,6 +135,8 @@ def _numba_njit():
         try:
             from numba import njit
             _njit = njit
+            for fn in _on_numba:
+                fn()
         except ImportError:
             _njit = False
         except OSError as e:    # llvmlite's check: no executable memory (MemoryDenyWriteExecute)
@@ -131,9 +164,12 @@ def _compile(fn: Callable):
         return njit(nogil=True)(fn)
 
 
-def kernel(fn: Callable) -> Kernel:
-    """Decorator: ``fn`` as a :class:`Kernel`."""
-    return Kernel(fn)
+def kernel(fn: Callable | None = None, *, python: Callable | None = None):
+    """Decorator: ``fn`` as a :class:`Kernel`. With ``python``, that function is the Python path
+    (one that computes the same bits faster, e.g. a builtin) and ``fn`` the one compiled."""
+    if fn is None:
+        return lambda f: Kernel(f, python)
+    return Kernel(fn, python)
 
 
 def use_compiled() -> bool:
@@ -153,4 +189,4 @@ def use_python() -> None:
     if mode() != "auto":
         return
     for k in _KERNELS:
-        k._fn = k.py
+        k._fn = k.python()
