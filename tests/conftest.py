@@ -1,5 +1,7 @@
 import os
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -7,6 +9,20 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "tests" / "data"
 RAV4 = ROOT / "recordings" / "rav4"
+
+
+@pytest.fixture(scope="session", autouse=True)
+def compiled_kernels_cached():
+    """numba compiles canest's kernels once per install (about a minute, then cached:
+    docs/architecture.md#kernels). Compile them here, in a child process, before any test
+    starts a daemon or a long replay that would otherwise pay it within its own time limits.
+    Nothing to do with CANEST_JIT=off."""
+    if os.environ.get("CANEST_JIT", "auto").strip().lower() == "off":
+        return
+    code = ("from canest.config import load_config\n"
+            "from canest.estimators.chain import compile_kernels\n"
+            f"compile_kernels(load_config({str(ROOT / 'config' / 'demo-ev.toml')!r}))\n")
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=1800)
 
 
 @pytest.fixture
