@@ -117,6 +117,25 @@ def _rho(res: np.ndarray) -> float:
     return float(np.clip((r[1:] @ r[:-1]) / d, 0.0, 0.95))
 
 
+def _window_arrays(omega_r, v_ref, fx, fz, t_rel, drift_shape):
+    """The window's samples as float arrays (ω R, v_ref, F_x mirrored to positive, F_z, the
+    drift's time course) and the mirror's sign; ``ValueError`` for fewer than 8 samples or
+    non-finite data."""
+    wr = np.asarray(omega_r, float)
+    vr = np.asarray(v_ref, float)
+    f = np.asarray(fx, float)
+    fzv = np.broadcast_to(np.asarray(fz, float), f.shape).astype(float)
+    tr = np.zeros_like(f) if t_rel is None else np.asarray(t_rel, float)
+    if drift_shape is not None:
+        tr = np.broadcast_to(np.asarray(drift_shape, float), f.shape)
+    if wr.size < 8 or not (np.all(np.isfinite(wr)) and np.all(np.isfinite(vr))
+                           and np.all(np.isfinite(f)) and np.all(np.isfinite(fzv))
+                           and np.all(np.isfinite(tr))) or np.any(np.abs(vr) < 1.0):
+        raise ValueError("fit_window: need at least 8 finite samples at |v_x| >= 1 m/s")
+    sgn = 1.0 if float(np.sum(f)) >= 0.0 else -1.0     # braking windows: mirror (odd curve)
+    return wr, vr, sgn * f, fzv, tr, sgn
+
+
 def fit_window(omega_r, v_ref, fx, fz, model: str = "brush", shape=DEFAULT_SHAPE,
                t_rel=None, dv_prior_std: float = 0.05, db_prior_std: float = 0.0,
                fit_dv: bool = True, fit_shape_too: bool = False,
@@ -141,19 +160,7 @@ def fit_window(omega_r, v_ref, fx, fz, model: str = "brush", shape=DEFAULT_SHAPE
     """
     from scipy.optimize import least_squares  # here: a replay without a window does not load it
 
-    wr = np.asarray(omega_r, float)
-    vr = np.asarray(v_ref, float)
-    f = np.asarray(fx, float)
-    fzv = np.broadcast_to(np.asarray(fz, float), f.shape).astype(float)
-    tr = np.zeros_like(f) if t_rel is None else np.asarray(t_rel, float)
-    if drift_shape is not None:
-        tr = np.broadcast_to(np.asarray(drift_shape, float), f.shape)
-    if wr.size < 8 or not (np.all(np.isfinite(wr)) and np.all(np.isfinite(vr))
-                           and np.all(np.isfinite(f)) and np.all(np.isfinite(fzv))
-                           and np.all(np.isfinite(tr))) or np.any(np.abs(vr) < 1.0):
-        raise ValueError("fit_window: need at least 8 finite samples at |v_x| >= 1 m/s")
-    sgn = 1.0 if float(np.sum(f)) >= 0.0 else -1.0     # braking windows: mirror (odd curve)
-    f = sgn * f
+    wr, vr, f, fzv, tr, sgn = _window_arrays(omega_r, v_ref, fx, fz, t_rel, drift_shape)
     kap0 = sgn * (wr - vr) / np.abs(vr)
     mu0, C0 = _initial(kap0, f, fzv)
     # force noise from the differences (white noise: var(Δf) = 2σ²); floor 5 N
