@@ -52,6 +52,19 @@ def _checkpoints(rec, name, dt=0.01, every_s=30.0):
     return np.unique(np.r_[np.arange(k0, len(v), int(every_s / dt)), len(v) - 1])
 
 
+def _assert_valid_gains_cover_the_truth(rec, truth, label) -> int:
+    """Every valid gain at the checkpoints holds the truth within 2σ; returns how many were."""
+    n_valid = 0
+    for i, w in enumerate(W):
+        name = f"brake_gain_{w}"
+        for kk in _checkpoints(rec, name):
+            if rec.valid[name][kk]:
+                n_valid += 1
+                err = rec.value[name][kk] - truth[i]
+                assert abs(err) < 2 * rec.std[name][kk], (label, w, kk, err / truth[i])
+    return n_valid
+
+
 def test_gains_converge_per_wheel_where_the_pressures_separate_them():
     d, rec = _drive("per_wheel")
     truth = d["truth"]["brake_gains"]
@@ -77,17 +90,10 @@ def test_equal_pressures_publish_the_split_uncertainty(model):
     truth = d["truth"]["brake_gains"]
     p = np.stack([d["sig"][f"brake_pressure_{w}"] for w in W], axis=1)
     k = len(d["t"]) - 1
-    n_valid = 0
+    assert _assert_valid_gains_cover_the_truth(rec, truth, model) > 0   # the front gains are valid
     for i, w in enumerate(W):
-        name = f"brake_gain_{w}"
-        for kk in _checkpoints(rec, name):
-            if rec.valid[name][kk]:
-                n_valid += 1
-                err = rec.value[name][kk] - truth[i]
-                assert abs(err) < 2 * rec.std[name][kk], (model, w, kk, err / truth[i])
         # the split is not in the data: the std stays at least the prior's share of it
-        assert rec.std[name][k] > 0.03 * truth[i], (model, w)
-    assert n_valid > 0                                     # the front gains are valid
+        assert rec.std[f"brake_gain_{w}"][k] > 0.03 * truth[i], (model, w)
     # the total brake torque is identified
     g = np.array([rec.value[f"brake_gain_{w}"][k] for w in W])
     braking = p.sum(axis=1) > 5e5
@@ -115,16 +121,7 @@ def test_a_motor_torque_scale_error_stays_inside_the_gains_std():
     of the regenerative force and m a, so the gains learn the scale error; their std carries it
     (a consider parameter per motor), and every valid gain holds the truth within 2σ."""
     d, rec = _drive("equal", rear_scale=1.05, decel=1.6)
-    truth = d["truth"]["brake_gains"]
-    n_valid = 0
-    for i, w in enumerate(W):
-        name = f"brake_gain_{w}"
-        for kk in _checkpoints(rec, name):
-            if rec.valid[name][kk]:
-                n_valid += 1
-                err = rec.value[name][kk] - truth[i]
-                assert abs(err) < 2 * rec.std[name][kk], (w, kk, err / truth[i])
-    assert n_valid > 0
+    assert _assert_valid_gains_cover_the_truth(rec, d["truth"]["brake_gains"], "scale") > 0
 
 
 def test_consider_sensitivity_is_the_estimates_derivative():
