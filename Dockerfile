@@ -20,6 +20,12 @@ RUN pip install --no-cache-dir ".[mf4]" \
     && groupadd --system --gid 10001 canest \
     && useradd --system --uid 10001 --gid canest --home-dir /data --shell /usr/sbin/nologin canest \
     && mkdir -p /data && chown 10001:10001 /data
+# numba compiles the estimator kernels once, into the image (about a minute): a container loads
+# them from this cache at start instead (docs/architecture.md#kernels; a host of another CPU
+# model compiles them again on its first start)
+ENV NUMBA_CACHE_DIR=/opt/canest-numba
+RUN python -c "from canest.config import load_config; from canest.estimators.chain import compile_kernels; compile_kernels(load_config('/app/config/demo-ev.toml'))" \
+    && chown -R 10001:10001 /opt/canest-numba
 # numeric, so the host resolves it (files in the /data volume belong to uid 10001)
 USER 10001:10001
 VOLUME ["/data"]
