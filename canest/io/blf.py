@@ -79,12 +79,9 @@ class _Containers:
 
         class Checked(CheckedBLF):
             def _emit(self, data: bytes) -> None:
-                if self.resync:
-                    i = data.find(b"LOBJ")
-                    if i < 0:
-                        return           # all of it belongs to an object split by the gap
-                    data, self.resync = data[i:], False
-                outer.pending.append((self.at, data))
+                data = self._resynced(data)
+                if data is not None:
+                    outer.pending.append((self.at, data))
 
         self.src = Checked(fh, size, header_size, issues)
         self.pending: list[tuple[int, bytes]] = []

@@ -122,15 +122,20 @@ class CheckedBLF:
         self.gap = False
         self.buf = bytearray(self.header) + self.buf
 
-    def _emit(self, data: bytes) -> None:
+    def _resynced(self, data: bytes):
+        """``data`` from its first object header after a gap (None: all of it belongs to an
+        object the gap split); ``data`` itself otherwise."""
         if self.resync:
             i = data.find(b"LOBJ")
             if i < 0:
-                return                       # all of it belongs to an object split by the gap
+                return None
             data, self.resync = data[i:], False
+        return data
+
+    def _emit(self, data: bytes) -> None:
+        data = self._resynced(data)
+        if data is not None:
             self.buf += self._container(data)
-            return
-        self.buf += self._container(data)
 
     def read(self, n: int = -1) -> bytes:
         while (n < 0 or len(self.buf) < n) and self._next_object():
