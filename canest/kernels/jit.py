@@ -69,11 +69,7 @@ class Kernel:
         if self._bound is None:
             fn = self.py
             if fn is self.__wrapped__:
-                inner = {name: k.python() for name, k in fn.__globals__.items()
-                         if isinstance(k, Kernel) and name in fn.__code__.co_names}
-                if inner:
-                    fn = types.FunctionType(fn.__code__, dict(fn.__globals__, **inner),
-                                            fn.__name__, fn.__defaults__, fn.__closure__)
+                fn = _bind_inner(fn, {name: k.python() for name, k in _inner_kernels(fn)})
             self._bound = fn
         return self._bound
 
@@ -104,6 +100,20 @@ class Kernel:
         if self._jitted is None:
             self._jitted = _compile(self.__wrapped__) or False
         return self._jitted or None
+
+
+def _inner_kernels(fn: Callable):
+    """(name, kernel) of each kernel ``fn`` calls by a global name."""
+    return [(name, k) for name, k in fn.__globals__.items()
+            if isinstance(k, Kernel) and name in fn.__code__.co_names]
+
+
+def _bind_inner(fn: Callable, inner: dict) -> Callable:
+    """``fn`` with those global names bound to ``inner``'s functions (``fn`` itself if none)."""
+    if not inner:
+        return fn
+    return types.FunctionType(fn.__code__, dict(fn.__globals__, **inner), fn.__name__,
+                              fn.__defaults__, fn.__closure__)
 
 
 def _is_numba_error(e: Exception) -> bool:
@@ -151,13 +161,10 @@ def _compile(fn: Callable):
     njit = _numba_njit()
     if not njit:
         return None
-    inner = {name: k.compiled() for name, k in fn.__globals__.items()
-             if isinstance(k, Kernel) and name in fn.__code__.co_names}
+    inner = {name: k.compiled() for name, k in _inner_kernels(fn)}
     if any(c is None for c in inner.values()):
         return None
-    if inner:
-        g = dict(fn.__globals__, **inner)
-        fn = types.FunctionType(fn.__code__, g, fn.__name__, fn.__defaults__, fn.__closure__)
+    fn = _bind_inner(fn, inner)
     try:
         return njit(cache=True, nogil=True)(fn)
     except RuntimeError:  # no writable cache directory: compiled in each process
