@@ -88,7 +88,7 @@ DEFAULTS = {
     "keep_windows": 20,           # buffered rows of the last windows (``window_data``)
     "torque_scale_std": 0.02,     # relative, as tyre_forces
     "force_balance": True,        # the excited axle's scale from the vehicle's force balance
-    "fz_scale_std": 0.03,         # relative: nominal mass and l_f (the load estimate's error)
+    "fz_scale_std": 0.03,         # relative: the load's error where its std is not published
     # the excitation planner's aborts after which the window's data cannot be trusted (a grade
     # change reads as acceleration in the window's velocity; implausible or stale signals; not
     # "fault": a motor that did not follow leaves measured data, as a listen-only planner does):
@@ -121,7 +121,7 @@ class FrictionEstimator(Estimator):
         self.opt = options(loaded_config, "friction", DEFAULTS)
         self.opt.update(overrides)
         self.records: list[dict] = []
-        # per window: rows (t, ω R, v, F_x, F_z, σ_q), kind, v0 std, force-balance scale
+        # per window: rows (t, ω R, v, F_x, F_z, σ_q, σ(F_z)), kind, v0 std, force-balance scale
         self.window_data: list[tuple[np.ndarray, str, float, Any]] = []
         self._win: Optional[Window] = None
         self._latest: Optional[dict] = None
@@ -260,7 +260,7 @@ class FrictionEstimator(Estimator):
         """The pre-trigger buffer: the last ``pre_trigger_s`` of valid rows."""
         if s.ok and finite(s.v):
             self._pre.append((t, s.wr[0], s.wr[1], s.a_x, s.F[0], s.F[1], s.Fz[0], s.Fz[1], s.v,
-                              s.v_std, s.beta, s.sF[0], s.sF[1], s.m_est, theta))
+                              s.v_std, s.beta, s.sF[0], s.sF[1], s.m_est, theta, s.sFz[0], s.sFz[1]))
         else:
             self._pre.clear()
         while self._pre and t - self._pre[0][0] > self.opt["pre_trigger_s"]:
@@ -295,7 +295,7 @@ class FrictionEstimator(Estimator):
         w = Window(kind, axle, t0, v0, v0_std, beta0)
         w.t_trigger = t
         w.grade_std = self.pitch.offset_std()
-        for (tk, wf, wrr, ak, Ff, Fr, Zf, Zr, vk, _s, _b, sf, sr, mk, thk) in pre:
+        for (tk, wf, wrr, ak, Ff, Fr, Zf, Zr, vk, _s, _b, sf, sr, mk, thk, sZf, sZr) in pre:
             ac = w.accel(ak, thk, self.vc.g)
             if w.t_prev is not None:
                 w.v_int += 0.5 * (w.a_prev + ac) * (tk - w.t_prev)
@@ -303,7 +303,7 @@ class FrictionEstimator(Estimator):
             row = (tk, wf if axle == 0 else wrr, w.v_int if kind == "excitation" else vk,
                    Ff if axle == 0 else Fr, Zf if axle == 0 else Zr)
             if finite(*row):
-                w.rows.append(row)
+                w.rows.append(row + (sZf if axle == 0 else sZr,))
                 w.bal.append((Ff, sf, Fr, sr, ak - w.beta, mk) if axle == 0
                              else (Fr, sr, Ff, sf, ak - w.beta, mk))
         return w
@@ -311,12 +311,12 @@ class FrictionEstimator(Estimator):
     # ---- window end ---------------------------------------------------------------------------
     def _close(self, w: Window, u: TickInputs) -> None:
         o = self.opt
-        rows = np.array(w.rows, dtype=float).reshape(-1, 5)
+        rows = np.array(w.rows, dtype=float).reshape(-1, 6)
         # the grade rate's std through the window: the pitch gyro's offset std, or without a
         # pitch rate the road's (an unobserved grade change drifts the velocity alike)
         g_std = ((w.grade_std if finite(w.grade_std) else o["grade_rate_std_rad_s"])
                  if w.kind == "excitation" else math.nan)   # passive: v̂ tracks the grade
-        rows = np.column_stack([rows, np.full(len(rows), g_std)])
+        rows = np.column_stack([rows[:, :5], np.full(len(rows), g_std), rows[:, 5]])
         bal = np.array(w.bal, dtype=float).reshape(-1, 6)
         if len(rows) and w.kind == "excitation":
             # the ramp up only: after the peak force the torque returns (relaxation hysteresis)
@@ -427,6 +427,19 @@ class FrictionEstimator(Estimator):
                    used=True, reason="")
         return out
 
+    def _load_rel_std(self, rows: np.ndarray) -> float:
+        """The excited axle's load, relative std through the window: its published ``F_z`` std
+        (:mod:`.tyre_forces`: the mass's and l_f's — a boot load the seatbelt estimate cannot
+        place — and the load transfer's) over the load, both averaged over the rows. μ is the
+        peak force over the load, so it carries this relative error. ``fz_scale_std`` where
+        the rows carry no load std (the seventh column)."""
+        if rows.shape[1] > 6:
+            s, fz = rows[:, 6], rows[:, 4]
+            ok = np.isfinite(s) & np.isfinite(fz) & (fz > 0)
+            if ok.any():
+                return float(np.mean(s[ok]) / np.mean(fz[ok]))
+        return self.opt["fz_scale_std"]
+
     def _drift_prior(self, rows: np.ndarray) -> dict:
         """The window velocity's drift left by the grade tracking: the grade rate's error δq
         (rad/s; prior std in the rows' sixth column: the pitch gyro's offset std, or the road's
@@ -480,8 +493,9 @@ class FrictionEstimator(Estimator):
         shape = self.shape
         imp = fit_window(wr, v, f, fz, model="mf", shape=shape, **kw)
         fzm = float(np.mean(fz))
-        sens = math.hypot(sc_std, o["fz_scale_std"])   # relative, on μ
-        b_sens = math.hypot(o["torque_scale_std"], o["fz_scale_std"])
+        fz_rel = self._load_rel_std(rows)
+        sens = math.hypot(sc_std, fz_rel)   # relative, on μ
+        b_sens = math.hypot(o["torque_scale_std"], fz_rel)
         gap = abs(base.mu - imp.mu * sc)
         gap_c = abs(base.slip_stiffness - imp.slip_stiffness * sc)
         # baseline: its model error is read as its distance to the shape model (the brush curve's
@@ -532,7 +546,7 @@ class FrictionEstimator(Estimator):
                    valid=valid, velocity_offset_mps=imp.dv, velocity_offset_std_mps=imp.std_dv,
                    mu_fit_std=imp.std_mu, crlb_mu_std=crlb_mu, crlb_slip_stiffness_std=crlb_c,
                    fz_n=fzm, shape=list(shape), shape_learned=learned, ramp_fraction=ramp,
-                   torque_scale=sc, torque_scale_std=sc_std, shape_mu_std=s_mu,
+                   torque_scale=sc, torque_scale_std=sc_std, fz_rel_std=fz_rel, shape_mu_std=s_mu,
                    shape_weights=shape_w, drift_mu_std=d_mu,
                    pitch_offset_std_rad_s=drift.get("db_prior_std"),
                    force_balance=dict(scale) if scale else None,

@@ -27,7 +27,7 @@ class Window:
         self.t_trigger = t0
         self.t_last_ok = t0
         self.t_fail: Optional[float] = None
-        self.rows: list[tuple[float, float, float, float, float]] = []   # t, ωR, v, F_x, F_z
+        self.rows: list[tuple[float, ...]] = []   # t, ωR, v, F_x, F_z, σ(F_z)
         # per row, for the force balance: F_x and its std of the excited and the holding axle,
         # the accelerometer a_x − β̂, the mass
         self.bal: list[tuple[float, float, float, float, float, float]] = []
@@ -59,6 +59,7 @@ class AxleSignals(NamedTuple):
     F: tuple            # tyre force F_x, N
     sF: tuple           # its std
     Fz: tuple           # load F_z, N
+    sFz: tuple          # its std
     wr: tuple           # mean wheel ground speed ω R, m/s
     ax_ok: list         # force, load and ω R finite, load > 0
     util: list          # |F_x| / F_z
@@ -87,6 +88,7 @@ def axle_signals(vc: VehicleConstants, u: TickInputs, upstream: Mapping[str, Est
     m_est = up("mass_kg")
     m_est = m_est if finite(m_est) and m_est > 0 else vc.m
     fz = [up(f"fz_{w}_n") for w in WHEELS]
+    sfz = [upstream[f"fz_{w}_n"].std if f"fz_{w}_n" in upstream else math.nan for w in WHEELS]
     om = [u.get(f"wheel_speed_{w}") for w in WHEELS]
     a_x = u.get("accel_x")
     # the speed in the wheels' own frame (their nominal radius): a slip against it does not
@@ -105,6 +107,8 @@ def axle_signals(vc: VehicleConstants, u: TickInputs, upstream: Mapping[str, Est
     # an axle's two wheels share its motor's (and brake gain's) scale error: the stds add
     sF = (sfx[0] + sfx[1], sfx[2] + sfx[3])
     Fz = (fz[0] + fz[1], fz[2] + fz[3])
+    # most of a load's std is the mass's and l_f's, which the two wheels of an axle share
+    sFz = (sfz[0] + sfz[1], sfz[2] + sfz[3])
     wr = (0.5 * (om[0] + om[1]) * R, 0.5 * (om[2] + om[3]) * R)
     ax_ok = [finite(F[i], Fz[i], wr[i]) and Fz[i] > 0 for i in (0, 1)]
     util = [abs(F[i]) / Fz[i] if ax_ok[i] else 0.0 for i in (0, 1)]
@@ -113,7 +117,7 @@ def axle_signals(vc: VehicleConstants, u: TickInputs, upstream: Mapping[str, Est
     brake = [max(u.get(f"brake_pressure_{w}", 0.0) for w in pair) > 0.5e5
              for pair in (("fl", "fr"), ("rl", "rr"))]
     ok = finite(a_x) and (ax_ok[0] or ax_ok[1])
-    return AxleSignals(F, sF, Fz, wr, ax_ok, util, brake, ok, a_x, v, v_std, beta, m_est, tau)
+    return AxleSignals(F, sF, Fz, sFz, wr, ax_ok, util, brake, ok, a_x, v, v_std, beta, m_est, tau)
 
 
 def opposite(s: AxleSignals, i: int, o: dict) -> bool:
@@ -151,7 +155,7 @@ def window_rows(w: Window, t: float, s: AxleSignals, cond: bool, max_invalid_s: 
             v_row -= a_x * tau
         if cond and s.ax_ok[w.axle] and finite(v_row):
             F, sF = s.F, s.sF
-            w.rows.append((t, s.wr[w.axle], v_row, F[w.axle], s.Fz[w.axle]))
+            w.rows.append((t, s.wr[w.axle], v_row, F[w.axle], s.Fz[w.axle], s.sFz[w.axle]))
             j = 1 - w.axle
             # the balance takes the specific force as read (the grade is no force on the tyres)
             w.bal.append((F[w.axle], sF[w.axle], F[j], sF[j], s.a_x - w.beta, s.m_est))
