@@ -207,3 +207,51 @@ def test_gps_speed_teaches_the_rolling_radius_scale(demo_config_path):
     errs = np.array([e.value - vv for vv, e in late])
     assert errs.mean() > 0.1                      # the wheels' 1.2 % is there ...
     assert np.mean(np.abs(errs) <= 2 * np.array([e.std for _, e in late])) >= 0.95   # ... and in the std
+
+
+def _edge_timed_stop(loaded, teeth: int = 48, decel: float = 2.0, v0: float = 6.0):
+    """A car braking at ``decel`` from ``v0`` to a stop, its wheel speeds from the simulator's
+    edge-timing ABS sensor (a ring of ``teeth``, 20 ms messages, 0.2 s timeout: the low-speed
+    cut-off), ticks at 100 Hz; returns (truth, value, std, valid) per tick."""
+    from canest.estimators.base import TickInputs
+    from canest.sim.wheel_sensor import edge_timed_speed
+
+    est = VelocityEstimator(loaded)
+    R, dt_k = est.vc.R, 0.001
+    t_stop = v0 / decel
+    tk = np.arange(0.0, t_stop + 3.0, dt_k)
+    v_true = np.maximum(v0 - decel * np.maximum(tk - 1.0, 0.0), 0.0)   # 1 s steady, then braking
+    frames = np.arange(0, len(tk), 20)                                   # a frame every 20 ms
+    omega = edge_timed_speed(v_true / R, dt_k, frames, teeth, 0.02, 0.2)
+    out = []
+    for k in range(0, len(tk) - 10, 10):                                 # 100 Hz ticks
+        t = tk[k]
+        j = int(np.searchsorted(frames, k, side="right")) - 1
+        vals = {f"wheel_speed_{w}": float(omega[j]) for w in ("fl", "fr", "rl", "rr")}
+        a = -decel if 1.0 <= t < 1.0 + t_stop else 0.0
+        vals["accel_x"] = a
+        ages = {r: t - tk[frames[j]] for r in vals}
+        ages["accel_x"] = 0.0
+        ests = {e.name: e for e in est.step(t, TickInputs(t, vals, {r: True for r in vals}, ages), {})}
+        vx = ests["vx_mps"]
+        out.append((v_true[k], vx.value, vx.std, vx.valid))
+    return np.array(out, dtype=float)
+
+
+@pytest.mark.parametrize("teeth", [43, 48, 96])
+def test_vx_std_holds_through_a_stop_on_edge_timed_wheel_sensors(demo_config_path, teeth):
+    """Braking to a stop on an ABS sensor that times its tooth edges: at low speed its samples
+    are up to one edge interval stale and the same for every wheel, then below its cut-off it
+    reads 0 while the car still rolls. That timing error is not averaged away over the wheels
+    and ticks: rolling below 2 m/s the truth is within ±4σ of the valid v_x at ≥ 99 % of the
+    ticks and within ±2σ at ≥ 90 %, and v_x stays valid on most of them."""
+    from canest.config import load_config
+
+    res = _edge_timed_stop(load_config(demo_config_path), teeth=teeth)
+    truth, v, s, ok = res.T
+    rolling = (truth < 2.0) & (truth > 0.0)
+    low = rolling & ok.astype(bool)
+    assert low.sum() >= 0.8 * np.count_nonzero(rolling)
+    z = np.abs(v[low] - truth[low]) / s[low]
+    assert np.mean(z <= 4.0) >= 0.99, (np.max(z), np.mean(z <= 4.0))
+    assert np.mean(z <= 2.0) >= 0.90, np.mean(z <= 2.0)

@@ -27,7 +27,7 @@ from .velocity_layout import (
     PITCH_GRADIENT_STD_RAD_PER_G, PLAUSIBLE, RING, ROLL_GRADIENT_RAD_PER_G,
     ROLL_GRADIENT_STD_RAD_PER_G, SLIP_ERROR_TIME_CONSTANT_S, SLIP_REL, SLOPE,
     STANDSTILL_CREEP_S, STANDSTILL_GRADE_STD_RAD, STANDSTILL_MAX_SPEED_MPS, STANDSTILL_STD_MPS,
-    STILL_SINCE, STOP_N, STOP_SUM, T_PREV, V_DOT, VALID_STD_MPS, VEH_G, VEH_HALF_S, VEH_R,
+    STILL_SINCE, STOP_N, STOP_SUM, T_PREV, TIMING_VAR, V_DOT, VALID_STD_MPS, VEH_G, VEH_HALF_S, VEH_R,
     WHEEL_RADIUS_RANDOM_WALK_PER_SQRT_S, WHEEL_SPEED_FLOOR_MPS, WHEEL_SPEED_STD_MPS, ZERO_SINCE)
 from .velocity_screen import (accel_check, axles_disagree, detect_standstill, gate_passing,
                               ground_speeds, read_inputs, sample_age, screen_wheels,
@@ -61,8 +61,8 @@ def step(t, x, P, sf, si, sb, hist, buf, prm, vals, valid, ages, out):
     v_dot = a_m - x[1, 0] if sb[INITIALIZED] and a_ok and sb[PLAUSIBLE] else 0.0
     sf[V_DOT] = v_dot
     z, r_var = np.empty(4), np.empty(4)
-    slip_rel = ground_speeds(prm, vals, valid, ages, omega, usable, delta, psi_dot, a_m, a_ok,
-                             sf[OFFSET], v_dot, z, r_var)
+    slip_rel, timing_var = ground_speeds(prm, vals, valid, ages, omega, usable, delta, psi_dot,
+                                         a_m, a_ok, sf[OFFSET], v_dot, z, r_var)
     if sb[INITIALIZED] and axles_disagree(t, z, x[0, 0], sf, prm):
         z[:] = _NAN
         r_var[:] = _INF
@@ -82,6 +82,13 @@ def step(t, x, P, sf, si, sb, hist, buf, prm, vals, valid, ages, out):
     if P[3, 3] < 0.5 * slip_rel * slip_rel:   # the shared slip error grew at once
         set_variance(P, 3, slip_rel * slip_rel)
     n_used = 0 if zero else wheel_updates(t, z, r_var, v_hat, x, P, sf, sb, prm)
+    # the wheels' shared timing error (v̇ σ_τ): the updates take it as each wheel's own noise,
+    # white from tick to tick, and average it away; it is in v_x's std until wheels are taken
+    # again (the wheels read zero below their cut-off: it stays), 0 at a standstill
+    if n_used > 0:
+        sf[TIMING_VAR] = timing_var
+    elif still:
+        sf[TIMING_VAR] = 0.0
     # is a_x the derivative of the wheel speeds? (only while all wheels are clean
     # references: a spinning or braked wheel's dv/dt is not the car's)
     if not (not zero and n_use >= 2 and n_used == n_use):
@@ -401,7 +408,8 @@ def outputs(t, x, P, sf, si, sb, prm, vals, valid, ages, omega, w_ok, wdot, delt
             still, ok, out):
     """The estimates (value, std, valid), in the order of :data:`.velocity_layout.OUTPUTS`."""
     v, beta, eps = x[0, 0], x[1, 0], x[2, 0]
-    sv = math.sqrt(max(P[0, 0], 0.0))      # the scale's and the slip model's uncertainty are in it
+    # the scale's and the slip model's uncertainty are in P; the wheels' shared timing error
+    sv = math.sqrt(max(P[0, 0], 0.0) + sf[TIMING_VAR])
     v_ok = ok and sv <= prm[VALID_STD_MPS]
     out[OUT_VX, 0] = v
     out[OUT_VX, 1] = sv

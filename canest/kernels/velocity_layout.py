@@ -83,7 +83,8 @@ CHANGED_T = 30
 T_RAW = 34
 GOOD_SINCE = 38     # 4: the innovation gate's hysteresis, agreeing since
 DW = 42             # 12: each wheel's ω̇ (low-passed derivative: y, t, value of wheel i at DW + 3 i)
-N_SF = 54
+TIMING_VAR = 54     # the variance of v̇ σ_τ the wheels taken last shared (edge lag, latency)
+N_SF = 55
 
 # ---- si: integer state --------------------------------------------------------------------
 (STOP_N, GPS_REJECTS, OFFSET_STOPS, OFFSET_REJECTED_STOPS, HIST_HEAD, HIST_LEN, BUF_HEAD,

@@ -189,7 +189,9 @@ def ground_speeds(prm, vals, valid, ages, omega, usable, delta, psi_dot, a_m, a_
     (``τ_i`` the sample's age at the tick plus the sensor's latency; the unknown part of τ, with
     the edge lag, adds ``(v̇ σ_τ)²`` to the variance); NaN (variance ∞) for a wheel that is no
     reference. Returns the relative std of the slip-model error the usable wheels share (the
-    largest), which the filter carries as a state."""
+    largest), which the filter carries as a state, and the largest ``(v̇ σ_τ)²`` of the usable
+    wheels: the samples' timing error is the same for every wheel (one latency, one edge lag at
+    one speed) and lasts longer than a tick."""
     R, g, half_s = prm[VEH_R], prm[VEH_G], prm[VEH_HALF_S]
     tf = motor_torque(vals, valid, IN_EM_TORQUE_FRONT) * prm[VEH_I_F] / 2.0
     tr = motor_torque(vals, valid, IN_EM_TORQUE_REAR) * prm[VEH_I_R] / 2.0
@@ -201,6 +203,7 @@ def ground_speeds(prm, vals, valid, ages, omega, usable, delta, psi_dot, a_m, a_
     c_slip = prm[SLIP_STIFFNESS_PER_LOAD]
     max_unc = prm[MAX_WHEEL_SLIP_UNCERTAINTY]
     ws_var = sq(prm[WHEEL_SPEED_STD_MPS])
+    timing_var = 0.0
     for i in range(4):
         z[i], r_var[i] = _NAN, _INF
         if not usable[i]:
@@ -235,8 +238,10 @@ def ground_speeds(prm, vals, valid, ages, omega, usable, delta, psi_dot, a_m, a_
         sd = math.sqrt(ws_var + sq(sd_rel * v_corr))
         age, age_std = sample_age(ages, i, prm, omega[i])
         v_corr += v_dot * age
-        z[i], r_var[i] = v_corr, sd * sd + sq(v_dot * age_std)
-    return common
+        t_var = sq(v_dot * age_std)
+        timing_var = max(timing_var, t_var)
+        z[i], r_var[i] = v_corr, sd * sd + t_var
+    return common, timing_var
 
 
 @kernel
