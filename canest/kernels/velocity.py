@@ -428,6 +428,9 @@ def outputs(t, x, P, sf, si, sb, prm, vals, valid, ages, omega, w_ok, wdot, delt
         out[OUT_WHEEL_ACCEL + i, 2] = w_valid
     _, _, b, bvar = stop_fused(sf, si, prm)      # the offset with the current stop
     g = prm[VEH_G]
+    # a drive's stops are on its own roads: their grades need not average out over the stops,
+    # so the offset is known no better than one stop's grade (g σ_θ) however many were fused
+    bvar = max(bvar, sq(g * prm[STANDSTILL_GRADE_STD_RAD]))
     out[OUT_OFFSET, 0] = b
     out[OUT_OFFSET, 1] = math.sqrt(bvar)
     out[OUT_OFFSET, 2] = True
