@@ -81,7 +81,7 @@ def run_all(seeds: list[int], work: Path, jobs: int) -> list[dict]:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--set", default="dev", help="dev | heldout (benchmarks/family_sets.toml)")
+    ap.add_argument("--set", default="dev", help="dev | dev_excitation | heldout (benchmarks/family_sets.toml)")
     ap.add_argument("--seeds", type=int, nargs="*", help="instead of a set: these seeds")
     ap.add_argument("--work", type=Path, default=ROOT / "build" / "family")
     ap.add_argument("--doc", type=Path, default=None, help="write the pooled table into this markdown file")
