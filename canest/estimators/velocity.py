@@ -51,7 +51,9 @@ option with its std: the accelerometer reads ``(1 + K) a_x``, which the estimato
 :func:`~._common.pitch_corrected_accel`), ``roll_gradient_rad_per_g`` (the same for the body's
 roll and ``a_y``, :func:`~._common.roll_corrected_accel`),
 ``accel_offset_x_mps2`` (the accelerometer offset learnt at standstill: each stop's mean a_x is a
-sample of ``b + g sin θ_stop``, fused assuming stops are level within ``standstill_grade_std_rad``;
+sample of ``b + g sin θ_stop``, fused assuming stops are level within ``standstill_grade_std_rad``
+(its std never below ``g·standstill_grade_std_rad``: a drive's stops are on its own roads, whose
+grades need not average out);
 a stop beyond 3σ of the estimate is taken to be on a slope and not used; persisted), ``road_grade_rad`` (``asin((β - b)/g)``), ``standstill`` (0/1).
 
 The whole tick is one kernel, :func:`canest.kernels.velocity.step`, over plain arrays (the
