@@ -44,26 +44,28 @@ A change of seatbelt state widens the mass covariance by an occupant's mass; a s
 
 Their ``t_updated`` is the time of the last RLS update (restored with the state; NaN if never
 learned). Units: kg, - , m²; SI inside.
+
+The whole tick is one kernel, :func:`canest.kernels.inertial.step`, over plain arrays (the RLS
+filter's, the rest of the state, the options, the tick's inputs and the upstream estimates;
+named in :mod:`canest.kernels.inertial`), run as Python or compiled (``CANEST_JIT``). This
+module is the estimator around it: the inputs into the kernel's arrays, its outputs into
+estimates, the learned state.
 """
 from __future__ import annotations
 
 import math
-import struct
 from typing import Any, Mapping
 
 import numpy as np
 
+from ..kernels import inertial as kernel
+from ..kernels.arrays import fill_upstream, grow_block
 from ..units import SEATBELT_PREFIX
 from .base import Estimate, Estimator, TickInputs
-from ._common import (WHEELS, RHO_AIR, BlockAverage, VehicleConstants, estimate, finite, motor_torque,
-                      options, pitch_corrected_accel)
+from ._common import RHO_AIR, VehicleConstants, finite, options
 from .rls import RecursiveLeastSquares
 
-_isfinite = math.isfinite
-_pack = struct.Struct("<3d").pack
-_PRESSURE_ROLES = tuple(f"brake_pressure_{w}" for w in WHEELS)
-_SLIP_NAMES = tuple(f"slip_{w}" for w in WHEELS)
-_WHEEL_ACCEL_NAMES = tuple(f"wheel_accel_{w}_radps2" for w in WHEELS)
+_new, _set = object.__new__, object.__setattr__
 
 DEFAULTS = {
     "rho_air": RHO_AIR,
@@ -128,183 +130,77 @@ class InertialEstimator(Estimator):
                                          r_floor=(0.5 * o["residual_std_n"]) ** 2,
                                          r_time_constant=300.0, outlier_sigma=6.0,
                                          r_inflation=o["std_inflation"] ** 2)
-        self._blocks = BlockAverage(o["block_s"], min_samples=3)
-        self._gear = math.nan
-        self._gear_changed_t = -math.inf
-        self._belts: dict[str, float] = {}
-        self._still_since = math.nan
-        self._stop_widened = False
-        self.n_blocks = 0
-        self.t_learned = math.nan      # time of the last RLS update (the estimates' t_updated)
+        n = len(self.seats)
+        self._roles = kernel.ROLES + tuple(SEATBELT_PREFIX + s for s in self.seats)
+        self._prm = kernel.params(o, self.vc, n)
+        self._sf = kernel.new_state(n)
+        self._vals, self._ages = np.empty(len(self._roles)), np.empty(len(self._roles))
+        self._valid = np.empty(len(self._roles), dtype=np.int8)
+        self._up = np.empty(3 * kernel.N_UP)
+        self._blk = np.zeros((kernel.block_rows(o["block_s"]), 4))
+        self._smp, self._mean = np.zeros(4), np.zeros(4)
+        self._keys = np.full((2, kernel.N_KEY), math.nan)   # what the outputs are of
+        self._out = np.zeros(4 * len(kernel.OUTPUTS))
         self._last: list[Estimate] = []
-        self._out_key = None           # (θ, P, offset, t_learned) bits the cached outputs are of
-        self._seat_roles = [(s, SEATBELT_PREFIX + s) for s in self.seats]
+
+    @property
+    def n_blocks(self) -> int:
+        """The blocks the RLS took."""
+        return int(self._sf[kernel.N_BLOCKS])
+
+    @property
+    def t_learned(self) -> float:
+        """The time of the last RLS update (the estimates' t_updated; NaN: never)."""
+        return float(self._sf[kernel.T_LEARNED])
+
+    @t_learned.setter
+    def t_learned(self, t: float) -> None:
+        self._sf[kernel.T_LEARNED] = t
 
     # ---------------------------------------------------------------------------------------
     def _widen_mass(self, sigma_kg: float) -> None:
-        J = np.array([1.0, self.rls.theta[1] / max(self.rls.theta[0], 1.0), 0.0])
-        self.rls.widen(np.outer(J, J) * sigma_kg ** 2)
+        kernel.widen_mass(self.rls.theta, self.rls.P, float(sigma_kg))
 
-    def _events(self, t: float, u: TickInputs, upstream: Mapping[str, Estimate]) -> None:
-        # seatbelt changes
-        get = u.get
-        for s, role in self._seat_roles:
-            b = get(role)
-            if b is None or not _isfinite(b):
-                continue
-            prev = self._belts.get(s)
-            if prev is not None and (b > 0.5) != (prev > 0.5):
-                self._widen_mass(self.opt["occupant_std_kg"])
-            self._belts[s] = b
-        # long stops: the car may have been loaded
-        st = upstream.get("standstill")
-        still = st is not None and st.valid and st.value > 0.5
-        if still:
-            if not finite(self._still_since):
-                self._still_since, self._stop_widened = t, False
-            elif not self._stop_widened and t - self._still_since >= self.opt["load_stop_s"]:
-                self._widen_mass(self.opt["load_std_kg"])
-                self._stop_widened = True
-        else:
-            self._still_since = math.nan
-        g = get("gear")
-        if g is not None and _isfinite(g):
-            if finite(self._gear) and g != self._gear:
-                self._gear_changed_t = t
-            self._gear = g
-
-    def _gate(self, t: float, u: TickInputs, upstream: Mapping[str, Estimate],
-              a_m: float, v: float) -> bool:
-        o = self.opt
-        ap = upstream.get("accel_x_plausible")
-        if ap is not None and (not ap.valid or ap.value < 0.5):
-            return False
-        if not (o["v_min_mps"] <= v <= o["v_max_mps"]) or abs(a_m) > o["a_max_mps2"]:
-            return False
-        if abs(a_m - self._offset(upstream)[0]) < o["a_min_mps2"] and v < o["v_cruise_min_mps"]:
-            return False
-        for r in ("em_torque_front", "em_torque_rear", "accel_x"):
-            if u.has(r) and u.age(r) > o["max_age_s"]:
-                return False
-        p_common = u.get("brake_pressure", 0.0)
-        for r in _PRESSURE_ROLES:
-            p = u.get(r, p_common)
-            if (u.has(r) and not u.valid(r)) or \
-                    (finite(p) and p > o["max_brake_pressure_pa"]):
-                return False
-        if u.get("brake_pedal", 0.0) > 0.5:
-            return False
-        for flag in ("abs_active", "tcs_active", "esc_active"):
-            if u.get(flag, 0.0) > 0.5:
-                return False
-        if t - self._gear_changed_t < o["gear_settle_s"]:
-            return False
-        sw = u.get("steering_wheel_angle", 0.0)
-        ay = u.get("accel_y", 0.0)
-        if not finite(sw, ay) or abs(sw / self.vc.i_s) > o["max_steer_rad"] or abs(ay) > o["max_ay_mps2"]:
-            return False
-        for name in _SLIP_NAMES:
-            s = upstream.get(name)
-            if s is None or not s.valid or abs(s.value) > o["max_slip"]:
-                return False
-        return True
-
-    def _radius_scale(self, upstream: Mapping[str, Estimate]) -> tuple[float, float]:
-        """The rolling radius over the nominal, and its std (:mod:`.velocity` learns it from GPS
-        speed; without it, 1 and that estimator's prior)."""
-        e = upstream.get("wheel_radius_scale")
-        if e is not None and e.valid and finite(e.value, e.std) and 0.9 < e.value < 1.1:
-            return e.value, e.std
-        return 1.0, self.opt["radius_scale_std"]
-
-    @staticmethod
-    def _offset(upstream: Mapping[str, Estimate]) -> tuple[float, float]:
-        e = upstream.get("accel_offset_x_mps2")
-        if e is not None and e.valid and finite(e.value, e.std):
-            return e.value, e.std
-        return 0.0, 0.3
-
-    def regressor(self, u: TickInputs, upstream: Mapping[str, Estimate]):
-        """(y, h, v) of eq. 3.32 at this tick, or None when an input is missing."""
-        vc = self.vc
-        tf, tr = motor_torque(u, "em_torque_front"), motor_torque(u, "em_torque_rear")
-        a_m = u.get("accel_x")
-        ve = upstream.get("vx_mps")
-        if ve is None or not ve.valid or not finite(tf, tr, a_m, ve.value):
-            return None
-        wdot = []
-        for name in _WHEEL_ACCEL_NAMES:
-            e = upstream.get(name)
-            if e is None or not e.valid or not finite(e.value):
-                return None
-            wdot.append(e.value)
-        r_eff = vc.R * self._radius_scale(upstream)[0]
-        y = (tf * vc.i_f + tr * vc.i_r - vc.I_w * sum(wdot)) / r_eff
-        v = ve.value
-        a_c = pitch_corrected_accel(a_m, upstream, sum(wdot), r_eff)[0]
-        h = np.array([a_c, vc.g, 0.5 * self.opt["rho_air"] * v * v])
-        return y, h, v
+    def _upstream(self, upstream: Mapping[str, Estimate]) -> np.ndarray:
+        fill_upstream(upstream, kernel.UPSTREAM, self._up)
+        return self._up
 
     def step(self, t: float, u: TickInputs, upstream: Mapping[str, Estimate]) -> list[Estimate]:
-        self._events(t, u, upstream)
-        reg = self.regressor(u, upstream)
-        ok = False
-        if reg is not None:
-            y, h, v = reg
-            ok = finite(y) and abs(y) < 3.0 * self.vc.m * self.vc.g and self._gate(t, u, upstream, h[0], v)
-        block = self._blocks.add(t, (y, h) if ok else None)
-        if block is not None and self.rls.update(block[1], block[0]):
-            self.n_blocks += 1
-            self.t_learned = t
-        return self._outputs(t, upstream)
+        """One tick: the inputs into arrays, :func:`canest.kernels.inertial.step`, its outputs
+        as estimates (the same objects again while they do not change)."""
+        u.fill(self._roles, self._vals, self._valid, self._ages)
+        fill_upstream(upstream, kernel.UPSTREAM, self._up)
+        if self._sf[kernel.BLOCK_N] >= self._blk.shape[0]:
+            self._blk = grow_block(self._blk, self._sf[kernel.BLOCK_N])
+        if kernel.step(float(t), *self.rls.arrays(), self._sf, self._prm, self._vals,
+                       self._valid, self._ages, self._up, self._blk, self._smp, self._mean,
+                       self._keys, self._out):
+            self._last = out = self._estimates()
+            return out
+        return list(self._last)
+
+    def _estimates(self) -> list[Estimate]:
+        ests = []
+        vals = self._out.tolist()
+        for i, name in enumerate(kernel.OUTPUTS):
+            e = _new(Estimate)
+            _set(e, "__dict__", {"name": name, "value": vals[4 * i], "std": vals[4 * i + 1],
+                                 "valid": vals[4 * i + 2] == 1.0, "t_updated": vals[4 * i + 3],
+                                 "source": self.name})
+            ests.append(e)
+        return ests
 
     # ---------------------------------------------------------------------------------------
     def parameters(self, upstream: Mapping[str, Estimate] | None = None):
         """(m, f_r, C_dA) and their stds, with the systematic terms included."""
-        o = self.opt
-        th, P = self.rls.theta, self.rls.P
-        m = th[0]
-        b, sb = self._offset(upstream or {})
-        if not finite(m) or m <= 0:
-            return (math.nan,) * 6
-        fr = th[1] / m + b / self.vc.g
-        J = np.array([-th[1] / m ** 2, 1.0 / m, 0.0])
-        var_fr = float(J @ P @ J) + (sb / self.vc.g) ** 2
-        # systematic, unobservable in eq. 3.32: the torque scale and the rolling radius scale
-        # m and C_dA alike; the pitch gradient's error scales the accelerometer (m only)
-        s_scale = self._radius_scale(upstream or {})[1]
-        k = (upstream or {}).get("pitch_gradient_rad_per_g")
-        s_pitch = k.std if k is not None and k.valid and finite(k.std) else 0.0
-        rel_m = o["torque_scale_std"] ** 2 + s_scale ** 2 + s_pitch ** 2
-        sm = math.sqrt(P[0, 0] + rel_m * m * m)
-        sc = math.sqrt(P[2, 2] + (o["torque_scale_std"] ** 2 + s_scale ** 2) * th[2] ** 2)
-        return m, fr, th[2], sm, math.sqrt(max(var_fr, 0.0)), sc
-
-    def _outputs(self, t: float, upstream: Mapping[str, Estimate]) -> list[Estimate]:
-        # the outputs change only with the RLS state, the offset estimate and t_learned: cached
-        # on their exact bits (an estimate is immutable: the same objects are published again)
-        rls = self.rls
-        key = rls.theta.tobytes() + rls.P.tobytes() + _pack(*self._offset(upstream), self.t_learned) \
-            + _pack(*self._radius_scale(upstream), 0.0)
-        if key == self._out_key:
-            return list(self._last)
-        self._out_key = key
-        o = self.opt
-        m, fr, cda, sm, sfr, sc = self.parameters(upstream)
-        src = self.name
-        plaus_m = finite(m) and 0.3 * self.vc.m < m < 3.0 * self.vc.m
-        tl = self.t_learned     # learned parameters: updated when data last changed them
-        out = [estimate("mass_kg", m, sm, plaus_m and sm < o["mass_valid_rel_std"] * m, tl, src),
-               estimate("rolling_resistance_coeff", fr, sfr,
-                        plaus_m and 0.0 < fr < 0.05 and sfr < o["f_r_valid_std"], tl, src),
-               estimate("drag_area_m2", cda, sc,
-                        plaus_m and 0.05 < cda < 3.0 and sc < o["drag_area_valid_std_m2"], tl, src)]
-        self._last = out
-        return out
+        return kernel.parameters(self.rls.theta, self.rls.P, self._prm,
+                                 self._upstream(upstream or {}))
 
     # ---------------------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
-        st = {"rls": self.rls.state_dict(), "belts": dict(self._belts)}
+        belts = {s: float(self._sf[kernel.BELTS + i]) for i, s in enumerate(self.seats)
+                 if finite(float(self._sf[kernel.BELTS + i]))}
+        st = {"rls": self.rls.state_dict(), "belts": belts}
         if finite(self.t_learned):
             st["t_learned"] = self.t_learned
         return st
@@ -328,8 +224,10 @@ class InertialEstimator(Estimator):
         self._widen_mass(self.opt["load_std_kg"])
         belts = state.get("belts") or {}
         if isinstance(belts, Mapping):
-            self._belts = {k: float(v) for k, v in belts.items()
-                           if k in self.seats and isinstance(v, (int, float)) and finite(float(v))}
+            for i, seat in enumerate(self.seats):
+                v = belts.get(seat)
+                ok = isinstance(v, (int, float)) and finite(float(v))
+                self._sf[kernel.BELTS + i] = float(v) if ok else math.nan
         return True
 
     def summary(self) -> dict[str, Any]:

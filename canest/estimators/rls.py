@@ -29,6 +29,10 @@ with those errors included — they do not average out over updates, unlike ``w`
 Only updates that pass :meth:`RecursiveLeastSquares.update`'s checks change the state: a
 non-finite ``h`` or ``y``, or an innovation beyond ``outlier_sigma`` standard deviations, is
 rejected and the estimate is left as it was (openpilot paramsd: bad input never poisons θ).
+
+The arithmetic is the kernels' (:mod:`canest.kernels.rls`, Python or compiled): this class
+holds the filter's arrays, checks the shapes of what it is given, and persists the state; the
+parameter estimators' tick kernels update the same arrays.
 """
 from __future__ import annotations
 
@@ -36,6 +40,8 @@ import math
 from typing import Any, Mapping, Optional, Sequence
 
 import numpy as np
+
+from ..kernels import rls as K
 
 
 class RecursiveLeastSquares:
@@ -84,32 +90,92 @@ class RecursiveLeastSquares:
                  n_consider: int = 0):
         if not 0.0 < lam <= 1.0:
             raise ValueError(f"forgetting factor lam must be in (0, 1], got {lam}")
-        self.theta = np.array(theta0, dtype=float)
-        n = self.theta.size
+        self._theta = np.array(theta0, dtype=float)
+        n = self._theta.size
         P0 = np.asarray(P0, dtype=float)
-        self.P = np.diag(P0) if P0.ndim == 1 else P0.copy()
-        if self.P.shape != (n, n):
+        self._P = np.diag(P0) if P0.ndim == 1 else P0.copy()
+        if self._P.shape != (n, n):
             raise ValueError(f"P0 must be {n}x{n} or a length-{n} diagonal, got shape {P0.shape}")
-        self.lam = float(lam)
-        self.r = float(r)
-        self.learn_r = learn_r
-        self.r_floor = float(r_floor)
-        self._r_alpha = 1.0 / max(1.0, r_time_constant)
-        self.outlier_sigma = outlier_sigma
-        self.P_max = None if P_max is None else np.asarray(P_max, dtype=float)
-        self.r_inflation = float(r_inflation)
-        self._bound = None
+        self._S = np.zeros((n, int(n_consider)))    # ∂θ̂/∂κ of the consider parameters
+        self.rf = np.array([float(r), math.nan, 0.0, 0.0])        # kernels.rls: R_VAR ..
+        self.rp = np.zeros(K.N_RP)
+        self.rp[[K.LAM, K.R_INFLATION, K.LEARN_R, K.R_FLOOR, K.R_ALPHA]] = (
+            float(lam), float(r_inflation), bool(learn_r), float(r_floor),
+            1.0 / max(1.0, r_time_constant))
+        self.rp[K.OUTLIER_SIGMA] = math.nan if outlier_sigma is None else float(outlier_sigma)
+        self.rp[K.DIRECTIONAL] = bool(directional)
+        self.p_max = np.zeros(n) if P_max is None else np.asarray(P_max, dtype=float)
+        self.rp[K.HAS_P_MAX] = P_max is not None
+        self.bound = np.zeros((4, n, n))
         if P_bound is not None:
             B = np.asarray(P_bound, dtype=float)
             B = np.diag(B) if B.ndim == 1 else B
             L = np.linalg.cholesky(B)
-            self._bound = (L, np.linalg.inv(L))
-        self._bound0 = self._bound
-        self.directional = bool(directional)
-        self.S = np.zeros((n, int(n_consider)))    # ∂θ̂/∂κ of the consider parameters
-        self.n_updates = 0
-        self.n_rejected = 0
-        self.last_residual = math.nan
+            self.bound[[K.BOUND_L0, K.BOUND_L]] = L
+            self.bound[[K.BOUND_LI0, K.BOUND_LI]] = np.linalg.inv(L)
+            self.rp[K.HAS_BOUND] = 1.0
+
+    # the filter's arrays (kernels update them in place: a new value is copied into them)
+    @property
+    def theta(self) -> np.ndarray:
+        return self._theta
+
+    @theta.setter
+    def theta(self, value) -> None:
+        self._theta[:] = value
+
+    @property
+    def P(self) -> np.ndarray:
+        return self._P
+
+    @P.setter
+    def P(self, value) -> None:
+        self._P[:] = value
+
+    @property
+    def S(self) -> np.ndarray:
+        return self._S
+
+    @S.setter
+    def S(self, value) -> None:
+        self._S[:] = value
+
+    @property
+    def r(self) -> float:
+        return float(self.rf[K.R_VAR])
+
+    @r.setter
+    def r(self, value: float) -> None:
+        self.rf[K.R_VAR] = value
+
+    @property
+    def n_updates(self) -> int:
+        return int(self.rf[K.N_UPDATES])
+
+    @n_updates.setter
+    def n_updates(self, value: int) -> None:
+        self.rf[K.N_UPDATES] = value
+
+    @property
+    def n_rejected(self) -> int:
+        return int(self.rf[K.N_REJECTED])
+
+    @property
+    def last_residual(self) -> float:
+        return float(self.rf[K.LAST_RESIDUAL])
+
+    @property
+    def lam(self) -> float:
+        return float(self.rp[K.LAM])
+
+    @property
+    def has_bound(self) -> bool:
+        return bool(self.rp[K.HAS_BOUND])
+
+    def arrays(self) -> tuple:
+        """``(theta, P, S, rf, rp, p_max, bound)``: the arguments of :func:`canest.kernels.rls.
+        update` and of the tick kernels that update this filter."""
+        return (self._theta, self._P, self._S, self.rf, self.rp, self.p_max, self.bound)
 
     @property
     def n(self) -> int:
@@ -127,73 +193,26 @@ class RecursiveLeastSquares:
         """One RLS step (eq. 3.12–3.14); ``phi`` the consider parameters' regressor (zeros when
         not given). Returns False (and changes nothing) if rejected."""
         h = np.asarray(h, dtype=float)
-        if h.shape != self.theta.shape or not np.all(np.isfinite(h)) or not math.isfinite(y):
-            self.n_rejected += 1
+        if h.shape != self._theta.shape:
+            self.rf[K.N_REJECTED] += 1.0
             return False
-        r_meas = self.r if r is None else float(r)
-        rr = r_meas * self.r_inflation
-        if not (math.isfinite(rr) and rr >= 0.0):
-            self.n_rejected += 1
-            return False
-        Ph = self.P @ h
-        hPh = float(h @ Ph)
-        e = float(y - h @ self.theta)
-        s = self.lam * rr + hPh
-        if s <= 0.0 or not math.isfinite(s):
-            self.n_rejected += 1
-            return False
-        if self.outlier_sigma is not None and e * e > (self.outlier_sigma ** 2) * (rr + hPh):
-            self.n_rejected += 1
-            self.last_residual = e
-            return False
-        K = Ph / s
-        theta = self.theta + K * e
-        if self.directional and hPh > 0.0:
-            Pb = self.P + ((1.0 - self.lam) / self.lam) * np.outer(Ph, Ph) / hPh
-            P = Pb - np.outer(K, Ph / self.lam)         # P̄ h = P h / λ
-        else:
-            P = (self.P - np.outer(K, Ph)) / self.lam
-        P = 0.5 * (P + P.T)
-        if not (np.all(np.isfinite(theta)) and np.all(np.isfinite(P))):
-            self.n_rejected += 1
-            return False
-        if self.P_max is not None:
-            d = np.sqrt(np.clip(np.diag(P), 1e-300, None))
-            scale = np.minimum(1.0, np.sqrt(self.P_max) / d)
-            if np.any(scale < 1.0):
-                P = P * np.outer(scale, scale)
-        if self._bound is not None:
-            P = self._bounded(P)
-        if self.S.shape[1]:
-            ph = np.zeros(self.S.shape[1]) if phi is None else np.asarray(phi, dtype=float)
-            if ph.shape == (self.S.shape[1],) and np.all(np.isfinite(ph)):
-                self.S = self.S + np.outer(K, ph - h @ self.S)
-            else:
-                self.S = self.S - np.outer(K, h @ self.S)
-        self.theta, self.P = theta, P
-        self.last_residual = e
-        if self.learn_r:
-            # E[e²] = r + hᵀPh for the a-priori residual: learn r from the excess
-            sample = max(e * e - hPh, 0.0)
-            self.r = max(self.r_floor, (1.0 - self._r_alpha) * self.r + self._r_alpha * sample)
-        self.n_updates += 1
-        return True
+        nc = self._S.shape[1]
+        ph = np.zeros(nc) if phi is None else np.asarray(phi, dtype=float)
+        use_phi = ph.shape == (nc,)
+        if not use_phi:
+            ph = np.zeros(nc)
+        return bool(K.update(self._theta, self._P, self._S, self.rf, self.rp, self.p_max,
+                             self.bound, np.ascontiguousarray(h), float(y),
+                             math.nan if r is None else float(r), r is not None,
+                             np.ascontiguousarray(ph), use_phi))
 
     def scale_bound(self, k: float) -> None:
         """Make the bound ``k² P_bound`` (``P_bound`` as given)."""
-        if self._bound0 is not None and math.isfinite(k) and k > 0.0:
-            L, Li = self._bound0
-            self._bound = (k * L, Li / k)
+        K.scale_bound(self.bound, self.has_bound, float(k))
 
     def _bounded(self, P: np.ndarray) -> np.ndarray:
         """``P`` with every eigenvalue of ``L⁻¹ P L⁻ᵀ`` (``L Lᵀ = P_bound``) clipped at 1."""
-        L, Li = self._bound
-        w, V = np.linalg.eigh(Li @ P @ Li.T)
-        if w[-1] <= 1.0:
-            return P
-        LV = L @ V
-        P = (LV * np.minimum(w, 1.0)) @ LV.T
-        return 0.5 * (P + P.T)
+        return K.bounded(np.ascontiguousarray(P), self.bound[K.BOUND_L], self.bound[K.BOUND_LI])
 
     def consider_cov(self, sigma: Sequence[float]) -> np.ndarray:
         """``S diag(σ²) Sᵀ``: θ̂'s covariance from the consider parameters of std ``sigma``."""
@@ -208,8 +227,8 @@ class RecursiveLeastSquares:
     def reset(self, theta0: Sequence[float], P0) -> None:
         self.theta = np.array(theta0, dtype=float)
         P0 = np.asarray(P0, dtype=float)
-        self.P = np.diag(P0) if P0.ndim == 1 else P0.copy()
-        self.S = np.zeros_like(self.S)
+        self.P = np.diag(P0) if P0.ndim == 1 else P0
+        self.S = 0.0
         self.n_updates = 0
 
     # -- persistence -------------------------------------------------------------------------
