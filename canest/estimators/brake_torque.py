@@ -61,28 +61,27 @@ brake transmits while the wheel turns (sliding friction in the brake). A wheel t
 under pressure is held by static friction: the brake then transmits only what the wheel needs
 (on level ground often nothing; the internal forces a stop leaves between the axles), and
 ``G_i p_i`` is the most it could hold — its ``brake_torque`` is published invalid.
+
+The whole tick is one kernel, :func:`canest.kernels.brake_torque.step`, over plain arrays (the
+RLS filter's, the model's ``A``, ``Q`` and prior, the rest of the state, the options, the tick's
+inputs and the upstream estimates; named in :mod:`canest.kernels.brake_torque`), run as Python
+or compiled (``CANEST_JIT``). This module is the estimator around it: the model's prior, the
+inputs into the kernel's arrays, its outputs into estimates, the learned state.
 """
 from __future__ import annotations
 
-import math
-import struct
 from typing import Any, Mapping
 
 import numpy as np
 
+from ..kernels import brake_torque as kernel
+from ..kernels.arrays import block_rows, fill_upstream, grow_block
 from .base import Estimate, Estimator, TickInputs
-from ._common import (WHEELS, RHO_AIR, BlockAverage, VehicleConstants, estimate, finite, motor_torque,
-                      options, pitch_corrected_accel, upstream_value)
+from ._common import WHEELS, RHO_AIR, VehicleConstants, options
 from .rls import RecursiveLeastSquares
 
-_isfinite = math.isfinite
-_pack = struct.Struct("<d").pack
-_PRESSURE_ROLES = tuple(f"brake_pressure_{w}" for w in WHEELS)
-_SLIP_NAMES = tuple(f"slip_{w}" for w in WHEELS)
-_WHEEL_ACCEL_NAMES = tuple(f"wheel_accel_{w}_radps2" for w in WHEELS)
-_WHEEL_SPEED_ROLES = tuple(f"wheel_speed_{w}" for w in WHEELS)
-_GAIN_NAMES = tuple(f"brake_gain_{w}" for w in WHEELS)
-_TORQUE_NAMES = tuple(f"brake_torque_{w}_nm" for w in WHEELS)
+_new, _set = object.__new__, object.__setattr__
+_GAIN_NAMES = kernel.OUTPUTS[:4]
 
 DEFAULTS = {
     "gain_front_prior": 2.5e-4,      # N·m/Pa (25 N·m/bar)
@@ -173,136 +172,52 @@ class BrakeTorqueEstimator(Estimator):
         # the consider parameters' stds (_CONSIDER), the upstream ones as last seen
         self._kappa_std = np.array([o["torque_scale_std"], o["torque_scale_std"],
                                     0.1 * self.vc.m, 0.3, 0.005, 0.2])
-        self._k_max = 1.0
         self._g0w = np.array([o["gain_front_prior"]] * 2 + [o["gain_rear_prior"]] * 2)
-        self._blocks = BlockAverage(o["block_s"], min_samples=2)
-        self.t_learned = math.nan      # last RLS update: the gains' t_updated
+        self._prm = kernel.params(o, self.vc)
+        self._sf = kernel.new_state()
+        self._vals, self._ages = np.empty(kernel.N_IN), np.empty(kernel.N_IN)
+        self._valid = np.empty(kernel.N_IN, dtype=np.int8)
+        self._up = np.empty(3 * kernel.N_UP)
+        width = 1 + self.rls.n + kernel.N_KAPPA
+        self._blk = np.zeros((block_rows(o["block_s"]), width))
+        self._smp, self._mean = np.zeros(width), np.zeros(width)
+        self._keys = np.full((2, kernel.n_key(self.rls.n)), np.nan)   # what the gains are of
+        self._press, self._out = np.zeros(4), np.zeros(4 * len(kernel.OUTPUTS))
         self._last: list[Estimate] = []
-        self._gain_key = None          # (θ, P, t_learned) bits the cached gain estimates are of
-        self._gain_cache = None
+        self._gain_ests: list[Estimate] = []
 
-    def pressures(self, u: TickInputs) -> list[float]:
-        get, has = u.get, u.has
-        common = get("brake_pressure")
-        out = []
-        for r in _PRESSURE_ROLES:
-            p = get(r) if has(r) else common
-            out.append(max(0.0, p) if p is not None and _isfinite(p) else math.nan)
-        return out
+    @property
+    def t_learned(self) -> float:
+        """The last RLS update (the gains' t_updated; NaN: never)."""
+        return float(self._sf[kernel.T_LEARNED])
 
-    def _sample(self, u: TickInputs, upstream: Mapping[str, Estimate], press: list[float]):
-        vc, o = self.vc, self.opt
-        if not finite(*press) or sum(press) < o["p_min_pa"]:
-            return None
-        ve = upstream.get("vx_mps")
-        if ve is None or not ve.valid or ve.value < o["v_min_mps"]:
-            return None
-        if u.get("abs_active", 0.0) > 0.5 or u.get("esc_active", 0.0) > 0.5:
-            return None
-        ap = upstream.get("accel_x_plausible")
-        if ap is not None and (not ap.valid or ap.value < 0.5):
-            return None
-        if abs(u.get("steering_wheel_angle", 0.0) / vc.i_s) > o["max_steer_rad"]:
-            return None
-        for name in _SLIP_NAMES:
-            s = upstream.get(name)
-            if s is None or not s.valid or s.value < -o["max_lock_slip"]:
-                return None
-        a_m = u.get("accel_x")
-        tf, tr = motor_torque(u, "em_torque_front"), motor_torque(u, "em_torque_rear")
-        wdot = [upstream.get(name) for name in _WHEEL_ACCEL_NAMES]
-        if not finite(a_m, tf, tr) or any(e is None or not e.valid for e in wdot):
-            return None
-        m, sm, _ = upstream_value(upstream, "mass_kg", vc.m, 0.1 * vc.m)
-        fr, sfr, fr_learnt = upstream_value(upstream, "rolling_resistance_coeff", 0.012, 0.005)
-        cda, scda, _ = upstream_value(upstream, "drag_area_m2", 0.3 * vc.A_f, 0.2)
-        b, sb, _ = upstream_value(upstream, "accel_offset_x_mps2", 0.0, 0.3)
-        if fr_learnt:
-            # the inertial estimator's f_r is θ₂/m + b/g: its std holds the offset's, which
-            # cancels in y (m b − f_r m g = −θ₂ g); the rest is the fit's own
-            sfr, sb = math.sqrt(max(sfr * sfr - (sb / vc.g) ** 2, 0.0)), 0.0
-        v = ve.value
-        wsum = sum(e.value for e in wdot)
-        a_c = pitch_corrected_accel(a_m, upstream, wsum, vc.R)[0]
-        f_f, f_r = tf * vc.i_f / vc.R, tr * vc.i_r / vc.R
-        drag = 0.5 * o["rho_air"] * v * v
-        y = f_f + f_r - vc.I_w * wsum / vc.R - m * (a_c - b) - fr * m * vc.g - cda * drag
-        ks = self._kappa_std
-        ks[2], ks[3], ks[4], ks[5] = sm, sb, sfr, scda
-        # ∂y/∂κ of each consider parameter (_CONSIDER), block-averaged with h
-        phi = (f_f, f_r, -(a_c - b), m, -m * vc.g, -drag)
-        return y, np.concatenate((self._A.T @ (np.array(press) / vc.R), phi))
+    @property
+    def _k_max(self) -> float:
+        return float(self._sf[kernel.K_MAX])
 
     def step(self, t: float, u: TickInputs, upstream: Mapping[str, Estimate]) -> list[Estimate]:
-        press = self.pressures(u)
-        smp = self._sample(u, upstream, press)
-        block = self._blocks.add(t, smp)
-        n = self.rls.n
-        if block is not None and self.rls.update(block[1][:n], block[0], phi=block[1][n:]):
-            self.t_learned = t
-            self._follow_level()
-        return self._outputs(t, press, u)
-
-    def _held(self, u: TickInputs, i: int) -> bool:
-        """Wheel ``i`` stands still (its brake holds it by static friction)."""
-        w = u.get(_WHEEL_SPEED_ROLES[i])
-        return _isfinite(w) and abs(w) < self.opt["stopped_wheel_radps"]
-
-    def _follow_level(self) -> None:
-        """Scale the prior with the learnt level ``k``: the bound becomes ``k² P0``, and when ``k``
-        rises above the highest level so far ``P`` gets the prior's share of the rise,
-        ``(k² − k_max²) P0`` (the directions the data never measured keep a relative std)."""
-        k, rls = self._level(), self.rls
-        rls.scale_bound(k)
-        if k > self._k_max:
-            rls.widen((k * k - self._k_max ** 2) * self._prior[1])
-            self._k_max = k
-            rls.P = rls._bounded(rls.P)
+        """One tick: the inputs into arrays, :func:`canest.kernels.brake_torque.step`, its
+        outputs as estimates (the gains' the same objects again while they do not change)."""
+        u.fill(kernel.ROLES, self._vals, self._valid, self._ages)
+        fill_upstream(upstream, kernel.UPSTREAM, self._up)
+        if self._sf[kernel.BLOCK_N] >= self._blk.shape[0]:
+            self._blk = grow_block(self._blk, self._sf[kernel.BLOCK_N])
+        rls = self.rls
+        changed = kernel.step(float(t), *rls.arrays(), self._sf, self._prm, self._vals,
+                              self._valid, self._up, self._A, self._Q, self._g0w,
+                              self._prior[1], self._kappa_std, self._blk, self._smp, self._mean,
+                              self._keys, self._press, self._out)
+        vals = self._out.tolist()
+        src = self.name
+        if changed:
+            self._gain_ests = _estimates(vals, 0, 4, src)
+        self._last = out = self._gain_ests + _estimates(vals, 4, 8, src)
+        return out
 
     def _level(self) -> float:
         """The learnt level of the gains relative to the prior's (the prior's stds are relative:
         its covariance, linearised at the prior, scales with it)."""
-        return min(4.0, max(0.25, float(np.mean(self._A @ self.rls.theta / self._g0w))))
-
-    def gains(self) -> tuple[np.ndarray, np.ndarray]:
-        """The four gains and their stds: ``A θ`` and ``sqrt(diag(A P Aᵀ + Q))`` with the floor."""
-        A, rls = self._A, self.rls
-        th = A @ rls.theta
-        P = rls.P + rls.consider_cov(self._kappa_std)
-        var = np.einsum("ij,jk,ik->i", A, P, A) + self._level() ** 2 * self._Q.diagonal()
-        return th, np.hypot(np.sqrt(np.maximum(var, 0.0)), self.opt["gain_rel_std_floor"] * th)
-
-    def _gain_estimates(self):
-        """(gain, std and valid per wheel, the four gain estimates). They change only
-        when the RLS state or ``t_learned`` does: cached on their exact bits (an estimate is
-        immutable, so the same objects are published again)."""
-        rls = self.rls
-        key = rls.theta.tobytes() + rls.P.tobytes() + rls.S.tobytes() + self._kappa_std.tobytes() \
-            + _pack(self.t_learned)
-        if key != self._gain_key:
-            th, sd = self.gains()
-            src = self.name
-            gain_ok = [bool(0.0 < th[i] and sd[i] < self.opt["valid_rel_std"] * th[i]) for i in range(4)]
-            ests = [estimate(_GAIN_NAMES[i], th[i], sd[i], gain_ok[i], self.t_learned, src)
-                    for i in range(4)]
-            self._gain_cache = (th, sd, gain_ok, ests)
-            self._gain_key = key
-        return self._gain_cache
-
-    def _outputs(self, t: float, press: list[float], u: TickInputs) -> list[Estimate]:
-        th, sd, gain_ok, gain_ests = self._gain_estimates()
-        src = self.name
-        out = list(gain_ests)
-        for i in range(4):
-            p = press[i]
-            p_ok = p is not None and _isfinite(p)
-            if p_ok and p < 0.1e5:      # no pressure: no friction torque, known exactly
-                out.append(estimate(_TORQUE_NAMES[i], 0.0, 0.0, True, t, src))
-            else:                       # G p; a held wheel's brake transmits less (docstring)
-                out.append(estimate(_TORQUE_NAMES[i], th[i] * p, sd[i] * p,
-                                    p_ok and gain_ok[i] and not self._held(u, i), t, src))
-        self._last = out
-        return out
+        return float(kernel.level(self._A, self.rls.theta, self._g0w))
 
     def state_dict(self) -> dict[str, Any]:
         return {"rls": self.rls.state_dict()}
@@ -315,10 +230,23 @@ class BrakeTorqueEstimator(Estimator):
         hi = 20.0 if self.opt["model"] == "ratio" else 0.01   # θ is a scale, or N·m/Pa
         if probe.load_state(rls) and np.all(probe.theta > 0) and np.all(probe.theta < hi):
             ok = self.rls.load_state(rls)
-            self._k_max = self._level()
+            self._sf[kernel.K_MAX] = self._level()
             self.rls.scale_bound(self._k_max)
             return ok
         return False
 
     def summary(self) -> dict[str, Any]:
         return {e.name: e.as_dict() for e in self._last if e.name.startswith("brake_gain")}
+
+
+def _estimates(vals: list, lo: int, hi: int, src: str) -> list[Estimate]:
+    """Estimates ``lo..hi`` of the kernel's outputs (value, std, valid, t_updated each):
+    :func:`~.base.make_estimate` inlined."""
+    ests = []
+    for i in range(lo, hi):
+        e = _new(Estimate)
+        _set(e, "__dict__", {"name": kernel.OUTPUTS[i], "value": vals[4 * i],
+                             "std": vals[4 * i + 1], "valid": vals[4 * i + 2] == 1.0,
+                             "t_updated": vals[4 * i + 3], "source": src})
+        ests.append(e)
+    return ests

@@ -62,7 +62,8 @@ def compile_kernels(loaded_config: Any) -> bool:
     """Switch the kernels to compiled (:func:`canest.kernels.jit.use_compiled`) and compile them
     now: a throwaway chain steps through one second of steady synthetic driving (10 m/s, every
     role valid), so that numba compiles (or loads from its cache) before the first real tick
-    rather than in it. False (nothing done) where ``CANEST_JIT=off``."""
+    rather than in it; the RLS estimators then restore their own state and take one update (the
+    kernels they call outside a tick). False (nothing done) where ``CANEST_JIT=off``."""
     from ..kernels.jit import use_compiled
 
     if not use_compiled():
@@ -73,6 +74,12 @@ def compile_kernels(loaded_config: Any) -> bool:
     valid, age = {r: True for r in values}, {r: 0.0 for r in values}
     for k in range(100):
         chain.step(0.01 * k, TickInputs(0.01 * k, values, valid, age))
+    for e in chain.estimators:      # the kernels the RLS estimators call between ticks
+        rls = getattr(e, "rls", None)
+        if rls is not None:
+            e.load_state(e.state_dict())
+            rls.update([0.0] * rls.n, 0.0)
+            rls.scale_bound(1.0)
     return True
 
 

@@ -59,7 +59,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from ..kernels import inertial as kernel
-from ..kernels.arrays import fill_upstream, grow_block
+from ..kernels.arrays import block_rows, fill_upstream, grow_block
 from ..units import SEATBELT_PREFIX
 from .base import Estimate, Estimator, TickInputs
 from ._common import RHO_AIR, VehicleConstants, finite, options
@@ -137,7 +137,7 @@ class InertialEstimator(Estimator):
         self._vals, self._ages = np.empty(len(self._roles)), np.empty(len(self._roles))
         self._valid = np.empty(len(self._roles), dtype=np.int8)
         self._up = np.empty(3 * kernel.N_UP)
-        self._blk = np.zeros((kernel.block_rows(o["block_s"]), 4))
+        self._blk = np.zeros((block_rows(o["block_s"]), 4))
         self._smp, self._mean = np.zeros(4), np.zeros(4)
         self._keys = np.full((2, kernel.N_KEY), math.nan)   # what the outputs are of
         self._out = np.zeros(4 * len(kernel.OUTPUTS))

@@ -145,6 +145,11 @@ def block_add(t, sf, at, blk, smp, has, block_s, min_samples, mean):
     return done
 
 
+def block_rows(block_s: float) -> int:
+    """Rows of a block's buffer: its ticks at 1 kHz (:func:`grow_block` beyond)."""
+    return max(16, int(block_s * 1000.0) + 2)
+
+
 def grow_block(blk: np.ndarray, n: float) -> np.ndarray:
     """``blk``, twice as long when its ``n`` rows fill it (a tick rate above what it was sized
     for)."""

@@ -277,9 +277,4 @@ def put(out, i, value, std, ok, t_updated):
     out[4 * i + 3] = t_updated
 
 
-def block_rows(block_s: float) -> int:
-    """Rows of a block's buffer: its ticks at 1 kHz (grown beyond)."""
-    return max(16, int(block_s * 1000.0) + 2)
-
-
 BLOCK_N = BLOCK + B_N      # sf index of the block's sample count
