@@ -57,10 +57,23 @@ def recorded_inputs(name: str = "mixed_medium", seconds: float = 60.0):
         u = TickInputs(float(t), {r: float(c[0][i]) for r, c in cols.items()},
                        {r: bool(c[1][i]) for r, c in cols.items()},
                        {r: float(c[2][i]) for r, c in cols.items()})
-        chain.step(float(t), u)
-        rows.append((float(t), [a.copy() for a in (ine._vals, ine._valid, ine._ages, ine._up)],
-                     [a.copy() for a in (brk._vals, brk._valid, brk._up)]))
+        steps = chain.step(float(t), u)
+        up = {e.name: e for e in steps[0][1]}
+        a = _inputs(u, up, ine._roles, KI.UPSTREAM)
+        up.update({e.name: e for e in steps[1][1]})
+        b = _inputs(u, up, KB.ROLES, KB.UPSTREAM)
+        rows.append((float(t), a, [b[0], b[1], b[3]]))
     return loaded, rows, ine, brk
+
+
+def _inputs(u, upstream, roles, names):
+    n = len(roles)
+    vals, valid, ages = np.empty(n), np.empty(n, np.int8), np.empty(n)
+    u.fill(roles, vals, valid, ages)
+    ages = ages[:3].copy()              # the inertial kernel's aged roles
+    up = np.empty(3 * len(names))
+    arrays.fill_upstream(upstream, names, up)
+    return [vals, valid, ages, up]
 
 
 @pytest.fixture(scope="module")
@@ -117,7 +130,7 @@ def test_compiled_inertial_tick_is_the_python_tick_over_a_real_recording(recorde
     for a, b in zip(c_state, py_state):
         np.testing.assert_array_equal(a, b)
     rf = py_state[3]
-    assert rf[KR.N_UPDATES] > 20 and py_state[8][KI.N_BLOCKS] == rf[KR.N_UPDATES]   # it learnt
+    assert rf[KR.N_UPDATES] > 20 and py_state[7][KI.N_BLOCKS] == rf[KR.N_UPDATES]   # it learnt
 
 
 def test_compiled_brake_tick_is_the_python_tick_over_a_real_recording(recorded):

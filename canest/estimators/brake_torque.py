@@ -75,7 +75,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from ..kernels import brake_torque as kernel
-from ..kernels.arrays import block_rows, fill_upstream, grow_block
+from ..kernels.arrays import TickLists, block_rows, grow_block
 from .base import Estimate, Estimator, TickInputs
 from ._common import WHEELS, RHO_AIR, VehicleConstants, options
 from .rls import RecursiveLeastSquares
@@ -175,9 +175,7 @@ class BrakeTorqueEstimator(Estimator):
         self._g0w = np.array([o["gain_front_prior"]] * 2 + [o["gain_rear_prior"]] * 2)
         self._prm = kernel.params(o, self.vc)
         self._sf = kernel.new_state()
-        self._vals, self._ages = np.empty(kernel.N_IN), np.empty(kernel.N_IN)
-        self._valid = np.empty(kernel.N_IN, dtype=np.int8)
-        self._up = np.empty(3 * kernel.N_UP)
+        self._inputs = TickLists(kernel.step, kernel.ROLES, kernel.UPSTREAM, 0)
         width = 1 + self.rls.n + kernel.N_KAPPA
         self._blk = np.zeros((block_rows(o["block_s"]), width))
         self._smp, self._mean = np.zeros(width), np.zeros(width)
@@ -198,15 +196,14 @@ class BrakeTorqueEstimator(Estimator):
     def step(self, t: float, u: TickInputs, upstream: Mapping[str, Estimate]) -> list[Estimate]:
         """One tick: the inputs into arrays, :func:`canest.kernels.brake_torque.step`, its
         outputs as estimates (the gains' the same objects again while they do not change)."""
-        u.fill(kernel.ROLES, self._vals, self._valid, self._ages)
-        fill_upstream(upstream, kernel.UPSTREAM, self._up)
+        vals, valid, _, up = self._inputs.fill(u, upstream)
         if self._sf[kernel.BLOCK_N] >= self._blk.shape[0]:
             self._blk = grow_block(self._blk, self._sf[kernel.BLOCK_N])
         rls = self.rls
-        changed = kernel.step(float(t), *rls.arrays(), self._sf, self._prm, self._vals,
-                              self._valid, self._up, self._A, self._Q, self._g0w,
-                              self._prior[1], self._kappa_std, self._blk, self._smp, self._mean,
-                              self._keys, self._press, self._out)
+        changed = kernel.step(float(t), *rls.arrays(), self._sf, self._prm, vals, valid, up,
+                              self._A, self._Q, self._g0w, self._prior[1], self._kappa_std,
+                              self._blk, self._smp, self._mean, self._keys, self._press,
+                              self._out)
         vals = self._out.tolist()
         src = self.name
         if changed:

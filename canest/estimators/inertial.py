@@ -59,7 +59,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from ..kernels import inertial as kernel
-from ..kernels.arrays import block_rows, fill_upstream, grow_block
+from ..kernels.arrays import TickLists, block_rows, fill_upstream, grow_block
 from ..units import SEATBELT_PREFIX
 from .base import Estimate, Estimator, TickInputs
 from ._common import RHO_AIR, VehicleConstants, finite, options
@@ -134,8 +134,7 @@ class InertialEstimator(Estimator):
         self._roles = kernel.ROLES + tuple(SEATBELT_PREFIX + s for s in self.seats)
         self._prm = kernel.params(o, self.vc, n)
         self._sf = kernel.new_state(n)
-        self._vals, self._ages = np.empty(len(self._roles)), np.empty(len(self._roles))
-        self._valid = np.empty(len(self._roles), dtype=np.int8)
+        self._inputs = TickLists(kernel.step, self._roles, kernel.UPSTREAM, 3)
         self._up = np.empty(3 * kernel.N_UP)
         self._blk = np.zeros((block_rows(o["block_s"]), 4))
         self._smp, self._mean = np.zeros(4), np.zeros(4)
@@ -168,13 +167,11 @@ class InertialEstimator(Estimator):
     def step(self, t: float, u: TickInputs, upstream: Mapping[str, Estimate]) -> list[Estimate]:
         """One tick: the inputs into arrays, :func:`canest.kernels.inertial.step`, its outputs
         as estimates (the same objects again while they do not change)."""
-        u.fill(self._roles, self._vals, self._valid, self._ages)
-        fill_upstream(upstream, kernel.UPSTREAM, self._up)
+        vals, valid, ages, up = self._inputs.fill(u, upstream)
         if self._sf[kernel.BLOCK_N] >= self._blk.shape[0]:
             self._blk = grow_block(self._blk, self._sf[kernel.BLOCK_N])
-        if kernel.step(float(t), *self.rls.arrays(), self._sf, self._prm, self._vals,
-                       self._valid, self._ages, self._up, self._blk, self._smp, self._mean,
-                       self._keys, self._out):
+        if kernel.step(float(t), *self.rls.arrays(), self._sf, self._prm, vals, valid, ages, up,
+                       self._blk, self._smp, self._mean, self._keys, self._out):
             self._last = out = self._estimates()
             return out
         return list(self._last)
@@ -193,8 +190,8 @@ class InertialEstimator(Estimator):
     # ---------------------------------------------------------------------------------------
     def parameters(self, upstream: Mapping[str, Estimate] | None = None):
         """(m, f_r, C_dA) and their stds, with the systematic terms included."""
-        return kernel.parameters(self.rls.theta, self.rls.P, self._prm,
-                                 self._upstream(upstream or {}))
+        return kernel.parameters_of(self.rls.theta, self.rls.P, self._prm,
+                                    self._upstream(upstream or {}))
 
     # ---------------------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:

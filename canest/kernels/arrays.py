@@ -4,7 +4,9 @@ numpy's own summation, block averages of regression samples, and sealed estimate
 - :func:`scalars`: a kernel reads and writes its vectors of scalars (options, state, inputs)
   through it. Compiled it is the array itself; as Python it is the array's values as a list of
   Python floats, whose element access and arithmetic cost a fraction of numpy scalars'. A kernel
-  that writes to such a list copies it back (``a[:] = s``, compiled a copy onto itself).
+  that writes to such a list copies it back (``a[:] = s``, compiled a copy onto itself). As
+  Python a kernel takes a tick's inputs as lists too (:class:`TickLists`): filling arrays
+  would cost more than the kernel's arithmetic.
 - :func:`pairwise_sum`: ``numpy.add.reduce`` of a vector, what ``numpy.mean`` sums: blocks of
   up to 128 values summed with eight accumulators, longer ones split in halves at a multiple of
   8 (numpy's ``pairwise_sum``); numba's own sum is a plain loop.
@@ -31,12 +33,13 @@ B_T0, B_N, B_OK, N_B = range(4)
 
 
 def _tolist(a):
-    return a.tolist()
+    return a if type(a) is list else a.tolist()
 
 
 @kernel(python=_tolist)
 def scalars(a):
-    """``a`` for element access: the array compiled, its values as a list as Python."""
+    """``a`` for element access: the array compiled, its values as a list as Python (a list
+    as it is)."""
     return a
 
 
@@ -202,6 +205,32 @@ def motor_torque(vals, valid, i, front, rear, ice):
     if valid[ice] != -1 or not (valid[front] != -1 or valid[rear] != -1):
         return math.nan
     return get(vals, valid, i, math.nan) if valid[i] != -1 else 0.0
+
+
+class TickLists:
+    """A tick's inputs for a kernel: ``vals`` and ``valid`` over ``roles``, ``ages`` over the
+    first ``n_ages`` of them, ``up`` over the upstream ``names`` — arrays while ``kernel`` runs
+    compiled, lists while it runs as Python."""
+
+    __slots__ = ("kernel", "roles", "names", "aged", "_arrays", "_lists")
+
+    def __init__(self, kernel, roles, names, n_ages: int):
+        self.kernel, self.roles, self.names = kernel, tuple(roles), tuple(names)
+        self.aged = self.roles[:n_ages]
+        n, m = len(self.roles), 3 * len(self.names)
+        self._arrays = (np.empty(n), np.empty(n, dtype=np.int8), np.empty(n_ages), np.empty(m))
+        self._lists = ([0.0] * n, [0] * n, [0.0] * n_ages, [0.0] * m)
+
+    def fill(self, u, upstream) -> tuple:
+        """``(vals, valid, ages, up)`` of this tick (as :meth:`TickInputs.fill` and
+        :func:`fill_upstream` fill them)."""
+        vals, valid, ages, up = self._lists if self.kernel.runs_python else self._arrays
+        values, ok, age = u._values, u._valid.get, u._age.get
+        vals[:] = [values.get(r, math.nan) for r in self.roles]
+        valid[:] = [(1 if ok(r, False) else 0) if r in values else -1 for r in self.roles]
+        ages[:] = [age(r, math.inf) for r in self.aged]
+        fill_upstream(upstream, self.names, up)
+        return vals, valid, ages, up
 
 
 def fill_upstream(upstream, names, out) -> None:

@@ -14,8 +14,9 @@ of eq. 3.32, the gate, the block average, the RLS update (:mod:`.rls`) and the o
 - the RLS filter's arrays (:mod:`.rls`), ``blk`` the block's samples, ``smp`` and ``mean``
   (1 + 3 each: ``y``, ``h``), ``keys`` (2 × :data:`N_KEY`: what the outputs are of, now and
   when last computed);
-- the tick's inputs ``vals``, ``valid``, ``ages`` over :data:`ROLES` and the seats' roles, and
-  ``up`` (3 per name of :data:`UPSTREAM`, :func:`~.arrays.fill_upstream`);
+- the tick's inputs ``vals`` and ``valid`` over :data:`ROLES` and the seats' roles, ``ages``
+  over the first three (the motor torques and a_x), and ``up`` (3 per name of
+  :data:`UPSTREAM`, :func:`~.arrays.fill_upstream`);
 - ``out`` (3 × 4, flat): value, std, valid, t_updated of :data:`OUTPUTS`.
 """
 from __future__ import annotations
@@ -88,14 +89,16 @@ def step(t, theta, P, S, rf, rp, p_max, bound, sf_a, prm_a, vals_a, valid_a, age
     sf, prm, smp = scalars(sf_a), scalars(prm_a), scalars(smp_a)
     vals, valid, ages, up = scalars(vals_a), scalars(valid_a), scalars(ages_a), scalars(up_a)
     events(t, theta, P, sf, prm, vals, valid, up)
-    has = sample(t, sf, prm, vals, valid, ages, up, smp)
+    b, sb = offset(up)
+    rs, srs = radius_scale(up, prm)
+    has = sample(t, sf, prm, vals, valid, ages, up, b, rs, smp)
     if block_add(t, sf, BLOCK, blk, smp, has, prm[BLOCK_S], MIN_SAMPLES, mean):
         if update(theta, P, S, rf, rp, p_max, bound, mean[1:].copy(), mean[0], _NAN, False,
                   mean[:0], False):
             sf[N_BLOCKS] += 1.0
             sf[T_LEARNED] = t
     sf_a[:] = sf
-    return outputs(theta, P, sf, prm, up, keys, out_a)
+    return outputs(theta, P, sf, prm, up, b, sb, rs, srs, keys, out_a)
 
 
 @kernel
@@ -162,8 +165,9 @@ def pitch_corrected(a_m, up, i, wsum, R):
 
 
 @kernel
-def sample(t, sf, prm, vals, valid, ages, up, smp):
-    """The regressor of eq. 3.32 into ``smp`` (``y``, ``h``); whether it passes the gate."""
+def sample(t, sf, prm, vals, valid, ages, up, b, rs, smp):
+    """The regressor of eq. 3.32 into ``smp`` (``y``, ``h``); whether it passes the gate
+    (``b`` the accelerometer offset, ``rs`` the rolling radius's scale)."""
     tf = motor_torque(vals, valid, IN_EMF, IN_EMF, IN_EMR, IN_ICE)
     tr = motor_torque(vals, valid, IN_EMR, IN_EMF, IN_EMR, IN_ICE)
     a_m = get(vals, valid, IN_AX, _NAN)
@@ -177,16 +181,16 @@ def sample(t, sf, prm, vals, valid, ages, up, smp):
         if not up_valid(up, UP_WDOT + i) or not _isfinite(w):
             return False
         wsum += w
-    r_eff = prm[VEH_R] * radius_scale(up, prm)[0]
+    r_eff = prm[VEH_R] * rs
     y = (tf * prm[VEH_I_F] + tr * prm[VEH_I_R] - prm[VEH_I_W] * wsum) / r_eff
     a_c = pitch_corrected(a_m, up, UP_PITCH, wsum, r_eff)
     smp[0], smp[1], smp[2], smp[3] = y, a_c, prm[VEH_G], 0.5 * prm[RHO_AIR] * v * v
     return _isfinite(y) and abs(y) < 3.0 * prm[VEH_M] * prm[VEH_G] and \
-        gate(t, sf, prm, vals, valid, ages, up, a_c, v)
+        gate(t, sf, prm, vals, valid, ages, up, a_c, v, b)
 
 
 @kernel
-def gate(t, sf, prm, vals, valid, ages, up, a_m, v):
+def gate(t, sf, prm, vals, valid, ages, up, a_m, v, b):
     """Paper B's conditions for an informative, model-consistent sample (the module docstring
     of :mod:`canest.estimators.inertial`)."""
     if up_there(up, UP_PLAUSIBLE) and (not up_valid(up, UP_PLAUSIBLE)
@@ -194,7 +198,7 @@ def gate(t, sf, prm, vals, valid, ages, up, a_m, v):
         return False
     if not (prm[V_MIN] <= v <= prm[V_MAX]) or abs(a_m) > prm[A_MAX]:
         return False
-    if abs(a_m - offset(up)[0]) < prm[A_MIN] and v < prm[V_CRUISE_MIN]:
+    if abs(a_m - b) < prm[A_MIN] and v < prm[V_CRUISE_MIN]:
         return False
     for i in (IN_EMF, IN_EMR, IN_AX):
         if valid[i] != -1 and ages[i] > prm[MAX_AGE]:
@@ -222,18 +226,25 @@ def gate(t, sf, prm, vals, valid, ages, up, a_m, v):
 
 
 @kernel
-def parameters(theta, P, prm, up):
-    """(m, f_r, C_dA, their stds) with the systematic terms: f_r = θ₂/θ₁ + b/g; the torque and
-    the rolling radius's scale errors scale m and C_dA, the pitch gradient's m."""
-    m = theta[0]
+def parameters_of(theta, P, prm, up):
+    """:func:`parameters` with the upstream offset and radius scale."""
     b, sb = offset(up)
+    return parameters(theta, P, prm, up, b, sb, radius_scale(up, prm)[1])
+
+
+@kernel
+def parameters(theta_a, P, prm, up, b, sb, s_scale):
+    """(m, f_r, C_dA, their stds) with the systematic terms: f_r = θ₂/θ₁ + b/g (``b`` the
+    accelerometer offset, ``sb`` its std); the torque and the rolling radius's scale errors
+    (``s_scale``) scale m and C_dA, the pitch gradient's m."""
+    theta = scalars(theta_a)
+    m = theta[0]
     if not _isfinite(m) or m <= 0:
         return _NAN, _NAN, _NAN, _NAN, _NAN, _NAN
     g = prm[VEH_G]
     fr = theta[1] / m + b / g
     J = np.array([-theta[1] / sq(m), 1.0 / m, 0.0])
     var_fr = J @ P @ J + sq(sb / g)
-    s_scale = radius_scale(up, prm)[1]
     s_pitch = up[3 * UP_PITCH + 1]
     if not (up_valid(up, UP_PITCH) and _isfinite(s_pitch)):
         s_pitch = 0.0
@@ -245,20 +256,19 @@ def parameters(theta, P, prm, up):
 
 
 @kernel
-def outputs(theta, P, sf, prm, up, keys, out_a):
-    """The estimates into ``out``, if what they are of (θ, P, the offset, t_learned, the radius
-    scale: ``keys[0]``) is not what they were last computed of (``keys[1]``)."""
+def outputs(theta, P, sf, prm, up, b, sb, rs, srs, keys, out_a):
+    """The estimates into ``out``, if what they are of (θ, P, the offset ``b`` and its std,
+    t_learned, the radius scale ``rs`` and its std: ``keys[0]``) is not what they were last
+    computed of (``keys[1]``)."""
     key = keys[0]
     key[0:3] = theta
     key[3:12] = P.ravel()
-    b, sb = offset(up)
-    rs, srs = radius_scale(up, prm)
     key[12], key[13], key[14], key[15], key[16] = b, sb, sf[T_LEARNED], rs, srs
     if same_bits(key, keys[1]):
         return False
     keys[1] = key
     out = scalars(out_a)
-    m, fr, cda, sm, sfr, sc = parameters(theta, P, prm, up)
+    m, fr, cda, sm, sfr, sc = parameters(theta, P, prm, up, b, sb, srs)
     vm = prm[VEH_M]
     plaus_m = _isfinite(m) and 0.3 * vm < m < 3.0 * vm
     tl = sf[T_LEARNED]

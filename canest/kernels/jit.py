@@ -92,6 +92,12 @@ class Kernel:
         return out
 
     @property
+    def runs_python(self) -> bool:
+        """Whether calls now run the Python function (which takes lists where the compiled one
+        takes vectors: a caller can skip filling arrays)."""
+        return self._fn is self._bound or self._fn == self._as_python
+
+    @property
     def is_compiled(self) -> bool:
         """Whether calls now run the compiled function."""
         return bool(self._jitted) and self._fn is self._jitted
