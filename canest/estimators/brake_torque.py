@@ -176,6 +176,7 @@ class BrakeTorqueEstimator(Estimator):
         self._prm = kernel.params(o, self.vc)
         self._sf = kernel.new_state()
         self._inputs = TickLists(kernel.step, kernel.ROLES, kernel.UPSTREAM, 0)
+        self._p_min = float(self._prm[kernel.P_MIN])
         width = 1 + self.rls.n + kernel.N_KAPPA
         self._blk = np.zeros((block_rows(o["block_s"]), width))
         self._smp, self._mean = np.zeros(width), np.zeros(width)
@@ -196,7 +197,9 @@ class BrakeTorqueEstimator(Estimator):
     def step(self, t: float, u: TickInputs, upstream: Mapping[str, Estimate]) -> list[Estimate]:
         """One tick: the inputs into arrays, :func:`canest.kernels.brake_torque.step`, its
         outputs as estimates (the gains' the same objects again while they do not change)."""
-        vals, valid, _, up = self._inputs.fill(u, upstream)
+        vals, valid, _, up = self._inputs.fill(u, None)
+        if kernel.braking(vals, valid, self._press, self._p_min):
+            self._inputs.fill_upstream(upstream)     # else the tick reads no upstream estimate
         if self._sf[kernel.BLOCK_N] >= self._blk.shape[0]:
             self._blk = grow_block(self._blk, self._sf[kernel.BLOCK_N])
         rls = self.rls

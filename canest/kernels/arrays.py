@@ -223,14 +223,20 @@ class TickLists:
 
     def fill(self, u, upstream) -> tuple:
         """``(vals, valid, ages, up)`` of this tick (as :meth:`TickInputs.fill` and
-        :func:`fill_upstream` fill them)."""
+        :func:`fill_upstream` fill them; ``up`` as it was with ``upstream`` None)."""
         vals, valid, ages, up = self._lists if self.kernel.runs_python else self._arrays
         values, ok, age = u._values, u._valid.get, u._age.get
         vals[:] = [values.get(r, math.nan) for r in self.roles]
         valid[:] = [(1 if ok(r, False) else 0) if r in values else -1 for r in self.roles]
         ages[:] = [age(r, math.inf) for r in self.aged]
-        fill_upstream(upstream, self.names, up)
+        if upstream is not None:
+            fill_upstream(upstream, self.names, up)
         return vals, valid, ages, up
+
+    def fill_upstream(self, upstream) -> None:
+        """The upstream estimates of this tick into the ``up`` :meth:`fill` returned."""
+        fill_upstream(upstream, self.names,
+                      self._lists[3] if self.kernel.runs_python else self._arrays[3])
 
 
 def fill_upstream(upstream, names, out) -> None:

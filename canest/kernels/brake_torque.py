@@ -120,6 +120,26 @@ def pressures(vals, valid, press):
 
 
 @kernel
+def pressed(press, p_min):
+    """Every pressure valid and their sum at least ``p_min`` (braking)."""
+    psum = 0.0
+    for i in range(4):
+        if not _isfinite(press[i]):
+            return False
+        psum += press[i]
+    return psum >= p_min
+
+
+@kernel
+def braking(vals, valid, press_a, p_min):
+    """Whether this tick's pressures pass the gate's first check (:func:`pressed`): only then
+    does :func:`step` read the upstream estimates."""
+    press = scalars(press_a)
+    pressures(vals, valid, press)
+    return pressed(press, p_min)
+
+
+@kernel
 def upstream_value(up, i, default, default_std):
     """(value, std, from upstream) of upstream estimate ``i``, the defaults where it is not
     valid: :func:`canest.estimators._common.upstream_value`."""
@@ -133,12 +153,7 @@ def upstream_value(up, i, default, default_std):
 def gate(prm, vals, valid, up, press):
     """Braking (pressure above ``p_min``), above ``v_min``, straight ahead, no ABS/ESC, a
     plausible a_x, no locked wheel."""
-    psum = 0.0
-    for i in range(4):
-        if not _isfinite(press[i]):
-            return False
-        psum += press[i]
-    if psum < prm[P_MIN]:
+    if not pressed(press, prm[P_MIN]):
         return False
     if not up_valid(up, UP_VX) or up[3 * UP_VX] < prm[V_MIN]:
         return False
