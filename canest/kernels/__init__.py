@@ -11,4 +11,8 @@ around their equations.
 - :mod:`.velocity`: the velocity estimator's whole tick (and a block of ticks), on
   :mod:`.velocity_screen` (its measurements screened) and :mod:`.velocity_layout` (what each
   entry of its arrays is).
+- :mod:`.rls`: recursive least squares with forgetting, the bound and consider parameters;
+  :mod:`.inertial` and :mod:`.brake_torque`: those estimators' whole ticks on it, with
+  :mod:`.arrays` (what they share: scalar access that is fast as Python too, numpy's
+  summation, block averages, the tick's inputs).
 """
