@@ -143,3 +143,67 @@ def hypot(a, b):
     c3 += (old - s) + p
     r = s - 1.0 + (c1 + c2 + c3)
     return (h + r / (2.0 * h)) / scale
+
+
+# as Python, CPython's own hypot where it is this algorithm
+@kernel(python=math.hypot if sys.version_info[:2] in ((3, 10), (3, 11)) else None)
+def hypot4(a, b, c, d):
+    """``math.hypot(a, b, c, d)`` of CPython 3.10 and 3.11, bit for bit: :func:`hypot`'s
+    algorithm over four values (not ``hypot(hypot(a, b), hypot(c, d))``, which rounds twice)."""
+    v = (abs(a), abs(b), abs(c), abs(d))
+    big, nan = 0.0, False
+    for x in v:
+        if x != x:
+            nan = True
+        elif x > big:
+            big = x
+    if math.isinf(big):
+        return math.inf
+    if nan:
+        return math.nan
+    if big == 0.0:
+        return big
+    e = math.frexp(big)[1]
+    if e < -1023:             # subnormal: 2**-e would overflow, divide by the largest instead
+        s, c1 = 1.0, 0.0
+        for x in v:
+            y = x / big
+            p = y * y
+            old = s
+            s += p
+            c1 += (old - s) + p
+        return big * math.sqrt(s - 1.0 + c1)
+    scale = math.ldexp(1.0, -e)
+    s, c1, c2, c3 = 1.0, 0.0, 0.0, 0.0
+    for x in v:
+        x = x * scale
+        t = x * _T27
+        hi = t - (t - x)
+        lo = x - hi
+        p = hi * hi
+        old = s
+        s += p
+        c1 += (old - s) + p
+        p = 2.0 * hi * lo
+        old = s
+        s += p
+        c2 += (old - s) + p
+        c3 += lo * lo
+    h = math.sqrt(s - 1.0 + (c1 + c2 + c3))
+    t = h * _T27
+    hi = t - (t - h)
+    lo = h - hi
+    p = -hi * hi
+    old = s
+    s += p
+    c1 += (old - s) + p
+    p = -2.0 * hi * lo
+    old = s
+    s += p
+    c2 += (old - s) + p
+    p = -lo * lo
+    old = s
+    s += p
+    c3 += (old - s) + p
+    r = s - 1.0 + (c1 + c2 + c3)
+    return (h + r / (2.0 * h)) / scale

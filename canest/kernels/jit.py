@@ -92,6 +92,14 @@ class Kernel:
         return out
 
     @property
+    def runs_python(self) -> bool:
+        """Whether the next call runs the Python function (not compiled, nor to be compiled
+        first): where a caller passes lists of Python floats rather than numpy arrays, whose
+        scalars make the Python function several times slower."""
+        fn = self._fn
+        return fn is self._bound or (fn is not self._jitted and fn == self._as_python)
+
+    @property
     def is_compiled(self) -> bool:
         """Whether calls now run the compiled function."""
         return bool(self._jitted) and self._fn is self._jitted
