@@ -97,8 +97,8 @@ def fill_inputs(u: TickInputs, upstream: Mapping[str, Estimate]) -> list[float]:
         if e is None:
             ext(_MISSING)
         else:
-            v, s = e.value, e.std
-            ext((_NAN if v is None else v, _NAN if s is None else s, 1.0 if e.valid else 0.0))
+            v, s = e.value, e.std      # the code: the valid flag itself (True == 1.0)
+            ext((_NAN if v is None else v, _NAN if s is None else s, e.valid))
     uget, has = u.get, u.has
     ext((uget("accel_x"), uget("accel_y"), uget("yaw_rate"), uget("steering_wheel_angle"),
          uget("em_torque_front"), uget("em_torque_rear"),

@@ -17,7 +17,7 @@ from .tyre_forces_layout import (
     ACCEL_Y_STD_MPS2, CODE, FZ_MODEL_REL_STD, IN_ACCEL_X, IN_ACCEL_Y, IN_BRAKE_PRESSURE,
     IN_EM_TORQUE_FRONT, IN_EM_TORQUE_REAR, IN_HAS_EM_FRONT, IN_HAS_EM_REAR, IN_HAS_ICE,
     IN_STEERING_WHEEL_ANGLE, IN_YAW_RATE, MAX_FX_PER_STATIC_LOAD, OUT_FX, OUT_FY, OUT_FY_FRONT,
-    OUT_FY_REAR, OUT_FZ, OUT_YAW_ACCEL, ROLL_STIFFNESS_FRONT_SHARE, STD, TORQUE_SCALE_STD,
+    OUT_FY_REAR, OUT_FZ, OUT_YAW_ACCEL, N_OUT, ROLL_STIFFNESS_FRONT_SHARE, STD, TORQUE_SCALE_STD,
     U_BRAKE_TORQUE, U_IZ, U_LF, U_MASS, U_OFFSET, U_PITCH, U_PLAUSIBLE, U_ROLL, U_WHEEL_ACCEL,
     VEH_G, VEH_H, VEH_I_F, VEH_I_R, VEH_I_S, VEH_I_W, VEH_I_Z, VEH_L, VEH_L_F, VEH_M, VEH_R,
     VEH_S, WHEEL_ACCEL_STD_RADPS2, YAW_ACCEL_STD_RADPS2, YAW_DERIV)
@@ -57,16 +57,17 @@ def step(t, prm, st, inp, out):
     fx0, fx1, ok0, ok1 = longitudinal(prm, inp, m, lf, fz_ok, out)
     lateral(prm, (m, sm, lf, slf, Iz, sIz), a_y, ay_roll_std, delta, r_dot, fx0 + fx1,
             ok0 and ok1, (fz0, fz1, fz2, fz3), out)
+    finish(out)
 
 
 @kernel
-def put(out, k, value, std, valid):
-    """Estimate ``k`` into ``out``, never valid with a non-finite value or an infinite or
-    negative std (:func:`canest.estimators._common.estimate`; a NaN std: none defined)."""
-    out[3 * k] = value
-    out[3 * k + 1] = std
-    ok = valid and -_INF < value < _INF and (std != std or (std >= 0.0 and std != _INF))
-    out[3 * k + 2] = 1.0 if ok else 0.0
+def finish(out):
+    """No estimate valid with a non-finite value or an infinite or negative std
+    (:func:`canest.estimators._common.estimate`; a NaN std: none defined)."""
+    for k in range(0, 3 * N_OUT, 3):
+        v, s = out[k], out[k + 1]
+        if not (-_INF < v < _INF and (s != s or 0.0 <= s < _INF)):
+            out[k + 2] = 0.0
 
 
 @kernel
@@ -143,7 +144,8 @@ def vertical_loads(prm, m, sm, lf, slf, a_x, a_y, ax_bad, fz_ok, out):
         static = static_f if i < 2 else static_r
         sfz = hypot4(fz_rel * abs(Fz[i] - static) + 0.01 * static, static * sm / m, s_lf_load,
                      0.15 * static if ax_bad else 0.0)
-        put(out, OUT_FZ + i, Fz[i], sfz, fz_ok and Fz[i] >= 0.0)
+        o = 3 * (OUT_FZ + i)
+        out[o], out[o + 1], out[o + 2] = Fz[i], sfz, 1.0 if fz_ok and Fz[i] >= 0.0 else 0.0
     return Fz
 
 
@@ -176,7 +178,8 @@ def longitudinal(prm, inp, m, lf, fz_ok, out):
                    5.0)
         static = static_f if i < 2 else static_r
         ok = ok and abs(fx) <= fx_max * static
-        put(out, OUT_FX + i, fx, s, ok)
+        o = 3 * (OUT_FX + i)
+        out[o], out[o + 1], out[o + 2] = fx, s, 1.0 if ok else 0.0
         if i == 0:
             fx0, ok0 = fx, ok
         elif i == 1:
@@ -213,14 +216,18 @@ def lateral(prm, inertia, a_y, ay_roll_std, delta, r_dot, Fxf, fx_front_ok, Fz, 
         sFyr = math.sqrt(sq(a_y * lf / L * sm) + sq(m * a_y / L * slf)
                          + sq(r_dot / L * sIz) + sq(m * lf / L * ay_s)
                          + sq(Iz / L * rd_s))
-    put(out, OUT_FY_FRONT, Fyf, sFyf, ok_yf)
-    put(out, OUT_FY_REAR, Fyr, sFyr, ok_yr)
+    o = 3 * OUT_FY_FRONT
+    out[o], out[o + 1], out[o + 2] = Fyf, sFyf, 1.0 if ok_yf else 0.0
+    o = 3 * OUT_FY_REAR
+    out[o], out[o + 1], out[o + 2] = Fyr, sFyr, 1.0 if ok_yr else 0.0
     for i in range(4):
         front = i < 2
         axle, sd, ok = (Fyf, sFyf, ok_yf) if front else (Fyr, sFyr, ok_yr)
         pair = Fz[0] + Fz[1] if front else Fz[2] + Fz[3]
         share = Fz[i] / pair if pair > 0.0 else _NAN
         share_ok = _isfinite(share)
-        put(out, OUT_FY + i, axle * share, sd * share if share_ok else _NAN,
-            ok and share_ok and 0.0 <= share <= 1.0)
-    put(out, OUT_YAW_ACCEL, r_dot, rd_s, _isfinite(r_dot))
+        o = 3 * (OUT_FY + i)
+        out[o], out[o + 1] = axle * share, sd * share if share_ok else _NAN
+        out[o + 2] = 1.0 if ok and share_ok and 0.0 <= share <= 1.0 else 0.0
+    o = 3 * OUT_YAW_ACCEL
+    out[o], out[o + 1], out[o + 2] = r_dot, rd_s, 1.0 if _isfinite(r_dot) else 0.0

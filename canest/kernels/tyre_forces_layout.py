@@ -9,7 +9,8 @@ names their entries (module constants, which numba compiles as constants) and bu
 - ``st``: the state, the yaw rate's low-passed derivative ``(y, t, value)`` (``y`` NaN: none).
 - ``inp``: the tick's inputs. First, for each of :data:`UPSTREAM` (the estimates of the
   estimators before it), its value, std and validity code at ``3 j``, ``3 j + 1``, ``3 j + 2``
-  (code 1 valid, 0 not valid, -1 not published at all; value and std NaN where ``None``); then
+  (code 1 or True valid, 0 or False not valid, -1 not published at all; value and std NaN where
+  ``None``); then
   the tick's roles (:data:`IN_ACCEL_X` ...: ``TickInputs.get``, NaN where invalid or stale; the
   brake pressures with 0 for that; the torque roles' "mapped at all" as 1/0).
 - ``out``: value, std, valid (1/0) of each of :data:`OUTPUTS`, flat (estimate ``k`` at
