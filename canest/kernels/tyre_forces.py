@@ -53,10 +53,10 @@ def step(t, prm, st, inp, out):
     delta = inp[IN_STEERING_WHEEL_ANGLE] / prm[VEH_I_S]
     r_dot = lpd_update(st, YAW_DERIV, _YAW_TAU, t, inp[IN_YAW_RATE])
     fz_ok = _isfinite(a_x) and _isfinite(a_y)
-    fz0, fz1, fz2, fz3 = vertical_loads(prm, m, sm, lf, slf, a_x, a_y, ax_bad, fz_ok, out)
+    Fz = vertical_loads(prm, m, sm, lf, slf, a_x, a_y, ax_bad, fz_ok, out)
     fx0, fx1, ok0, ok1 = longitudinal(prm, inp, m, lf, fz_ok, out)
     lateral(prm, (m, sm, lf, slf, Iz, sIz), a_y, ay_roll_std, delta, r_dot, fx0 + fx1,
-            ok0 and ok1, (fz0, fz1, fz2, fz3), out)
+            ok0 and ok1, Fz, out)
     finish(out)
 
 
