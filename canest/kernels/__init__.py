@@ -11,4 +11,7 @@ around their equations.
 - :mod:`.velocity`: the velocity estimator's whole tick (and a block of ticks), on
   :mod:`.velocity_screen` (its measurements screened) and :mod:`.velocity_layout` (what each
   entry of its arrays is).
+- :mod:`.tyre_forces`: the tyre-force estimator's whole tick (F_z, F_x per wheel, F_y per axle
+  and wheel), its arrays named in :mod:`.tyre_forces_layout`.
+- :mod:`.fp`: ``x ** 2`` and ``math.hypot`` with CPython's bits, compiled too.
 """

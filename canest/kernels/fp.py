@@ -8,12 +8,13 @@ kernels must compute what Python computes, bit for bit, where numba's own versio
   rounded ``x * x``; numba (LLVM) turns ``x ** 2`` and ``math.pow(x, 2.0)`` into ``x * x``. Both
   paths here call the C library's ``pow`` (where no C math library is found, the compiled
   squares are LLVM's and may differ in the last bit).
-- :func:`hypot`: CPython's ``math.hypot`` (3.10, 3.11) is its own algorithm (a lossless
-  scaling, Dekker's split, compensated sums of the squares and one correction of the square
-  root), not the C library's ``hypot`` that numba calls; compiled, it is the same algorithm here
-  (as Python, ``math.hypot`` itself on those versions), so both paths give CPython 3.11's result.
+- :func:`hypot` and :func:`hypot4`: CPython's ``math.hypot`` (3.10, 3.11) is its own algorithm (a
+  lossless scaling, Dekker's split, compensated sums of the squares and one correction of the
+  square root), not the C library's ``hypot`` that numba calls; compiled, it is the same algorithm
+  here (as Python, ``math.hypot`` itself on those versions), so both paths give CPython 3.11's
+  result.
 
-Matrix products, ``sqrt``, ``exp``, ``cos``, ``asin`` and the LAPACK solves are the same bits in
+Matrix products, ``sqrt``, ``exp``, ``cos``, ``sin``, ``asin`` and the LAPACK solves are the same bits in
 numpy and in numba (the tests check what the kernels use).
 """
 from __future__ import annotations
