@@ -82,7 +82,9 @@ DEFAULTS = {
 
 _NAN = math.nan
 _MISSING = (_NAN, _NAN, -1.0)        # an upstream estimate not published: value, std, code
-_PRESSURES = tuple(zip(range(L.U_BRAKE_TORQUE, L.U_BRAKE_TORQUE + 12, 3), L.PRESSURE_ROLES))
+_BT_CODES = tuple(range(L.U_BRAKE_TORQUE + L.CODE, L.U_BRAKE_TORQUE + 12, 3))
+_PRESSURES = tuple(zip(_BT_CODES, L.PRESSURE_ROLES))
+_NO_PRESSURES = (0.0,) * 4
 _new = object.__new__
 _PACK_INPUTS = struct.Struct(f"{L.N_IN}d").pack_into   # the list into the array: 2× numpy's
 
@@ -105,7 +107,11 @@ def fill_inputs(u: TickInputs, upstream: Mapping[str, Estimate]) -> list[float]:
          1.0 if has("em_torque_front") else 0.0, 1.0 if has("em_torque_rear") else 0.0,
          1.0 if has("ice_torque") else 0.0))
     # a brake pressure matters only to a wheel without a brake-torque estimate
-    ext([uget(role, 0.0) if inp[j + 2] < 0.0 else 0.0 for j, role in _PRESSURES])
+    if inp[_BT_CODES[0]] < 0.0 or inp[_BT_CODES[1]] < 0.0 or inp[_BT_CODES[2]] < 0.0 \
+            or inp[_BT_CODES[3]] < 0.0:
+        ext([uget(role, 0.0) if inp[j] < 0.0 else 0.0 for j, role in _PRESSURES])
+    else:
+        ext(_NO_PRESSURES)
     return inp
 
 

@@ -14,8 +14,8 @@ kernels must compute what Python computes, bit for bit, where numba's own versio
   here (as Python, ``math.hypot`` itself on those versions), so both paths give CPython 3.11's
   result.
 
-Matrix products, ``sqrt``, ``exp``, ``cos``, ``sin``, ``asin`` and the LAPACK solves are the same bits in
-numpy and in numba (the tests check what the kernels use).
+Matrix products, ``sqrt``, ``exp``, ``cos``, ``sin``, ``asin`` and the LAPACK solves are the same
+bits in numpy and in numba (the tests check what the kernels use).
 """
 from __future__ import annotations
 
