@@ -117,6 +117,27 @@ def test_the_state_carries_across_a_switch_between_python_and_compiled():
     assert sum(e[3] for e in sum(want, [])) > 0
 
 
+def _twice(x):
+    return 2.0 * x
+
+
+def test_runs_python_says_which_path_the_next_call_takes():
+    """``Kernel.runs_python``: True before a first Python call and after it, False once the
+    kernel is to be compiled (``use_compiled``, ``CANEST_JIT=on``) and once it is."""
+    from canest.kernels.jit import Kernel
+
+    k = Kernel(_twice)
+    k._fn = k._as_python
+    assert k.runs_python
+    assert k(2.0) == 4.0 and k.runs_python
+    k._fn = k._switch
+    assert not k.runs_python
+    assert k(2.0) == 4.0
+    assert not k.runs_python and k.is_compiled
+    k._fn = k.python()
+    assert k.runs_python
+
+
 def test_layout_names_the_estimators_options_inputs_and_outputs(demo_config_path):
     from canest.config import load_config
 

@@ -86,7 +86,7 @@ _BT_CODES = tuple(range(L.U_BRAKE_TORQUE + L.CODE, L.U_BRAKE_TORQUE + 12, 3))
 _PRESSURES = tuple(zip(_BT_CODES, L.PRESSURE_ROLES))
 _NO_PRESSURES = (0.0,) * 4
 _new = object.__new__
-_PACK_INPUTS = struct.Struct(f"{L.N_IN}d").pack_into   # the list into the array: 2× numpy's
+_PACK_INPUTS = struct.Struct(f"{L.N_IN}d").pack_into   # list to array, twice numpy's speed
 
 
 def fill_inputs(u: TickInputs, upstream: Mapping[str, Estimate]) -> list[float]:
