@@ -15,4 +15,7 @@ around their equations.
   :mod:`.inertial` and :mod:`.brake_torque`: those estimators' whole ticks on it, with
   :mod:`.arrays` (what they share: scalar access that is fast as Python too, numpy's
   summation, block averages, the tick's inputs).
+- :mod:`.tyre_forces`: the tyre-force estimator's whole tick (F_z, F_x per wheel, F_y per axle
+  and wheel), its arrays named in :mod:`.tyre_forces_layout`.
+- :mod:`.fp`: ``x ** 2`` and ``math.hypot`` with CPython's bits, compiled too.
 """

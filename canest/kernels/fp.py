@@ -8,13 +8,14 @@ kernels must compute what Python computes, bit for bit, where numba's own versio
   rounded ``x * x``; numba (LLVM) turns ``x ** 2`` and ``math.pow(x, 2.0)`` into ``x * x``. Both
   paths here call the C library's ``pow`` (where no C math library is found, the compiled
   squares are LLVM's and may differ in the last bit).
-- :func:`hypot`: CPython's ``math.hypot`` (3.10, 3.11) is its own algorithm (a lossless
-  scaling, Dekker's split, compensated sums of the squares and one correction of the square
-  root), not the C library's ``hypot`` that numba calls; compiled, it is the same algorithm here
-  (as Python, ``math.hypot`` itself on those versions), so both paths give CPython 3.11's result.
+- :func:`hypot` and :func:`hypot4`: CPython's ``math.hypot`` (3.10, 3.11) is its own algorithm (a
+  lossless scaling, Dekker's split, compensated sums of the squares and one correction of the
+  square root), not the C library's ``hypot`` that numba calls; compiled, it is the same algorithm
+  here (as Python, ``math.hypot`` itself on those versions), so both paths give CPython 3.11's
+  result.
 
-Matrix products, ``sqrt``, ``exp``, ``cos``, ``asin`` and the LAPACK solves are the same bits in
-numpy and in numba (the tests check what the kernels use).
+Matrix products, ``sqrt``, ``exp``, ``cos``, ``sin``, ``asin`` and the LAPACK solves are the same
+bits in numpy and in numba (the tests check what the kernels use).
 """
 from __future__ import annotations
 
@@ -126,6 +127,70 @@ def hypot(a, b):
         c3 += lo * lo
     h = math.sqrt(s - 1.0 + (c1 + c2 + c3))
     # one correction: the residual Σ v² − h², from h's own exact square
+    t = h * _T27
+    hi = t - (t - h)
+    lo = h - hi
+    p = -hi * hi
+    old = s
+    s += p
+    c1 += (old - s) + p
+    p = -2.0 * hi * lo
+    old = s
+    s += p
+    c2 += (old - s) + p
+    p = -lo * lo
+    old = s
+    s += p
+    c3 += (old - s) + p
+    r = s - 1.0 + (c1 + c2 + c3)
+    return (h + r / (2.0 * h)) / scale
+
+
+# as Python, CPython's own hypot where it is this algorithm
+@kernel(python=math.hypot if sys.version_info[:2] in ((3, 10), (3, 11)) else None)
+def hypot4(a, b, c, d):
+    """``math.hypot(a, b, c, d)`` of CPython 3.10 and 3.11, bit for bit: :func:`hypot`'s
+    algorithm over four values (not ``hypot(hypot(a, b), hypot(c, d))``, which rounds twice)."""
+    v = (abs(a), abs(b), abs(c), abs(d))
+    big, nan = 0.0, False
+    for x in v:
+        if x != x:
+            nan = True
+        elif x > big:
+            big = x
+    if math.isinf(big):
+        return math.inf
+    if nan:
+        return math.nan
+    if big == 0.0:
+        return big
+    e = math.frexp(big)[1]
+    if e < -1023:             # subnormal: 2**-e would overflow, divide by the largest instead
+        s, c1 = 1.0, 0.0
+        for x in v:
+            y = x / big
+            p = y * y
+            old = s
+            s += p
+            c1 += (old - s) + p
+        return big * math.sqrt(s - 1.0 + c1)
+    scale = math.ldexp(1.0, -e)
+    s, c1, c2, c3 = 1.0, 0.0, 0.0, 0.0
+    for x in v:
+        x = x * scale
+        t = x * _T27
+        hi = t - (t - x)
+        lo = x - hi
+        p = hi * hi
+        old = s
+        s += p
+        c1 += (old - s) + p
+        p = 2.0 * hi * lo
+        old = s
+        s += p
+        c2 += (old - s) + p
+        c3 += lo * lo
+    h = math.sqrt(s - 1.0 + (c1 + c2 + c3))
     t = h * _T27
     hi = t - (t - h)
     lo = h - hi

@@ -93,9 +93,11 @@ class Kernel:
 
     @property
     def runs_python(self) -> bool:
-        """Whether calls now run the Python function (which takes lists where the compiled one
-        takes vectors: a caller can skip filling arrays)."""
-        return self._fn is self._bound or self._fn == self._as_python
+        """Whether the next call runs the Python function (not compiled, nor to be compiled
+        first): where a caller passes lists of Python floats rather than numpy arrays, whose
+        scalars make the Python function several times slower."""
+        fn = self._fn
+        return fn is self._bound or (fn is not self._jitted and fn == self._as_python)
 
     @property
     def is_compiled(self) -> bool:
