@@ -369,7 +369,7 @@ def test_recent_estimate_gate_and_disabled(cfg):
 
 def test_internal_error_drops_the_request(cfg, monkeypatch):
     p, car = ramping(cfg)
-    monkeypatch.setattr("canest.control.planner.instant_gates", lambda *a: 1 / 0)
+    monkeypatch.setattr("canest.kernels.planner.step", lambda *a: 1 / 0)     # a fault in the tick
     o = car.step(3.0)
     assert p.abort_reason == "fault" and o["req_active"] == 0.0 and o["torque_req_front_nm"] == 0.0
 
