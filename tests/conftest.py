@@ -21,7 +21,10 @@ def compiled_kernels_cached():
         return
     code = ("from canest.config import load_config\n"
             "from canest.estimators.chain import compile_kernels\n"
-            f"compile_kernels(load_config({str(ROOT / 'config' / 'demo-ev.toml')!r}))\n")
+            f"compile_kernels(load_config({str(ROOT / 'config' / 'demo-ev.toml')!r}))\n"
+            # the synthetic drive arms the planner: its tick and the plan's finish both ran
+            "from canest.kernels import planner\n"
+            "assert planner.step.is_compiled and planner.finish.is_compiled\n")
     subprocess.run([sys.executable, "-c", code], check=True, timeout=1800)
 
 

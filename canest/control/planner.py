@@ -125,7 +125,8 @@ class ExcitationPlanner(Estimator):
                          self._plan_arr, self._vout)
         except Exception:
             log.exception("excitation planner failed at t=%.3f", t)
-            K.fault(t, sf, self._prm, self._vout)
+            # as Python in every mode: dropping the request never waits for a compile
+            K.fault.python()(t, sf, self._prm, self._vout)
         if sf[L.N_EV]:
             self._events(t)
         self._out = out = self._estimates(t)
