@@ -11,4 +11,7 @@ around their equations.
 - :mod:`.velocity`: the velocity estimator's whole tick (and a block of ticks), on
   :mod:`.velocity_screen` (its measurements screened) and :mod:`.velocity_layout` (what each
   entry of its arrays is).
+- :mod:`.planner`: the excitation planner's tick (the state machine, the ramp, the abort
+  conditions), on :mod:`.planner_gates` (its gates, and the lists its Python path computes on)
+  and :mod:`.planner_layout` (its arrays).
 """
