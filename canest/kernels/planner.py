@@ -18,8 +18,8 @@ import math
 
 from .fp import hypot
 from .jit import kernel
-from .planner_gates import (brakes_small, get, instant_gates, pmax, pmin, store, tcs_near, trusted,
-                            view, yaw_ref)
+from .planner_gates import (blank_gates, brakes_small, get, instant_gates, pmax, pmin, store,
+                            tcs_near, trusted, view, yaw_ref)
 from .planner_layout import (ABORT, ABORTS, ABORT_CODE, ABORT_HOLD_S, ACCEL_PEDAL, ACCEL_X, ARMED,
                              ARM_S, BLOCKED_BY, BRAKE_N, BRAKE_P_RL, BRAKE_P_RR, BRAKE_REAR_PA,
                              COOLDOWN, COOLDOWN_S, CS_HAT, DISTANCE, DONE, D_LAST_MU, EM_FRONT,
@@ -34,7 +34,7 @@ from .planner_layout import (ABORT, ABORTS, ABORT_CODE, ABORT_HOLD_S, ACCEL_PEDA
                              MAX_LATERAL_DEVIATION_M, MAX_LONG_ACCEL_MPS2, MAX_PITCH_RATE_RAD_S,
                              MAX_REAR_BRAKE_PA, MAX_REAR_SLIP, MAX_REAR_TORQUE_NM, MAX_SLIP,
                              MAX_SPEED_CHANGE_MPS, MAX_SPEED_MPS, MIN_SPEED_MPS, MU_HAT,
-                             MU_SEEN_OK, MU_SEEN_T, MU_SEEN_V, NEED_PLAN, N_EV, N_GATES,
+                             MU_SEEN_OK, MU_SEEN_T, MU_SEEN_V, NEED_PLAN, N_EV,
                              OUT_ABORTED, OUT_DONE, PEAK_REQ, PEDAL0, PITCH_BIAS, PITCH_EMA,
                              PITCH_N, PITCH_RATE, PLAN_BRAKE, PLAN_GAIN, PLAN_PEAK, PLAN_RATE,
                              POS_OK, PSI, RAMP, RAMP_DOWN_S, REAR_SLIP, REFRESH_DISTANCE_M,
@@ -433,13 +433,11 @@ def outputs(s, out):
 def step(t, sf, hist, g, prm, vals, valid, ages, up, plan, out):
     """One tick up to the plan: returns :data:`~.planner_layout.NEED_PLAN` when every entry gate
     but ``crlb`` holds (then :func:`finish`), else 0 (the tick done, ``out`` written)."""
-    s, gg, p, x, ok = view(sf), view(g), view(prm), view(vals), view(valid)
+    s, gg, p, x, ok = view(sf), blank_gates(g), view(prm), view(vals), view(valid)
     u = view(up)
     s[N_EV] = 0.0
     dt, gap, v_hat = clock_and_travel(t, s, p, x, ok, u)
     track_friction(t, s, x, ok, u)
-    for i in range(N_GATES):
-        gg[i] = -1
     instant_gates(gg, x, ok, view(ages), p)
     if gg[G_SIGNALS] == 1 and not trusted(x, ok, u, p):
         gg[G_SIGNALS] = 0

@@ -46,6 +46,17 @@ def store(a, s):
     return None
 
 
+def _blank_list(g):
+    return [-1] * len(g)
+
+
+@kernel(python=_blank_list)
+def blank_gates(g):
+    """This tick's gates, none evaluated yet (-1), to compute on as :func:`view` gives them."""
+    g[:] = -1
+    return g
+
+
 @kernel
 def pmax(a, b):
     """Python's ``max(a, b)``: ``a`` unless ``b > a`` (so a NaN first stays)."""
