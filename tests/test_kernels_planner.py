@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -38,6 +39,25 @@ def mode(compiled: bool):
     finally:
         for k, fn in zip(ks, saved):
             k._fn = fn
+
+
+@contextlib.contextmanager
+def jit_env(value: str):
+    old = os.environ.get("CANEST_JIT")
+    os.environ["CANEST_JIT"] = value
+    try:
+        yield
+    finally:
+        if old is None:
+            os.environ.pop("CANEST_JIT")
+        else:
+            os.environ["CANEST_JIT"] = old
+
+
+def make(cfg, lists: bool = False, **over) -> ExcitationPlanner:
+    """A planner on arrays (what a compiled kernel takes), or on lists (``CANEST_JIT=off``)."""
+    with jit_env("off" if lists else "auto"):
+        return ExcitationPlanner(cfg, **over)
 
 
 @pytest.fixture(scope="module")
@@ -85,26 +105,30 @@ def _same_bits(a: np.ndarray, b: np.ndarray) -> bool:
             and np.array_equal(np.signbit(a[fin]), np.signbit(b[fin])))
 
 
-def _run(loaded, ticks, compiled: bool):
-    p = ExcitationPlanner(loaded)
+def _run(loaded, ticks, compiled: bool, lists: bool = False):
+    p = make(loaded, lists)
     outs, states = [], []
     with mode(compiled):
         for t, u, up in ticks:
             outs.append([e.value for e in p.step(t, u, up)])
-            states.append(p._sf.copy())
+            states.append(list(p._sf))
     return p, np.array(outs), np.array(states)
 
 
 @pytest.mark.parametrize("name", ["excitation_dry", "mixed_light"])
 def test_compiled_tick_is_the_python_tick_over_a_real_recording(cfg, name):
     """Every tick of a shipped recording (arming, a ramp, its abort, cooldowns): the outputs
-    and the whole state after each tick, compiled and as Python, bit for bit, and the attempts
-    the same."""
+    and the whole state after each tick, compiled and as Python (on arrays, and on the lists of
+    ``CANEST_JIT=off``), bit for bit, and the attempts the same."""
     ticks = recording_ticks(cfg, name)
     py, py_out, py_sf = _run(cfg, ticks, compiled=False)
     c, c_out, c_sf = _run(cfg, ticks, compiled=True)
+    pl, pl_out, pl_sf = _run(cfg, ticks, compiled=False, lists=True)
+    assert isinstance(pl._sf, list) and isinstance(py._sf, np.ndarray)
     assert _same_bits(c_out, py_out) and _same_bits(c_sf, py_sf)
-    assert c.summary() == py.summary() and c.attempts == py.attempts
+    assert _same_bits(pl_out, py_out) and _same_bits(pl_sf, py_sf)
+    assert all(type(e.value) is float for e in pl._out)      # 3.0, not 3: the same JSON
+    assert c.summary() == py.summary() == pl.summary() and c.attempts == py.attempts
     states = set(py_out[:, L.OUTPUTS.index("req_state")].tolist())
     assert {RAMP, ABORT} <= states and py.attempts           # the recording ramped
 
@@ -133,8 +157,8 @@ class Cruise:
         return u, up
 
 
-def _scenario(cfg, compiled, v, script):
-    p = ExcitationPlanner(cfg, cooldown_s=0.5)
+def _scenario(cfg, compiled, v, script, lists=False):
+    p = make(cfg, lists, cooldown_s=0.5)
     car = Cruise(cfg, p, v)
     out = []
     with mode(compiled):
@@ -142,7 +166,7 @@ def _scenario(cfg, compiled, v, script):
             t = 0.01 * k
             script(k, car)
             u, up = car.tick(t)
-            out.append([e.value for e in p.step(t, u, up)] + p._sf.tolist())
+            out.append([e.value for e in p.step(t, u, up)] + list(p._sf))
     return p, np.array(out)
 
 
@@ -166,7 +190,9 @@ def test_compiled_tick_is_the_python_tick_through_ramps(cfg, name):
     v, script = SCENARIOS[name]
     py, a = _scenario(cfg, False, v, script)
     c, b = _scenario(cfg, True, v, script)
+    pl, d = _scenario(cfg, False, v, script, lists=True)
     assert _same_bits(b, a) and c.attempts == py.attempts
+    assert _same_bits(d, a) and pl.attempts == py.attempts
     assert py.attempts and all(att["t_ramp"] is not None for att in py.attempts)
     ends = {(att["outcome"], att["end"], att["reason"]) for att in py.attempts}
     if name == "brake_hold_to_done":
@@ -182,7 +208,7 @@ def test_compiled_tick_is_the_python_tick_through_ramps(cfg, name):
 # ---- the gates against hand-built situations (judged from the thresholds) -----------------------
 @pytest.fixture(scope="module")
 def planner(cfg):
-    return ExcitationPlanner(cfg)
+    return make(cfg)
 
 
 def _inputs(over=None, absent=(), invalid=(), stale=()):

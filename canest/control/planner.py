@@ -47,7 +47,7 @@ import numpy as np
 
 from ..estimators._common import VehicleConstants, finite
 from ..estimators.base import Estimate, Estimator, TickInputs
-from ..kernels import planner as K
+from ..kernels import jit, planner as K
 from ..kernels import planner_layout as L
 from .gates import ABORT_CODES, CHECKED_IF_MAPPED, REQUIRED
 from .plan import Plan, plan_ramp, rear_brake_gain
@@ -66,6 +66,10 @@ _REASONS = {code: name for name, code in ABORT_CODES.items()}
 _ENDS = ("peak_torque", "target_slip", "tcs_margin")      # planner_layout.END_*
 _NAN, _INF = math.nan, math.inf
 _new, _set = object.__new__, object.__setattr__
+
+
+def _aslist(a) -> list:
+    return a if a.__class__ is list else a.tolist()
 
 
 def planner_options(loaded_config: Any = None, **overrides):
@@ -89,12 +93,15 @@ class ExcitationPlanner(Estimator):
         self.opt = planner_options(loaded_config, **overrides)
         model = getattr(loaded_config, "model", None)
         self.tick_hz = float(tick_hz or getattr(getattr(model, "daemon", None), "tick_hz", 100.0) or 100.0)
-        self._prm = L.params(self.opt, self.vc, self.tick_hz)
-        # the kernel's state (see planner_layout), its inputs and outputs
-        self._sf, self._hist, self._g, self._vout = L.new_state(self.tick_hz)
-        self._vals, self._valid = np.empty(L.N_IN), np.empty(L.N_IN, dtype=np.int8)
-        self._ages, self._up = np.empty(L.N_IN), np.empty(L.N_UP)
-        self._plan_arr = np.zeros(L.N_PLAN)
+        # the kernel's parameters, state (see planner_layout), inputs and outputs: arrays, or
+        # lists where the kernels always run as Python (CANEST_JIT=off: no conversions a tick)
+        arrays = (L.params(self.opt, self.vc, self.tick_hz), *L.new_state(self.tick_hz),
+                  np.empty(L.N_IN), np.empty(L.N_IN, dtype=np.int8), np.empty(L.N_IN),
+                  np.empty(L.N_UP), np.zeros(L.N_PLAN))
+        if jit.mode() == "off":
+            arrays = tuple(a.tolist() for a in arrays)
+        (self._prm, self._sf, self._hist, self._g, self._vout, self._vals, self._valid,
+         self._ages, self._up, self._plan_arr) = arrays
         self._plan_cache: dict[tuple, Optional[Plan]] = {}
         self._pending: Optional[Plan] = None     # this tick's plan (the ramp takes it if it starts)
         self.plan: Optional[Plan] = None         # the plan of the latest ramp
@@ -146,7 +153,7 @@ class ExcitationPlanner(Estimator):
         """The kernel's outputs as estimates (:func:`~canest.estimators._common.estimate`
         inlined: always valid when finite, no std)."""
         src, ests = self.name, []
-        for n, v in zip(L.OUTPUTS, self._vout.tolist()):
+        for n, v in zip(L.OUTPUTS, _aslist(self._vout)):
             e = _new(Estimate)
             _set(e, "__dict__", {"name": n, "value": v, "std": _NAN, "valid": -_INF < v < _INF,
                                  "t_updated": t, "source": src})
@@ -181,7 +188,7 @@ class ExcitationPlanner(Estimator):
     # ---- the attempts: the kernel's events ------------------------------------------------------
     def _events(self, t: float) -> None:
         sf = self._sf
-        ev = sf[L.EV0:L.EV0 + 2 * int(sf[L.N_EV])].tolist()
+        ev = _aslist(sf)[L.EV0:L.EV0 + 2 * int(sf[L.N_EV])]
         for kind, code in zip(ev[::2], ev[1::2]):
             if kind == L.EV_ARM:
                 self._cur = {"t_armed": t, "t_ramp": None, "t_end": None, "outcome": None,
@@ -263,7 +270,7 @@ class ExcitationPlanner(Estimator):
     @property
     def gates(self) -> dict[str, bool]:
         """The gates the last tick evaluated, by name."""
-        return {n: bool(v) for n, v in zip(L.GATES, self._g.tolist()) if v >= 0}
+        return {n: bool(v) for n, v in zip(L.GATES, _aslist(self._g)) if v >= 0}
 
     # ---- outputs -------------------------------------------------------------------------------------
     def published(self) -> dict[str, float]:

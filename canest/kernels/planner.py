@@ -10,7 +10,8 @@ end, an attempt finished or disarmed) are left in ``sf`` for the planner's bookk
 attempts. :func:`fault` drops a request at once (an internal error).
 
 As Python the kernels compute on lists (:func:`~.planner_gates.view`): the state's elements are
-Python floats, as in the code they replace, not numpy scalars.
+Python floats, as in the code they replace, not numpy scalars. Where every kernel runs as Python
+(``CANEST_JIT=off``) the planner holds its state and inputs as lists from the start.
 """
 from __future__ import annotations
 
@@ -423,10 +424,10 @@ def outputs(s, out):
     out[0] = s[TORQUE_FRONT] if active else 0.0
     out[1] = s[TORQUE_REAR] if active else 0.0
     out[2] = s[BRAKE_REAR_PA] if active else 0.0
-    out[3] = state
+    out[3] = float(state)
     out[4] = 1.0 if active else 0.0
     out[5] = 1.0 if state == ABORT else 0.0
-    out[6] = s[ABORT_CODE]
+    out[6] = float(s[ABORT_CODE])
 
 
 @kernel

@@ -25,19 +25,21 @@ from .planner_layout import (ABS_ACTIVE, ACCEL_PEDAL, ACCEL_Y, BRAKE_P, BRAKE_P_
 
 
 def _tolist(a):
-    return a.tolist()
+    return a if a.__class__ is list else a.tolist()
 
 
 @kernel(python=_tolist)
 def view(a):
     """The array to compute on: compiled, the array itself; as Python, its elements as a list
     (Python floats and ints: the arithmetic of the Python code the kernels replace, at its
-    speed, not numpy scalars'). :func:`store` writes a list back."""
+    speed, not numpy scalars'), or the list itself where the caller holds lists.
+    :func:`store` writes a list back."""
     return a
 
 
 def _store_list(a, s):
-    a[:] = s
+    if a is not s:
+        a[:] = s
 
 
 @kernel(python=_store_list)
