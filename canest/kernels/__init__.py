@@ -18,4 +18,7 @@ around their equations.
 - :mod:`.tyre_forces`: the tyre-force estimator's whole tick (F_z, F_x per wheel, F_y per axle
   and wheel), its arrays named in :mod:`.tyre_forces_layout`.
 - :mod:`.fp`: ``x ** 2`` and ``math.hypot`` with CPython's bits, compiled too.
+- :mod:`.planner`: the excitation planner's tick (the state machine, the ramp, the abort
+  conditions), on :mod:`.planner_gates` (its gates, and the lists its Python path computes on)
+  and :mod:`.planner_layout` (its arrays).
 """
