@@ -316,3 +316,20 @@ def test_recordings_through_replay(surface, demo, tmp_path):
     # the latest window is what the DBC's CANEST_FRICTION carries
     assert est["mu"] == pytest.approx(ex[-1]["mu"]) and est["mu_valid"]
     assert est["slip_stiffness_std"] == pytest.approx(ex[-1]["slip_stiffness_std"])
+
+
+def test_the_loads_relative_std_is_the_published_fz_std_over_the_load():
+    """μ = F_x,peak / F_z carries the load's relative error: the window's rows carry the excited
+    axle's published F_z std (seventh column), and the fit takes its mean over the mean load; rows
+    without it (a refit of older rows) take the configured ``fz_scale_std``."""
+    from canest.estimators.friction_windows import load_rel_std
+
+    n = 50
+    fz = np.full(n, 8000.0)
+    sfz = np.linspace(300.0, 500.0, n)         # a boot load widening the front axle's load std
+    rows = np.column_stack([np.arange(n) * 0.01, np.full(n, 10.0), np.full(n, 10.0),
+                            np.full(n, 3000.0), fz, np.full(n, 2e-4), sfz])
+    assert load_rel_std(rows, 0.03) == pytest.approx(400.0 / 8000.0)
+    assert load_rel_std(rows[:, :6], 0.03) == 0.03
+    rows[:, 6] = np.nan                          # no std published
+    assert load_rel_std(rows, 0.03) == 0.03

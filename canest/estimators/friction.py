@@ -56,7 +56,7 @@ from .crlb import crlb
 from .friction_fit import DEFAULT_SHAPE, MU_BOUNDS, fit_shape, fit_window, shape_grid, shape_spread
 from .friction_fit import _rho as _lag1   # the residuals' lag-1 autocorrelation, as the fits
 from .friction_windows import (AxleSignals, PitchIntegrator, Window, axle_signals, opposite,
-                               passive_ref, window_rows)
+                               load_rel_std, passive_ref, window_rows)
 
 log = logging.getLogger(__name__)
 
@@ -427,19 +427,6 @@ class FrictionEstimator(Estimator):
                    used=True, reason="")
         return out
 
-    def _load_rel_std(self, rows: np.ndarray) -> float:
-        """The excited axle's load, relative std through the window: its published ``F_z`` std
-        (:mod:`.tyre_forces`: the mass's and l_f's — a boot load the seatbelt estimate cannot
-        place — and the load transfer's) over the load, both averaged over the rows. μ is the
-        peak force over the load, so it carries this relative error. ``fz_scale_std`` where
-        the rows carry no load std (the seventh column)."""
-        if rows.shape[1] > 6:
-            s, fz = rows[:, 6], rows[:, 4]
-            ok = np.isfinite(s) & np.isfinite(fz) & (fz > 0)
-            if ok.any():
-                return float(np.mean(s[ok]) / np.mean(fz[ok]))
-        return self.opt["fz_scale_std"]
-
     def _drift_prior(self, rows: np.ndarray) -> dict:
         """The window velocity's drift left by the grade tracking: the grade rate's error δq
         (rad/s; prior std in the rows' sixth column: the pitch gyro's offset std, or the road's
@@ -493,7 +480,7 @@ class FrictionEstimator(Estimator):
         shape = self.shape
         imp = fit_window(wr, v, f, fz, model="mf", shape=shape, **kw)
         fzm = float(np.mean(fz))
-        fz_rel = self._load_rel_std(rows)
+        fz_rel = load_rel_std(rows, o["fz_scale_std"])
         sens = math.hypot(sc_std, fz_rel)   # relative, on μ
         b_sens = math.hypot(o["torque_scale_std"], fz_rel)
         gap = abs(base.mu - imp.mu * sc)

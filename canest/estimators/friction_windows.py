@@ -11,6 +11,8 @@ from __future__ import annotations
 import math
 from typing import Mapping, NamedTuple, Optional
 
+import numpy as np
+
 from ._common import WHEELS, VehicleConstants, finite
 from .base import Estimate, TickInputs
 
@@ -161,6 +163,20 @@ def window_rows(w: Window, t: float, s: AxleSignals, cond: bool, max_invalid_s: 
             w.bal.append((F[w.axle], sF[w.axle], F[j], sF[j], s.a_x - w.beta, s.m_est))
     elif t - w.t_last_ok > max_invalid_s:
         w.aborted = "inputs invalid"
+
+
+def load_rel_std(rows, fallback: float) -> float:
+    """The excited axle's load, relative std through a window: its published ``F_z`` std
+    (:mod:`.tyre_forces`: the mass's and l_f's — a boot load the seatbelt estimate cannot place —
+    and the load transfer's) over the load, both averaged over the rows (the seventh column, as
+    :meth:`.friction.FrictionEstimator._close` builds them). μ is the peak force over the load, so
+    it carries this relative error. ``fallback`` where the rows carry no load std."""
+    if rows.shape[1] > 6:
+        s, fz = rows[:, 6], rows[:, 4]
+        ok = np.isfinite(s) & np.isfinite(fz) & (fz > 0)
+        if ok.any():
+            return float(np.mean(s[ok]) / np.mean(fz[ok]))
+    return fallback
 
 
 class PitchIntegrator:
