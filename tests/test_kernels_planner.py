@@ -69,21 +69,10 @@ def cfg():
 def recording_ticks(loaded, name: str):
     """The planner's (t, inputs, upstream estimates) of every tick of a shipped recording, as
     ``canest replay`` builds the inputs and the chain before it computes the estimates."""
-    from canest.decode import Decoder
     from canest.estimators.chain import EstimatorChain, default_estimators
-    from canest.io.sources import iter_recording
-    from canest.pipeline import REPLAY_BATCH, tick_grid
-    from canest.signals import SeriesStore
+    from recorded_ticks import decoded_recording
 
-    decoder = Decoder.from_config(loaded)
-    store = SeriesStore(loaded, decoder)
-    times = []
-    for res in iter_recording(ROOT / "recordings" / f"{name}.log.gz", min_batch=REPLAY_BATCH):
-        if len(res.batch):
-            times.append(res.batch.timestamp)
-            for c in decoder.decode_batch(res.batch):
-                store.add(c)
-    T = tick_grid(np.sort(np.concatenate(times)), 100.0)
+    T, store = decoded_recording(loaded, name)
     chain = EstimatorChain(default_estimators(loaded))
     cols = {r: store.sample(r, T) for r in chain.roles if r in loaded.roles}
     planner = next(e for e in chain.estimators if isinstance(e, ExcitationPlanner))

@@ -31,24 +31,12 @@ def recorded_inputs(name: str = "mixed_medium", seconds: float = 60.0):
     ``seconds`` of a shipped recording, as ``canest replay`` builds the ticks and the chain
     steps (the upstream estimates those of the chain's velocity and inertial estimators)."""
     from canest.config import load_config
-    from canest.decode import Decoder
     from canest.estimators.base import TickInputs
     from canest.estimators.chain import EstimatorChain, default_estimators
-    from canest.io.sources import iter_recording
-    from canest.pipeline import REPLAY_BATCH, tick_grid
-    from canest.signals import SeriesStore
+    from recorded_ticks import decoded_recording
 
     loaded = load_config(ROOT / "config" / "demo-ev.toml")
-    decoder = Decoder.from_config(loaded)
-    store = SeriesStore(loaded, decoder)
-    times = []
-    for res in iter_recording(ROOT / "recordings" / f"{name}.log.gz", min_batch=REPLAY_BATCH):
-        if len(res.batch):
-            times.append(res.batch.timestamp)
-            for c in decoder.decode_batch(res.batch):
-                store.add(c)
-    T = tick_grid(np.sort(np.concatenate(times)), 100.0)
-    T = T[T <= T[0] + seconds]
+    T, store = decoded_recording(loaded, name, seconds)
     chain = EstimatorChain(default_estimators(loaded)[:3])     # velocity, inertial, brake
     cols = {r: store.sample(r, T) for r in chain.roles if r in loaded.roles}
     ine, brk = chain.estimators[1], chain.estimators[2]

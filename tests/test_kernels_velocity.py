@@ -39,24 +39,12 @@ def recording_ticks(name: str = "mixed_light", seconds: float = 30.0):
     builds them (batched decode, sample-and-hold on the 100 Hz grid), as the kernel's input
     arrays (ticks × roles)."""
     from canest.config import load_config
-    from canest.decode import Decoder
     from canest.estimators.chain import EstimatorChain, default_estimators
-    from canest.io.sources import iter_recording
-    from canest.pipeline import REPLAY_BATCH, tick_grid
-    from canest.signals import SeriesStore
     from canest.estimators.base import TickInputs
+    from recorded_ticks import decoded_recording
 
     loaded = load_config(ROOT / "config" / "demo-ev.toml")
-    decoder = Decoder.from_config(loaded)
-    store = SeriesStore(loaded, decoder)
-    times = []
-    for res in iter_recording(ROOT / "recordings" / f"{name}.log.gz", min_batch=REPLAY_BATCH):
-        if len(res.batch):
-            times.append(res.batch.timestamp)
-            for c in decoder.decode_batch(res.batch):
-                store.add(c)
-    T = tick_grid(np.sort(np.concatenate(times)), 100.0)
-    T = T[T <= T[0] + seconds]
+    T, store = decoded_recording(loaded, name, seconds)
     roles = [r for r in EstimatorChain(default_estimators(loaded)).roles if r in loaded.roles]
     cols = {r: store.sample(r, T) for r in roles}
     n = len(T)

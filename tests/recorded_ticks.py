@@ -1,0 +1,31 @@
+"""A shipped recording on the 100 Hz tick grid, as ``canest replay`` builds it (batched decode,
+the columnar store), for the tests that step kernels over real ticks."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def decoded_recording(loaded, name: str, seconds: float | None = None):
+    """``(T, store)``: the tick times (the first ``seconds`` of them, all when None) and the
+    :class:`~canest.signals.SeriesStore` of ``recordings/<name>.log.gz`` decoded with ``loaded``."""
+    from canest.decode import Decoder
+    from canest.io.sources import iter_recording
+    from canest.pipeline import REPLAY_BATCH, tick_grid
+    from canest.signals import SeriesStore
+
+    decoder = Decoder.from_config(loaded)
+    store = SeriesStore(loaded, decoder)
+    times = []
+    for res in iter_recording(ROOT / "recordings" / f"{name}.log.gz", min_batch=REPLAY_BATCH):
+        if len(res.batch):
+            times.append(res.batch.timestamp)
+            for c in decoder.decode_batch(res.batch):
+                store.add(c)
+    T = tick_grid(np.sort(np.concatenate(times)), 100.0)
+    if seconds is not None:
+        T = T[T <= T[0] + seconds]
+    return T, store
