@@ -87,35 +87,32 @@ def sq(x):
     return _pow(x, 2.0)
 
 
-# as Python, CPython's own hypot where it is this algorithm (the same bits, 20× faster)
-@kernel(python=math.hypot if sys.version_info[:2] in ((3, 10), (3, 11)) else None)
-def hypot(a, b):
-    """``math.hypot(a, b)`` of CPython 3.10 and 3.11, bit for bit."""
-    a, b = abs(a), abs(b)
-    if math.isinf(a) or math.isinf(b):
-        return math.inf
-    if a != a or b != b:
-        return math.nan
-    big = a if a > b else b
-    if big == 0.0:
-        return big
-    e = math.frexp(big)[1]
-    if e < -1023:             # subnormal: 2**-e would overflow, divide by the larger instead
-        x, y = a / big, b / big
-        s, c = 1.0, 0.0
-        for v in (x * x, y * y):
-            old = s
-            s += v
-            c += (old - s) + v
-        return big * math.sqrt(s - 1.0 + c)
-    scale = math.ldexp(1.0, -e)
-    # Σ v² of the scaled values, exactly: each v = hi + lo, v² = hi² + 2 hi lo + lo², the sums
-    # compensated (s starts at 1.0 so that its rounding is uniform)
+@kernel
+def _norm_of_tiny(v, big):
+    """``big · √(Σ (x / big)²)`` for ``v`` whose largest, ``big``, is subnormal (2**-e would
+    overflow): CPython's compensated sum of the squares of the values over the largest."""
+    s, c1 = 1.0, 0.0
+    for x in v:
+        y = x / big
+        p = y * y
+        old = s
+        s += p
+        c1 += (old - s) + p
+    return big * math.sqrt(s - 1.0 + c1)
+
+
+@kernel
+def _norm_of_scaled(v, scale):
+    """``√(Σ (x · scale)²) / scale`` for finite ``v`` scaled losslessly by a power of two: each
+    ``x = hi + lo`` (Dekker's split), ``x² = hi² + 2 hi lo + lo²`` summed with compensation (s
+    starts at 1.0 so that its rounding is uniform), then one correction of the square root from
+    its own exact square — CPython 3.10/3.11's ``math.hypot``."""
     s, c1, c2, c3 = 1.0, 0.0, 0.0, 0.0
-    for v in (a * scale, b * scale):
-        t = v * _T27
-        hi = t - (t - v)
-        lo = v - hi
+    for x in v:
+        x = x * scale
+        t = x * _T27
+        hi = t - (t - x)
+        lo = x - hi
         p = hi * hi
         old = s
         s += p
@@ -126,7 +123,7 @@ def hypot(a, b):
         c2 += (old - s) + p
         c3 += lo * lo
     h = math.sqrt(s - 1.0 + (c1 + c2 + c3))
-    # one correction: the residual Σ v² − h², from h's own exact square
+    # the residual Σ x² − h², from h's own exact square
     t = h * _T27
     hi = t - (t - h)
     lo = h - hi
@@ -144,6 +141,24 @@ def hypot(a, b):
     c3 += (old - s) + p
     r = s - 1.0 + (c1 + c2 + c3)
     return (h + r / (2.0 * h)) / scale
+
+
+# as Python, CPython's own hypot where it is this algorithm (the same bits, 20× faster)
+@kernel(python=math.hypot if sys.version_info[:2] in ((3, 10), (3, 11)) else None)
+def hypot(a, b):
+    """``math.hypot(a, b)`` of CPython 3.10 and 3.11, bit for bit."""
+    a, b = abs(a), abs(b)
+    if math.isinf(a) or math.isinf(b):
+        return math.inf
+    if a != a or b != b:
+        return math.nan
+    big = a if a > b else b
+    if big == 0.0:
+        return big
+    e = math.frexp(big)[1]
+    if e < -1023:
+        return _norm_of_tiny((a, b), big)
+    return _norm_of_scaled((a, b), math.ldexp(1.0, -e))
 
 
 # as Python, CPython's own hypot where it is this algorithm
@@ -165,46 +180,6 @@ def hypot4(a, b, c, d):
     if big == 0.0:
         return big
     e = math.frexp(big)[1]
-    if e < -1023:             # subnormal: 2**-e would overflow, divide by the largest instead
-        s, c1 = 1.0, 0.0
-        for x in v:
-            y = x / big
-            p = y * y
-            old = s
-            s += p
-            c1 += (old - s) + p
-        return big * math.sqrt(s - 1.0 + c1)
-    scale = math.ldexp(1.0, -e)
-    s, c1, c2, c3 = 1.0, 0.0, 0.0, 0.0
-    for x in v:
-        x = x * scale
-        t = x * _T27
-        hi = t - (t - x)
-        lo = x - hi
-        p = hi * hi
-        old = s
-        s += p
-        c1 += (old - s) + p
-        p = 2.0 * hi * lo
-        old = s
-        s += p
-        c2 += (old - s) + p
-        c3 += lo * lo
-    h = math.sqrt(s - 1.0 + (c1 + c2 + c3))
-    t = h * _T27
-    hi = t - (t - h)
-    lo = h - hi
-    p = -hi * hi
-    old = s
-    s += p
-    c1 += (old - s) + p
-    p = -2.0 * hi * lo
-    old = s
-    s += p
-    c2 += (old - s) + p
-    p = -lo * lo
-    old = s
-    s += p
-    c3 += (old - s) + p
-    r = s - 1.0 + (c1 + c2 + c3)
-    return (h + r / (2.0 * h)) / scale
+    if e < -1023:
+        return _norm_of_tiny(v, big)
+    return _norm_of_scaled(v, math.ldexp(1.0, -e))
