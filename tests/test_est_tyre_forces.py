@@ -3,6 +3,8 @@
 NRMSE here is RMS error over the range of the truth (F_x, F_y), and RMS error over the mean load
 for F_z (whose range is only the load transfer).
 """
+import math
+
 import numpy as np
 import pytest
 
@@ -127,6 +129,70 @@ def test_a_held_wheel_has_no_force_from_its_brake_torque(demo_config_path):
     bt, fx = _held_tick(est_b, est_f, wheel_speed=30.0, pressure_pa=20e5, t=10.02)
     g = bt["brake_torque_fl_nm"]
     assert g.valid and fx["fx_fl_n"].valid and fx["fx_fl_n"].value == pytest.approx(-g.value / vc.R)
+
+
+def test_fx_std_covers_a_torque_sample_one_can_period_old(demo_config_path):
+    """A tip-in: the rear motor's torque rises at 300 N·m/s at its shaft and reaches the estimator
+    one 10 ms CAN period late. The wheel carries T(t)/R (ω̇ = 0), the estimate is T(t − 10 ms)/R,
+    off by Ṫ · 10 ms / R (≈ 45 N): its std must cover that within 2σ through the ramp, and fall
+    back to the steady std within 0.3 s after it."""
+    from canest.config import load_config
+    from canest.estimators._common import estimate
+    from canest.estimators.base import TickInputs
+    from canest.estimators.brake_torque import BrakeTorqueEstimator
+    from canest.estimators.tyre_forces import TyreForceEstimator
+
+    loaded = load_config(demo_config_path)
+    est_b, est_f = BrakeTorqueEstimator(loaded), TyreForceEstimator(loaded)
+    vc = est_f.vc
+    rate, lag, dt = 300.0, 0.01, 0.01
+
+    def shaft(t):
+        return 20.0 + rate * min(max(t - 1.0, 0.0), 0.5)    # ramp from t = 1 s to 1.5 s
+
+    z, steady = [], {}
+    t_end = shaft(2.0) * vc.i_r / 2        # the wheel's torque after the ramp
+    steady["without timing"] = math.hypot(est_f.opt["torque_scale_std"] * t_end / vc.R, 5.0,
+                                          vc.I_w * 0.2 / vc.R)
+    for k in range(250):
+        t = k * dt
+        roles = {"em_torque_front": 0.0, "em_torque_rear": shaft(t - lag), "accel_x": 0.0,
+                 "accel_y": 0.0, "yaw_rate": 0.0, "steering_wheel_angle": 0.0}
+        roles.update({f"wheel_speed_{w}": 30.0 for w in W})
+        roles.update({f"brake_pressure_{w}": 0.0 for w in W})
+        u = TickInputs(t, roles, {r: True for r in roles}, {r: 0.0 for r in roles})
+        up = {f"wheel_accel_{w}_radps2": estimate(f"wheel_accel_{w}_radps2", 0.0, 0.2, True, t,
+                                                   "velocity") for w in W}
+        up.update({e.name: e for e in est_b.step(t, u, up)})
+        fx = {e.name: e for e in est_f.step(t, u, up)}["fx_rl_n"]
+        assert fx.valid
+        truth = shaft(t) * vc.i_r / 2 / vc.R
+        if 1.02 <= t <= 1.5:
+            z.append((fx.value - truth) / fx.std)
+        if k == 249:
+            steady["after"] = fx.std
+    z = np.abs(np.array(z))
+    assert z.min() > 0.1                 # the lag is there: the estimate trails the truth
+    assert np.all(z <= 2.0), z.max()
+    assert steady["after"] < 1.1 * steady["without timing"]
+
+
+def test_a_pressure_reading_zero_leaves_the_brake_torque_uncertain(demo_config_path):
+    """A line pressure sensor reads 0 while the line holds 0.06 bar (a release's tail, the
+    sensor's zero): the pads carry G · 0.06 bar. The brake torque published at zero pressure must
+    have that inside 2σ — never 0 ± 0."""
+    from canest.config import load_config
+    from canest.estimators.brake_torque import BrakeTorqueEstimator
+    from canest.estimators.tyre_forces import TyreForceEstimator
+
+    loaded = load_config(demo_config_path)
+    est_b, est_f = BrakeTorqueEstimator(loaded), TyreForceEstimator(loaded)
+    bt, _ = _held_tick(est_b, est_f, wheel_speed=30.0, pressure_pa=0.0, t=5.0)
+    for w in W:
+        tb = bt[f"brake_torque_{w}_nm"]
+        gain = bt[f"brake_gain_{w}"].value
+        assert tb.valid
+        assert abs(tb.value - gain * 0.06e5) <= 2.0 * tb.std, w
 
 
 @pytest.mark.parametrize("case", ["boot 150", "boot 90, two aboard", "five heavy", "light 30"])

@@ -14,7 +14,10 @@ eq. 3.36 relates to the slip ratio); eq. 3.30–3.31 also subtract the rolling r
 ``F_x,3.30 = F_x - f_r F_z`` (``f_r`` from :mod:`canest.estimators.inertial`), and then
 ``Σ (F_x - f_r F_z) = m a_x + ½ ρ C_dA v²`` (eq. 3.23 for small δ). An ``|F_x|`` beyond
 ``max_fx_per_static_load`` times the wheel's static load is no tyre force (an implausible torque
-input) and is published invalid.
+input) and is published invalid. Its std adds to the torque scale's, the brake torque's and
+ω̇'s the inputs' timing: the torques are samples up to a CAN period old and ω̇ a low-passed
+derivative, so while the force changes at ``Ḟ_x`` the estimate trails it by about
+``Ḟ_x · fx_timing_std_s`` (``|Ḟ_x|`` of the estimate, held over ``fx_rate_hold_s``).
 
 A wheel that stands still under brake pressure is held by static friction in the brake: ``G p``
 is then the most the brake could hold, not what it transmits, and
@@ -78,6 +81,8 @@ DEFAULTS = {
     "max_fx_per_static_load": 2.5,       # |F_x| above this × the wheel's static load is no tyre
                                          # force (μ ≤ ~1.3 with load transfer ≤ ~1.5×): an
                                          # implausible torque input, F_x invalid
+    "fx_timing_std_s": 0.01,             # the inputs' timing error: F_x changing at Ḟ is off by Ḟ × this
+    "fx_rate_hold_s": 0.05,              # |Ḟ_x| held, decaying with this time constant
 }
 
 _NAN = math.nan

@@ -293,15 +293,21 @@ def gains(theta, P, S, kappa, sf, prm, A, Q, g0, keys, out):
     return True
 
 
+P_SMALL_PA = 0.1e5     # below this pressure the brake's torque is G p ± G P/2
+
+
 @kernel
 def torques(t, prm, vals, valid, press, out):
-    """Each wheel's ``G_i p_i`` (0, known exactly, without pressure): valid while its gain is
-    and the wheel turns (a held wheel's brake transmits less)."""
+    """Each wheel's ``G_i p_i``: valid while its gain is and the wheel turns (a held wheel's
+    brake transmits less). Below :data:`P_SMALL_PA` (a pedal at rest, or pads just touching)
+    valid whatever the gain's state, with the std of a pressure known to within ± that: the
+    sensor's zero does not say whether the pads carry none of it."""
     for i in range(4):
         p = press[i]
         j = 4 + i
-        if _isfinite(p) and p < 0.1e5:
-            put(out, j, 0.0, 0.0, True, t)
+        if _isfinite(p) and p < P_SMALL_PA:
+            G = out[4 * i]
+            put(out, j, G * max(p, 0.0), 0.5 * G * P_SMALL_PA, True, t)
         else:
             w = get(vals, valid, IN_WS + i, _NAN)
             held = _isfinite(w) and abs(w) < prm[STOPPED_WHEEL]

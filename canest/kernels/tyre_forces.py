@@ -16,7 +16,8 @@ from .jit import kernel
 from .tyre_forces_layout import (
     ACCEL_Y_STD_MPS2, CODE, FZ_MODEL_REL_STD, IN_ACCEL_X, IN_ACCEL_Y, IN_BRAKE_PRESSURE,
     IN_EM_TORQUE_FRONT, IN_EM_TORQUE_REAR, IN_HAS_EM_FRONT, IN_HAS_EM_REAR, IN_HAS_ICE,
-    IN_STEERING_WHEEL_ANGLE, IN_YAW_RATE, MAX_FX_PER_STATIC_LOAD, OUT_FX, OUT_FY, OUT_FY_FRONT,
+    IN_STEERING_WHEEL_ANGLE, IN_YAW_RATE, FX_RATE, FX_RATE_HOLD_S, FX_TIMING_STD_S,
+    MAX_FX_PER_STATIC_LOAD, OUT_FX, OUT_FY, OUT_FY_FRONT,
     OUT_FY_REAR, OUT_FZ, OUT_YAW_ACCEL, N_OUT, ROLL_STIFFNESS_FRONT_SHARE, STD, TORQUE_SCALE_STD,
     U_BRAKE_TORQUE, U_IZ, U_LF, U_MASS, U_OFFSET, U_PITCH, U_PLAUSIBLE, U_ROLL, U_WHEEL_ACCEL,
     VEH_G, VEH_H, VEH_I_F, VEH_I_R, VEH_I_S, VEH_I_W, VEH_I_Z, VEH_L, VEH_L_F, VEH_M, VEH_R,
@@ -54,7 +55,7 @@ def step(t, prm, st, inp, out):
     r_dot = lpd_update(st, YAW_DERIV, _YAW_TAU, t, inp[IN_YAW_RATE])
     fz_ok = _isfinite(a_x) and _isfinite(a_y)
     Fz = vertical_loads(prm, m, sm, lf, slf, a_x, a_y, ax_bad, fz_ok, out)
-    fx0, fx1, ok0, ok1 = longitudinal(prm, inp, m, lf, fz_ok, out)
+    fx0, fx1, ok0, ok1 = longitudinal(t, prm, st, inp, m, lf, fz_ok, out)
     lateral(prm, (m, sm, lf, slf, Iz, sIz), a_y, ay_roll_std, delta, r_dot, fx0 + fx1,
             ok0 and ok1, Fz, out)
     finish(out)
@@ -150,11 +151,31 @@ def vertical_loads(prm, m, sm, lf, slf, a_x, a_y, ax_bad, fz_ok, out):
 
 
 @kernel
-def longitudinal(prm, inp, m, lf, fz_ok, out):
+def held_rate(s, k, t, y, hold):
+    """``|ẏ|`` of a sampled signal, held: each new rate ``|Δy / Δt|`` replaces the held one if
+    larger, which otherwise decays as ``hold / (hold + Δt)`` per sample; its state ``(y, t,
+    held)`` at ``s[k:k+3]``. A non-finite sample or a gap over 0.25 s starts it again (no rate
+    from across it; the held one kept). Returns the held rate (0: none yet)."""
+    held = s[k + 2] if _isfinite(s[k + 2]) else 0.0
+    dt = t - s[k + 1]
+    if _isfinite(y) and _isfinite(s[k]) and 0.0 < dt <= 0.25:
+        held = max(abs(y - s[k]) / dt, held * (hold / (hold + dt)))
+    s[k] = y
+    s[k + 1] = t
+    s[k + 2] = held
+    return held
+
+
+@kernel
+def longitudinal(t, prm, st, inp, m, lf, fz_ok, out):
     """Per wheel from its rotational dynamics, ``F_x,i = (T_EM,i − T_B,i − I_w ω̇_i) / R``, the
     axle's motor torque split equally by its open differential; invalid where an input is, where
     a stopped or unestimated wheel is braked, or beyond ``max_fx_per_static_load`` times the
-    wheel's static load. Into ``out``; returns the front wheels' (F_x, valid)."""
+    wheel's static load. Its std: the torque scale's, the brake torque's and ω̇'s, and the
+    inputs' timing — each is a sample up to a CAN period old and ω̇ a low-passed derivative, so
+    while the force changes at ``Ḟ_x`` the estimate is off by ``Ḟ_x τ`` (``fx_timing_std_s``,
+    ``|Ḟ_x|`` of the estimate held over ``fx_rate_hold_s``: a torque step's force follows the
+    step for a few ticks). Into ``out``; returns the front wheels' (F_x, valid)."""
     L, R, g, I_w = prm[VEH_L], prm[VEH_R], prm[VEH_G], prm[VEH_I_W]
     lr = L - lf
     static_f, static_r = m * g * (lr / L) / 2.0, m * g * (lf / L) / 2.0
@@ -174,8 +195,9 @@ def longitudinal(prm, inp, m, lf, fz_ok, out):
         ok = inp[j + CODE] == 1.0 and tb_ok and _isfinite(tq_i) and fz_ok
         fx = (tq_i - tb_v - I_w * inp[j]) / R
         wds = inp[j + STD] if _isfinite(inp[j + STD]) else wa_std
-        s = hypot4(ts_std * tq_i / R, (tb_s if _isfinite(tb_s) else 0.0) / R, I_w * wds / R,
-                   5.0)
+        rate = held_rate(st, FX_RATE + 3 * i, t, fx, prm[FX_RATE_HOLD_S])
+        s = hypot(hypot4(ts_std * tq_i / R, (tb_s if _isfinite(tb_s) else 0.0) / R,
+                         I_w * wds / R, 5.0), prm[FX_TIMING_STD_S] * rate)
         static = static_f if i < 2 else static_r
         ok = ok and abs(fx) <= fx_max * static
         o = 3 * (OUT_FX + i)

@@ -6,7 +6,8 @@ names their entries (module constants, which numba compiles as constants) and bu
 
 - ``prm``: the ``[estimators.tyre_forces]`` options, one entry per option key, then the vehicle
   constants; :func:`params` builds it once from the options dict.
-- ``st``: the state, the yaw rate's low-passed derivative ``(y, t, value)`` (``y`` NaN: none).
+- ``st``: the state, the yaw rate's low-passed derivative ``(y, t, value)`` (``y`` NaN: none)
+  and each wheel's held F_x rate (:func:`.tyre_forces.held_rate`).
 - ``inp``: the tick's inputs. First, for each of :data:`UPSTREAM` (the estimates of the
   estimators before it), its value, std and validity code at ``3 j``, ``3 j + 1``, ``3 j + 2``
   (code 1 or True valid, 0 or False not valid, -1 not published at all; value and std NaN where
@@ -28,17 +29,18 @@ WHEELS = ("fl", "fr", "rl", "rr")
 # ---- prm: the options, in the order of TyreForceEstimator's DEFAULTS, then the vehicle ------
 OPTION_KEYS = ("roll_stiffness_front_share", "torque_scale_std", "wheel_accel_std_radps2",
                "accel_y_std_mps2", "yaw_accel_std_radps2", "fz_model_rel_std",
-               "max_fx_per_static_load")
+               "max_fx_per_static_load", "fx_timing_std_s", "fx_rate_hold_s")
 (ROLL_STIFFNESS_FRONT_SHARE, TORQUE_SCALE_STD, WHEEL_ACCEL_STD_RADPS2, ACCEL_Y_STD_MPS2,
- YAW_ACCEL_STD_RADPS2, FZ_MODEL_REL_STD, MAX_FX_PER_STATIC_LOAD,
+ YAW_ACCEL_STD_RADPS2, FZ_MODEL_REL_STD, MAX_FX_PER_STATIC_LOAD, FX_TIMING_STD_S, FX_RATE_HOLD_S,
  # the vehicle: wheelbase, CoG height, track, wheel radius, g, the nominal m, l_f, I_z, the gear
  # ratios front and rear, the steering ratio, the wheel's inertia
  VEH_L, VEH_H, VEH_S, VEH_R, VEH_G, VEH_M, VEH_L_F, VEH_I_Z, VEH_I_F, VEH_I_R, VEH_I_S,
- VEH_I_W, N_PRM) = range(20)
+ VEH_I_W, N_PRM) = range(22)
 
 # ---- st: the state --------------------------------------------------------------------------
 YAW_DERIV = 0       # 3 entries: the yaw rate's low-passed derivative (y, t, value)
-N_ST = 3
+FX_RATE = 3         # 4 × 3: each wheel's F_x rate, (F_x, t, the held |Ḟ_x|) of wheel i at 3 + 3 i
+N_ST = 15
 
 # ---- inp: the upstream estimates (value, std, code each), then the tick's roles ------------
 UPSTREAM = (("mass_kg", "cog_to_front_axle_m", "yaw_inertia_kgm2", "accel_offset_x_mps2",
