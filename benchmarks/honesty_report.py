@@ -40,6 +40,7 @@ SPECS += [("road grade", "road_grade_rad", "grade", False, None),
           ("l_f seatbelt", "cog_to_front_axle_m", "l_f", True, None),
           ("l_f planar", "cog_to_front_axle_m_planar", "l_f", True, None),
           ("I_z seatbelt", "yaw_inertia_kgm2", "yaw_inertia", True, None),
+          ("lateral CoG", "cog_lateral_m", "cog_y", True, None),
           ("I_z planar", "yaw_inertia_kgm2_planar", "yaw_inertia", True, None),
           ("a_x offset (standstill)", "accel_offset_x_mps2",
            lambda at, m, T: np.full(len(T), m["sensors"]["accel_bias_mps2"]["x"]

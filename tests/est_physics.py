@@ -49,6 +49,7 @@ class Car:
     C_f: float = 1.1e5         # front axle cornering stiffness, N/rad
     C_r: float = 1.2e5
     chi_f: float = 0.58        # roll-stiffness share of the front axle
+    y_cg: float = 0.0          # lateral CoG, left positive: a static roll moment m g y_cg
     gain_f: float = 3.0e-4     # brake gain, N·m/Pa (30 N·m/bar)
     gain_r: float = 1.6e-4
     gain_lr: tuple = (0.0, 0.0)   # left/right asymmetry per axle: G_left = g (1 + a), G_right = g (1 - a)
@@ -84,7 +85,7 @@ def loaded_car(occupants: dict, cargo_kg: float = 0.0, cargo_x: float = 3.2, m0:
     m = m0 + sum(p[0] for p in pts)
     l_f = (m0 * l_f0 + sum(p[0] * p[1] for p in pts)) / m
     I_z = I_z0 + m0 * (l_f0 - l_f) ** 2 + sum(p[0] * ((p[1] - l_f) ** 2 + p[2] ** 2) for p in pts)
-    car = Car(m=m, l_f=l_f, I_z=I_z, **kw)
+    car = Car(m=m, l_f=l_f, I_z=I_z, y_cg=sum(p[0] * p[2] for p in pts) / m, **kw)
     car.belts = {s: (1.0 if s in occupants else 0.0) for s in SEATS}
     return car
 
@@ -235,8 +236,8 @@ def simulate(T: float = 120.0, car: Car | None = None, sensors: Sensors | None =
     # F_need is the sum of ground forces *plus* rolling resistance; the rolling part is per wheel
     Fzf = (Fz_tot * l_r - car.m * fx_spec * car.h) / car.L
     Fzr = Fz_tot - Fzf
-    dFf = car.m * ay * car.h * car.chi_f / car.S
-    dFr = car.m * ay * car.h * (1 - car.chi_f) / car.S
+    dFf = car.m * (ay * car.h - G * car.y_cg) * car.chi_f / car.S
+    dFr = car.m * (ay * car.h - G * car.y_cg) * (1 - car.chi_f) / car.S
     Fz = np.stack([Fzf / 2 - dFf, Fzf / 2 + dFf, Fzr / 2 - dFr, Fzr / 2 + dFr], axis=1)
     regen_max = 0.12 * car.m * G
     # drive/regen share of the front axle; friction braking front 65 %

@@ -117,7 +117,8 @@ def test_vx_without_any_wheel_speed_coasts_on_the_accelerometer():
     assert rec.valid["fx_fl_n"][sel].all()
     e = rec.value["fx_fl_n"][sel] - d["truth"]["Fx"][sel, 0]
     assert np.sqrt(np.mean(e ** 2)) < 60.0
-    assert rec.std["fx_fl_n"][sel].min() > rec.std["fx_fl_n"][window(d, (50.0, 54.0))].max()
+    # (the steady std: F_x's std also follows how fast the force changes, in both windows)
+    assert np.median(rec.std["fx_fl_n"][sel]) > 1.5 * np.median(rec.std["fx_fl_n"][window(d, (50.0, 54.0))])
 
 
 def test_frozen_sensor_is_detected_and_recovers():

@@ -201,9 +201,42 @@ def test_without_a_mass_estimate_it_keeps_the_nominal_occupants():
     u = TickInputs(0.0, belts, {k: True for k in belts}, {k: 0.0 for k in belts})
     exact_reference = dict(unladen_cog_std_m=0.0, unladen_yaw_inertia_rel_std=0.0)
     est = SeatbeltInertiaEstimator(vc, **exact_reference)   # the loads' spread alone
-    lf, iz = est.step(0.0, u, {})
+    lf, iz, _ = est.step(0.0, u, {})
     assert lf.value == pytest.approx(NOMINAL_LF) and iz.value == pytest.approx(NOMINAL_IZ)
     m = est.m0 + 75.0
     with_mass = SeatbeltInertiaEstimator(vc, **exact_reference).step(
         0.0, u, {"mass_kg": Estimate("mass_kg", m, 0.015 * m, True, 0.0, "inertial")})
     assert lf.std > 1.3 * with_mass[0].std and iz.std > 1.3 * with_mass[1].std
+
+
+def test_a_driver_alone_loads_the_left_wheels(demo_config_path):
+    """The driver's seat is left of the centre line: a car with its driver alone has its CoG at
+    y = m_d y_d / m (moment about the centre line), and its wheels carry that moment, the left
+    ones more: Σ (F_z,left − F_z,right) · S / 2 = m g y, whatever the axles' shares. The
+    published lateral CoG and the static loads (mass known) must say so, within 2σ."""
+    from canest.config import load_config
+    from canest.estimators.base import Estimate, TickInputs
+    from canest.estimators.tyre_forces import TyreForceEstimator
+
+    loaded = load_config(demo_config_path)
+    seats = loaded.vehicle.seats
+    assert seats[0].y_m > 0.1
+    # the unladen car known to be centred: the std is the occupant's alone
+    est_s = SeatbeltInertiaEstimator(loaded, unladen_cog_lateral_std_m=0.0)
+    est_f = TyreForceEstimator(loaded)
+    m = est_s.m0 + seats[0].occupant_mass_kg
+    y_true = seats[0].occupant_mass_kg * seats[0].y_m / m        # the unladen car centred
+    roles = {"seatbelt_" + s.name: 1.0 if s is seats[0] else 0.0 for s in seats}
+    roles.update({"em_torque_front": 0.0, "em_torque_rear": 0.0, "accel_x": 0.0, "accel_y": 0.0,
+                  "yaw_rate": 0.0, "steering_wheel_angle": 0.0})
+    u = TickInputs(1.0, roles, {r: True for r in roles}, {r: 0.0 for r in roles})
+    up = {"mass_kg": Estimate("mass_kg", m, 1e-6 * m, True, 1.0, "inertial")}
+    up.update({e.name: e for e in est_s.step(1.0, u, up)})
+    y = up["cog_lateral_m"]
+    assert y.valid and abs(y.value - y_true) <= 2.0 * y.std and y.std < 0.5 * y_true
+    fz = {e.name: e for e in est_f.step(1.0, u, up) if e.name.startswith("fz_")}
+    S, g = est_f.vc.S, est_f.vc.g
+    left_minus_right = (fz["fz_fl_n"].value + fz["fz_rl_n"].value
+                        - fz["fz_fr_n"].value - fz["fz_rr_n"].value)
+    assert left_minus_right * S / 2.0 == pytest.approx(m * g * y.value, rel=1e-9)
+    assert abs(left_minus_right * S / 2.0 - m * g * y_true) <= 2.0 * m * g * y.std

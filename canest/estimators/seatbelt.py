@@ -55,7 +55,16 @@ difference of large forces divided by ``sin δ``: a small steering-angle or acce
 ruins it, which is the thesis's finding (uncertain steering angles, weak coupling between the
 front lateral force and the longitudinal acceleration).
 
-Outputs: ``cog_to_front_axle_m`` (m), ``yaw_inertia_kgm2`` (kg·m²) from the seatbelt method;
+The same point masses place the CoG laterally (left positive; the cargo on the centre line, the
+unladen car at ``unladen_cog_lateral_m`` ± ``unladen_cog_lateral_std_m``)::
+
+    y_cg = (m_0 y_0 + Σ m_j y_j) / (m_0 + Σ m_j + c)
+
+with its std over the same split and the occupants' uneven share: a driver alone puts more of the
+static load on the left wheels (:mod:`canest.estimators.tyre_forces`).
+
+Outputs: ``cog_to_front_axle_m`` (m), ``yaw_inertia_kgm2`` (kg·m²), ``cog_lateral_m`` (m) from the
+seatbelt method;
 ``cog_to_front_axle_m_planar``, ``yaw_inertia_kgm2_planar`` from the planar method.
 """
 from __future__ import annotations
@@ -85,6 +94,8 @@ SEATBELT_DEFAULTS = {
     "cargo_grid_points": 120,          # quadrature of the cargo mass posterior
     "cargo_x_std_m": 0.5,
     "unladen_cog_std_m": 0.04,         # how well the nominal l_f is known
+    "unladen_cog_lateral_m": 0.0,      # the unladen car's lateral CoG, left positive
+    "unladen_cog_lateral_std_m": 0.015, # how well that is known (a car is not quite symmetric)
     "unladen_yaw_inertia_rel_std": 0.10, # how well the nominal I_z is known: a config's I_z is
                                          # mostly an approximation (k² m, m l_f l_r), ~10 %
     "occupant_std_kg": 15.0,
@@ -124,7 +135,7 @@ class SeatbeltInertiaEstimator(Estimator):
         self.cargo_x = o["cargo_x_m"] or self.vc.L + 0.3
         self._t_calc = -math.inf
         self._key = None
-        self._cached = (self.lf0, 0.0, self.Iz0, 0.0, False)
+        self._cached = (self.lf0, 0.0, self.Iz0, 0.0, 0.0, 0.0, False)
         self._last: list[Estimate] = []
 
     def _loads(self, buckled: list[bool]):
@@ -175,19 +186,50 @@ class SeatbeltInertiaEstimator(Estimator):
         w = np.exp(logw - logw.max())
         return c, w / w.sum()
 
-    def _compute(self, m_hat: float, sm: float, buckled: list[bool]):
-        """Posterior mean and std of (l_f, I_z) over the occupants/cargo split (law of total
-        variance), the cargo position, the occupants' spread among the seats and the reference."""
+    def _split(self, m_hat: float, sm: float, buckled: list[bool]):
+        """The occupants/cargo split of the mass above the unladen car: the cargo masses ``c``
+        and their posterior weights ``w``, the occupants' total deviation ``dev`` for each and
+        its std ``s_dev``, the occupants' std and correlation."""
         o = self.opt
-        mo, xo, yo = self._loads(buckled)
-        n_occ, M_O = len(mo), float(mo.sum())
+        n_occ, M_O = int(sum(buckled)) if self.seats else 0, float(self._loads(buckled)[0].sum())
         so, rho = o["occupant_std_kg"], o["occupant_correlation"]
         so2 = so ** 2 * n_occ * (1.0 + rho * (n_occ - 1))   # occupants' total deviation, variance
         sm2 = max(sm, 1e-3) ** 2
         c, w = self.cargo_posterior(m_hat - self.m0 - M_O, so2 + sm2)
         k = so2 / (so2 + sm2)                            # share of a residual the occupants take
         dev = (m_hat - self.m0 - M_O - c) * k
-        s_dev = math.sqrt(so2 * sm2 / (so2 + sm2))
+        return c, w, dev, math.sqrt(so2 * sm2 / (so2 + sm2)), so, rho
+
+    def lateral(self, m_hat: float, sm: float, buckled: list[bool]) -> tuple[float, float]:
+        """Posterior mean and std of the lateral CoG (left positive, m): the unladen car's
+        (``unladen_cog_lateral_m``) and the buckled seats' occupants, the cargo on the centre line;
+        the std over the occupants/cargo split, the occupants' spread among the seats and the
+        unladen car's own (``unladen_cog_lateral_std_m``)."""
+        o = self.opt
+        mo, _, yo = self._loads(buckled)
+        c, w, dev, s_dev, so, rho = self._split(m_hat, sm, buckled)
+        M_O = float(mo.sum())
+
+        def y_of(d):
+            scale = np.maximum(0.0, 1.0 + d / M_O) if M_O > 0 else np.zeros_like(d)
+            return (self.m0 * o["unladen_cog_lateral_m"] + scale * float(mo @ yo)) \
+                / (self.m0 + scale * M_O + c)
+        y, y_d = y_of(dev), y_of(dev + s_dev)
+        y_m = float(w @ y)
+        var = float(w @ ((y - y_m) ** 2 + (y_d - y) ** 2))
+        M = self.m0 + M_O + float(w @ (dev + c))
+        if len(mo) > 1:   # a fixed total shared unevenly among the seats
+            var += so ** 2 * (1.0 - rho) * float(((yo / M - (yo / M).mean()) ** 2).sum())
+        var += (o["unladen_cog_lateral_std_m"] * self.m0 / M) ** 2
+        return y_m, math.sqrt(var)
+
+    def _compute(self, m_hat: float, sm: float, buckled: list[bool]):
+        """Posterior mean and std of (l_f, I_z) over the occupants/cargo split (law of total
+        variance), the cargo position, the occupants' spread among the seats and the reference."""
+        o = self.opt
+        mo, xo, yo = self._loads(buckled)
+        n_occ, M_O = len(mo), float(mo.sum())
+        c, w, dev, s_dev, so, rho = self._split(m_hat, sm, buckled)
         lf, Iz = self.point_masses(buckled, dev, c, self.cargo_x)
         lf_d, Iz_d = self.point_masses(buckled, dev + s_dev, c, self.cargo_x)
         lf_x, Iz_x = self.point_masses(buckled, dev, c, self.cargo_x + o["cargo_x_std_m"])
@@ -221,20 +263,22 @@ class SeatbeltInertiaEstimator(Estimator):
         # clock stepped back (a logger clock reset must not hold the old result until it catches up)
         if key != self._key or not 0.0 <= t - self._t_calc < o["update_period_s"]:
             lf, slf, Iz, sIz = self._compute(m_hat, sm, buckled)
+            y, sy = self.lateral(m_hat, sm, buckled)
             if not from_est:
                 # no mass estimate, no evidence of a load: the nominal occupants, and a std that
                 # covers the prior's loads (its mean would be a load nothing has measured)
                 lf_n, Iz_n = self.distribute(m_hat, buckled)
                 slf, sIz = math.hypot(slf, lf - lf_n), math.hypot(sIz, Iz - Iz_n)
                 lf, Iz = lf_n, Iz_n
-            self._cached = (lf, slf, Iz, sIz, belts_ok or bool(self.seats) is False)
+            self._cached = (lf, slf, Iz, sIz, y, sy, belts_ok or bool(self.seats) is False)
             self._key, self._t_calc = key, t
-        lf, slf, Iz, sIz, ok = self._cached
+        lf, slf, Iz, sIz, y, sy, ok = self._cached
         src = self.name
         out = [estimate("cog_to_front_axle_m", lf, slf,
                         ok and 0 < lf < self.vc.L and slf < o["valid_rel_std_lf"] * lf, t, src),
                estimate("yaw_inertia_kgm2", Iz, sIz, ok and Iz > 0 and sIz < o["valid_rel_std_iz"] * Iz,
-                        t, src)]
+                        t, src),
+               estimate("cog_lateral_m", y, sy, ok, t, src)]
         self._last = out
         return out
 

@@ -31,12 +31,15 @@ Vertical, quasi-static load transfer with the measured specific forces (the acce
 the grade and bank, Paper A)::
 
     F_z,f = (m g l_r - m a_x h) / L,   F_z,r = (m g l_f + m a_x h) / L
-    F_z,fl/fr = F_z,f / 2 ∓ χ_f m a_y h / S,   F_z,rl/rr = F_z,r / 2 ∓ (1 - χ_f) m a_y h / S
+    F_z,fl/fr = F_z,f / 2 ∓ χ_f m (a_y h - g y) / S
+    F_z,rl/rr = F_z,r / 2 ∓ (1 - χ_f) m (a_y h - g y) / S
 
-with the front roll-stiffness share ``χ_f`` (default: the static front load share). Their std
+with the front roll-stiffness share ``χ_f`` (default: the static front load share) and the
+lateral CoG ``y`` (left positive, :mod:`canest.estimators.seatbelt`: a driver alone loads the left
+wheels; 0 ± 3 cm without that estimate), a static roll moment shared like the transfer. Their std
 propagates σ_m (``F_z,i σ_m / m`` at the static load) and σ_lf, which moves load between the axles
 (``∂F_z,i/∂l_f = ∓ m g / 2L``: a boot load the seatbelt estimate cannot place is the rear wheels'
-uncertainty), plus the quasi-static model's own error (``fz_model_rel_std`` of the transfer).
+uncertainty) and σ_y, plus the quasi-static model's own error (``fz_model_rel_std`` of the transfer).
 
 Lateral, per axle from the single-track equations (eq. 3.2–3.3; the thesis's eq. 3.19–3.20 are
 their steady-state form)::

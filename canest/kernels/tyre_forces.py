@@ -19,7 +19,7 @@ from .tyre_forces_layout import (
     IN_STEERING_WHEEL_ANGLE, IN_YAW_RATE, FX_RATE, FX_RATE_HOLD_S, FX_TIMING_STD_S,
     MAX_FX_PER_STATIC_LOAD, OUT_FX, OUT_FY, OUT_FY_FRONT,
     OUT_FY_REAR, OUT_FZ, OUT_YAW_ACCEL, N_OUT, ROLL_STIFFNESS_FRONT_SHARE, STD, TORQUE_SCALE_STD,
-    U_BRAKE_TORQUE, U_IZ, U_LF, U_MASS, U_OFFSET, U_PITCH, U_PLAUSIBLE, U_ROLL, U_WHEEL_ACCEL,
+    U_BRAKE_TORQUE, U_IZ, U_LF, U_MASS, U_YCG, U_OFFSET, U_PITCH, U_PLAUSIBLE, U_ROLL, U_WHEEL_ACCEL,
     VEH_G, VEH_H, VEH_I_F, VEH_I_R, VEH_I_S, VEH_I_W, VEH_I_Z, VEH_L, VEH_L_F, VEH_M, VEH_R,
     VEH_S, WHEEL_ACCEL_STD_RADPS2, YAW_ACCEL_STD_RADPS2, YAW_DERIV)
 from .velocity_screen import lpd_update
@@ -29,6 +29,7 @@ _NAN = math.nan
 _INF = math.inf
 _YAW_TAU = 0.05             # the yaw acceleration's low-pass time constant, s
 _BRAKED_PA = 0.1e5          # a wheel without a brake-torque estimate is braked above this
+_YCG_STD = 0.03             # the lateral CoG's std where no estimate of it is valid, m
 
 
 @kernel
@@ -54,7 +55,8 @@ def step(t, prm, st, inp, out):
     delta = inp[IN_STEERING_WHEEL_ANGLE] / prm[VEH_I_S]
     r_dot = lpd_update(st, YAW_DERIV, _YAW_TAU, t, inp[IN_YAW_RATE])
     fz_ok = _isfinite(a_x) and _isfinite(a_y)
-    Fz = vertical_loads(prm, m, sm, lf, slf, a_x, a_y, ax_bad, fz_ok, out)
+    y, sy = upstream_value(inp, U_YCG, 0.0, _YCG_STD)
+    Fz = vertical_loads(prm, (m, sm, lf, slf, y, sy), a_x, a_y, ax_bad, fz_ok, out)
     fx0, fx1, ok0, ok1 = longitudinal(t, prm, st, inp, m, lf, fz_ok, out)
     lateral(prm, (m, sm, lf, slf, Iz, sIz), a_y, ay_roll_std, delta, r_dot, fx0 + fx1,
             ok0 and ok1, Fz, out)
@@ -119,15 +121,18 @@ def motor_torque(inp, role):
 
 
 @kernel
-def vertical_loads(prm, m, sm, lf, slf, a_x, a_y, ax_bad, fz_ok, out):
-    """The quasi-static loads with the measured specific forces::
+def vertical_loads(prm, inertia, a_x, a_y, ax_bad, fz_ok, out):
+    """The quasi-static loads with the measured specific forces and the lateral CoG ``y``::
 
         F_z,f = (m g l_r − m a_x h) / L,   F_z,r = m g − F_z,f
-        F_z,fl/fr = F_z,f / 2 ∓ χ_f m a_y h / S,   F_z,rl/rr = F_z,r / 2 ∓ (1 − χ_f) m a_y h / S
+        F_z,fl/fr = F_z,f / 2 ∓ χ_f m (a_y h − g y) / S
+        F_z,rl/rr = F_z,r / 2 ∓ (1 − χ_f) m (a_y h − g y) / S
 
-    (``χ_f`` the front roll-stiffness share, default the static front load share), their std
-    from σ_m, σ_lf (``∂F_z,i/∂l_f = ∓ m g / 2L``) and the model's own error; into ``out``,
-    returned."""
+    (``χ_f`` the front roll-stiffness share, default the static front load share: a CoG off the
+    centre line is a static roll moment ``m g y``, shared as the lateral transfer's), their std
+    from σ_m, σ_lf (``∂F_z,i/∂l_f = ∓ m g / 2L``), σ_y and the model's own error; ``inertia`` is
+    ``(m, σ_m, l_f, σ_lf, y, σ_y)``. Into ``out``, returned."""
+    m, sm, lf, slf, y, sy = inertia
     L, h, S, g = prm[VEH_L], prm[VEH_H], prm[VEH_S], prm[VEH_G]
     lr = L - lf
     chi = prm[ROLL_STIFFNESS_FRONT_SHARE]
@@ -135,16 +140,17 @@ def vertical_loads(prm, m, sm, lf, slf, a_x, a_y, ax_bad, fz_ok, out):
         chi = lr / L
     Fzf = (m * g * lr - m * a_x * h) / L
     Fzr = m * g - Fzf
-    dyf = chi * m * a_y * h / S
-    dyr = (1.0 - chi) * m * a_y * h / S
+    dyf = chi * m * (a_y * h - g * y) / S
+    dyr = (1.0 - chi) * m * (a_y * h - g * y) / S
     Fz = (Fzf / 2.0 - dyf, Fzf / 2.0 + dyf, Fzr / 2.0 - dyr, Fzr / 2.0 + dyr)
     static_f, static_r = m * g * (lr / L) / 2.0, m * g * (lf / L) / 2.0
     s_lf_load = m * g * slf / (2.0 * L)    # ±σ_lf moves load between the axles
     fz_rel = prm[FZ_MODEL_REL_STD]
     for i in range(4):
         static = static_f if i < 2 else static_r
-        sfz = hypot4(fz_rel * abs(Fz[i] - static) + 0.01 * static, static * sm / m, s_lf_load,
-                     0.15 * static if ax_bad else 0.0)
+        s_y_load = (chi if i < 2 else 1.0 - chi) * m * g * sy / S
+        sfz = hypot(hypot4(fz_rel * abs(Fz[i] - static) + 0.01 * static, static * sm / m,
+                           s_lf_load, 0.15 * static if ax_bad else 0.0), s_y_load)
         o = 3 * (OUT_FZ + i)
         out[o], out[o + 1], out[o + 2] = Fz[i], sfz, 1.0 if fz_ok and Fz[i] >= 0.0 else 0.0
     return Fz

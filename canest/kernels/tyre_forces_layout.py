@@ -46,15 +46,16 @@ N_ST = 15
 UPSTREAM = (("mass_kg", "cog_to_front_axle_m", "yaw_inertia_kgm2", "accel_offset_x_mps2",
              "accel_x_plausible", "pitch_gradient_rad_per_g", "roll_gradient_rad_per_g")
             + tuple(f"wheel_accel_{w}_radps2" for w in WHEELS)
-            + tuple(f"brake_torque_{w}_nm" for w in WHEELS))
+            + tuple(f"brake_torque_{w}_nm" for w in WHEELS) + ("cog_lateral_m",))
 (U_MASS, U_LF, U_IZ, U_OFFSET, U_PLAUSIBLE, U_PITCH, U_ROLL) = range(0, 21, 3)
 U_WHEEL_ACCEL = 21          # 4 × 3: ω̇ of each wheel
 U_BRAKE_TORQUE = 33         # 4 × 3: the friction brake's torque of each wheel
+U_YCG = 45                  # the lateral CoG
 STD, CODE = 1, 2            # offsets of an upstream estimate's std and code from its value
 (IN_ACCEL_X, IN_ACCEL_Y, IN_YAW_RATE, IN_STEERING_WHEEL_ANGLE, IN_EM_TORQUE_FRONT,
- IN_EM_TORQUE_REAR, IN_HAS_EM_FRONT, IN_HAS_EM_REAR, IN_HAS_ICE) = range(45, 54)
-IN_BRAKE_PRESSURE = 54      # 4: each wheel's brake pressure (0 where invalid)
-N_IN = 58
+ IN_EM_TORQUE_REAR, IN_HAS_EM_FRONT, IN_HAS_EM_REAR, IN_HAS_ICE) = range(48, 57)
+IN_BRAKE_PRESSURE = 57      # 4: each wheel's brake pressure (0 where invalid)
+N_IN = 61
 ROLES = ("accel_x", "accel_y", "yaw_rate", "steering_wheel_angle", "em_torque_front",
          "em_torque_rear")
 PRESSURE_ROLES = tuple(f"brake_pressure_{w}" for w in WHEELS)
