@@ -220,3 +220,31 @@ def test_the_systemd_unit_runs_the_kernels_as_python():
     with open(os.path.join(root, "deploy", "canest.service")) as f:
         lines = [ln.strip() for ln in f if not ln.lstrip().startswith("#")]
     assert "MemoryDenyWriteExecute=yes" in lines and "Environment=CANEST_JIT=off" in lines
+
+
+def test_the_compiled_kernels_cache_is_keyed_on_every_kernel_module(tmp_path):
+    """numba keys a function's cache on its own file; a kernel compiles in constants and kernels
+    of other modules (a layout's indices). A change to any kernel module must give the compiled
+    kernels another cache, or machine code built against the old layout would load."""
+    import shutil
+    from pathlib import Path
+
+    import canest
+
+    src = Path(canest.__file__).parent
+    probe = ("import os; from canest.kernels.jit import cache_dir; "
+             "print(os.path.basename(cache_dir()))")
+    names = []
+    for edit in (False, True):
+        root = tmp_path / ("edited" if edit else "same")
+        shutil.copytree(src, root / "canest", ignore=shutil.ignore_patterns("__pycache__"))
+        if edit:
+            layout = root / "canest" / "kernels" / "velocity_layout.py"
+            layout.write_text(layout.read_text() + "\n# another version\n")
+        env = {**os.environ, "PYTHONPATH": str(root), "NUMBA_CACHE_DIR": str(tmp_path / "nb")}
+        out = subprocess.run([sys.executable, "-c", probe], env=env, cwd=root,
+                             capture_output=True, text=True, check=True).stdout.strip()
+        names.append(out)
+    assert names[0].startswith("numba-") and names[1].startswith("numba-")
+    assert names[0] != names[1]
+    assert (tmp_path / "nb" / names[0]).is_dir()

@@ -125,6 +125,8 @@ DEFAULTS = {
     "pitch_gradient_std_rad_per_g": 0.01,  # braking): the accelerometer reads (1 + K) a_x
     "roll_gradient_rad_per_g": 0.07,       # body roll per g of a_y: it reads (1 + K) a_y
     "roll_gradient_std_rad_per_g": 0.02,
+    "cornering_accel_lever_m": 0.0,        # ψ̇² times this: the turn's share of a_x, unknown
+                                           # (0: the wheelbase)
 }
 
 

@@ -21,9 +21,14 @@ kernel numba cannot compile runs as Python, with one warning.
 """
 from __future__ import annotations
 
+import functools
+import hashlib
 import logging
 import os
+import shutil
+import tempfile
 import types
+from pathlib import Path
 from typing import Callable
 
 log = logging.getLogger(__name__)
@@ -164,8 +169,43 @@ def _numba_njit():
     return _njit
 
 
+@functools.lru_cache(maxsize=None)
+def cache_dir() -> str:
+    """Where numba caches the compiled kernels: ``numba-<hash of every kernel module's source>``
+    under ``NUMBA_CACHE_DIR``, else beside the kernels (``__pycache__``), else in the user's cache
+    directory. numba keys a function's cache on its own source file alone, while a kernel
+    compiles in the layout constants and the kernels it imports from the others: machine code
+    built against another version of any of them must not load. Beside the kernels, other
+    versions' caches are removed."""
+    h = hashlib.sha256()
+    for f in sorted(Path(__file__).parent.glob("*.py")):
+        h.update(f.name.encode())
+        h.update(f.read_bytes())
+    name = "numba-" + h.hexdigest()[:16]
+    user = os.environ.get("NUMBA_CACHE_DIR")
+    candidates = [user] if user else [
+        str(Path(__file__).parent / "__pycache__"),
+        os.path.join(os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "canest")]
+    for base in candidates:
+        path = os.path.join(base, name)
+        try:
+            os.makedirs(path, exist_ok=True)
+            tempfile.TemporaryFile(dir=path).close()
+        except OSError:
+            continue
+        if base == candidates[0] and not user:      # this install's own: the old ones go
+            for old in Path(base).iterdir():
+                if old.name.startswith("numba-") and old.name != name and old.is_dir():
+                    shutil.rmtree(old, ignore_errors=True)
+                elif old.suffix in (".nbi", ".nbc"):
+                    old.unlink(missing_ok=True)
+        return path
+    return ""
+
+
 def _compile(fn: Callable):
-    """``fn`` compiled; the kernels it calls (globals of its module) are bound compiled too."""
+    """``fn`` compiled; the kernels it calls (globals of its module) are bound compiled too. Its
+    cache is in :func:`cache_dir` (numba's ``CACHE_DIR`` is set only while it is made)."""
     njit = _numba_njit()
     if not njit:
         return None
@@ -173,10 +213,19 @@ def _compile(fn: Callable):
     if any(c is None for c in inner.values()):
         return None
     fn = _bind_inner(fn, inner)
+    from numba.core import config
+
+    where = cache_dir()
+    if not where:           # no writable cache directory: compiled in each process
+        return njit(nogil=True)(fn)
+    before = config.CACHE_DIR
+    config.CACHE_DIR = where
     try:
         return njit(cache=True, nogil=True)(fn)
-    except RuntimeError:  # no writable cache directory: compiled in each process
+    except RuntimeError:
         return njit(nogil=True)(fn)
+    finally:
+        config.CACHE_DIR = before
 
 
 def kernel(fn: Callable | None = None, *, python: Callable | None = None):

@@ -18,16 +18,16 @@ from .jit import kernel
 from .kalman import consider_update, keep_psd, predict, set_variance
 from .velocity_layout import (
     ACCEL_IN_RANGE, ACCEL_NOISE_STD_MPS2, BAD, BIAS_RANDOM_WALK_MPS2_PER_SQRT_S, BUF_HEAD, BUF_LEN,
-    CONSENSUS_SINCE, DIRTY_T, FROZEN, GATE_MIN_MPS, GATE_REL, GPS_LAST_T, GPS_LATENCY_S,
-    GPS_PREV_AGE, GPS_REJECTS, GPS_SPEED_STD_MPS, HIST_HEAD, HIST_LEN, IN_ACCEL_X, IN_GPS_SPEED,
-    INITIALIZED, JUMPED, LAST_ACCEPT_T, LAST_WHEEL_T, OFFSET, OFFSET_GATE_SIGMA,
-    OFFSET_REJECTED_STOPS, OFFSET_STOPS, OFFSET_VAR, OUT_ACCEL_PLAUSIBLE, OUT_ACCEL_SLOPE, OUT_BIAS,
-    OUT_GRADE, OUT_OFFSET, OUT_PITCH_GRADIENT, OUT_ROLL_GRADIENT, OUT_SCALE, OUT_SLIP,
+    CONSENSUS_SINCE, CORNERING_ACCEL_LEVER_M, DIRTY_T, FROZEN, GATE_MIN_MPS, GATE_REL, GPS_LAST_T,
+    GPS_LATENCY_S, GPS_PREV_AGE, GPS_REJECTS, GPS_SPEED_STD_MPS, HIST_HEAD, HIST_LEN, IN_ACCEL_X,
+    IN_GPS_SPEED, INITIALIZED, JUMPED, LAST_ACCEPT_T, LAST_WHEEL_T, OFFSET, OFFSET_GATE_SIGMA,
+    OFFSET_REJECTED_STOPS, OFFSET_STOPS, OFFSET_VAR, OUT_ACCEL_PLAUSIBLE, OUT_ACCEL_SLOPE,
+    OUT_BIAS, OUT_GRADE, OUT_OFFSET, OUT_PITCH_GRADIENT, OUT_ROLL_GRADIENT, OUT_SCALE, OUT_SLIP,
     OUT_STANDSTILL, OUT_VX, OUT_VX_WHEEL_FRAME, OUT_WHEEL_ACCEL, PITCH_GRADIENT_RAD_PER_G,
     PITCH_GRADIENT_STD_RAD_PER_G, PLAUSIBLE, RING, ROLL_GRADIENT_RAD_PER_G,
-    ROLL_GRADIENT_STD_RAD_PER_G, SLIP_ERROR_TIME_CONSTANT_S, SLIP_REL, SLOPE,
-    STANDSTILL_CREEP_S, STANDSTILL_GRADE_STD_RAD, STANDSTILL_MAX_SPEED_MPS, STANDSTILL_STD_MPS,
-    STILL_SINCE, STOP_N, STOP_SUM, T_PREV, TIMING_VAR, V_DOT, VALID_STD_MPS, VEH_G, VEH_HALF_S, VEH_R,
+    ROLL_GRADIENT_STD_RAD_PER_G, SLIP_ERROR_TIME_CONSTANT_S, SLIP_REL, SLOPE, STANDSTILL_CREEP_S,
+    STANDSTILL_GRADE_STD_RAD, STANDSTILL_MAX_SPEED_MPS, STANDSTILL_STD_MPS, STILL_SINCE, STOP_N,
+    STOP_SUM, T_PREV, TIMING_VAR, V_DOT, VALID_STD_MPS, VEH_G, VEH_HALF_S, VEH_R,
     WHEEL_RADIUS_RANDOM_WALK_PER_SQRT_S, WHEEL_SPEED_FLOOR_MPS, WHEEL_SPEED_STD_MPS, ZERO_SINCE)
 from .velocity_screen import (accel_check, axles_disagree, detect_standstill, gate_passing,
                               ground_speeds, read_inputs, sample_age, screen_wheels,
@@ -75,7 +75,7 @@ def step(t, x, P, sf, si, sb, hist, buf, prm, vals, valid, ages, out):
         outputs(t, x, P, sf, si, sb, prm, vals, valid, ages, omega, w_ok, wdot, delta, psi_dot,
                 still, sb[INITIALIZED], out)    # not started: no estimate valid
         return
-    predict_step(dt, gap, a_m, a_ok, x, P, sf, sb, prm)
+    predict_step(dt, gap, a_m, a_ok, psi_dot, x, P, sf, sb, prm)
     v_hat = x[0, 0]
     still = zero_velocity_updates(t, zero, still, v_hat, a_m, a_ok, x, P, sf, si, sb, buf, prm)
     sf[SLIP_REL] = slip_rel
@@ -141,11 +141,14 @@ def start(z, x, P, sb):
 
 
 @kernel
-def predict_step(dt, gap, a_m, a_ok, x, P, sf, sb, prm):
+def predict_step(dt, gap, a_m, a_ok, psi_dot, x, P, sf, sb, prm):
     """The process equation ``v_x[k+1] = v_x[k] + (a_x[k] − β[k]) Δt``, β a random walk, a_x the
     accelerometer's reading less the body pitch's share (``pitch_gradient_rad_per_g``); without a
     plausible a_x the filter coasts (a_x taken as β, with a large noise); across a gap in the
-    clock the covariance grows instead."""
+    clock the covariance grows instead. In a turn the accelerometer also reads the centripetal
+    terms ``−v_y ψ̇`` (the body's sideslip: ``v_y ≈ l ψ̇`` at a point ``l`` ahead of the rear
+    axle while its tyres barely slip) and ``−x_a ψ̇²`` (its position ahead of the CoG), neither
+    known: ``cornering_accel_lever_m`` ψ̇² more noise, so that β does not learn them."""
     if gap:
         P[0, 0] += 1.0
         P[1, 1] += 0.01
@@ -157,7 +160,9 @@ def predict_step(dt, gap, a_m, a_ok, x, P, sf, sb, prm):
             k = prm[PITCH_GRADIENT_RAD_PER_G]
             a_in = beta + (a_m - beta) / (1.0 + k)
             sa = hypot(prm[ACCEL_NOISE_STD_MPS2],
-                            prm[PITCH_GRADIENT_STD_RAD_PER_G] * (a_m - beta))
+                       prm[PITCH_GRADIENT_STD_RAD_PER_G] * (a_m - beta))
+            if _isfinite(psi_dot):
+                sa = hypot(sa, prm[CORNERING_ACCEL_LEVER_M] * psi_dot * psi_dot)
         else:
             a_in, sa = beta, 3.0
         F, Q = np.eye(4), np.zeros((4, 4))

@@ -38,7 +38,8 @@ OPTION_KEYS = (
     "wheel_speed_floor_mps", "standstill_max_speed_mps", "standstill_creep_s",
     "standstill_std_mps", "gps_latency_s", "standstill_grade_std_rad", "offset_prior_std_mps2",
     "offset_gate_sigma", "valid_std_mps", "pitch_gradient_rad_per_g",
-    "pitch_gradient_std_rad_per_g", "roll_gradient_rad_per_g", "roll_gradient_std_rad_per_g")
+    "pitch_gradient_std_rad_per_g", "roll_gradient_rad_per_g", "roll_gradient_std_rad_per_g",
+    "cornering_accel_lever_m")
 
 (WHEEL_SPEED_STD_MPS, WHEEL_SPEED_LATENCY_S, WHEEL_SPEED_LATENCY_STD_S,
  WHEEL_TOOTH_ANGLE_RAD, WHEEL_EDGE_LAG_MAX_S, GPS_SPEED_STD_MPS, ACCEL_NOISE_STD_MPS2,
@@ -53,9 +54,10 @@ OPTION_KEYS = (
  STANDSTILL_STD_MPS, GPS_LATENCY_S, STANDSTILL_GRADE_STD_RAD, OFFSET_PRIOR_STD_MPS2,
  OFFSET_GATE_SIGMA, VALID_STD_MPS, PITCH_GRADIENT_RAD_PER_G,
  PITCH_GRADIENT_STD_RAD_PER_G, ROLL_GRADIENT_RAD_PER_G, ROLL_GRADIENT_STD_RAD_PER_G,
+ CORNERING_ACCEL_LEVER_M,
  # the vehicle: wheel radius, half the track, g, steering ratio, gear ratios, static wheel loads
  VEH_R, VEH_HALF_S, VEH_G, VEH_I_S, VEH_I_F, VEH_I_R, FZ_FRONT, FZ_REAR,
- N_PRM) = range(55)
+ N_PRM) = range(56)
 ACCEL_CHECK_SLOPE_RANGE_LO = ACCEL_CHECK_SLOPE_RANGE     # the range's low end; _HI its high end
 
 # ---- sf: float state ----------------------------------------------------------------------
@@ -131,6 +133,8 @@ def params(opt: Mapping[str, Any], vc: Any) -> np.ndarray:
         else:
             prm[i] = float(v)
             i += 1
+    if prm[CORNERING_ACCEL_LEVER_M] == 0.0:
+        prm[CORNERING_ACCEL_LEVER_M] = vc.L
     static_front = vc.m * vc.g * (vc.L - vc.l_f) / vc.L
     prm[VEH_R:] = (vc.R, vc.S / 2.0, vc.g, vc.i_s, vc.i_f, vc.i_r, static_front / 2,
                    (vc.m * vc.g - static_front) / 2)
