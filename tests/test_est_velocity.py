@@ -255,3 +255,38 @@ def test_vx_std_holds_through_a_stop_on_edge_timed_wheel_sensors(demo_config_pat
     z = np.abs(v[low] - truth[low]) / s[low]
     assert np.mean(z <= 4.0) >= 0.99, (np.max(z), np.mean(z <= 4.0))
     assert np.mean(z <= 2.0) >= 0.90, np.mean(z <= 2.0)
+
+
+def test_a_turn_does_not_pass_for_offset_or_grade(demo_config_path):
+    """A steady turn on a level road with an accelerometer that has no offset: in the turn it also
+    reads the centripetal terms (−v_y ψ̇ of the body's sideslip, −x ψ̇² of its place ahead of
+    the CoG), here −1.5 m × ψ̇² = −0.135 m/s² at ψ̇ = 0.3 rad/s. β (offset and grade) is 0 all
+    along; through the turn and after it, the published β must hold 0 within its ±2σ on ≥ 90 %
+    and within ±4σ on every valid tick."""
+    import math
+
+    from canest.config import load_config
+    from canest.estimators.base import TickInputs
+
+    loaded = load_config(demo_config_path)
+    est = VelocityEstimator(loaded)
+    R, half = est.vc.R, est.vc.S / 2.0
+    rng = np.random.default_rng(11)
+    v, dt, z = 10.0, 0.01, []
+    for k in range(int(80.0 / dt)):
+        t = k * dt
+        r = 0.3 if 30.0 <= t < 60.0 else 0.0
+        vals = {}
+        for w in ("fl", "fr", "rl", "rr"):
+            side = half if w.endswith("l") else -half     # left wheels inside a left turn
+            vals[f"wheel_speed_{w}"] = (v - r * side) / R + rng.normal(0, 0.005)
+        vals.update(accel_x=-1.5 * r * r + rng.normal(0, 0.03), yaw_rate=r,
+                    steering_wheel_angle=0.0)
+        u = TickInputs(t, vals, {n: True for n in vals}, {n: 0.0 for n in vals})
+        b = {e.name: e for e in est.step(t, u, {})}["accel_bias_x_mps2"]
+        if t >= 30.0 and b.valid:
+            z.append(b.value / b.std)
+    z = np.abs(np.array(z))
+    assert len(z) > 4000 and all(math.isfinite(x) for x in z)
+    assert np.mean(z <= 2.0) >= 0.9, np.mean(z <= 2.0)
+    assert z.max() <= 4.0, z.max()

@@ -27,7 +27,7 @@ from .velocity_layout import (
     PITCH_GRADIENT_STD_RAD_PER_G, PLAUSIBLE, RING, ROLL_GRADIENT_RAD_PER_G,
     ROLL_GRADIENT_STD_RAD_PER_G, SLIP_ERROR_TIME_CONSTANT_S, SLIP_REL, SLOPE, STANDSTILL_CREEP_S,
     STANDSTILL_GRADE_STD_RAD, STANDSTILL_MAX_SPEED_MPS, STANDSTILL_STD_MPS, STILL_SINCE, STOP_N,
-    STOP_SUM, T_PREV, TIMING_VAR, V_DOT, VALID_STD_MPS, VEH_G, VEH_HALF_S, VEH_R,
+    STOP_SUM, T_PREV, TIMING_VAR, TURN_SQ, V_DOT, VALID_STD_MPS, VEH_G, VEH_HALF_S, VEH_R,
     WHEEL_RADIUS_RANDOM_WALK_PER_SQRT_S, WHEEL_SPEED_FLOOR_MPS, WHEEL_SPEED_STD_MPS, ZERO_SINCE)
 from .velocity_screen import (accel_check, axles_disagree, detect_standstill, gate_passing,
                               ground_speeds, read_inputs, sample_age, screen_wheels,
@@ -40,6 +40,7 @@ _R_FLOOR = 0.02 ** 2      # the variance of the constraint 0 <= v_x <= v_floor
 _R_STILL = 0.01 ** 2      # ... of v_x = 0 at a standstill
 _STOP_NOISE = 0.02 ** 2   # ... of one a_x sample at a stop
 _REANCHOR_VAR = 0.3 ** 2  # v_x's variance at least, re-anchored on the wheels
+_TURN_MEMORY_S = 5.0      # how long β keeps what it learnt of a turn, about
 
 
 @kernel
@@ -148,7 +149,8 @@ def predict_step(dt, gap, a_m, a_ok, psi_dot, x, P, sf, sb, prm):
     clock the covariance grows instead. In a turn the accelerometer also reads the centripetal
     terms ``−v_y ψ̇`` (the body's sideslip: ``v_y ≈ l ψ̇`` at a point ``l`` ahead of the rear
     axle while its tyres barely slip) and ``−x_a ψ̇²`` (its position ahead of the CoG), neither
-    known: ``cornering_accel_lever_m`` ψ̇² more noise, so that β does not learn them."""
+    known: ``cornering_accel_lever_m`` ψ̇² more noise, so that β learns less of them; what it
+    may have learnt stays in its std (ψ̇² low-passed over :data:`_TURN_MEMORY_S`, ``sf[TURN_SQ]``)."""
     if gap:
         P[0, 0] += 1.0
         P[1, 1] += 0.01
@@ -163,6 +165,7 @@ def predict_step(dt, gap, a_m, a_ok, psi_dot, x, P, sf, sb, prm):
                        prm[PITCH_GRADIENT_STD_RAD_PER_G] * (a_m - beta))
             if _isfinite(psi_dot):
                 sa = hypot(sa, prm[CORNERING_ACCEL_LEVER_M] * psi_dot * psi_dot)
+                sf[TURN_SQ] += dt / (_TURN_MEMORY_S + dt) * (psi_dot * psi_dot - sf[TURN_SQ])
         else:
             a_in, sa = beta, 3.0
         F, Q = np.eye(4), np.zeros((4, 4))
@@ -440,11 +443,13 @@ def outputs(t, x, P, sf, si, sb, prm, vals, valid, ages, omega, w_ok, wdot, delt
     out[OUT_OFFSET, 1] = math.sqrt(bvar)
     out[OUT_OFFSET, 2] = True
     arg = max(-1.0, min(1.0, (beta - b) / g))
+    # β also holds what it learnt of recent turns (their centripetal share of a_x)
+    turn_var = sq(prm[CORNERING_ACCEL_LEVER_M] * sf[TURN_SQ])
     out[OUT_GRADE, 0] = math.asin(arg)
-    out[OUT_GRADE, 1] = math.sqrt(max(P[1, 1] + bvar, 0.0)) / g
+    out[OUT_GRADE, 1] = math.sqrt(max(P[1, 1] + bvar + turn_var, 0.0)) / g
     out[OUT_GRADE, 2] = v_ok and not still
     out[OUT_BIAS, 0] = beta
-    out[OUT_BIAS, 1] = math.sqrt(max(P[1, 1], 0.0))
+    out[OUT_BIAS, 1] = math.sqrt(max(P[1, 1] + turn_var, 0.0))
     out[OUT_BIAS, 2] = v_ok
     out[OUT_SCALE, 0] = 1.0 + eps
     out[OUT_SCALE, 1] = math.sqrt(max(P[2, 2], 0.0))

@@ -86,7 +86,8 @@ T_RAW = 34
 GOOD_SINCE = 38     # 4: the innovation gate's hysteresis, agreeing since
 DW = 42             # 12: each wheel's ω̇ (low-passed derivative: y, t, value of wheel i at DW + 3 i)
 TIMING_VAR = 54     # the variance of v̇ σ_τ the wheels taken last shared (edge lag, latency)
-N_SF = 55
+TURN_SQ = 55        # ψ̇² low-passed: how much of a turn β may have learnt
+N_SF = 56
 
 # ---- si: integer state --------------------------------------------------------------------
 (STOP_N, GPS_REJECTS, OFFSET_STOPS, OFFSET_REJECTED_STOPS, HIST_HEAD, HIST_LEN, BUF_HEAD,
