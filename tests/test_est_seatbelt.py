@@ -240,3 +240,36 @@ def test_a_driver_alone_loads_the_left_wheels(demo_config_path):
                         - fz["fz_fr_n"].value - fz["fz_rr_n"].value)
     assert left_minus_right * S / 2.0 == pytest.approx(m * g * y.value, rel=1e-9)
     assert abs(left_minus_right * S / 2.0 - m * g * y_true) <= 2.0 * m * g * y.std
+
+
+def test_planar_l_f_is_no_surer_than_its_model(demo_config_path):
+    """A steady turn whose rear axle force is 5 % above the single-track model's (unmodelled load
+    transfer, a non-linear tyre): eq. 3.25 then gives an l_f 5 % off in every sample, which no
+    number of samples averages away. The planar l_f must hold the truth within its 2σ, and
+    still be published valid."""
+    from canest.config import load_config
+    from canest.estimators._common import estimate
+    from canest.estimators.base import TickInputs
+    from canest.estimators.seatbelt import PlanarInertiaEstimator
+
+    loaded = load_config(demo_config_path)
+    est = PlanarInertiaEstimator(loaded)
+    vc = est.vc
+    m, lf, v, a_y, delta = 1800.0, 1.40, 15.0, 3.0, 0.05
+    fr, cda, rho = 0.011, 0.7, est.opt["rho_air"]
+    Fyr = 1.05 * m * a_y * lf / vc.L                 # 5 % above the model's
+    Fyf = (m * a_y - Fyr) / math.cos(delta)          # eq. 3.24 with F_x,f = 0
+    Fxr = Fyf * math.sin(delta) + fr * m * vc.g + 0.5 * rho * cda * v * v   # eq. 3.23, a_x = 0
+    roles = {"steering_wheel_angle": delta * vc.i_s, "accel_x": 0.0, "accel_y": a_y}
+    for k in range(6000):
+        t = 0.01 * k
+        u = TickInputs(t, roles, {r: True for r in roles}, {r: 0.0 for r in roles})
+        up = {n: estimate(n, val, sd, True, t, "test") for n, val, sd in (
+            ("vx_mps", v, 0.02), ("yaw_accel_radps2", 0.0, 0.01), ("mass_kg", m, 5.0),
+            ("drag_area_m2", cda, 0.01), ("rolling_resistance_coeff", fr, 0.001),
+            ("accel_offset_x_mps2", 0.0, 0.01), ("fx_fl_n", 0.0, 5.0), ("fx_fr_n", 0.0, 5.0),
+            ("fx_rl_n", Fxr / 2, 5.0), ("fx_rr_n", Fxr / 2, 5.0))}
+        out = {e.name: e for e in est.step(t, u, up)}
+    e = out["cog_to_front_axle_m_planar"]
+    assert abs(e.value - 1.05 * lf) < 0.01          # the model's l_f, as eq. 3.25 gives it
+    assert e.valid and abs(e.value - lf) <= 2.0 * e.std

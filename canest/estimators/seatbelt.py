@@ -53,7 +53,9 @@ balance and the rear one from the lateral balance::
 which is linear in θ = [l_f, I_z]: RLS with ``y = L F_yr``, ``h = [m a_y, -ψ̈]``. F_yf is a small
 difference of large forces divided by ``sin δ``: a small steering-angle or acceleration error
 ruins it, which is the thesis's finding (uncertain steering angles, weak coupling between the
-front lateral force and the longitudinal acceleration).
+front lateral force and the longitudinal acceleration). The single-track model's own error is
+systematic, so the RLS std does not shrink below it: l_f and I_z are never surer than
+``fy_model_rel_std`` of their value (a relative error of F_yr is one of l_f at steady state).
 
 The same point masses place the CoG laterally (left positive; the cargo on the centre line, the
 unladen car at ``unladen_cog_lateral_m`` ± ``unladen_cog_lateral_std_m``)::
@@ -300,6 +302,8 @@ PLANAR_DEFAULTS = {
     "accel_x_std_mps2": 0.01,        # error of a_x - b beyond the offset's std (noise, pitch)
     "max_fy_error_share": 0.25,      # a sample's F_yf error from those, / m a_y, at most this
     "consistency_sigma": 2.0,        # valid only within this many σ of the seatbelt estimate
+    "fy_model_rel_std": 0.08,        # the single-track equations' own error in F_yr (no load
+                                     # transfer, linear tyres): l_f and I_z no surer than this
 }
 
 
@@ -376,6 +380,10 @@ class PlanarInertiaEstimator(Estimator):
         # agreement with the seatbelt method: the same (immutable) objects are published again
         # in between
         (lf, Iz), (slf, sIz) = rls.theta, rls.std()
+        # eq. 3.25 at steady state is l_f = L F_yr / (m a_y): a relative error of the model's
+        # F_yr is l_f's, and it is systematic (the same in every sample: no RLS averages it away)
+        eps = self.opt["fy_model_rel_std"]
+        slf, sIz = math.hypot(slf, eps * lf), math.hypot(sIz, eps * Iz)
         agree_lf = self._agrees(upstream.get("cog_to_front_axle_m"), lf, slf)
         agree_iz = self._agrees(upstream.get("yaw_inertia_kgm2"), Iz, sIz)
         key = rls.theta.tobytes() + rls.P.tobytes() + repr(
