@@ -228,3 +228,35 @@ def test_rear_fz_carries_the_seatbelt_uncertainty(case, mass_err_sigma):
         assert e.valid
         assert abs(e.value - truth) <= 2.0 * e.std, w
         assert e.std >= m_hat * g * slf / (2 * L), w
+
+
+def test_per_wheel_lateral_force_std_covers_the_split(demo_config_path):
+    """A steady 6 m/s² turn on tyres whose cornering force grows as F_z^0.8 (a degressive tyre,
+    as real ones are): the outer wheel carries less of its axle's F_y than its share of the
+    load. Each wheel's F_y split by F_z must have that truth inside its 2σ."""
+    from canest.config import load_config
+    from canest.estimators._common import estimate
+    from canest.estimators.base import TickInputs
+    from canest.estimators.tyre_forces import TyreForceEstimator
+
+    loaded = load_config(demo_config_path)
+    est = TyreForceEstimator(loaded)
+    vc = est.vc
+    m, a_y = vc.m, 6.0
+    roles = {"em_torque_front": 0.0, "em_torque_rear": 0.0, "accel_x": 0.0, "accel_y": a_y,
+             "yaw_rate": 0.3, "steering_wheel_angle": 0.0}
+    roles.update({f"brake_pressure_{w}": 0.0 for w in W})
+    u = TickInputs(1.0, roles, {r: True for r in roles}, {r: 0.0 for r in roles})
+    up = {n: estimate(n, v, 1e-6 * v, True, 1.0, "test") for n, v in (
+        ("mass_kg", m), ("cog_to_front_axle_m", vc.l_f), ("yaw_inertia_kgm2", vc.I_z))}
+    up.update({f"wheel_accel_{w}_radps2": estimate(f"wheel_accel_{w}_radps2", 0.0, 0.2, True, 1.0,
+                                                   "test") for w in W})
+    for k in range(3):                   # a steady yaw rate: ψ̈ = 0
+        out = {e.name: e for e in est.step(1.0 + 0.01 * k, u, up)}
+    for axle, pair in (("front", ("fl", "fr")), ("rear", ("rl", "rr"))):
+        fy = out[f"fy_{axle}_n"].value
+        fz = [out[f"fz_{w}_n"].value for w in pair]
+        share = [f ** 0.8 / sum(x ** 0.8 for x in fz) for f in fz]
+        for w, sh in zip(pair, share):
+            e = out[f"fy_{w}_n"]
+            assert e.valid and abs(e.value - sh * fy) <= 2.0 * e.std, (w, e.value, sh * fy, e.std)

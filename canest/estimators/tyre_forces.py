@@ -49,7 +49,9 @@ their steady-state form)::
 
 and to the wheels in proportion to their vertical loads (sec. 3.4.1) — the approach the thesis
 evaluates and finds weak (a load-sensitive cornering stiffness or toe breaks the proportionality);
-the per-wheel values are published for comparison, not as trusted estimates.
+the per-wheel values are published for comparison, not as trusted estimates, and their std
+carries the split's error: the true share lies between the load's and an equal split, half
+their difference its std.
 
 ``m``, ``l_f``, ``I_z`` come from upstream estimates when valid (inertial, seatbelt), else the
 config's nominal values with a wide std — Paper A's point: the inertial parameters dominate the

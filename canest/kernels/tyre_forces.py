@@ -224,7 +224,7 @@ def lateral(prm, inertia, a_y, ay_roll_std, delta, r_dot, Fxf, fx_front_ok, Fz, 
 
     their std by first-order propagation of m, l_f, I_z, a_y and ψ̈ (eq. 3.21–3.22: the inertial
     parameters dominate); per wheel in proportion to its vertical load (sec. 3.4.1, eq. 3.24–3.25
-    leave the split open). ``inertia`` is (m, σ_m, l_f, σ_lf, I_z, σ_Iz). Into ``out``."""
+    leave the split open), the split's own error in its std. ``inertia`` is (m, σ_m, l_f, σ_lf, I_z, σ_Iz). Into ``out``."""
     m, sm, lf, slf, Iz, sIz = inertia
     L = prm[VEH_L]
     lr = L - lf
@@ -255,7 +255,10 @@ def lateral(prm, inertia, a_y, ay_roll_std, delta, r_dot, Fxf, fx_front_ok, Fz, 
         share = Fz[i] / pair if pair > 0.0 else _NAN
         share_ok = _isfinite(share)
         o = 3 * (OUT_FY + i)
-        out[o], out[o + 1] = axle * share, sd * share if share_ok else _NAN
+        # a tyre's cornering force grows less than its load: the wheel's true share lies between
+        # the load's and an equal split (Paper A), half their difference its std
+        out[o] = axle * share
+        out[o + 1] = hypot(sd * share, 0.5 * abs(share - 0.5) * abs(axle)) if share_ok else _NAN
         out[o + 2] = 1.0 if ok and share_ok and 0.0 <= share <= 1.0 else 0.0
     o = 3 * OUT_YAW_ACCEL
     out[o], out[o + 1], out[o + 2] = r_dot, rd_s, 1.0 if _isfinite(r_dot) else 0.0
