@@ -30,6 +30,7 @@ from typing import Iterator, Optional
 import numpy as np
 
 from .estimators.base import TickInputs
+from .estimators.blocks import TickBlock
 
 DEFAULT_MARGIN_S = 5.0
 
@@ -88,29 +89,48 @@ class StreamTicker:
 
     def advance(self) -> Iterator[tuple[float, TickInputs]]:
         """The ticks made final by the frames added so far (behind the new frontier)."""
-        return self._emit(max(self.frontier, self.newest - self.margin_s))
+        return self._ticks(self.advance_block())
 
     def finish(self) -> Iterator[tuple[float, TickInputs]]:
         """The remaining ticks, as at the end of the recording."""
-        return self._emit(math.inf)
+        return self._ticks(self.finish_block())
 
     def restart(self) -> Iterator[tuple[float, TickInputs]]:
         """The remaining ticks, then a new time line (nothing held, the grid restarts)."""
-        yield from self.finish()
+        return self._ticks(self.restart_block())
+
+    def advance_block(self) -> Optional[TickBlock]:
+        """:meth:`advance`'s ticks as one :class:`~canest.estimators.blocks.TickBlock` (None:
+        no tick is final yet)."""
+        return self._block(max(self.frontier, self.newest - self.margin_s))
+
+    def finish_block(self) -> Optional[TickBlock]:
+        """:meth:`finish`'s ticks as one block."""
+        return self._block(math.inf)
+
+    def restart_block(self) -> Optional[TickBlock]:
+        """:meth:`restart`'s ticks as one block; the new time line starts."""
+        block = self.finish_block()
         self.restarts += 1
         self._reset()
+        return block
 
-    def _emit(self, frontier: float) -> Iterator[tuple[float, TickInputs]]:
+    @staticmethod
+    def _ticks(block: Optional[TickBlock]) -> Iterator[tuple[float, TickInputs]]:
+        if block is not None:
+            for i, t in enumerate(block.t.tolist()):
+                yield t, block.inputs(i)
+
+    def _block(self, frontier: float) -> Optional[TickBlock]:
         self.frontier = frontier
         T = self._grid(frontier)
         if len(T) == 0:
-            return
-        cols = {r: self._sample(r, T) for r in self.roles}
-        for i, t in enumerate(T):
-            vals = {r: float(c[0][i]) for r, c in cols.items()}
-            valid = {r: bool(c[1][i]) for r, c in cols.items()}
-            age = {r: float(c[2][i]) for r, c in cols.items()}
-            yield float(t), TickInputs(float(t), vals, valid, age)
+            return None
+        n, m = len(T), len(self.roles)
+        vals, valid, ages = np.empty((n, m)), np.empty((n, m), np.int8), np.empty((n, m))
+        for j, r in enumerate(self.roles):
+            vals[:, j], valid[:, j], ages[:, j] = self._sample(r, T)
+        return TickBlock(T, self.roles, vals, valid, ages)
 
     def _grid(self, frontier: float) -> np.ndarray:
         """Tick times made final: frame times behind the frontier extend the grid."""

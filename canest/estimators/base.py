@@ -121,6 +121,22 @@ class Estimator:
     def step(self, t: float, u: TickInputs, upstream: Mapping[str, Estimate]) -> list[Estimate]:
         raise NotImplementedError
 
+    def step_block(self, ticks, upstream, on_error=None):
+        """Many ticks: ``ticks`` a :class:`~canest.estimators.blocks.TickBlock`, ``upstream``
+        the earlier estimators' :class:`~canest.estimators.blocks.UpstreamBlocks` → this
+        estimator's :class:`~canest.estimators.blocks.EstimateBlock`, its state as after as
+        many :meth:`step` calls. This default steps :meth:`step` tick by tick
+        (:func:`~canest.estimators.blocks.step_ticks`: ``on_error(self, t)`` where it raises);
+        an estimator whose tick is a kernel runs the kernel over the rows."""
+        from .blocks import step_ticks
+
+        return step_ticks([self], ticks, upstream, on_error)[0]
+
+    def coupled(self) -> tuple:
+        """The other estimators whose state this one reads in :meth:`step` beyond ``upstream``
+        (the chain steps those and this one tick by tick, interleaved, within a block)."""
+        return ()
+
     # persistence of learned parameters (openpilot paramsd style); default: nothing to keep
     def state_dict(self) -> dict[str, Any]:
         return {}
