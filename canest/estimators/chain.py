@@ -24,6 +24,7 @@ from typing import Any, Iterable, Optional, Union
 
 from ..control.planner import ExcitationPlanner
 from .base import Estimate, Estimator, TickInputs
+from .blocks import EstimateBlock, TickBlock, UpstreamBlocks, step_ticks
 from .brake_torque import BrakeTorqueEstimator
 from .friction import FrictionEstimator
 from .inertial import InertialEstimator
@@ -120,6 +121,72 @@ class EstimatorChain:
             out.append((e.name, ests))
         self.steps += 1
         return out
+
+    def step_block(self, ticks: TickBlock) -> list[EstimateBlock]:
+        """Step the chain over a block of ticks: each estimator (its :meth:`~.base.Estimator.
+        step_block`) over the whole block in chain order, fed the earlier ones' estimate blocks;
+        the estimates, ``latest``, ``steps`` and the estimators' state are those of as many
+        :meth:`step` calls. Returns the estimate blocks in chain order (none of an estimator
+        that raised in its block step).
+
+        Estimators that read each other's state beyond ``upstream`` (:meth:`~.base.Estimator.
+        coupled`: friction follows the planner after it) and runs of estimators without a block
+        step of their own are stepped together tick by tick, interleaved. Where a tick-by-tick
+        step raises, that estimator publishes nothing at that tick and the failure is counted
+        (as :meth:`step` does); where a block step raises, it publishes nothing over the block,
+        which counts as a failure at each of its ticks (logged once)."""
+        n = len(ticks)
+        up = UpstreamBlocks(n)
+        if not n:
+            return up.blocks
+        for group, own in self._groups():
+            if not own:
+                blocks = step_ticks(group, ticks, up, self._failed)
+            else:
+                try:
+                    blocks = [group[0].step_block(ticks, up, self._failed)]
+                except Exception:   # the block step's bug: nothing of it in this block
+                    self._failed(group[0], float(ticks.t[0]), n)
+                    continue
+            for b in blocks:
+                up.add(b)
+        for b in up.blocks:
+            self.latest.update(b.last())
+        self.steps += n
+        return up.blocks
+
+    def _failed(self, e: Estimator, t: float, ticks: int = 1) -> None:
+        self.failures[e.name] = self.failures.get(e.name, 0) + ticks
+        if self.failures[e.name] - ticks < 3:
+            log.exception("estimator %s failed at t=%.3f%s", e.name, t,
+                          f" (a block of {ticks} ticks)" if ticks > 1 else "")
+
+    def _groups(self) -> list[tuple[list[Estimator], bool]]:
+        """The estimators in chain order as ``(group, own)``: one with a block step of its own
+        alone (``own``), else runs of those stepped tick by tick together (an estimator
+        :meth:`~.base.Estimator.coupled` to another with all between them)."""
+        es = self.estimators
+        pos = {id(e): i for i, e in enumerate(es)}
+        end = list(range(len(es)))       # the last index each one's group must reach
+        for i, e in enumerate(es):
+            for other in e.coupled():
+                j = pos.get(id(other))
+                if j is not None:
+                    end[min(i, j)] = max(end[min(i, j)], i, j)
+        groups: list[tuple[list[Estimator], bool]] = []
+        i = 0
+        while i < len(es):
+            j, k = end[i], i
+            while k <= j:               # a group reaches as far as any member's coupling
+                j, k = max(j, end[k]), k + 1
+            if j == i and type(es[i]).step_block is not Estimator.step_block:
+                groups.append(([es[i]], True))
+            elif groups and not groups[-1][1]:
+                groups[-1][0].extend(es[i:j + 1])
+            else:
+                groups.append((list(es[i:j + 1]), False))
+            i = j + 1
+        return groups
 
     def summary(self) -> dict:
         """The summary's ``estimates``: flat numbers per estimate plus the full records.

@@ -193,6 +193,9 @@ class FrictionEstimator(Estimator):
         excitation window it aborted for a reason in ``unusable_aborts`` is not fitted."""
         self.planner = planner
 
+    def coupled(self) -> tuple:
+        return () if self.planner is None else (self.planner,)
+
     def _planner_abort(self) -> str:
         """The reason the followed planner published an abort with, if it makes the window
         unusable ("" otherwise)."""
