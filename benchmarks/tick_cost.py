@@ -10,12 +10,16 @@ timed. For every recording (the simulated set with ``config/demo-ev.toml`` and t
 - per estimator: a second pass with each estimator's ``step`` wrapped in timers (wall and process
   CPU; the timers' own cost, measured on an empty call, is subtracted).
 
+With ``--block`` the same ticks are one :class:`~canest.estimators.blocks.TickBlock` and
+``EstimatorChain.step_block`` steps it (what replay runs, one block per chunk); per estimator
+its ``step_block`` is timed, or its ``step`` where the chain steps it tick by tick.
+
 The figure per recording is the minimum over the repeats (the machine is shared: the minimum is
 the least disturbed run), and the table sums ticks and time over the recordings. ``--json`` saves
 the result; ``--before`` prints a before/after table against a saved one.
 
 Usage: python benchmarks/tick_cost.py [--repeat 3] [--only mixed_light] [--json OUT.json]
-                                      [--before BEFORE.json] [--markdown]
+                                      [--before BEFORE.json] [--block]
 """
 from __future__ import annotations
 
@@ -46,11 +50,12 @@ def recordings(root: Path = ROOT) -> list[tuple[str, Path, Path]]:
     return out
 
 
-def build_ticks(recording: Path, config: Path, tick_hz: float = 100.0):
-    """(loaded config, [(t, TickInputs)]) as ``canest.pipeline.replay`` builds them."""
+def build_block(recording: Path, config: Path, tick_hz: float = 100.0):
+    """(loaded config, :class:`~canest.estimators.blocks.TickBlock` of every tick) as
+    ``canest.pipeline.replay`` samples them."""
     from canest.config import load_config
     from canest.decode import Decoder
-    from canest.estimators.base import TickInputs
+    from canest.estimators.blocks import TickBlock
     from canest.estimators.chain import EstimatorChain, default_estimators
     from canest.io.sources import iter_recording
     from canest.pipeline import REPLAY_BATCH, tick_grid
@@ -69,14 +74,17 @@ def build_ticks(recording: Path, config: Path, tick_hz: float = 100.0):
     ft = np.sort(np.concatenate(times)) if times else np.zeros(0)
     T = tick_grid(ft, tick_hz)
     roles = [r for r in EstimatorChain(default_estimators(loaded)).roles if r in loaded.roles]
-    cols = {r: store.sample(r, T) for r in roles}
-    ticks = []
-    for i, t in enumerate(T):
-        vals = {r: float(c[0][i]) for r, c in cols.items()}
-        valid = {r: bool(c[1][i]) for r, c in cols.items()}
-        age = {r: float(c[2][i]) for r, c in cols.items()}
-        ticks.append((float(t), TickInputs(float(t), vals, valid, age)))
-    return loaded, ticks
+    n, m = len(T), len(roles)
+    vals, valid, ages = np.empty((n, m)), np.empty((n, m), np.int8), np.empty((n, m))
+    for j, r in enumerate(roles):
+        vals[:, j], valid[:, j], ages[:, j] = store.sample(r, T)
+    return loaded, TickBlock(T, roles, vals, valid, ages)
+
+
+def build_ticks(recording: Path, config: Path, tick_hz: float = 100.0):
+    """(loaded config, [(t, TickInputs)]) as ``canest.pipeline.replay`` builds them."""
+    loaded, block = build_block(recording, config, tick_hz)
+    return loaded, [(t, block.inputs(i)) for i, t in enumerate(block.t.tolist())]
 
 
 def _timer_overhead(n: int = 20000) -> tuple[float, float]:
@@ -107,6 +115,42 @@ def _timed(step: Callable, acc: list) -> Callable:
         acc[1] += pt() - c
         return out
     return run
+
+
+def measure_block(loaded, block, repeat: int) -> dict:
+    """Best-of-``repeat`` seconds of ``EstimatorChain.step_block`` over the whole ``block`` and
+    per estimator (its ``step_block``, or ``step`` where the chain steps it tick by tick)."""
+    from canest.estimators.chain import EstimatorChain, default_estimators
+
+    ow, oc = _timer_overhead()
+    total_w = total_c = float("inf")
+    per: dict[str, list[float]] = {}
+    names: list[str] = []
+    for _ in range(repeat):
+        chain = EstimatorChain(default_estimators(loaded))
+        w0, c0 = time.perf_counter(), time.process_time()
+        chain.step_block(block)
+        total_w = min(total_w, time.perf_counter() - w0)
+        total_c = min(total_c, time.process_time() - c0)
+        if chain.failures:
+            raise RuntimeError(f"estimator failures: {chain.failures}")
+        chain = EstimatorChain(default_estimators(loaded))
+        accs, calls = {}, {}
+        for group, own in chain._groups():
+            for e in group:
+                accs[e.name], calls[e.name] = [0.0, 0.0], 1 if own else len(block)
+                if own:
+                    e.step_block = _timed(e.step_block, accs[e.name])
+                else:
+                    e.step = _timed(e.step, accs[e.name])
+        names = [e.name for e in chain.estimators]
+        chain.step_block(block)
+        for name, (w, c) in accs.items():
+            best = per.setdefault(name, [float("inf"), float("inf")])
+            best[0] = min(best[0], max(w - calls[name] * ow, 0.0))
+            best[1] = min(best[1], max(c - calls[name] * oc, 0.0))
+    return {"ticks": len(block), "total_wall_s": total_w, "total_cpu_s": total_c,
+            "estimators": {k: {"wall_s": per[k][0], "cpu_s": per[k][1]} for k in names}}
 
 
 def measure(loaded, ticks, repeat: int) -> dict:
@@ -156,16 +200,20 @@ def _commit() -> str:
         return "?"
 
 
-def run(only: Optional[list[str]], repeat: int) -> dict:
+def run(only: Optional[list[str]], repeat: int, block: bool = False) -> dict:
     import canest
     res = {"machine": _machine.machine(where=True), "load_before": os.getloadavg(),
            "canest": str(Path(canest.__file__).parent), "commit": _commit(), "repeat": repeat,
-           "recordings": {}}
+           "step": "step_block" if block else "step", "recordings": {}}
     for name, rec, cfg in recordings():
         if only and name not in only:
             continue
-        loaded, ticks = build_ticks(rec, cfg)
-        r = measure(loaded, ticks, repeat)
+        if block:
+            loaded, blk = build_block(rec, cfg)
+            r = measure_block(loaded, blk, repeat)
+        else:
+            loaded, ticks = build_ticks(rec, cfg)
+            r = measure(loaded, ticks, repeat)
         res["recordings"][name] = r
         print(f"{name:22s} {r['ticks']:6d} ticks  {1e6 * r['total_cpu_s'] / r['ticks']:7.1f} µs/tick CPU"
               f"  {1e6 * r['total_wall_s'] / r['ticks']:7.1f} µs/tick wall", file=sys.stderr)
@@ -194,10 +242,12 @@ def table(res: dict, before: Optional[dict] = None) -> str:
     now = totals(res)
     rows = [f"machine: {res['machine']}; load average {res['load_before'][0]:.2f} before, "
             f"{res['load_after'][0]:.2f} after; {now['ticks']} ticks over "
-            f"{len(res['recordings'])} recordings, best of {res['repeat']}; canest {res['commit']}"]
+            f"{len(res['recordings'])} recordings, best of {res['repeat']}; "
+            f"EstimatorChain.{res.get('step', 'step')}; canest {res['commit']}"]
     if before is not None:
         old = totals(before)
-        rows.append(f"before: canest {before['commit']}; load average {before['load_before'][0]:.2f} "
+        rows.append(f"before: EstimatorChain.{before.get('step', 'step')}; canest "
+                    f"{before['commit']}; load average {before['load_before'][0]:.2f} "
                     f"before, {before['load_after'][0]:.2f} after")
         rows += ["", "| µs per tick | before CPU | after CPU | speed-up | before wall | after wall |",
                  "| --- | ---: | ---: | ---: | ---: | ---: |"]
@@ -223,8 +273,10 @@ def main(argv=None) -> int:
     ap.add_argument("--only", action="append", help="recording name (repeatable), e.g. mixed_light")
     ap.add_argument("--json", help="save the result")
     ap.add_argument("--before", help="a saved result to compare with")
+    ap.add_argument("--block", action="store_true",
+                    help="time EstimatorChain.step_block over each recording's ticks as one block")
     a = ap.parse_args(argv)
-    res = run(a.only, a.repeat)
+    res = run(a.only, a.repeat, a.block)
     if a.json:
         Path(a.json).write_text(json.dumps(res, indent=1))
     before = json.loads(Path(a.before).read_text()) if a.before else None

@@ -7,7 +7,9 @@ current directory, so a snapshot of the tree can be checked), ``canest replay RE
 - ``NAME.summary.json``: the replay summary;
 - ``NAME.estimates.jsonl.gz``: every ``/estimates/*`` record of the MCAP (topic, log time, JSON);
 - ``NAME.trace.gz``: every ``Estimate`` of every tick at full precision (``repr`` of the floats, so
-  NaN and ±inf are told apart), from the same tick inputs the replay builds.
+  NaN and ±inf are told apart), from the same tick inputs the replay builds, stepped by
+  ``EstimatorChain.step_block`` over all ticks as one block (``--via block``, the default) or by
+  ``EstimatorChain.step`` tick by tick (``--via step``).
 
 ``compare REF DIR`` says whether two recorded sets are identical: the summaries as JSON objects
 (``wall_time_s`` excepted), the MCAP records and traces line by line. With ``--rel-tol`` numbers
@@ -30,12 +32,29 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from tick_cost import build_ticks, recordings  # noqa: E402
+from tick_cost import build_block, recordings  # noqa: E402
 
 
-def record(out: Path, only=None) -> None:
-    from canest.cli import main as canest_main
+def _trace_lines(loaded, block, via: str):
+    """(t, estimator, estimates) of every tick and estimator, in the order a sink gets them."""
     from canest.estimators.chain import EstimatorChain, default_estimators
+
+    chain = EstimatorChain(default_estimators(loaded))
+    if via == "step":
+        for i, t in enumerate(block.t.tolist()):
+            for est_name, ests in chain.step(t, block.inputs(i)):
+                yield t, est_name, ests
+        return
+    blocks = chain.step_block(block)
+    for i, t in enumerate(block.t.tolist()):
+        for b in blocks:
+            ests = b.estimates(i)
+            if ests is not None:
+                yield t, b.source, ests
+
+
+def record(out: Path, only=None, via: str = "block") -> None:
+    from canest.cli import main as canest_main
     from canest.io.mcap import iter_mcap_records
 
     out.mkdir(parents=True, exist_ok=True)
@@ -52,19 +71,17 @@ def record(out: Path, only=None) -> None:
                 if topic.startswith("/estimates/"):
                     f.write(f"{topic} {log_time} {data.decode()}\n")
         mcap.unlink()
-        loaded, ticks = build_ticks(rec, cfg)
-        chain = EstimatorChain(default_estimators(loaded))
+        loaded, block = build_block(rec, cfg)
         h = hashlib.sha256()
         with gzip.open(out / f"{name}.trace.gz", "wt") as f:
-            for t, u in ticks:
-                for est_name, ests in chain.step(t, u):
-                    for e in ests:
-                        ln = (f"{t!r} {est_name} {e.name} {e.value!r} {e.std!r} {e.valid} "
-                              f"{e.t_updated!r} {e.source}\n")
-                        f.write(ln)
-                        h.update(ln.encode())
+            for t, est_name, ests in _trace_lines(loaded, block, via):
+                for e in ests:
+                    ln = (f"{t!r} {est_name} {e.name} {e.value!r} {e.std!r} {e.valid} "
+                          f"{e.t_updated!r} {e.source}\n")
+                    f.write(ln)
+                    h.update(ln.encode())
         (out / f"{name}.trace.sha256").write_text(h.hexdigest() + "\n")
-        print(f"{name}: replay rc {rc}, {len(ticks)} ticks, trace {h.hexdigest()[:12]}",
+        print(f"{name}: replay rc {rc}, {len(block)} ticks, trace {h.hexdigest()[:12]}",
               file=sys.stderr)
 
 
@@ -151,6 +168,8 @@ def main(argv=None) -> int:
     r = sub.add_parser("record")
     r.add_argument("out")
     r.add_argument("--only", action="append")
+    r.add_argument("--via", choices=("block", "step"), default="block",
+                   help="EstimatorChain.step_block over all ticks (default) or step per tick")
     c = sub.add_parser("compare")
     c.add_argument("ref")
     c.add_argument("new")
@@ -159,7 +178,7 @@ def main(argv=None) -> int:
                    help="and numbers may differ by this much absolute (values near zero)")
     a = ap.parse_args(argv)
     if a.cmd == "record":
-        record(Path(a.out), a.only)
+        record(Path(a.out), a.only, a.via)
         return 0
     global ABS_TOL
     ABS_TOL = a.abs_tol

@@ -30,6 +30,7 @@ import numpy as np
 from .config import LoadedConfig
 from .decode import Decoder
 from .estimators.base import DEFAULT_TICK_HZ, Estimator, TickInputs
+from .estimators.blocks import write_block
 from .estimators.chain import EstimatorChain, default_estimators
 from .frame import Frame
 from .io.channels import ChannelCounts
@@ -107,7 +108,7 @@ def replay(input_path, loaded: LoadedConfig, out_mcap=None, summary_path=None,
     try:
         _decode_recording(path, run, tally, progress=progress, strict=strict,
                           write_signals=write_signals, chunk=chunk_frames)
-        run.tick(run.ticker.finish() if run.ticker else ())
+        run.tick(run.ticker.finish_block() if run.ticker else None)
     finally:
         if run.sink is not None:
             run.sink.close()
@@ -154,18 +155,19 @@ class _StreamRun:
                 if self.ticker is not None:
                     self.ticker.add_samples(role, t, v, ok)
 
-    def tick(self, ticks) -> None:
-        """Step the chain on ticks, the estimates to the sink; from the AUTO_TICKS-th tick on the
-        kernels run compiled (:mod:`canest.kernels.jit`; the run started them as Python)."""
-        chain, sink = self.chain, self.sink
-        for t, u in ticks:
-            if chain.steps == AUTO_TICKS:
+    def tick(self, block) -> None:
+        """Step the chain on a block of ticks (None: none), the estimates to the sink; kernels
+        compiled from the AUTO_TICKS-th tick on (:mod:`canest.kernels.jit`), a block split there."""
+        chain = self.chain
+        while block is not None and len(block):
+            k = AUTO_TICKS - chain.steps
+            block, rest = block.split(k) if 0 < k < len(block) else (block, None)
+            if k == 0:
                 use_compiled()
-            outs = chain.step(t, u)
-            if sink is not None:
-                for name, ests in outs:
-                    if ests:
-                        sink.write_estimates(t, name, ests)
+            blocks = chain.step_block(block)
+            if self.sink is not None:
+                write_block(self.sink, block.t, blocks)
+            block = rest
 
 
 def _pieces(b, chunk: Optional[int]):
@@ -220,7 +222,7 @@ def _chunk(path: Path, b, run: _StreamRun, tally: _Tally, write_signals: bool) -
             tally.issues.append(f"{path}: {msg}")
         if run.sink is not None:
             run.sink.log(t_new, "warning", msg, name="pipeline")
-        run.tick(run.ticker.restart())
+        run.tick(run.ticker.restart_block())
         b = b.take(slice(cut, None))
     if len(b):
         _decode_chunk(b, run, tally, write_signals)
@@ -240,7 +242,7 @@ def _decode_chunk(b, run: _StreamRun, tally: _Tally, write_signals: bool) -> Non
     if run.sink is not None:
         _write_batch(run.sink, b, cols, write_signals)
     if run.ticker is not None:
-        run.tick(run.ticker.advance())
+        run.tick(run.ticker.advance_block())
 
 
 def _write_batch(sink, b, cols, write_signals: bool) -> None:

@@ -100,7 +100,7 @@ def test_compiled_step_is_the_python_step_over_a_real_recording(ticks):
     assert vx[:, 2].sum() > 0.9 * len(T) and np.nanmax(vx[:, 0]) > 5.0    # it drove
 
 
-def test_step_block_is_step_tick_by_tick(ticks):
+def test_step_rows_is_step_tick_by_tick(ticks):
     """The block entry (one compiled loop over the ticks) gives the tick-by-tick outputs and
     leaves the estimator where as many ``step`` calls leave it."""
     loaded, T, vals, valid, ages = ticks
@@ -114,7 +114,7 @@ def test_step_block_is_step_tick_by_tick(ticks):
                        {L.ROLES[j]: float(ages[k, j]) for j in there})
         per_tick.append([(e.value, e.std, float(e.valid), e.t_updated)
                          for e in one.step(float(T[k]), u, {})])
-    out = block.step_block(T, vals, valid, ages)
+    out = block.step_rows(T, vals, valid, ages)
     _agree(out, np.array(per_tick))
     assert one.state_dict() == block.state_dict()
     assert one.summary() == block.summary()

@@ -73,6 +73,7 @@ import numpy as np
 from ..kernels import velocity as kernel
 from ..kernels import velocity_layout as L
 from .base import Estimate, Estimator, TickInputs
+from .blocks import EstimateBlock
 from ._common import WHEELS, VehicleConstants, finite, options
 
 DEFAULTS = {
@@ -180,21 +181,35 @@ class VelocityEstimator(Estimator):
         self._last = out = _estimates(self._out, self.name)
         return out
 
-    def step_block(self, ts: np.ndarray, vals: np.ndarray, valid: np.ndarray,
-                   ages: np.ndarray) -> np.ndarray:
+    def step_block(self, ticks, upstream, on_error=None) -> EstimateBlock:
+        """A block of ticks (:class:`~.blocks.TickBlock`; no upstream estimate is read):
+        :meth:`step_rows` over its columns."""
+        vals, valid, ages = ticks.columns(L.ROLES)
+        return EstimateBlock(self.name, L.OUTPUTS, self.step_rows(ticks.t, vals, valid, ages))
+
+    def step_rows(self, ts: np.ndarray, vals: np.ndarray, valid: np.ndarray,
+                  ages: np.ndarray) -> np.ndarray:
         """Many ticks in one call: ``vals``, ``valid``, ``ages`` (ticks × :data:`~canest.kernels.
         velocity_layout.ROLES`, as :meth:`TickInputs.fill` fills one row) → the outputs, ticks ×
         :data:`~canest.kernels.velocity_layout.OUTPUTS` × (value, std, valid, t_updated); the
-        estimator's state carries on as after as many :meth:`step` calls."""
+        estimator's state carries on as after as many :meth:`step` calls. Compiled, one call of
+        :func:`canest.kernels.velocity.step_block`; as Python, :func:`~canest.kernels.velocity.
+        step` on each row (with the tick time a Python float, as :meth:`step` gives it)."""
         n = len(ts)
         out = np.zeros((n, L.N_OUT, 4))
-        if n:
-            kernel.step_block(np.ascontiguousarray(ts, dtype=float),
-                              np.ascontiguousarray(vals, dtype=float),
-                              np.ascontiguousarray(valid, dtype=np.int8),
-                              np.ascontiguousarray(ages, dtype=float), out, *self._state(),
-                              self._prm)
-            self._last = _estimates(out[-1], self.name)
+        if not n:
+            return out
+        vals = np.ascontiguousarray(vals, dtype=float)
+        valid = np.ascontiguousarray(valid, dtype=np.int8)
+        ages = np.ascontiguousarray(ages, dtype=float)
+        if kernel.step_block.runs_python:
+            st, prm, step = self._state(), self._prm, kernel.step
+            for k, t in enumerate(np.asarray(ts, dtype=float).tolist()):
+                step(t, *st, prm, vals[k], valid[k], ages[k], out[k])
+        else:
+            kernel.step_block(np.ascontiguousarray(ts, dtype=float), vals, valid, ages, out,
+                              *self._state(), self._prm)
+        self._last = _estimates(out[-1], self.name)
         return out
 
     # ---- the accelerometer offset b, learnt at stops (persisted) ---------------------------
