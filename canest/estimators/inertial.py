@@ -62,6 +62,7 @@ from ..kernels import inertial as kernel
 from ..kernels.arrays import TickLists, block_rows, fill_upstream, grow_block
 from ..units import SEATBELT_PREFIX
 from .base import Estimate, Estimator, TickInputs
+from .blocks import EstimateBlock, unpublished
 from ._common import RHO_AIR, VehicleConstants, finite, options
 from .rls import RecursiveLeastSquares
 
@@ -175,6 +176,40 @@ class InertialEstimator(Estimator):
             self._last = out = self._estimates()
             return out
         return list(self._last)
+
+    def step_block(self, ticks, upstream, on_error=None) -> EstimateBlock:
+        """A block of ticks (:class:`~.blocks.TickBlock`, the upstream estimates as columns):
+        :func:`canest.kernels.inertial.step_block` over the rows (as Python, :func:`~canest.
+        kernels.inertial.step` on each), the outputs those :meth:`step` gives tick by tick
+        (none before they were first computed)."""
+        n = len(ticks)
+        vals, valid, ages = ticks.columns(self._roles)
+        ages = np.ascontiguousarray(ages[:, :3])
+        up = upstream.columns(kernel.UPSTREAM)
+        outs = unpublished(n, len(kernel.OUTPUTS))
+        pub = np.array([1.0 if self._last else 0.0])
+        rls, st = self.rls.arrays(), (self._sf, self._prm)
+        if kernel.step_block.runs_python:
+            for k, t in enumerate(ticks.t.tolist()):
+                self._grow()
+                if kernel.step(t, *rls, *st, vals[k], valid[k], ages[k], up[k], self._blk,
+                               self._smp, self._mean, self._keys, self._out):
+                    pub[0] = 1.0
+                if pub[0]:
+                    outs[k] = self._out
+        else:
+            k = 0
+            while k < n:
+                self._grow()
+                k = kernel.step_block(k, ticks.t, *rls, *st, vals, valid, ages, up, self._blk,
+                                      self._smp, self._mean, self._keys, self._out, outs, pub)
+        if pub[0]:
+            self._last = self._estimates()
+        return EstimateBlock(self.name, kernel.OUTPUTS, outs.reshape(n, -1, 4))
+
+    def _grow(self) -> None:
+        if self._sf[kernel.BLOCK_N] >= self._blk.shape[0]:
+            self._blk = grow_block(self._blk, self._sf[kernel.BLOCK_N])
 
     def _estimates(self) -> list[Estimate]:
         ests = []

@@ -102,6 +102,26 @@ def step(t, theta, P, S, rf, rp, p_max, bound, sf_a, prm_a, vals_a, valid_a, age
 
 
 @kernel
+def step_block(k, ts, theta, P, S, rf, rp, p_max, bound, sf, prm, vals, valid, ages, up, blk,
+               smp, mean, keys, out, outs, pub):
+    """:func:`step` for the ticks ``k`` … of ``ts`` (row ``k`` of ``vals``, ``valid``,
+    ``ages``, ``up``), ``out`` into ``outs[k]`` once the outputs were ever computed
+    (``pub[0]``, set here; before, ``outs[k]`` is left as it is). Stops where ``blk`` has no
+    row free (the caller grows it); returns the tick it stopped at."""
+    n = ts.shape[0]
+    while k < n:
+        if sf[BLOCK_N] >= blk.shape[0]:
+            return k
+        if step(ts[k], theta, P, S, rf, rp, p_max, bound, sf, prm, vals[k], valid[k], ages[k],
+                up[k], blk, smp, mean, keys, out):
+            pub[0] = 1.0
+        if pub[0] != 0.0:
+            outs[k, :] = out
+        k += 1
+    return k
+
+
+@kernel
 def widen_mass(theta, P, sigma):
     """Widen the covariance by ``sigma`` of mass along ``∂θ/∂m = [1, f_r', 0]`` (f_r kept)."""
     J = np.array([1.0, theta[1] / max(theta[0], 1.0), 0.0])
