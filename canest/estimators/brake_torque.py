@@ -77,6 +77,7 @@ import numpy as np
 from ..kernels import brake_torque as kernel
 from ..kernels.arrays import TickLists, block_rows, grow_block
 from .base import Estimate, Estimator, TickInputs
+from .blocks import EstimateBlock, unpublished
 from ._common import WHEELS, RHO_AIR, VehicleConstants, options
 from .rls import RecursiveLeastSquares
 
@@ -213,6 +214,42 @@ class BrakeTorqueEstimator(Estimator):
             self._gain_ests = _estimates(vals, 0, 4, src)
         self._last = out = self._gain_ests + _estimates(vals, 4, 8, src)
         return out
+
+    def step_block(self, ticks, upstream, on_error=None) -> EstimateBlock:
+        """A block of ticks (:class:`~.blocks.TickBlock`, the upstream estimates as columns):
+        :func:`canest.kernels.brake_torque.step_block` over the rows (as Python, :func:`~canest.
+        kernels.brake_torque.step` on each), the outputs those :meth:`step` gives tick by tick
+        (the gains none before they were first computed)."""
+        n = len(ticks)
+        vals, valid, _ = ticks.columns(kernel.ROLES)
+        up = upstream.columns(kernel.UPSTREAM)
+        outs = unpublished(n, len(kernel.OUTPUTS))
+        pub = np.array([1.0 if self._gain_ests else 0.0])
+        rls, st = self.rls.arrays(), (self._sf, self._prm)
+        model = (self._A, self._Q, self._g0w, self._prior[1], self._kappa_std)
+        if kernel.step_block.runs_python:
+            for k, t in enumerate(ticks.t.tolist()):
+                self._grow()
+                if kernel.step(t, *rls, *st, vals[k], valid[k], up[k], *model, self._blk,
+                               self._smp, self._mean, self._keys, self._press, self._out):
+                    pub[0] = 1.0
+                outs[k, 0 if pub[0] else 16:] = self._out[0 if pub[0] else 16:]
+        else:
+            k = 0
+            while k < n:
+                self._grow()
+                k = kernel.step_block(k, ticks.t, *rls, *st, vals, valid, up, *model, self._blk,
+                                      self._smp, self._mean, self._keys, self._press, self._out,
+                                      outs, pub)
+        vals = self._out.tolist()
+        if pub[0]:
+            self._gain_ests = _estimates(vals, 0, 4, self.name)
+        self._last = self._gain_ests + _estimates(vals, 4, 8, self.name)
+        return EstimateBlock(self.name, kernel.OUTPUTS, outs.reshape(n, -1, 4))
+
+    def _grow(self) -> None:
+        if self._sf[kernel.BLOCK_N] >= self._blk.shape[0]:
+            self._blk = grow_block(self._blk, self._sf[kernel.BLOCK_N])
 
     def _level(self) -> float:
         """The learnt level of the gains relative to the prior's (the prior's stds are relative:

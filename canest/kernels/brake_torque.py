@@ -109,6 +109,28 @@ def step(t, theta, P, S, rf, rp, p_max, bound, sf_a, prm_a, vals_a, valid_a, up_
 
 
 @kernel
+def step_block(k, ts, theta, P, S, rf, rp, p_max, bound, sf, prm, vals, valid, up, A, Q, g0,
+               P0, kappa, blk, smp, mean, keys, press, out, outs, pub):
+    """:func:`step` for the ticks ``k`` … of ``ts`` (row ``k`` of ``vals``, ``valid``, ``up``),
+    ``out`` into ``outs[k]``: the torques always, the gains once they were ever computed
+    (``pub[0]``, set here). Stops where ``blk`` has no row free (the caller grows it); returns
+    the tick it stopped at."""
+    n = ts.shape[0]
+    while k < n:
+        if sf[BLOCK_N] >= blk.shape[0]:
+            return k
+        if step(ts[k], theta, P, S, rf, rp, p_max, bound, sf, prm, vals[k], valid[k], up[k], A,
+                Q, g0, P0, kappa, blk, smp, mean, keys, press, out):
+            pub[0] = 1.0
+        if pub[0] != 0.0:
+            outs[k, :] = out
+        else:
+            outs[k, 16:] = out[16:]
+        k += 1
+    return k
+
+
+@kernel
 def pressures(vals, valid, press):
     """Each wheel's brake pressure (the common one where a wheel has none), ≥ 0; NaN where
     not valid."""
