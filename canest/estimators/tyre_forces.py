@@ -66,6 +66,7 @@ import numpy as np
 from ..kernels import tyre_forces as kernel
 from ..kernels import tyre_forces_layout as L
 from .base import Estimate, Estimator, TickInputs
+from .blocks import EstimateBlock
 from ._common import VehicleConstants, options
 
 DEFAULTS = {
@@ -112,6 +113,24 @@ def fill_inputs(u: TickInputs, upstream: Mapping[str, Estimate]) -> list[float]:
         ext([uget(role, 0.0) if inp[j] < 0.0 else 0.0 for j, role in _PRESSURES])
     else:
         ext(_NO_PRESSURES)
+    return inp
+
+
+def block_inputs(ticks, upstream) -> np.ndarray:
+    """:func:`fill_inputs` of every tick of a block (:class:`~.blocks.TickBlock`, the upstream
+    estimates as columns): ``n × N_IN``."""
+    n = len(ticks)
+    inp = np.empty((n, L.N_IN))
+    inp[:, :L.IN_ACCEL_X] = upstream.columns(L.UPSTREAM)
+    vals, valid, _ = ticks.columns(L.ROLES + ("ice_torque",) + L.PRESSURE_ROLES)
+    got = (valid == 1) & (vals == vals)              # TickInputs.get: NaN where not a value
+    held = np.where(got, vals, _NAN)
+    inp[:, L.IN_ACCEL_X:L.IN_HAS_EM_FRONT] = held[:, :6]
+    inp[:, L.IN_HAS_EM_FRONT:L.IN_BRAKE_PRESSURE] = valid[:, 4:7] != -1
+    codes = inp[:, list(_BT_CODES)]
+    wheel = codes < 0.0                  # a wheel without a brake-torque estimate
+    press = np.where(wheel & got[:, 7:], vals[:, 7:], 0.0)
+    inp[:, L.IN_BRAKE_PRESSURE:] = np.where(wheel.any(axis=1)[:, None], press, 0.0)
     return inp
 
 
@@ -177,6 +196,35 @@ class TyreForceEstimator(Estimator):
             res = self._out.tolist()
         self._last = out = _estimates(res, t, self.name)
         return out
+
+    def step_block(self, ticks, upstream, on_error=None) -> EstimateBlock:
+        """A block of ticks (:class:`~.blocks.TickBlock`, the upstream estimates as columns):
+        the inputs of every tick at once (:func:`block_inputs`), then
+        :func:`canest.kernels.tyre_forces.step_block` over the rows (as Python, :func:`~canest.
+        kernels.tyre_forces.step` on each row as lists, as :meth:`step` runs it)."""
+        n = len(ticks)
+        inp = block_inputs(ticks, upstream)
+        out = np.empty((n, 3 * L.N_OUT))
+        py = kernel.step.runs_python
+        if py != self._on_py:
+            if py:
+                self._st_py[:] = self._st.tolist()
+            else:
+                self._st[:] = self._st_py
+            self._on_py = py
+        ts = ticks.t.tolist()
+        if py:
+            res, prm, st = self._out_py, self._prm_py, self._st_py
+            for k, row in enumerate(inp.tolist()):
+                kernel.step(ts[k], prm, st, row, res)
+                out[k] = res
+        else:
+            kernel.step_block(ticks.t, self._prm, self._st, inp, out)
+        data = np.empty((n, L.N_OUT, 4))
+        data[:, :, :3] = out.reshape(n, L.N_OUT, 3)
+        data[:, :, 3] = ticks.t[:, None]
+        self._last = _estimates(out[-1].tolist(), ts[-1], self.name)
+        return EstimateBlock(self.name, L.OUTPUTS, data)
 
     def summary(self) -> dict[str, Any]:
         return {e.name: e.as_dict() for e in self._last

@@ -31,6 +31,13 @@ _BRAKED_PA = 0.1e5          # a wheel without a brake-torque estimate is braked 
 
 
 @kernel
+def step_block(ts, prm, st, inp, out):
+    """:func:`step` for each tick ``k`` of ``ts``: inputs ``inp[k]``, outputs into ``out[k]``."""
+    for k in range(ts.shape[0]):
+        step(ts[k], prm, st, inp[k], out[k])
+
+
+@kernel
 def step(t, prm, st, inp, out):
     """One tick: the inertial parameters (upstream when valid, else the nominal values with a
     wide std), the accelerations, ψ̈; the vertical loads, F_x per wheel, F_y per axle and wheel
