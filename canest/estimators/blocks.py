@@ -69,53 +69,65 @@ class TickBlock:
     def inputs(self, i: int) -> TickInputs:
         """Tick ``i`` as the :class:`TickInputs` of the per-tick path (Python floats, bools)."""
         if self._rows is None:
-            self._rows = (self.t.tolist(), self.values.tolist(), self.valid.tolist(),
+            self._rows = (self.t.tolist(), self.values.tolist(), (self.valid == 1).tolist(),
                           self.ages.tolist())
         t, vals, ok, ages = self._rows
         roles = self.roles
-        return TickInputs(t[i], dict(zip(roles, vals[i])),
-                          dict(zip(roles, (v == 1 for v in ok[i]))), dict(zip(roles, ages[i])))
+        return TickInputs(t[i], dict(zip(roles, vals[i])), dict(zip(roles, ok[i])),
+                          dict(zip(roles, ages[i])))
 
 
 class EstimateBlock:
     """One estimator's estimates over a block of ticks (module docstring)."""
 
-    __slots__ = ("source", "names", "data", "lists", "_index")
+    __slots__ = ("source", "names", "_data", "lists", "_given", "_rows")
 
-    def __init__(self, source: str, names: Sequence[str], data: np.ndarray,
+    def __init__(self, source: str, names: Sequence[str], data: Optional[np.ndarray],
                  lists: Optional[list] = None):
-        self.source, self.names, self.data, self.lists = source, tuple(names), data, lists
-        self._index = {n: k for k, n in enumerate(self.names)}
+        self.source, self.names, self._data, self.lists = source, tuple(names), data, lists
+        self._given = lists is not None      # the published lists themselves, not made here
+        self._rows: Optional[list] = None
 
     @classmethod
     def from_lists(cls, source: str, lists: list) -> "EstimateBlock":
-        """The block of per-tick estimate lists (None: the estimator raised at that tick)."""
+        """The block of per-tick estimate lists (None: the estimator raised at that tick);
+        ``data`` made from them when first read."""
         names: dict[str, int] = {}
         for ests in lists:
             for e in ests or ():
-                names.setdefault(e.name, len(names))
-        data = np.full((len(lists), len(names), 4), _NAN)
-        data[:, :, VALID] = -1.0
-        for i, ests in enumerate(lists):
-            for e in ests or ():
-                v, s = e.value, e.std
-                data[i, names[e.name]] = (_NAN if v is None else v, _NAN if s is None else s,
-                                          1.0 if e.valid else 0.0, e.t_updated)
-        return cls(source, tuple(names), data, lists)
+                if e.name not in names:
+                    names[e.name] = len(names)
+        return cls(source, tuple(names), None, lists)
+
+    @property
+    def data(self) -> np.ndarray:
+        if self._data is None:
+            names = {n: k for k, n in enumerate(self.names)}
+            empty = [_NAN, _NAN, -1.0, _NAN] * len(names)
+            rows = []
+            for ests in self.lists:
+                row = empty[:]
+                for e in ests or ():
+                    j, v, s = 4 * names[e.name], e.value, e.std
+                    row[j:j + 4] = (_NAN if v is None else v, _NAN if s is None else s,
+                                    1.0 if e.valid else 0.0, e.t_updated)
+                rows.append(row)
+            self._data = np.array(rows, dtype=np.float64).reshape(len(rows), len(names), 4)
+        return self._data
 
     def __len__(self) -> int:
-        return len(self.data)
+        return len(self.lists) if self._given else len(self._data)
 
     def estimates(self, i: int) -> Optional[list[Estimate]]:
-        """Tick ``i``'s estimates as the estimator published them (None: it raised). A block
-        step's are made from ``data``, every tick's at the first call."""
-        if self.lists is None:
-            self.lists = [self._made(k) for k in range(len(self.data))]
-        return self.lists[i]
+        """Tick ``i``'s estimates as the estimator published them (None: it raised); a block
+        step's made from ``data`` at each call."""
+        if self.lists is not None:
+            return self.lists[i]
+        return self._made(i)
 
     def _made(self, i: int) -> list[Estimate]:
         src, out = self.source, []
-        for name, (v, s, ok, tu) in zip(self.names, self.data[i].tolist()):
+        for name, (v, s, ok, tu) in zip(self.names, self._data[i].tolist()):
             if ok == -1.0:
                 continue
             e = _new(Estimate)
@@ -128,18 +140,44 @@ class EstimateBlock:
         """Each name's estimate at the last tick it was published (as the chain keeps them in
         ``latest``: a valid non-finite value made invalid)."""
         out: dict[str, Estimate] = {}
-        there = self.data[:, :, VALID] != -1.0
+        if self._given:
+            for ests in self.lists:
+                for e in ests or ():
+                    out[e.name] = e
+            return {n: sanitized(e) for n, e in out.items()}
+        there = self._data[:, :, VALID] != -1.0
         for k, name in enumerate(self.names):
             rows = np.flatnonzero(there[:, k])
             if len(rows):
-                i = int(rows[-1])
-                e = next(e for e in self.lists[i] if e.name == name) \
-                    if self.lists is not None else self._made_one(i, k)
-                out[name] = sanitized(e)
+                out[name] = sanitized(self._made_one(int(rows[-1]), k))
         return out
 
+    def upstream(self, i: int, k: int) -> Optional[Estimate]:
+        """Estimate ``k`` of tick ``i`` as the per-tick chain's ``upstream`` holds it (valid only
+        with a finite value), None where it was not published."""
+        name = self.names[k]
+        if self._given:
+            for e in self.lists[i] or ():
+                if e.name == name:
+                    return sanitized(e)
+            return None
+        cols = self._rows
+        if cols is None:
+            cols = self._rows = [None] * len(self.names)
+        col = cols[k]
+        if col is None:     # a flat list a name (nested lists would keep the GC busy)
+            col = cols[k] = self._data[:, k, :].ravel().tolist()
+        v, s, ok, tu = col[4 * i:4 * i + 4]
+        if ok == -1.0:
+            return None
+        e = _new(Estimate)
+        _set(e, "__dict__", {"name": name, "value": v, "std": s,
+                             "valid": ok == 1.0 and -_INF < v < _INF, "t_updated": tu,
+                             "source": self.source})
+        return e
+
     def _made_one(self, i: int, k: int) -> Estimate:
-        v, s, ok, tu = self.data[i, k].tolist()
+        v, s, ok, tu = self._data[i, k].tolist()
         e = _new(Estimate)
         _set(e, "__dict__", {"name": self.names[k], "value": v, "std": s, "valid": ok == 1.0,
                              "t_updated": tu, "source": self.source})
@@ -174,13 +212,9 @@ class UpstreamBlocks:
         for k, name in enumerate(block.names):
             self._where[name] = (block, k)
 
-    def tick(self, i: int) -> dict[str, Estimate]:
-        """Tick ``i``'s ``upstream`` dict of the per-tick chain."""
-        up: dict[str, Estimate] = {}
-        for b in self.blocks:
-            for e in b.estimates(i) or ():
-                up[e.name] = sanitized(e)
-        return up
+    def tick(self, i: int) -> "TickUpstream":
+        """Tick ``i``'s ``upstream`` of the per-tick chain (:class:`TickUpstream`)."""
+        return TickUpstream(self._where, i)
 
     def columns(self, names: Iterable[str]) -> np.ndarray:
         """``n × 3·len(names)``: each name's value, std and code (1 valid, 0 not, -1 none of
@@ -201,6 +235,46 @@ class UpstreamBlocks:
             out[:, 3 * j + 1] = np.where(there, d[:, STD], _NAN)
             out[:, 3 * j + 2] = np.where(ok, 1.0, np.where(there, 0.0, -1.0))
         return out
+
+
+_MISS = object()
+
+
+class TickUpstream(dict):
+    """One tick's ``upstream`` in a block: a dict whose entries of the earlier blocks are made
+    when read (``get``, ``[]``, ``in``: what estimators ask of ``upstream``), not all at every
+    tick; entries set (the estimates of the estimators stepped with it) are as in a dict."""
+
+    __slots__ = ("_where", "_i")
+
+    def __init__(self, where: dict, i: int):
+        super().__init__()
+        self._where, self._i = where, i
+
+    def _fetch(self, name: str) -> Optional[Estimate]:
+        w = self._where.get(name)
+        if w is None:
+            return None
+        e = w[0].upstream(self._i, w[1])
+        if e is not None:
+            dict.__setitem__(self, name, e)
+        return e
+
+    def __missing__(self, name: str) -> Estimate:
+        e = self._fetch(name)
+        if e is None:
+            raise KeyError(name)
+        return e
+
+    def get(self, name: str, default=None):
+        e = dict.get(self, name, _MISS)
+        if e is _MISS:
+            e = self._fetch(name)
+            return default if e is None else e
+        return e
+
+    def __contains__(self, name) -> bool:
+        return dict.__contains__(self, name) or self._fetch(name) is not None
 
 
 def step_ticks(estimators: Sequence, ticks: TickBlock, upstream: UpstreamBlocks,
