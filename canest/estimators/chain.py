@@ -22,6 +22,8 @@ import math
 from pathlib import Path
 from typing import Any, Iterable, Optional, Union
 
+import numpy as np
+
 from ..control.planner import ExcitationPlanner
 from .base import Estimate, Estimator, TickInputs
 from .blocks import EstimateBlock, TickBlock, UpstreamBlocks, step_ticks
@@ -63,7 +65,8 @@ def compile_kernels(loaded_config: Any) -> bool:
     """Switch the kernels to compiled (:func:`canest.kernels.jit.use_compiled`) and compile them
     now: a throwaway chain steps through one second of steady synthetic driving (10 m/s, every
     role valid), so that numba compiles (or loads from its cache) before the first real tick
-    rather than in it; the RLS estimators then restore their own state and take one update (the
+    rather than in it, then steps the next second as one block (the kernels of the block steps
+    replay runs); the RLS estimators then restore their own state and take one update (the
     kernels they call outside a tick). False (nothing done) where ``CANEST_JIT=off``."""
     from ..kernels.jit import use_compiled
 
@@ -75,6 +78,11 @@ def compile_kernels(loaded_config: Any) -> bool:
     valid, age = {r: True for r in values}, {r: 0.0 for r in values}
     for k in range(100):
         chain.step(0.01 * k, TickInputs(0.01 * k, values, valid, age))
+    roles = list(values)          # and the block steps' kernels (replay's) on the next second
+    n = 100
+    chain.step_block(TickBlock(0.01 * np.arange(100, 100 + n), roles,
+                               np.tile([values[r] for r in roles], (n, 1)),
+                               np.ones((n, len(roles)), np.int8), np.zeros((n, len(roles)))))
     for e in chain.estimators:      # the kernels the RLS estimators call between ticks
         rls = getattr(e, "rls", None)
         if rls is not None:
