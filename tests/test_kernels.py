@@ -154,13 +154,14 @@ def test_jit_modes():
 
 
 def test_a_long_replay_switches_to_compiled_kernels_between_chunks(tmp_path):
-    """canest replay: Python for the first AUTO_TICKS ticks, compiled from then on."""
+    """canest replay: Python for the first AUTO_TICKS ticks, compiled from then on (replay
+    steps the chain in blocks: velocity's block kernel is what runs)."""
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     code = ("import sys\n"
             "from canest.cli import main\n"
             "from canest.kernels import velocity\n"
             "rc = main(sys.argv[1:])\n"
-            "print(rc, velocity.step.is_compiled)\n")
+            "print(rc, velocity.step_block.is_compiled)\n")
     out = {}
     for name, frames in (("short", 20000), ("long", None)):
         args = [sys.executable, "-c", code, "replay",
