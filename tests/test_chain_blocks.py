@@ -199,3 +199,24 @@ def test_default_chain_groups_friction_with_the_planner():
     chain = EstimatorChain(default_estimators(loaded))
     groups = [[e.name for e in g] for g, _own in chain._groups()]
     assert any("friction" in g and "excitation" in g for g in groups)
+
+
+def test_the_table_sink_takes_blocks_as_the_per_tick_estimates():
+    """``canest.replay``'s tables: fed blocks (the block steps' estimates read as tuples) they
+    are the tables of the per-tick chain's estimates."""
+    pytest.importorskip("pandas")
+    from canest.api.sink import TableSink
+    loaded = load_config(ROOT / "config" / "demo-ev.toml")
+    block = _block(loaded, "mixed_light", 8.0)
+    one, per_tick = EstimatorChain(default_estimators(loaded)), TableSink(loaded)
+    for i, t in enumerate(block.t.tolist()):
+        for name, ests in one.step(t, block.inputs(i)):
+            if ests:
+                per_tick.write_estimates(t, name, ests)
+    many, blocks = EstimatorChain(default_estimators(loaded)), TableSink(loaded)
+    first, rest = block.split(300)
+    for part in (first, rest):
+        write_block(blocks, part.t, many.step_block(part))
+    a, b = per_tick.estimates.frame(), blocks.estimates.frame()
+    assert list(a.columns) == list(b.columns) and len(a) == len(block)
+    assert a.equals(b)

@@ -17,6 +17,16 @@ class TableSink:
     def write_estimates(self, t: float, estimator: str, estimates) -> None:
         self.estimates.add(t, estimator, estimates)
 
+    def write_estimate_blocks(self, t, blocks) -> None:
+        """A block of ticks' estimates (:func:`canest.estimators.blocks.write_block`): as
+        :meth:`write_estimates` tick by tick, a block step's read as tuples, not objects."""
+        add = self.estimates.add
+        for i, ti in enumerate(t.tolist()):
+            for b in blocks:
+                ests = b.rows(i)
+                if ests:
+                    add(ti, b.source, ests)
+
     def write_decoded(self, cols) -> None:
         """One message's decoded columns: its role samples, as the estimators get them."""
         for role, t, v, ok in role_columns(self.by_message, cols, self.wheel_radius):

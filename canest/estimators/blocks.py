@@ -125,6 +125,14 @@ class EstimateBlock:
             return self.lists[i]
         return self._made(i)
 
+    def rows(self, i: int) -> Optional[list]:
+        """Tick ``i``'s estimates as :meth:`estimates` gives them, or (for a block step) as
+        ``(name, value, std, valid, t_updated)`` tuples: for a sink that reads only those."""
+        if self.lists is not None:
+            return self.lists[i]
+        return [(name, v, s, ok == 1.0, tu)
+                for name, (v, s, ok, tu) in zip(self.names, self._data[i].tolist()) if ok != -1.0]
+
     def _made(self, i: int) -> list[Estimate]:
         src, out = self.source, []
         for name, (v, s, ok, tu) in zip(self.names, self._data[i].tolist()):
