@@ -10,16 +10,17 @@ timed. For every recording (the simulated set with ``config/demo-ev.toml`` and t
 - per estimator: a second pass with each estimator's ``step`` wrapped in timers (wall and process
   CPU; the timers' own cost, measured on an empty call, is subtracted).
 
-With ``--block`` the same ticks are one :class:`~canest.estimators.blocks.TickBlock` and
-``EstimatorChain.step_block`` steps it (what replay runs, one block per chunk); per estimator
-its ``step_block`` is timed, or its ``step`` where the chain steps it tick by tick.
+With ``--block`` the same ticks are :class:`~canest.estimators.blocks.TickBlock`\ s of
+``--block-ticks`` (default replay's ``canest.pipeline.BLOCK_TICKS``) and
+``EstimatorChain.step_block`` steps them (what replay runs); per estimator its ``step_block``
+is timed, or its ``step`` where the chain steps it tick by tick.
 
 The figure per recording is the minimum over the repeats (the machine is shared: the minimum is
 the least disturbed run), and the table sums ticks and time over the recordings. ``--json`` saves
 the result; ``--before`` prints a before/after table against a saved one.
 
 Usage: python benchmarks/tick_cost.py [--repeat 3] [--only mixed_light] [--json OUT.json]
-                                      [--before BEFORE.json] [--block]
+                                      [--before BEFORE.json] [--block [--block-ticks N]]
 """
 from __future__ import annotations
 
@@ -117,10 +118,21 @@ def _timed(step: Callable, acc: list) -> Callable:
     return run
 
 
-def measure_block(loaded, block, repeat: int) -> dict:
-    """Best-of-``repeat`` seconds of ``EstimatorChain.step_block`` over the whole ``block`` and
-    per estimator (its ``step_block``, or ``step`` where the chain steps it tick by tick)."""
+def _parts(block, size: int) -> list:
+    out, rest = [], block
+    while len(rest):
+        part, rest = rest.split(size)
+        out.append(part)
+    return out
+
+
+def measure_block(loaded, block, repeat: int, size: int) -> dict:
+    """Best-of-``repeat`` seconds of ``EstimatorChain.step_block`` over ``block`` in parts of
+    ``size`` ticks and per estimator (its ``step_block``, or ``step`` where the chain steps it
+    tick by tick)."""
     from canest.estimators.chain import EstimatorChain, default_estimators
+
+    parts = _parts(block, size)
 
     ow, oc = _timer_overhead()
     total_w = total_c = float("inf")
@@ -129,7 +141,8 @@ def measure_block(loaded, block, repeat: int) -> dict:
     for _ in range(repeat):
         chain = EstimatorChain(default_estimators(loaded))
         w0, c0 = time.perf_counter(), time.process_time()
-        chain.step_block(block)
+        for part in parts:
+            chain.step_block(part)
         total_w = min(total_w, time.perf_counter() - w0)
         total_c = min(total_c, time.process_time() - c0)
         if chain.failures:
@@ -138,13 +151,14 @@ def measure_block(loaded, block, repeat: int) -> dict:
         accs, calls = {}, {}
         for group, own in chain._groups():
             for e in group:
-                accs[e.name], calls[e.name] = [0.0, 0.0], 1 if own else len(block)
+                accs[e.name], calls[e.name] = [0.0, 0.0], len(parts) if own else len(block)
                 if own:
                     e.step_block = _timed(e.step_block, accs[e.name])
                 else:
                     e.step = _timed(e.step, accs[e.name])
         names = [e.name for e in chain.estimators]
-        chain.step_block(block)
+        for part in parts:
+            chain.step_block(part)
         for name, (w, c) in accs.items():
             best = per.setdefault(name, [float("inf"), float("inf")])
             best[0] = min(best[0], max(w - calls[name] * ow, 0.0))
@@ -200,17 +214,17 @@ def _commit() -> str:
         return "?"
 
 
-def run(only: Optional[list[str]], repeat: int, block: bool = False) -> dict:
+def run(only: Optional[list[str]], repeat: int, block: Optional[int] = None) -> dict:
     import canest
     res = {"machine": _machine.machine(where=True), "load_before": os.getloadavg(),
            "canest": str(Path(canest.__file__).parent), "commit": _commit(), "repeat": repeat,
-           "step": "step_block" if block else "step", "recordings": {}}
+           "step": f"step_block, {block} ticks a block" if block else "step", "recordings": {}}
     for name, rec, cfg in recordings():
         if only and name not in only:
             continue
         if block:
             loaded, blk = build_block(rec, cfg)
-            r = measure_block(loaded, blk, repeat)
+            r = measure_block(loaded, blk, repeat, block)
         else:
             loaded, ticks = build_ticks(rec, cfg)
             r = measure(loaded, ticks, repeat)
@@ -274,9 +288,15 @@ def main(argv=None) -> int:
     ap.add_argument("--json", help="save the result")
     ap.add_argument("--before", help="a saved result to compare with")
     ap.add_argument("--block", action="store_true",
-                    help="time EstimatorChain.step_block over each recording's ticks as one block")
+                    help="time EstimatorChain.step_block over the ticks in blocks, as replay")
+    ap.add_argument("--block-ticks", type=int, default=None,
+                    help="ticks a block (default: replay's, canest.pipeline.BLOCK_TICKS)")
     a = ap.parse_args(argv)
-    res = run(a.only, a.repeat, a.block)
+    size = None
+    if a.block:
+        from canest.pipeline import BLOCK_TICKS
+        size = a.block_ticks or BLOCK_TICKS
+    res = run(a.only, a.repeat, size)
     if a.json:
         Path(a.json).write_text(json.dumps(res, indent=1))
     before = json.loads(Path(a.before).read_text()) if a.before else None

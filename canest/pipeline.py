@@ -41,6 +41,7 @@ log = logging.getLogger(__name__)
 
 DEFAULT_GAP_S = 1.0
 REPLAY_BATCH = 262_144   # frames per batched decode in replay
+BLOCK_TICKS = 512        # ticks per EstimatorChain.step_block (the block's estimates held)
 
 
 def tick_grid(frame_times: np.ndarray, tick_hz: float, gap_s: float = DEFAULT_GAP_S) -> np.ndarray:
@@ -156,17 +157,15 @@ class _StreamRun:
                     self.ticker.add_samples(role, t, v, ok)
 
     def tick(self, block) -> None:
-        """Step the chain on a block of ticks (None: none), the estimates to the sink; kernels
-        compiled from the AUTO_TICKS-th tick on (:mod:`canest.kernels.jit`), a block split there."""
+        """Step the chain on a block of ticks (None: none) in parts of BLOCK_TICKS, the estimates
+        to the sink; kernels compiled from the AUTO_TICKS-th tick (:mod:`canest.kernels.jit`)."""
         chain = self.chain
         while block is not None and len(block):
-            k = AUTO_TICKS - chain.steps
-            block, rest = block.split(k) if 0 < k < len(block) else (block, None)
-            if k == 0:
+            if chain.steps == AUTO_TICKS:
                 use_compiled()
-            blocks = chain.step_block(block)
-            if self.sink is not None:
-                write_block(self.sink, block.t, blocks)
+            k = AUTO_TICKS - chain.steps
+            block, rest = block.split(k if 0 < k < BLOCK_TICKS else BLOCK_TICKS)
+            write_block(self.sink, block.t, chain.step_block(block))
             block = rest
 
 

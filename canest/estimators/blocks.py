@@ -312,7 +312,9 @@ def step_ticks(estimators: Sequence, ticks: TickBlock, upstream: UpstreamBlocks,
 def write_block(sink, t: np.ndarray, blocks: Sequence[EstimateBlock]) -> None:
     """Each tick's estimates to ``sink`` (``write_estimates(t, estimator, estimates)``) in tick
     order, then chain order, as the per-tick chain writes them; a sink with
-    ``write_estimate_blocks`` takes the blocks at once instead."""
+    ``write_estimate_blocks`` takes the blocks at once instead (no sink: nothing)."""
+    if sink is None:
+        return
     take = getattr(sink, "write_estimate_blocks", None)
     if take is not None:
         take(t, blocks)
