@@ -263,7 +263,24 @@ class TickUpstream(dict):
         w = self._where.get(name)
         if w is None:
             return None
-        e = w[0].upstream(self._i, w[1])
+        b, k = w
+        if b._given:
+            e = b.upstream(self._i, k)
+        else:               # EstimateBlock.upstream inlined: read ~20 times a tick
+            cols = b._rows
+            col = cols[k] if cols is not None else None
+            if col is None:
+                b.upstream(self._i, k)
+                col = b._rows[k]
+            j = 4 * self._i
+            ok = col[j + 2]
+            if ok == -1.0:
+                return None
+            v = col[j]
+            e = _new(Estimate)
+            _set(e, "__dict__", {"name": name, "value": v, "std": col[j + 1],
+                                 "valid": ok == 1.0 and -_INF < v < _INF, "t_updated": col[j + 3],
+                                 "source": b.source})
         if e is not None:
             dict.__setitem__(self, name, e)
         return e
