@@ -14,7 +14,10 @@ eq. 3.36 relates to the slip ratio); eq. 3.30–3.31 also subtract the rolling r
 ``F_x,3.30 = F_x - f_r F_z`` (``f_r`` from :mod:`canest.estimators.inertial`), and then
 ``Σ (F_x - f_r F_z) = m a_x + ½ ρ C_dA v²`` (eq. 3.23 for small δ). An ``|F_x|`` beyond
 ``max_fx_per_static_load`` times the wheel's static load is no tyre force (an implausible torque
-input) and is published invalid.
+input) and is published invalid. Its std adds to the torque scale's, the brake torque's and
+ω̇'s the inputs' timing: the torques are samples up to a CAN period old and ω̇ a low-passed
+derivative, so while the force changes at ``Ḟ_x`` the estimate trails it by about
+``Ḟ_x · fx_timing_std_s`` (``|Ḟ_x|`` of the estimate, held over ``fx_rate_hold_s``).
 
 A wheel that stands still under brake pressure is held by static friction in the brake: ``G p``
 is then the most the brake could hold, not what it transmits, and
@@ -28,12 +31,15 @@ Vertical, quasi-static load transfer with the measured specific forces (the acce
 the grade and bank, Paper A)::
 
     F_z,f = (m g l_r - m a_x h) / L,   F_z,r = (m g l_f + m a_x h) / L
-    F_z,fl/fr = F_z,f / 2 ∓ χ_f m a_y h / S,   F_z,rl/rr = F_z,r / 2 ∓ (1 - χ_f) m a_y h / S
+    F_z,fl/fr = F_z,f / 2 ∓ χ_f m (a_y h - g y) / S
+    F_z,rl/rr = F_z,r / 2 ∓ (1 - χ_f) m (a_y h - g y) / S
 
-with the front roll-stiffness share ``χ_f`` (default: the static front load share). Their std
+with the front roll-stiffness share ``χ_f`` (default: the static front load share) and the
+lateral CoG ``y`` (left positive, :mod:`canest.estimators.seatbelt`: a driver alone loads the left
+wheels; 0 ± 3 cm without that estimate), a static roll moment shared like the transfer. Their std
 propagates σ_m (``F_z,i σ_m / m`` at the static load) and σ_lf, which moves load between the axles
 (``∂F_z,i/∂l_f = ∓ m g / 2L``: a boot load the seatbelt estimate cannot place is the rear wheels'
-uncertainty), plus the quasi-static model's own error (``fz_model_rel_std`` of the transfer).
+uncertainty) and σ_y, plus the quasi-static model's own error (``fz_model_rel_std`` of the transfer).
 
 Lateral, per axle from the single-track equations (eq. 3.2–3.3; the thesis's eq. 3.19–3.20 are
 their steady-state form)::
@@ -79,6 +85,8 @@ DEFAULTS = {
     "max_fx_per_static_load": 2.5,       # |F_x| above this × the wheel's static load is no tyre
                                          # force (μ ≤ ~1.3 with load transfer ≤ ~1.5×): an
                                          # implausible torque input, F_x invalid
+    "fx_timing_std_s": 0.01,             # the inputs' timing error: F_x changing at Ḟ is off by Ḟ × this
+    "fx_rate_hold_s": 0.05,              # |Ḟ_x| held, decaying with this time constant
 }
 
 _NAN = math.nan
