@@ -11,10 +11,13 @@
   the published :class:`Estimate` lists themselves too (``lists``), so the sink gets the very
   objects the per-tick chain gave it; a block step's estimates are made from ``data`` when asked.
 - :class:`UpstreamBlocks`: the estimate blocks of the estimators earlier in the chain, as the
-  per-tick ``upstream`` dict (:meth:`~UpstreamBlocks.tick`) or as columns of value, std and a
+  per-tick ``upstream`` dict (:meth:`~UpstreamBlocks.tick`: a :class:`TickUpstream`, its
+  entries made as they are read) or as columns of value, std and a
   validity code (:meth:`~UpstreamBlocks.columns`, as :func:`canest.kernels.arrays.fill_upstream`
   fills one row). Both see what the per-tick chain's ``upstream`` holds: an estimate published
   valid with a non-finite value is invalid.
+- :func:`step_ticks`: estimators stepped tick by tick over a block (the default block step);
+  :func:`write_block`: a block's estimates to a sink, tick by tick.
 """
 from __future__ import annotations
 
