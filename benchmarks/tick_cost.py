@@ -10,7 +10,7 @@ timed. For every recording (the simulated set with ``config/demo-ev.toml`` and t
 - per estimator: a second pass with each estimator's ``step`` wrapped in timers (wall and process
   CPU; the timers' own cost, measured on an empty call, is subtracted).
 
-With ``--block`` the same ticks are :class:`~canest.estimators.blocks.TickBlock`\ s of
+With ``--block`` the same ticks are blocks (:class:`~canest.estimators.blocks.TickBlock`) of
 ``--block-ticks`` (default replay's ``canest.pipeline.BLOCK_TICKS``) and
 ``EstimatorChain.step_block`` steps them (what replay runs); per estimator its ``step_block``
 is timed, or its ``step`` where the chain steps it tick by tick.
