@@ -290,3 +290,34 @@ def test_a_turn_does_not_pass_for_offset_or_grade(demo_config_path):
     assert len(z) > 4000 and all(math.isfinite(x) for x in z)
     assert np.mean(z <= 2.0) >= 0.9, np.mean(z <= 2.0)
     assert z.max() <= 4.0, z.max()
+
+
+def test_beta_through_a_change_of_grade(demo_config_path):
+    """At a steady 25 m/s over a crest: the grade falls from +0.04 to −0.03 rad at 0.01 rad/s, so
+    the accelerometer's reading g sin θ falls by 0.1 m/s² each second while the wheels keep
+    their speed. β follows it with a lag; through the change and after it the truth must stay
+    within its ±4σ on every valid tick and within ±2σ on ≥ 90 %."""
+    import math
+
+    from canest.config import load_config
+    from canest.estimators.base import TickInputs
+
+    loaded = load_config(demo_config_path)
+    est = VelocityEstimator(loaded, pitch_gradient_rad_per_g=0.0)
+    R, g = est.vc.R, est.vc.g
+    rng = np.random.default_rng(5)
+    v, dt, z = 25.0, 0.01, []
+    for k in range(int(40.0 / dt)):
+        t = k * dt
+        theta = 0.04 - 0.01 * min(max(t - 20.0, 0.0), 7.0)
+        vals = {f"wheel_speed_{w}": v / R + rng.normal(0, 0.005) for w in ("fl", "fr", "rl", "rr")}
+        vals.update(accel_x=g * math.sin(theta) + rng.normal(0, 0.03), yaw_rate=0.0,
+                    steering_wheel_angle=0.0)
+        u = TickInputs(t, vals, {n: True for n in vals}, {n: 0.0 for n in vals})
+        b = {e.name: e for e in est.step(t, u, {})}["accel_bias_x_mps2"]
+        if t >= 20.0 and b.valid:
+            z.append((b.value - g * math.sin(theta)) / b.std)
+    z = np.abs(np.array(z))
+    assert len(z) > 1500
+    assert np.mean(z <= 2.0) >= 0.9, np.mean(z <= 2.0)
+    assert z.max() <= 4.0, z.max()

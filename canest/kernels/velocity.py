@@ -17,17 +17,18 @@ from .fp import hypot, sq
 from .jit import kernel
 from .kalman import consider_update, keep_psd, predict, set_variance
 from .velocity_layout import (
-    ACCEL_IN_RANGE, ACCEL_NOISE_STD_MPS2, BAD, BIAS_RANDOM_WALK_MPS2_PER_SQRT_S, BUF_HEAD, BUF_LEN,
-    CONSENSUS_SINCE, CORNERING_ACCEL_LEVER_M, DIRTY_T, FROZEN, GATE_MIN_MPS, GATE_REL, GPS_LAST_T,
-    GPS_LATENCY_S, GPS_PREV_AGE, GPS_REJECTS, GPS_SPEED_STD_MPS, HIST_HEAD, HIST_LEN, IN_ACCEL_X,
-    IN_GPS_SPEED, INITIALIZED, JUMPED, LAST_ACCEPT_T, LAST_WHEEL_T, OFFSET, OFFSET_GATE_SIGMA,
-    OFFSET_REJECTED_STOPS, OFFSET_STOPS, OFFSET_VAR, OUT_ACCEL_PLAUSIBLE, OUT_ACCEL_SLOPE,
-    OUT_BIAS, OUT_GRADE, OUT_OFFSET, OUT_PITCH_GRADIENT, OUT_ROLL_GRADIENT, OUT_SCALE, OUT_SLIP,
-    OUT_STANDSTILL, OUT_VX, OUT_VX_WHEEL_FRAME, OUT_WHEEL_ACCEL, PITCH_GRADIENT_RAD_PER_G,
-    PITCH_GRADIENT_STD_RAD_PER_G, PLAUSIBLE, RING, ROLL_GRADIENT_RAD_PER_G,
-    ROLL_GRADIENT_STD_RAD_PER_G, SLIP_ERROR_TIME_CONSTANT_S, SLIP_REL, SLOPE, STANDSTILL_CREEP_S,
-    STANDSTILL_GRADE_STD_RAD, STANDSTILL_MAX_SPEED_MPS, STANDSTILL_STD_MPS, STILL_SINCE, STOP_N,
-    STOP_SUM, T_PREV, TIMING_VAR, TURN_SQ, V_DOT, VALID_STD_MPS, VEH_G, VEH_HALF_S, VEH_R,
+    ACCEL_IN_RANGE, ACCEL_NOISE_STD_MPS2, ACC_DV, A_LP, BAD, BETA_SHORT,
+    BIAS_RANDOM_WALK_MPS2_PER_SQRT_S, BUF_HEAD, BUF_LEN, CONSENSUS_SINCE, CORNERING_ACCEL_LEVER_M,
+    DIRTY_T, FROZEN, GATE_MIN_MPS, GATE_REL, GPS_LAST_T, GPS_LATENCY_S, GPS_PREV_AGE, GPS_REJECTS,
+    GPS_SPEED_STD_MPS, HIST_HEAD, HIST_LEN, INITIALIZED, IN_ACCEL_X, IN_GPS_SPEED, JUMPED,
+    LAST_ACCEPT_T, LAST_WHEEL_T, OFFSET, OFFSET_GATE_SIGMA, OFFSET_REJECTED_STOPS, OFFSET_STOPS,
+    OFFSET_VAR, OUT_ACCEL_PLAUSIBLE, OUT_ACCEL_SLOPE, OUT_BIAS, OUT_GRADE, OUT_OFFSET,
+    OUT_PITCH_GRADIENT, OUT_ROLL_GRADIENT, OUT_SCALE, OUT_SLIP, OUT_STANDSTILL, OUT_VX,
+    OUT_VX_WHEEL_FRAME, OUT_WHEEL_ACCEL, PITCH_GRADIENT_RAD_PER_G, PITCH_GRADIENT_STD_RAD_PER_G,
+    PLAUSIBLE, RING, ROLL_GRADIENT_RAD_PER_G, ROLL_GRADIENT_STD_RAD_PER_G,
+    SLIP_ERROR_TIME_CONSTANT_S, SLIP_REL, SLOPE, STANDSTILL_CREEP_S, STANDSTILL_GRADE_STD_RAD,
+    STANDSTILL_MAX_SPEED_MPS, STANDSTILL_STD_MPS, STILL_SINCE, STOP_N, STOP_SUM, TIMING_VAR,
+    TURN_SQ, T_PREV, VALID_STD_MPS, VEH_G, VEH_HALF_S, VEH_R, V_DOT,
     WHEEL_RADIUS_RANDOM_WALK_PER_SQRT_S, WHEEL_SPEED_FLOOR_MPS, WHEEL_SPEED_STD_MPS, ZERO_SINCE)
 from .velocity_screen import (accel_check, axles_disagree, detect_standstill, gate_passing,
                               ground_speeds, read_inputs, sample_age, screen_wheels,
@@ -41,6 +42,7 @@ _R_STILL = 0.01 ** 2      # ... of v_x = 0 at a standstill
 _STOP_NOISE = 0.02 ** 2   # ... of one a_x sample at a stop
 _REANCHOR_VAR = 0.3 ** 2  # v_x's variance at least, re-anchored on the wheels
 _TURN_MEMORY_S = 5.0      # how long β keeps what it learnt of a turn, about
+_BETA_SHORT_S = 0.5       # the direct measurement of β: its low-pass time constant
 
 
 @kernel
@@ -95,6 +97,7 @@ def step(t, x, P, sf, si, sb, hist, buf, prm, vals, valid, ages, out):
     if not (not zero and n_use >= 2 and n_used == n_use):
         sf[DIRTY_T] = t
     accel_check(t, a_m, z, t - sf[DIRTY_T] >= 1.0, zero, sf, sb, prm)
+    short_bias(0.0 if gap else dt, sf, prm)
     gps_update(t, x, P, sf, si, hist, prm, vals, valid, ages)
     keep_psd(P, 1e-12)
     outputs(t, x, P, sf, si, sb, prm, vals, valid, ages, omega, w_ok, wdot, delta, psi_dot,
@@ -139,6 +142,23 @@ def start(z, x, P, sb):
     set_variance(P, 0, 0.25)
     sb[INITIALIZED] = True
     return True
+
+
+@kernel
+def short_bias(dt, sf, prm):
+    """β measured directly over the last seconds: the accelerometer's reading less ``(1 + K)``
+    the wheels' dv/dt (both low-passed by the a_x check, :func:`.velocity_screen.accel_check`;
+    only while every wheel is a clean reference), low-passed over :data:`_BETA_SHORT_S`, into
+    ``sf[BETA_SHORT]``; held otherwise. The filter's β follows a change of grade over tens of
+    seconds: the difference is in its std (:func:`outputs`)."""
+    dv, a = sf[ACC_DV + 2], sf[A_LP]
+    if not (_isfinite(dv) and _isfinite(a) and dt > 0.0):
+        return
+    b = a - (1.0 + prm[PITCH_GRADIENT_RAD_PER_G]) * dv
+    if _isfinite(sf[BETA_SHORT]):
+        sf[BETA_SHORT] += dt / (_BETA_SHORT_S + dt) * (b - sf[BETA_SHORT])
+    else:
+        sf[BETA_SHORT] = b
 
 
 @kernel
@@ -443,8 +463,11 @@ def outputs(t, x, P, sf, si, sb, prm, vals, valid, ages, omega, w_ok, wdot, delt
     out[OUT_OFFSET, 1] = math.sqrt(bvar)
     out[OUT_OFFSET, 2] = True
     arg = max(-1.0, min(1.0, (beta - b) / g))
-    # β also holds what it learnt of recent turns (their centripetal share of a_x)
+    # β also holds what it learnt of recent turns (their centripetal share of a_x), and it
+    # trails a change of grade by as much as the direct measurement of the last seconds differs
     turn_var = sq(prm[CORNERING_ACCEL_LEVER_M] * sf[TURN_SQ])
+    if _isfinite(sf[BETA_SHORT]):
+        turn_var += sq(beta - sf[BETA_SHORT])
     out[OUT_GRADE, 0] = math.asin(arg)
     out[OUT_GRADE, 1] = math.sqrt(max(P[1, 1] + bvar + turn_var, 0.0)) / g
     out[OUT_GRADE, 2] = v_ok and not still

@@ -87,7 +87,8 @@ GOOD_SINCE = 38     # 4: the innovation gate's hysteresis, agreeing since
 DW = 42             # 12: each wheel's ω̇ (low-passed derivative: y, t, value of wheel i at DW + 3 i)
 TIMING_VAR = 54     # the variance of v̇ σ_τ the wheels taken last shared (edge lag, latency)
 TURN_SQ = 55        # ψ̇² low-passed: how much of a turn β may have learnt
-N_SF = 56
+BETA_SHORT = 56     # β measured directly over the last seconds (a_x less the wheels' dv/dt)
+N_SF = 57
 
 # ---- si: integer state --------------------------------------------------------------------
 (STOP_N, GPS_REJECTS, OFFSET_STOPS, OFFSET_REJECTED_STOPS, HIST_HEAD, HIST_LEN, BUF_HEAD,
@@ -149,7 +150,7 @@ def new_state(prm: np.ndarray) -> tuple:
                  prm[WHEEL_RADIUS_REL_STD] ** 2, 1e-8])
     nan, inf = math.nan, math.inf
     sf = np.zeros(N_SF)
-    sf[[T_PREV, CONSENSUS_SINCE, ZERO_SINCE, STILL_SINCE, A_LP, T_A, SLOPE]] = nan
+    sf[[T_PREV, CONSENSUS_SINCE, ZERO_SINCE, STILL_SINCE, A_LP, T_A, SLOPE, BETA_SHORT]] = nan
     sf[[LAST_ACCEPT_T, LAST_WHEEL_T, AXLE_SPLIT_T, GPS_LAST_T, DIRTY_T]] = -inf
     sf[GPS_PREV_AGE] = inf
     sf[OFFSET_VAR] = prm[OFFSET_PRIOR_STD_MPS2] ** 2
