@@ -126,81 +126,75 @@ def _parts(block, size: int) -> list:
     return out
 
 
+def _best_of(loaded, repeat: int, n_ticks: int, run: Callable, instrument: Callable) -> dict:
+    """Best-of-``repeat`` seconds of ``run(chain)`` on a fresh chain (process CPU and wall), and
+    per estimator of the calls ``instrument(chain)`` wraps on another fresh chain (it returns
+    ``{name: (accumulator, calls)}``), the timer's own cost subtracted."""
+    from canest.estimators.chain import EstimatorChain, default_estimators
+
+    ow, oc = _timer_overhead()
+    total_w = total_c = float("inf")
+    per: dict[str, list[float]] = {}
+    names: list[str] = []
+    for _ in range(repeat):
+        chain = EstimatorChain(default_estimators(loaded))
+        w0, c0 = time.perf_counter(), time.process_time()
+        run(chain)
+        total_w = min(total_w, time.perf_counter() - w0)
+        total_c = min(total_c, time.process_time() - c0)
+        if chain.failures:
+            raise RuntimeError(f"estimator failures: {chain.failures}")
+        chain = EstimatorChain(default_estimators(loaded))
+        timed = instrument(chain)
+        names = [e.name for e in chain.estimators]
+        run(chain)
+        for name, ((w, c), calls) in timed.items():
+            best = per.setdefault(name, [float("inf"), float("inf")])
+            best[0] = min(best[0], max(w - calls * ow, 0.0))
+            best[1] = min(best[1], max(c - calls * oc, 0.0))
+    return {"ticks": n_ticks, "total_wall_s": total_w, "total_cpu_s": total_c,
+            "estimators": {k: {"wall_s": per[k][0], "cpu_s": per[k][1]} for k in names}}
+
+
 def measure_block(loaded, block, repeat: int, size: int) -> dict:
     """Best-of-``repeat`` seconds of ``EstimatorChain.step_block`` over ``block`` in parts of
     ``size`` ticks and per estimator (its ``step_block``, or ``step`` where the chain steps it
     tick by tick)."""
-    from canest.estimators.chain import EstimatorChain, default_estimators
-
     parts = _parts(block, size)
 
-    ow, oc = _timer_overhead()
-    total_w = total_c = float("inf")
-    per: dict[str, list[float]] = {}
-    names: list[str] = []
-    for _ in range(repeat):
-        chain = EstimatorChain(default_estimators(loaded))
-        w0, c0 = time.perf_counter(), time.process_time()
+    def run(chain):
         for part in parts:
             chain.step_block(part)
-        total_w = min(total_w, time.perf_counter() - w0)
-        total_c = min(total_c, time.process_time() - c0)
-        if chain.failures:
-            raise RuntimeError(f"estimator failures: {chain.failures}")
-        chain = EstimatorChain(default_estimators(loaded))
-        accs, calls = {}, {}
+
+    def instrument(chain):
+        timed = {}
         for group, own in chain._groups():
             for e in group:
-                accs[e.name], calls[e.name] = [0.0, 0.0], len(parts) if own else len(block)
+                acc = [0.0, 0.0]
+                timed[e.name] = (acc, len(parts) if own else len(block))
                 if own:
-                    e.step_block = _timed(e.step_block, accs[e.name])
+                    e.step_block = _timed(e.step_block, acc)
                 else:
-                    e.step = _timed(e.step, accs[e.name])
-        names = [e.name for e in chain.estimators]
-        for part in parts:
-            chain.step_block(part)
-        for name, (w, c) in accs.items():
-            best = per.setdefault(name, [float("inf"), float("inf")])
-            best[0] = min(best[0], max(w - calls[name] * ow, 0.0))
-            best[1] = min(best[1], max(c - calls[name] * oc, 0.0))
-    return {"ticks": len(block), "total_wall_s": total_w, "total_cpu_s": total_c,
-            "estimators": {k: {"wall_s": per[k][0], "cpu_s": per[k][1]} for k in names}}
+                    e.step = _timed(e.step, acc)
+        return timed
+    return _best_of(loaded, repeat, len(block), run, instrument)
 
 
 def measure(loaded, ticks, repeat: int) -> dict:
     """Best-of-``repeat`` seconds for the chain and per estimator over ``ticks``."""
-    from canest.estimators.chain import EstimatorChain, default_estimators
-
-    ow, oc = _timer_overhead()
-    total_w = total_c = float("inf")
-    per: dict[str, list[float]] = {}
-    names: list[str] = []
-    for _ in range(repeat):
-        chain = EstimatorChain(default_estimators(loaded))
+    def run(chain):
         step = chain.step
-        w0, c0 = time.perf_counter(), time.process_time()
         for t, u in ticks:
             step(t, u)
-        total_w = min(total_w, time.perf_counter() - w0)
-        total_c = min(total_c, time.process_time() - c0)
-        if chain.failures:
-            raise RuntimeError(f"estimator failures: {chain.failures}")
 
-        chain = EstimatorChain(default_estimators(loaded))
-        accs = {}
+    def instrument(chain):
+        timed = {}
         for e in chain.estimators:
-            accs[e.name] = [0.0, 0.0]
-            e.step = _timed(e.step, accs[e.name])
-        names = [e.name for e in chain.estimators]
-        for t, u in ticks:
-            chain.step(t, u)
-        n = len(ticks)
-        for name, (w, c) in accs.items():
-            best = per.setdefault(name, [float("inf"), float("inf")])
-            best[0] = min(best[0], max(w - n * ow, 0.0))
-            best[1] = min(best[1], max(c - n * oc, 0.0))
-    return {"ticks": len(ticks), "total_wall_s": total_w, "total_cpu_s": total_c,
-            "estimators": {k: {"wall_s": per[k][0], "cpu_s": per[k][1]} for k in names}}
+            acc = [0.0, 0.0]
+            timed[e.name] = (acc, len(ticks))
+            e.step = _timed(e.step, acc)
+        return timed
+    return _best_of(loaded, repeat, len(ticks), run, instrument)
 
 
 def _commit() -> str:
