@@ -188,12 +188,13 @@ class SeatbeltInertiaEstimator(Estimator):
         w = np.exp(logw - logw.max())
         return c, w / w.sum()
 
-    def _split(self, m_hat: float, sm: float, buckled: list[bool]):
-        """The occupants/cargo split of the mass above the unladen car: the cargo masses ``c``
-        and their posterior weights ``w``, the occupants' total deviation ``dev`` for each and
-        its std ``s_dev``, the occupants' std and correlation."""
+    def _split(self, m_hat: float, sm: float, mo: np.ndarray):
+        """The occupants/cargo split of the mass above the unladen car, ``mo`` the buckled seats'
+        nominal occupant masses: the cargo masses ``c`` and their posterior weights ``w``, the
+        occupants' total deviation ``dev`` for each and its std ``s_dev``, the occupants' std and
+        correlation."""
         o = self.opt
-        n_occ, M_O = int(sum(buckled)) if self.seats else 0, float(self._loads(buckled)[0].sum())
+        n_occ, M_O = len(mo), float(mo.sum())
         so, rho = o["occupant_std_kg"], o["occupant_correlation"]
         so2 = so ** 2 * n_occ * (1.0 + rho * (n_occ - 1))   # occupants' total deviation, variance
         sm2 = max(sm, 1e-3) ** 2
@@ -209,7 +210,7 @@ class SeatbeltInertiaEstimator(Estimator):
         unladen car's own (``unladen_cog_lateral_std_m``)."""
         o = self.opt
         mo, _, yo = self._loads(buckled)
-        c, w, dev, s_dev, so, rho = self._split(m_hat, sm, buckled)
+        c, w, dev, s_dev, so, rho = self._split(m_hat, sm, mo)
         M_O = float(mo.sum())
 
         def y_of(d):
@@ -231,7 +232,7 @@ class SeatbeltInertiaEstimator(Estimator):
         o = self.opt
         mo, xo, yo = self._loads(buckled)
         n_occ, M_O = len(mo), float(mo.sum())
-        c, w, dev, s_dev, so, rho = self._split(m_hat, sm, buckled)
+        c, w, dev, s_dev, so, rho = self._split(m_hat, sm, mo)
         lf, Iz = self.point_masses(buckled, dev, c, self.cargo_x)
         lf_d, Iz_d = self.point_masses(buckled, dev + s_dev, c, self.cargo_x)
         lf_x, Iz_x = self.point_masses(buckled, dev, c, self.cargo_x + o["cargo_x_std_m"])
