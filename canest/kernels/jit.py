@@ -22,11 +22,8 @@ kernel numba cannot compile runs as Python, with one warning.
 from __future__ import annotations
 
 import functools
-import hashlib
 import logging
 import os
-import shutil
-import tempfile
 import types
 from pathlib import Path
 from typing import Callable
@@ -176,7 +173,11 @@ def cache_dir() -> str:
     directory. numba keys a function's cache on its own source file alone, while a kernel
     compiles in the layout constants and the kernels it imports from the others: machine code
     built against another version of any of them must not load. Beside the kernels, other
-    versions' caches are removed."""
+    versions' caches are removed. Called only to compile (its imports are not start-up's)."""
+    import hashlib
+    import shutil
+    import tempfile
+
     h = hashlib.sha256()
     for f in sorted(Path(__file__).parent.glob("*.py")):
         h.update(f.name.encode())
