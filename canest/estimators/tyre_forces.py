@@ -39,7 +39,8 @@ lateral CoG ``y`` (left positive, :mod:`canest.estimators.seatbelt`: a driver al
 wheels; 0 ± 3 cm without that estimate), a static roll moment shared like the transfer. Their std
 propagates σ_m (``F_z,i σ_m / m`` at the static load) and σ_lf, which moves load between the axles
 (``∂F_z,i/∂l_f = ∓ m g / 2L``: a boot load the seatbelt estimate cannot place is the rear wheels'
-uncertainty) and σ_y, plus the quasi-static model's own error (``fz_model_rel_std`` of the transfer).
+uncertainty) and σ_y, plus the quasi-static model's own error (``fz_model_rel_std`` of the
+transfer).
 
 Lateral, per axle from the single-track equations (eq. 3.2–3.3; the thesis's eq. 3.19–3.20 are
 their steady-state form)::
@@ -87,7 +88,8 @@ DEFAULTS = {
     "max_fx_per_static_load": 2.5,       # |F_x| above this × the wheel's static load is no tyre
                                          # force (μ ≤ ~1.3 with load transfer ≤ ~1.5×): an
                                          # implausible torque input, F_x invalid
-    "fx_timing_std_s": 0.01,             # the inputs' timing error: F_x changing at Ḟ is off by Ḟ × this
+    "fx_timing_std_s": 0.01,             # the inputs' timing error: F_x changing at Ḟ is
+                                         # off by Ḟ × this
     "fx_rate_hold_s": 0.05,              # |Ḟ_x| held, decaying with this time constant
 }
 

@@ -17,11 +17,11 @@ from .tyre_forces_layout import (
     ACCEL_Y_STD_MPS2, CODE, FZ_MODEL_REL_STD, IN_ACCEL_X, IN_ACCEL_Y, IN_BRAKE_PRESSURE,
     IN_EM_TORQUE_FRONT, IN_EM_TORQUE_REAR, IN_HAS_EM_FRONT, IN_HAS_EM_REAR, IN_HAS_ICE,
     IN_STEERING_WHEEL_ANGLE, IN_YAW_RATE, FX_RATE, FX_RATE_HOLD_S, FX_TIMING_STD_S,
-    MAX_FX_PER_STATIC_LOAD, OUT_FX, OUT_FY, OUT_FY_FRONT,
-    OUT_FY_REAR, OUT_FZ, OUT_YAW_ACCEL, N_OUT, ROLL_STIFFNESS_FRONT_SHARE, STD, TORQUE_SCALE_STD,
-    U_BRAKE_TORQUE, U_IZ, U_LF, U_MASS, U_YCG, U_OFFSET, U_PITCH, U_PLAUSIBLE, U_ROLL, U_WHEEL_ACCEL,
-    VEH_G, VEH_H, VEH_I_F, VEH_I_R, VEH_I_S, VEH_I_W, VEH_I_Z, VEH_L, VEH_L_F, VEH_M, VEH_R,
-    VEH_S, WHEEL_ACCEL_STD_RADPS2, YAW_ACCEL_STD_RADPS2, YAW_DERIV)
+    MAX_FX_PER_STATIC_LOAD, OUT_FX, OUT_FY, OUT_FY_FRONT, OUT_FY_REAR, OUT_FZ, OUT_YAW_ACCEL,
+    N_OUT, ROLL_STIFFNESS_FRONT_SHARE, STD, TORQUE_SCALE_STD, U_BRAKE_TORQUE, U_IZ, U_LF, U_MASS,
+    U_YCG, U_OFFSET, U_PITCH, U_PLAUSIBLE, U_ROLL, U_WHEEL_ACCEL, VEH_G, VEH_H, VEH_I_F, VEH_I_R,
+    VEH_I_S, VEH_I_W, VEH_I_Z, VEH_L, VEH_L_F, VEH_M, VEH_R, VEH_S, WHEEL_ACCEL_STD_RADPS2,
+    YAW_ACCEL_STD_RADPS2, YAW_DERIV)
 from .velocity_screen import lpd_update
 
 _isfinite = math.isfinite
@@ -231,7 +231,8 @@ def lateral(prm, inertia, a_y, ay_roll_std, delta, r_dot, Fxf, fx_front_ok, Fz, 
 
     their std by first-order propagation of m, l_f, I_z, a_y and ψ̈ (eq. 3.21–3.22: the inertial
     parameters dominate); per wheel in proportion to its vertical load (sec. 3.4.1, eq. 3.24–3.25
-    leave the split open), the split's own error in its std. ``inertia`` is (m, σ_m, l_f, σ_lf, I_z, σ_Iz). Into ``out``."""
+    leave the split open), the split's own error in its std. ``inertia`` is (m, σ_m, l_f, σ_lf,
+    I_z, σ_Iz). Into ``out``."""
     m, sm, lf, slf, Iz, sIz = inertia
     L = prm[VEH_L]
     lr = L - lf

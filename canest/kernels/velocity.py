@@ -170,7 +170,8 @@ def predict_step(dt, gap, a_m, a_ok, psi_dot, x, P, sf, sb, prm):
     terms ``−v_y ψ̇`` (the body's sideslip: ``v_y ≈ l ψ̇`` at a point ``l`` ahead of the rear
     axle while its tyres barely slip) and ``−x_a ψ̇²`` (its position ahead of the CoG), neither
     known: ``cornering_accel_lever_m`` ψ̇² more noise, so that β learns less of them; what it
-    may have learnt stays in its std (ψ̇² low-passed over :data:`_TURN_MEMORY_S`, ``sf[TURN_SQ]``)."""
+    may have learnt stays in its std (ψ̇² low-passed over :data:`_TURN_MEMORY_S`,
+    ``sf[TURN_SQ]``)."""
     if gap:
         P[0, 0] += 1.0
         P[1, 1] += 0.01
@@ -465,14 +466,14 @@ def outputs(t, x, P, sf, si, sb, prm, vals, valid, ages, omega, w_ok, wdot, delt
     arg = max(-1.0, min(1.0, (beta - b) / g))
     # β also holds what it learnt of recent turns (their centripetal share of a_x), and it
     # trails a change of grade by as much as the direct measurement of the last seconds differs
-    turn_var = sq(prm[CORNERING_ACCEL_LEVER_M] * sf[TURN_SQ])
+    lag_var = sq(prm[CORNERING_ACCEL_LEVER_M] * sf[TURN_SQ])
     if _isfinite(sf[BETA_SHORT]):
-        turn_var += sq(beta - sf[BETA_SHORT])
+        lag_var += sq(beta - sf[BETA_SHORT])
     out[OUT_GRADE, 0] = math.asin(arg)
-    out[OUT_GRADE, 1] = math.sqrt(max(P[1, 1] + bvar + turn_var, 0.0)) / g
+    out[OUT_GRADE, 1] = math.sqrt(max(P[1, 1] + bvar + lag_var, 0.0)) / g
     out[OUT_GRADE, 2] = v_ok and not still
     out[OUT_BIAS, 0] = beta
-    out[OUT_BIAS, 1] = math.sqrt(max(P[1, 1] + turn_var, 0.0))
+    out[OUT_BIAS, 1] = math.sqrt(max(P[1, 1] + lag_var, 0.0))
     out[OUT_BIAS, 2] = v_ok
     out[OUT_SCALE, 0] = 1.0 + eps
     out[OUT_SCALE, 1] = math.sqrt(max(P[2, 2], 0.0))
