@@ -138,11 +138,12 @@ def test_split_as_uncertainty_covers_the_truth_and_never_beats_nominal_the_wrong
 
 
 def test_boot_cargo_moves_lf_most_of_the_way():
-    """150 kg in the boot is beyond what one driver's spread explains: l_f moves at least 3/4 of
-    the way from nominal to the truth (deciding 'occupants first' moved it the wrong way)."""
+    """150 kg in the boot of a car weighed unladen (its mass known exactly) is beyond what one
+    driver's spread explains: l_f moves at least 3/4 of the way from nominal to the truth
+    (deciding 'occupants first' moved it the wrong way)."""
     occ, cargo = LOAD_CASES["boot 150"]
     m, lf_t, _ = _truth(occ, cargo, 3.1)
-    est = SeatbeltInertiaEstimator(vehicle_config())
+    est = SeatbeltInertiaEstimator(vehicle_config(), unladen_mass_rel_std=0.0)
     lf, slf, _, _ = est._compute(m, 0.015 * m, [s in occ for s in SEATS])
     assert (lf - NOMINAL_LF) >= 0.75 * (lf_t - NOMINAL_LF)
 
@@ -188,6 +189,54 @@ def test_random_loads_honesty_contract():
     for z in (np.array(z_lf), np.array(z_iz)):
         assert np.mean(z <= 2.0) >= 0.90 and np.mean(z <= 4.0) >= 0.99
     assert wrong == 0
+
+
+def _random_load(rng, unladen_rel_err: float):
+    """A random car (unladen mass off its nominal 1800 kg by ``unladen_rel_err``, that extra at
+    its own CoG; l_f and I_z of the reference off by their configured std), occupants and cargo
+    as in the test above: (belts, true m, l_f, I_z)."""
+    seats = [s for s in SEATS if s == "driver" or rng.random() < 0.4]
+    occ = {s: float(np.clip(rng.normal(75.0, 15.0), 25.0, 140.0)) for s in seats}
+    cargo = 0.0 if rng.random() < 0.5 else float(rng.uniform(0.0, 300.0))
+    m0 = 1800.0 * (1.0 + unladen_rel_err)
+    lf0 = 1.30 + rng.normal(0.0, 0.04)
+    iz0 = 2900.0 * (1.0 + rng.normal(0.0, 0.05)) * m0 / 1800.0
+    m, lf, iz = _truth(occ, cargo, 3.07 + rng.normal(0.0, 0.5), m0=m0, lf0=lf0, iz0=iz0)
+    return [s in occ for s in SEATS], m, lf, iz
+
+
+def test_random_loads_on_cars_off_their_nominal_mass_honesty_contract():
+    """Cars heavier or lighter than their nominal mass (N(0, 3 %): trim, options), random
+    occupants and cargo: the truth is within ±2σ ≥ 90 % and ±4σ ≥ 99 % for l_f and I_z."""
+    rng = np.random.default_rng(8)
+    est = SeatbeltInertiaEstimator(vehicle_config())
+    z = []
+    for _ in range(400):
+        belts, m, lf_t, iz_t = _random_load(rng, rng.normal(0.0, 0.03))
+        sm = 0.01 * m
+        lf, slf, iz, siz = est._compute(m + rng.normal(0.0, sm), sm, belts)
+        z.append((abs(lf - lf_t) / slf, abs(iz - iz_t) / siz))
+    z = np.array(z)
+    assert np.all(np.mean(z <= 2.0, axis=0) >= 0.90) and np.all(np.mean(z <= 4.0, axis=0) >= 0.99)
+
+
+@pytest.mark.parametrize("rel_err", [0.03, -0.03])
+def test_an_unladen_mass_off_its_nominal_moves_no_load(rel_err):
+    """A car 3 % heavier (lighter) than its nominal mass, a driver aboard, nothing in the boot:
+    the extra mass is at the car's own CoG. Taking the nominal mass as exact
+    (``unladen_mass_rel_std = 0``) puts a heavier car's excess in the boot; the split keeps
+    l_f within 0.6 of that error (the boot is still possible) and the truth inside ±2σ."""
+    m0 = 1800.0 * (1.0 + rel_err)
+    m, lf_t, iz_t = _truth({"driver": 75.0}, 0.0, 3.1, m0=m0, iz0=2900.0 * m0 / 1800.0)
+    belts = [s == "driver" for s in SEATS]
+    lf, slf, iz, siz = SeatbeltInertiaEstimator(vehicle_config())._compute(m, 0.01 * m, belts)
+    lf_x = SeatbeltInertiaEstimator(vehicle_config(), unladen_mass_rel_std=0.0)._compute(
+        m, 0.01 * m, belts)[0]
+    assert abs(lf - lf_t) <= 2.0 * slf and abs(iz - iz_t) <= 2.0 * siz
+    if rel_err > 0:
+        assert abs(lf - lf_t) < 0.6 * abs(lf_x - lf_t), (lf, lf_x, lf_t)
+    else:
+        assert abs(lf - lf_t) <= abs(lf_x - lf_t) + 1e-3, (lf, lf_x, lf_t)
 
 
 def test_without_a_mass_estimate_it_keeps_the_nominal_occupants():

@@ -15,23 +15,28 @@ behind the front axle and ``y_m`` from the config) and a cargo mass at ``cargo_x
 and gives no rule for what the mass estimate (eq. 3.32) finds beyond it; the mass alone cannot
 tell heavier occupants from luggage in the boot, so the split is a posterior, not a decision::
 
-    Δ = m̂ - m_0 - Σ_j m_j,nom = D + c + e         (e: mass-estimate error, std σ_m)
+    Δ = m̂ - m_0 - Σ_j m_j,nom = D + u + c + e     (e: mass-estimate error, std σ_m)
     D ~ N(0, σ_o² n (1 + ρ (n - 1)))                 (occupants' total deviation, n buckled seats,
                                                       deviations correlated by ρ: a car of adults)
+    u ~ N(0, (s_0 m_0)²)                             (the unladen car heavier than its nominal
+                                                      mass: trim, options, fluids; at its own CoG)
     c:  0 with probability p_0, else uniform on (0, c_max]          (cargo mass)
-    p(c | Δ) ∝ p(c) N(Δ - c; 0, σ_D² + σ_m²),   D | c ~ N(k (Δ - c), σ_D² σ_m² / (σ_D² + σ_m²))
-    with σ_D² = Var D, k = σ_D² / (σ_D² + σ_m²), and for each (D, c):
-    m_j = m_j,nom (1 + D / Σ m_j,nom)
-    l_f = (m_0 l_f0 + Σ m_j x_j + c x_c) / (m_0 + Σ m_j + c)
-    I_z = I_z0 + m_0 (l_f0 - l_f)² + Σ m_j ((x_j - l_f)² + y_j²) + c (x_c - l_f)²   (parallel axes)
+    p(c | Δ) ∝ p(c) N(Δ - c; 0, σ²),   σ² = σ_D² + σ_u² + σ_m²,
+    (D, u) | c Gaussian: means (Δ - c) σ_D² / σ², (Δ - c) σ_u² / σ²; variances σ_D² (σ² - σ_D²) / σ²,
+    σ_u² (σ² - σ_u²) / σ²; covariance -σ_D² σ_u² / σ². For each (D, u, c):
+    m_j = m_j,nom (1 + D / Σ m_j,nom),   m_c = m_0 + u
+    l_f = (m_c l_f0 + Σ m_j x_j + c x_c) / (m_c + Σ m_j + c)
+    I_z = I_z0 m_c / m_0 + m_c (l_f0 - l_f)² + Σ m_j ((x_j - l_f)² + y_j²) + c (x_c - l_f)²
+                                                                     (parallel axes)
 
 Published: the posterior means of l_f and I_z (quadrature over a cargo-mass grid); the std by the
 law of total variance — the spread over the split, plus within each split the remaining occupant
-mass (σ_D), the cargo position (``cargo_x_std_m``), the occupants' uneven share among the seats
+mass and unladen mass (σ_D, σ_u and their correlation), the cargo position (``cargo_x_std_m``), the occupants' uneven share among the seats
 (covariance σ_o² (1 - ρ) (I - 11ᵀ/n)), and the unladen reference (``unladen_cog_std_m``,
 ``unladen_yaw_inertia_rel_std``). Options: σ_o = ``occupant_std_kg``, ρ =
-``occupant_correlation``, p_0 =
-``cargo_prior_none``, c_max = ``cargo_max_kg``. So an excess that the occupants' spread explains
+``occupant_correlation``, s_0 = ``unladen_mass_rel_std``, p_0 = ``cargo_prior_none``, c_max =
+``cargo_max_kg``. A nominal mass a few percent off the car's moves no load: without u, the
+mass estimate's excess over a nominal mass set too low went into the boot. So an excess that the occupants' spread explains
 leaves l_f near the occupants-only value with a std that admits some cargo; an excess far beyond it
 goes to the boot; an ambiguous one moves l_f part of the way with a std covering both ends.
 Without a valid mass estimate nothing has measured a load: the nominal occupants' l_f and I_z,
@@ -72,7 +77,7 @@ seatbelt method;
 from __future__ import annotations
 
 import math
-from typing import Any, Mapping
+from typing import Any, Mapping, NamedTuple
 
 import numpy as np
 
@@ -96,6 +101,8 @@ SEATBELT_DEFAULTS = {
     "cargo_grid_points": 120,          # quadrature of the cargo mass posterior
     "cargo_x_std_m": 0.5,
     "unladen_cog_std_m": 0.04,         # how well the nominal l_f is known
+    "unladen_mass_rel_std": 0.03,      # how well the nominal mass is known (a spec sheet's against
+                                       # the car: trim, options, fluids)
     "unladen_cog_lateral_m": 0.0,      # the unladen car's lateral CoG, left positive
     "unladen_cog_lateral_std_m": 0.015, # how well that is known (a car is not quite symmetric)
     "unladen_yaw_inertia_rel_std": 0.10, # how well the nominal I_z is known: a config's I_z is
@@ -105,6 +112,22 @@ SEATBELT_DEFAULTS = {
     "valid_rel_std_lf": 0.1,
     "valid_rel_std_iz": 0.2,
 }
+
+
+class Split(NamedTuple):
+    """The occupants/unladen/cargo split of a mass excess (:meth:`SeatbeltInertiaEstimator.
+    _split`): cargo masses ``c`` and weights ``w``; per cargo mass the occupants' total
+    deviation ``dev`` and the unladen car's mass error ``u`` (conditional means), their stds
+    ``s_dev``, ``s_u`` and correlation ``r_du``; the occupant std ``so`` and correlation ``rho``."""
+    c: np.ndarray
+    w: np.ndarray
+    dev: np.ndarray
+    u: np.ndarray
+    s_dev: float
+    s_u: float
+    r_du: float
+    so: float
+    rho: float
 
 
 class SeatbeltInertiaEstimator(Estimator):
@@ -146,19 +169,22 @@ class SeatbeltInertiaEstimator(Estimator):
         return (np.array([p[0] for p in occ], float), np.array([p[1] for p in occ], float),
                 np.array([p[2] for p in occ], float))
 
-    def point_masses(self, buckled: list[bool], dev_kg, cargo_kg, cargo_x):
-        """(l_f, I_z) of the unladen car plus the buckled seats' occupants, heavier in total by
-        ``dev_kg`` (shared in proportion to their nominal masses, never below zero), plus
-        ``cargo_kg`` at ``cargo_x``; arrays broadcast (parallel-axis theorem)."""
+    def point_masses(self, buckled: list[bool], dev_kg, cargo_kg, cargo_x, unladen_kg=0.0):
+        """(l_f, I_z) of the unladen car, heavier by ``unladen_kg`` at its own CoG, plus the
+        buckled seats' occupants, heavier in total by ``dev_kg`` (shared in proportion to their
+        nominal masses, never below zero), plus ``cargo_kg`` at ``cargo_x``; arrays broadcast
+        (parallel-axis theorem)."""
         mo, xo, yo = self._loads(buckled)
-        dev, c, xc = np.broadcast_arrays(np.asarray(dev_kg, float), np.asarray(cargo_kg, float),
-                                         np.asarray(cargo_x, float))
+        dev, c, xc, u = np.broadcast_arrays(np.asarray(dev_kg, float), np.asarray(cargo_kg, float),
+                                            np.asarray(cargo_x, float),
+                                            np.asarray(unladen_kg, float))
         M_O = mo.sum()
         scale = np.maximum(0.0, 1.0 + dev / M_O) if M_O > 0 else np.zeros_like(dev)
         mj = scale[..., None] * mo                      # occupant masses, per seat
-        M = self.m0 + mj.sum(-1) + c
-        lf = (self.m0 * self.lf0 + (mj * xo).sum(-1) + c * xc) / M
-        Iz = (self.Iz0 + self.m0 * (self.lf0 - lf) ** 2
+        mc = self.m0 + u                                # the unladen car
+        M = mc + mj.sum(-1) + c
+        lf = (mc * self.lf0 + (mj * xo).sum(-1) + c * xc) / M
+        Iz = (self.Iz0 * (mc / self.m0) + mc * (self.lf0 - lf) ** 2
               + (mj * ((xo - lf[..., None]) ** 2 + yo ** 2)).sum(-1) + c * (xc - lf) ** 2)
         return lf, Iz
 
@@ -188,20 +214,33 @@ class SeatbeltInertiaEstimator(Estimator):
         w = np.exp(logw - logw.max())
         return c, w / w.sum()
 
-    def _split(self, m_hat: float, sm: float, mo: np.ndarray):
-        """The occupants/cargo split of the mass above the unladen car, ``mo`` the buckled seats'
-        nominal occupant masses: the cargo masses ``c`` and their posterior weights ``w``, the
-        occupants' total deviation ``dev`` for each and its std ``s_dev``, the occupants' std and
-        correlation."""
+    def _split(self, m_hat: float, sm: float, mo: np.ndarray) -> "Split":
+        """The split of the mass above the unladen car and the nominal occupants, ``mo`` the
+        buckled seats' nominal occupant masses (module docstring): the cargo masses and their
+        posterior weights, and for each the occupants' total deviation and the unladen car's
+        mass error (their conditional means, stds and correlation)."""
         o = self.opt
         n_occ, M_O = len(mo), float(mo.sum())
         so, rho = o["occupant_std_kg"], o["occupant_correlation"]
         so2 = so ** 2 * n_occ * (1.0 + rho * (n_occ - 1))   # occupants' total deviation, variance
+        su2 = (o["unladen_mass_rel_std"] * self.m0) ** 2
         sm2 = max(sm, 1e-3) ** 2
-        c, w = self.cargo_posterior(m_hat - self.m0 - M_O, so2 + sm2)
-        k = so2 / (so2 + sm2)                            # share of a residual the occupants take
-        dev = (m_hat - self.m0 - M_O - c) * k
-        return c, w, dev, math.sqrt(so2 * sm2 / (so2 + sm2)), so, rho
+        tot = so2 + su2 + sm2
+        c, w = self.cargo_posterior(m_hat - self.m0 - M_O, tot)
+        rest = m_hat - self.m0 - M_O - c                 # D + u + e for each cargo mass
+        s_dev, s_u = math.sqrt(so2 * (tot - so2) / tot), math.sqrt(su2 * (tot - su2) / tot)
+        r = -so2 * su2 / tot / (s_dev * s_u) if s_dev > 0 and s_u > 0 else 0.0
+        return Split(c, w, rest * (so2 / tot), rest * (su2 / tot), s_dev, s_u, r, so, rho)
+
+    @staticmethod
+    def _spread(sp: "Split", at, base):
+        """Within each split, the variance of ``at(dev, unladen, cargo_x)`` from the occupants'
+        and the unladen car's remaining mass (correlated) and the cargo position, by one step of
+        each: ``base`` is ``at`` at the means."""
+        g_d = at(sp.dev + sp.s_dev, sp.u, None) - base
+        g_u = at(sp.dev, sp.u + sp.s_u, None) - base
+        g_x = at(sp.dev, sp.u, True) - base
+        return g_d ** 2 + g_u ** 2 + 2.0 * sp.r_du * g_d * g_u + g_x ** 2
 
     def lateral(self, m_hat: float, sm: float, buckled: list[bool]) -> tuple[float, float]:
         """Posterior mean and std of the lateral CoG (left positive, m): the unladen car's
@@ -210,40 +249,43 @@ class SeatbeltInertiaEstimator(Estimator):
         unladen car's own (``unladen_cog_lateral_std_m``)."""
         o = self.opt
         mo, _, yo = self._loads(buckled)
-        c, w, dev, s_dev, so, rho = self._split(m_hat, sm, mo)
+        sp = self._split(m_hat, sm, mo)
         M_O = float(mo.sum())
 
-        def y_of(d):
+        def y_of(d, u, _x=None):
             scale = np.maximum(0.0, 1.0 + d / M_O) if M_O > 0 else np.zeros_like(d)
-            return (self.m0 * o["unladen_cog_lateral_m"] + scale * float(mo @ yo)) \
-                / (self.m0 + scale * M_O + c)
-        y, y_d = y_of(dev), y_of(dev + s_dev)
-        y_m = float(w @ y)
-        var = float(w @ ((y - y_m) ** 2 + (y_d - y) ** 2))
-        M = self.m0 + M_O + float(w @ (dev + c))
+            return ((self.m0 + u) * o["unladen_cog_lateral_m"] + scale * float(mo @ yo)) \
+                / (self.m0 + u + scale * M_O + sp.c)
+        y = y_of(sp.dev, sp.u)
+        y_m = float(sp.w @ y)
+        var = float(sp.w @ ((y - y_m) ** 2 + self._spread(sp, y_of, y)))
+        M = self.m0 + M_O + float(sp.w @ (sp.dev + sp.u + sp.c))
         if len(mo) > 1:   # a fixed total shared unevenly among the seats
-            var += so ** 2 * (1.0 - rho) * float(((yo / M - (yo / M).mean()) ** 2).sum())
+            var += sp.so ** 2 * (1.0 - sp.rho) * float(((yo / M - (yo / M).mean()) ** 2).sum())
         var += (o["unladen_cog_lateral_std_m"] * self.m0 / M) ** 2
         return y_m, math.sqrt(var)
 
     def _compute(self, m_hat: float, sm: float, buckled: list[bool]):
         """Posterior mean and std of (l_f, I_z) over the occupants/cargo split (law of total
-        variance), the cargo position, the occupants' spread among the seats and the reference."""
+        variance), the occupants' and unladen car's remaining mass, the cargo position, the
+        occupants' spread among the seats and the reference."""
         o = self.opt
         mo, xo, yo = self._loads(buckled)
         n_occ, M_O = len(mo), float(mo.sum())
-        c, w, dev, s_dev, so, rho = self._split(m_hat, sm, mo)
-        lf, Iz = self.point_masses(buckled, dev, c, self.cargo_x)
-        lf_d, Iz_d = self.point_masses(buckled, dev + s_dev, c, self.cargo_x)
-        lf_x, Iz_x = self.point_masses(buckled, dev, c, self.cargo_x + o["cargo_x_std_m"])
-        lf_m, Iz_m = float(w @ lf), float(w @ Iz)
-        var_lf = float(w @ ((lf - lf_m) ** 2 + (lf_d - lf) ** 2 + (lf_x - lf) ** 2))
-        var_iz = float(w @ ((Iz - Iz_m) ** 2 + (Iz_d - Iz) ** 2 + (Iz_x - Iz) ** 2))
+        sp = self._split(m_hat, sm, mo)
+
+        def at(dev, u, x_off):
+            x = self.cargo_x + (o["cargo_x_std_m"] if x_off else 0.0)
+            return np.stack(self.point_masses(buckled, dev, sp.c, x, u))
+        both = at(sp.dev, sp.u, None)                      # rows l_f, I_z
+        mean = both @ sp.w
+        var = ((both - mean[:, None]) ** 2 + self._spread(sp, at, both)) @ sp.w
+        (lf_m, Iz_m), (var_lf, var_iz) = mean.tolist(), var.tolist()
         if n_occ > 1:   # a fixed total shared unevenly among the seats: cov σ²(1-ρ)(I - 11ᵀ/n)
-            M = self.m0 + M_O + float(w @ (dev + c))
+            M = self.m0 + M_O + float(sp.w @ (sp.dev + sp.u + sp.c))
             g, h = (xo - lf_m) / M, (xo - lf_m) ** 2 + yo ** 2
-            var_lf += so ** 2 * (1.0 - rho) * float(((g - g.mean()) ** 2).sum())
-            var_iz += so ** 2 * (1.0 - rho) * float(((h - h.mean()) ** 2).sum())
+            var_lf += sp.so ** 2 * (1.0 - sp.rho) * float(((g - g.mean()) ** 2).sum())
+            var_iz += sp.so ** 2 * (1.0 - sp.rho) * float(((h - h.mean()) ** 2).sum())
         # the unladen reference itself (the config's nominal values are not the truth)
         var_lf += (o["unladen_cog_std_m"] * self.m0 / m_hat) ** 2
         var_iz += (o["unladen_yaw_inertia_rel_std"] * self.Iz0) ** 2 \
