@@ -193,14 +193,14 @@ def test_random_loads_honesty_contract():
 
 def _random_load(rng, unladen_rel_err: float):
     """A random car (unladen mass off its nominal 1800 kg by ``unladen_rel_err``, that extra at
-    its own CoG; l_f and I_z of the reference off by their configured std), occupants and cargo
+    its own CoG; l_f and I_z of the reference off by about their configured std), occupants and cargo
     as in the test above: (belts, true m, l_f, I_z)."""
     seats = [s for s in SEATS if s == "driver" or rng.random() < 0.4]
     occ = {s: float(np.clip(rng.normal(75.0, 15.0), 25.0, 140.0)) for s in seats}
     cargo = 0.0 if rng.random() < 0.5 else float(rng.uniform(0.0, 300.0))
     m0 = 1800.0 * (1.0 + unladen_rel_err)
     lf0 = 1.30 + rng.normal(0.0, 0.04)
-    iz0 = 2900.0 * (1.0 + rng.normal(0.0, 0.05)) * m0 / 1800.0
+    iz0 = 2900.0 * (1.0 + rng.normal(0.0, 0.05))
     m, lf, iz = _truth(occ, cargo, 3.07 + rng.normal(0.0, 0.5), m0=m0, lf0=lf0, iz0=iz0)
     return [s in occ for s in SEATS], m, lf, iz
 
@@ -227,7 +227,7 @@ def test_an_unladen_mass_off_its_nominal_moves_no_load(rel_err):
     (``unladen_mass_rel_std = 0``) puts a heavier car's excess in the boot; the split keeps
     l_f within 0.6 of that error (the boot is still possible) and the truth inside ±2σ."""
     m0 = 1800.0 * (1.0 + rel_err)
-    m, lf_t, iz_t = _truth({"driver": 75.0}, 0.0, 3.1, m0=m0, iz0=2900.0 * m0 / 1800.0)
+    m, lf_t, iz_t = _truth({"driver": 75.0}, 0.0, 3.1, m0=m0)
     belts = [s == "driver" for s in SEATS]
     lf, slf, iz, siz = SeatbeltInertiaEstimator(vehicle_config())._compute(m, 0.01 * m, belts)
     lf_x = SeatbeltInertiaEstimator(vehicle_config(), unladen_mass_rel_std=0.0)._compute(

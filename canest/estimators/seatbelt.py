@@ -26,8 +26,8 @@ tell heavier occupants from luggage in the boot, so the split is a posterior, no
     σ_u² (σ² - σ_u²) / σ²; covariance -σ_D² σ_u² / σ². For each (D, u, c):
     m_j = m_j,nom (1 + D / Σ m_j,nom),   m_c = m_0 + u
     l_f = (m_c l_f0 + Σ m_j x_j + c x_c) / (m_c + Σ m_j + c)
-    I_z = I_z0 m_c / m_0 + m_c (l_f0 - l_f)² + Σ m_j ((x_j - l_f)² + y_j²) + c (x_c - l_f)²
-                                                                     (parallel axes)
+    I_z = I_z0 + m_c (l_f0 - l_f)² + Σ m_j ((x_j - l_f)² + y_j²) + c (x_c - l_f)²   (parallel axes;
+          the nominal I_z0 is the car's own, its error the reference's std below, not u's)
 
 Published: the posterior means of l_f and I_z (quadrature over a cargo-mass grid); the std by the
 law of total variance — the spread over the split, plus within each split the remaining occupant
@@ -184,7 +184,7 @@ class SeatbeltInertiaEstimator(Estimator):
         mc = self.m0 + u                                # the unladen car
         M = mc + mj.sum(-1) + c
         lf = (mc * self.lf0 + (mj * xo).sum(-1) + c * xc) / M
-        Iz = (self.Iz0 * (mc / self.m0) + mc * (self.lf0 - lf) ** 2
+        Iz = (self.Iz0 + mc * (self.lf0 - lf) ** 2
               + (mj * ((xo - lf[..., None]) ** 2 + yo ** 2)).sum(-1) + c * (xc - lf) ** 2)
         return lf, Iz
 
