@@ -249,3 +249,18 @@ def test_the_compiled_kernels_cache_is_keyed_on_every_kernel_module(tmp_path):
     assert names[0].startswith("numba-") and names[1].startswith("numba-")
     assert names[0] != names[1]
     assert (tmp_path / "nb" / names[0]).is_dir()
+
+
+def test_compiling_the_kernels_into_an_empty_cache_is_announced(tmp_path):
+    """numba compiling the kernels takes minutes: a process that compiles into an empty cache
+    says so once (a replay would otherwise stall without a word); one that loads them from the
+    cache says nothing."""
+    probe = ("import logging; logging.basicConfig(level=logging.WARNING); "
+             "from canest.kernels import fp; fp.sq(3.0); fp.hypot4(1.0, 2.0, 3.0, 4.0)")
+    env = {**os.environ, "CANEST_JIT": "on", "NUMBA_CACHE_DIR": str(tmp_path / "nb")}
+    said = []
+    for _ in range(2):
+        p = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True, text=True,
+                           check=True)
+        said.append(p.stderr.count("compiling canest's estimator kernels"))
+    assert said == [1, 0], said

@@ -218,7 +218,10 @@ def _compile(fn: Callable):
 
     where = cache_dir()
     if not where:           # no writable cache directory: compiled in each process
+        _announce("no writable cache directory: they are compiled in each process")
         return njit(nogil=True)(fn)
+    if not any(Path(where).rglob("*.nbi")):
+        _announce(f"once for this install, cached in {where}")
     before = config.CACHE_DIR
     config.CACHE_DIR = where
     try:
@@ -227,6 +230,18 @@ def _compile(fn: Callable):
         return njit(nogil=True)(fn)
     finally:
         config.CACHE_DIR = before
+
+
+_announced = False
+
+
+def _announce(why: str) -> None:
+    """One warning a process: numba compiling the kernels takes minutes, which a replay or the
+    daemon would otherwise spend without a word."""
+    global _announced
+    if not _announced:
+        _announced = True
+        log.warning("compiling canest's estimator kernels (a few minutes; %s)", why)
 
 
 def kernel(fn: Callable | None = None, *, python: Callable | None = None):
