@@ -16,10 +16,14 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import json
+import math
 import os
 import sys
 import time
 from pathlib import Path
+
+import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -55,9 +59,37 @@ def drive_dir(seed: int, work: Path) -> Path:
 
 def evaluate_seed(seed: int, work: Path) -> dict:
     d = drive_dir(seed, work)
-    r = ea.evaluate(next(d.glob("*.truth.json")), load_config(d / "config.toml"))
+    truth = next(d.glob("*.truth.json"))
+    r = ea.evaluate(truth, load_config(d / "config.toml"))
     r["kind"] = draw(seed, BASE_CONFIG).kind
+    motors = json.loads(truth.read_text()).get("motors", {})
+    gains = [m["torque_gain_error"] for m in motors.values() if "torque_gain_error" in m]
+    r["torque_gain_error"] = float(np.mean(gains)) if gains else math.nan
     return r
+
+
+def mass_table(results: list[dict]) -> str:
+    """The final mass error of each drive against the motors' torque scale error (the mean of
+    the axles': eq. 3.32 sees m / k, not m), the naive batch fit's on the same drive, and pooled:
+    the RMS of each, of the mass error less the torque scale's, and their correlation."""
+    rows = ["| drive | mass err | torque scale err | mass err less torque scale | naive batch LS |",
+            "| --- | --- | --- | --- | --- |"]
+    e, k, nb = [], [], []
+    for r in results:
+        m, g = r["mass"]["err_rel"], r["torque_gain_error"]
+        n = r["naive"]["mass_err_rel"]
+        rows.append(f"| {r['name']} | {100 * m:+.2f} % | {100 * g:+.2f} % | {100 * (m - g):+.2f} % | "
+                    f"{100 * n:+.2f} % |")
+        e.append(m), k.append(g), nb.append(n)
+    e, k, nb = (np.array(x, float) for x in (e, k, nb))
+    ok = np.isfinite(e) & np.isfinite(k)
+
+    def rms(x):
+        return 100 * float(np.sqrt(np.nanmean(np.square(x))))
+    corr = float(np.corrcoef(e[ok], k[ok])[0, 1]) if ok.sum() > 2 else math.nan
+    rows.append(f"| **RMS** | {rms(e):.2f} % | {rms(k):.2f} % | {rms((e - k)[ok]):.2f} % | "
+                f"{rms(nb):.2f} % |")
+    return "\n".join(rows) + f"\n\nCorrelation of the mass error with the torque scale error: {corr:.2f}."
 
 
 def run_all(seeds: list[int], work: Path, jobs: int) -> list[dict]:
@@ -97,6 +129,7 @@ def main(argv=None) -> int:
     per_drive = drives_table(results)
     print(pooled)
     print(per_drive)
+    print(mass_table(results))
     print(ea.table(results))
     if a.doc and not a.seeds:
         ea.write_doc(a.doc, pooled, f"<!-- family-{a.set}:begin -->", f"<!-- family-{a.set}:end -->")
