@@ -76,10 +76,12 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from ..kernels import planar_inertia as planar
+from ..kernels.arrays import TickLists, block_rows, grow_block
 from ..units import SEATBELT_PREFIX
-from .base import Estimate, Estimator, TickInputs
-from ._common import (WHEELS, RHO_AIR, BlockAverage, VehicleConstants, estimate, finite, options,
-                      roll_corrected_accel, upstream_value)
+from .base import Estimate, Estimator, TickInputs, make_estimate
+from .blocks import EstimateBlock
+from ._common import RHO_AIR, VehicleConstants, estimate, finite, options
 from .rls import RecursiveLeastSquares
 
 SEATBELT_DEFAULTS = {
@@ -251,20 +253,30 @@ class SeatbeltInertiaEstimator(Estimator):
         return lf_m, math.sqrt(var_lf), Iz_m, math.sqrt(var_iz)
 
     def step(self, t: float, u: TickInputs, upstream: Mapping[str, Estimate]) -> list[Estimate]:
-        o = self.opt
         buckled, belts_ok = [], True
         for name, *_ in self.seats:
             b = u.get(SEATBELT_PREFIX + name)
             belts_ok &= finite(b)
             buckled.append(finite(b) and b > 0.5)
+        e = upstream.get("mass_kg")
+        mass = (e.value, e.std) if e is not None and e.valid and finite(e.value) else None
+        self._refresh(t, buckled, belts_ok, mass)
+        self._last = out = self._estimates(t)
+        return out
+
+    def _refresh(self, t: float, buckled: list[bool], belts_ok: bool, mass) -> None:
+        """The cached (l_f, I_z, y_cg) for this tick's belts and mass estimate (``mass``: its
+        value and std where it is valid, else None), recomputed when they are due."""
         n_occ_mass = sum(s[3] for s, bk in zip(self.seats, buckled) if bk)
         # without a valid mass estimate: the unladen vehicle plus nominal occupants, wide std
-        m_hat, sm, from_est = upstream_value(upstream, "mass_kg", self.m0 + n_occ_mass,
-                                             0.1 * self.m0)
+        if mass is None:
+            m_hat, sm, from_est = self.m0 + n_occ_mass, 0.1 * self.m0, False
+        else:
+            m_hat, sm, from_est = mass[0], mass[1] if finite(mass[1]) else 0.1 * self.m0, True
         key = (tuple(buckled), from_est)
         # recomputed every update period, on a change of occupancy or mass source, and after the
         # clock stepped back (a logger clock reset must not hold the old result until it catches up)
-        if key != self._key or not 0.0 <= t - self._t_calc < o["update_period_s"]:
+        if key != self._key or not 0.0 <= t - self._t_calc < self.opt["update_period_s"]:
             lf, slf, Iz, sIz = self._compute(m_hat, sm, buckled)
             y, sy = self.lateral(m_hat, sm, buckled)
             if not from_est:
@@ -275,15 +287,73 @@ class SeatbeltInertiaEstimator(Estimator):
                 lf, Iz = lf_n, Iz_n
             self._cached = (lf, slf, Iz, sIz, y, sy, belts_ok or bool(self.seats) is False)
             self._key, self._t_calc = key, t
+
+    def _estimates(self, t: float) -> list[Estimate]:
+        """The cached values as this tick's estimates."""
+        o = self.opt
         lf, slf, Iz, sIz, y, sy, ok = self._cached
         src = self.name
-        out = [estimate("cog_to_front_axle_m", lf, slf,
-                        ok and 0 < lf < self.vc.L and slf < o["valid_rel_std_lf"] * lf, t, src),
-               estimate("yaw_inertia_kgm2", Iz, sIz, ok and Iz > 0 and sIz < o["valid_rel_std_iz"] * Iz,
-                        t, src),
-               estimate("cog_lateral_m", y, sy, ok, t, src)]
-        self._last = out
-        return out
+        return [estimate("cog_to_front_axle_m", lf, slf,
+                         ok and 0 < lf < self.vc.L and slf < o["valid_rel_std_lf"] * lf, t, src),
+                estimate("yaw_inertia_kgm2", Iz, sIz,
+                         ok and Iz > 0 and sIz < o["valid_rel_std_iz"] * Iz, t, src),
+                estimate("cog_lateral_m", y, sy, ok, t, src)]
+
+    def _key_code(self) -> int:
+        """The cache's key (:meth:`_refresh`) as :meth:`step_block`'s codes number it (-1:
+        none)."""
+        if self._key is None:
+            return -1
+        belts, from_est = self._key
+        return sum(1 << i for i, b in enumerate(belts) if b) | (int(from_est) << len(belts))
+
+    def step_block(self, ticks, upstream, on_error=None) -> EstimateBlock:
+        """A block of ticks (:class:`~.blocks.TickBlock`, the upstream mass as a column): the
+        ticks where :meth:`step` recomputes found over the columns (a change of the belts or of
+        the mass source, the update period over, the clock stepped back), :meth:`_refresh` run
+        at those, the cached values published at every tick. Where the computation raises, that
+        tick publishes nothing (``on_error(self, t)``; without it the exception propagates)."""
+        n, t = len(ticks), ticks.t
+        vals, valid, _ = ticks.columns(self.optional_inputs)
+        held = np.where(valid == 1, vals, math.nan)          # TickInputs.get
+        fin = np.isfinite(held)
+        buckled, belts_ok = fin & (held > 0.5), fin.all(axis=1)
+        mass = upstream.columns(("mass_kg",))
+        from_est = mass[:, 2] == 1.0
+        ns = len(self.seats)
+        codes = (buckled.astype(np.int64) << np.arange(ns)).sum(axis=1) \
+            | (from_est.astype(np.int64) << ns)
+        data = np.empty((n, 3, 4))
+        data[:, :, 3] = t[:, None]
+        period, ts, i, last = self.opt["update_period_s"], t.tolist(), 0, -1
+        while i < n:
+            d = t[i:] - self._t_calc
+            due = np.flatnonzero((codes[i:] != self._key_code()) | ~((d >= 0.0) & (d < period)))
+            j = i + int(due[0]) if len(due) else n
+            data[i:j, :, :3] = self._rows()
+            last = j - 1 if j > i else last
+            if j == n:
+                break
+            try:
+                self._refresh(ts[j], buckled[j].tolist(), bool(belts_ok[j]),
+                              (mass[j, 0].item(), mass[j, 1].item()) if from_est[j] else None)
+            except Exception:
+                if on_error is None:
+                    raise
+                on_error(self, ts[j])
+                data[j] = (math.nan, math.nan, -1.0, math.nan)
+                i = j + 1
+                continue
+            data[j, :, :3] = self._rows()
+            last, i = j, j + 1
+        if last >= 0:
+            self._last = self._estimates(ts[last])
+        return EstimateBlock(self.name, ("cog_to_front_axle_m", "yaw_inertia_kgm2",
+                                         "cog_lateral_m"), data)
+
+    def _rows(self) -> list[list[float]]:
+        """(value, std, valid) of each cached estimate, as :meth:`_estimates` publishes them."""
+        return [[e.value, e.std, 1.0 if e.valid else 0.0] for e in self._estimates(0.0)]
 
     def summary(self) -> dict[str, Any]:
         return {e.name: e.as_dict() for e in self._last}
@@ -309,6 +379,12 @@ PLANAR_DEFAULTS = {
 
 
 class PlanarInertiaEstimator(Estimator):
+    """The planar method (module docstring). The whole tick is one kernel,
+    :func:`canest.kernels.planar_inertia.step`, over plain arrays (the RLS filter's, the block
+    average's, the options, the tick's inputs and the upstream estimates), run as Python or
+    compiled (``CANEST_JIT``); this class puts the inputs into its arrays and its outputs into
+    estimates."""
+
     name = "planar_inertia"
     inputs = ("accel_x", "accel_y", "yaw_rate", "steering_wheel_angle")
 
@@ -323,83 +399,66 @@ class PlanarInertiaEstimator(Estimator):
                                          r=o["residual_std_n"] ** 2, learn_r=True,
                                          r_floor=(0.2 * o["residual_std_n"]) ** 2, outlier_sigma=5.0,
                                          r_inflation=o["std_inflation"] ** 2)
-        self._blocks = BlockAverage(o["block_s"], min_samples=3)
-        self.t_learned = math.nan
+        self._prm = planar.params(o, self.vc)
+        self._sf = planar.new_state()
+        self._inputs = TickLists(planar.step, planar.ROLES, planar.UPSTREAM, 0)
+        self._blk = np.zeros((block_rows(o["block_s"]), 3))
+        self._smp, self._mean = np.zeros(3), np.zeros(3)
+        self._keys = np.full((2, planar.N_KEY), math.nan)   # what the outputs are of
+        self._out = np.zeros(4 * len(planar.OUTPUTS))
         self._last: list[Estimate] = []
-        self._out_key = b""
 
-    def _sample(self, u: TickInputs, upstream: Mapping[str, Estimate]):
-        vc, o = self.vc, self.opt
-        delta = u.get("steering_wheel_angle") / vc.i_s
-        a_x, a_y = u.get("accel_x"), roll_corrected_accel(u.get("accel_y"), upstream)[0]
-        ve = upstream.get("vx_mps")
-        rd = upstream.get("yaw_accel_radps2")
-        if not finite(delta, a_x, a_y) or ve is None or not ve.valid or rd is None or not rd.valid:
-            return None
-        if abs(delta) < o["min_steer_rad"] or abs(a_y) < o["min_ay_mps2"] or ve.value < o["v_min_mps"]:
-            return None
-        ap = upstream.get("accel_x_plausible")
-        if ap is not None and (not ap.valid or ap.value < 0.5):
-            return None
-        fx = [upstream.get(f"fx_{w}_n") for w in WHEELS]
-        if any(e is None or not e.valid for e in fx):
-            return None
-        m, _, _ = upstream_value(upstream, "mass_kg", vc.m, 0.1 * vc.m)
-        cda, _, _ = upstream_value(upstream, "drag_area_m2", 0.3 * vc.A_f, 0.2)
-        fr, _, _ = upstream_value(upstream, "rolling_resistance_coeff", 0.012, 0.005)
-        be = upstream.get("accel_offset_x_mps2")
-        b, sb = (be.value, be.std) if be is not None and be.valid and finite(be.std) else (0.0, 0.1)
-        Fxf = fx[0].value + fx[1].value
-        Fxr = fx[2].value + fx[3].value
-        # the longitudinal balance is divided by sin δ: its error (a few % of the F_x sum, the
-        # accelerometer's offset as far as it is known) grows by 1/sin δ — a sample where it
-        # would be a large share of F_y says nothing about l_f and I_z
-        s_fx = o["fx_rel_std"] * (abs(Fxf) + abs(Fxr)) + m * math.hypot(sb, o["accel_x_std_mps2"])
-        if s_fx / abs(math.sin(delta)) > o["max_fy_error_share"] * m * abs(a_y):
-            return None
-        v = ve.value
-        # F_x are slip forces: the rolling resistance f_r m g is a separate force on the body
-        Fyf = (Fxf * math.cos(delta) + Fxr - fr * m * vc.g - 0.5 * o["rho_air"] * cda * v * v
-               - m * (a_x - b)) / math.sin(delta)
-        Fyr = m * a_y - Fyf * math.cos(delta) - Fxf * math.sin(delta)
-        return vc.L * Fyr, np.array([m * a_y, -rd.value])
-
-    def _agrees(self, other: Estimate | None, value: float, std: float) -> bool:
-        """The planar value is within ``consistency_sigma`` of the seatbelt method's (two methods
-        that disagree: the planar one, on data with unmodelled forces, is the suspect); true when
-        there is no seatbelt estimate to compare with."""
-        if other is None or not other.valid or not finite(other.value, other.std, value, std):
-            return True
-        return abs(value - other.value) <= self.opt["consistency_sigma"] * math.hypot(std, other.std)
+    @property
+    def t_learned(self) -> float:
+        """The time of the last RLS update (the estimates' t_updated; NaN: never)."""
+        return float(self._sf[planar.T_LEARNED])
 
     def step(self, t: float, u: TickInputs, upstream: Mapping[str, Estimate]) -> list[Estimate]:
-        block = self._blocks.add(t, self._sample(u, upstream))
-        if block is not None and self.rls.update(block[1], block[0]):
-            self.t_learned = t
-        rls = self.rls
-        # the estimates change only with the RLS state (an update, a reset, a restore) and the
-        # agreement with the seatbelt method: the same (immutable) objects are published again
-        # in between
-        (lf, Iz), (slf, sIz) = rls.theta, rls.std()
-        # eq. 3.25 at steady state is l_f = L F_yr / (m a_y): a relative error of the model's
-        # F_yr is l_f's, and it is systematic (the same in every sample: no RLS averages it away)
-        eps = self.opt["fy_model_rel_std"]
-        slf, sIz = math.hypot(slf, eps * lf), math.hypot(sIz, eps * Iz)
-        agree_lf = self._agrees(upstream.get("cog_to_front_axle_m"), lf, slf)
-        agree_iz = self._agrees(upstream.get("yaw_inertia_kgm2"), Iz, sIz)
-        key = rls.theta.tobytes() + rls.P.tobytes() + repr(
-            (rls.n_updates, self.t_learned, agree_lf, agree_iz)).encode()
-        if key == self._out_key:
-            return self._last
-        src = self.name
-        tl = self.t_learned
-        out = [estimate("cog_to_front_axle_m_planar", lf, slf,
-                        rls.n_updates > 20 and 0 < lf < self.vc.L and slf < 0.1 * self.vc.L and agree_lf,
-                        tl, src),
-               estimate("yaw_inertia_kgm2_planar", Iz, sIz,
-                        rls.n_updates > 20 and Iz > 0 and sIz < 0.3 * abs(Iz) and agree_iz, tl, src)]
-        self._last, self._out_key = out, key
-        return out
+        """One tick: the inputs into arrays, :func:`canest.kernels.planar_inertia.step`, its
+        outputs as estimates (the same objects again while they do not change)."""
+        vals, valid, _, up = self._inputs.fill(u, upstream)
+        self._grow()
+        if planar.step(float(t), *self.rls.arrays(), self._sf, self._prm, vals, valid, up,
+                       self._blk, self._smp, self._mean, self._keys, self._out):
+            self._last = self._estimates()
+        return self._last
+
+    def step_block(self, ticks, upstream, on_error=None) -> EstimateBlock:
+        """A block of ticks (:class:`~.blocks.TickBlock`, the upstream estimates as columns):
+        :func:`canest.kernels.planar_inertia.step_block` over the rows (as Python,
+        :func:`~canest.kernels.planar_inertia.step` on each), the outputs :meth:`step` gives
+        tick by tick."""
+        n = len(ticks)
+        vals, valid, _ = ticks.columns(planar.ROLES)
+        up = upstream.columns(planar.UPSTREAM)
+        outs = np.empty((n, 4 * len(planar.OUTPUTS)))
+        rls, st = self.rls.arrays(), (self._sf, self._prm)
+        if planar.step_block.runs_python:
+            vals_l, valid_l, up_l = vals.tolist(), valid.tolist(), up.tolist()
+            for k, t in enumerate(ticks.t.tolist()):
+                self._grow()
+                planar.step(t, *rls, *st, vals_l[k], valid_l[k], up_l[k], self._blk, self._smp,
+                            self._mean, self._keys, self._out)
+                outs[k] = self._out
+        else:
+            k = 0
+            while k < n:
+                self._grow()
+                k = planar.step_block(k, ticks.t, *rls, *st, vals, valid, up, self._blk,
+                                      self._smp, self._mean, self._keys, self._out, outs)
+        if n:
+            self._last = self._estimates()
+        return EstimateBlock(self.name, planar.OUTPUTS, outs.reshape(n, -1, 4))
+
+    def _grow(self) -> None:
+        if self._sf[planar.BLOCK_N] >= self._blk.shape[0]:
+            self._blk = grow_block(self._blk, self._sf[planar.BLOCK_N])
+
+    def _estimates(self) -> list[Estimate]:
+        vals = self._out.tolist()
+        return [make_estimate(name, vals[4 * i], vals[4 * i + 1], vals[4 * i + 2] == 1.0,
+                              vals[4 * i + 3], self.name)
+                for i, name in enumerate(planar.OUTPUTS)]
 
     def summary(self) -> dict[str, Any]:
         return {e.name: e.as_dict() for e in self._last}
