@@ -141,12 +141,21 @@ class SeatbeltInertiaEstimator(Estimator):
         self._key = None
         self._cached = (self.lf0, 0.0, self.Iz0, 0.0, 0.0, 0.0, False)
         self._last: list[Estimate] = []
+        self._loads_of: dict[tuple, tuple] = {}
+        self._split_of: tuple = (None, None)    # the last split and what it was of
 
     def _loads(self, buckled: list[bool]):
-        """Arrays (mass, x, y) of the buckled seats' nominal occupants."""
-        occ = [(mo, x, y) for (n, x, y, mo), b in zip(self.seats, buckled) if b]
-        return (np.array([p[0] for p in occ], float), np.array([p[1] for p in occ], float),
-                np.array([p[2] for p in occ], float))
+        """Arrays (mass, x, y) of the buckled seats' nominal occupants (made once per set of
+        buckled seats, read-only)."""
+        key = tuple(bool(b) for b in buckled)
+        got = self._loads_of.get(key)
+        if got is None:
+            occ = [(mo, x, y) for (n, x, y, mo), b in zip(self.seats, key) if b]
+            got = tuple(np.array([p[i] for p in occ], float) for i in range(3))
+            for a in got:
+                a.setflags(write=False)
+            self._loads_of[key] = got
+        return got
 
     def point_masses(self, buckled: list[bool], dev_kg, cargo_kg, cargo_x):
         """(l_f, I_z) of the unladen car plus the buckled seats' occupants, heavier in total by
@@ -194,7 +203,10 @@ class SeatbeltInertiaEstimator(Estimator):
         """The occupants/cargo split of the mass above the unladen car, ``mo`` the buckled seats'
         nominal occupant masses: the cargo masses ``c`` and their posterior weights ``w``, the
         occupants' total deviation ``dev`` for each and its std ``s_dev``, the occupants' std and
-        correlation."""
+        correlation (the last one kept: :meth:`_compute` and :meth:`lateral` split alike)."""
+        key = (m_hat, sm, mo.tobytes())
+        if self._split_of[0] == key:
+            return self._split_of[1]
         o = self.opt
         n_occ, M_O = len(mo), float(mo.sum())
         so, rho = o["occupant_std_kg"], o["occupant_correlation"]
@@ -203,7 +215,11 @@ class SeatbeltInertiaEstimator(Estimator):
         c, w = self.cargo_posterior(m_hat - self.m0 - M_O, so2 + sm2)
         k = so2 / (so2 + sm2)                            # share of a residual the occupants take
         dev = (m_hat - self.m0 - M_O - c) * k
-        return c, w, dev, math.sqrt(so2 * sm2 / (so2 + sm2)), so, rho
+        for a in (c, w, dev):
+            a.setflags(write=False)
+        out = c, w, dev, math.sqrt(so2 * sm2 / (so2 + sm2)), so, rho
+        self._split_of = (key, out)
+        return out
 
     def lateral(self, m_hat: float, sm: float, buckled: list[bool]) -> tuple[float, float]:
         """Posterior mean and std of the lateral CoG (left positive, m): the unladen car's
