@@ -17,6 +17,8 @@ around their equations.
   summation, block averages, the tick's inputs).
 - :mod:`.tyre_forces`: the tyre-force estimator's whole tick (F_z, F_x per wheel, F_y per axle
   and wheel), its arrays named in :mod:`.tyre_forces_layout`.
+- :mod:`.planar_inertia`: the planar inertia estimator's whole tick (the sample of the planar
+  equations, its gate, the block average, the RLS update, l_f and I_z), and a block of ticks.
 - :mod:`.fp`: ``x ** 2`` and ``math.hypot`` with CPython's bits, compiled too.
 - :mod:`.planner`: the excitation planner's tick (the state machine, the ramp, the abort
   conditions), on :mod:`.planner_gates` (its gates, and the lists its Python path computes on)
