@@ -411,10 +411,10 @@ class PlanarInertiaEstimator(Estimator):
         self.opt.update(overrides)
         o = self.opt
         th0 = np.array([self.vc.l_f, self.vc.I_z])
-        self.rls = RecursiveLeastSquares(th0, [o["lf_prior_std_m"] ** 2, (o["iz_prior_rel_std"] * self.vc.I_z) ** 2],
-                                         r=o["residual_std_n"] ** 2, learn_r=True,
-                                         r_floor=(0.2 * o["residual_std_n"]) ** 2, outlier_sigma=5.0,
-                                         r_inflation=o["std_inflation"] ** 2)
+        p0 = [o["lf_prior_std_m"] ** 2, (o["iz_prior_rel_std"] * self.vc.I_z) ** 2]
+        self.rls = RecursiveLeastSquares(th0, p0, r=o["residual_std_n"] ** 2, learn_r=True,
+                                         r_floor=(0.2 * o["residual_std_n"]) ** 2,
+                                         outlier_sigma=5.0, r_inflation=o["std_inflation"] ** 2)
         self._prm = planar.params(o, self.vc)
         self._sf = planar.new_state()
         self._inputs = TickLists(planar.step, planar.ROLES, planar.UPSTREAM, 0)
