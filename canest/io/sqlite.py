@@ -1,9 +1,12 @@
 """SQLite recordings (python-can's ``SqliteWriter`` layout, canest's writer too) read by columns.
 
-The table ``messages (ts, arbitration_id, extended, remote, error, dlc, data)`` is read with one
-query, ``fetchmany`` rows at a time, each batch turned into columns at once (the payloads joined
-and scattered into the data array), never into one message object per row. The rows mean what
-they mean to python-can's ``SqliteReader``; on top of it, as for every format canest reads:
+The table ``messages (ts, arbitration_id, extended, remote, error, dlc, data)`` is read in
+chunks of ``batch_size`` rows in rowid order (the order of python-can's ``SELECT *``), each chunk
+by one aggregate query (:mod:`canest.io.sqlite_columns`) that returns its columns as a few long
+strings and one blob of the payloads, which numpy reads: no Python object per row. A chunk that
+holds anything but plain values (a NULL, text or a blob where a number belongs, a time SQLite
+cannot hand over exactly) is read row by row instead, with the same result as the rows mean
+to python-can's ``SqliteReader``. On top of it, as for every format canest reads:
 
 - the layout has no channel column: every frame is ``can0``, counted as unassigned (the replay
   warns); no CAN FD flag either: a frame of more than 8 bytes is CAN FD;
@@ -26,6 +29,7 @@ from .candump import LineIssue, ParseResult
 from .channels import FIRST
 from .linechecks import bad_frames
 from .sources import open_error
+from .sqlite_columns import Columns, iter_columns
 
 COLUMNS = ("ts", "arbitration_id", "extended", "remote", "error", "dlc", "data")
 
@@ -49,23 +53,23 @@ def iter_sqlite(path, batch_size: int = 65536, progress=None) -> Iterator[ParseR
             yield from python_can_fallback(path, batch_size, progress,
                                            f"table messages has columns {', '.join(cols) or 'none'}")
             return
-        cur = con.execute(f"SELECT {', '.join(COLUMNS)} FROM messages")
         row, last_t = 0, None
+        parts = iter_columns(con, batch_size)
         while True:
             try:
-                rows = cur.fetchmany(batch_size)
+                c = next(parts, None)
             except sqlite3.DatabaseError as e:
                 res = ParseResult(FrameBatch.empty())
                 res.issues.append(LineIssue(row + 1, f"database is corrupt after row {row}: {e}",
                                             unit="frame", t=last_t))
                 yield res
                 return
-            if not rows:
+            if c is None:
                 return
-            res = _chunk(rows, row, last_t)
+            res = _chunk(c, row, last_t)
             if len(res.batch):
                 last_t = float(res.batch.timestamp[-1])
-            row += len(rows)
+            row += len(c.t)
             if progress is not None:
                 progress(None)
             yield res
@@ -73,34 +77,21 @@ def iter_sqlite(path, batch_size: int = 65536, progress=None) -> Iterator[ParseR
         con.close()
 
 
-def _ints(values: tuple, default: int = 0) -> np.ndarray:
-    try:
-        return np.fromiter(values, np.int64, len(values))
-    except TypeError:                       # NULLs (or text) in the column
-        return np.array([default if v is None else int(v) for v in values], np.int64)
-
-
-def _chunk(rows: list, first: int, last_t: Optional[float]) -> ParseResult:
-    ts, aid, ext, remote, error, dlc, data = zip(*rows)
-    t = np.array(ts, np.float64)            # NULL: nan (an issue)
-    aid = _ints(aid)
-    ext, remote, error = (_ints(c) != 0 for c in (ext, remote, error))
-    if set(map(type, data)) != {bytes}:      # NULLs, text or memoryviews: as bytes
-        data = tuple(b"" if d is None else bytes(d) for d in data)
-    payload = data
-    n = np.fromiter(map(len, payload), np.int64, len(payload))
-    dlc = _ints(dlc, -1)
-    dlc = np.where(dlc < 0, n, dlc)
+def _chunk(c: Columns, first: int, last_t: Optional[float]) -> ParseResult:
+    t, aid, n = c.t, c.aid, c.n
+    dlc = np.where(c.dlc < 0, n, c.dlc)
     fd = n > 8                                  # no FD column: the length says it
-    other = remote | error
-    bad, why = bad_frames(t, aid, ext, fd, dlc, n)
+    other = c.remote | c.error
+    bad, why = bad_frames(t, aid, c.ext, fd, dlc, n)
     bad &= ~other
     good = np.flatnonzero(~other & ~bad)
-    res = ParseResult(_batch(t, aid, ext, fd, n, payload, good))
+    res = ParseResult(_batch(c, fd, good))
     res.unassigned = len(good)
-    res.remote_frames, res.error_frames = int(remote.sum()), int((error & ~remote).sum())
-    res.other_frames = [Frame(float(t[i]), FIRST, int(aid[i]), bool(ext[i]), False, payload[i],
-                              bool(remote[i]), bool(error[i]))
+    res.remote_frames, res.error_frames = int(c.remote.sum()), int((c.error & ~c.remote).sum())
+    start = np.cumsum(n) - n
+    res.other_frames = [Frame(float(t[i]), FIRST, int(aid[i]), bool(c.ext[i]), False,
+                              c.flat[start[i]:start[i] + n[i]].tobytes(), bool(c.remote[i]),
+                              bool(c.error[i]))
                         for i in np.flatnonzero(other).tolist()]
     prev = last_t
     for i in np.flatnonzero(bad).tolist():
@@ -112,20 +103,21 @@ def _chunk(rows: list, first: int, last_t: Optional[float]) -> ParseResult:
     return res
 
 
-def _batch(t, aid, ext, fd, n, payload: list, rows: np.ndarray) -> FrameBatch:
+def _batch(c: Columns, fd: np.ndarray, rows: np.ndarray) -> FrameBatch:
     if not len(rows):
         return FrameBatch.empty()
+    n = c.n
     ln = n[rows]
     w = max(8, int(ln.max()))
-    data = np.zeros((len(rows), w), np.uint8)
-    keep = payload if len(rows) == len(payload) else [payload[i] for i in rows.tolist()]
-    flat = np.frombuffer(b"".join(keep), np.uint8)
-    if flat.size:
-        r = np.repeat(np.arange(len(rows)), ln)
-        c = np.arange(flat.size) - np.repeat(np.cumsum(ln) - ln, ln)
-        data[r, c] = flat
+    if len(rows) == len(n) and w == 8 and (ln == 8).all():
+        data = c.flat.reshape(-1, 8).copy()          # the usual chunk: every payload 8 bytes
+    else:
+        start = (np.cumsum(n) - n)[rows]
+        col = np.arange(w)
+        idx = np.minimum(start[:, None] + col, max(len(c.flat) - 1, 0))
+        data = np.where(col < ln[:, None], c.flat[idx] if len(c.flat) else 0, 0).astype(np.uint8)
     fdr = fd[rows]
-    return FrameBatch(t[rows], np.zeros(len(rows), np.int16), [FIRST], aid[rows].astype(np.uint32),
-                      ext[rows], fdr, ln.astype(np.uint8), data,
+    return FrameBatch(c.t[rows], np.zeros(len(rows), np.int16), [FIRST], c.aid[rows].astype(np.uint32),
+                      c.ext[rows], fdr, ln.astype(np.uint8), data,
                       bitrate_switch=np.zeros(len(rows), bool) if fdr.any() else None,
                       error_state_indicator=np.zeros(len(rows), bool) if fdr.any() else None)
