@@ -163,3 +163,89 @@ def test_sqlite_text_where_a_number_belongs_is_not_read_as_columns(tmp_path, row
     con.commit()
     assert read_columns(con, 1, 3) is None and read_columns(con, 4, 4) is None
     assert read_columns(con, 3, 3) is not None
+
+
+# ---- CSV -------------------------------------------------------------------------------------------
+@pytest.fixture
+def column_lines(monkeypatch):
+    """How many lines the CSV column parser took: a list of counts, one per block."""
+    import canest.io.csvcols as cc
+
+    taken = []
+    real = cc.parse
+
+    def spy(arr, starts, ends, first_line):
+        got = real(arr, starts, ends, first_line)
+        taken.append(0 if got is None else len(got[0]))
+        return got
+    monkeypatch.setattr(cc, "parse", spy)
+    return taken
+
+
+def _python_can_csv(path: Path, msgs: list[can.Message]) -> None:
+    with can.CSVWriter(str(path)) as w:
+        for m in msgs:
+            w.on_message_received(m)
+
+
+def test_csv_columns_are_python_can_s_lines_exactly(tmp_path, column_lines, monkeypatch):
+    import canest.io.textfast as tf
+
+    monkeypatch.setattr(tf, "CHUNK", 30_000)                   # lines across many blocks
+    msgs = _messages(6000)
+    # times of every length python-can writes: relative, epoch, more than 15 digits, tiny, zero
+    for i, t in ((0, 0.0), (1, 3.25), (2, 123456.000001), (3, 1699999999.1234567), (4, 1.5e-05),
+                 (5, 46408.58493), (6, 0.1 + 0.2)):
+        msgs[i].timestamp = t
+    p = tmp_path / "x.csv"
+    _python_can_csv(p, msgs)
+    want_data, want_other = _python_can(p)
+    data, other, issues = _exact(p)
+    assert not issues
+    assert data == want_data and other == want_other
+    assert len(column_lines) > 5
+    assert sum(column_lines) == len(data) - 1                  # all but the 1.5e-05 line
+    assert sum(d[4] for d in data) > 50 and sum(not d[5] for d in data) > 400
+
+
+@pytest.mark.parametrize("line, why", [
+    (b"1000.5,0x123,2,0,0,2,ESM=", "flags must be 0 or 1"),              # python-can reads 0
+    (b"1000.5,0x123,0,0,0,3,ESM=", "DLC 3 but 2 data bytes"),
+    (b"1000.5,0x123,0,0,0,2,E=M=", "Incorrect padding"),                  # python-can raises
+    (b"1000.5,0x123,0,0,0,2,ES*M=", None),                                # non-base64 char skipped
+    (b"1000.5,0x123,0,0,0,2,ESM", "Incorrect padding"),
+    (b"1000.5,0x123,0,0,0,1,RQ==", None),                                 # padding: 1 byte
+    (b"1000.5,0X123,0,0,0,2,ESM=", None),                                 # 0X: python-can's int()
+    (b"1000.5 ,0x123,0,0,0,2,ESM=", None),                                # python-can's float()
+])
+def test_csv_lines_the_columns_leave_read_as_python_can_reads_them(tmp_path, column_lines, line, why):
+    """A line of another form among plain lines: not taken as columns; read by the line parser or
+    python-can's reader (its lenient base64, int() and float()), or an issue naming the line."""
+    msgs = [m for m in _messages(300) if not (m.is_remote_frame or m.is_error_frame)]
+    p = tmp_path / "x.csv"
+    _python_can_csv(p, msgs)
+    lines = p.read_bytes().splitlines(keepends=True)
+    lines.insert(150, line + b"\n")
+    p.write_bytes(b"".join(lines))
+    data, _, issues = _exact(p)
+    assert sum(column_lines) == len(msgs) + (line.endswith(b"RQ=="))
+    if why is None:
+        ref = tmp_path / "ref.csv"
+        ref.write_bytes(b"".join(lines))
+        assert not issues and data == _python_can(ref)[0] and len(data) == len(msgs) + 1
+    else:
+        assert [(i.line, i.unit) for i in issues] == [(151, "line")] and why in issues[0].message
+        assert len(data) == len(msgs)
+
+
+def test_csv_with_crlf_lines_and_a_cut_last_line(tmp_path, column_lines):
+    msgs = [m for m in _messages(400) if not (m.is_remote_frame or m.is_error_frame)]
+    p = tmp_path / "x.csv"
+    _python_can_csv(p, msgs)
+    body = p.read_bytes().replace(b"\n", b"\r\n")
+    p.write_bytes(body + b"1000.9,0x12")                         # cut inside the last line
+    ref = tmp_path / "ref.csv"
+    ref.write_bytes(body)
+    data, _, issues = _exact(p)
+    assert data == _python_can(ref)[0] and sum(column_lines) == len(msgs)
+    assert len(issues) == 1 and issues[0].line == len(msgs) + 2

@@ -36,6 +36,7 @@ from ..frame import FrameBatch
 from .candump import ParseResult
 from .channels import FIRST, NO_CHANNEL_COLUMN, channel_name
 from .compression import CompressedStreamError, open_read
+from .csvcols import lengths_ok
 from .linekinds import ERROR_FRAME, FRAME, line_kind
 from .sources import open_error
 
@@ -197,11 +198,8 @@ def parse_lines(spec: Spec, chunk: bytes, first_line: int) -> Rows:
         flat = np.concatenate((flat, np.zeros(1, np.uint8)))     # rows with no payload index 0
         ntok_flat = np.maximum(ntok, 0)
         v = np.array([int(x) for x in length], np.int64)
-        fd = ntok > 8                        # no FD column: the length says it
+        fd, ok = lengths_ok(ntok, v)         # no FD column: the length says it
         n = ntok_flat
-        code_ok = np.isin(v, (9, 10, 11, 12, 13, 14, 15, 12, 16, 20, 24, 32, 48, 64))
-        ok = (ntok >= 0) & np.where(fd, (n <= 64) & ((n == v) | ((v <= 15) & (n == _DLC2LEN[np.clip(v, 0, 15)]))),
-                                   (n == v) | ((n == 8) & code_ok))
         ntok = ntok_flat
         brs = esi = np.zeros(len(rows), bool)
     else:
@@ -239,14 +237,19 @@ def parse_lines(spec: Spec, chunk: bytes, first_line: int) -> Rows:
 
 def parse_block(spec: Spec, chunk: bytes, first_line: int) -> Rows:
     """:func:`parse_lines`, the runs of lines of one layout taken as columns first
-    (:mod:`canest.io.textcols`)."""
-    from . import textcols
+    (:mod:`canest.io.textcols`; CSV's lines by :mod:`canest.io.csvcols`)."""
+    from . import csvcols, textcols
 
     arr = np.frombuffer(chunk, np.uint8)
     ends = np.flatnonzero(arr == 10)
     starts = np.concatenate(([0], ends[:-1] + 1))
     done = np.zeros(len(ends), bool)
     batches = []
+    if spec.length == "csv":                   # the lines of python-can's form as columns
+        got = csvcols.parse(arr, starts, ends, first_line)
+        if got is not None:
+            done[got[0]] = True
+            batches.append(got[1])
     for idx, m in textcols.groups(arr, starts, ends) if spec.layout else ():
         for _pattern in range(8):          # the lines of each blank pattern (IDs of 2, 3, 8 digits)
             same = np.flatnonzero(textcols.same_blanks(m))
