@@ -81,7 +81,9 @@ def _payload(col: Optional[np.ndarray], length: np.ndarray) -> tuple[np.ndarray,
     dl = np.minimum(length.astype(np.int64), width)
     w = max(8, int(dl.max(initial=0)))
     data = data[:, :w].copy() if data.shape[1] >= w else np.pad(data, ((0, 0), (0, w - data.shape[1])))
-    data[np.arange(w)[None, :] >= dl[:, None]] = 0
+    short = np.flatnonzero(dl < w)                 # the rows with bytes to clear past their length
+    if len(short):
+        data[short] = np.where(np.arange(w)[None, :] < dl[short, None], data[short], 0)
     return data, dl.astype(np.uint8)
 
 
@@ -89,7 +91,13 @@ def _channels(rec: np.ndarray, kind: str) -> tuple[np.ndarray, list[str]]:
     bus = _field(rec, kind, "BusChannel")
     if bus is None:
         return np.zeros(len(rec), np.int16), [channel_name(None, ".mf4")]
-    vals, inv = np.unique(bus.astype(np.int64), return_inverse=True)
+    bus = bus.astype(np.int64)
+    if len(bus) and 0 <= bus.min() and bus.max() < 1 << 16:    # bus numbers: counted, not sorted
+        vals = np.flatnonzero(np.bincount(bus))
+        index = np.zeros(int(vals[-1]) + 1, np.int16)
+        index[vals] = np.arange(len(vals))
+        return index[bus], [channel_name(int(v), ".mf4") for v in vals]
+    vals, inv = np.unique(bus, return_inverse=True)
     return inv.astype(np.int16).ravel(), [channel_name(int(v), ".mf4") for v in vals]
 
 
@@ -173,7 +181,7 @@ def iter_mf4(path, batch_size: int = 65536, progress=None) -> Iterator[ParseResu
     try:
         from asammdf import MDF
 
-        mdf = MDF(str(path))
+        mdf = MDF(str(path), process_bus_logging=False)
         mdf.configure(read_fragment_size=FRAGMENT_BYTES)
         start = mdf.header.start_time.timestamp()
         groups = bus_groups(mdf)
