@@ -249,3 +249,27 @@ def test_csv_with_crlf_lines_and_a_cut_last_line(tmp_path, column_lines):
     data, _, issues = _exact(p)
     assert data == _python_can(ref)[0] and sum(column_lines) == len(msgs)
     assert len(issues) == 1 and issues[0].line == len(msgs) + 2
+
+
+# ---- MF4 -------------------------------------------------------------------------------------------
+def test_mf4_is_read_without_asammdf_s_bus_logging_processing(tmp_path, monkeypatch):
+    """asammdf's own pass over the bus-logging groups at open (IDs, DBC attachments) is not paid:
+    the frames are python-can's all the same."""
+    pytest.importorskip("asammdf")
+    from asammdf.blocks import mdf_v4
+
+    p = tmp_path / "x.mf4"
+    with can.MF4Writer(str(p)) as w:
+        for m in _messages(2000):
+            w.on_message_received(m)
+    want = [(m.timestamp, m.arbitration_id, m.is_extended_id, bytes(m.data))
+            for m in can.MF4Reader(str(p)) if not (m.is_remote_frame or m.is_error_frame)]
+
+    def processed(self):
+        raise AssertionError("bus logging processed")
+    monkeypatch.setattr(mdf_v4.MDF4, "_process_bus_logging", processed)
+    got, issues = [], []
+    for r in iter_recording(p):
+        got += [(f.timestamp, f.arbitration_id, f.is_extended, f.data) for f in r.batch.frames()]
+        issues += r.issues
+    assert not issues and got == want and len(got) > 1900

@@ -26,7 +26,7 @@ FORMATS: dict[str, Format] = {
     ".blf": Format("blf", "python-can", False, True),      # numpy over the containers (canest.io.blf)
     ".csv": Format("python-can", "python-can", True, False),
     # python-can 4.6's SqliteWriter drops messages (see canest.io.writers): canest writes the layout
-    ".db": Format("sqlite", "sqlite", False, False),        # one query, by columns (canest.io.sqlite)
+    ".db": Format("sqlite", "sqlite", False, False),        # a query per rowid range, by columns (canest.io.sqlite)
     ".log": Format("candump", "candump", True, True),
     ".mf4": Format("mf4", "python-can", False, True),      # asammdf's arrays (canest.io.mf4)
     # written by python-can's TRCWriter with CAN FD lines (canest.io.trcwriter)

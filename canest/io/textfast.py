@@ -2,7 +2,8 @@
 
 Most lines of a recording are plain data frames of one layout. A block of lines (4 MB) is read
 as columns: the lines of one length and blank pattern with numpy (:mod:`canest.io.textcols`),
-the others through one regular expression over the block (``findall``: every line gives its
+CSV's lines of python-can's form with numpy (:mod:`canest.io.csvcols`), the others through one
+regular expression over the block (``findall``: every line gives its
 fields, or its text when it is not such a frame), with no message object per line:
 
 - ASC (hex base): ``<time> <channel> <id>[x] Rx|Tx d <DLC> <bytes>…`` — classic CAN frames;
