@@ -9,8 +9,13 @@ through canest's (:func:`canest.io.writers.write_log`), and ``.mf4`` in python-c
 process (wall time, peak RSS), and asammdf's own ``MDF(FILE).extract_bus_logging`` of the MF4
 with the same DBC (whole process) for comparison.
 
+Each replay's wall time and CPU time (user + system: less of the other jobs' load on a shared
+machine), the fastest of ``--repeat`` runs (the formats in turn), and whether its summary is
+candump's (for CSV and SQLite, which have no channel column, all but what depends on the
+channels: the frames, times, remote and error frames, issues).
+
 Usage: python benchmarks/format_replay.py [--frames 1000000] [--formats .log .mf4 ...]
-                                          [--keep DIR] [--json OUT.json]
+                                          [--keep DIR] [--json OUT.json] [--repeat N]
 """
 from __future__ import annotations
 
@@ -81,27 +86,71 @@ def write_format(src: Path, out: Path, batch) -> None:
         write_log(out, batch)
 
 
-def run(cmd: list[str]) -> tuple[float, float]:
-    """(wall s, peak RSS MB) of a child process."""
+def run(cmd: list[str]) -> tuple[float, float, float]:
+    """(wall s, CPU s (user + system), peak RSS MB) of a child process."""
     t0 = time.perf_counter()
     p = subprocess.Popen(cmd, cwd=str(ROOT), stdout=subprocess.DEVNULL)
     _pid, status, ru = os.wait4(p.pid, 0)
     wall = time.perf_counter() - t0
     if os.waitstatus_to_exitcode(status) != 0:
         raise SystemExit(f"failed ({status}): {' '.join(cmd)}")
-    return wall, ru.ru_maxrss / 1024.0
+    return wall, ru.ru_utime + ru.ru_stime, ru.ru_maxrss / 1024.0
+
+
+# what a recording's own file and run put in the summary; without a channel column (CSV, SQLite)
+# every frame is can0's, so what depends on the channels differs too
+_OWN = {"input", "wall_time_s", "channel_warnings"}
+_BY_CHANNEL = {"decoded_frames", "unknown_id_frames", "unknown_ids", "roles", "estimates", "channels",
+               "invalid_frames", "invalid_by_reason", "invalid_by_message", "decode_errors",
+               "checksum_unchecked", "ticks"}
+
+
+def _same(a, b) -> bool:
+    """Equal, numbers to 1e-9 relative (an MF4 stores its times as offsets from its start)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    if isinstance(a, float) and isinstance(b, float):
+        return a == b or abs(a - b) <= 1e-9 * max(abs(a), abs(b))
+    return a == b
+
+
+def summary_differs(ref: dict, s: dict, no_channel: bool) -> list[str]:
+    """The summary keys where ``s`` is not candump's ``ref``."""
+    skip = _OWN | (_BY_CHANNEL if no_channel else set())
+    return sorted(k for k in set(ref) | set(s) if k not in skip and not _same(ref.get(k), s.get(k)))
 
 
 def replay(path: Path, summary: Path) -> dict:
-    wall, rss = run([sys.executable, "-m", "canest", "replay", str(path), "-c", str(CONFIG),
-                     "--tick-hz", "1", "--summary", str(summary), "--no-progress"])
+    wall, cpu, rss = run([sys.executable, "-m", "canest", "replay", str(path), "-c", str(CONFIG),
+                          "--tick-hz", "1", "--summary", str(summary), "--no-progress"])
     s = json.loads(summary.read_text())
-    return {"wall_s": wall, "peak_rss_mb": rss, "frames": s["frames"],
-            "decoded": s["decoded_frames"]}
+    return {"wall_s": wall, "cpu_s": cpu, "peak_rss_mb": rss, "frames": s["frames"],
+            "decoded": s["decoded_frames"], "summary": s}
 
 
 ASAMMDF = ("import sys; from asammdf import MDF; "
            "MDF(sys.argv[1]).extract_bus_logging({'CAN': [(sys.argv[2], 0)]})")
+
+
+def print_table(rows: list[dict], ref: dict | None, frames: int, repeat: int) -> None:
+    """The markdown table: each format against candump's ``ref`` row."""
+    print(f"# {frames} frames, --tick-hz 1, best of {repeat}; {_machine.machine()}; "
+          f"load average {os.getloadavg()[0]:.1f}")
+    print("| format | file MB | replay s | × candump | CPU s | × candump | peak RSS MB | frames | decoded "
+          "| summary as candump's |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    for r in rows:
+        ratio = f"{r['wall_s'] / ref['wall_s']:.2f}" if ref else "-"
+        cpu_ratio = f"{r['cpu_s'] / ref['cpu_s']:.2f}" if ref else "-"
+        same = "-"
+        if ref is not None and "summary" in r:
+            diff = summary_differs(ref["summary"], r["summary"], r["format"] in (".csv", ".db"))
+            same = "yes" if not diff else "no: " + ", ".join(diff)
+        print(f"| {r['format']} | {r.get('size_mb', 0):.0f} | {r['wall_s']:.2f} | {ratio} | "
+              f"{r['cpu_s']:.2f} | {cpu_ratio} | {r['peak_rss_mb']:.0f} | {r.get('frames', '-')} | "
+              f"{r.get('decoded', '-')} | {same} |")
 
 
 def main(argv=None) -> int:
@@ -110,6 +159,8 @@ def main(argv=None) -> int:
     ap.add_argument("--formats", nargs="+", default=list(FORMATS))
     ap.add_argument("--keep", type=Path, default=None, help="write (or reuse) the files here")
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="run every replay this many times, the formats in turn; the fastest counts")
     ap.add_argument("--write", nargs=2, type=Path, metavar=("LOG", "OUT"), help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.write:
@@ -121,7 +172,6 @@ def main(argv=None) -> int:
         log = d / f"rav4x{a.frames}.log"
         if not log.exists():
             repeated_log(log, a.frames)
-        rows = []
         for suffix in a.formats:
             f = log.with_suffix(suffix)
             if not f.exists():
@@ -130,22 +180,25 @@ def main(argv=None) -> int:
                 t0 = time.perf_counter()
                 run([sys.executable, __file__, "--write", str(log), str(f)])
                 print(f"wrote {f.name} in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
-            r = replay(f, Path(tmp) / f"s{suffix}.json")
-            r.update(format=suffix, size_mb=f.stat().st_size / 1e6)
-            rows.append(r)
-            print(r, file=sys.stderr)
-        if ".mf4" in a.formats:
-            wall, rss = run([sys.executable, "-c", ASAMMDF, str(log.with_suffix(".mf4")), str(DBC)])
-            rows.append({"format": "asammdf extract_bus_logging (.mf4)", "wall_s": wall,
-                         "peak_rss_mb": rss})
-    base = next((r["wall_s"] for r in rows if r["format"] == ".log"), None)
-    print(f"# {a.frames} frames, --tick-hz 1; {_machine.machine()}")
-    print("| format | file MB | replay s | × candump | peak RSS MB | frames | decoded |")
-    print("| --- | --- | --- | --- | --- | --- | --- |")
+        best: dict = {}
+        for _ in range(a.repeat):
+            for suffix in a.formats:
+                f = log.with_suffix(suffix)
+                r = replay(f, Path(tmp) / f"s{suffix}.json")
+                r.update(format=suffix, size_mb=f.stat().st_size / 1e6)
+                print({k: v for k, v in r.items() if k != "summary"}, file=sys.stderr)
+                if suffix not in best or r["wall_s"] < best[suffix]["wall_s"]:
+                    best[suffix] = r
+            if ".mf4" in a.formats:
+                wall, cpu, rss = run([sys.executable, "-c", ASAMMDF, str(log.with_suffix(".mf4")), str(DBC)])
+                key = "asammdf"
+                if key not in best or wall < best[key]["wall_s"]:
+                    best[key] = {"format": "asammdf extract_bus_logging (.mf4)", "wall_s": wall,
+                                 "cpu_s": cpu, "peak_rss_mb": rss}
+        rows = [best[s] for s in a.formats] + ([best["asammdf"]] if "asammdf" in best else [])
+    print_table(rows, best.get(".log"), a.frames, a.repeat)
     for r in rows:
-        ratio = f"{r['wall_s'] / base:.2f}" if base else "-"
-        print(f"| {r['format']} | {r.get('size_mb', 0):.0f} | {r['wall_s']:.2f} | {ratio} | "
-              f"{r['peak_rss_mb']:.0f} | {r.get('frames', '-')} | {r.get('decoded', '-')} |")
+        r.pop("summary", None)
     if a.json:
         a.json.write_text(json.dumps({"machine": _machine.machine(), "rows": rows}, indent=2))
     return 0
