@@ -238,6 +238,14 @@ def test_csv_lines_the_columns_leave_read_as_python_can_reads_them(tmp_path, col
         assert len(data) == len(msgs)
 
 
+def test_csv_of_empty_payloads_only(tmp_path, column_lines):
+    msgs = [can.Message(timestamp=10.0 + i / 8, arbitration_id=0x100 + i, data=b"") for i in range(40)]
+    p = tmp_path / "empty.csv"
+    _python_can_csv(p, msgs)
+    data, _, issues = _exact(p)
+    assert not issues and data == _python_can(p)[0] and sum(column_lines) == 40
+
+
 def test_csv_with_crlf_lines_and_a_cut_last_line(tmp_path, column_lines):
     msgs = [m for m in _messages(400) if not (m.is_remote_frame or m.is_error_frame)]
     p = tmp_path / "x.csv"

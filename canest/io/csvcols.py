@@ -96,6 +96,8 @@ def _base64(arr: np.ndarray, start: np.ndarray, width: np.ndarray):
     fields of whole 4-character groups."""
     m = len(start)
     first = np.cumsum(width) - width
+    if not width.any():                              # no data in any line
+        return np.zeros(0, np.uint8), first, np.zeros(m, np.int64), np.ones(m, bool)
     line = np.repeat(np.arange(m), width)
     v = _B64[arr[np.arange(len(line)) - first[line] + start[line]]]
     pad = v == _PAD
