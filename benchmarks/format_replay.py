@@ -97,9 +97,10 @@ def run(cmd: list[str]) -> tuple[float, float, float]:
     return wall, ru.ru_utime + ru.ru_stime, ru.ru_maxrss / 1024.0
 
 
-# what a recording's own file and run put in the summary; without a channel column (CSV, SQLite)
-# every frame is can0's, so what depends on the channels differs too
-_OWN = {"input", "wall_time_s", "channel_warnings"}
+# what a recording's own file and run put in the summary (its name, the lines of its header);
+# without a channel column (CSV, SQLite) every frame is can0's, so what depends on the channels
+# differs too
+_OWN = {"input", "wall_time_s", "channel_warnings", "skipped_lines"}
 _BY_CHANNEL = {"decoded_frames", "unknown_id_frames", "unknown_ids", "roles", "estimates", "channels",
                "invalid_frames", "invalid_by_reason", "invalid_by_message", "decode_errors",
                "checksum_unchecked", "ticks"}
@@ -116,9 +117,22 @@ def _same(a, b) -> bool:
     return a == b
 
 
+def _from_start(x, t0: float, key: str = ""):
+    """The summary with its times (``t_start``, ``t_end``, ``t_updated``) from ``t0`` on: ASC and
+    BLF as python-can writes them count time from the recording's start."""
+    if isinstance(x, dict):
+        return {k: _from_start(v, t0, k) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_from_start(v, t0) for v in x]
+    if isinstance(x, float) and (key in ("t_start", "t_end") or key.endswith("t_updated")):
+        return x - t0
+    return x
+
+
 def summary_differs(ref: dict, s: dict, no_channel: bool) -> list[str]:
-    """The summary keys where ``s`` is not candump's ``ref``."""
+    """The summary keys where ``s`` is not candump's ``ref`` (times from each one's start)."""
     skip = _OWN | (_BY_CHANNEL if no_channel else set())
+    ref, s = _from_start(ref, ref.get("t_start") or 0.0), _from_start(s, s.get("t_start") or 0.0)
     return sorted(k for k in set(ref) | set(s) if k not in skip and not _same(ref.get(k), s.get(k)))
 
 
