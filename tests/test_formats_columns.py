@@ -150,7 +150,7 @@ def test_sqlite_chunks_with_nulls_or_gaps_are_read_as_rows_with_the_same_frames(
     assert len(row_reads) == 2
 
 
-def test_sqlite_text_where_a_number_belongs_is_not_read_as_columns(tmp_path, row_reads):
+def test_sqlite_text_where_a_number_belongs_is_an_issue_not_a_column(tmp_path, row_reads):
     from canest.io.sqlite_columns import read_columns
 
     p = tmp_path / "text.db"
@@ -163,6 +163,13 @@ def test_sqlite_text_where_a_number_belongs_is_not_read_as_columns(tmp_path, row
     con.commit()
     assert read_columns(con, 1, 3) is None and read_columns(con, 4, 4) is None
     assert read_columns(con, 3, 3) is not None
+    con.close()
+    # read as rows: each such row an issue naming it (python-can's reader raises on them)
+    data, _, issues = _exact(p)
+    assert [d[2] for d in data] == [256, 258]
+    assert [(i.line, i.unit) for i in issues] == [(2, "frame"), (4, "frame")]
+    assert "arbitration_id '0x100' is not a number" in issues[0].message
+    assert "data 'text' is not a blob" in issues[1].message
 
 
 # ---- CSV -------------------------------------------------------------------------------------------

@@ -83,6 +83,11 @@ def _chunk(c: Columns, first: int, last_t: Optional[float]) -> ParseResult:
     fd = n > 8                                  # no FD column: the length says it
     other = c.remote | c.error
     bad, why = bad_frames(t, aid, c.ext, fd, dlc, n)
+    if c.bad:                                   # values that are not numbers or blobs
+        rows = np.fromiter(c.bad, np.int64, len(c.bad))
+        bad[rows] = True
+        other[rows] = False
+        why.update(c.bad)
     bad &= ~other
     good = np.flatnonzero(~other & ~bad)
     res = ParseResult(_batch(c, fd, good))

@@ -31,6 +31,7 @@ class Columns(NamedTuple):
     dlc: np.ndarray        # int64, -1 where the row has none
     n: np.ndarray          # int64 payload lengths
     flat: np.ndarray       # uint8: the payloads one after the other
+    bad: dict = {}         # row -> why it gives no frame (a value that is not a number or a blob)
 
 
 _ROWS = "SELECT ts, arbitration_id, extended, remote, error, dlc, data FROM messages"
@@ -100,22 +101,49 @@ def read_columns(con, lo: int, last: int) -> Optional[Columns]:
     if inexact.any():
         return None
     t = ip.astype(np.float64) + fr.astype(np.float64) * 2.0 ** -62
-    return Columns(t, idf >> 3, (idf & 4) != 0, (idf & 2) != 0, (idf & 1) != 0, dl >> 16, n, flat)
+    return Columns(t, idf >> 3, (idf & 4) != 0, (idf & 2) != 0, (idf & 1) != 0, dl >> 16, n, flat, {})
 
 
-def _ints(values: tuple, default: int = 0) -> np.ndarray:
+def _numbers(values: tuple, dtype, default, name: str, bad: dict) -> np.ndarray:
+    """A column as numbers (NULL: ``default``); a value that is not one is ``default`` and its
+    row goes into ``bad``."""
     try:
-        return np.fromiter(values, np.int64, len(values))
-    except TypeError:                       # NULLs (or text) in the column
-        return np.array([default if v is None else int(v) for v in values], np.int64)
+        return np.fromiter(values, dtype, len(values))
+    except (TypeError, ValueError, OverflowError):   # NULLs, text or blobs in the column
+        conv = float if dtype == np.float64 else int
+        out = []
+        for i, v in enumerate(values):
+            try:
+                out.append(default if v is None else conv(v))
+            except (TypeError, ValueError, OverflowError):
+                bad.setdefault(i, f"{name} {v!r:.40} is not a number")
+                out.append(default)
+        return np.array(out, dtype)
+
+
+def _payloads(data: tuple, bad: dict) -> tuple:
+    if set(map(type, data)) == {bytes}:
+        return data
+    out = []
+    for i, d in enumerate(data):                # NULL: no payload; memoryviews as bytes
+        if d is not None and not isinstance(d, (bytes, memoryview)):
+            bad.setdefault(i, f"data {d!r:.40} is not a blob")
+            d = None
+        out.append(b"" if d is None else bytes(d))
+    return tuple(out)
 
 
 def _from_rows(rows: list) -> Columns:
     """Rows as python-can's reader hands them over, as columns (NULL: no time, no flag, no DLC,
-    no payload)."""
+    no payload; a row with a value that is not a number or a blob in :attr:`Columns.bad`)."""
     ts, aid, ext, remote, error, dlc, data = zip(*rows) if rows else ((),) * 7
-    if set(map(type, data)) != {bytes}:      # NULLs or memoryviews: as bytes
-        data = tuple(b"" if d is None else bytes(d) for d in data)
+    bad: dict = {}
+    t = _numbers(ts, np.float64, np.nan, "ts", bad)
+    aid, ext, remote, error = (_numbers(c, np.int64, 0, k, bad) for c, k in
+                               ((aid, "arbitration_id"), (ext, "extended"), (remote, "remote"),
+                                (error, "error")))
+    dlc = _numbers(dlc, np.int64, -1, "dlc", bad)
+    data = _payloads(data, bad)
     n = np.fromiter(map(len, data), np.int64, len(data))
-    return Columns(np.array(ts, np.float64), _ints(aid), _ints(ext) != 0, _ints(remote) != 0,
-                   _ints(error) != 0, _ints(dlc, -1), n, np.frombuffer(b"".join(data), np.uint8))
+    return Columns(t, aid, ext != 0, remote != 0, error != 0, dlc, n,
+                   np.frombuffer(b"".join(data), np.uint8), bad)
