@@ -299,17 +299,30 @@ class RoleBinding:
 
 @dataclass
 class LoadedConfig:
-    """A validated config with its DBCs parsed and every role resolved."""
+    """A validated config with its DBCs compiled and every role resolved."""
 
     path: Optional[Path]
     model: Config
-    databases: list[Any]                 # (cantools Database, DbcFile) pairs, see ``dbc_files``
+    compiled: list[Any]                  # CompiledDbc per entry of ``dbc_files``
     dbc_files: list[DbcFile]
     roles: dict[str, RoleBinding] = field(default_factory=dict)
 
     @property
     def vehicle(self) -> Vehicle:
         return self.model.vehicle
+
+    @property
+    def databases(self) -> list[Any]:
+        """The cantools Database per entry of ``dbc_files``, parsed on first use where the
+        compiled DBC came from the cache (:mod:`canest.decode.dbc_cache`; its log messages were
+        logged when the config loaded)."""
+        from .decode.dbc_cache import captured_logs
+
+        for c in self.compiled:
+            if c.database is None:
+                with captured_logs():
+                    c.database = load_dbc(c.path, strict=c.strict)
+        return [c.database for c in self.compiled]
 
 
 def _fmt_loc(loc: tuple) -> str:
@@ -429,6 +442,8 @@ def parse_config(data: dict, source: str = "<config>", base_dir: Optional[Path] 
         model = Config.model_validate(data)
     except ValidationError as e:
         raise _explain(e, source) from None
+    from .decode.dbc_cache import load as load_compiled
+
     base = base_dir or Path(".")
     files: list[DbcFile] = []
     dbs = []
@@ -440,14 +455,14 @@ def parse_config(data: dict, source: str = "<config>", base_dir: Optional[Path] 
         if not p.is_file():
             raise ConfigError(f"{source}: dbc.files[{i}]: DBC file not found: {p}")
         try:
-            db = load_dbc(p, strict=df.strict)
+            db = load_compiled(p, df.strict, lambda path, strict: load_dbc(path, strict=strict))
         except ConfigError as e:
             hint = "" if not df.strict else " (set strict = false for DBCs with overlapping signals)"
             raise ConfigError(f"{source}: dbc.files[{i}]: {e}{hint}") from None
         df = df.model_copy(update={"path": str(p)})
         files.append(df)
         dbs.append(db)
-    loaded = LoadedConfig(path=path, model=model, databases=dbs, dbc_files=files)
+    loaded = LoadedConfig(path=path, model=model, compiled=dbs, dbc_files=files)
     seat_names = {s.name for s in model.vehicle.seats}
     for role, spec in model.signals.items():
         loaded.roles[role] = _bind_role(role, spec, loaded, seat_names, source)
@@ -470,17 +485,17 @@ def _bind_role(role: str, spec, loaded: LoadedConfig, seat_names: set[str], sour
     sm = SignalMap(signal=spec) if isinstance(spec, str) else spec
     msg_name, sig_name = sm.signal.split(".")
     found = None
-    for db, df in zip(loaded.databases, loaded.dbc_files):
+    for db, df in zip(loaded.compiled, loaded.dbc_files):
         if sm.channel and df.channels and sm.channel not in df.channels:
             continue
         try:
-            m = db.get_message_by_name(msg_name)
+            m = db.message_by_name(msg_name)
         except KeyError:
             continue
         try:
-            s = m.get_signal_by_name(sig_name)
+            s = m.signal_by_name(sig_name)
         except KeyError:
-            names = ", ".join(x.name for x in m.signals)
+            names = ", ".join(x.name for x in m.declared_signals)
             raise ConfigError(f"{source}: {key}: message {msg_name} in {df.path} has no signal "
                               f"{sig_name!r} (signals: {names})") from None
         found = (m, s, df)

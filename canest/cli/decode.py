@@ -39,7 +39,7 @@ def _selection(loaded, items: list[str]):
     if not items:
         return None
     names = {}
-    for db in loaded.databases:
+    for db in loaded.compiled:
         for m in db.messages:
             names.setdefault(m.name, {s.name for s in m.signals})
     sel: dict[str, set | None] = {}

@@ -131,7 +131,8 @@ class CompiledMessage:
     checksum: Optional[CompiledSignal] = None
     checksum_byte: Optional[int] = None
     checksum_algorithm: Optional[str] = None   # DBC attribute CanestChecksum, if any
-    source: Any = None                          # the cantools Message
+    source: Any = None                          # the cantools Message (None when read from a cache)
+    declared: tuple[int, ...] = ()              # ``signals`` indices in the DBC's order
 
     @property
     def key(self) -> tuple[int, bool]:
@@ -162,6 +163,19 @@ class CompiledMessage:
     def min_length(self) -> int:
         """Bytes a frame must have for every signal to be decodable (cantools' message length)."""
         return self.length
+
+    @property
+    def declared_signals(self) -> list[CompiledSignal]:
+        """The signals in the order the DBC declares them (``signals`` has multiplexers first)."""
+        return [self.signals[i] for i in self.declared] if self.declared else list(self.signals)
+
+    def signal_by_name(self, name: str) -> CompiledSignal:
+        """The signal called ``name`` (the last declared of that name, as cantools' lookup);
+        KeyError when there is none."""
+        by_name = self.__dict__.get("_by_name")
+        if by_name is None:
+            by_name = self.__dict__["_by_name"] = {s.name: s for s in self.declared_signals}
+        return by_name[name]
 
 
 def _window(sig) -> tuple[int, int, int, bool]:
@@ -197,13 +211,16 @@ def compile_message(msg) -> CompiledMessage:
             mux_ids=mux_ids, is_multiplexer=bool(s.is_multiplexer),
             choices={int(k): str(v) for k, v in s.choices.items()} if s.choices else None))
     # multiplexers first so their values are known when a multiplexed signal is decoded
+    declared = list(sigs)
     order = {s.name: i for i, s in enumerate(sigs)}
     sigs.sort(key=lambda s: (0 if s.is_multiplexer else 1, _mux_depth(s, {x.name: x for x in sigs}), order[s.name]))
+    position = {id(s): i for i, s in enumerate(sigs)}
     cycle = msg.cycle_time
     cm = CompiledMessage(
         name=msg.name, frame_id=msg.frame_id, is_extended=bool(msg.is_extended_frame),
         is_fd=bool(getattr(msg, "is_fd", False)), length=msg.length,
-        cycle_time_s=(cycle / 1000.0) if cycle else None, signals=sigs, source=msg)
+        cycle_time_s=(cycle / 1000.0) if cycle else None, signals=sigs, source=msg,
+        declared=tuple(position[id(s)] for s in declared))
     for s in sigs:
         if s.mux_signal is not None:
             continue
@@ -233,3 +250,36 @@ def _mux_depth(s: CompiledSignal, by_name: dict) -> int:
 
 def compile_database(db) -> dict[tuple[int, bool], CompiledMessage]:
     return {cm.key: cm for cm in (compile_message(m) for m in db.messages)}
+
+
+@dataclass
+class CompiledDbc:
+    """One DBC file compiled: every message in the file's order, looked up by (frame ID,
+    extended) and by name as cantools looks them up (the last of a key or name wins).
+    ``database`` is the cantools Database when this process parsed the file (None when the
+    compiled messages came from :mod:`canest.decode.dbc_cache`)."""
+
+    path: str
+    strict: bool
+    messages: list[CompiledMessage]
+    database: Any = None
+
+    @property
+    def table(self) -> dict[tuple[int, bool], CompiledMessage]:
+        """The messages by (frame ID, extended): what :class:`~canest.decode.Decoder` decodes."""
+        t = self.__dict__.get("_table")
+        if t is None:
+            t = self.__dict__["_table"] = {cm.key: cm for cm in self.messages}
+        return t
+
+    def message_by_name(self, name: str) -> CompiledMessage:
+        """The message called ``name``; KeyError when there is none."""
+        by_name = self.__dict__.get("_by_name")
+        if by_name is None:
+            by_name = self.__dict__["_by_name"] = {cm.name: cm for cm in self.messages}
+        return by_name[name]
+
+    @classmethod
+    def from_database(cls, db, path: str, strict: bool) -> "CompiledDbc":
+        return cls(path=path, strict=strict, messages=[compile_message(m) for m in db.messages],
+                   database=db)

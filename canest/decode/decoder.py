@@ -31,7 +31,7 @@ from typing import Optional
 import numpy as np
 
 from . import checksum as cks
-from .compiled import CompiledMessage, compile_database
+from .compiled import CompiledDbc, CompiledMessage, compile_database
 from ..frame import Frame, FrameBatch
 
 log = logging.getLogger(__name__)
@@ -112,14 +112,16 @@ class DecodeStats:
 class Decoder:
     """Decodes frames against one or more DBCs, each bound to some or all channels.
 
-    ``dbcs`` is a list of ``(cantools Database, channels or None, checksum setting)``.
+    ``dbcs`` is a list of ``(DBC, channels or None, checksum setting)``, the DBC a cantools
+    Database or a :class:`~canest.decode.compiled.CompiledDbc`.
     """
 
     def __init__(self, dbcs, timeout_cycles: float = 5.0, default_timeout_s: float = 1.0,
                  check_counters: bool = True):
         self._tables: list[tuple[Optional[set], dict, str]] = []
         for db, channels, checksum in dbcs:
-            self._tables.append((set(channels) if channels else None, compile_database(db), checksum))
+            table = db.table if isinstance(db, CompiledDbc) else compile_database(db)
+            self._tables.append((set(channels) if channels else None, table, checksum))
         self.timeout_cycles = timeout_cycles
         self.default_timeout_s = default_timeout_s
         self.check_counters = check_counters
@@ -130,7 +132,7 @@ class Decoder:
     @classmethod
     def from_config(cls, loaded) -> "Decoder":
         d = loaded.model.dbc
-        return cls([(db, f.channels, f.checksum) for db, f in zip(loaded.databases, loaded.dbc_files)],
+        return cls([(db, f.channels, f.checksum) for db, f in zip(loaded.compiled, loaded.dbc_files)],
                    timeout_cycles=d.timeout_cycles, default_timeout_s=d.default_timeout_s,
                    check_counters=d.check_counters)
 

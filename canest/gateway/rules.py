@@ -22,11 +22,11 @@ def input_ids(loaded, channel: Optional[str]) -> dict[tuple[int, bool], str]:
     """``(frame_id, is_extended)`` → ``"MESSAGE (file)"`` of every input DBC message decoded on
     ``channel`` (``None``: the DBCs bound to every channel)."""
     out: dict[tuple[int, bool], str] = {}
-    for db, f in zip(loaded.databases, loaded.dbc_files):
+    for db, f in zip(loaded.compiled, loaded.dbc_files):
         if f.channels and (channel is None or channel not in f.channels):
             continue
         for m in db.messages:
-            out.setdefault((m.frame_id, bool(m.is_extended_frame)), f"{m.name} ({Path(f.path).name})")
+            out.setdefault((m.frame_id, m.is_extended), f"{m.name} ({Path(f.path).name})")
     return out
 
 
