@@ -2,6 +2,7 @@ import os
 import shutil
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -9,6 +10,9 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "tests" / "data"
 RAV4 = ROOT / "recordings" / "rav4"
+
+# the session's compiled DBCs (canest.decode.dbc_cache) in a directory of its own, not the user's
+os.environ.setdefault("CANEST_DBC_CACHE", tempfile.mkdtemp(prefix="canest-test-dbc-cache-"))
 
 
 @pytest.fixture(scope="session", autouse=True)

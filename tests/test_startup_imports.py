@@ -65,9 +65,9 @@ NOT_FOR_CANDUMP = ("numba", "scipy", "filterpy", "mcap", "rich", "matplotlib", "
 FOREIGN = ("can", "asammdf", "pandas")
 
 
-def probe(tmp_path: Path, *args: str, watch=HEAVY + NOT_FOR_CANDUMP) -> dict:
+def probe(tmp_path: Path, *args: str, watch=HEAVY + NOT_FOR_CANDUMP, env=None) -> dict:
     out = tmp_path / "probe.json"
-    env = dict(os.environ, PROBE_OUT=str(out), PROBE_WATCH=",".join(sorted(set(watch))))
+    env = dict(os.environ, **(env or {}), PROBE_OUT=str(out), PROBE_WATCH=",".join(sorted(set(watch))))
     env.pop("PYTHONPROFILEIMPORTTIME", None)
     p = subprocess.run([sys.executable, "-c", PROBE, *args], cwd=str(ROOT), env=env,
                        capture_output=True, text=True, timeout=300)
@@ -107,6 +107,26 @@ def test_candump_replay_leaves_unused_packages_alone(tmp_path, small_candump):
                  if m in FOREIGN and who and who.split(".")[0] == "canest"}
     assert by_canest == {}, f"canest imported {sorted(by_canest)} itself: {by_canest}"
     assert "canest.io.logfile" not in r["modules"] and "canest.io.candump_jit" not in r["modules"]
+
+
+def test_candump_replay_with_its_dbc_cached_imports_no_cantools(tmp_path, small_candump):
+    """With the compiled DBC in the cache (the first replay writes it), a candump replay parses
+    no DBC: cantools is not imported, nor python-can, nor what python-can imports (asammdf,
+    pandas), and the summary is the first run's."""
+    env = {"CANEST_DBC_CACHE": str(tmp_path / "dbc-cache")}
+    summaries, runs = [], []
+    for i in range(2):
+        summary = tmp_path / f"summary{i}.json"
+        runs.append(probe(tmp_path, "replay", str(small_candump), "-c", str(ROOT / "config" / "demo-ev.toml"),
+                          "--summary", str(summary), "--no-progress", env=env))
+        assert runs[-1]["rc"] == 0
+        s = json.loads(summary.read_text())
+        s.pop("wall_time_s")
+        summaries.append(s)
+    assert "cantools" in runs[0]["modules"]              # the first replay parsed the DBC
+    loaded = [m for m in ("cantools", "can", "asammdf", "pandas") + NOT_FOR_CANDUMP if m in runs[1]["modules"]]
+    assert loaded == [], f"a cached candump replay imported {loaded}: {runs[1]['importers']}"
+    assert summaries[0] == summaries[1] and summaries[1]["decoded_frames"] > 2000
 
 
 def test_replay_modules_import_no_reader_or_fit_library(tmp_path):
