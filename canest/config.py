@@ -395,17 +395,25 @@ def option_model(name: str, defaults: Mapping[str, Any]) -> type[BaseModel]:
     return model
 
 
-def section_options(loaded_config: Any, section: tuple[str, ...], model: type[BaseModel],
-                    overrides: Optional[Mapping[str, Any]] = None) -> BaseModel:
-    """The options table at ``section`` of a config (its defaults when the config or the table is
-    absent) validated by ``model``, with ``overrides`` (code, tests) applied over it; a wrong key
-    or type is one :class:`ConfigError` line naming ``section.key``."""
-    cfg = getattr(loaded_config, "model", loaded_config)
-    table: Any = cfg
+def section_table(loaded_config: Any, section: tuple[str, ...]) -> Any:
+    """The table at ``section`` of a config (a model, a dict), or None when it is absent."""
+    table: Any = getattr(loaded_config, "model", loaded_config)
     for part in section:
         table = table.get(part) if isinstance(table, Mapping) else getattr(table, part, None)
         if table is None:
             break
+    return table
+
+
+def section_options(loaded_config: Any, section: tuple[str, ...], model: type[BaseModel],
+                    overrides: Optional[Mapping[str, Any]] = None) -> BaseModel:
+    """The options table at ``section`` of a config (its defaults when the config or the table is
+    absent) validated by ``model``, with ``overrides`` (code, tests) applied over it; a wrong key
+    or type is one :class:`ConfigError` line naming ``section.key``. A table the config holds
+    validated by ``model`` already (``[planner]``) is returned as it is when nothing overrides it."""
+    table = section_table(loaded_config, section)
+    if not overrides and isinstance(table, model):
+        return table
     user = table.model_dump() if isinstance(table, BaseModel) else dict(table or {})
     try:
         return model(**{**user, **dict(overrides or {})})

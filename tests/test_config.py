@@ -182,3 +182,49 @@ def test_options_tables_keep_their_defaults_and_take_integers_for_floats(demo_co
     m = option_model("velocity", velocity.DEFAULTS)
     some_float = next(k for k, v in velocity.DEFAULTS.items() if isinstance(v, float))
     assert m(**{some_float: 2}).model_dump()[some_float] == 2.0
+
+
+DBC = '\n[dbc]\nfiles = ["dbc/vehicle.dbc"]\n'
+ESTIMATOR_DEFAULTS = [("velocity", "canest.estimators.velocity", "DEFAULTS"),
+                      ("friction", "canest.estimators.friction", "DEFAULTS"),
+                      ("inertial", "canest.estimators.inertial", "DEFAULTS"),
+                      ("tyre_forces", "canest.estimators.tyre_forces", "DEFAULTS"),
+                      ("brake_torque", "canest.estimators.brake_torque", "DEFAULTS"),
+                      ("seatbelt", "canest.estimators.seatbelt", "SEATBELT_DEFAULTS"),
+                      ("planar_inertia", "canest.estimators.seatbelt", "PLANAR_DEFAULTS")]
+
+
+@pytest.mark.parametrize("section, module, attr", ESTIMATOR_DEFAULTS, ids=[s for s, _, _ in ESTIMATOR_DEFAULTS])
+def test_an_absent_options_table_gives_what_its_model_gives(tmp_path, section, module, attr):
+    """Without ``[estimators.<name>]`` the options are the defaults without their model being
+    made: the same values, of the same types, as the model validates for an empty table, and a
+    copy (a caller's change does not reach the defaults)."""
+    import importlib
+
+    import tomli_w
+
+    from canest.config import option_model
+    from canest.estimators._common import options
+
+    defaults = getattr(importlib.import_module(module), attr)
+    loaded = load_config(write_config(tmp_path, VEHICLE + DBC))
+    got = options(loaded, section, defaults)
+    want = option_model(section, defaults)().model_dump()
+    assert got == want and [type(v) for v in got.values()] == [type(v) for v in want.values()]
+    for k, v in got.items():
+        if isinstance(v, (list, dict)):
+            assert v is not defaults[k]
+    key, value = next((k, v) for k, v in defaults.items() if isinstance(v, (bool, int, float, str)))
+    table = tomli_w.dumps({"estimators": {section: {key: value}}})
+    with_table = options(load_config(write_config(tmp_path, VEHICLE + DBC + table)), section, defaults)
+    assert with_table == want
+
+
+def test_the_planner_options_of_a_config_are_its_validated_table(demo_config_path):
+    from canest.control.planner import planner_options
+
+    loaded = load_config(demo_config_path)
+    assert planner_options(loaded) is loaded.model.planner
+    assert planner_options(loaded, cooldown_s=1.0).cooldown_s == 1.0
+    assert planner_options(loaded, cooldown_s=1.0).model_dump() == {**loaded.model.planner.model_dump(),
+                                                                    "cooldown_s": 1.0}

@@ -1,6 +1,7 @@
 """Small helpers shared by the estimators: safe estimates, options, filters, vehicle constants."""
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 from typing import Any, Mapping, Optional
@@ -57,10 +58,12 @@ def estimate(name: str, value: float, std: float, valid: bool, t_updated: float,
 
 def options(loaded_config: Any, section: str, defaults: Mapping[str, Any]) -> dict[str, Any]:
     """``[estimators.<section>]`` of the config over ``defaults``, typed by them and validated as
-    every options table is (:func:`canest.config.section_options`: an unknown key or a wrong type
-    is one config error naming the key)."""
-    from ..config import option_model, section_options
+    is one config error naming the key). Without such a table: a copy of ``defaults`` (what
+    the model gives for an empty table; its model is then not made)."""
+    from ..config import option_model, section_options, section_table
 
+    if not section_table(loaded_config, ("estimators", section)):
+        return copy.deepcopy(dict(defaults))
     opt = section_options(loaded_config, ("estimators", section), option_model(section, defaults))
     return opt.model_dump()
 
