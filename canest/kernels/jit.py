@@ -253,5 +253,5 @@ def use_python() -> None:
     compiled stays cached for the next :func:`use_compiled`."""
     if mode() != "auto":
         return
-    for k in _KERNELS:
-        k._fn = k.python()
+    for k in _KERNELS:      # a kernel not run as Python yet binds its inner kernels at its first call
+        k._fn = k._bound if k._bound is not None else k._as_python
