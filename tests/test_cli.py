@@ -24,6 +24,29 @@ def test_help(cmd, capsys):
     assert "usage: canest " + cmd in capsys.readouterr().out
 
 
+def _sub(p, cmd):
+    return next(a for a in p._actions if a.__class__.__name__ == "_SubParsersAction").choices[cmd]
+
+
+@pytest.mark.parametrize("cmd", COMMANDS)
+def test_a_command_line_builds_its_command_alone_and_parses_it_alike(cmd):
+    """The parser a command line builds (its command's alone) has that command's help and
+    parses it as the parser of every command does."""
+    full = build_parser()
+    cmd = cmd.replace("_", "-")
+    for argv in ([cmd], ["-v", cmd], ["-vv", cmd], ["--verbose", cmd]):
+        one = build_parser(argv)
+        sub = next(a for a in one._actions if a.__class__.__name__ == "_SubParsersAction")
+        assert list(sub.choices) == [cmd]
+        assert _sub(one, cmd).format_help() == _sub(full, cmd).format_help()
+    assert len(_cmds()) == len(COMMANDS) and build_parser(["--help"]).format_help() == full.format_help()
+    argv = {"replay": ["replay", "x.log", "-c", "c.toml", "--tick-hz", "5"], "decode": ["decode", "x.log", "--dbc", "d"],
+            "inspect": ["inspect", "x.log"]}.get(cmd)
+    if argv:
+        a, b = vars(build_parser(argv).parse_args(argv)), vars(full.parse_args(argv))
+        assert a.pop("func") is b.pop("func") and a == b
+
+
 def test_console_script_runs():
     r = subprocess.run([sys.executable, "-m", "canest", "--help"], capture_output=True, text=True)
     assert r.returncode == 0 and "decode" in r.stdout and "replay" in r.stdout

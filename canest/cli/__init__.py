@@ -1,10 +1,11 @@
 """The ``canest`` command line: one small module per command, each a thin call into the library.
 
 A command module defines ``register(subparsers)``, which adds its parser and sets
-``func=run`` on it. Add new modules to ``COMMANDS``. Every command's parser is built on every
-call, so a command module imports only the standard library and light canest modules at its top;
-what its command runs (the pipeline, python-can, mcap, numpy, pydantic, rich) it imports inside
-``run`` (``tests/test_startup_imports.py`` checks it).
+``func=run`` on it. Add new modules to ``COMMANDS``. A command line naming a command builds that
+command's parser alone (anything else, e.g. ``canest --help``, builds them all), so a command
+module imports only the standard library and light canest modules at its top; what its command
+runs (the pipeline, python-can, mcap, numpy, pydantic, rich) it imports inside ``run``
+(``tests/test_startup_imports.py`` checks it).
 """
 from __future__ import annotations
 
@@ -17,9 +18,22 @@ from ..errors import CanestError
 
 COMMANDS = ["decode", "inspect", "monitor", "replay", "run", "status", "simulate", "crlb", "plot",
             "friction_map", "recover"]
+_MODULES = {m.replace("_", "-"): m for m in COMMANDS}     # command name -> module (friction-map)
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _named_command(argv: list[str] | None) -> str | None:
+    """The command ``argv`` names, when only ``-v`` options come before it; else None."""
+    for arg in argv or ():
+        if arg in _MODULES:
+            return _MODULES[arg]
+        if not (arg.startswith("-v") and set(arg[1:]) == {"v"}) and arg != "--verbose":
+            return None
+    return None
+
+
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """The parser of every command, or of the one the command line ``argv`` names (which
+    parses ``argv`` as the whole parser does)."""
     from .. import __version__
 
     p = argparse.ArgumentParser(prog="canest", description="CAN signals in, vehicle state and "
@@ -28,13 +42,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv: debug)")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
-    for name in COMMANDS:
+    named = _named_command(argv)
+    for name in COMMANDS if named is None else [named]:
         importlib.import_module(f".{name}", __name__).register(sub)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    parser = build_parser(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
     level = logging.WARNING - 10 * min(args.verbose, 2)
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
