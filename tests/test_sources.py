@@ -377,3 +377,31 @@ def test_iter_candump_takes_the_compiled_scanner_where_numba_is_loaded(tmp_path,
     assert frames() == (ref, chunks) and len(calls) == chunks            # numba is loaded here
     monkeypatch.delitem(sys.modules, "numba")
     assert frames() == (ref, chunks) and calls == []                     # a process without it
+
+
+@pytest.mark.parametrize("tail", [b"", b"(46410.0) can0 12"], ids=["whole-lines", "truncated-last-line"])
+def test_a_small_file_parses_as_through_the_pool(tmp_path, tail):
+    """A file of one chunk is parsed in the calling thread, no pool started: the same frames,
+    issues (line numbers, times) and progress as chunks parsed on the pool give."""
+    import threading
+
+    lines = open(RAV4 / "can.log", "rb").readlines()[:3000]
+    lines[1000] = b"(46408.9) can0 garbled\n"
+    p = tmp_path / "small.log"
+    p.write_bytes(b"".join(lines) + tail)
+
+    def read(chunk_bytes):
+        seen, out, before = [], [], threading.active_count()
+        for r in iter_candump(p, chunk_bytes=chunk_bytes, progress=seen.append):
+            out.append((r, threading.active_count() - before))
+        frames = [f for r, _ in out for f in r.batch.frames()]
+        issues = [(i.line, i.t, i.message) for r, _ in out for i in r.issues]
+        return frames, issues, seen[-1], max(n for _, n in out)
+
+    one, pooled = read(1 << 20), read(20_000)
+    assert pooled[3] > 0
+    if not tail:
+        assert one[3] == 0                  # no thread started
+    assert one[0] == pooled[0] and len(one[0]) == 3000 - 1
+    assert one[1] == pooled[1] and [i[0] for i in one[1]] == [1001] + ([3001] if tail else [])
+    assert one[2] == pooled[2] == p.stat().st_size   # f.tell() of the last chunk: the whole file

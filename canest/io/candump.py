@@ -466,20 +466,33 @@ def _issue_times(r: ParseResult) -> None:
             iss.t = float(r.batch.timestamp[max(k, 0)])
 
 
+class _Done:
+    """A result at hand, read as a future's."""
+
+    __slots__ = ("value",)
+
+    def __init__(self, value):
+        self.value = value
+
+    def result(self):
+        return self.value
+
+
 def iter_candump(path: Path, chunk_bytes: int = 1 << 20, progress=None, workers: int = 2,
                  jit: Optional[bool] = None) -> Iterator[ParseResult]:
     """Yield parse results chunk by chunk, in file order. ``progress(bytes_read)`` after each chunk.
 
     Chunks are parsed on a small thread pool (numba and numpy release the GIL for most of the
     work) while the caller decodes the previous ones; line numbers are assigned in order after.
+    A file of one chunk is parsed in the calling thread.
     ``jit``: the compiled scanner (:mod:`.candump_jit`, when numba is installed) for every chunk
     (True), for none (False), or (None) when numba is imported in this process already. Importing
     numba for the scanner alone costs more than it saves: about 1.3 s and 120 MB of RSS, against
     ≈ 0.6 µs a line (the numpy tiers take ≈ 1.2 µs) — 2 % of a 10M-frame replay's wall time
     (docs/performance.md, Start-up).
     """
+    import itertools
     from collections import deque
-    from concurrent.futures import ThreadPoolExecutor
 
     line = 1
 
@@ -496,9 +509,20 @@ def iter_candump(path: Path, chunk_bytes: int = 1 << 20, progress=None, workers:
 
     if jit is None:
         jit = "numba" in sys.modules
+    pieces = _chunks(path, chunk_bytes)
+    first = next(pieces, None)
+    if first is None:
+        return
+    second = next(pieces, None) if first[0] != "error" else None
+    if second is None and first[0] != "error":     # one chunk (a small file): no pool to start
+        kind, payload, nread = first
+        yield take(kind, _Done(parse_chunk(payload, 1, jit)), nread)
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
     with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
         pending: deque = deque()
-        for kind, payload, nread in _chunks(path, chunk_bytes):
+        for kind, payload, nread in itertools.chain([first] + ([second] if second else []), pieces):
             if kind == "error":
                 while pending:
                     yield take(*pending.popleft())

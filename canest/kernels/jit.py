@@ -114,8 +114,9 @@ class Kernel:
 
 def _inner_kernels(fn: Callable):
     """(name, kernel) of each kernel ``fn`` calls by a global name."""
-    return [(name, k) for name, k in fn.__globals__.items()
-            if isinstance(k, Kernel) and name in fn.__code__.co_names]
+    g = fn.__globals__
+    return [(name, g[name]) for name in dict.fromkeys(fn.__code__.co_names)
+            if isinstance(g.get(name), Kernel)]
 
 
 def _bind_inner(fn: Callable, inner: dict) -> Callable:
