@@ -9,7 +9,11 @@ spawn to exit is taken; the median (and the fastest) of ``--runs`` runs is repor
 - ``canest replay SMALL.log -c config/demo-ev.toml --no-progress``: a candump replay of
   ``--seconds`` of the coast-down scenario (written with ``canest simulate`` into a temporary
   directory), import + start + the few ticks;
-- the same replay with ``--tick-hz 1``: import + start with next to no estimator work.
+- the same replay with ``--tick-hz 1``: import + start with next to no estimator work;
+- the 100 Hz replay with ``CANEST_DBC_CACHE=off``: the DBC parsed with cantools (which imports
+  python-can, and with it asammdf and pandas where they are installed) rather than its compiled
+  messages read from the cache (:mod:`canest.decode.dbc_cache`; the other replays' cache is a
+  directory of the run, filled by the warm-up run).
 
 Then the replay runs once more under ``python -X importtime`` and the largest imports are listed:
 the self time summed per top-level package, and the top-level imports by cumulative time.
@@ -40,13 +44,13 @@ import _machine  # noqa: E402  (benchmarks/_machine.py, beside this script)
 CONFIG = ROOT / "config" / "demo-ev.toml"
 
 
-def child_env(tree: Path, pycache: Path) -> dict:
+def child_env(tree: Path, pycache: Path, dbc_cache: Path) -> dict:
     """The children's environment: ``tree`` first on the path, and bytecode cached (in
     ``pycache``, so the trees stay clean) even where ``PYTHONDONTWRITEBYTECODE`` is set: an
     installed canest runs from cached bytecode, and compiling its modules every time costs more
-    than some of the imports measured."""
+    than some of the imports measured. Compiled DBCs are cached in ``dbc_cache``."""
     env = dict(os.environ, PYTHONPATH=str(tree) + os.pathsep + os.environ.get("PYTHONPATH", ""),
-               PYTHONPYCACHEPREFIX=str(pycache))
+               PYTHONPYCACHEPREFIX=str(pycache), CANEST_DBC_CACHE=str(dbc_cache))
     for var in ("PYTHONPROFILEIMPORTTIME", "PYTHONDONTWRITEBYTECODE"):
         env.pop(var, None)
     return env
@@ -108,25 +112,28 @@ def main(argv=None) -> int:
     tree = a.tree.resolve()
     py = [sys.executable]
     with tempfile.TemporaryDirectory(prefix="canest-startup-") as d:
-        env = child_env(tree, Path(d) / "pycache")
+        env = child_env(tree, Path(d) / "pycache", Path(d) / "dbc-cache")
+        no_cache = dict(env, CANEST_DBC_CACHE="off")
         log = small_log(Path(d), a.seconds, env, tree)
         replay = py + ["-m", "canest", "replay", str(log), "-c", str(CONFIG), "--no-progress"]
-        cmds = [("`python -c pass`", py + ["-c", "pass"]),
-                ("`python -c \"import numpy\"`", py + ["-c", "import numpy"]),
-                ("`canest --version`", py + ["-m", "canest", "--version"]),
-                ("`canest replay --help`", py + ["-m", "canest", "replay", "--help"]),
-                (f"`canest replay` {a.seconds:g} s candump, 100 Hz ticks", replay),
-                (f"`canest replay` {a.seconds:g} s candump, `--tick-hz 1`", replay + ["--tick-hz", "1"])]
-        for _name, cmd in cmds:  # warm the file cache and the bytecode cache
-            wall(cmd, env, tree)
-        times: dict[str, list[float]] = {name: [] for name, _ in cmds}
+        cmds = [("`python -c pass`", py + ["-c", "pass"], env),
+                ("`python -c \"import numpy\"`", py + ["-c", "import numpy"], env),
+                ("`canest --version`", py + ["-m", "canest", "--version"], env),
+                ("`canest replay --help`", py + ["-m", "canest", "replay", "--help"], env),
+                (f"`canest replay` {a.seconds:g} s candump, 100 Hz ticks", replay, env),
+                (f"`canest replay` {a.seconds:g} s candump, `--tick-hz 1`", replay + ["--tick-hz", "1"], env),
+                (f"`canest replay` {a.seconds:g} s candump, 100 Hz ticks, `CANEST_DBC_CACHE=off`", replay,
+                 no_cache)]
+        for _name, cmd, cenv in cmds:  # warm the file cache, the bytecode cache, the DBC cache
+            wall(cmd, cenv, tree)
+        times: dict[str, list[float]] = {name: [] for name, _, _ in cmds}
         for _ in range(max(1, a.runs)):  # interleaved, so a burst of load hits every command alike
-            for name, cmd in cmds:
-                times[name].append(wall(cmd, env, tree))
+            for name, cmd, cenv in cmds:
+                times[name].append(wall(cmd, cenv, tree))
         p = subprocess.run(py + ["-X", "importtime"] + replay[1:], env=env, cwd=str(tree),
                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, check=True)
     md = ["| command | median s | fastest s |", "|---|---:|---:|"]
-    for name, _ in cmds:
+    for name, _, _ in cmds:
         md.append(f"| {name} | {statistics.median(times[name]):.3f} | {min(times[name]):.3f} |")
     md += [""] + import_report(parse_importtime(p.stderr), a.top)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")

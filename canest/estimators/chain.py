@@ -30,7 +30,6 @@ from .blocks import EstimateBlock, TickBlock, UpstreamBlocks, step_ticks
 from .brake_torque import BrakeTorqueEstimator
 from .friction import FrictionEstimator
 from .inertial import InertialEstimator
-from .persistence import open_store, restore, save
 from .seatbelt import PlanarInertiaEstimator, SeatbeltInertiaEstimator
 from .tyre_forces import TyreForceEstimator
 from .velocity import VelocityEstimator
@@ -52,12 +51,16 @@ def load_learned(estimators: Iterable[Estimator], loaded_config: Any,
                  path: Optional[Union[str, Path]] = None) -> list[str]:
     """Restore the learned parameters of ``vehicle.id`` (``[state] path`` or ``path``) into the
     estimators; returns the names restored. A missing or corrupt file restores nothing."""
+    from .persistence import open_store, restore
+
     return restore(estimators, open_store(loaded_config, path), loaded_config.vehicle.id)
 
 
 def save_learned(estimators: Iterable[Estimator], loaded_config: Any,
                  path: Optional[Union[str, Path]] = None) -> None:
     """Store the learned parameters of ``vehicle.id`` atomically (non-finite states are skipped)."""
+    from .persistence import open_store, save
+
     save(estimators, open_store(loaded_config, path), loaded_config.vehicle.id)
 
 
