@@ -1,7 +1,8 @@
 """Start-up cost of the ``canest`` command: what a user waits for before the work begins.
 
 Each command runs in a fresh child process (``python -m canest ...``) and its wall time from
-spawn to exit is taken; the median (and the fastest) of ``--runs`` runs is reported:
+spawn to exit is taken; the median (and the fastest) of ``--runs`` runs is reported, with the
+median CPU time (user + system) of the child:
 
 - ``python -c pass`` and ``python -c "import numpy"``: the interpreter, and the one import no
   replay can do without: the floor;
@@ -28,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -56,14 +58,17 @@ def child_env(tree: Path, pycache: Path, dbc_cache: Path) -> dict:
     return env
 
 
-def wall(cmd: list[str], env: dict, cwd: Path) -> float:
-    """Seconds from spawning ``cmd`` to its exit (it must exit 0)."""
+def wall(cmd: list[str], env: dict, cwd: Path) -> tuple[float, float]:
+    """Seconds from spawning ``cmd`` to its exit (it must exit 0), and the CPU seconds (user +
+    system) it used: on a loaded machine the wall time waits for the cores, the CPU time less so."""
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     p = subprocess.run(cmd, env=env, cwd=str(cwd), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     dt = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     if p.returncode != 0:
         raise SystemExit(f"failed ({p.returncode}): {' '.join(cmd)}\n{p.stderr.decode(errors='replace')}")
-    return dt
+    return dt, (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
 
 
 def small_log(d: Path, seconds: float, env: dict, cwd: Path) -> Path:
@@ -126,15 +131,16 @@ def main(argv=None) -> int:
                  no_cache)]
         for _name, cmd, cenv in cmds:  # warm the file cache, the bytecode cache, the DBC cache
             wall(cmd, cenv, tree)
-        times: dict[str, list[float]] = {name: [] for name, _, _ in cmds}
+        times: dict[str, list[tuple[float, float]]] = {name: [] for name, _, _ in cmds}
         for _ in range(max(1, a.runs)):  # interleaved, so a burst of load hits every command alike
             for name, cmd, cenv in cmds:
                 times[name].append(wall(cmd, cenv, tree))
         p = subprocess.run(py + ["-X", "importtime"] + replay[1:], env=env, cwd=str(tree),
                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, check=True)
-    md = ["| command | median s | fastest s |", "|---|---:|---:|"]
+    md = ["| command | median s | fastest s | median CPU s |", "|---|---:|---:|---:|"]
     for name, _, _ in cmds:
-        md.append(f"| {name} | {statistics.median(times[name]):.3f} | {min(times[name]):.3f} |")
+        w, c = [t for t, _ in times[name]], [t for _, t in times[name]]
+        md.append(f"| {name} | {statistics.median(w):.3f} | {min(w):.3f} | {statistics.median(c):.3f} |")
     md += [""] + import_report(parse_importtime(p.stderr), a.top)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     md += ["", f"{a.runs} runs per command, interleaved; tree {tree}; load average {load:.2f} at the "
