@@ -263,3 +263,20 @@ def test_replay_summaries_identical_without_cold_and_warm_cache(tmp_path):
     assert list(Path(cache_dir).iterdir())
     assert off["decoded_frames"] > 30000 and off["ticks"] > 100
     assert off == cold == warm == unwritable
+
+
+def test_another_canest_or_entry_format_is_a_miss(cache, monkeypatch):
+    import canest
+
+    dbc = ROOT / "dbc" / "vehicle.dbc"
+    parses = Parses()
+    C.load(dbc, True, parses)
+    C.load(dbc, True, parses)
+    assert parses.n == 1
+    monkeypatch.setattr(canest, "__version__", canest.__version__ + ".post1")
+    C.load(dbc, True, parses)
+    assert parses.n == 2
+    monkeypatch.setattr(C, "FORMAT", C.FORMAT + 1)
+    C.load(dbc, True, parses)
+    C.load(dbc, True, parses)
+    assert parses.n == 3
