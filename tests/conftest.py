@@ -1,3 +1,4 @@
+import atexit
 import os
 import shutil
 import subprocess
@@ -12,7 +13,9 @@ DATA = ROOT / "tests" / "data"
 RAV4 = ROOT / "recordings" / "rav4"
 
 # the session's compiled DBCs (canest.decode.dbc_cache) in a directory of its own, not the user's
-os.environ.setdefault("CANEST_DBC_CACHE", tempfile.mkdtemp(prefix="canest-test-dbc-cache-"))
+if "CANEST_DBC_CACHE" not in os.environ:
+    os.environ["CANEST_DBC_CACHE"] = tempfile.mkdtemp(prefix="canest-test-dbc-cache-")
+    atexit.register(shutil.rmtree, os.environ["CANEST_DBC_CACHE"], True)
 
 
 @pytest.fixture(scope="session", autouse=True)
