@@ -299,17 +299,30 @@ class RoleBinding:
 
 @dataclass
 class LoadedConfig:
-    """A validated config with its DBCs parsed and every role resolved."""
+    """A validated config with its DBCs compiled and every role resolved."""
 
     path: Optional[Path]
     model: Config
-    databases: list[Any]                 # (cantools Database, DbcFile) pairs, see ``dbc_files``
+    compiled: list[Any]                  # CompiledDbc per entry of ``dbc_files``
     dbc_files: list[DbcFile]
     roles: dict[str, RoleBinding] = field(default_factory=dict)
 
     @property
     def vehicle(self) -> Vehicle:
         return self.model.vehicle
+
+    @property
+    def databases(self) -> list[Any]:
+        """The cantools Database per entry of ``dbc_files``, parsed on first use where the
+        compiled DBC came from the cache (:mod:`canest.decode.dbc_cache`; its log messages were
+        logged when the config loaded)."""
+        from .decode.dbc_cache import captured_logs
+
+        for c in self.compiled:
+            if c.database is None:
+                with captured_logs():
+                    c.database = load_dbc(c.path, strict=c.strict)
+        return [c.database for c in self.compiled]
 
 
 def _fmt_loc(loc: tuple) -> str:
@@ -382,17 +395,25 @@ def option_model(name: str, defaults: Mapping[str, Any]) -> type[BaseModel]:
     return model
 
 
-def section_options(loaded_config: Any, section: tuple[str, ...], model: type[BaseModel],
-                    overrides: Optional[Mapping[str, Any]] = None) -> BaseModel:
-    """The options table at ``section`` of a config (its defaults when the config or the table is
-    absent) validated by ``model``, with ``overrides`` (code, tests) applied over it; a wrong key
-    or type is one :class:`ConfigError` line naming ``section.key``."""
-    cfg = getattr(loaded_config, "model", loaded_config)
-    table: Any = cfg
+def section_table(loaded_config: Any, section: tuple[str, ...]) -> Any:
+    """The table at ``section`` of a config (a model, a dict), or None when it is absent."""
+    table: Any = getattr(loaded_config, "model", loaded_config)
     for part in section:
         table = table.get(part) if isinstance(table, Mapping) else getattr(table, part, None)
         if table is None:
             break
+    return table
+
+
+def section_options(loaded_config: Any, section: tuple[str, ...], model: type[BaseModel],
+                    overrides: Optional[Mapping[str, Any]] = None) -> BaseModel:
+    """The options table at ``section`` of a config (its defaults when the config or the table is
+    absent) validated by ``model``, with ``overrides`` (code, tests) applied over it; a wrong key
+    or type is one :class:`ConfigError` line naming ``section.key``. A table the config holds
+    validated by ``model`` already (``[planner]``) is returned as it is when nothing overrides it."""
+    table = section_table(loaded_config, section)
+    if not overrides and isinstance(table, model):
+        return table
     user = table.model_dump() if isinstance(table, BaseModel) else dict(table or {})
     try:
         return model(**{**user, **dict(overrides or {})})
@@ -429,6 +450,8 @@ def parse_config(data: dict, source: str = "<config>", base_dir: Optional[Path] 
         model = Config.model_validate(data)
     except ValidationError as e:
         raise _explain(e, source) from None
+    from .decode.dbc_cache import load as load_compiled
+
     base = base_dir or Path(".")
     files: list[DbcFile] = []
     dbs = []
@@ -440,14 +463,14 @@ def parse_config(data: dict, source: str = "<config>", base_dir: Optional[Path] 
         if not p.is_file():
             raise ConfigError(f"{source}: dbc.files[{i}]: DBC file not found: {p}")
         try:
-            db = load_dbc(p, strict=df.strict)
+            db = load_compiled(p, df.strict, lambda path, strict: load_dbc(path, strict=strict))
         except ConfigError as e:
             hint = "" if not df.strict else " (set strict = false for DBCs with overlapping signals)"
             raise ConfigError(f"{source}: dbc.files[{i}]: {e}{hint}") from None
         df = df.model_copy(update={"path": str(p)})
         files.append(df)
         dbs.append(db)
-    loaded = LoadedConfig(path=path, model=model, databases=dbs, dbc_files=files)
+    loaded = LoadedConfig(path=path, model=model, compiled=dbs, dbc_files=files)
     seat_names = {s.name for s in model.vehicle.seats}
     for role, spec in model.signals.items():
         loaded.roles[role] = _bind_role(role, spec, loaded, seat_names, source)
@@ -470,17 +493,17 @@ def _bind_role(role: str, spec, loaded: LoadedConfig, seat_names: set[str], sour
     sm = SignalMap(signal=spec) if isinstance(spec, str) else spec
     msg_name, sig_name = sm.signal.split(".")
     found = None
-    for db, df in zip(loaded.databases, loaded.dbc_files):
+    for db, df in zip(loaded.compiled, loaded.dbc_files):
         if sm.channel and df.channels and sm.channel not in df.channels:
             continue
         try:
-            m = db.get_message_by_name(msg_name)
+            m = db.message_by_name(msg_name)
         except KeyError:
             continue
         try:
-            s = m.get_signal_by_name(sig_name)
+            s = m.signal_by_name(sig_name)
         except KeyError:
-            names = ", ".join(x.name for x in m.signals)
+            names = ", ".join(x.name for x in m.declared_signals)
             raise ConfigError(f"{source}: {key}: message {msg_name} in {df.path} has no signal "
                               f"{sig_name!r} (signals: {names})") from None
         found = (m, s, df)
