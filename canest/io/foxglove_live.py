@@ -171,6 +171,10 @@ class FoxgloveSink(JsonChannels):
         if not self._idle("/estimates/" + estimator):
             super().write_estimates(t, estimator, estimates)
 
+    def write_estimate_blocks(self, t, blocks) -> None:
+        super().write_estimate_blocks(t, [b for b in blocks
+                                          if not self._idle("/estimates/" + b.source)])
+
     def log(self, t: float, level: str, message: str, name: str = "canest", file: str = "", line: int = 0) -> None:
         if not self._idle(LOG_TOPIC):
             super().log(t, level, message, name, file, line)

@@ -23,6 +23,7 @@ import numpy as np
 
 from ..frame import FrameBatch
 from . import frame_batches as fb
+from .estimate_json import block_bodies
 from .gps import LocationFixes
 from .mcap_schemas import decoded_message_schema, estimates_schema, roles_schema, schema_bytes
 
@@ -305,14 +306,56 @@ class JsonChannels:
         point): a number equal to the one written last for the same estimate field (28 % of them
         on the demo drive at 10 Hz) or a ``t_updated`` equal to the tick time (28 %) reuses its
         text; the bytes are the same."""
+        estimates = list(estimates)
+        cid = self._estimates_channel(estimator, estimates)
+        t = float(t)
+        ns = _ns(t)
+        self._add_bytes(cid, ns, (_ESTIMATES_JSON % (ns // 1_000_000_000, ns % 1_000_000_000, _frepr(t),
+                                                    self._estimates_body(estimator, t, estimates))).encode())
+        self.maybe_flush()
+
+    def write_estimate_blocks(self, t, blocks) -> None:
+        """A block of ticks' estimates (:func:`canest.estimators.blocks.write_block`): the
+        messages :meth:`write_estimates` writes tick by tick, in the same order and bytes; a block
+        step's columns formatted a column at a time (:mod:`canest.io.estimate_json`)."""
+        ts = t.tolist()
+        texts = []
+        for b in blocks:
+            first = next((i for i in range(len(ts)) if b.estimates(i)), None)
+            if first is None:
+                continue
+            cid = self._estimates_channel(b.source, b.estimates(first))
+            if b.lists is not None:
+                texts.append((cid, [self._estimates_body(b.source, ti, ests) if ests else None
+                                    for ti, ests in zip(ts, b.lists)]))
+            else:
+                texts.append((cid, block_bodies(b.names, b.data, self._jstr)))
+        add = self._add_bytes
+        for i, ti in enumerate(ts):
+            ns = _ns(ti)
+            head = None
+            for cid, bodies in texts:
+                body = bodies[i]
+                if body is None:
+                    continue
+                if head is None:
+                    head = (ns // 1_000_000_000, ns % 1_000_000_000, _frepr(ti))
+                add(cid, ns, (_ESTIMATES_JSON % (*head, body)).encode())
+        self.maybe_flush()
+
+    def _estimates_channel(self, estimator: str, estimates: list):
+        """The ``/estimates/<estimator>`` channel, registered with the names of ``estimates``
+        (the first it carries) if new."""
         topic = "/estimates/" + estimator
         cid = self._channels.get(topic)
         if cid is None:
-            estimates = list(estimates)
             names = [e[0] if type(e) is tuple else e.name for e in estimates]
             cid = self._channel(topic, "canest.Estimates." + estimator, estimates_schema(estimator, names))
-        t = float(t)
-        ns = _ns(t)
+        return cid
+
+    def _estimates_body(self, estimator: str, t: float, estimates) -> str:
+        """The ``"estimates"`` object body of one tick's estimates."""
+        topic = "/estimates/" + estimator
         ts = _frepr(t)
         tus = ',"t_updated":' + ts
         js = self._jstr
@@ -340,9 +383,7 @@ class JsonChannels:
                 us = ',"t_updated":' + ("null" if j is None else j)
                 c[4], c[5] = v, us
             parts.append(_EST_JSON % (js(name), vs, ss, _JBOOL[bool(e[3])], us))
-        self._add_bytes(cid, ns, (_ESTIMATES_JSON % (ns // 1_000_000_000, ns % 1_000_000_000, ts,
-                                                    ",".join(parts))).encode())
-        self.maybe_flush()
+        return ",".join(parts)
 
     def log(self, t: float, level: str, message: str, name: str = "canest", file: str = "", line: int = 0) -> None:
         """One event on ``/log`` (``foxglove.Log``; ``level`` one of :data:`LEVELS`)."""
