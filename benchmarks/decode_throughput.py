@@ -27,9 +27,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import _machine  # noqa: E402  (benchmarks/_machine.py, beside this script)
+from _baseline import decode_per_frame  # noqa: E402
 
-import can  # noqa: E402
-import cantools  # noqa: E402
 
 from canest.config import load_config  # noqa: E402
 from canest.decode import Decoder  # noqa: E402
@@ -66,19 +65,8 @@ def make_log(path: Path, n_frames: int) -> int:
 
 
 def bench_cantools(path: Path, dbc: Path) -> tuple[int, float]:
-    db = cantools.database.load_file(str(dbc), strict=False)
-    known = {m.frame_id for m in db.messages}
-    n = decoded = 0
-    t = time.perf_counter()
-    for msg in can.LogReader(str(path)):
-        n += 1
-        if msg.channel == "can0" and msg.arbitration_id in known:
-            try:
-                db.decode_message(msg.arbitration_id, msg.data, decode_choices=False)
-                decoded += 1
-            except Exception:
-                pass
-    return n, time.perf_counter() - t
+    n, _, secs = decode_per_frame(path, dbc)
+    return n, secs
 
 
 def bench_per_frame(path: Path, cfg) -> tuple[int, float]:

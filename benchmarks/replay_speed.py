@@ -41,21 +41,6 @@ from decode_throughput import make_log  # noqa: E402
 RAV4 = ROOT / "recordings" / "rav4"
 CONFIG = ROOT / "config" / "rav4.toml"
 
-BASELINE = """
-import sys, can, cantools
-db = cantools.database.load_file(sys.argv[2], strict=False)
-known = {m.frame_id for m in db.messages}
-n = decoded = 0
-for msg in can.LogReader(sys.argv[1]):
-    n += 1
-    if msg.channel == "can0" and msg.arbitration_id in known:
-        try:
-            db.decode_message(msg.arbitration_id, msg.data, decode_choices=False)
-            decoded += 1
-        except Exception:
-            pass
-print(n, decoded)
-"""
 
 def _run(argv: list[str]) -> tuple[float, float, float]:
     """``(wall s, CPU s, peak RSS MB)`` of one child process (its own rusage, by ``os.wait4``);
@@ -78,7 +63,8 @@ def variants(log: Path, work: Path) -> dict[str, list[str]]:
               "--summary", str(work / "summary.json")]
     return {
         "baseline (python-can LogReader + cantools decode_message)":
-            [py, "-c", BASELINE, str(log), str(RAV4 / "toyota_new_mc_pt_generated.dbc")],
+            [py, str(Path(__file__).resolve().parent / "_baseline.py"), str(log),
+             str(RAV4 / "toyota_new_mc_pt_generated.dbc")],
         "canest replay (defaults: 100 Hz estimators, summary)": replay,
         "canest replay --tick-hz 10": replay + ["--tick-hz", "10"],
         "canest replay --tick-hz 1": replay + ["--tick-hz", "1"],

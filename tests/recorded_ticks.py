@@ -2,6 +2,8 @@
 the columnar store), for the tests that step kernels over real ticks."""
 from __future__ import annotations
 
+import contextlib
+
 from pathlib import Path
 
 import numpy as np
@@ -29,3 +31,21 @@ def decoded_recording(loaded, name: str, seconds: float | None = None):
     if seconds is not None:
         T = T[T <= T[0] + seconds]
     return T, store
+
+
+def compiled(kernel):
+    """``kernel``'s compiled function (the test fails where numba cannot compile it)."""
+    fn = kernel.compiled()
+    assert fn is not None, f"numba cannot compile {kernel.__name__}"
+    return fn
+
+
+@contextlib.contextmanager
+def kernel_path(kernel, kind: str):
+    """``kernel`` runs as Python (``"python"``) or compiled, whatever CANEST_JIT says, inside."""
+    saved = kernel._fn
+    kernel._fn = kernel.python() if kind == "python" else compiled(kernel)
+    try:
+        yield
+    finally:
+        kernel._fn = saved

@@ -5,7 +5,6 @@ the state after the same; and the seatbelt method's recomputation ticks (belts, 
 source, the update period, a clock that steps back, a computation that raises) in a block as
 tick by tick."""
 import math
-import struct
 
 import numpy as np
 import pytest
@@ -18,16 +17,7 @@ from canest.estimators.seatbelt import PlanarInertiaEstimator, SeatbeltInertiaEs
 from canest.kernels import jit
 
 from recorded_ticks import ROOT
-from test_chain_blocks import _block
-
-
-def _bits(x):
-    return struct.pack("<d", x) if isinstance(x, float) else x
-
-
-def _row(e):
-    return (e.name, type(e.value), _bits(e.value), _bits(e.std), e.valid, _bits(e.t_updated),
-            e.source)
+from test_chain_blocks import _bits, _block, _row
 
 
 def _part(up_blocks, a, b):

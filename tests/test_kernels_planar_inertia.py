@@ -4,7 +4,6 @@ drive's ticks, bit for bit; its sample against the planar equations of Paper B c
 model's error in the std, the agreement with the seatbelt method)."""
 from __future__ import annotations
 
-import contextlib
 import math
 
 import numpy as np
@@ -16,25 +15,13 @@ from canest.estimators.seatbelt import PLANAR_DEFAULTS, PlanarInertiaEstimator
 from canest.kernels import planar_inertia as K
 from canest.kernels.rls import N_UPDATES
 
-from recorded_ticks import ROOT
+from recorded_ticks import ROOT, compiled as _compiled, kernel_path
 from test_chain_blocks import _block
 
 
-def _compiled(kernel):
-    fn = kernel.compiled()
-    assert fn is not None, f"numba cannot compile {kernel.__name__}"
-    return fn
-
-
-@contextlib.contextmanager
 def path(kind: str):
     """The planar step runs as Python (``"python"``) or compiled, whatever CANEST_JIT says."""
-    saved = K.step._fn
-    K.step._fn = K.step.python() if kind == "python" else _compiled(K.step)
-    try:
-        yield
-    finally:
-        K.step._fn = saved
+    return kernel_path(K.step, kind)
 
 
 def test_compiled_step_is_the_python_step_over_a_real_drive():

@@ -5,10 +5,8 @@ the force balance of eq. 3.23, the steady-state axle forces of eq. 3.19–3.20 a
 fp.hypot4 against CPython's math.hypot."""
 from __future__ import annotations
 
-import contextlib
 import math
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,26 +16,13 @@ from canest.estimators._common import VehicleConstants, estimate
 from canest.estimators.base import TickInputs
 from canest.estimators.tyre_forces import DEFAULTS, TyreForceEstimator, fill_inputs
 from canest.kernels import fp, tyre_forces as K, tyre_forces_layout as L
-
-ROOT = Path(__file__).resolve().parents[1]
+from recorded_ticks import ROOT, compiled as _compiled, kernel_path
 G = 9.80665
 
 
-def _compiled(kernel):
-    fn = kernel.compiled()
-    assert fn is not None, f"numba cannot compile {kernel.__name__}"
-    return fn
-
-
-@contextlib.contextmanager
 def path(kind: str):
     """The tyre-force step runs as Python (``"python"``) or compiled, whatever CANEST_JIT says."""
-    saved = K.step._fn
-    K.step._fn = K.step.python() if kind == "python" else _compiled(K.step)
-    try:
-        yield
-    finally:
-        K.step._fn = saved
+    return kernel_path(K.step, kind)
 
 
 def chain_inputs(recording: str, config: str, seconds: float = 30.0):
