@@ -47,6 +47,7 @@ import numpy as np
 
 from ..estimators._common import VehicleConstants, finite
 from ..estimators.base import Estimate, Estimator, TickInputs
+from ..estimators.blocks import EstimateBlock
 from ..kernels import jit, planner as K
 from ..kernels import planner_layout as L
 from .gates import ABORT_CODES, CHECKED_IF_MAPPED, REQUIRED
@@ -138,6 +139,60 @@ class ExcitationPlanner(Estimator):
             self._events(t)
         self._out = out = self._estimates(t)
         return out
+
+    # ---- a block of ticks ------------------------------------------------------------------------
+    def block_rows(self, ticks, upstream) -> "BlockRows":
+        """A block's inputs as the kernel's rows (:class:`BlockRows`): the tick inputs and the
+        upstream estimates of :data:`~canest.kernels.planner_layout.UPSTREAM` of the blocks
+        before (:meth:`~canest.estimators.blocks.UpstreamBlocks.stamped`); the friction
+        estimator's, of the same tick, are set into ``up`` before the rows are stepped."""
+        return BlockRows(ticks, upstream, isinstance(self._sf, list))
+
+    def step_rows(self, rows: "BlockRows", i0: int, i1: int) -> None:
+        """Ticks ``i0`` … ``i1 - 1`` of a block as as many :meth:`step` calls:
+        :func:`canest.kernels.planner.step_rows` over the rows, the plan, :func:`~canest.
+        kernels.planner.finish` and the attempts' bookkeeping in Python where a tick needs
+        them; the outputs into ``rows.outs``."""
+        sf, ts = self._sf, rows.ts
+        up = rows.up_rows(i0, i1)
+        i = i0
+        while i < i1:
+            i, need = divmod(K.step_rows(ts, i, i1, sf, self._hist, self._g, self._prm,
+                                         rows.vals, rows.valid, rows.ages, up, self._plan_arr,
+                                         self._vout, rows.outs), 2)
+            if i == i1:
+                break
+            t = float(ts[i])
+            if need:                # the plan, then the rest of the tick
+                try:
+                    self._pending = plan = self._plan_for(rows.upstream.tick(i))
+                    self._plan_arr[:] = ([1.0, plan.peak_torque_nm, plan.rate_nms,
+                                          1.0 if plan.hold == "brake" else 0.0, plan.brake_gain]
+                                         if plan is not None else [0.0, _NAN, _NAN, 0.0, _NAN])
+                    K.finish(t, sf, self._hist, self._g, self._prm, rows.vals[i], rows.valid[i],
+                             self._plan_arr, self._vout)
+                except Exception:
+                    log.exception("excitation planner failed at t=%.3f", t)
+                    K.fault.python()(t, sf, self._prm, self._vout)
+                rows.outs[i][:] = _aslist(self._vout)
+            if sf[L.N_EV]:
+                self._events(t)
+            i += 1
+        if not self._out:           # stepped: published() reads the outputs
+            self._out = self._estimates(float(ts[i1 - 1]))
+
+    def end_rows(self, rows: "BlockRows") -> EstimateBlock:
+        """The block's estimates (after its last :meth:`step_rows`); the outputs of its last
+        tick published as :meth:`step` leaves them."""
+        n = len(rows.ts)
+        data = np.empty((n, L.N_OUT, 4))
+        outs = np.asarray(rows.outs, dtype=np.float64)
+        data[:, :, 0] = outs
+        data[:, :, 1] = _NAN
+        data[:, :, 2] = np.isfinite(outs)
+        data[:, :, 3] = np.asarray(rows.ts)[:, None]
+        self._out = self._estimates(float(rows.ts[-1]))
+        return EstimateBlock(self.name, L.OUTPUTS, data)
 
     def _fill_upstream(self, upstream: Mapping[str, Estimate]) -> None:
         """The upstream estimates the tick reads: value, valid (1/0, -1 absent), t_updated."""
@@ -274,8 +329,9 @@ class ExcitationPlanner(Estimator):
 
     # ---- outputs -------------------------------------------------------------------------------------
     def published(self) -> dict[str, float]:
-        """The last tick's outputs by name (what the gateway sends as CANEST_EXCITATION_REQ)."""
-        return {e.name: e.value for e in self._out}
+        """The last tick's outputs by name (what the gateway sends as CANEST_EXCITATION_REQ;
+        nothing before the first tick)."""
+        return dict(zip(L.OUTPUTS, _aslist(self._vout))) if self._out else {}
 
     def summary(self) -> dict[str, Any]:
         def clean(x):
@@ -289,3 +345,33 @@ class ExcitationPlanner(Estimator):
                                        "aborts": self.counts["aborts"],
                                        "aborts_by_reason": dict(self.aborts_by_reason),
                                        "attempts": [clean(a) for a in self.attempts]}}
+
+
+class BlockRows:
+    """A block of ticks as the planner kernel's input rows (:meth:`ExcitationPlanner.block_rows`):
+    ``vals``, ``valid``, ``ages`` over :data:`~canest.kernels.planner_layout.ROLES` (as
+    :meth:`~canest.estimators.base.TickInputs.fill` fills a tick), ``up`` (n × N_UP, as
+    :meth:`ExcitationPlanner._fill_upstream` fills a tick) and the outputs ``outs`` (n × N_OUT);
+    lists of rows where the planner holds lists (its kernels always Python)."""
+
+    def __init__(self, ticks, upstream, as_lists: bool):
+        self.upstream = upstream
+        self.ts = ticks.t
+        vals, valid, ages = ticks.columns(L.ROLES)
+        self.up = upstream.stamped(L.UPSTREAM)
+        n = len(ticks)
+        self.outs = np.full((n, L.N_OUT), _NAN)
+        self.as_lists = as_lists
+        if as_lists:
+            self.ts, vals, valid, ages = ticks.t.tolist(), vals.tolist(), valid.tolist(), \
+                ages.tolist()
+            self.outs = self.outs.tolist()
+            self._up_list: list = [None] * n
+        self.vals, self.valid, self.ages = vals, valid, ages
+
+    def up_rows(self, i0: int, i1: int):
+        """``up`` for the kernel, rows ``i0`` … ``i1 - 1`` as they are now."""
+        if not self.as_lists:
+            return self.up
+        self._up_list[i0:i1] = self.up[i0:i1].tolist()
+        return self._up_list

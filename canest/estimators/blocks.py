@@ -14,7 +14,7 @@
   per-tick ``upstream`` dict (:meth:`~UpstreamBlocks.tick`: a :class:`TickUpstream`, its
   entries made as they are read) or as columns of value, std and a
   validity code (:meth:`~UpstreamBlocks.columns`, as :func:`canest.kernels.arrays.fill_upstream`
-  fills one row). Both see what the per-tick chain's ``upstream`` holds: an estimate published
+  fills one row; :meth:`~UpstreamBlocks.stamped` with t_updated in place of the std). Both see what the per-tick chain's ``upstream`` holds: an estimate published
   valid with a non-finite value is invalid.
 - :func:`step_ticks`: estimators stepped tick by tick over a block (the default block step);
   :func:`write_block`: a block's estimates to a sink, tick by tick.
@@ -245,6 +245,20 @@ class UpstreamBlocks:
             out[:, 3 * j] = np.where(there, d[:, VALUE], _NAN)
             out[:, 3 * j + 1] = np.where(there, d[:, STD], _NAN)
             out[:, 3 * j + 2] = np.where(ok, 1.0, np.where(there, 0.0, -1.0))
+        return out
+
+    def stamped(self, names: Iterable[str]) -> np.ndarray:
+        """``n × 3·len(names)``: each name's value, code (as :meth:`columns`) and t_updated
+        (NaN where none): as :meth:`canest.control.planner.ExcitationPlanner._fill_upstream`
+        fills one row."""
+        names = tuple(names)
+        cols = self.columns(names)
+        out = cols.copy()
+        for j, name in enumerate(names):
+            out[:, 3 * j + 1] = cols[:, 3 * j + 2]
+            where = self._where.get(name)
+            out[:, 3 * j + 2] = _NAN if where is None else np.where(
+                cols[:, 3 * j + 2] != -1.0, where[0].data[:, where[1], T_UPDATED], _NAN)
         return out
 
 

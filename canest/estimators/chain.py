@@ -138,8 +138,9 @@ class EstimatorChain:
         that raised in its block step).
 
         Estimators that read each other's state beyond ``upstream`` (:meth:`~.base.Estimator.
-        coupled`: friction follows the planner after it) and runs of estimators without a block
-        step of their own are stepped together tick by tick, interleaved. Where a tick-by-tick
+        coupled`: friction follows the planner after it) are stepped over the block by the
+        first's ``step_coupled_block`` where it has one (friction's), else together tick by
+        tick, interleaved, as are runs of estimators without a block step of their own. Where a tick-by-tick
         step raises, that estimator publishes nothing at that tick and the failure is counted
         (as :meth:`step` does); where a block step raises, it publishes nothing over the block,
         which counts as a failure at each of its ticks (logged once)."""
@@ -152,9 +153,11 @@ class EstimatorChain:
                 blocks = step_ticks(group, ticks, up, self._failed)
             else:
                 try:
-                    blocks = [group[0].step_block(ticks, up, self._failed)]
+                    blocks = ([group[0].step_block(ticks, up, self._failed)] if len(group) == 1
+                              else group[0].step_coupled_block(ticks, up, self._failed))
                 except Exception:   # the block step's bug: nothing of it in this block
-                    self._failed(group[0], float(ticks.t[0]), n)
+                    for e in group:
+                        self._failed(e, float(ticks.t[0]), n)
                     continue
             for b in blocks:
                 up.add(b)
@@ -171,7 +174,8 @@ class EstimatorChain:
 
     def _groups(self) -> list[tuple[list[Estimator], bool]]:
         """The estimators in chain order as ``(group, own)``: one with a block step of its own
-        alone (``own``), else runs of those stepped tick by tick together (an estimator
+        alone, or a coupled group the first of which steps it (:func:`_steps_coupled`), as
+        ``own``; else runs of those stepped tick by tick together (an estimator
         :meth:`~.base.Estimator.coupled` to another with all between them)."""
         es = self.estimators
         pos = {id(e): i for i, e in enumerate(es)}
@@ -189,6 +193,8 @@ class EstimatorChain:
                 j, k = max(j, end[k]), k + 1
             if j == i and type(es[i]).step_block is not Estimator.step_block:
                 groups.append(([es[i]], True))
+            elif j > i and _steps_coupled(es[i:j + 1]):
+                groups.append((list(es[i:j + 1]), True))
             elif groups and not groups[-1][1]:
                 groups[-1][0].extend(es[i:j + 1])
             else:
@@ -212,6 +218,14 @@ class EstimatorChain:
             except Exception:
                 log.exception("estimator %s summary failed", e.name)
         return flatten_estimates(detail)
+
+
+def _steps_coupled(group: list) -> bool:
+    """Whether the first of a coupled group steps the group over a block itself
+    (``step_coupled_block``: friction and the planner it follows)."""
+    first = group[0]
+    return (getattr(first, "step_coupled_block", None) is not None
+            and list(first.coupled()) == group[1:])
 
 
 _UNIT_SUFFIXES = ("_kgm2", "_kg", "_m2", "_mps2", "_mps", "_m", "_n", "_nm", "_rad", "_s")

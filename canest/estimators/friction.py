@@ -24,7 +24,7 @@ The velocity estimator itself is weak while all wheels slip.
 The excited axle's force scale (motor torque gain) is corrected by the vehicle's force balance
 (eq. 3.23): the holding axle keeps the speed, so the balance's residual against the excited
 axle's force measures the two axles' relative scale, split between them by their priors
-(:meth:`FrictionEstimator.axle_scale`); the improved fit uses the corrected force, the baseline
+(:meth:`FrictionEstimator.axle_scale`, :mod:`.friction_balance`); the improved fit uses the corrected force, the baseline
 the force as read (the thesis method as it is).
 
 The published std of μ (and C) is the fit's ``σ̂²(JᵀJ)⁻¹`` (residual autocorrelation included)
@@ -53,8 +53,8 @@ import numpy as np
 from ._common import VehicleConstants, estimate, finite, options
 from .base import Estimate, Estimator, TickInputs
 from .crlb import crlb
+from .friction_balance import axle_scale
 from .friction_fit import DEFAULT_SHAPE, MU_BOUNDS, fit_shape, fit_window, shape_grid, shape_spread
-from .friction_fit import _rho as _lag1   # the residuals' lag-1 autocorrelation, as the fits
 from .friction_windows import (AxleSignals, PitchIntegrator, Window, axle_signals, opposite,
                                load_rel_std, passive_ref, window_rows)
 
@@ -196,6 +196,12 @@ class FrictionEstimator(Estimator):
     def coupled(self) -> tuple:
         return () if self.planner is None else (self.planner,)
 
+    def step_coupled_block(self, ticks, upstream, on_error=None) -> list:
+        """This estimator and the planner it follows over a block of ticks
+        (:func:`.friction_block.step_with_planner`): their estimate blocks."""
+        from .friction_block import step_with_planner
+        return step_with_planner(self, self.planner, ticks, upstream, on_error)
+
     def _planner_abort(self) -> str:
         """The reason the followed planner published an abort with, if it makes the window
         unusable ("" otherwise)."""
@@ -217,8 +223,13 @@ class FrictionEstimator(Estimator):
         if t < self._t_last:
             self._clock_stepped_back(u)
         self._t_last = t
-        s = axle_signals(self.vc, u, upstream)
-        theta = self.pitch.step(t, u, upstream)
+        return self.tick(t, u, axle_signals(self.vc, u, upstream),
+                         self.pitch.step(t, u, upstream))
+
+    def tick(self, t: float, u: TickInputs, s: AxleSignals, theta: float) -> list[Estimate]:
+        """The tick after the clock's check, from its signals and pitch change (:meth:`step`;
+        :mod:`.friction_block` gives them as a block's columns): ``u`` only where a window
+        closes (its position)."""
         excite = (s.ok and finite(s.v) and abs(s.v) >= self.opt["min_speed_mps"]
                   and abs(s.a_x - s.beta) < self.opt["max_accel_mps2"]
                   and (opposite(s, 0, self.opt) or opposite(s, 1, self.opt)))
@@ -367,68 +378,9 @@ class FrictionEstimator(Estimator):
 
     # ---- the torque scale from the vehicle's force balance -------------------------------------
     def axle_scale(self, bal: np.ndarray) -> dict[str, Any]:
-        """The excited axle's force scale from the force balance of the whole vehicle.
-
-        Newton on the body (thesis eq. 3.23 with δ ≈ 0 and no lateral force; drag and rolling
-        resistance lumped in ``F_res``): ``m (a_x − β) = F_e + F_h − F_res``. The forces read from the sensors carry scale errors
-        ``F̃ = (1 + δ) F`` (motor torque gain, learned brake gain). Over an excitation the speed
-        is held, so ``F_h ≈ const − F_e`` and the resistances are constant, and the balance's
-        residual ``r = m (a_x − β) − F̃_e − F̃_h = r₀ − (δ_e − δ_h) F_e`` is linear in the
-        excited axle's force: its slope (a least-squares line, std with the residuals' AR(1)
-        factor) measures the *relative* scale ``d = δ_e − δ_h``. The absolute scale is not
-        observable (the mass estimate absorbs it, eq. 3.32), so ``d`` is split by the Gaussian
-        posterior of independent priors ``δ_e ~ N(0, σ_e²)``, ``δ_h ~ N(0, σ_h²)`` with
-        ``σ`` each axle's published relative force std (``fx_<w>_n``: torque scale, brake-gain
-        std)::
-
-            δ_e = σ_e² d / (σ_e² + σ_h² + σ_d²),  var δ_e = σ_e² (σ_h² + σ_d²) / (σ_e² + σ_h² + σ_d²)
-
-        With equal priors half the mismatch is the excited axle's and its std drops by √2; a
-        hold axle known worse (a brake gain) leaves more of it to the hold axle. A friction
-        brake's gain is learned against the motor torque (eq. 3.26–3.28), so a brake-held
-        window shows (almost) no mismatch: the two scales are then one and stay unobserved. A mismatch
-        beyond 4 σ of the priors is read as something else (grade change, a wrong mass) and
-        not used. Returns ``scale`` (1 + δ_e, divides the excited axle's force), ``scale_std``
-        and the diagnostics.
-        """
-        o = self.opt
-        out: dict[str, Any] = {"scale": 1.0, "scale_std": o["torque_scale_std"], "used": False}
-        if len(bal) == 0:
-            out["reason"] = "no samples"
-            return out
-        fe, sfe, fh, sfh, acc, m = bal.T
-        ok = np.isfinite(fe) & np.isfinite(fh) & np.isfinite(acc) & np.isfinite(m)
-        if np.count_nonzero(ok) < o["min_samples"]:
-            out["reason"] = "the holding axle's force is unknown"
-            return out
-        fe, sfe, fh, sfh, acc, m = (x[ok] for x in (fe, sfe, fh, sfh, acc, m))
-
-        def rel_std(f, sf):   # the relative std of an axle's force where it is largest
-            k = int(np.argmax(np.abs(f)))
-            r = sf[k] / abs(f[k]) if abs(f[k]) > 0 and math.isfinite(sf[k]) else math.nan
-            return float(np.clip(r, 0.005, 0.5)) if math.isfinite(r) else o["torque_scale_std"]
-
-        s_e, s_h = rel_std(fe, sfe), rel_std(fh, sfh)
-        r = m * acc - fe - fh
-        from scipy.stats import linregress   # only here: scipy.stats takes ~1 s to import
-        lr = linregress(fe, r)
-        res = r - (lr.intercept + lr.slope * fe)
-        rho = _lag1(res)
-        d = -float(lr.slope)
-        s_d = float(lr.stderr) * math.sqrt((1.0 + rho) / (1.0 - rho))
-        S = s_e ** 2 + s_h ** 2 + s_d ** 2
-        out.update(mismatch=d, mismatch_std=s_d, prior_std_excited=s_e, prior_std_hold=s_h,
-                   samples=int(fe.size))
-        if not (math.isfinite(d) and math.isfinite(s_d)):
-            out["reason"] = "no fit"
-            return out
-        if abs(d) > 4.0 * math.sqrt(S):
-            out["reason"] = "mismatch implausible"
-            return out
-        de = s_e ** 2 * d / S
-        out.update(scale=1.0 + de, scale_std=math.sqrt(s_e ** 2 * (s_h ** 2 + s_d ** 2) / S),
-                   used=True, reason="")
-        return out
+        """The excited axle's force scale from the force balance of the whole vehicle
+        (:func:`.friction_balance.axle_scale`, with this estimator's options)."""
+        return axle_scale(self.opt, bal)
 
     def _drift_prior(self, rows: np.ndarray) -> dict:
         """The window velocity's drift left by the grade tracking: the grade rate's error δq

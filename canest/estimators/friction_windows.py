@@ -211,11 +211,16 @@ class PitchIntegrator:
     def step(self, t: float, u: TickInputs, upstream: Mapping[str, Estimate]) -> float:
         """θ at ``t`` (rad, since the gyro's last restart); NaN where the grade is not tracked."""
         q = u.get("pitch_rate") if u.has("pitch_rate") else math.nan
+        st = upstream.get("standstill")
+        return self.advance(t, q, st is not None and st.valid and st.value >= 0.5)
+
+    def advance(self, t: float, q: float, still: bool) -> float:
+        """:meth:`step` from the tick's pitch rate ``q`` (NaN: none) and whether the vehicle
+        stands still."""
         if not finite(q):
             self.theta, self._t = math.nan, None
             return self.theta
-        st = upstream.get("standstill")
-        if st is not None and st.valid and st.value >= 0.5:
+        if still:
             self.n += 1
             self.sum += q
             self.sum2 += q * q

@@ -487,3 +487,22 @@ def fault(t, sf, prm, out):
         idle_zero(s)
     outputs(s, out)
     store(sf, s)
+
+
+@kernel
+def step_rows(ts, i0, i1, sf, hist, g, prm, vals, valid, ages, up, plan, out, outs):
+    """:func:`step` on the rows ``i0`` … ``i1 - 1`` of a block's inputs (``vals``, ``valid``,
+    ``ages``, ``up``: a row a tick), each tick's ``out`` into its row of ``outs``, up to the
+    first tick that needs the planner's Python. Returns ``2 i + 1`` where tick ``i`` needs its
+    plan (:data:`~.planner_layout.NEED_PLAN`: its row of ``outs`` left for :func:`finish`),
+    ``2 i`` where it has events, ``2 i1`` where no tick did."""
+    for i in range(i0, i1):
+        need = step(ts[i], sf, hist, g, prm, vals[i], valid[i], ages[i], up[i], plan, out)
+        if need != 0:
+            return 2 * i + 1
+        row = outs[i]
+        for k in range(len(out)):
+            row[k] = out[k]
+        if sf[N_EV] != 0.0:
+            return 2 * i
+    return 2 * i1
