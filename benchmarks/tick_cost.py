@@ -106,14 +106,17 @@ def _timer_overhead(n: int = 20000) -> tuple[float, float]:
     return best
 
 
-def _timed(step: Callable, acc: list) -> Callable:
+def _timed(step: Callable, acc: list, less: Optional[list] = None) -> Callable:
+    """``step`` timed into ``acc`` (wall, CPU); less what ``less`` accrued meanwhile (the
+    calls of another estimator inside it)."""
     pc, pt = time.perf_counter, time.process_time
 
-    def run(t, u, upstream):
+    def run(*args):
         w, c = pc(), pt()
-        out = step(t, u, upstream)
-        acc[0] += pc() - w
-        acc[1] += pt() - c
+        inner = (less[0], less[1]) if less is not None else (0.0, 0.0)
+        out = step(*args)
+        acc[0] += pc() - w - ((less[0] - inner[0]) if less is not None else 0.0)
+        acc[1] += pt() - c - ((less[1] - inner[1]) if less is not None else 0.0)
         return out
     return run
 
@@ -169,6 +172,9 @@ def measure_block(loaded, block, repeat: int, size: int) -> dict:
     def instrument(chain):
         timed = {}
         for group, own in chain._groups():
+            if own and len(group) > 1:      # friction's block step with the planner's rows
+                _instrument_pair(group, timed, len(parts))
+                continue
             for e in group:
                 acc = [0.0, 0.0]
                 timed[e.name] = (acc, len(parts) if own else len(block))
@@ -178,6 +184,18 @@ def measure_block(loaded, block, repeat: int, size: int) -> dict:
                     e.step = _timed(e.step, acc)
         return timed
     return _best_of(loaded, repeat, len(block), run, instrument)
+
+
+def _instrument_pair(group: list, timed: dict, parts: int) -> None:
+    """A coupled group's block step (friction's ``step_coupled_block``): the planner's part
+    (its ``block_rows``, ``step_rows``, ``end_rows``) timed as its own, the rest as friction's."""
+    first, planner = group
+    acc, sub = [0.0, 0.0], [0.0, 0.0]
+    timed[first.name] = (acc, parts)
+    timed[planner.name] = (sub, parts)
+    for m in ("block_rows", "step_rows", "end_rows"):
+        setattr(planner, m, _timed(getattr(planner, m), sub))
+    first.step_coupled_block = _timed(first.step_coupled_block, acc, sub)
 
 
 def measure(loaded, ticks, repeat: int) -> dict:
