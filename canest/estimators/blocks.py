@@ -14,7 +14,8 @@
   per-tick ``upstream`` dict (:meth:`~UpstreamBlocks.tick`: a :class:`TickUpstream`, its
   entries made as they are read) or as columns of value, std and a
   validity code (:meth:`~UpstreamBlocks.columns`, as :func:`canest.kernels.arrays.fill_upstream`
-  fills one row; :meth:`~UpstreamBlocks.stamped` with t_updated in place of the std). Both see what the per-tick chain's ``upstream`` holds: an estimate published
+  fills one row; :meth:`~UpstreamBlocks.stamped` with t_updated in place of the std). Both
+  see what the per-tick chain's ``upstream`` holds: an estimate published
   valid with a non-finite value is invalid.
 - :func:`step_ticks`: estimators stepped tick by tick over a block (the default block step);
   :func:`write_block`: a block's estimates to a sink, tick by tick.

@@ -140,10 +140,11 @@ class EstimatorChain:
         Estimators that read each other's state beyond ``upstream`` (:meth:`~.base.Estimator.
         coupled`: friction follows the planner after it) are stepped over the block by the
         first's ``step_coupled_block`` where it has one (friction's), else together tick by
-        tick, interleaved, as are runs of estimators without a block step of their own. Where a tick-by-tick
-        step raises, that estimator publishes nothing at that tick and the failure is counted
-        (as :meth:`step` does); where a block step raises, it publishes nothing over the block,
-        which counts as a failure at each of its ticks (logged once)."""
+        tick, interleaved, as are runs of estimators without a block step of their own. Where a
+        tick-by-tick step raises, that estimator publishes nothing at that tick and the failure
+        is counted (as :meth:`step` does); where a block step raises, it publishes nothing over
+        the block, which counts as a failure at each of its ticks (logged once; a coupled
+        group's block step: each of the group)."""
         n = len(ticks)
         up = UpstreamBlocks(n)
         if not n:

@@ -24,8 +24,8 @@ The velocity estimator itself is weak while all wheels slip.
 The excited axle's force scale (motor torque gain) is corrected by the vehicle's force balance
 (eq. 3.23): the holding axle keeps the speed, so the balance's residual against the excited
 axle's force measures the two axles' relative scale, split between them by their priors
-(:meth:`FrictionEstimator.axle_scale`, :mod:`.friction_balance`); the improved fit uses the corrected force, the baseline
-the force as read (the thesis method as it is).
+(:meth:`FrictionEstimator.axle_scale`, :mod:`.friction_balance`); the improved fit uses the
+corrected force, the baseline the force as read (the thesis method as it is).
 
 The published std of μ (and C) is the fit's ``σ̂²(JᵀJ)⁻¹`` (residual autocorrelation included)
 combined with the model error (baseline: its distance to the shape model; improved: the

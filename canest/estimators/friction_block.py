@@ -270,6 +270,12 @@ def _idle(fr, data: np.ndarray, ticks, i: int, j: int) -> None:
 def _to_planner(rows, data: np.ndarray, i: int, j: int) -> None:
     """Friction's μ̂, axle and Ĉ of ticks ``i`` … ``j - 1`` into the planner's upstream rows:
     value, code (1 valid, 0 not, -1 not published), t_updated."""
+    if j == i + 1:                          # one tick: as Python floats (numpy's slices cost)
+        row, d = rows.up[i], data[i].tolist()
+        for at, k in _TO_PLANNER:
+            v, _s, ok, tu = d[k]
+            row[at:at + 3] = (v, ok, tu) if ok != -1.0 else (_NAN, -1.0, _NAN)
+        return
     for at, k in _TO_PLANNER:
         d = data[i:j, k]
         there = d[:, VALID] != -1.0
