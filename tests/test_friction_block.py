@@ -86,7 +86,8 @@ def _state(fr: FrictionEstimator, pl: ExcitationPlanner) -> str:
     return repr((fr._pre, win, fr._t_last, fr.records, fr._latest, fr.shape_info, fr.shape_count,
                  [(r.tolist(), k, s, sc) for r, k, s, sc in fr.window_data],
                  vars(fr.pitch), [(e.name, e.value, e.std, e.valid, e.t_updated) for e in fr._out],
-                 list(pl._sf), list(pl._hist), list(pl._g), pl.attempts, pl.counts,
+                 [np.asarray(a, dtype=float).tolist() for a in (pl._sf, pl._hist, pl._g)],
+                 pl.attempts, pl.counts,
                  pl.published(), pl.summary()))
 
 

@@ -153,7 +153,8 @@ class ExcitationPlanner(Estimator):
         :func:`canest.kernels.planner.step_rows` over the rows, the plan, :func:`~canest.
         kernels.planner.finish` and the attempts' bookkeeping in Python where a tick needs
         them; the outputs into ``rows.outs``."""
-        sf, ts = self._sf, rows.ts
+        sf = self._sf
+        ts = rows.t_list if K.step_rows.runs_python else rows.ts   # as Python: Python floats
         up = rows.up_rows(i0, i1)
         i = i0
         while i < i1:
@@ -190,8 +191,8 @@ class ExcitationPlanner(Estimator):
         data[:, :, 0] = outs
         data[:, :, 1] = _NAN
         data[:, :, 2] = np.isfinite(outs)
-        data[:, :, 3] = np.asarray(rows.ts)[:, None]
-        self._out = self._estimates(float(rows.ts[-1]))
+        data[:, :, 3] = rows.ts[:, None]
+        self._out = self._estimates(rows.t_list[-1])
         return EstimateBlock(self.name, L.OUTPUTS, data)
 
     def _fill_upstream(self, upstream: Mapping[str, Estimate]) -> None:
@@ -356,15 +357,14 @@ class BlockRows:
 
     def __init__(self, ticks, upstream, as_lists: bool):
         self.upstream = upstream
-        self.ts = ticks.t
+        self.ts, self.t_list = ticks.t, ticks.t.tolist()
         vals, valid, ages = ticks.columns(L.ROLES)
         self.up = upstream.stamped(L.UPSTREAM)
         n = len(ticks)
         self.outs = np.full((n, L.N_OUT), _NAN)
         self.as_lists = as_lists
         if as_lists:
-            self.ts, vals, valid, ages = ticks.t.tolist(), vals.tolist(), valid.tolist(), \
-                ages.tolist()
+            vals, valid, ages = vals.tolist(), valid.tolist(), ages.tolist()
             self.outs = self.outs.tolist()
             self._up_list: list = [None] * n
         self.vals, self.valid, self.ages = vals, valid, ages

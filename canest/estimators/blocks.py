@@ -232,21 +232,26 @@ class UpstreamBlocks:
         """``n × 3·len(names)``: each name's value, std and code (1 valid, 0 not, -1 none of
         that name at that tick)."""
         names = tuple(names)
-        out = np.empty((self.n, 3 * len(names)))
+        out = np.empty((self.n, len(names), 3))
+        by_block: dict[int, tuple[EstimateBlock, list, list]] = {}
         for j, name in enumerate(names):
             where = self._where.get(name)
             if where is None:
-                out[:, 3 * j:3 * j + 2] = _NAN
-                out[:, 3 * j + 2] = -1.0
+                out[:, j, :2] = _NAN
+                out[:, j, 2] = -1.0
                 continue
-            d = where[0].data[:, where[1]]
-            code = d[:, VALID]
+            _b, cols, ks = by_block.setdefault(id(where[0]), (where[0], [], []))
+            cols.append(j)
+            ks.append(where[1])
+        for b, cols, ks in by_block.values():       # the names of one block at once
+            d = b.data[:, ks]
+            code = d[:, :, VALID]
             there = code != -1.0
-            ok = (code == 1.0) & np.isfinite(d[:, VALUE])
-            out[:, 3 * j] = np.where(there, d[:, VALUE], _NAN)
-            out[:, 3 * j + 1] = np.where(there, d[:, STD], _NAN)
-            out[:, 3 * j + 2] = np.where(ok, 1.0, np.where(there, 0.0, -1.0))
-        return out
+            ok = (code == 1.0) & np.isfinite(d[:, :, VALUE])
+            out[:, cols, 0] = np.where(there, d[:, :, VALUE], _NAN)
+            out[:, cols, 1] = np.where(there, d[:, :, STD], _NAN)
+            out[:, cols, 2] = np.where(ok, 1.0, np.where(there, 0.0, -1.0))
+        return out.reshape(self.n, 3 * len(names))
 
     def stamped(self, names: Iterable[str]) -> np.ndarray:
         """``n × 3·len(names)``: each name's value, code (as :meth:`columns`) and t_updated

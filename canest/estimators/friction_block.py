@@ -136,12 +136,14 @@ class BlockSignals:
                            c["a_x"][i], c["v"][i], c["v_std"][i], c["beta"][i], c["m"][i],
                            (c["tau0"][i], c["tau1"][i]))
 
-    def pre_row(self, i: int, t: float, theta: float) -> tuple:
-        """Tick ``i``'s row of friction's pre-trigger buffer."""
-        c = self.lists()
-        return (t, c["wr0"][i], c["wr1"][i], c["a_x"][i], c["F0"][i], c["F1"][i], c["Fz0"][i],
-                c["Fz1"][i], c["v"][i], c["v_std"][i], c["beta"][i], c["sF0"][i], c["sF1"][i],
-                c["m"][i], theta, c["sFz0"][i], c["sFz1"][i])
+    def pre_rows(self, i: int, j: int, ts: list, theta: list) -> list:
+        """Ticks ``i`` … ``j - 1``'s rows of friction's pre-trigger buffer."""
+        if j <= i:
+            return []
+        c = {k: v[i:j].tolist() for k, v in self.cols.items()}
+        return list(zip(ts[i:j], c["wr0"], c["wr1"], c["a_x"], c["F0"], c["F1"], c["Fz0"],
+                        c["Fz1"], c["v"], c["v_std"], c["beta"], c["sF0"], c["sF1"], c["m"],
+                        theta[i:j], c["sFz0"], c["sFz1"]))
 
 
 class _TickInputs:
@@ -186,7 +188,7 @@ class _Pre:
         if not pre:
             while start < i and last - ts[start] > P:
                 start += 1
-        pre.extend(self.sig.pre_row(j, ts[j], self.theta[j]) for j in range(start, i))
+        pre.extend(self.sig.pre_rows(start, i, ts, self.theta))
         self.done = i
 
 
@@ -246,12 +248,7 @@ def _pitch(pitch, ts: list, sig: BlockSignals, full: list) -> tuple[list, dict]:
     """The pitch integrator over the block (it reads nothing of friction's state): θ of every
     tick, and its offset's sums (``n``, ``sum``, ``sum2``) after each tick in ``full`` (a window
     opening there takes the offset's std) and after the last (key ``n``)."""
-    adv, theta, at = pitch.advance, [], {}
-    marks = set(full)
-    for i, (t, q, s) in enumerate(zip(ts, sig.q, sig.still)):
-        theta.append(adv(t, q, s))
-        if i in marks:
-            at[i] = (pitch.n, pitch.sum, pitch.sum2)
+    theta, at = pitch.run(ts, sig.q, sig.still, set(full))
     at[len(ts)] = (pitch.n, pitch.sum, pitch.sum2)
     return theta, at
 

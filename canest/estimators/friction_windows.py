@@ -217,19 +217,33 @@ class PitchIntegrator:
     def advance(self, t: float, q: float, still: bool) -> float:
         """:meth:`step` from the tick's pitch rate ``q`` (NaN: none) and whether the vehicle
         stands still."""
-        if not finite(q):
-            self.theta, self._t = math.nan, None
-            return self.theta
-        if still:
-            self.n += 1
-            self.sum += q
-            self.sum2 += q * q
-        if self.n < self.MIN_SAMPLES:
-            self.theta, self._t = math.nan, None
-            return self.theta
-        if self._t is None or not finite(self.theta) or t < self._t:
-            self.theta = 0.0
-        else:
-            self.theta -= (q - self.offset()) * (t - self._t)
-        self._t = t
-        return self.theta
+        return self.run((t,), (q,), (still,))[0][0]
+
+    def run(self, ts, qs, stills, marks=()) -> tuple[list, dict]:
+        """:meth:`advance` over ticks (their times, pitch rates and standstills: a block's
+        columns as lists): θ of each, and the offset's sums ``(n, sum, sum2)`` after each tick
+        whose index is in ``marks`` (what :meth:`offset_std` reads there)."""
+        n, s1, s2, th, tp = self.n, self.sum, self.sum2, self.theta, self._t
+        nan, isfinite, low = math.nan, math.isfinite, self.MIN_SAMPLES
+        out, at = [], {}
+        for t, q, still in zip(ts, qs, stills):
+            if q is None or not isfinite(q):
+                th, tp = nan, None
+            else:
+                if still:
+                    n += 1
+                    s1 += q
+                    s2 += q * q
+                if n < low:
+                    th, tp = nan, None
+                else:
+                    if tp is None or not isfinite(th) or t < tp:
+                        th = 0.0
+                    else:        # offset(): n ≥ MIN_SAMPLES here
+                        th -= (q - s1 / n) * (t - tp)
+                    tp = t
+            out.append(th)
+            if marks and len(out) - 1 in marks:
+                at[len(out) - 1] = (n, s1, s2)
+        self.n, self.sum, self.sum2, self.theta, self._t = n, s1, s2, th, tp
+        return out, at
