@@ -268,3 +268,18 @@ def test_step_rows_stops_where_a_tick_needs_python_and_integrates_the_distance(l
     finally:
         K.step_rows = loop
     assert got == want and any(w % 2 for w in want) and any(w % 2 == 0 for w in want)
+
+
+def test_the_chain_steps_friction_and_its_planner_as_one_block_step(loaded):
+    """The default chain's friction and planner are one group with a block step of its own
+    (friction's, with the planner it follows); without the planner friction is stepped tick by
+    tick, and a planner with another estimator between it and friction is not friction's."""
+    chain = EstimatorChain(default_estimators(loaded))
+    groups = chain._groups()
+    assert (["friction", "excitation"], True) in [([e.name for e in g], own) for g, own in groups]
+    assert [e.name for e in groups[-2][0]] == ["planar_inertia"] and not groups[-2][1]
+    alone = FrictionEstimator(loaded)
+    assert EstimatorChain([alone])._groups() == [([alone], False)]
+    es = default_estimators(loaded)
+    fr, pl, other = es[-2], es[-1], es[-3]
+    assert EstimatorChain([fr, other, pl])._groups() == [([fr, other, pl], False)]

@@ -210,7 +210,7 @@ def step_with_planner(fr, planner, ticks, upstream,
     rows = planner.block_rows(ticks, upstream)
     data = unpublished(n, len(OUTPUTS)).reshape(n, len(OUTPUTS), 4)
     pre = _Pre(fr, sig, ts, theta)
-    i = 0
+    i, idle = 0, False
     while i < n:
         if fr._win is None:                 # the ticks up to the next one that opens a window
             j = full[bisect_left(full, i)] if full and full[-1] >= i else n
@@ -218,8 +218,9 @@ def step_with_planner(fr, planner, ticks, upstream,
                 _idle(fr, data, ticks, i, j)
                 _to_planner(rows, data, i, j)
                 planner.step_rows(rows, i, j)
-                i = j
+                i, idle = j, True
                 continue
+        idle = False
         pre.upto(i)
         t = ts[i]
         if i in pitch:                      # a window opening takes the offset of its tick
@@ -239,7 +240,7 @@ def step_with_planner(fr, planner, ticks, upstream,
         i += 1
     pre.upto(n)
     fr.pitch.n, fr.pitch.sum, fr.pitch.sum2 = pitch[n]
-    if fr._win is None and (not full or full[-1] != n - 1):
+    if idle:
         fr._out = fr._outputs(ts[-1])       # a skipped last tick: what its step publishes
     return [EstimateBlock(fr.name, OUTPUTS, data), planner.end_rows(rows)]
 
