@@ -283,3 +283,46 @@ def test_the_chain_steps_friction_and_its_planner_as_one_block_step(loaded):
     es = default_estimators(loaded)
     fr, pl, other = es[-2], es[-1], es[-3]
     assert EstimatorChain([fr, other, pl])._groups() == [([fr, other, pl], False)]
+
+
+def test_friction_raising_in_a_window_is_counted_as_the_per_tick_chain_counts_it(loaded, drives,
+                                                                                caplog):
+    """Friction raising at ticks inside its windows: in blocks it publishes nothing at those
+    ticks (the planner then sees no μ̂ there) and each is counted, as in the per-tick chain,
+    every other estimate the same bit for bit; a coupled block step that raises (here the
+    planner's rows) publishes nothing of either over the block and counts each of its ticks."""
+    import sys
+    sys.path.insert(0, str(ROOT / "tests"))
+    from test_chain_blocks import _in_blocks, _per_tick
+
+    block = drives["excitation_dry"]
+
+    def chain():
+        c = EstimatorChain(default_estimators(loaded))
+        fr = c.estimators[-2]
+        tick = fr.tick
+
+        def flaky(t, u, s, theta):
+            if fr._win is not None and round(t * 100) % 37 == 0:
+                raise RuntimeError("friction tick")
+            return tick(t, u, s, theta)
+        fr.tick = flaky
+        return c
+    one, many = chain(), chain()
+    ref = _per_tick(one, block)
+    got = _in_blocks(many, block, [700, 1900])
+    assert got == ref and many.failures == one.failures and one.failures["friction"] > 5
+    assert repr(many.estimators[-2].records) == repr(one.estimators[-2].records)
+
+    broken = EstimatorChain(default_estimators(loaded))
+    pl = broken.estimators[-1]
+
+    def fail(*a):
+        raise ValueError("planner rows")
+    pl.step_rows = fail
+    part, _ = block.split(300)
+    blocks = broken.step_block(part)
+    assert {b.source for b in blocks} == {"velocity", "inertial", "brake_torque", "seatbelt",
+                                          "tyre_forces", "planar_inertia"}
+    assert broken.failures == {"friction": 300, "excitation": 300}
+    assert "estimator friction failed" in caplog.text
