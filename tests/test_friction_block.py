@@ -262,6 +262,7 @@ def test_step_rows_stops_where_a_tick_needs_python_and_integrates_the_distance(l
         if r != 2 * a[2]:
             got.append(r)
         return r
+    spy.runs_python = loop.runs_python
     K.step_rows = spy
     try:
         fr.step_coupled_block(block, _upstream(front, block))
