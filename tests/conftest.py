@@ -1,7 +1,9 @@
+import atexit
 import os
 import shutil
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -9,6 +11,11 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "tests" / "data"
 RAV4 = ROOT / "recordings" / "rav4"
+
+# the session's compiled DBCs (canest.decode.dbc_cache) in a directory of its own, not the user's
+if "CANEST_DBC_CACHE" not in os.environ:
+    os.environ["CANEST_DBC_CACHE"] = tempfile.mkdtemp(prefix="canest-test-dbc-cache-")
+    atexit.register(shutil.rmtree, os.environ["CANEST_DBC_CACHE"], True)
 
 
 @pytest.fixture(scope="session", autouse=True)

@@ -114,8 +114,9 @@ class Kernel:
 
 def _inner_kernels(fn: Callable):
     """(name, kernel) of each kernel ``fn`` calls by a global name."""
-    return [(name, k) for name, k in fn.__globals__.items()
-            if isinstance(k, Kernel) and name in fn.__code__.co_names]
+    g = fn.__globals__
+    return [(name, g[name]) for name in dict.fromkeys(fn.__code__.co_names)
+            if isinstance(g.get(name), Kernel)]
 
 
 def _bind_inner(fn: Callable, inner: dict) -> Callable:
@@ -253,5 +254,5 @@ def use_python() -> None:
     compiled stays cached for the next :func:`use_compiled`."""
     if mode() != "auto":
         return
-    for k in _KERNELS:
-        k._fn = k.python()
+    for k in _KERNELS:      # a kernel not run as Python yet binds its inner kernels at its first call
+        k._fn = k._bound if k._bound is not None else k._as_python
