@@ -4,10 +4,12 @@ otherwise.
 ``CANEST_JIT`` chooses, per process:
 
 - ``auto`` (the default): kernels run as Python until the process asks for them compiled
-  (:func:`use_compiled`): ``canest replay`` from its :data:`AUTO_TICKS`-th tick (a minute of
-  driving at 100 Hz; each replay starts as Python, :func:`use_python`, so a recording switches
-  at the same tick however it is chunked and whatever ran before it), ``canest run`` at its start. A short replay pays neither numba's import nor its load (≈ 0.6 s);
-  a long one and the daemon run compiled.
+  (:func:`use_compiled`): ``canest replay`` from its :data:`AUTO_TICKS`-th tick (30 s of
+  driving at 100 Hz: as Python a replay tick costs ≈ 0.2 ms more than compiled, loading numba
+  and the cached kernels ≈ 0.7 s, so by then the Python ticks have cost what the load would;
+  each replay starts as Python, :func:`use_python`, so a recording switches at the same tick
+  however it is chunked and whatever ran before it), ``canest run`` at its start. A short
+  replay pays neither numba's import nor its load; a long one and the daemon run compiled.
 - ``on``: compiled from the first call.
 - ``off``: always Python. The shipped systemd unit (``deploy/canest.service``) sets it with
   ``MemoryDenyWriteExecute=yes``: a JIT writes machine code into memory it then executes, which
@@ -30,7 +32,7 @@ from typing import Callable
 
 log = logging.getLogger(__name__)
 
-AUTO_TICKS = 6000
+AUTO_TICKS = 3000
 MODES = ("auto", "on", "off")
 _KERNELS: list = []      # every kernel made, for use_compiled
 
