@@ -97,3 +97,16 @@ def _learned_state_in_a_temporary_file(tmp_path_factory):
         os.environ.pop("CANEST_STATE", None)
     else:
         os.environ["CANEST_STATE"] = old
+
+
+@pytest.fixture(params=["python", "compiled"])
+def kernels(request):
+    """The kernels run as Python, then compiled (``CANEST_JIT=auto`` only: otherwise the
+    environment chooses for the whole process, and the test is skipped)."""
+    from canest.kernels import jit
+    if jit.mode() != "auto":
+        pytest.skip("CANEST_JIT chooses the kernels for the whole process")
+    if request.param == "compiled":
+        jit.use_compiled()
+    yield request.param
+    jit.use_python()

@@ -49,3 +49,18 @@ def kernel_path(kernel, kind: str):
         yield
     finally:
         kernel._fn = saved
+
+
+def recording_block(loaded, name: str, seconds: float | None = None):
+    """The first ``seconds`` of a shipped recording as one :class:`TickBlock` over the default
+    chain's roles (what replay's block steps get)."""
+    from canest.estimators.blocks import TickBlock
+    from canest.estimators.chain import EstimatorChain, default_estimators
+
+    T, store = decoded_recording(loaded, name, seconds)
+    roles = [r for r in EstimatorChain(default_estimators(loaded)).roles if r in loaded.roles]
+    n, m = len(T), len(roles)
+    vals, valid, ages = np.empty((n, m)), np.empty((n, m), np.int8), np.empty((n, m))
+    for j, r in enumerate(roles):
+        vals[:, j], valid[:, j], ages[:, j] = store.sample(r, T)
+    return TickBlock(T, roles, vals, valid, ages)

@@ -12,9 +12,8 @@ from canest.config import load_config
 from canest.estimators.base import Estimator
 from canest.estimators.blocks import TickBlock, write_block
 from canest.estimators.chain import EstimatorChain, default_estimators
-from canest.kernels import jit
 
-from recorded_ticks import ROOT, decoded_recording
+from recorded_ticks import ROOT, recording_block
 
 
 def _bits(x):
@@ -27,13 +26,7 @@ def _row(e):
 
 
 def _block(loaded, name, seconds):
-    T, store = decoded_recording(loaded, name, seconds)
-    roles = [r for r in EstimatorChain(default_estimators(loaded)).roles if r in loaded.roles]
-    n, m = len(T), len(roles)
-    vals, valid, ages = np.empty((n, m)), np.empty((n, m), np.int8), np.empty((n, m))
-    for j, r in enumerate(roles):
-        vals[:, j], valid[:, j], ages[:, j] = store.sample(r, T)
-    return TickBlock(T, roles, vals, valid, ages)
+    return recording_block(loaded, name, seconds)
 
 
 class _Sink:
@@ -60,16 +53,6 @@ def _in_blocks(chain, block, cuts):
         part, rest = rest.split(k - (len(block) - len(rest)))
         write_block(sink, part.t, chain.step_block(part))
     return sink.rows
-
-
-@pytest.fixture(params=["python", "compiled"])
-def kernels(request):
-    if jit.mode() != "auto":
-        pytest.skip("CANEST_JIT chooses the kernels for the whole process")
-    if request.param == "compiled":
-        jit.use_compiled()
-    yield request.param
-    jit.use_python()
 
 
 def test_block_chain_is_the_per_tick_chain_over_a_recording(kernels):

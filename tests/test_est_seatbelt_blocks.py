@@ -14,7 +14,6 @@ from canest.estimators.base import Estimator
 from canest.estimators.blocks import EstimateBlock, TickBlock, UpstreamBlocks
 from canest.estimators.chain import EstimatorChain, default_estimators
 from canest.estimators.seatbelt import PlanarInertiaEstimator, SeatbeltInertiaEstimator
-from canest.kernels import jit
 
 from recorded_ticks import ROOT
 from test_chain_blocks import _bits, _block, _row
@@ -46,16 +45,6 @@ def _stepped(est, ticks, up_blocks, cuts, block_step, errors):
             rows.append([_row(e) for e in out.estimates(i) or ()])   # None, []: nothing
         a = b
     return rows
-
-
-@pytest.fixture(params=["python", "compiled"])
-def kernels(request):
-    if jit.mode() != "auto":
-        pytest.skip("CANEST_JIT chooses the kernels for the whole process")
-    if request.param == "compiled":
-        jit.use_compiled()
-    yield request.param
-    jit.use_python()
 
 
 @pytest.fixture(scope="module")

@@ -21,7 +21,7 @@ from canest.estimators.friction_block import BlockSignals
 from canest.estimators.friction_windows import axle_signals, opposite, passive_ref
 from canest.kernels import jit, planner as K, planner_layout as L
 
-from recorded_ticks import ROOT, decoded_recording
+from recorded_ticks import ROOT, recording_block
 
 DRIVES = ("excitation_dry", "excitation_wet", "excitation_snow")
 
@@ -32,28 +32,12 @@ def loaded():
 
 
 def _ticks(loaded, name, seconds):
-    T, store = decoded_recording(loaded, name, seconds)
-    roles = [r for r in EstimatorChain(default_estimators(loaded)).roles if r in loaded.roles]
-    n, m = len(T), len(roles)
-    vals, valid, ages = np.empty((n, m)), np.empty((n, m), np.int8), np.empty((n, m))
-    for j, r in enumerate(roles):
-        vals[:, j], valid[:, j], ages[:, j] = store.sample(r, T)
-    return TickBlock(T, roles, vals, valid, ages)
+    return recording_block(loaded, name, seconds)
 
 
 @pytest.fixture(scope="module")
 def drives(loaded):
     return {name: _ticks(loaded, name, 30.0) for name in DRIVES}
-
-
-@pytest.fixture(params=["python", "compiled"])
-def kernels(request):
-    if jit.mode() != "auto":
-        pytest.skip("CANEST_JIT chooses the kernels for the whole process")
-    if request.param == "compiled":
-        jit.use_compiled()
-    yield request.param
-    jit.use_python()
 
 
 def _bits(a: np.ndarray) -> bytes:
