@@ -280,3 +280,13 @@ def test_another_canest_or_entry_format_is_a_miss(cache, monkeypatch):
     C.load(dbc, True, parses)
     C.load(dbc, True, parses)
     assert parses.n == 3
+
+
+def test_the_systemd_unit_caches_the_compiled_dbcs_where_it_may_write():
+    """ProtectSystem=strict and ProtectHome=yes leave the daemon no writable default cache: the
+    shipped unit points CANEST_DBC_CACHE into its own CacheDirectory (/var/cache/<name>)."""
+    unit = Path(__file__).resolve().parents[1] / "deploy" / "canest.service"
+    lines = [ln.strip() for ln in unit.read_text().splitlines() if not ln.lstrip().startswith("#")]
+    dirs = [ln.split("=", 1)[1] for ln in lines if ln.startswith("CacheDirectory=")]
+    env = [ln.split("=", 2)[2] for ln in lines if ln.startswith("Environment=CANEST_DBC_CACHE=")]
+    assert dirs and env and env[0].startswith(f"/var/cache/{dirs[0]}/"), (dirs, env)
