@@ -30,11 +30,11 @@ import numpy as np
 from ..frame import Frame, FrameBatch
 from .compression import open_read
 
-_HEX = np.full(256, 255, np.uint8)
+HEX_VALUE = np.full(256, 255, np.uint8)    # each ASCII byte's hexadecimal digit value, 255: none
 for _i, _c in enumerate(b"0123456789abcdef"):
-    _HEX[_c] = _i
+    HEX_VALUE[_c] = _i
 for _i, _c in enumerate(b"ABCDEF"):
-    _HEX[_c] = 10 + _i
+    HEX_VALUE[_c] = 10 + _i
 
 _DIG = np.full(256, 255, np.uint8)
 _DIG[48:58] = np.arange(10, dtype=np.uint8)
@@ -89,11 +89,11 @@ def _slow_line(line: bytes, lineno: int):
     fd = hashes == b"##"
     flags = 0
     if fd:
-        if not rest or _HEX[rest[0]] == 255:
+        if not rest or HEX_VALUE[rest[0]] == 255:
             return "issue", LineIssue(lineno, "CAN FD frame without its flags digit", text)
-        flags = int(_HEX[rest[0]])
+        flags = int(HEX_VALUE[rest[0]])
         rest = rest[1:]
-    if len(rest) % 2 or any(_HEX[c] == 255 for c in rest):
+    if len(rest) % 2 or any(HEX_VALUE[c] == 255 for c in rest):
         return "issue", LineIssue(lineno, "payload is not an even number of hex digits", text)
     data = bytes.fromhex(rest.decode())
     if len(data) > (64 if fd else 8):
@@ -284,7 +284,7 @@ def _parse_layout(V: np.ndarray, L: np.ndarray, todo: np.ndarray, r: int, VT: Op
     ck[:C.shape[0]] = C
     ckeys = np.ascontiguousarray(ck.T).view("<u8").ravel()
     # ID
-    N = _HEX[VT[q + 1:h]]
+    N = HEX_VALUE[VT[q + 1:h]]
     ok &= N.max(axis=0) != 255
     cid = np.zeros(n, np.uint32)
     for c in range(N.shape[0]):
@@ -298,7 +298,7 @@ def _parse_layout(V: np.ndarray, L: np.ndarray, todo: np.ndarray, r: int, VT: Op
     ok &= nd <= nc
     data = np.zeros((n, 8), np.uint8)
     if nc > 0:
-        B = _HEX[VT[h + 1:h + 1 + nc]]                 # (nc, n)
+        B = HEX_VALUE[VT[h + 1:h + 1 + nc]]                 # (nc, n)
         used = np.arange(nc, dtype=np.int64)[:, None] < nd[None, :]
         B = np.where(used, B, np.uint8(0))
         ok &= B.max(axis=0) != 255
@@ -347,7 +347,7 @@ def _parse_general(buf: bytes, arr: np.ndarray, starts: np.ndarray, ends: np.nda
     ok &= (ends - d0) % 2 == 0
     ok &= (ends - d0) <= 16
     nxt = arr[np.minimum(d0, arr.size - 1)]
-    ok &= (d0 == ends) | (_HEX[nxt] != 255)
+    ok &= (d0 == ends) | (HEX_VALUE[nxt] != 255)
     # no further spaces after the channel (e.g. direction flags)
     ok &= next_pos(sp, q + 1) >= ends
     good = np.flatnonzero(ok)
@@ -359,7 +359,7 @@ def _parse_general(buf: bytes, arr: np.ndarray, starts: np.ndarray, ends: np.nda
     cols = np.arange(8)
     idx = (g_h[:, None] - 8 + cols[None, :])
     valid_col = cols[None, :] >= (8 - idl[:, None])
-    nib = _HEX[arr.take(idx, mode="clip")]
+    nib = HEX_VALUE[arr.take(idx, mode="clip")]
     nib = np.where(valid_col, nib, 0)
     bad_hex = (np.where(valid_col, nib, 0) == 255).any(axis=1)
     can_id = np.zeros(ng, np.uint32)
@@ -372,7 +372,7 @@ def _parse_general(buf: bytes, arr: np.ndarray, starts: np.ndarray, ends: np.nda
     bcols = np.arange(2 * W)
     bidx = g_h[:, None] + 1 + bcols[None, :]
     bvalid = bcols[None, :] < (2 * nbytes[:, None])
-    bn = _HEX[arr.take(bidx, mode="clip")]
+    bn = HEX_VALUE[arr.take(bidx, mode="clip")]
     bad_hex |= (bvalid & (bn == 255)).any(axis=1)
     bn = np.where(bvalid, bn, 0)
     data = (bn[:, 0::2] << 4) | bn[:, 1::2]

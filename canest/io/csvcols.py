@@ -17,13 +17,9 @@ from typing import Optional
 import numpy as np
 
 from ..frame import FrameBatch
+from .candump import HEX_VALUE
 from .channels import FIRST
 
-_HEX = np.full(256, 255, np.int64)
-for _i, _c in enumerate(b"0123456789abcdef"):
-    _HEX[_c] = _i
-for _i, _c in enumerate(b"ABCDEF"):
-    _HEX[_c] = 10 + _i
 _B64 = np.full(256, 255, np.uint8)
 for _i, _c in enumerate(b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/"):
     _B64[_c] = _i
@@ -131,7 +127,7 @@ def parse(arr: np.ndarray, starts: np.ndarray, ends: np.ndarray,
     digit = (tm >= 48) & (tm <= 57)
     ok = ((digit | dot | ~used).all(1) & (dot.sum(1) <= 1) & digit[:, 0])
     iw = int(w[:, 1].max()) - 2
-    hexd = _HEX[_gather(arr, fs[:, 1] + 2, w[:, 1] - 2, iw)]
+    hexd = HEX_VALUE[_gather(arr, fs[:, 1] + 2, w[:, 1] - 2, iw)]
     id_used = np.arange(iw) < (w[:, 1:2] - 2)
     ok &= (arr[fs[:, 1]] == 48) & (arr[fs[:, 1] + 1] == 120) & ((hexd < 16) | ~id_used).all(1)
     aid = np.zeros(len(lines), np.int64)
