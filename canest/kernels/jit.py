@@ -223,7 +223,7 @@ def _compile(fn: Callable):
     if not where:           # no writable cache directory: compiled in each process
         _announce("no writable cache directory: they are compiled in each process")
         return njit(nogil=True)(fn)
-    if not any(Path(where).rglob("*.nbi")):
+    if not _announced and _empty_at_first_look(where):
         _announce(f"once for this install, cached in {where}")
     before = config.CACHE_DIR
     config.CACHE_DIR = where
@@ -236,6 +236,13 @@ def _compile(fn: Callable):
 
 
 _announced = False
+
+
+@functools.lru_cache(maxsize=None)
+def _empty_at_first_look(where: str) -> bool:
+    """Whether the kernels' cache held no compiled kernel when this process first compiled one
+    (looked at once: the kernels compiled after it fill it)."""
+    return not any(Path(where).rglob("*.nbi"))
 
 
 def _announce(why: str) -> None:
