@@ -321,10 +321,10 @@ class JsonChannels:
         ts = t.tolist()
         texts = []
         for b in blocks:
-            first = next((i for i in range(len(ts)) if b.estimates(i)), None)
+            first = next(filter(None, map(b.estimates, range(len(ts)))), None)
             if first is None:
                 continue
-            cid = self._estimates_channel(b.source, b.estimates(first))
+            cid = self._estimates_channel(b.source, first)
             if b.lists is not None:
                 texts.append((cid, [self._estimates_body(b.source, ti, ests) if ests else None
                                     for ti, ests in zip(ts, b.lists)]))
